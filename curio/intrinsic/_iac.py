@@ -1,0 +1,1000 @@
+"""Intelligent Adaptive Curiosity (IAC): the interest model of the active loop.
+
+This module holds the pure-torch part of the paper's Algorithm 2 (Roa & Kruijff,
+after Oudeyer et al.): a binary tree of regions over a box of motor commands,
+split by the variance criterion Γ once a region holds more than ``kappa``
+samples, a learning progress per region computed from its prediction-error
+history, and an epsilon-greedy choice of the next command by learning progress.
+It knows nothing of the environment or the world model: the owner feeds it, for
+every executed command, the sensory outcome (the rows ``[e_t, p_t]``) and the
+prediction error of the region's machine, and learns of splits through
+:class:`SplitEvent` callbacks so that it can copy per-region machines and
+divide per-region replay buffers.
+
+Conventions used throughout:
+
+* Commands are 1-D tensors ``[d]`` inside the closed box ``[low, high]``; they
+  are stored on the CPU in the box's floating dtype.
+* Boundary rule: a region split on dimension ``c`` at value ``v`` sends a
+  command with ``command[c] < v`` to the *left* child and ``command[c] >= v``
+  to the *right* child, both in :meth:`IAC.region_of` and when the parent's
+  samples are divided.
+* Node ids are unique increasing ints: the root is 0 and every split gives its
+  children the next two ids (left first).
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "EMPTY_REGION_SCORE",
+    "IAC",
+    "IACOptions",
+    "InterestModel",
+    "Region",
+    "SplitEvent",
+    "learning_progress",
+    "windows_from_kappa",
+]
+
+# Score of a region that holds no sample yet when candidates are ranked; the
+# original smlearning code uses -1e5 so that any visited region wins.
+EMPTY_REGION_SCORE: float = -1e5
+
+# The original code sizes the smoothing window theta and the delay tau from the
+# split threshold: theta = 0.625 * kappa and tau = 0.375 * kappa (so that
+# theta + tau = kappa errors span both windows).
+SMOOTHING_FRACTION: float = 0.625
+WINDOW_FRACTION: float = 0.375
+
+# Version tag of the layout returned by IAC.state_dict().
+_STATE_VERSION: int = 1
+
+# Type of a candidate sampler: (n, generator) -> Tensor [n, d].
+CandidateSampler = Callable[[int, torch.Generator], Tensor]
+
+
+def _round_half_up(x: float) -> int:
+    """Rounds half away from zero for non-negative ``x`` (C's ``lround``)."""
+    return int(math.floor(x + 0.5))
+
+
+def _is_int(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def windows_from_kappa(kappa: int) -> tuple[int, int]:
+    """Sizes the learning-progress windows from the split threshold.
+
+    Follows the original code: smoothing ``theta = round(0.625 * kappa)`` and
+    delay ``tau = round(0.375 * kappa)``, rounded half up, each at least 1.
+
+    Args:
+        kappa: The split threshold (an int >= 2).
+
+    Returns:
+        ``(tau, theta)``.
+
+    Raises:
+        ValueError: If ``kappa`` is not an int >= 2.
+
+    Examples:
+        >>> windows_from_kappa(11)
+        (4, 7)
+        >>> windows_from_kappa(4)
+        (2, 3)
+    """
+    if not _is_int(kappa) or kappa < 2:
+        raise ValueError(f"kappa must be an int >= 2, got {kappa!r}")
+    tau = max(1, _round_half_up(WINDOW_FRACTION * kappa))
+    theta = max(1, _round_half_up(SMOOTHING_FRACTION * kappa))
+    return tau, theta
+
+
+def learning_progress(errors: Sequence[float] | Tensor, tau: int, theta: int) -> float:
+    r"""Learning progress of an error history (the paper's Algorithm 2).
+
+    With the history ``e[0], ..., e[n-1]`` (oldest first) the smoothed mean
+    error now is the mean of the last ``theta`` errors and the smoothed mean
+    error then is the same mean ``tau`` errors earlier::
+
+        eps_now  = mean(e[n - theta         : n      ])
+        eps_then = mean(e[n - theta - tau   : n - tau])
+        L        = -(eps_now - eps_then) = eps_then - eps_now
+
+    so a falling error gives a positive progress.
+
+    Short histories: a window that reaches before the first error is cut at
+    ``e[0]`` (the mean is taken over the errors available), and while
+    ``n <= tau`` there is no earlier window at all and ``L = 0``. With full
+    windows (``n >= theta + tau``) this is exactly the formula above.
+
+    Worked example with ``tau = 2``, ``theta = 3`` and errors
+    ``[10, 8, 7, 4, 4, 1]``:
+
+    ===  ====================  ====================  =========
+    n    eps_now               eps_then              L
+    ===  ====================  ====================  =========
+    1    --                    --                    0
+    2    --                    --                    0
+    3    mean(10, 8, 7) = 25/3 mean(10) = 10         5/3
+    4    mean(8, 7, 4) = 19/3  mean(10, 8) = 9       8/3
+    5    mean(7, 4, 4) = 5     mean(10, 8, 7) = 25/3 10/3
+    6    mean(4, 4, 1) = 3     mean(8, 7, 4) = 19/3  10/3
+    ===  ====================  ====================  =========
+
+    Args:
+        errors: The error history, oldest first.
+        tau: The delay between the two windows (an int >= 1).
+        theta: The smoothing window (an int >= 1).
+
+    Returns:
+        The learning progress as a float.
+
+    Raises:
+        ValueError: If ``tau`` or ``theta`` is not an int >= 1.
+
+    Examples:
+        >>> round(learning_progress([10, 8, 7, 4], tau=2, theta=3), 6)
+        2.666667
+        >>> learning_progress([10, 8], tau=2, theta=3)
+        0.0
+    """
+    if not _is_int(tau) or tau < 1:
+        raise ValueError(f"tau must be an int >= 1, got {tau!r}")
+    if not _is_int(theta) or theta < 1:
+        raise ValueError(f"theta must be an int >= 1, got {theta!r}")
+    values = errors.tolist() if isinstance(errors, Tensor) else list(errors)
+    n = len(values)
+    if n <= tau:
+        return 0.0
+    now = values[max(0, n - theta) : n]
+    then = values[max(0, n - tau - theta) : n - tau]
+    return float(sum(then) / len(then) - sum(now) / len(now))
+
+
+@dataclass(frozen=True)
+class IACOptions:
+    """Validated hyper-parameters of :class:`IAC`.
+
+    Attributes:
+        kappa: Split threshold: a region holding more than ``kappa`` samples is
+            split (an int >= 2).
+        tau: Delay, in errors, between the "now" and "then" smoothing windows
+            of the learning progress (an int >= 1).
+        theta: Smoothing window, in errors, of the learning progress (an int
+            >= 1).
+        epsilon: Probability of a random command instead of the greedy choice,
+            in ``[0, 1]`` (0.3 in the paper and the original code).
+        n_candidates: Number of candidate commands ranked by learning progress
+            at each greedy choice (an int >= 1; 1000 in the original code).
+
+    Examples:
+        >>> IACOptions(kappa=11, tau=4, theta=7).epsilon
+        0.3
+        >>> IACOptions(kappa=1, tau=4, theta=7)
+        Traceback (most recent call last):
+        ...
+        ValueError: kappa must be an int >= 2, got 1
+    """
+
+    kappa: int
+    tau: int
+    theta: int
+    epsilon: float = 0.3
+    n_candidates: int = 1000
+
+    def __post_init__(self) -> None:
+        if not _is_int(self.kappa) or self.kappa < 2:
+            raise ValueError(f"kappa must be an int >= 2, got {self.kappa!r}")
+        if not _is_int(self.tau) or self.tau < 1:
+            raise ValueError(f"tau must be an int >= 1, got {self.tau!r}")
+        if not _is_int(self.theta) or self.theta < 1:
+            raise ValueError(f"theta must be an int >= 1, got {self.theta!r}")
+        eps = self.epsilon
+        if (
+            isinstance(eps, bool)
+            or not isinstance(eps, (int, float))
+            or not math.isfinite(eps)
+            or not 0.0 <= eps <= 1.0
+        ):
+            raise ValueError(f"epsilon must be a number in [0, 1], got {eps!r}")
+        object.__setattr__(self, "epsilon", float(eps))
+        if not _is_int(self.n_candidates) or self.n_candidates < 1:
+            raise ValueError(f"n_candidates must be an int >= 1, got {self.n_candidates!r}")
+
+
+@dataclass(frozen=True)
+class SplitEvent:
+    """A region split, as passed to split callbacks and kept in :attr:`IAC.events`.
+
+    Attributes:
+        parent: Id of the region that was split (now an inner node).
+        left: Id of the left child (``command[dim] < value``).
+        right: Id of the right child (``command[dim] >= value``).
+        dim: The cut dimension ``c``.
+        value: The cut value ``v_c``.
+        left_indices: Positions, in the parent's sample list (insertion order,
+            the sample being recorded by the triggering :meth:`IAC.update` is
+            the last one), of the samples that went left, increasing.
+        right_indices: The same for the samples that went right.
+    """
+
+    parent: int
+    left: int
+    right: int
+    dim: int
+    value: float
+    left_indices: tuple[int, ...]
+    right_indices: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Region:
+    """A read-only snapshot of one node of the region tree.
+
+    Attributes:
+        id: The node id (0 is the root).
+        low: Lower corner of the region's box ``[d]`` (inclusive).
+        high: Upper corner ``[d]`` (exclusive, except on the outer box edge).
+        parent: Id of the parent node, or None for the root.
+        cuts: The cuts from the root down to this node, each
+            ``(dim, value, side)`` with ``side`` ``"left"`` (``< value``) or
+            ``"right"`` (``>= value``).
+        n_samples: Number of samples the node holds (for an inner node: the
+            samples it held when it was split).
+        sample_ids: Global ids (order of :meth:`IAC.update` calls, from 0) of
+            those samples, in insertion order.
+        errors: The prediction-error history (inherited part first).
+        learning_progress: The current learning progress (the last entry of
+            ``lp_history``, or 0.0 before any error).
+        lp_history: The learning-progress history, one entry per error.
+        children: ``(left, right)`` ids for an inner node, None for a leaf.
+    """
+
+    id: int
+    low: Tensor
+    high: Tensor
+    parent: int | None
+    cuts: tuple[tuple[int, float, str], ...]
+    n_samples: int
+    sample_ids: tuple[int, ...]
+    errors: tuple[float, ...]
+    learning_progress: float
+    lp_history: tuple[float, ...]
+    children: tuple[int, int] | None
+
+    @property
+    def is_leaf(self) -> bool:
+        """Whether the node is a current region (has not been split)."""
+        return self.children is None
+
+
+class _Node:
+    """Mutable tree node (internal)."""
+
+    __slots__ = ("id", "parent", "low", "high", "cuts", "samples", "errors", "lp", "split")
+
+    def __init__(
+        self,
+        id: int,
+        parent: int | None,
+        low: Tensor,
+        high: Tensor,
+        cuts: list[tuple[int, float, str]],
+        errors: list[float],
+        lp: list[float],
+    ) -> None:
+        self.id = id
+        self.parent = parent
+        self.low = low
+        self.high = high
+        self.cuts = cuts
+        self.samples: list[int] = []
+        self.errors = errors
+        self.lp = lp
+        # (dim, value, left id, right id) once split.
+        self.split: tuple[int, float, int, int] | None = None
+
+    def to_state(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "parent": self.parent,
+            "low": self.low.clone(),
+            "high": self.high.clone(),
+            "cuts": [list(c) for c in self.cuts],
+            "samples": list(self.samples),
+            "errors": list(self.errors),
+            "lp": list(self.lp),
+            "split": None if self.split is None else list(self.split),
+        }
+
+    @classmethod
+    def from_state(cls, s: dict[str, Any]) -> _Node:
+        node = cls(
+            int(s["id"]),
+            None if s["parent"] is None else int(s["parent"]),
+            s["low"].clone(),
+            s["high"].clone(),
+            [(int(c[0]), float(c[1]), str(c[2])) for c in s["cuts"]],
+            [float(e) for e in s["errors"]],
+            [float(v) for v in s["lp"]],
+        )
+        node.samples = [int(i) for i in s["samples"]]
+        if s["split"] is not None:
+            d, v, lo, hi = s["split"]
+            node.split = (int(d), float(v), int(lo), int(hi))
+        return node
+
+
+class InterestModel(abc.ABC):
+    """Base class of interest models (explauto's shape): choose, then learn.
+
+    An interest model proposes the next motor command with :meth:`sample` and
+    is told what happened with :meth:`update`.
+    """
+
+    @abc.abstractmethod
+    def sample(self) -> Tensor:
+        """Returns the next motor command to try, a tensor ``[d]``."""
+
+    @abc.abstractmethod
+    def update(self, command: Tensor, outcome: Tensor, error: float | Tensor) -> int:
+        """Records an executed command, its sensory outcome and prediction error.
+
+        Returns:
+            The id of the region that holds the sample.
+        """
+
+
+class IAC(InterestModel):
+    """Intelligent Adaptive Curiosity over a box of motor commands.
+
+    The command space ``[low, high]`` (any dimension ``d``) starts as one
+    region (id 0). :meth:`update` records a sample in the leaf that contains
+    its command; when the leaf then holds more than ``kappa`` samples it is
+    split by the paper's criterion Γ: among all dimensions ``c`` and cut values
+    ``v_c`` (midpoints between consecutive distinct values of that dimension
+    among the region's samples) the cut minimising
+    ``n1 * sigma(S1) + n2 * sigma(S2)`` is taken, where ``n1, n2`` are the
+    numbers of samples (sequences) on each side, ``S1, S2`` the sets of all
+    outcome rows of those samples and ``sigma(S)`` the mean squared distance of
+    the rows of ``S`` to their mean. A leaf whose samples all have the same
+    command cannot be cut and is left whole. Ties between cuts go to the
+    lowest dimension, then the lowest value.
+
+    Each split creates two children (the next two ids) that hold the parent's
+    samples divided by the cut (``< v`` left, ``>= v`` right) and inherit
+    copies of its error and learning-progress histories. The error of the
+    sample being recorded is then appended to the leaf that holds it, after
+    the split (the paper's Algorithm 2 splits before computing the error),
+    and that leaf's learning progress is recomputed with
+    :func:`learning_progress`; other regions keep their last values.
+
+    :meth:`sample` returns, with probability ``epsilon``, a random command
+    (uniform in the box, or one draw of ``candidate_sampler``); otherwise it
+    draws ``n_candidates`` candidates and returns one, chosen uniformly at
+    random, among those whose region has the highest score: the region's
+    learning progress, or :data:`EMPTY_REGION_SCORE` (-1e5) for a region with
+    no sample. Before the first update every region is empty, so the greedy
+    pick is a uniformly random candidate (it still counts as greedy in
+    :attr:`last_sample_random`).
+
+    All randomness comes from one ``torch.Generator`` (:attr:`generator`): the
+    same seed gives the same samples, and :meth:`state_dict` includes its
+    state. Split callbacks (:meth:`add_split_callback`) are called with each
+    :class:`SplitEvent` at the end of the :meth:`update` that caused it, after
+    the error has been recorded; :attr:`events` lists all splits so far.
+
+    To size ``tau`` and ``theta`` from ``kappa`` as the original code does, use
+    :meth:`from_kappa`.
+
+    Args:
+        low: Lower corner of the command box, a finite 1-D tensor ``[d]``.
+        high: Upper corner ``[d]``, strictly above ``low`` in every dimension.
+        kappa: Split threshold (an int >= 2).
+        tau: Delay between the learning-progress windows (an int >= 1).
+        theta: Smoothing window of the learning progress (an int >= 1).
+        epsilon: Probability of a random command, in ``[0, 1]``.
+        n_candidates: Candidates ranked per greedy choice (an int >= 1).
+        seed: Seed of a new CPU generator; None seeds it non-deterministically.
+        candidate_sampler: Optional ``fn(n, generator) -> Tensor [n, d]``
+            drawing candidate commands inside the box (e.g. discrete start
+            positions and theta in a range); used for both the greedy
+            candidates and the random command. It must draw its randomness
+            from the generator it is given to keep runs reproducible.
+        generator: A CPU ``torch.Generator`` to use instead of ``seed``.
+
+    Raises:
+        ValueError: On a malformed box, option or sampler; the message names
+            the argument and what is accepted.
+
+    Examples:
+        >>> import torch
+        >>> iac = IAC(torch.zeros(2), torch.ones(2), kappa=4, tau=1, theta=2, seed=0)
+        >>> for i in range(5):
+        ...     command = iac.sample()
+        ...     rid = iac.update(command, outcome=command.repeat(3, 1), error=1.0 / (i + 1))
+        >>> [r.id for r in iac.regions]
+        [1, 2]
+        >>> ev = iac.events[0]
+        >>> (ev.parent, ev.left, ev.right, len(ev.left_indices) + len(ev.right_indices))
+        (0, 1, 2, 5)
+        >>> iac.region_of(iac.commands[-1]) == rid
+        True
+    """
+
+    def __init__(
+        self,
+        low: Tensor,
+        high: Tensor,
+        *,
+        kappa: int,
+        tau: int,
+        theta: int,
+        epsilon: float = 0.3,
+        n_candidates: int = 1000,
+        seed: int | None = None,
+        candidate_sampler: CandidateSampler | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        self._low, self._high = self._check_box(low, high)
+        self._options = IACOptions(
+            kappa=kappa, tau=tau, theta=theta, epsilon=epsilon, n_candidates=n_candidates
+        )
+        if candidate_sampler is not None and not callable(candidate_sampler):
+            raise ValueError(
+                "candidate_sampler must be None or a callable (n, generator) -> Tensor [n, d], "
+                f"got {type(candidate_sampler).__name__}"
+            )
+        self._sampler = candidate_sampler
+        if seed is not None and not _is_int(seed):
+            raise ValueError(f"seed must be an int or None, got {seed!r}")
+        if generator is not None:
+            if seed is not None:
+                raise ValueError("seed and generator are exclusive: pass one of them, not both")
+            if not isinstance(generator, torch.Generator) or generator.device.type != "cpu":
+                raise ValueError("generator must be a CPU torch.Generator or None")
+            self._gen = generator
+        else:
+            self._gen = torch.Generator()
+            if seed is None:
+                self._gen.seed()
+            else:
+                self._gen.manual_seed(seed)
+        self._callbacks: list[Callable[[SplitEvent], Any]] = []
+        self._reset()
+
+    @classmethod
+    def from_kappa(
+        cls,
+        low: Tensor,
+        high: Tensor,
+        *,
+        kappa: int,
+        **kwargs: Any,
+    ) -> IAC:
+        """Builds an IAC whose windows are sized from ``kappa`` (original code).
+
+        ``tau`` and ``theta`` come from :func:`windows_from_kappa`; the other
+        keyword arguments are those of :class:`IAC`.
+
+        Examples:
+            >>> import torch
+            >>> iac = IAC.from_kappa(torch.zeros(1), torch.ones(1), kappa=11, seed=0)
+            >>> (iac.options.tau, iac.options.theta)
+            (4, 7)
+        """
+        if "tau" in kwargs or "theta" in kwargs:
+            raise ValueError("from_kappa sizes tau and theta from kappa: do not pass them")
+        tau, theta = windows_from_kappa(kappa)
+        return cls(low, high, kappa=kappa, tau=tau, theta=theta, **kwargs)
+
+    # ------------------------------------------------------------------ setup
+
+    @staticmethod
+    def _check_box(low: Tensor, high: Tensor) -> tuple[Tensor, Tensor]:
+        for name, t in (("low", low), ("high", high)):
+            if not isinstance(t, Tensor):
+                raise ValueError(f"{name} must be a 1-D torch.Tensor, got {type(t).__name__}")
+            if t.ndim != 1 or t.numel() == 0:
+                raise ValueError(f"{name} must be a non-empty 1-D tensor [d], got shape {tuple(t.shape)}")
+        if low.shape != high.shape:
+            raise ValueError(
+                f"low and high must have the same shape [d], got {tuple(low.shape)} and {tuple(high.shape)}"
+            )
+        dtype = torch.promote_types(low.dtype, high.dtype)
+        if not dtype.is_floating_point:
+            dtype = torch.get_default_dtype()
+        lo = low.detach().to("cpu", dtype).clone()
+        hi = high.detach().to("cpu", dtype).clone()
+        for name, t in (("low", lo), ("high", hi)):
+            if not torch.isfinite(t).all():
+                raise ValueError(f"{name} must be finite (no NaN or inf), got {t.tolist()}")
+        if not (lo < hi).all():
+            raise ValueError(
+                f"low must be < high in every dimension, got low={lo.tolist()}, high={hi.tolist()}"
+            )
+        return lo, hi
+
+    def _reset(self) -> None:
+        d = self.dim
+        self._nodes: list[_Node] = [_Node(0, None, self._low.clone(), self._high.clone(), [], [], [])]
+        self._commands = torch.empty(0, d, dtype=self._low.dtype)
+        self._command_list: list[Tensor] = []
+        self._outcomes: list[Tensor] = []
+        self._errors: list[float] = []
+        self._outcome_dim: int | None = None
+        self._events: list[SplitEvent] = []
+        self._last_random: bool | None = None
+
+    # ------------------------------------------------------------- properties
+
+    @property
+    def options(self) -> IACOptions:
+        """The hyper-parameters."""
+        return self._options
+
+    @property
+    def low(self) -> Tensor:
+        """Lower corner of the command box ``[d]`` (a copy)."""
+        return self._low.clone()
+
+    @property
+    def high(self) -> Tensor:
+        """Upper corner of the command box ``[d]`` (a copy)."""
+        return self._high.clone()
+
+    @property
+    def dim(self) -> int:
+        """Dimension ``d`` of the commands."""
+        return int(self._low.numel())
+
+    @property
+    def generator(self) -> torch.Generator:
+        """The generator all randomness comes from."""
+        return self._gen
+
+    @property
+    def last_sample_random(self) -> bool | None:
+        """Whether the last :meth:`sample` was a random (epsilon) pick; None before any."""
+        return self._last_random
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples recorded by :meth:`update`."""
+        return len(self._errors)
+
+    @property
+    def commands(self) -> Tensor:
+        """All recorded commands ``[n_samples, d]``, by global sample id."""
+        if len(self._command_list) != self._commands.shape[0]:
+            self._commands = torch.stack(self._command_list) if self._command_list else self._commands
+        return self._commands.clone()
+
+    @property
+    def errors(self) -> list[float]:
+        """All recorded prediction errors, by global sample id."""
+        return list(self._errors)
+
+    @property
+    def events(self) -> list[SplitEvent]:
+        """All splits so far, oldest first."""
+        return list(self._events)
+
+    @property
+    def regions(self) -> list[Region]:
+        """The current regions (leaves of the tree), by increasing id."""
+        return [self._snapshot(n) for n in self._nodes if n.split is None]
+
+    @property
+    def n_nodes(self) -> int:
+        """Number of nodes of the tree (leaves and inner nodes)."""
+        return len(self._nodes)
+
+    def node(self, node_id: int) -> Region:
+        """Snapshot of any node of the tree, leaf or inner, by id.
+
+        Raises:
+            ValueError: If ``node_id`` is not the id of a node.
+        """
+        if not _is_int(node_id) or not 0 <= node_id < len(self._nodes):
+            raise ValueError(f"node_id must be an int in [0, {len(self._nodes)}), got {node_id!r}")
+        return self._snapshot(self._nodes[node_id])
+
+    def _snapshot(self, n: _Node) -> Region:
+        return Region(
+            id=n.id,
+            low=n.low.clone(),
+            high=n.high.clone(),
+            parent=n.parent,
+            cuts=tuple(n.cuts),
+            n_samples=len(n.samples),
+            sample_ids=tuple(n.samples),
+            errors=tuple(n.errors),
+            learning_progress=n.lp[-1] if n.lp else 0.0,
+            lp_history=tuple(n.lp),
+            children=None if n.split is None else (n.split[2], n.split[3]),
+        )
+
+    def add_split_callback(self, fn: Callable[[SplitEvent], Any]) -> None:
+        """Registers ``fn(event)`` to be called with every future :class:`SplitEvent`.
+
+        Callbacks run in registration order at the end of the :meth:`update`
+        that split, after its error has been recorded. They are not part of
+        :meth:`state_dict`.
+
+        Raises:
+            ValueError: If ``fn`` is not callable.
+        """
+        if not callable(fn):
+            raise ValueError(f"fn must be callable, got {type(fn).__name__}")
+        self._callbacks.append(fn)
+
+    # ---------------------------------------------------------------- lookups
+
+    def _check_command(self, command: Tensor, name: str = "command") -> Tensor:
+        if not isinstance(command, Tensor):
+            raise ValueError(f"{name} must be a torch.Tensor [{self.dim}], got {type(command).__name__}")
+        if command.shape != (self.dim,):
+            raise ValueError(f"{name} must have shape [{self.dim}], got {tuple(command.shape)}")
+        c = command.detach().to("cpu", self._low.dtype)
+        if not torch.isfinite(c).all():
+            raise ValueError(f"{name} must be finite, got {c.tolist()}")
+        if not ((c >= self._low).all() and (c <= self._high).all()):
+            raise ValueError(
+                f"{name} must lie in the box [low, high] = [{self._low.tolist()}, {self._high.tolist()}], "
+                f"got {c.tolist()}"
+            )
+        return c.clone()
+
+    def _leaves_of(self, commands: Tensor) -> Tensor:
+        """Leaf ids ``[n]`` of commands ``[n, d]`` (no validation)."""
+        n = commands.shape[0]
+        ids = torch.zeros(n, dtype=torch.long)
+        if len(self._nodes) == 1:
+            return ids
+        m = len(self._nodes)
+        inner = torch.zeros(m, dtype=torch.bool)
+        dims = torch.zeros(m, dtype=torch.long)
+        values = torch.zeros(m, dtype=commands.dtype)
+        left = torch.zeros(m, dtype=torch.long)
+        right = torch.zeros(m, dtype=torch.long)
+        for node in self._nodes:
+            if node.split is not None:
+                inner[node.id] = True
+                dims[node.id], values[node.id] = node.split[0], node.split[1]
+                left[node.id], right[node.id] = node.split[2], node.split[3]
+        rows = torch.arange(n)
+        active = inner[ids]
+        while active.any():
+            comp = commands[rows, dims[ids]]
+            nxt = torch.where(comp < values[ids], left[ids], right[ids])
+            ids = torch.where(active, nxt, ids)
+            active = inner[ids]
+        return ids
+
+    def region_of(self, command: Tensor) -> int:
+        """Id of the leaf region that contains ``command``.
+
+        At every split on dimension ``c`` at value ``v`` a command with
+        ``command[c] < v`` goes left and one with ``command[c] >= v`` right.
+
+        Args:
+            command: A command ``[d]`` inside the closed box.
+
+        Returns:
+            The leaf id.
+
+        Raises:
+            ValueError: If ``command`` is not a finite tensor ``[d]`` in the box.
+        """
+        c = self._check_command(command)
+        return int(self._leaves_of(c.unsqueeze(0))[0])
+
+    def regions_of(self, commands: Tensor) -> Tensor:
+        """Vectorised :meth:`region_of`: leaf ids ``[n]`` (long) of commands ``[n, d]``.
+
+        Raises:
+            ValueError: If ``commands`` is not a finite tensor ``[n, d]`` in the box.
+        """
+        c = self._check_batch(commands, "commands")
+        return self._leaves_of(c)
+
+    def _check_batch(self, commands: object, name: str) -> Tensor:
+        if not isinstance(commands, Tensor) or commands.ndim != 2 or commands.shape[1] != self.dim:
+            shape = tuple(commands.shape) if isinstance(commands, Tensor) else type(commands).__name__
+            raise ValueError(f"{name} must be a tensor [n, {self.dim}], got {shape}")
+        c = commands.detach().to("cpu", self._low.dtype)
+        if not torch.isfinite(c).all():
+            raise ValueError(f"{name} must be finite (no NaN or inf)")
+        if not ((c >= self._low).all() and (c <= self._high).all()):
+            raise ValueError(f"{name} must lie in the box [low, high]")
+        return c
+
+    def interest(self, node_id: int) -> float:
+        """Score of a node as ranked by :meth:`sample`.
+
+        The region's current learning progress, or :data:`EMPTY_REGION_SCORE`
+        (-1e5) if it holds no sample or is an inner node (no candidate can land
+        in an inner node).
+
+        Raises:
+            ValueError: If ``node_id`` is not the id of a node.
+        """
+        n = self._nodes[self.node(node_id).id]  # validates node_id
+        if n.split is not None or not n.samples:
+            return EMPTY_REGION_SCORE
+        return n.lp[-1] if n.lp else 0.0
+
+    # --------------------------------------------------------------- sampling
+
+    def _draw(self, n: int) -> Tensor:
+        if self._sampler is None:
+            u = torch.rand(n, self.dim, generator=self._gen, dtype=self._low.dtype)
+            return self._low + (self._high - self._low) * u
+        out = self._sampler(n, self._gen)
+        if not isinstance(out, Tensor) or out.shape != (n, self.dim):
+            shape = tuple(out.shape) if isinstance(out, Tensor) else type(out).__name__
+            raise ValueError(f"candidate_sampler must return a tensor [{n}, {self.dim}], got {shape}")
+        return self._check_batch(out, "candidate_sampler output").clone()
+
+    def sample(self) -> Tensor:
+        """Chooses the next command (epsilon-greedy on learning progress).
+
+        Returns:
+            A command ``[d]`` in the box's dtype; :attr:`last_sample_random`
+            tells whether it was a random pick.
+
+        Raises:
+            ValueError: If the candidate sampler returns a malformed tensor.
+        """
+        is_random = bool(torch.rand((), generator=self._gen).item() < self._options.epsilon)
+        if is_random:
+            command = self._draw(1)[0]
+        else:
+            cands = self._draw(self._options.n_candidates)
+            leaves = self._leaves_of(cands)
+            scores = torch.full((len(self._nodes),), EMPTY_REGION_SCORE, dtype=torch.float64)
+            for node in self._nodes:
+                if node.split is None and node.samples:
+                    scores[node.id] = node.lp[-1] if node.lp else 0.0
+            cand_scores = scores[leaves]
+            best = torch.nonzero(cand_scores == cand_scores.max()).flatten()
+            pick = torch.randint(best.numel(), (1,), generator=self._gen)
+            command = cands[best[pick]][0]
+        self._last_random = is_random
+        return command
+
+    # --------------------------------------------------------------- updating
+
+    def _check_outcome(self, outcome: Tensor) -> Tensor:
+        if not isinstance(outcome, Tensor):
+            raise ValueError(f"outcome must be a torch.Tensor [..., k], got {type(outcome).__name__}")
+        if outcome.ndim == 0 or outcome.numel() == 0:
+            raise ValueError(f"outcome must be a non-empty tensor [..., k], got shape {tuple(outcome.shape)}")
+        k = outcome.shape[-1]
+        if self._outcome_dim is not None and k != self._outcome_dim:
+            raise ValueError(
+                f"outcome must have last dimension k={self._outcome_dim} like the earlier samples, got {k}"
+            )
+        rows = outcome.detach().to("cpu", torch.float64).reshape(-1, k).clone()
+        if not torch.isfinite(rows).all():
+            raise ValueError("outcome must be finite (no NaN or inf)")
+        return rows
+
+    @staticmethod
+    def _check_error(error: float | Tensor) -> float:
+        if isinstance(error, Tensor):
+            if error.numel() != 1:
+                raise ValueError(f"error must be a scalar, got a tensor of shape {tuple(error.shape)}")
+            value = float(error.detach().reshape(()).item())
+        elif isinstance(error, (int, float)) and not isinstance(error, bool):
+            value = float(error)
+        else:
+            raise ValueError(f"error must be a finite number or a one-element tensor, got {error!r}")
+        if not math.isfinite(value):
+            raise ValueError(f"error must be finite, got {value}")
+        return value
+
+    def update(self, command: Tensor, outcome: Tensor, error: float | Tensor) -> int:
+        """Records one executed command with its sensory outcome and error.
+
+        The sample is added to the leaf containing ``command``; if that leaf
+        then holds more than ``kappa`` samples it is split (criterion Γ, see
+        the class docstring); the error is appended to the leaf that holds the
+        sample after the split and its learning progress recomputed; finally
+        the split callbacks are called.
+
+        Args:
+            command: The executed command ``[d]``, inside the closed box.
+            outcome: Its sensory outcome ``[..., k]`` (e.g. ``[T, k]`` rows
+                ``[e_t, p_t]``); all rows enter the split variances. ``k`` must
+                be the same for every sample.
+            error: The scalar prediction error of the region's machine on it.
+
+        Returns:
+            The id of the leaf region that holds the sample.
+
+        Raises:
+            ValueError: On a malformed ``command``, ``outcome`` or ``error``.
+        """
+        c = self._check_command(command)
+        rows = self._check_outcome(outcome)
+        err = self._check_error(error)
+        sid = len(self._errors)
+        self._command_list.append(c)
+        self._outcomes.append(rows)
+        self._errors.append(err)
+        self._outcome_dim = rows.shape[1]
+        leaf = int(self._leaves_of(c.unsqueeze(0))[0])
+        self._nodes[leaf].samples.append(sid)
+        new_events: list[SplitEvent] = []
+        pending = [leaf]
+        while pending:
+            nid = pending.pop()
+            if len(self._nodes[nid].samples) > self._options.kappa:
+                event = self._split(nid)
+                if event is not None:
+                    new_events.append(event)
+                    pending.extend([event.left, event.right])
+        holder = self._nodes[int(self._leaves_of(c.unsqueeze(0))[0])]
+        holder.errors.append(err)
+        holder.lp.append(learning_progress(holder.errors, self._options.tau, self._options.theta))
+        self._events.extend(new_events)
+        for event in new_events:
+            for fn in self._callbacks:
+                fn(event)
+        return holder.id
+
+    def _best_cut(self, sample_ids: list[int]) -> tuple[int, int, Tensor] | None:
+        """Vectorised search of criterion Γ over a node's samples.
+
+        Returns:
+            ``(dim, position, sorted_values)`` of the best cut (between sorted
+            positions ``position`` and ``position + 1`` of dimension ``dim``),
+            or None if the commands are all equal.
+        """
+        n = len(sample_ids)
+        x = torch.stack([self._command_list[i] for i in sample_ids])  # [n, d]
+        outs = [self._outcomes[i] for i in sample_ids]
+        # Centre the rows on the node's mean to keep the sums of squares well
+        # conditioned; variances do not depend on the centre.
+        mu = torch.cat(outs).mean(0)
+        cnt = torch.tensor([o.shape[0] for o in outs], dtype=torch.float64)  # rows per sample [n]
+        s = torch.stack([(o - mu).sum(0) for o in outs])  # [n, k]
+        q = torch.stack([((o - mu) ** 2).sum() for o in outs])  # [n]
+        order = torch.argsort(x, dim=0, stable=True)  # [n, d]
+        xs = torch.gather(x, 0, order)
+        c1 = cnt[order].cumsum(0)[:-1]  # [n-1, d]
+        s1 = s[order].cumsum(0)[:-1]  # [n-1, d, k]
+        q1 = q[order].cumsum(0)[:-1]  # [n-1, d]
+        c2, s2, q2 = cnt.sum() - c1, s.sum(0) - s1, q.sum() - q1
+        var1 = (q1 / c1 - (s1**2).sum(-1) / c1**2).clamp_min(0.0)
+        var2 = (q2 / c2 - (s2**2).sum(-1) / c2**2).clamp_min(0.0)
+        n1 = torch.arange(1, n, dtype=torch.float64).unsqueeze(1)
+        cost = n1 * var1 + (n - n1) * var2  # [n-1, d]
+        valid = xs[1:] > xs[:-1]
+        if not valid.any():
+            return None
+        cost = torch.where(valid, cost, torch.full_like(cost, math.inf))
+        flat = int(torch.argmin(cost.T.reshape(-1)))  # first minimum: lowest dim, then value
+        dim, pos = divmod(flat, n - 1)
+        return dim, pos, xs[:, dim]
+
+    def _split(self, nid: int) -> SplitEvent | None:
+        node = self._nodes[nid]
+        found = self._best_cut(node.samples)
+        if found is None:
+            return None
+        dim, pos, xs = found
+        a, b = xs[pos], xs[pos + 1]
+        v = (a + b) / 2
+        if not bool(v > a):  # adjacent floats: the midpoint rounded onto a
+            v = b
+        value = float(v)
+        x = torch.stack([self._command_list[i][dim] for i in node.samples])
+        goes_left = (x < v).tolist()
+        left_idx = tuple(i for i, g in enumerate(goes_left) if g)
+        right_idx = tuple(i for i, g in enumerate(goes_left) if not g)
+        lid, rid = len(self._nodes), len(self._nodes) + 1
+        lhigh = node.high.clone()
+        lhigh[dim] = v
+        rlow = node.low.clone()
+        rlow[dim] = v
+        left = _Node(lid, nid, node.low.clone(), lhigh, [*node.cuts, (dim, value, "left")],
+                     list(node.errors), list(node.lp))
+        right = _Node(rid, nid, rlow, node.high.clone(), [*node.cuts, (dim, value, "right")],
+                      list(node.errors), list(node.lp))
+        left.samples = [node.samples[i] for i in left_idx]
+        right.samples = [node.samples[i] for i in right_idx]
+        node.split = (dim, value, lid, rid)
+        self._nodes.extend([left, right])
+        return SplitEvent(nid, lid, rid, dim, value, left_idx, right_idx)
+
+    # ------------------------------------------------------------ persistence
+
+    def state_dict(self) -> dict[str, Any]:
+        """The whole state: options, box, tree, samples, histories, events, generator.
+
+        The dict holds only tensors and plain Python values, so it survives
+        ``torch.save`` / ``torch.load(weights_only=True)``. Split callbacks and
+        the candidate sampler are not included.
+        """
+        return {
+            "version": _STATE_VERSION,
+            "options": asdict(self._options),
+            "low": self._low.clone(),
+            "high": self._high.clone(),
+            "generator_state": self._gen.get_state(),
+            "commands": self.commands,
+            "outcomes": [o.clone() for o in self._outcomes],
+            "errors": list(self._errors),
+            "outcome_dim": self._outcome_dim,
+            "nodes": [n.to_state() for n in self._nodes],
+            "events": [
+                {**asdict(e), "left_indices": list(e.left_indices), "right_indices": list(e.right_indices)}
+                for e in self._events
+            ],
+            "last_sample_random": self._last_random,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores a :meth:`state_dict`; the IAC then continues exactly as the original.
+
+        Options, box and generator state are taken from ``state`` (the
+        generator object is kept and its state set). Registered callbacks and
+        the candidate sampler of this instance stay.
+
+        Raises:
+            ValueError: If ``state`` is not a state dict of this class.
+        """
+        if not isinstance(state, dict) or state.get("version") != _STATE_VERSION:
+            raise ValueError(f"state must be a dict from IAC.state_dict() (version {_STATE_VERSION})")
+        try:
+            options = IACOptions(**state["options"])
+            low, high = self._check_box(state["low"], state["high"])
+            nodes = [_Node.from_state(s) for s in state["nodes"]]
+            commands = state["commands"].to(low.dtype)
+            outcomes = [o.to(torch.float64).clone() for o in state["outcomes"]]
+            errors = [float(e) for e in state["errors"]]
+            events = [
+                SplitEvent(
+                    int(e["parent"]), int(e["left"]), int(e["right"]), int(e["dim"]), float(e["value"]),
+                    tuple(int(i) for i in e["left_indices"]), tuple(int(i) for i in e["right_indices"]),
+                )
+                for e in state["events"]
+            ]
+            gen_state = state["generator_state"]
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise ValueError(f"state is missing or has malformed entries: {exc}") from exc
+        if commands.shape != (len(errors), low.numel()) or len(outcomes) != len(errors):
+            raise ValueError("state has inconsistent numbers of commands, outcomes and errors")
+        self._gen.set_state(gen_state)
+        self._options = options
+        self._low, self._high = low, high
+        self._nodes = nodes
+        self._command_list = [c.clone() for c in commands]
+        self._commands = commands.clone()
+        self._outcomes = outcomes
+        self._errors = errors
+        od = state["outcome_dim"]
+        self._outcome_dim = None if od is None else int(od)
+        self._events = events
+        lr = state["last_sample_random"]
+        self._last_random = None if lr is None else bool(lr)
+
+    def __repr__(self) -> str:
+        o = self._options
+        return (
+            f"IAC(dim={self.dim}, kappa={o.kappa}, tau={o.tau}, theta={o.theta}, epsilon={o.epsilon}, "
+            f"n_candidates={o.n_candidates}, n_samples={self.n_samples}, n_regions={len(self.regions)})"
+        )

@@ -1,0 +1,464 @@
+"""Tests of the IAC interest model (curio.intrinsic)."""
+
+from __future__ import annotations
+
+import io
+import math
+import time
+
+import pytest
+import torch
+
+from curio.intrinsic import (
+    EMPTY_REGION_SCORE,
+    IAC,
+    IACOptions,
+    InterestModel,
+    SplitEvent,
+    learning_progress,
+    windows_from_kappa,
+)
+
+
+def _box(d: int) -> tuple[torch.Tensor, torch.Tensor]:
+    return torch.zeros(d, dtype=torch.float64), torch.ones(d, dtype=torch.float64)
+
+
+def _outcome(command: torch.Tensor, k: int = 2, t: int = 4) -> torch.Tensor:
+    """A deterministic outcome [t, k] depending on the command."""
+    base = torch.stack([command.sum() * (j + 1) for j in range(k)])
+    steps = torch.arange(t, dtype=command.dtype).unsqueeze(1)
+    return base + 0.1 * steps * (1.0 + command[0])
+
+
+def _run(iac: IAC, steps: int) -> list[tuple[list[float], int, bool]]:
+    out = []
+    for _ in range(steps):
+        c = iac.sample()
+        err = float((c - 0.3).abs().sum()) / (1 + iac.n_samples)
+        rid = iac.update(c, _outcome(c), err)
+        out.append((c.tolist(), rid, bool(iac.last_sample_random)))
+    return out
+
+
+def _sigma(rows: torch.Tensor) -> float:
+    """The paper's sigma(S): mean squared distance of the vectors to their mean."""
+    return float(((rows - rows.mean(0)) ** 2).sum(-1).mean())
+
+
+def _brute_force_cut(commands: torch.Tensor, outcomes: list[torch.Tensor]) -> tuple[int, float, float]:
+    """Criterion Γ by exhaustive search: (dim, value, cost)."""
+    best = (-1, math.nan, math.inf)
+    n, d = commands.shape
+    for c in range(d):
+        vals = sorted(set(commands[:, c].tolist()))
+        for a, b in zip(vals[:-1], vals[1:]):
+            v = (a + b) / 2
+            left = [i for i in range(n) if commands[i, c] < v]
+            right = [i for i in range(n) if commands[i, c] >= v]
+            s1 = _sigma(torch.cat([outcomes[i] for i in left]))
+            s2 = _sigma(torch.cat([outcomes[i] for i in right]))
+            cost = len(left) * s1 + len(right) * s2
+            if cost < best[2]:
+                best = (c, v, cost)
+    return best
+
+
+# ------------------------------------------------------------------ epsilon
+
+
+def test_epsilon_share_within_binomial_bound() -> None:
+    n, p = 2000, 0.3
+    iac = IAC(*_box(2), kappa=4, tau=1, theta=1, epsilon=p, n_candidates=20, seed=1)
+    randoms = 0
+    for _ in range(n):
+        iac.sample()
+        randoms += bool(iac.last_sample_random)
+    z = 3.2905  # two-sided 99.9% normal quantile
+    half = z * math.sqrt(n * p * (1 - p))
+    assert abs(randoms - n * p) <= half
+
+
+@pytest.mark.parametrize("epsilon, expected", [(0.0, False), (1.0, True)])
+def test_epsilon_extremes(epsilon: float, expected: bool) -> None:
+    iac = IAC(*_box(3), kappa=3, tau=1, theta=2, epsilon=epsilon, n_candidates=10, seed=2)
+    assert iac.last_sample_random is None
+    for _ in range(200):
+        c = iac.sample()
+        assert iac.last_sample_random is expected
+        iac.update(c, _outcome(c), float(c.sum()))
+
+
+def test_random_pick_uses_candidate_sampler() -> None:
+    calls: list[int] = []
+
+    def sampler(n: int, g: torch.Generator) -> torch.Tensor:
+        calls.append(n)
+        return torch.randint(0, 3, (n, 2), generator=g).to(torch.float64) / 2
+
+    opts = dict(kappa=4, tau=1, theta=1, n_candidates=7, seed=0, candidate_sampler=sampler)
+    iac = IAC(*_box(2), epsilon=1.0, **opts)
+    for _ in range(20):
+        c = iac.sample()
+        assert set(c.tolist()) <= {0.0, 0.5, 1.0}
+    assert calls == [1] * 20
+    iac = IAC(*_box(2), epsilon=0.0, **opts)
+    calls.clear()
+    iac.sample()
+    assert calls == [7]
+
+
+# ------------------------------------------------------------------ splits
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_split_matches_brute_force(seed: int) -> None:
+    g = torch.Generator().manual_seed(seed)
+    kappa = 9
+    commands = torch.rand(kappa + 1, 3, generator=g, dtype=torch.float64)
+    if seed % 2:  # repeated values in a dimension exercise the distinct-value rule
+        commands[:, 1] = torch.randint(0, 3, (kappa + 1,), generator=g).to(torch.float64) / 2
+    outcomes = [
+        torch.randn(int(torch.randint(2, 6, (1,), generator=g)), 2, generator=g, dtype=torch.float64)
+        + 3 * commands[i, seed % 3]
+        for i in range(kappa + 1)
+    ]
+    iac = IAC(*_box(3), kappa=kappa, tau=1, theta=1, seed=0)
+    for i in range(kappa):
+        assert iac.update(commands[i], outcomes[i], 1.0) == 0
+    assert iac.events == []
+    iac.update(commands[kappa], outcomes[kappa], 1.0)
+    (event,) = iac.events
+    dim, value, cost = _brute_force_cut(commands, outcomes)
+    assert event.dim == dim
+    assert event.value == pytest.approx(value, abs=1e-12)
+    left = [i for i in range(kappa + 1) if commands[i, event.dim] < event.value]
+    right = [i for i in range(kappa + 1) if commands[i, event.dim] >= event.value]
+    got = len(left) * _sigma(torch.cat([outcomes[i] for i in left])) + len(right) * _sigma(
+        torch.cat([outcomes[i] for i in right])
+    )
+    assert got == pytest.approx(cost, rel=1e-9, abs=1e-12)
+    assert event.left_indices == tuple(left)
+    assert event.right_indices == tuple(right)
+
+
+def test_no_split_when_all_commands_equal() -> None:
+    iac = IAC(*_box(2), kappa=3, tau=1, theta=1, seed=0)
+    c = torch.tensor([0.25, 0.75], dtype=torch.float64)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(10):
+        assert iac.update(c, torch.randn(3, 2, generator=g), 1.0) == 0
+    assert [r.id for r in iac.regions] == [0]
+    assert iac.regions[0].n_samples == 10
+    # A distinct command makes the cut possible; the equal commands stay together.
+    other = torch.tensor([0.25, 0.9], dtype=torch.float64)
+    rid = iac.update(other, torch.randn(3, 2, generator=g), 1.0)
+    (event,) = iac.events
+    assert (event.dim, event.right_indices, event.right) == (1, (10,), rid)
+    assert event.value == pytest.approx(0.825)
+    assert iac.node(event.left).n_samples == 10
+
+
+def test_children_inherit_histories_and_divide_samples() -> None:
+    kappa = 5
+    iac = IAC(*_box(2), kappa=kappa, tau=1, theta=2, seed=0)
+    seen: list[SplitEvent] = []
+    iac.add_split_callback(seen.append)
+    xs = [0.1, 0.8, 0.2, 0.9, 0.15, 0.85]
+    ids = []
+    for i, x in enumerate(xs):
+        c = torch.tensor([x, 0.5], dtype=torch.float64)
+        out = torch.full((3, 2), 0.0 if x < 0.5 else 10.0, dtype=torch.float64)
+        ids.append(iac.update(c, out, 1.0 + i))
+    assert seen == iac.events and len(seen) == 1
+    ev = seen[0]
+    assert (ev.parent, ev.left, ev.right, ev.dim) == (0, 1, 2, 0)
+    assert 0.2 < ev.value < 0.8
+    assert ev.left_indices == (0, 2, 4) and ev.right_indices == (1, 3, 5)
+    parent = iac.node(0)
+    assert not parent.is_leaf and parent.children == (1, 2)
+    # The parent's histories are frozen at the split; they are those before the 6th error.
+    assert parent.errors == tuple(1.0 + i for i in range(kappa))
+    assert len(parent.lp_history) == kappa
+    left, right = iac.node(1), iac.node(2)
+    # Left child holds no new error: exactly the parent's histories.
+    assert left.errors == parent.errors and left.lp_history == parent.lp_history
+    # Right child got the triggering sample: parent's histories plus one entry.
+    assert ids[-1] == 2
+    assert right.errors == parent.errors + (1.0 + kappa,)
+    assert right.lp_history[:-1] == parent.lp_history
+    assert right.lp_history[-1] == pytest.approx(learning_progress(right.errors, tau=1, theta=2))
+    # The samples are divided exactly by the cut, in insertion order.
+    assert left.sample_ids == tuple(parent.sample_ids[i] for i in ev.left_indices) == (0, 2, 4)
+    assert right.sample_ids == tuple(parent.sample_ids[i] for i in ev.right_indices) == (1, 3, 5)
+    cmds = iac.commands
+    assert (cmds[list(left.sample_ids), 0] < ev.value).all()
+    assert (cmds[list(right.sample_ids), 0] >= ev.value).all()
+    # Boxes and cuts.
+    assert left.high[0] == ev.value and right.low[0] == ev.value
+    assert left.cuts == ((0, ev.value, "left"),) and right.cuts == ((0, ev.value, "right"),)
+    assert (left.parent, right.parent) == (0, 0)
+
+
+def test_boundary_rule_and_region_of() -> None:
+    iac = IAC(torch.tensor([0.0]), torch.tensor([4.0]), kappa=2, tau=1, theta=1, seed=0)
+    for x in (1.0, 3.0, 1.0):
+        iac.update(torch.tensor([x]), torch.tensor([[x]]), 1.0)
+    (ev,) = iac.events
+    assert ev.value == 2.0
+    assert iac.region_of(torch.tensor([2.0])) == ev.right  # >= v goes right
+    assert iac.region_of(torch.nextafter(torch.tensor([2.0]), torch.tensor([0.0]))) == ev.left
+    assert iac.region_of(torch.tensor([0.0])) == ev.left
+    assert iac.region_of(torch.tensor([4.0])) == ev.right  # closed outer box
+
+
+def test_split_search_fast_for_hundreds_of_samples() -> None:
+    # Equal commands block any split, so each update searches all samples.
+    iac = IAC(*_box(7), kappa=400, tau=1, theta=1, seed=0)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(400):
+        c = torch.rand(7, generator=g, dtype=torch.float64)
+        iac.update(c, torch.randn(30, 12, generator=g, dtype=torch.float64), 1.0)
+    t0 = time.perf_counter()
+    iac.update(torch.rand(7, generator=g, dtype=torch.float64), torch.randn(30, 12, generator=g), 1.0)
+    assert time.perf_counter() - t0 < 2.0
+    assert len(iac.events) == 1
+
+
+# ------------------------------------------------------------------ learning progress
+
+
+def test_learning_progress_hand_computed() -> None:
+    errors = [10.0, 8.0, 7.0, 4.0, 4.0, 1.0]
+    expected = [0.0, 0.0, 5 / 3, 8 / 3, 10 / 3, 10 / 3]
+    got = [learning_progress(errors[: i + 1], tau=2, theta=3) for i in range(len(errors))]
+    assert got == pytest.approx(expected)
+    assert learning_progress(torch.tensor(errors), tau=2, theta=3) == pytest.approx(10 / 3)
+    # The same series through IAC.update (no split: kappa is large).
+    iac = IAC(*_box(1), kappa=100, tau=2, theta=3, seed=0)
+    for e in errors:
+        iac.update(torch.rand(1, dtype=torch.float64), torch.zeros(2, 2), e)
+    (region,) = iac.regions
+    assert region.errors == tuple(errors)
+    assert region.lp_history == pytest.approx(expected)
+    assert region.learning_progress == pytest.approx(10 / 3)
+    # Full windows: a longer sequence, eps_then - eps_now.
+    errs = [float(x) for x in range(20, 0, -1)]
+    assert learning_progress(errs, tau=4, theta=7) == pytest.approx(4.0)
+
+
+def test_windows_from_kappa() -> None:
+    assert windows_from_kappa(11) == (4, 7)
+    assert windows_from_kappa(27) == (10, 17)
+    assert windows_from_kappa(2) == (1, 1)
+    iac = IAC.from_kappa(*_box(2), kappa=5, epsilon=0.1, seed=0)
+    assert (iac.options.kappa, iac.options.tau, iac.options.theta, iac.options.epsilon) == (5, 2, 3, 0.1)
+    with pytest.raises(ValueError, match="tau"):
+        IAC.from_kappa(*_box(2), kappa=5, tau=1)
+
+
+def _two_regions(lp_left_high: bool) -> tuple[IAC, int, int]:
+    iac = IAC(*_box(1), kappa=10, tau=1, theta=1, epsilon=0.0, n_candidates=200, seed=3)
+    for x in (0.05, 0.6, 0.1, 0.7, 0.15, 0.75, 0.2, 0.8, 0.25, 0.9, 0.95):
+        iac.update(torch.tensor([x], dtype=torch.float64), torch.tensor([[0.0 if x < 0.5 else 5.0]]), 1.0)
+    (ev,) = iac.events
+    falling, rising = (0.15, 0.85) if lp_left_high else (0.85, 0.15)
+    for i, e in enumerate([0.9, 0.5, 0.1]):
+        iac.update(torch.tensor([falling + 0.01 * i], dtype=torch.float64), torch.tensor([[0.0]]), e)
+        iac.update(torch.tensor([rising + 0.01 * i], dtype=torch.float64), torch.tensor([[0.0]]), 1.0 + i)
+    return iac, ev.left, ev.right
+
+
+@pytest.mark.parametrize("lp_left_high", [True, False])
+def test_greedy_choice_picks_highest_learning_progress(lp_left_high: bool) -> None:
+    iac, left, right = _two_regions(lp_left_high)
+    assert len(iac.regions) == 2
+    best, worst = (left, right) if lp_left_high else (right, left)
+    assert iac.node(best).learning_progress == pytest.approx(0.4)
+    assert iac.node(worst).learning_progress == pytest.approx(-1.0)
+    assert iac.interest(best) > iac.interest(worst)
+    for _ in range(100):
+        c = iac.sample()
+        assert iac.last_sample_random is False
+        assert iac.region_of(c) == best
+
+
+def test_regions_not_visited_keep_their_values() -> None:
+    iac, left, right = _two_regions(True)
+    before = iac.node(right)
+    for e in (3.0, 2.0):
+        assert iac.update(torch.tensor([0.05], dtype=torch.float64), torch.tensor([[0.0]]), e) == left
+    assert iac.node(left).errors[-2:] == (3.0, 2.0)
+    assert len(iac.regions) == 2
+    after = iac.node(right)
+    assert (after.errors, after.lp_history, after.learning_progress) == (
+        before.errors,
+        before.lp_history,
+        before.learning_progress,
+    )
+
+
+def test_empty_region_scores_minus_1e5() -> None:
+    iac = IAC(*_box(2), kappa=4, tau=1, theta=1, epsilon=0.0, n_candidates=50, seed=0)
+    assert iac.interest(0) == EMPTY_REGION_SCORE == -1e5
+    c = iac.sample()  # all candidates tie at -1e5: a random one
+    assert iac.last_sample_random is False and ((c >= 0) & (c < 1)).all()
+    iac.update(c, torch.zeros(1, 2), 1.0)
+    assert iac.interest(0) == 0.0
+
+
+# ------------------------------------------------------------------ region ids, validation
+
+
+@pytest.mark.parametrize("d", [1, 4])
+def test_region_of_agrees_and_non_push_boxes(d: int) -> None:
+    low = -torch.arange(1, d + 1, dtype=torch.float32)
+    high = torch.arange(1, d + 1, dtype=torch.float32) * 2
+    iac = IAC(low, high, kappa=5, tau=2, theta=3, epsilon=0.3, n_candidates=64, seed=d)
+    ids = []
+    for _ in range(150):
+        c = iac.sample()
+        assert c.shape == (d,) and c.dtype == torch.float32
+        assert ((c >= low) & (c <= high)).all()
+        ids.append(iac.update(c, _outcome(c, k=3, t=2), float(c.abs().sum())))
+    assert len(iac.events) >= 5
+    regions = iac.regions
+    # Every sample sits in the leaf its update returned until that leaf splits;
+    # now each command maps to the leaf that holds its sample id.
+    holder = {sid: r.id for r in regions for sid in r.sample_ids}
+    assert sorted(holder) == list(range(150))
+    cmds = iac.commands
+    assert [iac.region_of(cmds[i]) for i in range(150)] == [holder[i] for i in range(150)]
+    assert iac.regions_of(cmds).tolist() == [holder[i] for i in range(150)]
+    # The last returned id is a current leaf that holds the last sample.
+    assert holder[149] == ids[-1]
+    # Leaves tile the box: their volumes add up; ids are unique and increasing.
+    vol = sum(float((r.high - r.low).prod()) for r in regions)
+    assert vol == pytest.approx(float((high - low).prod()), rel=1e-5)
+    assert iac.n_nodes == 1 + 2 * len(iac.events)
+    for ev_i, ev in enumerate(iac.events):
+        assert (ev.left, ev.right) == (2 * ev_i + 1, 2 * ev_i + 2)
+    for r in regions:
+        inside = ((cmds >= r.low) & (cmds < r.high) | (cmds == high)).all(1)
+        assert set(torch.nonzero(inside).flatten().tolist()) == set(r.sample_ids)
+
+
+def _raises(match: str, fn, *args, **kwargs) -> None:  # noqa: ANN001
+    with pytest.raises(ValueError, match=match):
+        fn(*args, **kwargs)
+
+
+def test_constructor_validation() -> None:
+    lo, hi = _box(2)
+    ok = dict(kappa=4, tau=1, theta=1)
+    _raises("low", IAC, lo.reshape(1, 2), hi, **ok)
+    _raises("low", IAC, torch.zeros(0), torch.zeros(0), **ok)
+    _raises("low", IAC, [0.0, 0.0], hi, **ok)
+    _raises("low and high", IAC, lo, torch.ones(3), **ok)
+    _raises("low", IAC, torch.tensor([0.0, math.nan]), hi, **ok)
+    _raises("high", IAC, lo, torch.tensor([1.0, math.inf]), **ok)
+    _raises("low must be < high", IAC, lo, torch.tensor([1.0, 0.0]), **ok)
+    _raises("low must be < high", IAC, hi, hi, **ok)
+    _raises("kappa", IAC, lo, hi, kappa=1, tau=1, theta=1)
+    _raises("kappa", IAC, lo, hi, kappa=2.5, tau=1, theta=1)
+    _raises("kappa", IAC, lo, hi, kappa=True, tau=1, theta=1)
+    _raises("tau", IAC, lo, hi, kappa=4, tau=0, theta=1)
+    _raises("theta", IAC, lo, hi, kappa=4, tau=1, theta=0)
+    _raises("epsilon", IAC, lo, hi, epsilon=-0.1, **ok)
+    _raises("epsilon", IAC, lo, hi, epsilon=1.5, **ok)
+    _raises("epsilon", IAC, lo, hi, epsilon=math.nan, **ok)
+    _raises("n_candidates", IAC, lo, hi, n_candidates=0, **ok)
+    _raises("candidate_sampler", IAC, lo, hi, candidate_sampler=3, **ok)
+    _raises("seed", IAC, lo, hi, seed=1.5, **ok)
+    _raises("seed and generator", IAC, lo, hi, seed=1, generator=torch.Generator(), **ok)
+    _raises("generator", IAC, lo, hi, generator="g", **ok)
+    with pytest.raises(ValueError, match="kappa"):
+        IACOptions(kappa=0, tau=1, theta=1)
+    assert isinstance(IAC(lo, hi, **ok), InterestModel)
+
+
+def test_update_and_lookup_validation() -> None:
+    iac = IAC(*_box(2), kappa=4, tau=1, theta=1, seed=0)
+    c = torch.tensor([0.5, 0.5])
+    _raises("command", iac.update, torch.zeros(3), torch.zeros(1, 2), 1.0)
+    _raises("command", iac.update, torch.tensor([0.5, math.nan]), torch.zeros(1, 2), 1.0)
+    _raises("command", iac.update, torch.tensor([0.5, 1.5]), torch.zeros(1, 2), 1.0)
+    _raises("command", iac.update, [0.5, 0.5], torch.zeros(1, 2), 1.0)
+    _raises("outcome", iac.update, c, torch.tensor(1.0), 1.0)
+    _raises("outcome", iac.update, c, torch.zeros(0, 2), 1.0)
+    _raises("outcome", iac.update, c, torch.tensor([[math.nan, 0.0]]), 1.0)
+    _raises("error", iac.update, c, torch.zeros(1, 2), math.nan)
+    _raises("error", iac.update, c, torch.zeros(1, 2), torch.zeros(2))
+    _raises("error", iac.update, c, torch.zeros(1, 2), "1")
+    assert iac.n_samples == 0  # nothing recorded by rejected updates
+    iac.update(c, torch.zeros(5, 2), torch.tensor(1.0))
+    _raises("outcome", iac.update, c, torch.zeros(5, 3), 1.0)
+    _raises("command", iac.region_of, torch.zeros(1, 2))
+    _raises("commands", iac.regions_of, torch.zeros(2))
+    _raises("node_id", iac.node, 5)
+    _raises("fn", iac.add_split_callback, None)
+
+    def bad(n: int, g: torch.Generator) -> torch.Tensor:
+        return torch.zeros(n, 3)
+
+    iac2 = IAC(*_box(2), kappa=4, tau=1, theta=1, seed=0, candidate_sampler=bad)
+    _raises("candidate_sampler", iac2.sample)
+
+
+# ------------------------------------------------------------------ determinism, persistence
+
+
+def test_same_seed_same_sequence() -> None:
+    a = _run(IAC(*_box(3), kappa=4, tau=2, theta=2, n_candidates=32, seed=7), 80)
+    b = _run(IAC(*_box(3), kappa=4, tau=2, theta=2, n_candidates=32, seed=7), 80)
+    c = _run(IAC(*_box(3), kappa=4, tau=2, theta=2, n_candidates=32, seed=8), 80)
+    assert a == b
+    assert a != c
+    g1, g2 = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
+    d = _run(IAC(*_box(3), kappa=4, tau=2, theta=2, n_candidates=32, generator=g1), 30)
+    e = _run(IAC(*_box(3), kappa=4, tau=2, theta=2, n_candidates=32, generator=g2), 30)
+    assert d == e
+
+
+def _region_key(r) -> tuple:  # noqa: ANN001
+    return (r.id, r.low.tolist(), r.high.tolist(), r.parent, r.cuts, r.sample_ids, r.errors, r.lp_history)
+
+
+def test_state_dict_round_trip_continues_identically() -> None:
+    def sampler(n: int, g: torch.Generator) -> torch.Tensor:
+        pos = torch.randint(0, 4, (n, 1), generator=g).to(torch.float64) / 3
+        ang = torch.rand(n, 1, generator=g, dtype=torch.float64)
+        return torch.cat([pos, ang], 1)
+
+    lo, hi = _box(2)
+    iac = IAC(lo, hi, kappa=4, tau=1, theta=2, n_candidates=64, seed=11, candidate_sampler=sampler)
+    _run(iac, 50)
+    assert len(iac.events) > 0
+    buf = io.BytesIO()
+    torch.save(iac.state_dict(), buf)
+    buf.seek(0)
+    state = torch.load(buf, weights_only=True)
+    clone = IAC(lo, hi, kappa=9, tau=3, theta=3, n_candidates=5, seed=999, candidate_sampler=sampler)
+    clone.load_state_dict(state)
+    assert clone.options == iac.options
+    assert [_region_key(r) for r in clone.regions] == [_region_key(r) for r in iac.regions]
+    assert clone.events == iac.events
+    assert _run(iac, 50) == _run(clone, 50)
+    s1, s2 = iac.state_dict(), clone.state_dict()
+    assert s1["errors"] == s2["errors"] and s1["events"] == s2["events"]
+    assert torch.equal(s1["commands"], s2["commands"])
+    assert torch.equal(s1["generator_state"], s2["generator_state"])
+    for n1, n2 in zip(s1["nodes"], s2["nodes"]):
+        assert torch.equal(n1.pop("low"), n2.pop("low")) and torch.equal(n1.pop("high"), n2.pop("high"))
+        assert n1 == n2
+    _raises("state", clone.load_state_dict, {"version": 0})
+    _raises("state", clone.load_state_dict, {"version": 1})
+
+
+def test_state_dict_is_a_copy() -> None:
+    iac = IAC(*_box(2), kappa=4, tau=1, theta=1, n_candidates=8, seed=0)
+    _run(iac, 10)
+    state = iac.state_dict()
+    n_errors = len(state["errors"])
+    _run(iac, 10)
+    assert len(state["errors"]) == n_errors == 10
