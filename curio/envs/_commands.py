@@ -1,0 +1,179 @@
+"""Motor commands of a push: the 18 start positions, theta, and the action encoding.
+
+A motor command is a start position (1-18, the original's numbering) and a
+horizontal direction angle ``theta`` in degrees, in [60, 120]. ``theta = 90``
+points from the start position at the centre of the standing flap; larger
+angles turn the push counter-clockwise seen from above.
+
+Start positions are the centre of the standing flap moved along its normal
+(+0.05 m "front", the side facing away from the lying flap, or -0.05 m
+"back", above the lying flap), sideways along the fold (+0.06 m "left" (+y for
+an unrotated polyflap), 0 "middle", -0.06 m "right") and to a height above the
+table (0.017 m "down", the flap's centre "centre", 0.08 m "up"):
+
+==========  =========  ======  ======
+positions   side       height  order
+==========  =========  ======  ======
+1-3         front      down    left, middle, right
+4-6         front      centre  left, middle, right
+7-9         front      up      left, middle, right
+10-18       back       as 1-9
+==========  =========  ======  ======
+
+The TorchRL action is a 2-vector in [-1, 1] (see :func:`command_to_action`):
+``a[0]`` picks one of the environment's allowed start positions (K of them,
+sorted) by K equal bins over [-1, 1]; ``a[1] = (theta - 90) / 30``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from curio.envs._scene import PolyflapSpec
+
+__all__ = [
+    "ALL_START_POSITIONS",
+    "THETA_RANGE_DEG",
+    "NORMAL_OFFSET",
+    "SIDE_OFFSET",
+    "HEIGHTS",
+    "check_start_positions",
+    "start_position_name",
+    "start_position_xyz",
+    "push_direction",
+    "command_to_action",
+    "action_to_command",
+]
+
+ALL_START_POSITIONS: tuple[int, ...] = tuple(range(1, 19))
+THETA_RANGE_DEG: tuple[float, float] = (60.0, 120.0)  # degrees; 90 points at the flap's centre
+NORMAL_OFFSET = 0.05  # m along the standing flap's normal (front +, back -)
+SIDE_OFFSET = 0.06  # m along the fold (left +, right -)
+HEIGHTS = {"down": 0.017, "up": 0.08}  # m above the table; "centre" is the flap's centre height
+
+_SIDES = ("left", "middle", "right")
+_LEVELS = ("down", "centre", "up")
+
+
+def check_start_positions(start_positions: Sequence[int] | None) -> tuple[int, ...]:
+    """Validate a set of start positions; ``None`` means all 18. Returns it sorted.
+
+    Examples:
+        >>> check_start_positions([3, 1, 2])
+        (1, 2, 3)
+    """
+    if start_positions is None:
+        return ALL_START_POSITIONS
+    try:
+        values = [int(p) for p in start_positions]
+    except (TypeError, ValueError):
+        raise ValueError(f"start_positions must be integers in 1..18, got {start_positions!r}") from None
+    if not values or any(p not in ALL_START_POSITIONS for p in values) or any(
+        float(p) != float(q) for p, q in zip(values, start_positions)
+    ):
+        raise ValueError(f"start_positions must be a non-empty set of integers in 1..18, got {list(start_positions)!r}")
+    if len(set(values)) != len(values):
+        raise ValueError(f"start_positions must not repeat a position, got {values!r}")
+    return tuple(sorted(values))
+
+
+def start_position_name(position: int) -> str:
+    """Human-readable name, e.g. ``start_position_name(16) == 'back-up-left'``."""
+    check_start_positions([position])
+    i = position - 1
+    side = "front" if i < 9 else "back"
+    return f"{side}-{_LEVELS[(i % 9) // 3]}-{_SIDES[i % 3]}"
+
+
+def _yaw_rotate(v: Sequence[float], yaw_deg: float) -> np.ndarray:
+    c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    x, y, z = v
+    return np.array([c * x - s * y, s * x + c * y, z])
+
+
+def start_position_xyz(position: int, polyflap: PolyflapSpec | None = None) -> np.ndarray:
+    """The fingertip's start point of a position, in the arm's frame (m).
+
+    Examples:
+        >>> start_position_xyz(5).round(3).tolist()  # front-centre-middle
+        [0.149, 0.2, 0.05]
+    """
+    check_start_positions([position])
+    pf = polyflap or PolyflapSpec()
+    i = position - 1
+    centre = np.asarray(pf.position) + _yaw_rotate(pf.standing_centre_local, pf.yaw_deg)
+    normal = _yaw_rotate(pf.standing_normal_local, pf.yaw_deg)
+    normal[2] = 0.0
+    normal /= np.linalg.norm(normal)
+    along = _yaw_rotate((0.0, 1.0, 0.0), pf.yaw_deg)
+    n_sign = 1.0 if i < 9 else -1.0
+    s_sign = (1.0, 0.0, -1.0)[i % 3]
+    level = _LEVELS[(i % 9) // 3]
+    xyz = centre + n_sign * NORMAL_OFFSET * normal + s_sign * SIDE_OFFSET * along
+    xyz[2] = centre[2] if level == "centre" else pf.position[2] + HEIGHTS[level]
+    return xyz
+
+
+def push_direction(position: int, theta_deg: float, polyflap: PolyflapSpec | None = None) -> np.ndarray:
+    """Horizontal unit vector of the push: at the standing flap's centre, turned by theta - 90 degrees."""
+    pf = polyflap or PolyflapSpec()
+    start = start_position_xyz(position, pf)
+    centre = np.asarray(pf.position) + _yaw_rotate(pf.standing_centre_local, pf.yaw_deg)
+    d = centre - start
+    d[2] = 0.0
+    d /= np.linalg.norm(d)
+    return _yaw_rotate(d, theta_deg - 90.0)
+
+
+def command_to_action(
+    position: int, theta_deg: float, start_positions: Sequence[int] | None = None
+) -> torch.Tensor:
+    """Encode (start position, theta in degrees) as a TorchRL action in [-1, 1]^2.
+
+    Args:
+        position: the start position, 1-18; it must be among ``start_positions``.
+        theta_deg: the direction angle in degrees, in [60, 120].
+        start_positions: the environment's allowed positions (default: all 18).
+
+    Examples:
+        >>> command_to_action(1, 90.0)
+        tensor([-0.9444,  0.0000])
+        >>> action_to_command(command_to_action(17, 75.0))
+        (17, 75.0)
+    """
+    allowed = check_start_positions(start_positions)
+    if position not in allowed:
+        raise ValueError(f"position must be one of the allowed start positions {list(allowed)}, got {position!r}")
+    theta_deg = float(theta_deg)
+    lo, hi = THETA_RANGE_DEG
+    if not (math.isfinite(theta_deg) and lo <= theta_deg <= hi):
+        raise ValueError(f"theta_deg must lie in [{lo:g}, {hi:g}] degrees, got {theta_deg!r}")
+    k = len(allowed)
+    a0 = -1.0 + (2 * allowed.index(position) + 1) / k
+    return torch.tensor([a0, (theta_deg - 90.0) / 30.0], dtype=torch.float32)
+
+
+def action_to_command(
+    action: torch.Tensor | np.ndarray | Sequence[float], start_positions: Sequence[int] | None = None
+) -> tuple[int, float]:
+    """Decode a TorchRL action into (start position 1-18, theta in degrees).
+
+    Raises:
+        ValueError: if the action is not 2 finite numbers in [-1, 1].
+    """
+    allowed = check_start_positions(start_positions)
+    a = np.asarray(action.detach().cpu() if isinstance(action, torch.Tensor) else action, dtype=np.float64)
+    if a.shape != (2,):
+        raise ValueError(f"action must have shape (2,) (start position code, theta code), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action must be finite, got {a.tolist()}")
+    if np.any(np.abs(a) > 1.0 + 1e-6):
+        raise ValueError(f"action must lie in [-1, 1] in both entries, got {a.tolist()}")
+    k = len(allowed)
+    idx = min(k - 1, max(0, int(math.floor((a[0] + 1.0) / 2.0 * k))))
+    theta = 90.0 + 30.0 * float(np.clip(a[1], -1.0, 1.0))
+    return allowed[idx], round(theta, 6)

@@ -1,0 +1,195 @@
+"""The pushing task as a TorchRL environment, and policies that hold a command."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from dm_env import StepType
+from tensordict import TensorDict
+from torchrl.envs import DMControlWrapper, EnvBase, InitTracker, TransformedEnv
+
+from curio.envs import push as push_task
+from curio.envs._commands import command_to_action, check_start_positions
+from curio.envs._scene import PolyflapSpec, SceneSpec
+
+__all__ = ["PushWrapper", "make_push_env", "push_task_of", "HoldCommand", "CommandSchedule", "EPISODE_STEPS", "OBSERVATION_KEYS"]
+
+EPISODE_STEPS = push_task.EPISODE_STEPS
+OBSERVATION_KEYS: tuple[str, ...] = ("effector_pose", "polyflap_pose", "joint_angles", "motor_command", "effector_target")
+
+
+class PushWrapper(DMControlWrapper):
+    """``DMControlWrapper`` with a lean step for the pushing task.
+
+    The task already emits float32 observations, actions and rewards, so a
+    step turns the dm_control time step into tensors directly (no per-key
+    spec encoding, no dtype casts); everything else (specs, seeding, reset,
+    pixels) is ``DMControlWrapper``'s.
+    """
+
+    def _make_specs(self, env) -> None:
+        super()._make_specs(env)
+        # dm_control's default reward spec is float64; the task's rewards are float32.
+        self.reward_spec = self.reward_spec.clone().to(torch.float32)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self.action_key)
+        timestep = self._env.step(action.detach().cpu().numpy())
+        out = {key: torch.from_numpy(np.asarray(value)) for key, value in timestep.observation.items()}
+        last = timestep.step_type == StepType.LAST
+        terminated = last and timestep.discount is not None and not np.isclose(timestep.discount, 1.0)
+        out[self.reward_key] = torch.tensor([timestep.reward or 0.0], dtype=torch.float32)
+        out["done"] = torch.tensor([last])
+        out["terminated"] = torch.tensor([terminated])
+        out["truncated"] = torch.tensor([last and not terminated])
+        if self.device is not None and self.device.type != "cpu":
+            return TensorDict(out, batch_size=self.batch_size).to(self.device)
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+
+
+def make_push_env(
+    *,
+    start_positions: Sequence[int] | None = None,
+    scene: SceneSpec | None = None,
+    polyflap: PolyflapSpec | dict | None = None,
+    device: str | torch.device = "cpu",
+    seed: int | None = None,
+) -> TransformedEnv:
+    """The polyflap pushing task as a TorchRL environment.
+
+    The suite-style task (:mod:`curio.envs.push`) wrapped by
+    ``torchrl.envs.DMControlWrapper`` (:class:`PushWrapper`, whose step is
+    leaner; the task emits float32 throughout, so no ``DoubleToFloat`` is
+    needed) and an ``InitTracker`` transform (an ``"is_init"`` flag at each
+    episode start, which recurrent and command-holding policies read).
+
+    One episode is one push of :data:`EPISODE_STEPS` (91) steps: the action
+    is read at the first step (see :func:`curio.envs.command_to_action` for
+    its encoding) and held for the rest; the episode then terminates.
+
+    Args:
+        start_positions: the allowed start positions, 1-18 (default all);
+            the action's first entry picks among them.
+        scene: the whole scene (arm, polyflap, friction, timestep).
+        polyflap: the polyflap alone (a :class:`PolyflapSpec` or its fields
+            as a dict), replacing ``scene.polyflap``.
+        device: the device of the TorchRL tensors.
+        seed: seed of the environment (the task itself draws nothing).
+
+    Examples:
+        >>> from curio.envs import make_push_env, command_to_action, HoldCommand
+        >>> env = make_push_env()
+        >>> td = env.rollout(100, HoldCommand(command_to_action(5, 90.0)))
+        >>> td.batch_size, td["next", "polyflap_pose"].shape
+        (torch.Size([91]), torch.Size([91, 6]))
+        >>> bool(td["next", "terminated"][-1])
+        True
+    """
+    scene = scene or SceneSpec()
+    if polyflap is not None:
+        if isinstance(polyflap, dict):
+            polyflap = PolyflapSpec(**polyflap)
+        if not isinstance(polyflap, PolyflapSpec):
+            raise ValueError(f"polyflap must be a PolyflapSpec or a dict of its fields, got {type(polyflap).__name__}")
+        scene = SceneSpec(polyflap=polyflap, arm=scene.arm, table_friction=scene.table_friction,
+                          physics_timestep=scene.physics_timestep)
+    dm_env = push_task.load(start_positions=start_positions, scene=scene, random=seed)
+    env = PushWrapper(dm_env, device=device)
+    env = TransformedEnv(env, InitTracker())
+    if seed is not None:
+        env.set_seed(seed)
+    return env
+
+
+def push_task_of(env: EnvBase) -> push_task.Push:
+    """The :class:`curio.envs.push.Push` task inside a TorchRL push environment."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    dm_env = getattr(base, "_env", None)
+    task = getattr(dm_env, "task", None)
+    if not isinstance(task, push_task.Push):
+        raise ValueError(f"env must be an environment made by make_push_env, got {type(env).__name__}")
+    return task
+
+
+def _check_action(action: torch.Tensor, name: str) -> torch.Tensor:
+    action = torch.as_tensor(action, dtype=torch.float32)
+    if action.shape[-1:] != (2,):
+        raise ValueError(f"{name} must have shape [..., 2] (start position code, theta code), got {tuple(action.shape)}")
+    if not torch.isfinite(action).all():
+        raise ValueError(f"{name} must be finite, got {action.tolist()}")
+    if (action.abs() > 1).any():
+        raise ValueError(f"{name} must lie in [-1, 1], got {action.tolist()}")
+    return action
+
+
+class HoldCommand(TensorDictModuleBase):
+    """A policy that writes the same action at every step (the env reads the first).
+
+    Args:
+        action: the action [2] (:func:`curio.envs.command_to_action`), or
+            [*batch, 2] for a batched (e.g. ``ParallelEnv``) environment.
+        action_key: where to write it.
+    """
+
+    def __init__(self, action: torch.Tensor, action_key: str = "action") -> None:
+        super().__init__()
+        self.in_keys = []
+        self.out_keys = [action_key]
+        self.action_key = action_key
+        self.register_buffer("action", _check_action(action, "action"))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = self.action.expand(*tensordict.batch_size, 2) if self.action.ndim == 1 else self.action
+        tensordict.set(self.action_key, action.to(tensordict.device).clone())
+        return tensordict
+
+
+class CommandSchedule(TensorDictModuleBase):
+    """A policy that plays a list of commands, one per episode.
+
+    At each episode start (``is_init``) it takes the next command of the list
+    and holds it until the next start; it works in a ``Collector`` and in a
+    batched environment (each sub-environment takes the next command when it
+    starts an episode). After the list it repeats its last command.
+
+    Args:
+        actions: the actions, [n, 2].
+        action_key: where to write the action.
+        is_init_key: the episode-start flag (written by ``InitTracker``).
+    """
+
+    def __init__(self, actions: torch.Tensor, action_key: str = "action", is_init_key: str = "is_init") -> None:
+        super().__init__()
+        actions = _check_action(actions, "actions")
+        if actions.ndim != 2:
+            raise ValueError(f"actions must have shape [n, 2], got {tuple(actions.shape)}")
+        self.in_keys = [is_init_key]
+        self.out_keys = [action_key]
+        self.action_key, self.is_init_key = action_key, is_init_key
+        self.register_buffer("actions", actions)
+        self.next_index = 0
+        self._current: torch.Tensor | None = None
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        is_init = tensordict.get(self.is_init_key).reshape(-1)
+        n_env = is_init.numel()
+        if self._current is None or self._current.shape[0] != n_env:
+            self._current = self.actions[:1].expand(n_env, 2).clone()
+            is_init = torch.ones_like(is_init)
+        for i in torch.nonzero(is_init).reshape(-1).tolist():
+            self._current[i] = self.actions[min(self.next_index, len(self.actions) - 1)]
+            self.next_index += 1
+        tensordict.set(self.action_key, self._current.reshape(*tensordict.batch_size, 2).clone())
+        return tensordict
+
+
+def actions_for(
+    positions: Sequence[int], thetas_deg: Sequence[float], start_positions: Sequence[int] | None = None
+) -> torch.Tensor:
+    """Encode lists of (position, theta) as actions [n, 2]."""
+    allowed = check_start_positions(start_positions)
+    return torch.stack([command_to_action(p, t, allowed) for p, t in zip(positions, thetas_deg)])
