@@ -1,0 +1,89 @@
+"""The LSTM world model of the pushing scenario and its offline training (paper sections 4-5).
+
+A :class:`LSTMWorldModel` (a TensorDict module: a peephole LSTM and a linear
+layer over the paper's features ``f_0 = [m, e_0, p_0]``, ``f_t = [0, e_t, p_t]``)
+predicts the next polyflap pose; :func:`fit` trains it by Algorithm 1,
+:func:`cross_validate` runs n-fold cross-validation with all folds as one
+batched computation, and :func:`run_cv_experiment` writes the paper's Fig. 4
+and Figs. 8-9.
+
+Examples:
+    >>> import torch
+    >>> from curio.world_models import LSTMWorldModel, make_synthetic_pushes, sequence_errors
+    >>> data = make_synthetic_pushes(6, T=11)
+    >>> model = LSTMWorldModel(generator=torch.Generator().manual_seed(0))
+    >>> model.fit_normalization(data)
+    >>> sequence_errors(model, data).shape
+    torch.Size([6])
+"""
+
+from __future__ import annotations
+
+from ._cell import PeepholeLSTM, lstm_scan
+from ._checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
+from ._crossval import CVResult, cross_validate, kfold_indices
+from ._experiment import load_or_collect_pushes, make_logger, run_cv_experiment
+from ._features import FeatureLayout, PushFeatures, trajectory_tensors
+from ._metrics import (
+    baseline_sequence_errors,
+    evaluate_one_step,
+    evaluate_open_loop,
+    open_loop_forecast,
+    pose_errors,
+    sequence_errors,
+    sse_per_sequence,
+)
+from ._model import LSTMWorldModel
+from ._plots import euler_to_matrix, plot_polyflap_prediction, plot_sse_vs_size, polyflap_corners
+from ._synthetic import make_synthetic_pushes, synthetic_classify_outcomes
+from ._training import (
+    PRESETS,
+    FitResult,
+    TrainConfig,
+    WorldModelTrainer,
+    fit,
+    make_optimizer,
+    make_train_config,
+    make_world_model,
+    train_on_sequences,
+)
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CVResult",
+    "FeatureLayout",
+    "FitResult",
+    "LSTMWorldModel",
+    "PRESETS",
+    "PeepholeLSTM",
+    "PushFeatures",
+    "TrainConfig",
+    "WorldModelTrainer",
+    "baseline_sequence_errors",
+    "cross_validate",
+    "euler_to_matrix",
+    "evaluate_one_step",
+    "evaluate_open_loop",
+    "fit",
+    "kfold_indices",
+    "load_checkpoint",
+    "load_or_collect_pushes",
+    "lstm_scan",
+    "make_logger",
+    "make_optimizer",
+    "make_synthetic_pushes",
+    "make_train_config",
+    "make_world_model",
+    "open_loop_forecast",
+    "plot_polyflap_prediction",
+    "plot_sse_vs_size",
+    "polyflap_corners",
+    "pose_errors",
+    "run_cv_experiment",
+    "save_checkpoint",
+    "sequence_errors",
+    "sse_per_sequence",
+    "synthetic_classify_outcomes",
+    "train_on_sequences",
+    "trajectory_tensors",
+]

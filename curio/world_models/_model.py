@@ -1,0 +1,321 @@
+"""The LSTM world model as a TensorDict module (the paper's section 4).
+
+:class:`LSTMWorldModel` reads the motor command, the effector pose and the
+polyflap pose of each step, feeds the normalised features through a
+:class:`~curio.world_models.PeepholeLSTM` and a linear layer, and writes the
+predicted *next* polyflap pose (metres / radians). Its recurrent state is
+carried like :class:`torchrl.modules.LSTMModule`'s: read from
+``recurrent_state_h`` / ``recurrent_state_c`` (zeros when missing), written to
+``("next", recurrent_state_h)`` / ``("next", recurrent_state_c)``, and reset
+wherever ``is_init`` is True; ``is_init`` also marks the steps whose features
+carry the motor command (``f_0``).
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any, Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+
+from ._cell import PeepholeLSTM
+from ._features import FeatureLayout, NormalizationKind, PushFeatures, trajectory_tensors
+
+__all__ = ["LSTMWorldModel", "NestedKey"]
+
+NestedKey = str | tuple[str, ...]
+
+
+class _StackedLinear(nn.Module):
+    """``y = x W^T + b`` for one model or a stack of ``M`` (weights ``[M, out, in]``)."""
+
+    def __init__(self, in_features: int, out_features: int, num_models: int | None, dtype: torch.dtype | None = None):
+        super().__init__()
+        lead = () if num_models is None else (num_models,)
+        self.num_models = num_models
+        self.weight = nn.Parameter(torch.empty(*lead, out_features, in_features, dtype=dtype))
+        self.bias = nn.Parameter(torch.empty(*lead, out_features, dtype=dtype))
+
+    @torch.no_grad()
+    def reset_parameters(self, init_range: float, generator: torch.Generator | None) -> None:
+        for p in (self.weight, self.bias):
+            p.copy_(torch.rand(p.shape, generator=generator, dtype=p.dtype) * (2 * init_range) - init_range)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.num_models is None:
+            return torch.nn.functional.linear(x, self.weight, self.bias)
+        M = self.num_models
+        shape = x.shape
+        y = torch.baddbmm(self.bias.unsqueeze(1), x.reshape(M, -1, shape[-1]), self.weight.transpose(1, 2))
+        return y.view(*shape[:-1], -1)
+
+
+def _time_mask(shape: torch.Size, device: torch.device) -> torch.Tensor:
+    mask = torch.zeros(shape, dtype=torch.bool, device=device)
+    mask[..., 0] = True
+    return mask
+
+
+class LSTMWorldModel(TensorDictModuleBase):
+    """Predicts the next polyflap pose of a push, step by step or over whole trajectories.
+
+    Args:
+        hidden_size: memory blocks of the LSTM (one cell each); the paper's 10.
+        layout: feature block sizes (default: m 7-D, e 6-D, p 6-D).
+        peephole: peephole connections (off: the layer is ``nn.LSTM``).
+        normalization: ``"standard"`` (paper) or ``"minmax"`` (the authors' code).
+        num_models: ``None`` for one model, or ``M`` for a stack of ``M``
+            independent models (one per fold, or per region) run as one batched
+            computation; their inputs then lead with ``[M]``.
+        init_range: initial weights from ``U[-init_range, init_range]``.
+        compile: run the LSTM loop through ``torch.compile``.
+        residual: add the input pose ``p_t`` to the linear layer's output, so the
+            layer predicts the change ``p_{t+1} - p_t`` (in normalised units); off,
+            the layer predicts ``p_{t+1}`` itself, as in the paper.
+        generator: random source of the initial weights.
+        motor_key: the motor command ``[.., 7]`` (constant along a push).
+        effector_key: effector pose e_t ``[.., 6]``.
+        polyflap_key: polyflap pose p_t ``[.., 6]``.
+        is_init_key: bool ``[.., 1]``, True at the first step of a push. Missing:
+            the first step of each sequence in recurrent mode; in step mode, any
+            step without a recurrent state.
+        recurrent_state_h: key of the hidden state ``[.., H]`` (read at the root,
+            written under ``"next"``).
+        recurrent_state_c: key of the cell state ``[.., H]``.
+        out_key: the predicted next polyflap pose ``[.., 6]``: at step t, p_{t+1}.
+        default_recurrent_mode: process the last batch dim as time (whole
+            trajectories) unless :func:`torchrl.modules.set_recurrent_mode` says otherwise.
+
+    Examples:
+        >>> from curio.world_models import make_synthetic_pushes
+        >>> data = make_synthetic_pushes(8, T=11)
+        >>> model = LSTMWorldModel(generator=torch.Generator().manual_seed(0))
+        >>> model.fit_normalization(data)
+        >>> out = model(data.clone())
+        >>> out["next", "polyflap_pose_pred"].shape, out["next", "recurrent_state_h"].shape
+        (torch.Size([8, 11, 6]), torch.Size([8, 11, 10]))
+    """
+
+    def __init__(
+        self,
+        hidden_size: int = 10,
+        *,
+        layout: FeatureLayout | None = None,
+        peephole: bool = True,
+        normalization: NormalizationKind = "standard",
+        num_models: int | None = None,
+        init_range: float = 0.1,
+        compile: bool = False,
+        residual: bool = False,
+        generator: torch.Generator | None = None,
+        motor_key: NestedKey = ("next", "motor_command"),
+        effector_key: NestedKey = ("next", "effector_pose"),
+        polyflap_key: NestedKey = ("next", "polyflap_pose"),
+        is_init_key: NestedKey = "is_init",
+        recurrent_state_h: NestedKey = "recurrent_state_h",
+        recurrent_state_c: NestedKey = "recurrent_state_c",
+        out_key: NestedKey = ("next", "polyflap_pose_pred"),
+        default_recurrent_mode: bool = True,
+    ) -> None:
+        super().__init__()
+        self.layout = layout or FeatureLayout()
+        self.hidden_size = hidden_size
+        self.num_models = num_models
+        self.init_range = init_range
+        self.residual = residual
+        self.features = PushFeatures(self.layout, normalization, num_models=num_models)
+        self.lstm = PeepholeLSTM(
+            self.layout.input_dim,
+            hidden_size,
+            peephole=peephole,
+            num_models=num_models,
+            init_range=init_range,
+            compile=compile,
+            generator=generator,
+        )
+        self.head = _StackedLinear(hidden_size, self.layout.output_dim, num_models)
+        self.head.reset_parameters(init_range, generator)
+        self.motor_key, self.effector_key, self.polyflap_key = motor_key, effector_key, polyflap_key
+        self.is_init_key = is_init_key
+        self.recurrent_state_h, self.recurrent_state_c = recurrent_state_h, recurrent_state_c
+        self.out_key = out_key
+        self.default_recurrent_mode = default_recurrent_mode
+        self.in_keys = [motor_key, effector_key, polyflap_key, is_init_key, recurrent_state_h, recurrent_state_c]
+        self.out_keys = [out_key, ("next", recurrent_state_h), ("next", recurrent_state_c)]
+
+    # ------------------------------------------------------------ configuration
+    def config(self) -> dict[str, Any]:
+        """Everything needed to rebuild this model (saved in checkpoints)."""
+
+        def k(key: NestedKey) -> Any:
+            return list(key) if isinstance(key, tuple) else key
+
+        return {
+            "hidden_size": self.hidden_size,
+            "layout": self.layout.to_dict(),
+            "peephole": self.lstm.peephole,
+            "normalization": self.features.kind,
+            "num_models": self.num_models,
+            "init_range": self.init_range,
+            "residual": self.residual,
+            "motor_key": k(self.motor_key),
+            "effector_key": k(self.effector_key),
+            "polyflap_key": k(self.polyflap_key),
+            "is_init_key": k(self.is_init_key),
+            "recurrent_state_h": k(self.recurrent_state_h),
+            "recurrent_state_c": k(self.recurrent_state_c),
+            "out_key": k(self.out_key),
+            "default_recurrent_mode": self.default_recurrent_mode,
+        }
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any], **overrides: Any) -> LSTMWorldModel:
+        """Builds an (untrained) model from :meth:`config`'s dict."""
+        cfg = dict(config)
+        cfg.update(overrides)
+        cfg["layout"] = FeatureLayout(**cfg["layout"]) if isinstance(cfg.get("layout"), dict) else cfg.get("layout")
+        for name in ("motor_key", "effector_key", "polyflap_key", "is_init_key", "recurrent_state_h", "recurrent_state_c", "out_key"):
+            if isinstance(cfg.get(name), list):
+                cfg[name] = tuple(cfg[name])
+        return cls(**cfg)
+
+    @property
+    def recurrent_mode(self) -> bool:
+        """Whether the last batch dim is time (torchrl's ``set_recurrent_mode`` overrides the default)."""
+        from torchrl.modules.tensordict_module.rnn import recurrent_mode
+
+        mode = recurrent_mode()
+        return self.default_recurrent_mode if mode is None else bool(mode)
+
+    def make_tensordict_primer(self):
+        """A :class:`torchrl.envs.TensorDictPrimer` declaring the recurrent state (as ``LSTMModule``'s)."""
+        from torchrl.data import Unbounded
+        from torchrl.envs import TensorDictPrimer
+
+        if self.num_models is not None:
+            raise ValueError("make_tensordict_primer: a stack of models (num_models set) has no single env state")
+        H = self.hidden_size
+        return TensorDictPrimer(
+            {self.recurrent_state_h: Unbounded(shape=(H,)), self.recurrent_state_c: Unbounded(shape=(H,))},
+            expand_specs=True,
+        )
+
+    # ------------------------------------------------------------------ stacks
+    def member(self, k: int) -> LSTMWorldModel:
+        """Member ``k`` of a stack, as an independent single model (weights and normalisation copied)."""
+        if self.num_models is None:
+            raise ValueError("LSTMWorldModel.member: this model is not a stack (num_models=None)")
+        if not 0 <= k < self.num_models:
+            raise ValueError(f"LSTMWorldModel.member: k must lie in [0, {self.num_models}), got {k}")
+        out = LSTMWorldModel.from_config(self.config(), num_models=None)
+        out.load_state_dict({name: v[k].clone() for name, v in self.state_dict().items()})
+        return out
+
+    @classmethod
+    def stack(cls, models: Sequence[LSTMWorldModel]) -> LSTMWorldModel:
+        """Stacks single models with equal configs into one batched model (``num_models = len(models)``)."""
+        if len(models) == 0:
+            raise ValueError("LSTMWorldModel.stack: models must not be empty")
+        cfg = models[0].config()
+        for m in models:
+            if m.num_models is not None or m.config() != cfg:
+                raise ValueError("LSTMWorldModel.stack: every model must be a single model with the same config")
+        out = cls.from_config(cfg, num_models=len(models))
+        states = [m.state_dict() for m in models]
+        out.load_state_dict({k: torch.stack([s[k] for s in states]) for k in states[0]})
+        return out
+
+    def clone(self) -> LSTMWorldModel:
+        """A deep copy (weights, normalisation, keys)."""
+        return copy.deepcopy(self)
+
+    # ------------------------------------------------------------ tensor API
+    def fit_normalization(self, data: TensorDictBase) -> None:
+        """Fits the feature normalisation on training trajectories ``[(M,) N, T]``."""
+        self.features.fit(*self.trajectory_tensors(data))
+
+    def trajectory_tensors(self, data: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(m, e, p)`` of trajectories ``[(M,) N, T]`` read with this model's keys."""
+        return trajectory_tensors(
+            data, motor_key=self.motor_key, effector_key=self.effector_key, polyflap_key=self.polyflap_key, layout=self.layout
+        )
+
+    def forward_features(
+        self,
+        x: torch.Tensor,
+        state: tuple[torch.Tensor, torch.Tensor] | None = None,
+        is_init: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """Normalised features ``[(M,) B, L, 19]`` to normalised predictions ``[(M,) B, L, 6]``."""
+        h, state = self.lstm(x, state, is_init)
+        return self._output(h, x), state
+
+    def _output(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        y = self.head(h)
+        if self.residual:
+            y = y + x[..., self.layout.motor_dim + self.layout.effector_dim :]
+        return y
+
+    def training_pairs(self, data: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Teacher-forced ``(inputs [(M,) N, T-1, 19], targets [(M,) N, T-1, 6])`` in normalised units."""
+        m, e, p = self.trajectory_tensors(data)
+        if self.num_models is not None and data.batch_dims == 2:
+            M = self.num_models
+            m, e, p = (t.unsqueeze(0).expand(M, *t.shape) for t in (m, e, p))
+        return self.features.pairs(m, e, p)
+
+    # ------------------------------------------------------------ TensorDict
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Writes ``out_key`` and the next recurrent state into ``tensordict``.
+
+        In recurrent mode the last batch dim is time (``[.., T]``); otherwise each
+        entry is one step. A stack of models needs a tensordict that leads with ``[M]``.
+        """
+        self.features.check_fitted()
+        M = self.num_models
+        td = tensordict
+        if M is not None and (td.batch_dims < 1 or td.batch_size[0] != M):
+            raise ValueError(f"LSTMWorldModel: a stack of {M} models needs a tensordict leading with [{M}], got {tuple(td.batch_size)}")
+        lead = 0 if M is None else 1
+        recurrent = self.recurrent_mode
+        if recurrent and td.batch_dims - lead < 1:
+            raise ValueError("LSTMWorldModel: recurrent mode needs a time dimension (the last batch dim)")
+        shape = td.batch_size
+        # flatten to [(M,) B, L]
+        if recurrent:
+            flat = td.reshape(*shape[:lead], -1, shape[-1]) if td.batch_dims - lead != 1 else td.unsqueeze(lead)
+        else:
+            flat = td.reshape(*shape[:lead], -1).unsqueeze(-1)
+        motor = flat.get(self.motor_key)
+        effector = flat.get(self.effector_key)
+        polyflap = flat.get(self.polyflap_key)
+        for name, x, d in (("motor", motor, self.layout.motor_dim), ("effector", effector, self.layout.effector_dim), ("polyflap", polyflap, self.layout.polyflap_dim)):
+            if x.shape[-1] != d:
+                raise ValueError(f"LSTMWorldModel: the {name} entry must have last dim {d}, got {tuple(x.shape)}")
+        h0 = flat.get(self.recurrent_state_h, None)
+        c0 = flat.get(self.recurrent_state_c, None)
+        is_init = flat.get(self.is_init_key, None)
+        if is_init is not None:
+            is_init = is_init.reshape(flat.batch_size).bool()
+        elif recurrent or h0 is None:
+            is_init = _time_mask(flat.batch_size, motor.device)
+            if not recurrent:
+                is_init.fill_(True)
+        else:
+            is_init = torch.zeros(flat.batch_size, dtype=torch.bool, device=motor.device)
+        state = None
+        if h0 is not None and c0 is not None:
+            state = (h0[..., 0, :], c0[..., 0, :])
+        x = self.features.inputs(motor, effector, polyflap, is_init)
+        hs, cs, _ = self.lstm(x, state, is_init, return_cells=True)
+        y = self.features.denormalize("polyflap", self._output(hs, x))
+        out = flat.empty()
+        out.set(self.out_key, y)
+        out.set(("next", self.recurrent_state_h), hs)
+        out.set(("next", self.recurrent_state_c), cs)
+        out = out.reshape(shape)
+        tensordict.update(out)
+        return tensordict

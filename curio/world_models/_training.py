@@ -1,0 +1,417 @@
+"""Offline training: the paper's Algorithm 1, with presets, early stopping and batched stacks.
+
+Each epoch runs over the training sequences in a fresh random order, evaluates
+the test set (Avg SSE, normalised units), keeps the best network seen so far,
+and stops once ``patience`` epochs passed without a new best. A stack of
+``M`` models (``LSTMWorldModel(num_models=M)``, e.g. the folds of a
+cross-validation) trains as one batched computation: the loss is the sum of the
+members' losses, so each member's gradient is its own, and the optimisers used
+here (SGD with momentum, Adam) act element-wise, so a member trains exactly as
+it would alone; each member keeps its own best weights and stopping epoch.
+
+The training loss of a sequence is RNNLIB's: ``1/2 sum_t sum_d (y - y')^2``
+(the un-normalised SSE), averaged over the sequences of a minibatch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Literal
+
+import torch
+from tensordict import TensorDictBase
+from tqdm.auto import tqdm
+
+from ._metrics import sse_per_sequence
+from ._model import LSTMWorldModel
+
+__all__ = [
+    "TrainConfig",
+    "PRESETS",
+    "make_train_config",
+    "make_world_model",
+    "make_optimizer",
+    "train_on_sequences",
+    "WorldModelTrainer",
+    "FitResult",
+    "fit",
+]
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """How a world model is built and trained.
+
+    Attributes:
+        optimizer: ``"sgd"`` (steepest descent with momentum; the paper) or ``"adam"``.
+        lr: learning rate.
+        momentum: SGD momentum (the paper's 0.9); ignored by Adam.
+        batch_size: sequences per update (the paper: 1, one update per sequence).
+        max_epochs: hard cap on epochs (the paper has none).
+        patience: stop after this many epochs without a new best test error
+            (the paper's 20; the authors' code effectively 50).
+        grad_clip: clip each model's gradient norm to this (``None``: no clipping).
+        hidden_size: LSTM memory blocks (one cell each).
+        peephole: peephole connections in the LSTM.
+        normalization: ``"standard"`` (mean 0 / std 1; paper) or ``"minmax"`` ([-1, 1]; code).
+        init_range: initial weights from ``U[-init_range, init_range]``.
+        compile: run the LSTM loop through ``torch.compile``.
+        residual: the output layer predicts the pose change (``LSTMWorldModel(residual=True)``).
+        input_noise: std of Gaussian noise added to the (normalised) polyflap-pose
+            inputs during training, so that the model learns to rely less on its
+            own pose input; makes open-loop forecasts (fed back predictions) sturdier.
+    """
+
+    optimizer: Literal["sgd", "adam"] = "adam"
+    lr: float = 1e-2
+    momentum: float = 0.9
+    batch_size: int = 16
+    max_epochs: int = 150
+    patience: int = 20
+    grad_clip: float | None = 1.0
+    hidden_size: int = 10
+    peephole: bool = True
+    normalization: Literal["standard", "minmax"] = "standard"
+    init_range: float = 0.1
+    compile: bool = False
+    residual: bool = True
+    input_noise: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.optimizer not in ("sgd", "adam"):
+            raise ValueError(f"TrainConfig.optimizer must be 'sgd' or 'adam', got {self.optimizer!r}")
+        if not (isinstance(self.lr, (int, float)) and math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"TrainConfig.lr must be a finite number > 0, got {self.lr!r}")
+        if not 0 <= self.momentum < 1:
+            raise ValueError(f"TrainConfig.momentum must lie in [0, 1), got {self.momentum!r}")
+        for name in ("batch_size", "max_epochs", "patience", "hidden_size"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"TrainConfig.{name} must be a positive int, got {v!r}")
+        if self.grad_clip is not None and not self.grad_clip > 0:
+            raise ValueError(f"TrainConfig.grad_clip must be None or > 0, got {self.grad_clip!r}")
+        if not (math.isfinite(self.input_noise) and self.input_noise >= 0):
+            raise ValueError(f"TrainConfig.input_noise must be a finite number >= 0, got {self.input_noise!r}")
+        if self.normalization not in ("standard", "minmax"):
+            raise ValueError(f"TrainConfig.normalization must be 'standard' or 'minmax', got {self.normalization!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as a plain dict."""
+        return dataclasses.asdict(self)
+
+
+PRESETS: dict[str, TrainConfig] = {
+    # Algorithm 1 as published: steepest descent, one update per sequence.
+    "paper": TrainConfig(optimizer="sgd", lr=1e-4, momentum=0.9, batch_size=1, max_epochs=2000, patience=20, grad_clip=None, residual=False),
+    # Measured to reach a lower test error within the 15-minute budget (README).
+    "default": TrainConfig(),
+}
+
+
+def make_train_config(preset: Literal["default", "paper"] | str = "default", **overrides: Any) -> TrainConfig:
+    """A copy of a preset with some fields replaced.
+
+    Examples:
+        >>> make_train_config("paper").optimizer, make_train_config(max_epochs=3).max_epochs
+        ('sgd', 3)
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"make_train_config: preset must be one of {sorted(PRESETS)}, got {preset!r}")
+    base = dataclasses.asdict(PRESETS[preset])
+    unknown = set(overrides) - set(base)
+    if unknown:
+        raise ValueError(f"make_train_config: unknown fields {sorted(unknown)}; accepted: {sorted(base)}")
+    base.update({k: v for k, v in overrides.items() if v is not None or k == "grad_clip"})
+    return TrainConfig(**base)
+
+
+def make_world_model(
+    config: TrainConfig | None = None,
+    *,
+    num_models: int | None = None,
+    generator: torch.Generator | None = None,
+    **model_kwargs: Any,
+) -> LSTMWorldModel:
+    """An untrained :class:`LSTMWorldModel` shaped by a :class:`TrainConfig`.
+
+    Examples:
+        >>> make_world_model(num_models=2).num_models
+        2
+    """
+    config = config or TrainConfig()
+    return LSTMWorldModel(
+        config.hidden_size,
+        peephole=config.peephole,
+        normalization=config.normalization,
+        num_models=num_models,
+        init_range=config.init_range,
+        compile=config.compile,
+        residual=config.residual,
+        generator=generator,
+        **model_kwargs,
+    )
+
+
+def make_optimizer(model: torch.nn.Module, config: TrainConfig | None = None) -> torch.optim.Optimizer:
+    """The optimiser a :class:`TrainConfig` names, over ``model``'s parameters."""
+    config = config or TrainConfig()
+    if config.optimizer == "sgd":
+        return torch.optim.SGD(model.parameters(), lr=config.lr, momentum=config.momentum)
+    return torch.optim.Adam(model.parameters(), lr=config.lr)
+
+
+def _clip_per_model(model: LSTMWorldModel, max_norm: float) -> None:
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    if not grads:
+        return
+    if model.num_models is None:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), max_norm)
+        return
+    sq = sum(g.pow(2).flatten(1).sum(1) for g in grads)
+    scale = (max_norm / (sq.sqrt() + 1e-6)).clamp(max=1.0)
+    for g in grads:
+        g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
+
+
+def _step_tensors(
+    model: LSTMWorldModel,
+    optimizer: torch.optim.Optimizer,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    grad_clip: float | None,
+) -> torch.Tensor:
+    pred, _ = model.forward_features(x)
+    per_seq = sse_per_sequence(pred, y)  # [(M,) B], 1/(2L) sum
+    loss = (per_seq * y.shape[-2]).mean(-1).sum()
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if grad_clip is not None:
+        _clip_per_model(model, grad_clip)
+    optimizer.step()
+    return per_seq.detach().mean(-1)
+
+
+def train_on_sequences(
+    model: LSTMWorldModel,
+    optimizer: torch.optim.Optimizer,
+    batch: TensorDictBase,
+    *,
+    grad_clip: float | None = None,
+) -> torch.Tensor:
+    """One forward and backward pass and one update on a batch of trajectories.
+
+    Args:
+        model: a model with a fitted normalisation (single, or a stack of ``M``).
+        optimizer: over ``model``'s parameters.
+        batch: trajectories ``[B, T]`` (``[M, B, T]`` for a stack; ``[B, T]`` is then shared).
+        grad_clip: clip each model's gradient norm.
+
+    Returns:
+        the mean error ``E_i`` of the batch *before* the update (normalised units):
+        a scalar, or ``[M]`` for a stack.
+
+    Examples:
+        >>> from curio.world_models import make_synthetic_pushes
+        >>> data = make_synthetic_pushes(4, T=11)
+        >>> model = LSTMWorldModel(); model.fit_normalization(data)
+        >>> opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+        >>> train_on_sequences(model, opt, data[:1]).shape
+        torch.Size([])
+    """
+    x, y = model.training_pairs(batch)
+    return _step_tensors(model, optimizer, x, y, grad_clip)
+
+
+class WorldModelTrainer:
+    """A model and its optimiser, updated one batch of trajectories at a time.
+
+    Args:
+        model: a model with a fitted normalisation.
+        config: optimiser settings (default :class:`TrainConfig`).
+        optimizer: an optimiser to use instead of the one ``config`` names.
+
+    Examples:
+        >>> from curio.world_models import make_synthetic_pushes
+        >>> data = make_synthetic_pushes(4, T=11)
+        >>> model = LSTMWorldModel(); model.fit_normalization(data)
+        >>> trainer = WorldModelTrainer(model)
+        >>> before = trainer.step(data)
+        >>> trainer.errors(data).shape
+        torch.Size([4])
+    """
+
+    def __init__(
+        self,
+        model: LSTMWorldModel,
+        config: TrainConfig | None = None,
+        optimizer: torch.optim.Optimizer | None = None,
+    ) -> None:
+        model.features.check_fitted()
+        self.model = model
+        self.config = config or TrainConfig()
+        self.optimizer = optimizer or make_optimizer(model, self.config)
+
+    def step(self, batch: TensorDictBase) -> torch.Tensor:
+        """One update on ``batch``; returns its error before the update (see :func:`train_on_sequences`)."""
+        return train_on_sequences(self.model, self.optimizer, batch, grad_clip=self.config.grad_clip)
+
+    def errors(self, batch: TensorDictBase) -> torch.Tensor:
+        """Per-sequence errors ``E_i`` of ``batch`` (``[N]`` or ``[M, N]``), no update."""
+        from ._metrics import sequence_errors
+
+        return sequence_errors(self.model, batch)
+
+
+@dataclasses.dataclass
+class FitResult:
+    """What :func:`fit` did; per-model entries are lists (one item for a single model).
+
+    Attributes:
+        best_epoch: epoch (1-based) of each model's best test error.
+        best_test_avg_sse: each model's best test Avg SSE.
+        stopped_epoch: last epoch each model counted before its early stop (or the cap).
+        epochs_run: epochs run in all (the stack runs until every member stopped).
+        history: one dict per epoch: ``epoch``, ``train_loss`` and ``test_avg_sse`` (lists over models).
+    """
+
+    best_epoch: list[int]
+    best_test_avg_sse: list[float]
+    stopped_epoch: list[int]
+    epochs_run: int
+    history: list[dict[str, Any]]
+
+    def curve(self, k: int = 0) -> list[dict[str, float]]:
+        """The learning curve of model ``k`` up to its stop: epoch, train loss, test Avg SSE, best so far."""
+        rows, best = [], math.inf
+        for h in self.history:
+            if h["epoch"] > self.stopped_epoch[k]:
+                break
+            best = min(best, h["test_avg_sse"][k])
+            rows.append({"epoch": h["epoch"], "train_avg_sse": h["train_loss"][k], "test_avg_sse": h["test_avg_sse"][k], "best_test_avg_sse": best})
+        return rows
+
+
+def fit(
+    model: LSTMWorldModel,
+    train: TensorDictBase,
+    test: TensorDictBase,
+    config: TrainConfig | None = None,
+    *,
+    generator: torch.Generator | None = None,
+    logger: Any | None = None,
+    log_prefix: str = "",
+    progress: bool = True,
+    fit_normalization: bool = True,
+) -> FitResult:
+    """Trains ``model`` by Algorithm 1 and leaves it holding its best weights.
+
+    Args:
+        model: a single model, or a stack of ``M`` (trained as one computation).
+        train: training trajectories ``[N, T]`` (``[M, N, T]`` for a stack: one set per member).
+        test: test trajectories, same layout.
+        config: optimiser and stopping settings.
+        generator: the random source of the shuffles.
+        logger: a torchrl logger (``log_scalar(name, value, step)``), or ``None``.
+        log_prefix: prefix of the logged names.
+        progress: show a tqdm bar over epochs.
+        fit_normalization: fit the normalisation on ``train`` first (else it must be fitted).
+
+    Returns:
+        a :class:`FitResult`.
+
+    Examples:
+        >>> from curio.world_models import make_synthetic_pushes
+        >>> data = make_synthetic_pushes(12, T=11)
+        >>> model = LSTMWorldModel(generator=torch.Generator().manual_seed(0))
+        >>> res = fit(model, data[:8], data[8:], make_train_config(max_epochs=2), progress=False)
+        >>> res.epochs_run, len(res.curve(0))
+        (2, 2)
+    """
+    config = config or TrainConfig()
+    M = model.num_models
+    lead = 0 if M is None else 1
+    for name, d in (("train", train), ("test", test)):
+        if not isinstance(d, TensorDictBase) or d.batch_dims not in (2, 2 + lead):
+            raise ValueError(f"fit: {name} must be a TensorDict [N, T]{' or [M, N, T]' if lead else ''}, got {getattr(d, 'batch_size', type(d))}")
+    if fit_normalization:
+        m, e, p = model.trajectory_tensors(train)
+        if M is not None and train.batch_dims == 2:
+            m, e, p = (t.unsqueeze(0).expand(M, *t.shape) for t in (m, e, p))
+        model.features.fit(m, e, p)
+    model.features.check_fitted()
+    x_tr, y_tr = model.training_pairs(train)
+    x_te, y_te = model.training_pairs(test)
+    if M is None:
+        x_tr, y_tr, x_te, y_te = (t.unsqueeze(0) for t in (x_tr, y_tr, x_te, y_te))
+    Mx, N = x_tr.shape[:2]
+    if N < 1 or x_te.shape[1] < 1:
+        raise ValueError("fit: train and test must each hold at least one sequence")
+    optimizer = make_optimizer(model, config)
+    rows = torch.arange(Mx).unsqueeze(1)
+    best = torch.full((Mx,), math.inf)
+    best_epoch = [0] * Mx
+    stopped = [0] * Mx
+    since = torch.zeros(Mx, dtype=torch.long)
+    active = torch.ones(Mx, dtype=torch.bool)
+    best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    history: list[dict[str, Any]] = []
+    bar = tqdm(range(1, config.max_epochs + 1), desc=log_prefix.rstrip("/") or "train", disable=not progress, leave=False)
+    epoch = 0
+    for epoch in bar:
+        model.train()
+        perm = torch.argsort(torch.rand(Mx, N, generator=generator), dim=1)
+        train_err = torch.zeros(Mx)
+        for start in range(0, N, config.batch_size):
+            idx = perm[:, start : start + config.batch_size]
+            xb, yb = x_tr[rows, idx], y_tr[rows, idx]
+            if config.input_noise > 0:
+                xb = xb.clone()
+                p0 = model.layout.motor_dim + model.layout.effector_dim
+                xb[..., p0:] += config.input_noise * torch.randn(xb[..., p0:].shape, generator=generator)
+            if M is None:
+                xb, yb = xb[0], yb[0]
+            err = _step_tensors(model, optimizer, xb, yb, config.grad_clip)
+            train_err += err.reshape(Mx) * idx.shape[1]
+        train_err /= N
+        model.eval()
+        with torch.no_grad():
+            pred, _ = model.forward_features(x_te[0] if M is None else x_te)
+            test_err = sse_per_sequence(pred, y_te[0] if M is None else y_te).reshape(Mx, -1).mean(-1)
+        if not bool(torch.isfinite(test_err).all()):
+            test_err = torch.nan_to_num(test_err, nan=math.inf)
+        improved = (test_err < best) & active
+        if bool(improved.any()):
+            best = torch.where(improved, test_err, best)
+            state = model.state_dict()
+            for k, v in state.items():
+                if M is None:
+                    best_state[k] = v.detach().clone()
+                else:
+                    best_state[k][improved] = v.detach()[improved]
+            for k in improved.nonzero().flatten().tolist():
+                best_epoch[k] = epoch
+        since = torch.where(improved, torch.zeros_like(since), since + 1)
+        for k in range(Mx):
+            if active[k]:
+                stopped[k] = epoch
+        active &= since < config.patience
+        history.append({"epoch": epoch, "train_loss": train_err.tolist(), "test_avg_sse": test_err.tolist()})
+        if logger is not None:
+            for k in range(Mx):
+                if stopped[k] == epoch:
+                    suffix = f"_{k}" if M is not None else ""
+                    logger.log_scalar(f"{log_prefix}train_avg_sse{suffix}", float(train_err[k]), step=epoch)
+                    logger.log_scalar(f"{log_prefix}test_avg_sse{suffix}", float(test_err[k]), step=epoch)
+        bar.set_postfix(best=f"{float(best.min()):.4g}", active=int(active.sum()))
+        if not bool(active.any()):
+            break
+    bar.close()
+    model.load_state_dict(best_state)
+    return FitResult(
+        best_epoch=best_epoch,
+        best_test_avg_sse=best.tolist(),
+        stopped_epoch=stopped,
+        epochs_run=epoch,
+        history=history,
+    )

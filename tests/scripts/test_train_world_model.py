@@ -1,0 +1,38 @@
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_script_runs_end_to_end(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "train_world_model.py"), "--sizes", "20", "40", "--folds", "2",
+         "--max-epochs", "3", "--synthetic", "--out", str(out), "--no-progress"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "cv_summary.json").read_text())
+    assert set(summary["sizes"]) == {"20", "40"}
+    for s in summary["sizes"].values():
+        assert len(s["folds"]) == 2 and s["std_sse"] >= 0 and "mean_sse" in s
+    assert summary["config"]["folds"] == 2 and summary["config"]["train"]["max_epochs"] == 3
+    for name in ("fig4_sse_vs_size.png", "best_model.pt", "curves/size20_fold0.csv", "curves/size40_fold1.csv"):
+        assert (out / name).is_file(), name
+    assert (out / "curves" / "size40_fold1.csv").read_text().startswith("epoch,")
+    assert any((out / "logs").rglob("*.csv"))
+
+
+def test_script_main_is_callable(tmp_path):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import train_world_model
+    finally:
+        sys.path.pop(0)
+    summary = train_world_model.main(["--sizes", "10", "--folds", "2", "--max-epochs", "1", "--synthetic",
+                                      "--out", str(tmp_path), "--no-progress", "--no-figures", "--logger", "none"])
+    assert list(summary["sizes"]) == ["10"]

@@ -1,0 +1,140 @@
+from __future__ import annotations
+
+import os
+
+import pytest
+import torch
+
+from curio.world_models import (
+    FeatureLayout,
+    LSTMWorldModel,
+    WorldModelTrainer,
+    baseline_sequence_errors,
+    cross_validate,
+    fit,
+    kfold_indices,
+    load_checkpoint,
+    make_synthetic_pushes,
+    make_train_config,
+    make_world_model,
+    save_checkpoint,
+    sequence_errors,
+)
+
+
+def _g(seed: int = 0) -> torch.Generator:
+    return torch.Generator().manual_seed(seed)
+
+
+def test_training_lowers_test_error_by_a_large_factor():
+    torch.manual_seed(0)
+    train, test = make_synthetic_pushes(64, T=31, seed=0), make_synthetic_pushes(32, T=31, seed=1)
+    cfg = make_train_config(max_epochs=25, batch_size=8, residual=False)
+    model = make_world_model(cfg, generator=_g())
+    model.fit_normalization(train)
+    before = float(sequence_errors(model, test).mean())
+    res = fit(model, train, test, cfg, generator=_g(), progress=False)
+    after = float(sequence_errors(model, test).mean())
+    assert after == pytest.approx(min(res.best_test_avg_sse), rel=1e-5)
+    # measured: 73x (1.65 -> 0.0227); assert 30x
+    assert before / after > 30
+
+
+def test_residual_model_beats_the_nothing_moves_baseline():
+    train, test = make_synthetic_pushes(64, T=31, seed=0), make_synthetic_pushes(32, T=31, seed=1)
+    cfg = make_train_config(max_epochs=25, batch_size=8)
+    model = make_world_model(cfg, generator=_g())
+    fit(model, train, test, cfg, generator=_g(), progress=False)
+    base = float(baseline_sequence_errors(model, test).mean())
+    # measured: 0.0017 against a baseline of 0.0103 (6x); assert 3x
+    assert float(sequence_errors(model, test).mean()) < base / 3
+
+
+def test_early_stopping_stops_and_keeps_the_best():
+    train, test = make_synthetic_pushes(8, T=9, seed=0), make_synthetic_pushes(4, T=9, seed=1)
+    cfg = make_train_config(max_epochs=100, patience=3, lr=1e-12, grad_clip=None)
+    model = make_world_model(cfg, generator=_g())
+    res = fit(model, train, test, cfg, generator=_g(), progress=False)
+    assert res.epochs_run == res.best_epoch[0] + 3 < 100
+    assert res.stopped_epoch == [res.epochs_run]
+    assert len(res.curve(0)) == res.epochs_run
+
+
+def test_kfold_indices_are_disjoint_and_cover():
+    train, test = kfold_indices(23, 5, generator=_g())
+    assert test.shape == (5, 4) and train.shape == (5, 16)
+    used = test.flatten().tolist()
+    assert len(set(used)) == 20  # the remainder of 3 is dropped
+    for k in range(5):
+        assert set(train[k].tolist()).isdisjoint(test[k].tolist())
+        assert set(train[k].tolist()) | set(test[k].tolist()) == set(used)
+    with pytest.raises(ValueError):
+        kfold_indices(3, 5)
+
+
+def test_stacked_folds_train_like_separate_runs():
+    data = make_synthetic_pushes(12, T=9, seed=0)
+    tr_idx, te_idx = kfold_indices(12, 2, generator=_g())
+    cfg = make_train_config(max_epochs=4, batch_size=6)  # full batch: the order does not matter
+    stack = make_world_model(cfg, num_models=2, generator=_g(3))
+    init = {k: v.clone() for k, v in stack.state_dict().items()}
+    res = fit(stack, data[tr_idx], data[te_idx], cfg, generator=_g(), progress=False)
+    for k in range(2):
+        single = make_world_model(cfg)
+        single.load_state_dict({n: v[k] for n, v in init.items()})
+        r = fit(single, data[tr_idx[k]], data[te_idx[k]], cfg, generator=_g(), progress=False)
+        assert r.best_test_avg_sse[0] == pytest.approx(res.best_test_avg_sse[k], rel=1e-4)
+        for n, v in single.state_dict().items():
+            torch.testing.assert_close(v, stack.state_dict()[n][k], atol=1e-5, rtol=1e-4)
+
+
+def test_cross_validate_is_deterministic():
+    data = make_synthetic_pushes(12, T=9)
+    cfg = make_train_config(max_epochs=2)
+    a = cross_validate(data, 3, cfg, generator=_g(5), progress=False)
+    b = cross_validate(data, 3, cfg, generator=_g(5), progress=False)
+    assert a.fold_sse == b.fold_sse and torch.equal(a.test_index, b.test_index)
+    assert a.model.num_models == 3 and len(a.summary()["folds"]) == 3
+
+
+def test_trainer_step_on_one_trajectory():
+    data = make_synthetic_pushes(3, T=15)
+    model = make_world_model(generator=_g())
+    model.fit_normalization(data)
+    trainer = WorldModelTrainer(model, make_train_config(lr=1e-2))
+    errs = [float(trainer.step(data[:1])) for _ in range(30)]
+    assert errs[-1] < 0.5 * errs[0]
+    assert trainer.errors(data).shape == (3,)
+
+
+def test_checkpoint_round_trip_and_errors(tmp_path):
+    data = make_synthetic_pushes(4, T=9)
+    model = make_world_model(make_train_config(normalization="minmax"), generator=_g())
+    model.fit_normalization(data)
+    path = save_checkpoint(model, tmp_path / "sub" / "wm.pt", extra={"note": 1})
+    loaded, extra = load_checkpoint(path, return_extra=True)
+    assert extra == {"note": 1} and loaded.features.kind == "minmax" and loaded.residual == model.residual
+    torch.testing.assert_close(sequence_errors(loaded, data), sequence_errors(model, data))
+    with pytest.raises(ValueError, match="feature layout"):
+        load_checkpoint(path, layout=FeatureLayout(motor_dim=3))
+    with pytest.raises(FileNotFoundError):
+        load_checkpoint(tmp_path / "missing.pt")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable checkpoint"):
+        load_checkpoint(bad)
+    torch.save({"format": "other"}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="is not a"):
+        load_checkpoint(tmp_path / "other.pt")
+    assert not [p for p in os.listdir(tmp_path / "sub") if p.endswith(".tmp")]
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="optimizer"):
+        make_train_config(optimizer="rmsprop")
+    with pytest.raises(ValueError, match="unknown fields"):
+        make_train_config(learning_rate=1.0)
+    with pytest.raises(ValueError, match="preset"):
+        make_train_config("fast")
+    p = make_train_config("paper")
+    assert (p.optimizer, p.lr, p.momentum, p.batch_size, p.patience, p.init_range) == ("sgd", 1e-4, 0.9, 1, 20, 0.1)
