@@ -67,7 +67,7 @@ class TrainConfig:
     lr: float = 1e-2
     momentum: float = 0.9
     batch_size: int = 16
-    max_epochs: int = 150
+    max_epochs: int = 250
     patience: int = 20
     grad_clip: float | None = 1.0
     hidden_size: int = 10
