@@ -34,6 +34,7 @@ from curio.envs._dataset import (  # noqa: E402
     save_dataset,
 )
 from curio.envs._outcome import OUTCOMES, classify_outcome, classify_outcomes  # noqa: E402
+from curio.envs._render import render_push, save_frames  # noqa: E402
 from curio.envs._scene import ArmSpec, PolyflapSpec, SceneSpec, build_mjcf  # noqa: E402
 from curio.envs._torchrl import (  # noqa: E402
     EPISODE_STEPS,
@@ -72,6 +73,8 @@ __all__ = [
     "load_dataset_metadata",
     "sample_commands",
     "save_dataset",
+    "render_push",
+    "save_frames",
     "classify_outcome",
     "classify_outcomes",
     "make_push_env",

@@ -124,13 +124,21 @@ def collect_pushes(
                 bar.update(len(chunk))
         else:
             ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
-            with concurrent.futures.ProcessPoolExecutor(
+            pool = concurrent.futures.ProcessPoolExecutor(
                 max_workers=min(workers, len(chunks)), mp_context=ctx, initializer=_worker_init, initargs=(env_kwargs,)
-            ) as pool:
+            )
+            try:
                 futures = {pool.submit(_run_pushes, chunk): i for i, chunk in enumerate(chunks)}
                 for fut in concurrent.futures.as_completed(futures):
                     results[futures[fut]] = fut.result()
                     bar.update(len(chunks[futures[fut]]))
+            except BaseException:
+                # Interrupted: drop the queued work and stop the workers now.
+                for proc in list(getattr(pool, "_processes", {}).values()):
+                    proc.terminate()
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            pool.shutdown()
     finally:
         bar.close()
     return torch.cat(results, 0)
@@ -157,12 +165,17 @@ def _metadata(data: TensorDict, positions, thetas, allowed, scene: SceneSpec, se
     }
 
 
+def _leaf_keys(data: TensorDict) -> list[str]:
+    return sorted("/".join((k,) if isinstance(k, str) else k) for k in data.keys(True, True))
+
+
 def save_dataset(data: TensorDict, metadata: dict, out: str | os.PathLike, *, overwrite: bool = False) -> Path:
     """Write a dataset folder atomically (a temporary folder renamed into place)."""
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"out={str(out)!r} exists; pass overwrite=True (or --overwrite) to replace it")
     out.parent.mkdir(parents=True, exist_ok=True)
+    metadata = {**metadata, "keys": _leaf_keys(data)}
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
         data.memmap(prefix=tmp / "data")
@@ -239,7 +252,7 @@ def load_dataset_metadata(path: str | os.PathLike) -> dict:
         raise ValueError(f"dataset at {str(path)!r} is not a {DATASET_FORMAT} (format={meta.get('format') if isinstance(meta, dict) else None!r})")
     if meta.get("format_version") != DATASET_VERSION:
         raise ValueError(f"dataset at {str(path)!r} has format_version {meta.get('format_version')!r}; this curio reads {DATASET_VERSION}")
-    missing = [k for k in ("n", "episode_steps", "scene", "start_positions", "positions", "thetas_deg") if k not in meta]
+    missing = [k for k in ("n", "episode_steps", "scene", "start_positions", "positions", "thetas_deg", "keys") if k not in meta]
     if missing:
         raise ValueError(f"dataset at {str(path)!r} is corrupt: metadata lacks {missing}")
     return meta
@@ -275,6 +288,9 @@ def load_dataset(
         data = TensorDict.load_memmap(Path(path) / "data").to_tensordict()
     except Exception as e:  # noqa: BLE001 - any failure to read the arrays means corruption
         raise ValueError(f"dataset at {str(path)!r} is corrupt: its data cannot be read ({type(e).__name__}: {e})") from None
+    lost = sorted(set(meta["keys"]) - set(_leaf_keys(data)))
+    if lost:
+        raise ValueError(f"dataset at {str(path)!r} is corrupt: entries {lost} are missing from its data")
     expected = (meta["n"], meta["episode_steps"])
     if tuple(data.batch_size) != expected or len(meta["positions"]) != meta["n"]:
         raise ValueError(f"dataset at {str(path)!r} is corrupt: data has batch size {tuple(data.batch_size)}, metadata says {expected}")

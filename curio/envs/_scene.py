@@ -141,7 +141,7 @@ class SceneSpec:
     polyflap: PolyflapSpec = dataclasses.field(default_factory=PolyflapSpec)
     arm: ArmSpec = dataclasses.field(default_factory=ArmSpec)
     table_friction: float = 0.5
-    physics_timestep: float = 1.0 / 600.0
+    physics_timestep: float = 1.0 / 1200.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.table_friction) and 0.0 < self.table_friction <= 2.0):
@@ -232,7 +232,7 @@ def build_mjcf(spec: SceneSpec | None = None) -> str:
   <worldbody>
     <light name="key_light" pos="0.3 -0.4 1.2" dir="-0.1 0.4 -1" diffuse="0.8 0.8 0.8"/>
     <light name="fill_light" pos="-0.3 0.6 1.0" dir="0.3 -0.3 -1" diffuse="0.3 0.3 0.3"/>
-    <camera name="side" pos="{_f(px + 0.05, py - 0.55, 0.3)}" xyaxes="1 0 0 0 0.45 0.89"/>
+    <camera name="side" pos="{_f(px + 0.03, py - 0.42, 0.24)}" xyaxes="1 0 0 0 0.45 0.89"/>
     <camera name="overview" pos="0.75 -0.35 0.75" xyaxes="0.5 0.866 0 -0.55 0.32 0.77"/>
     <geom name="table" type="plane" pos="0.2 0.1 0" size="0.6 0.6 0.02" material="table_mat" friction="{spec.table_friction:.6g} 0.005 0.0001"/>
     <body name="arm_base" pos="0 0 0">

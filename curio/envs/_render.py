@@ -1,0 +1,96 @@
+"""Offscreen pictures of a push: a PNG strip of frames or an animated GIF.
+
+Rendering uses MuJoCo's offscreen context; on a machine without a display set
+``MUJOCO_GL=egl`` (``curio.envs`` sets it when it is unset).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from curio.envs._commands import command_to_action
+from curio.envs._scene import SceneSpec
+from curio.envs.push import EPISODE_STEPS, load
+
+__all__ = ["render_push", "save_frames"]
+
+
+def render_push(
+    position: int,
+    theta_deg: float,
+    out: str | os.PathLike | None = None,
+    *,
+    frames: int = 6,
+    camera: str = "side",
+    width: int = 320,
+    height: int = 240,
+    scene: SceneSpec | None = None,
+) -> np.ndarray:
+    """Simulate one push and render ``frames`` evenly spaced pictures of it.
+
+    Args:
+        position: start position (1-18).
+        theta_deg: direction angle (degrees, [60, 120]).
+        out: where to save: ``*.png`` (frames side by side) or ``*.gif``
+            (an animation); ``None`` saves nothing.
+        frames: number of frames, from the start pose to the push's end (>= 2).
+        camera: a camera of the scene, ``"side"`` or ``"overview"``.
+        width: frame width in pixels.
+        height: frame height in pixels.
+        scene: the scene (default: the original's).
+
+    Returns:
+        The frames, uint8 [frames, height, width, 3].
+
+    Examples:
+        >>> render_push(17, 90.0, frames=2, width=64, height=48).shape
+        (2, 48, 64, 3)
+    """
+    if not isinstance(frames, int) or frames < 2:
+        raise ValueError(f"frames must be an integer >= 2, got {frames!r}")
+    if camera not in ("side", "overview"):
+        raise ValueError(f"camera must be 'side' or 'overview', got {camera!r}")
+    env = load(scene=scene)
+    action = command_to_action(position, theta_deg).numpy()
+    env.reset()
+    wanted = set(np.linspace(0, EPISODE_STEPS - 1, frames).round().astype(int).tolist())
+    images = []
+    for k in range(EPISODE_STEPS):
+        env.step(action)
+        if k in wanted:
+            images.append(env.physics.render(height=height, width=width, camera_id=camera))
+    stack = np.stack(images)
+    if out is not None:
+        save_frames(stack, out)
+    return stack
+
+
+def save_frames(frames: np.ndarray, out: str | os.PathLike, *, gif_ms: int = 120) -> Path:
+    """Save frames [F, H, W, 3] as a PNG strip or a GIF, atomically."""
+    out = Path(out)
+    suffix = out.suffix.lower()
+    if suffix not in (".png", ".gif"):
+        raise ValueError(f"out must end in .png or .gif, got {str(out)!r}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=suffix, dir=out.parent)
+    os.close(fd)
+    try:
+        if suffix == ".png":
+            gap = np.full((frames.shape[1], 4, 3), 255, np.uint8)
+            parts = []
+            for f in frames:
+                parts += [f, gap]
+            Image.fromarray(np.concatenate(parts[:-1], axis=1)).save(tmp)
+        else:
+            images = [Image.fromarray(f) for f in frames]
+            images[0].save(tmp, save_all=True, append_images=images[1:], duration=gif_ms, loop=0)
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return out

@@ -1,0 +1,80 @@
+"""Collect a dataset of pushes with uniformly random commands, on all cores.
+
+Writes OUT/ (a memory-mapped TensorDict [n, 91] and metadata.json, see
+``curio.envs.load_dataset``), OUT/summary.json (time, pushes/s, outcome
+rates) and, with --render, OUT/pictures/{slide,flip}.png: the first slide and
+the first flip of the dataset, rendered offscreen.
+
+    python scripts/collect_dataset.py --n 500 --seed 0 --out runs/dataset
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+from curio._cli import parse_config
+from curio.envs import collect_dataset, load_dataset_metadata, render_push
+
+
+@dataclasses.dataclass
+class CollectConfig:
+    """Collect pushes into a dataset folder.
+
+    Attributes:
+        n: number of pushes.
+        seed: seed of the random commands.
+        out: the dataset folder to write.
+        start_positions: allowed start positions (1-18; default all 18).
+        workers: worker processes (default: all cores).
+        overwrite: replace an existing dataset at OUT.
+        render: render the first slide and the first flip into OUT/pictures.
+        progress: show a progress bar.
+    """
+
+    n: int = 500
+    seed: int = 0
+    out: str = "runs/dataset"
+    start_positions: list[int] | None = None
+    workers: int | None = None
+    overwrite: bool = False
+    render: bool = True
+    progress: bool = True
+
+
+def run(cfg: CollectConfig) -> dict:
+    """Collect, save, summarise and (optionally) render; returns the summary."""
+    start = time.perf_counter()
+    collect_dataset(cfg.n, seed=cfg.seed, out=cfg.out, start_positions=cfg.start_positions,
+                    num_workers=cfg.workers, progress=cfg.progress, overwrite=cfg.overwrite)
+    seconds = time.perf_counter() - start
+    meta = load_dataset_metadata(cfg.out)
+    summary = {"n": cfg.n, "seconds": seconds, "pushes_per_second": cfg.n / seconds,
+               "outcome_rates": meta["outcome_rates"], "config": dataclasses.asdict(cfg)}
+    out = Path(cfg.out)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(f"{cfg.n} pushes in {seconds:.1f} s ({cfg.n / seconds:.1f} pushes/s) -> {out}")
+    print("outcomes: " + ", ".join(f"{k} {v:.1%}" for k, v in meta["outcome_rates"].items()))
+    if cfg.render:
+        for label in ("slide", "flip"):
+            if label in meta["outcomes"]:
+                i = meta["outcomes"].index(label)
+                path = out / "pictures" / f"{label}.png"
+                render_push(meta["positions"][i], meta["thetas_deg"][i], path)
+                print(f"{label}: push {i} (position {meta['positions'][i]}, theta {meta['thetas_deg'][i]:g}) -> {path}")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    cfg = parse_config(CollectConfig, argv, description=__doc__.split("\n")[0])
+    try:
+        run(cfg)
+    except (FileExistsError, FileNotFoundError, ValueError) as e:
+        sys.exit(f"collect_dataset.py: error: {e}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,233 @@
+"""The pushing scene, task and TorchRL environment: specs, physics, determinism, errors."""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+from torchrl.envs import ParallelEnv
+from torchrl.envs.utils import check_env_specs
+
+from curio.envs import (
+    EPISODE_STEPS,
+    CommandSchedule,
+    HoldCommand,
+    PolyflapSpec,
+    SceneSpec,
+    action_to_command,
+    actions_for,
+    build_mjcf,
+    classify_outcome,
+    command_to_action,
+    make_push_env,
+    push_task_of,
+    start_position_xyz,
+)
+from curio.envs.push import PUSH_LENGTH, load
+
+# Element types that are containers or settings and carry no name in MJCF.
+_UNNAMED_TAGS = {"mujoco", "compiler", "option", "visual", "global", "default", "asset", "worldbody", "contact", "actuator"}
+
+
+def _push(env, position, theta):
+    return env.rollout(EPISODE_STEPS + 5, HoldCommand(command_to_action(position, theta)))
+
+
+def test_every_mjcf_element_is_named():
+    root = ET.fromstring(build_mjcf())
+    defaults = {id(el) for d in root.iter("default") for el in d.iter()}  # attribute defaults, not elements
+    elements = [el for el in root.iter() if id(el) not in defaults and el.tag not in _UNNAMED_TAGS]
+    assert len(elements) > 30
+    assert [el.tag for el in elements if not el.get("name")] == []
+    names = [el.get("name") for el in root.iter() if el.get("name")]
+    assert len(names) == len(set(names)), "names must be unique"
+
+
+def test_scene_has_katana_like_arm_and_polyflap():
+    spec = SceneSpec()
+    model = mujoco.MjModel.from_xml_string(build_mjcf(spec))
+    hinges = [model.joint(i).name for i in range(model.njnt) if model.jnt_type[i] == mujoco.mjtJoint.mjJNT_HINGE]
+    assert len(hinges) == 6 and model.nu == 6
+    assert model.geom("fingertip").size[0] == pytest.approx(0.015)
+    lying, standing = model.geom("lying_flap").size, model.geom("standing_flap").size
+    assert sorted(lying.tolist()) == pytest.approx([0.001, 0.05, 0.05])
+    assert sorted(standing.tolist()) == pytest.approx([0.001, 0.05, 0.05])
+    assert model.body("polyflap").mass[0] == pytest.approx(spec.polyflap.mass)
+    # Only the fingertip of the arm collides.
+    arm_geoms = [model.geom(i).name for i in range(model.ngeom) if model.geom_bodyid[i] not in (0, model.body("polyflap").id)]
+    colliding = [g for g in arm_geoms if model.geom(g).contype[0] or model.geom(g).conaffinity[0]]
+    assert colliding == ["fingertip"]
+
+
+def test_polyflap_arguments_change_the_scene():
+    spec = SceneSpec(polyflap=PolyflapSpec(lying_length=0.14, standing_height=0.08, thickness=0.003, mass=0.1, friction=0.7))
+    model = mujoco.MjModel.from_xml_string(build_mjcf(spec))
+    assert model.geom("lying_flap").size.tolist() == pytest.approx([0.07, 0.05, 0.0015])
+    assert model.geom("standing_flap").size.tolist() == pytest.approx([0.0015, 0.05, 0.04])
+    assert model.geom("lying_flap").friction[0] == pytest.approx(0.7)
+    assert model.body("polyflap").mass[0] == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="fold_angle_deg"):
+        PolyflapSpec(fold_angle_deg=180.0)
+    with pytest.raises(ValueError, match="thickness"):
+        PolyflapSpec(thickness=-0.001)
+
+
+def test_check_env_specs(push_env):
+    check_env_specs(push_env)
+    assert push_env.action_spec.shape == (2,)
+    assert push_env.observation_spec["polyflap_pose"].dtype == torch.float32
+
+
+def test_one_push_is_a_rollout_of_91_steps(push_env):
+    td = _push(push_env, 5, 90.0)
+    assert td.batch_size == (EPISODE_STEPS,)
+    assert td["next", "effector_pose"].shape == (EPISODE_STEPS, 6)
+    assert td["next", "polyflap_pose"].shape == (EPISODE_STEPS, 6)
+    assert td["next", "joint_angles"].shape == (EPISODE_STEPS, 6)
+    assert td["next", "terminated"][-1].item() and not td["next", "done"][:-1].any()
+    assert td["is_init"][0].item() and not td["is_init"][1:].any()
+    # The commanded point travels 0.2 m in 90 steps of 1/30 s.
+    target = td["next", "effector_target"][:, :3]
+    assert torch.linalg.vector_norm(target[-1] - target[0]).item() == pytest.approx(PUSH_LENGTH, abs=1e-5)
+    # The motor command carries e_0 and theta.
+    m = td["next", "motor_command"][0]
+    assert m[:3].tolist() == pytest.approx(start_position_xyz(5).tolist(), abs=1e-4)
+    assert m[6].item() == pytest.approx(math.pi / 2)
+
+
+def test_observations_come_at_30_hz():
+    env = load()
+    env.reset()
+    action = command_to_action(1, 60.0).numpy()
+    times = []
+    for _ in range(4):
+        env.step(action)
+        times.append(env.physics.time())
+    assert np.diff(times) == pytest.approx([1 / 30] * 3)
+    assert env.physics.model.opt.timestep < 1 / 30
+
+
+def test_same_command_gives_identical_trajectory():
+    a, b = make_push_env(seed=0), make_push_env(seed=1)
+    t1, t2, t3 = _push(a, 16, 90.0), _push(a, 16, 90.0), _push(b, 16, 90.0)
+    for key in (("next", "polyflap_pose"), ("next", "effector_pose")):
+        assert torch.equal(t1[key], t2[key]) and torch.equal(t1[key], t3[key])
+
+
+def test_low_front_push_slides_and_high_back_push_flips(push_env):
+    slide = _push(push_env, 2, 90.0)  # front-down-middle
+    flip = _push(push_env, 17, 90.0)  # back-up-middle, from the lying flap's side
+    assert classify_outcome(slide) == "slide"
+    assert classify_outcome(flip) == "flip"
+    p = slide["next", "polyflap_pose"]
+    assert (p[-1, 0] - p[0, 0]).item() > 0.1  # pushed along +x by over 10 cm
+    assert p[:, 3:5].abs().max().item() < 0.05  # without tipping
+    q = flip["next", "polyflap_pose"]
+    assert q[-1, 4].item() == pytest.approx(-math.pi / 2, abs=0.1)  # over its fold
+    assert torch.diff(q[:, 3:], dim=0).abs().max().item() < 0.5  # unwrapped: no 2 pi jumps
+
+
+def test_polyflap_left_alone_stays_put():
+    env = load()
+    env.reset()
+    physics = env.physics
+    start = physics.polyflap_pose()
+    for _ in range(round(3.0 / physics.model.opt.timestep)):
+        mujoco.mj_step(physics.model.ptr, physics.data.ptr)
+    moved = physics.polyflap_pose() - start
+    assert np.linalg.norm(moved[:3]) < 1e-3
+    assert np.abs(moved[3:]).max() < math.radians(0.1)
+
+
+@pytest.mark.parametrize("position,theta", [(1, 60.0), (3, 120.0), (12, 60.0), (15, 60.0)])
+def test_fingertip_follows_the_line_when_nothing_is_in_its_way(position, theta):
+    env = load()
+    env.reset()
+    action = command_to_action(position, theta).numpy()
+    errors, contacts = [], 0
+    for _ in range(EPISODE_STEPS):
+        ts = env.step(action)
+        contacts += env.physics.fingertip_contacts()
+        errors.append(np.linalg.norm(ts.observation["effector_pose"][:3] - ts.observation["effector_target"][:3]))
+    assert contacts == 0  # the push misses the polyflap
+    assert max(errors) < 0.005
+
+
+def test_every_start_position_is_reached_exactly(push_env):
+    task = push_task_of(push_env)
+    for position in range(1, 19):
+        _, pose = task.planner.start(position)
+        assert np.linalg.norm(pose[:3] - start_position_xyz(position)) < 1e-4
+
+
+def test_action_encoding_round_trip_and_subsets():
+    for position in range(1, 19):
+        for theta in (60.0, 77.0, 120.0):
+            assert action_to_command(command_to_action(position, theta)) == (position, theta)
+    sub = [4, 9, 16]
+    assert action_to_command(torch.tensor([-1.0, 0.0]), sub) == (4, 90.0)
+    assert action_to_command(torch.tensor([1.0, 0.0]), sub) == (16, 90.0)
+    env = make_push_env(start_positions=[16, 17])
+    td = env.rollout(EPISODE_STEPS, HoldCommand(torch.tensor([0.9, 0.0])))
+    assert td["next", "motor_command"][0, :3].tolist() == pytest.approx(start_position_xyz(17).tolist(), abs=1e-4)
+
+
+@pytest.mark.parametrize(
+    "args,match",
+    [((19, 90.0), "position"), ((0, 90.0), "position"), ((5, 130.0), "theta_deg"), ((5, float("nan")), "theta_deg")],
+)
+def test_bad_commands_raise(args, match):
+    with pytest.raises(ValueError, match=match):
+        command_to_action(*args)
+
+
+@pytest.mark.parametrize(
+    "action,match",
+    [([float("nan"), 0.0], "finite"), ([0.0, 1.5], r"\[-1, 1\]"), ([0.0, 0.0, 0.0], "shape")],
+)
+def test_bad_actions_raise_in_the_env(push_env, action, match):
+    td = push_env.reset()
+    td["action"] = torch.zeros(2)
+    with pytest.raises(ValueError, match=match):
+        action_to_command(torch.tensor(action))
+    with pytest.raises(ValueError, match=match):
+        HoldCommand(torch.tensor(action))
+    if len(action) == 2:
+        td["action"] = torch.tensor(action)
+        with pytest.raises(ValueError, match=match):
+            push_env.step(td)
+
+
+def test_parallel_env_matches_single_env(push_env):
+    actions = actions_for([2, 17], [90.0, 90.0])
+    penv = ParallelEnv(2, make_push_env)
+    try:
+        td = penv.rollout(EPISODE_STEPS, HoldCommand(actions))
+    finally:
+        penv.close()
+    assert td.batch_size == (2, EPISODE_STEPS)
+    single = _push(push_env, 17, 90.0)
+    assert torch.allclose(td[1]["next", "polyflap_pose"], single["next", "polyflap_pose"])
+    assert classify_outcome(td[0]) == "slide" and classify_outcome(td[1]) == "flip"
+
+
+def test_collector_plays_one_command_per_episode():
+    from torchrl.collectors import Collector
+
+    actions = actions_for([2, 17, 8], [90.0, 90.0, 70.0])
+    policy = CommandSchedule(actions)
+    collector = Collector(make_push_env, policy, frames_per_batch=EPISODE_STEPS * 3, total_frames=EPISODE_STEPS * 3)
+    try:
+        batch = next(iter(collector))
+    finally:
+        collector.shutdown()
+    commands = batch["next", "motor_command"].reshape(-1, 7)
+    starts = batch["is_init"].reshape(-1).nonzero().reshape(-1)
+    thetas = [round(math.degrees(commands[i, 6].item()), 3) for i in starts.tolist()]
+    # The collector's construction-time probe may consume the first command.
+    assert thetas in ([90.0, 90.0, 70.0], [90.0, 70.0, 70.0])
+    assert batch.numel() == EPISODE_STEPS * 3
