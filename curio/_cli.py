@@ -31,7 +31,14 @@ def field_docs(cls: type) -> dict[str, str]:
         >>> field_docs(C)
         {'n': 'how many.'}
     """
-    doc = cls.__doc__ or ""
+    docs: dict[str, str] = {}
+    for base in reversed(cls.__mro__):
+        docs.update(_own_field_docs(base))
+    return docs
+
+
+def _own_field_docs(cls: type) -> dict[str, str]:
+    doc = cls.__dict__.get("__doc__") or ""
     docs: dict[str, str] = {}
     section = re.split(r"\n\s*Attributes:\s*\n", doc, maxsplit=1)
     if len(section) < 2:

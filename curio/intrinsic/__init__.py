@@ -1,13 +1,34 @@
-"""Intrinsic motivation: Intelligent Adaptive Curiosity (IAC).
+"""Intrinsic motivation: Intelligent Adaptive Curiosity (IAC) and the active loop.
 
 :class:`IAC` is the interest model of the paper's active-learning loop: it
 splits the motor-command box into regions by the variance of the sensory
 outcomes, tracks each region's learning progress and picks the next command
-epsilon-greedily by learning progress. See :mod:`curio.intrinsic._iac`.
+epsilon-greedily by learning progress (:mod:`curio.intrinsic._iac`).
+:class:`RegionLearner` keeps a world model and a replay buffer per region and
+:class:`CuriosityPolicy` drives a TorchRL collector with it
+(:mod:`curio.intrinsic._curiosity`); :class:`RegionEnsemble` routes sequences
+to their region's model.
 """
 
 from __future__ import annotations
 
+from curio.intrinsic._curiosity import (
+    CuriosityPolicy,
+    LearnerOptions,
+    PushCommandSpace,
+    RegionEnsemble,
+    RegionLearner,
+)
+from curio.intrinsic._experiment import (
+    D0_POSITIONS,
+    METHODS,
+    CuriosityConfig,
+    format_table,
+    load_config,
+    restore_learner,
+    run_curiosity_experiment,
+    run_loop,
+)
 from curio.intrinsic._iac import (
     EMPTY_REGION_SCORE,
     IAC,
@@ -20,6 +41,19 @@ from curio.intrinsic._iac import (
 )
 
 __all__ = [
+    "D0_POSITIONS",
+    "METHODS",
+    "CuriosityConfig",
+    "format_table",
+    "load_config",
+    "restore_learner",
+    "run_curiosity_experiment",
+    "run_loop",
+    "CuriosityPolicy",
+    "LearnerOptions",
+    "PushCommandSpace",
+    "RegionEnsemble",
+    "RegionLearner",
     "EMPTY_REGION_SCORE",
     "IAC",
     "IACOptions",

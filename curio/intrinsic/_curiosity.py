@@ -1,0 +1,476 @@
+"""The active loop of the paper's section 6: IAC over pushes, region models, replay buffers.
+
+:class:`RegionLearner` owns an :class:`~curio.intrinsic.IAC` interest model
+over the push command space (:class:`PushCommandSpace`), one world model, one
+optimiser and one torchrl replay buffer per leaf region. :class:`CuriosityPolicy`
+is the TensorDict policy a ``torchrl.collectors.Collector`` runs: at each
+episode start it asks the learner for the next command and holds it. Each
+finished push goes back through :meth:`RegionLearner.observe`, which puts it in
+its region's buffer, updates that region's model (forward and backward passes
+on replayed pushes, the new one always included), records the prediction error
+with the interest model, and on a split gives both children a copy of the
+parent's model and optimiser and divides the parent's buffer by the cut.
+:class:`RegionEnsemble` routes each sequence to its region's model.
+
+Algorithm 2 of Roa & Kruijff, "Offline and active gradient-based learning
+strategies in a pushing scenario", after Oudeyer et al., "Intrinsic Motivation
+Systems for Autonomous Mental Development" (2007).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+
+from curio.envs import THETA_RANGE_DEG, check_start_positions, command_to_action, start_position_xyz
+from curio.envs._scene import PolyflapSpec
+from curio.intrinsic._iac import IAC, SplitEvent, windows_from_kappa
+from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer, open_loop_forecast, pose_errors
+from curio.world_models import sequence_errors as _sequence_errors
+from curio.world_models import train_on_sequences
+
+__all__ = ["PushCommandSpace", "LearnerOptions", "RegionLearner", "CuriosityPolicy", "RegionEnsemble"]
+
+MOTOR_KEY = ("next", "motor_command")
+_BOX_MARGIN = 0.01  # m (and rad) added around the start points so the box is never flat
+
+
+class PushCommandSpace:
+    """The motor-command space IAC partitions: c = [x_0, y_0, z_0, theta].
+
+    The start point of e_0 (m, arm frame) and the direction angle theta (rad):
+    the parts of the paper's motor command m = [e_0, theta] that vary between
+    pushes (the fingertip's start orientation follows from its position).
+    Cuts on x separate front from back, on z heights, on y sides.
+
+    Args:
+        start_positions: the positions the learner may choose (default all 18).
+        polyflap: the polyflap the start points are relative to.
+
+    Examples:
+        >>> space = PushCommandSpace()
+        >>> c = space.encode(17, 90.0)
+        >>> space.decode(c)
+        (17, 90.0)
+        >>> space.sampler(3, torch.Generator().manual_seed(0)).shape
+        torch.Size([3, 4])
+    """
+
+    def __init__(self, start_positions: Sequence[int] | None = None, polyflap: PolyflapSpec | None = None) -> None:
+        self.start_positions = check_start_positions(start_positions)
+        self.points = torch.from_numpy(np.stack([start_position_xyz(p, polyflap) for p in self.start_positions]))
+        lo, hi = (math.radians(v) for v in THETA_RANGE_DEG)
+        self.low = torch.cat([self.points.min(0).values - _BOX_MARGIN, torch.tensor([lo - 1e-6])])
+        self.high = torch.cat([self.points.max(0).values + _BOX_MARGIN, torch.tensor([hi + 1e-6])])
+
+    @property
+    def dim(self) -> int:
+        return 4
+
+    def encode(self, position: int, theta_deg: float) -> Tensor:
+        """The command vector [4] of (start position, theta in degrees)."""
+        if position not in self.start_positions:
+            raise ValueError(f"position must be one of {list(self.start_positions)}, got {position!r}")
+        i = self.start_positions.index(position)
+        return torch.cat([self.points[i], torch.tensor([math.radians(float(theta_deg))], dtype=torch.float64)])
+
+    def decode(self, command: Tensor) -> tuple[int, float]:
+        """(start position, theta in degrees) of a command vector: the nearest start point."""
+        command = torch.as_tensor(command, dtype=torch.float64)
+        if command.shape != (4,) or not torch.isfinite(command).all():
+            raise ValueError(f"command must be 4 finite numbers [x0, y0, z0, theta], got {command.tolist()}")
+        i = int(torch.linalg.vector_norm(self.points - command[:3], dim=-1).argmin())
+        lo, hi = THETA_RANGE_DEG
+        theta = min(hi, max(lo, math.degrees(float(command[3]))))
+        return self.start_positions[i], round(theta, 6)
+
+    def from_motor_command(self, motor_command: Tensor) -> Tensor:
+        """Command vectors [..., 4] from the environment's motor commands m [..., 7]."""
+        m = torch.as_tensor(motor_command, dtype=torch.float64)
+        if m.shape[-1] != 7:
+            raise ValueError(f"motor_command must have last dim 7 ([e_0, theta]), got {tuple(m.shape)}")
+        return torch.cat([m[..., :3], m[..., 6:7]], dim=-1)
+
+    def sampler(self, n: int, generator: torch.Generator) -> Tensor:
+        """``n`` random commands: a start position uniformly, theta in whole degrees of [60, 120)."""
+        idx = torch.randint(len(self.start_positions), (n,), generator=generator)
+        lo, hi = THETA_RANGE_DEG
+        theta = torch.randint(int(lo), int(hi), (n,), generator=generator).double().deg2rad()
+        return torch.cat([self.points[idx], theta[:, None]], dim=-1)
+
+    def action(self, command: Tensor) -> Tensor:
+        """The TorchRL action [2] of a command vector (for an env with the same start positions)."""
+        return command_to_action(*self.decode(command), start_positions=self.start_positions)
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerOptions:
+    """How the active loop learns.
+
+    Attributes:
+        kappa: a region splits once it holds more than kappa pushes (the
+            original: number of sequences / 18, at least 4: 17 for 300 pushes).
+        tau: learning-progress delay window (None: the original's 0.375 kappa).
+        theta: learning-progress smoothing window (None: the original's 0.625 kappa).
+        epsilon: probability of a uniformly random command (the paper's 0.3).
+        n_candidates: random candidates ranked by their region's learning progress.
+        split: partition the command space (False: one region, one model).
+        updates_per_push: gradient updates of the region's model per push.
+        batch_size: pushes per update: the new push plus pushes replayed from
+            the region's buffer (1: the new push alone, as the paper).
+        error_timing: record the region model's error on the new push
+            ``"before"`` its update (the paper's Algorithm 2 and text; an
+            unbiased, held-out estimate: the push is new to the model) or
+            ``"after"`` it (the authors' code, which trains 100 passes and keeps
+            the last error; biased low, as the model has just fitted the push).
+        buffer_capacity: pushes each region's replay buffer can hold.
+    """
+
+    kappa: int = 17
+    tau: int | None = None
+    theta: int | None = None
+    epsilon: float = 0.3
+    n_candidates: int = 1000
+    split: bool = True
+    updates_per_push: int = 4
+    batch_size: int = 8
+    error_timing: Literal["before", "after"] = "before"
+    buffer_capacity: int = 4096
+
+    def __post_init__(self) -> None:
+        for name in ("kappa", "updates_per_push", "batch_size", "n_candidates", "buffer_capacity"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"LearnerOptions.{name} must be a positive int, got {v!r}")
+        if self.kappa < 2:
+            raise ValueError(f"LearnerOptions.kappa must be >= 2, got {self.kappa!r}")
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise ValueError(f"LearnerOptions.epsilon must lie in [0, 1], got {self.epsilon!r}")
+        if self.error_timing not in ("before", "after"):
+            raise ValueError(f"LearnerOptions.error_timing must be 'before' or 'after', got {self.error_timing!r}")
+
+    def windows(self) -> tuple[int, int]:
+        """(tau, theta), sized from kappa where not given."""
+        tau, theta = windows_from_kappa(self.kappa)
+        return (self.tau or tau, self.theta or theta)
+
+
+def _make_buffer(capacity: int) -> ReplayBuffer:
+    return ReplayBuffer(storage=LazyTensorStorage(capacity))
+
+
+def _buffer_contents(buffer: ReplayBuffer) -> TensorDictBase | None:
+    n = len(buffer)
+    return buffer.storage[torch.arange(n)] if n else None
+
+
+class RegionLearner:
+    """IAC with one world model, optimiser and replay buffer per leaf region.
+
+    Args:
+        model: the initial machine M_0 (e.g. the offline model); copied, not modified.
+        space: the command space (its start positions are the ones the learner may choose).
+        options: how it learns.
+        train_config: the optimiser of the region models (lr, Adam/SGD, grad clip).
+        seed: seed of every random draw (command choice and replay sampling).
+
+    Examples:
+        >>> from curio.world_models import LSTMWorldModel
+        >>> from curio.envs import make_push_env
+        >>> env = make_push_env()
+        >>> learner = RegionLearner.for_env(env, seed=0)
+        >>> push = env.rollout(91, CuriosityPolicy(learner))
+        >>> learner.observe(push)["region"]
+        0
+    """
+
+    def __init__(
+        self,
+        model: LSTMWorldModel,
+        space: PushCommandSpace,
+        options: LearnerOptions | None = None,
+        train_config: TrainConfig | None = None,
+        *,
+        seed: int = 0,
+    ) -> None:
+        model.features.check_fitted()
+        self.space = space
+        self.options = options or LearnerOptions()
+        self.train_config = train_config or TrainConfig()
+        self.seed = int(seed)
+        tau, theta = self.options.windows()
+        kappa = self.options.kappa if self.options.split else 2**31 - 1
+        self.iac = IAC(
+            space.low, space.high, kappa=kappa, tau=tau, theta=theta, epsilon=self.options.epsilon,
+            n_candidates=self.options.n_candidates, seed=2 * self.seed + 1, candidate_sampler=space.sampler,
+        )
+        self.iac.add_split_callback(self._on_split)
+        self.generator = torch.Generator().manual_seed(2 * self.seed)
+        self.models: dict[int, LSTMWorldModel] = {0: model.clone()}
+        self.optimizers: dict[int, torch.optim.Optimizer] = {0: make_optimizer(self.models[0], self.train_config)}
+        self.buffers: dict[int, ReplayBuffer] = {0: _make_buffer(self.options.buffer_capacity)}
+        self.pending: Tensor | None = None
+        self.pending_random: bool | None = None
+        self.history: list[dict[str, Any]] = []
+
+    @classmethod
+    def for_env(cls, env, model: LSTMWorldModel | None = None, *, seed: int = 0, **kwargs) -> RegionLearner:
+        """A learner for a push environment; without a model, an untrained one fitted to one push."""
+        from curio.envs import HoldCommand, push_task_of
+
+        space = PushCommandSpace(push_task_of(env).start_positions)
+        if model is None:
+            model = LSTMWorldModel(generator=torch.Generator().manual_seed(seed))
+            probe = env.rollout(91, HoldCommand(space.action(space.encode(space.start_positions[0], 90.0))))
+            model.fit_normalization(probe.unsqueeze(0))
+        return cls(model, space, seed=seed, **kwargs)
+
+    # ------------------------------------------------------------------ choice
+    def next_command(self) -> Tensor:
+        """The command of the next push (drawn once, then held until it is observed)."""
+        if self.pending is None:
+            self.pending = self.iac.sample()
+            self.pending_random = self.iac.last_sample_random
+        return self.pending
+
+    def next_action(self) -> Tensor:
+        """The TorchRL action of :meth:`next_command`."""
+        return self.space.action(self.next_command())
+
+    # ---------------------------------------------------------------- learning
+    def _train(self, region: int) -> None:
+        buffer, model, opt = self.buffers[region], self.models[region], self.optimizers[region]
+        n = len(buffer)
+        for _ in range(self.options.updates_per_push):
+            extra = min(self.options.batch_size - 1, n - 1)
+            idx = [n - 1]
+            if extra > 0:
+                idx += (torch.randperm(n - 1, generator=self.generator)[:extra]).tolist()
+            train_on_sequences(model, opt, buffer.storage[torch.tensor(idx)], grad_clip=self.train_config.grad_clip)
+
+    def _error(self, region: int, push: TensorDictBase) -> float:
+        return float(_sequence_errors(self.models[region], push.unsqueeze(0))[0])
+
+    def observe(self, push: TensorDictBase) -> dict[str, Any]:
+        """Learn from one finished push (a trajectory [T], or [1, T] from a collector).
+
+        Returns:
+            ``region`` (the leaf that now holds it), ``error``, ``random``
+            (whether its command was a random pick), ``split`` (a
+            :class:`SplitEvent` or ``None``), ``position`` and ``theta_deg``.
+        """
+        push = push.reshape(-1) if push.batch_dims == 2 and push.batch_size[0] == 1 else push
+        if push.batch_dims != 1:
+            raise ValueError(f"push must be one trajectory [T] (or [1, T]), got batch size {tuple(push.batch_size)}")
+        command = self.space.from_motor_command(push.get(MOTOR_KEY)[0])
+        if self.pending is not None and not torch.allclose(command, self.pending, atol=1e-4):
+            raise ValueError(
+                f"push was made with command {command.tolist()}, not the learner's pending command {self.pending.tolist()}"
+            )
+        region = self.iac.region_of(command)
+        self.buffers[region].extend(push.unsqueeze(0).clone())
+        if self.options.error_timing == "after":
+            self._train(region)
+        error = self._error(region, push)
+        e, p = push.get(("next", "effector_pose")), push.get(("next", "polyflap_pose"))
+        outcome = torch.cat([e[1:], p[1:]], dim=-1)
+        n_events = len(self.iac.events)
+        leaf = self.iac.update(command, outcome, error)
+        if self.options.error_timing == "before":
+            self._train(leaf)
+        split = self.iac.events[-1] if len(self.iac.events) > n_events else None
+        position, theta = self.space.decode(command)
+        record = {
+            "iteration": len(self.history), "position": position, "theta_deg": theta, "region": leaf,
+            "error": error, "random": self.pending_random, "split": split is not None,
+            "n_regions": len(self.models), "learning_progress": self.iac.node(leaf).learning_progress,
+        }
+        self.history.append(record)
+        self.pending, self.pending_random = None, None
+        return {**record, "split": split}
+
+    def _on_split(self, event: SplitEvent) -> None:
+        parent_model = self.models.pop(event.parent)
+        parent_opt = self.optimizers.pop(event.parent)
+        contents = _buffer_contents(self.buffers.pop(event.parent))
+        for child, indices in ((event.left, event.left_indices), (event.right, event.right_indices)):
+            model = parent_model.clone()
+            opt = make_optimizer(model, self.train_config)
+            opt.load_state_dict(copy.deepcopy(parent_opt.state_dict()))
+            buffer = _make_buffer(self.options.buffer_capacity)
+            if indices:
+                buffer.extend(contents[torch.tensor(list(indices))])
+            self.models[child], self.optimizers[child], self.buffers[child] = model, opt, buffer
+
+    # -------------------------------------------------------------- ensembles
+    def ensemble(self) -> RegionEnsemble:
+        """The current region models as one routed world model (a snapshot)."""
+        iac = self.iac
+        space = self.space
+
+        def route(motor_command: Tensor) -> Tensor:
+            return iac.regions_of(space.from_motor_command(motor_command).to(iac.low.dtype))
+
+        return RegionEnsemble({k: m.clone() for k, m in self.models.items()}, route)
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly: interest model, models, optimisers, buffers, generators."""
+        return {
+            "version": 1,
+            "options": dataclasses.asdict(self.options),
+            "iac": self.iac.state_dict(),
+            "generator": self.generator.get_state(),
+            "models": {k: m.state_dict() for k, m in self.models.items()},
+            "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+            "buffers": {k: _buffer_contents(b) for k, b in self.buffers.items()},
+            "pending": self.pending,
+            "pending_random": self.pending_random,
+            "history": copy.deepcopy(self.history),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` (into a learner built with the same model config and options)."""
+        if state.get("version") != 1:
+            raise ValueError(f"state must be a RegionLearner state_dict (version 1), got version {state.get('version')!r}")
+        if state["options"] != dataclasses.asdict(self.options):
+            raise ValueError("state was saved with other LearnerOptions than this learner's")
+        self.iac.load_state_dict(state["iac"])
+        self.generator.set_state(state["generator"])
+        template = next(iter(self.models.values()))
+        self.models, self.optimizers, self.buffers = {}, {}, {}
+        for k, sd in state["models"].items():
+            model = template.clone()
+            model.load_state_dict(sd)
+            opt = make_optimizer(model, self.train_config)
+            opt.load_state_dict(state["optimizers"][k])
+            buffer = _make_buffer(self.options.buffer_capacity)
+            if state["buffers"][k] is not None:
+                buffer.extend(state["buffers"][k])
+            self.models[k], self.optimizers[k], self.buffers[k] = model, opt, buffer
+        self.pending, self.pending_random = state["pending"], state["pending_random"]
+        self.history = copy.deepcopy(state["history"])
+
+
+class CuriosityPolicy(TensorDictModuleBase):
+    """Collector policy: at each episode start, the learner's next command, held for the episode.
+
+    The command is drawn once per push and held until the learner observes
+    the push, so the probe call a ``Collector`` makes while it is built
+    costs no draw.
+
+    Args:
+        learner: the :class:`RegionLearner` (or anything with ``next_action()``).
+        action_key: where to write the action.
+        is_init_key: the episode-start flag (``InitTracker``).
+    """
+
+    def __init__(self, learner: RegionLearner, action_key: str = "action", is_init_key: str = "is_init") -> None:
+        super().__init__()
+        self.learner = learner
+        self.in_keys, self.out_keys = [is_init_key], [action_key]
+        self.action_key, self.is_init_key = action_key, is_init_key
+        self._held: Tensor | None = None
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        is_init = tensordict.get(self.is_init_key, None)
+        if tensordict.batch_dims > 1 or (tensordict.batch_dims == 1 and tensordict.batch_size[0] != 1):
+            raise ValueError(f"CuriosityPolicy drives one environment, got a tensordict of batch size {tuple(tensordict.batch_size)}")
+        if self._held is None or is_init is None or bool(is_init.any()):
+            self._held = self.learner.next_action()
+        tensordict.set(self.action_key, self._held.expand(*tensordict.batch_size, 2).clone())
+        return tensordict
+
+
+class RegionEnsemble(TensorDictModuleBase):
+    """Region world models routed by each sequence's motor command.
+
+    Usable wherever a single world model is: as a TensorDict module over
+    trajectories [N, T] (recurrent mode), and through :meth:`sequence_errors`,
+    :meth:`open_loop_forecast` and :meth:`evaluate`, which apply the
+    single-model functions of :mod:`curio.world_models` region by region.
+
+    Args:
+        models: region id -> world model.
+        route: motor commands [N, 7] -> region ids [N].
+        motor_key: where a trajectory holds its motor command.
+    """
+
+    def __init__(self, models: dict[int, LSTMWorldModel], route: Callable[[Tensor], Tensor], motor_key=MOTOR_KEY) -> None:
+        super().__init__()
+        if not models:
+            raise ValueError("models must hold at least one region model")
+        self.members = torch.nn.ModuleDict({str(k): m for k, m in models.items()})
+        self.route = route
+        self.motor_key = motor_key
+        first = next(iter(models.values()))
+        self.in_keys, self.out_keys = first.in_keys, first.out_keys
+
+    def regions_of(self, batch: TensorDictBase) -> Tensor:
+        """Region id [N] of each trajectory of ``batch`` [N, T]."""
+        return self.route(batch.get(self.motor_key)[:, 0])
+
+    def member(self, region: int) -> LSTMWorldModel:
+        return self.members[str(region)]
+
+    def map(self, fn: Callable[[LSTMWorldModel, TensorDictBase], Tensor], batch: TensorDictBase) -> Tensor:
+        """``fn(model, sub_batch)`` for each region's sequences, reassembled in ``batch``'s order."""
+        if batch.batch_dims != 2:
+            raise ValueError(f"batch must be trajectories [N, T], got batch size {tuple(batch.batch_size)}")
+        regions = self.regions_of(batch)
+        out: Tensor | None = None
+        for r in regions.unique().tolist():
+            idx = (regions == r).nonzero().reshape(-1)
+            if str(r) not in self.members:
+                raise ValueError(f"no model for region {r}")
+            value = fn(self.member(r), batch[idx])
+            if out is None:
+                out = value.new_zeros((batch.batch_size[0], *value.shape[1:]))
+            out[idx] = value
+        return out
+
+    def sequence_errors(self, batch: TensorDictBase) -> Tensor:
+        """One-step error E_i [N] of each sequence by its region's model (normalised units)."""
+        return self.map(_sequence_errors, batch)
+
+    def open_loop_forecast(self, batch: TensorDictBase, **kwargs) -> Tensor:
+        """Open-loop polyflap forecasts [N, T, 6] by each sequence's region model."""
+        return self.map(lambda m, b: open_loop_forecast(m, b, **kwargs), batch)
+
+    def predict(self, batch: TensorDictBase) -> Tensor:
+        """One-step predictions p_{t+1} [N, T, 6] (teacher-forced) by each region's model."""
+
+        def one(model: LSTMWorldModel, sub: TensorDictBase) -> Tensor:
+            with torch.no_grad():
+                return model(sub.clone()).get(model.out_key)
+
+        return self.map(one, batch)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        first = next(iter(self.members.values()))
+        tensordict.set(first.out_key, self.predict(tensordict))
+        return tensordict
+
+    def evaluate(self, batch: TensorDictBase) -> dict[str, float]:
+        """``avg_sse``, ``std_sse`` and the physical one-step errors (mm, degrees) on ``batch``."""
+        errs = self.sequence_errors(batch)
+        pred = self.predict(batch)[:, :-1]
+        true = batch.get(("next", "polyflap_pose"))[:, 1:]
+        pe = pose_errors(pred, true)
+        return {
+            "avg_sse": float(errs.mean()),
+            "std_sse": float(errs.std()) if len(errs) > 1 else 0.0,
+            "position_mm": float(pe["position_mm"].mean()),
+            "angle_deg": float(pe["angle_deg"].mean()),
+            "n_regions": len(self.members),
+        }

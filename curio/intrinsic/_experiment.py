@@ -1,0 +1,362 @@
+"""The paper's section 7 end to end: offline machine on D_0, active IAC loop, Table 1.
+
+For each seed: D_0 (pushes from a subset of start positions), the offline
+model trained on it, then the 300-push loops over all 18 positions:
+
+- ``active``: IAC (epsilon 0.3, greedy by learning progress) with region models;
+- ``random``: uniformly random commands, one model (no partition);
+- ``random_regions``: uniformly random commands with the region partition;
+
+every loop starting from the offline model and run by a torchrl ``Collector``
+driving a :class:`~curio.intrinsic.CuriosityPolicy`. Each machine is tested on
+D_0 u D_1 of the active run (the paper's Table 1 protocol; D_1 is the data the
+active loop made) and on a common held-out set of uniformly random pushes
+over all positions (the same for every machine, so the comparison is fair).
+
+Each loop checkpoints its whole state every few pushes; ``resume`` continues a
+killed run to the same result as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import json
+import multiprocessing
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tqdm.auto import tqdm
+
+import curio
+from curio.envs import EPISODE_STEPS, collect_dataset, load_dataset, make_push_env
+from curio.intrinsic._curiosity import CuriosityPolicy, LearnerOptions, PushCommandSpace, RegionLearner
+from curio.world_models import (
+    LSTMWorldModel,
+    fit,
+    load_checkpoint,
+    make_train_config,
+    make_world_model,
+    save_checkpoint,
+    sequence_errors,
+)
+
+__all__ = ["METHODS", "D0_POSITIONS", "CuriosityConfig", "run_loop", "run_curiosity_experiment", "load_config",
+           "restore_learner", "format_table"]
+
+METHODS: tuple[str, ...] = ("active", "random", "random_regions")
+# D_0's start positions: the front ones and the back-up ones, so that the
+# offline machine sees both slides and flips; the back-down and back-centre
+# positions (10-15: slides away from the arm and tips) are new in D_1.
+D0_POSITIONS: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 7, 8, 9, 16, 17, 18)
+
+
+@dataclasses.dataclass
+class CuriosityConfig:
+    """Settings of the curiosity experiment.
+
+    Attributes:
+        out: folder for everything the experiment writes.
+        seeds: number of seeds (0, 1, ...); each has its own D_0, offline model and loops.
+        d0_size: pushes in D_0.
+        d0_positions: start positions of D_0 (the offline machine's subset).
+        iterations: active iterations I (pushes in D_1).
+        test_size: held-out uniformly random pushes over all positions, per seed.
+        methods: loops to run: active, random, random_regions.
+        kappa: split threshold (the original: pushes / 18, at least 4).
+        epsilon: probability of a random command in the active loop.
+        n_candidates: random candidates ranked by learning progress.
+        updates_per_push: gradient updates of a region's model per push.
+        batch_size: pushes per update (the new one plus replayed ones).
+        error_timing: record errors before or after the update (before/after).
+        lr: learning rate of the region models (Adam).
+        offline: a world-model checkpoint to use as the offline machine (default: train one on D_0).
+        offline_max_epochs: epoch cap of the offline training.
+        checkpoint_every: save a loop's state every this many pushes.
+        workers: processes for the loops (default: all cores).
+        progress: show progress bars.
+    """
+
+    out: str = "runs/curiosity"
+    seeds: int = 3
+    d0_size: int = 500
+    d0_positions: tuple[int, ...] = D0_POSITIONS
+    iterations: int = 300
+    test_size: int = 200
+    methods: tuple[str, ...] = METHODS
+    kappa: int = 17
+    epsilon: float = 0.3
+    n_candidates: int = 1000
+    updates_per_push: int = 4
+    batch_size: int = 8
+    error_timing: str = "before"
+    lr: float = 3e-3
+    offline: str | None = None
+    offline_max_epochs: int = 150
+    checkpoint_every: int = 20
+    workers: int | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad or not self.methods:
+            raise ValueError(f"methods must be a non-empty subset of {list(METHODS)}, got {list(self.methods)}")
+        for name in ("seeds", "d0_size", "iterations", "test_size", "checkpoint_every"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"CuriosityConfig.{name} must be a positive int, got {v!r}")
+        if self.d0_size < 4:
+            raise ValueError(f"CuriosityConfig.d0_size must be >= 4 (a tenth is held out for early stopping), got {self.d0_size}")
+        self.d0_positions = tuple(int(p) for p in self.d0_positions)
+        self.methods = tuple(self.methods)
+
+    def learner_options(self, method: str) -> LearnerOptions:
+        """The learner of a loop: the active one, or a random baseline."""
+        return LearnerOptions(
+            kappa=self.kappa, epsilon=self.epsilon if method == "active" else 1.0, n_candidates=self.n_candidates,
+            split=method != "random", updates_per_push=self.updates_per_push, batch_size=self.batch_size,
+            error_timing=self.error_timing,  # type: ignore[arg-type]
+        )
+
+
+def _atomic_torch_save(obj: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def load_config(out: str | os.PathLike) -> CuriosityConfig:
+    """The config saved in an experiment folder (for ``--resume``)."""
+    path = Path(out) / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"no experiment to resume at out={str(out)!r} (config.json missing)")
+    d = json.loads(path.read_text())
+    d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    return CuriosityConfig(**d)
+
+
+# ---------------------------------------------------------------------------- data and offline machine
+def _dataset(path: Path, n: int, seed: int, positions: Sequence[int] | None, progress: bool, workers: int | None) -> TensorDictBase:
+    if path.exists():
+        return load_dataset(path)
+    return collect_dataset(n, seed=seed, out=path, start_positions=positions, progress=progress, num_workers=workers)
+
+
+def _offline_model(cfg: CuriosityConfig, seed: int, d0: TensorDictBase, folder: Path) -> LSTMWorldModel:
+    path = folder / "offline.pt"
+    if path.exists():
+        return load_checkpoint(path)
+    if cfg.offline is not None:
+        model = load_checkpoint(cfg.offline)
+    else:
+        g = torch.Generator().manual_seed(10_000 + seed)
+        perm = torch.randperm(d0.batch_size[0], generator=g)
+        n_test = max(1, d0.batch_size[0] // 10)
+        config = make_train_config("default", max_epochs=cfg.offline_max_epochs)
+        model = make_world_model(config, generator=g)
+        fit(model, d0[perm[n_test:]], d0[perm[:n_test]], config, generator=g, progress=cfg.progress)
+    save_checkpoint(model, path, extra={"seed": seed, "d0_size": int(d0.batch_size[0])})
+    return model
+
+
+# ---------------------------------------------------------------------------- one loop
+def run_loop(
+    model: LSTMWorldModel,
+    cfg: CuriosityConfig,
+    method: str,
+    seed: int,
+    folder: str | os.PathLike,
+    *,
+    stop_after: int | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) one active/random loop of ``cfg.iterations`` pushes.
+
+    The learner's state and the pushes so far are checkpointed to
+    ``folder/checkpoint.pt`` every ``cfg.checkpoint_every`` pushes; a call on a
+    folder with a checkpoint continues from it. The finished loop is saved to
+    ``folder/result.pt`` (and returned from there on later calls).
+
+    Args:
+        model: the offline machine M_0.
+        cfg: the experiment settings.
+        method: ``"active"``, ``"random"`` or ``"random_regions"``.
+        seed: the loop's seed.
+        folder: where its checkpoint and result go.
+        stop_after: stop (raise ``KeyboardInterrupt``) once this many pushes
+            are done, as a kill would, without a final checkpoint (for tests).
+
+    Returns:
+        ``{"pushes": TensorDict [I, T], "learner": state_dict, "history": [...]}``.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+    folder = Path(folder)
+    result_path, ckpt_path = folder / "result.pt", folder / "checkpoint.pt"
+    if result_path.exists():
+        return torch.load(result_path, weights_only=False)
+    torch.set_num_threads(1)
+    space = PushCommandSpace()
+    learner = RegionLearner(model, space, cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
+                            seed=1000 * seed + METHODS.index(method))
+    pushes: list[TensorDictBase] = []
+    if ckpt_path.exists():
+        ckpt = torch.load(ckpt_path, weights_only=False)
+        learner.load_state_dict(ckpt["learner"])
+        pushes = list(ckpt["pushes"].unbind(0)) if ckpt["pushes"] is not None else []
+    from torchrl.collectors import Collector
+
+    remaining = cfg.iterations - len(pushes)
+    if remaining > 0:
+        collector = Collector(make_push_env(), CuriosityPolicy(learner), frames_per_batch=EPISODE_STEPS,
+                              total_frames=EPISODE_STEPS * remaining)
+        bar = tqdm(total=cfg.iterations, initial=len(pushes), desc=f"{method} seed {seed}", unit="push",
+                   disable=not cfg.progress, leave=False)
+        try:
+            for batch in collector:
+                push = batch.reshape(-1).exclude("collector")
+                learner.observe(push)
+                pushes.append(push.clone())
+                bar.update(1)
+                done = len(pushes)
+                if done % cfg.checkpoint_every == 0 and done < cfg.iterations:
+                    _atomic_torch_save({"learner": learner.state_dict(), "pushes": torch.stack(pushes)}, ckpt_path)
+                if stop_after is not None and done >= stop_after:
+                    raise KeyboardInterrupt(f"stopped after {done} pushes")
+        finally:
+            bar.close()
+            collector.shutdown()
+    result = {"pushes": torch.stack(pushes), "learner": learner.state_dict(), "history": learner.history}
+    _atomic_torch_save(result, result_path)
+    ckpt_path.unlink(missing_ok=True)
+    return result
+
+
+def _loop_job(args: tuple) -> tuple[str, int]:
+    model_path, cfg_dict, method, seed, folder = args
+    cfg = CuriosityConfig(**cfg_dict)
+    cfg.progress = False
+    run_loop(load_checkpoint(model_path), cfg, method, seed, folder)
+    return method, seed
+
+
+def restore_learner(model: LSTMWorldModel, cfg: CuriosityConfig, method: str, state: dict) -> RegionLearner:
+    """A :class:`RegionLearner` holding a loop's saved state."""
+    learner = RegionLearner(model, PushCommandSpace(), cfg.learner_options(method), make_train_config("default", lr=cfg.lr))
+    learner.load_state_dict(state)
+    return learner
+
+
+# ---------------------------------------------------------------------------- the whole experiment
+def _mean_std(values: Sequence[float]) -> tuple[float, float]:
+    t = torch.tensor(values, dtype=torch.float64)
+    return float(t.mean()), float(t.std()) if len(values) > 1 else 0.0
+
+
+def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
+    """Run (or resume) the whole experiment; writes ``table1.json`` and the figures to ``cfg.out``."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_json = json.dumps(dataclasses.asdict(cfg), indent=1)
+    config_path = out / "config.json"
+    if config_path.exists() and json.loads(config_path.read_text()) != json.loads(cfg_json):
+        raise ValueError(f"out={str(out)!r} holds an experiment with another config; use --resume or another --out")
+    _atomic_write_text(config_path, cfg_json)
+
+    jobs = []
+    models: dict[int, LSTMWorldModel] = {}
+    data: dict[int, dict[str, TensorDictBase]] = {}
+    for seed in range(cfg.seeds):
+        folder = out / f"seed_{seed}"
+        d0 = _dataset(folder / "d0", cfg.d0_size, 100 + seed, cfg.d0_positions, cfg.progress, cfg.workers)
+        test = _dataset(folder / "test", cfg.test_size, 200 + seed, None, cfg.progress, cfg.workers)
+        models[seed] = _offline_model(cfg, seed, d0, folder)
+        data[seed] = {"d0": d0, "test": test}
+        for method in cfg.methods:
+            jobs.append((str(folder / "offline.pt"), dataclasses.asdict(cfg), method, seed, str(folder / method)))
+
+    workers = min(cfg.workers or os.cpu_count() or 1, len(jobs))
+    bar = tqdm(total=len(jobs), desc="loops", unit="loop", disable=not cfg.progress)
+    if workers <= 1:
+        for job in jobs:
+            _loop_job(job)
+            bar.update(1)
+    else:
+        ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            for fut in concurrent.futures.as_completed([pool.submit(_loop_job, j) for j in jobs]):
+                fut.result()
+                bar.update(1)
+    bar.close()
+
+    per_seed: list[dict[str, Any]] = []
+    learners: dict[tuple[str, int], RegionLearner] = {}
+    results: dict[tuple[str, int], dict] = {}
+    for seed in range(cfg.seeds):
+        folder = out / f"seed_{seed}"
+        d0, test = data[seed]["d0"], data[seed]["test"]
+        row: dict[str, Any] = {"seed": seed}
+        for method in cfg.methods:
+            res = run_loop(models[seed], cfg, method, seed, folder / method)
+            results[(method, seed)] = res
+            learners[(method, seed)] = restore_learner(models[seed], cfg, method, res["learner"])
+        d1 = results[("active", seed)]["pushes"] if "active" in cfg.methods else results[(cfg.methods[0], seed)]["pushes"]
+        union = torch.cat([d0, d1], 0)
+        row["offline"] = {"avg_sse": float(sequence_errors(models[seed], union).mean()),
+                          "heldout_avg_sse": float(sequence_errors(models[seed], test).mean())}
+        for method in cfg.methods:
+            ens = learners[(method, seed)].ensemble()
+            own = torch.cat([d0, results[(method, seed)]["pushes"]], 0)
+            row[method] = {"avg_sse": float(ens.sequence_errors(union).mean()),
+                           "own_d0_d1_avg_sse": float(ens.sequence_errors(own).mean()),
+                           "heldout_avg_sse": float(ens.sequence_errors(test).mean()),
+                           "n_regions": len(ens.members)}
+        per_seed.append(row)
+
+    table: dict[str, Any] = {}
+    for name in ("offline", *cfg.methods):
+        sse = [r[name]["avg_sse"] for r in per_seed]
+        held = [r[name]["heldout_avg_sse"] for r in per_seed]
+        mean, std = _mean_std(sse)
+        hmean, hstd = _mean_std(held)
+        table[name] = {"avg_sse": mean, "std": std, "heldout_avg_sse": hmean, "heldout_std": hstd, "per_seed": sse}
+    table["config"] = {**dataclasses.asdict(cfg), "curio_version": curio.__version__,
+                       "test_set": "D_0 u D_1 of the active run (Table 1); heldout: uniform pushes over all 18 positions"}
+    table["per_seed"] = per_seed
+    _atomic_write_text(out / "table1.json", json.dumps(table, indent=1))
+
+    from curio.intrinsic._plots import write_figures
+
+    write_figures(cfg, out, models, data, results, learners)
+    print(format_table(table))
+    return table
+
+
+def format_table(table: dict[str, Any]) -> str:
+    """Table 1 as text: Avg SSE on D_0 u D_1 and on the held-out set, mean +- std over seeds."""
+    lines = [f"{'machine':<16}{'Avg SSE (D0 u D1)':>22}{'Avg SSE (held-out)':>22}"]
+    paper = {"offline": "0.4251", "active": "0.2120"}
+    for name, row in table.items():
+        if name in ("config", "per_seed"):
+            continue
+        lines.append(f"{name:<16}{row['avg_sse']:>14.4f} +- {row['std']:<6.4f}{row['heldout_avg_sse']:>14.4f} +- {row['heldout_std']:<6.4f}"
+                     + (f"  (paper: {paper[name]})" if name in paper else ""))
+    return "\n".join(lines)
