@@ -1,0 +1,324 @@
+"""Tests of the intrinsic-reward transforms on the real push environment and world model."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torchrl.envs import Compose, SerialEnv, TransformedEnv
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from curio.envs import HoldCommand, command_to_action, make_push_env
+from curio.intrinsic import IAC
+from curio.intrinsic._reward import LearningProgressReward, PredictionErrorReward
+from curio.world_models import LSTMWorldModel, WorldModelTrainer, make_train_config
+
+torch.set_num_threads(1)
+
+COMMANDS = ((5, 90.0), (10, 75.0))
+T = 91
+
+
+def _action(i: int) -> torch.Tensor:
+    return command_to_action(*COMMANDS[i])
+
+
+@pytest.fixture(scope="module")
+def pushes():
+    """Two real pushes [2, 91] (one per command)."""
+    env = make_push_env()
+    return torch.stack([env.rollout(T, HoldCommand(_action(i))) for i in range(2)])
+
+
+@pytest.fixture(scope="module")
+def model(pushes):
+    """An untrained model with its normalisation fitted on the pushes."""
+    m = LSTMWorldModel(generator=torch.Generator().manual_seed(0))
+    m.fit_normalization(pushes)
+    return m
+
+
+def _rollout(transform, i: int = 0, steps: int = T, **kwargs):
+    env = TransformedEnv(make_push_env(), transform)
+    return env.rollout(steps, HoldCommand(_action(i)), **kwargs)
+
+
+def _independent_errors(model, push, physical: bool = False):
+    """Squared errors [T - 1] of the recurrent-mode predictions of a whole push against the next poses."""
+    keys = [("next", "motor_command"), ("next", "effector_pose"), ("next", "polyflap_pose"), "is_init"]
+    with torch.no_grad():
+        out = model(push.select(*keys).clone())
+    pred = out["next", "polyflap_pose_pred"][:-1]
+    target = push["next", "polyflap_pose"][1:]
+    diff = pred - target
+    if not physical:
+        diff = diff / model.features.polyflap_scale
+    return diff.pow(2).sum(-1)
+
+
+def _theta_iac(**kwargs) -> IAC:
+    return IAC(torch.tensor([math.pi / 3]), torch.tensor([2 * math.pi / 3]), kappa=4, tau=1, theta=2, seed=0, **kwargs)
+
+
+def _theta(m: torch.Tensor) -> torch.Tensor:
+    return m[-1:].double()
+
+
+# ---------------------------------------------------------------- specs
+
+
+def test_check_env_specs_each_transform_and_composed(model):
+    check_env_specs(TransformedEnv(make_push_env(), Compose(PredictionErrorReward(model))))
+    check_env_specs(TransformedEnv(make_push_env(), Compose(LearningProgressReward(_theta_iac(), command_fn=_theta))))
+    both = Compose(
+        PredictionErrorReward(model, reward_key="pe_reward", add_to_reward=True, normalize=True),
+        LearningProgressReward(_theta_iac(), command_fn=_theta, reward_key="lp_reward", add_to_reward=True),
+    )
+    env = TransformedEnv(make_push_env(), both)
+    check_env_specs(env)
+    assert "pe_reward" in env.full_reward_spec.keys() and "lp_reward" in env.full_reward_spec.keys()
+    # the carried state is declared both as observation and as state
+    assert ("world_model_state", "recurrent_state_h") in env.full_state_spec.keys(True, True)
+    assert ("world_model_state", "prediction") in env.full_observation_spec.keys(True, True)
+
+
+def test_check_env_specs_batched(model):
+    env = TransformedEnv(SerialEnv(2, make_push_env), PredictionErrorReward(model))
+    try:
+        check_env_specs(env)
+        assert env.full_reward_spec["intrinsic_reward"].shape == (2, 1)
+    finally:
+        env.close()
+
+
+# ---------------------------------------------------------------- prediction error
+
+
+@pytest.mark.parametrize("units", ["normalized", "physical"])
+def test_prediction_error_matches_independent_computation(model, units):
+    td = _rollout(PredictionErrorReward(model, units=units))
+    r = td["next", "intrinsic_reward"]
+    assert r.shape == (T, 1) and r.dtype == torch.float32
+    assert r[0].item() == 0.0
+    expected = _independent_errors(model, td, physical=units == "physical")
+    torch.testing.assert_close(r[1:, 0], expected, atol=1e-5, rtol=1e-5)
+    assert (r[1:] > 0).all()
+
+
+def test_prediction_error_resets_between_episodes(model):
+    td = _rollout(PredictionErrorReward(model), steps=T + 5, break_when_any_done=False)
+    r = td["next", "intrinsic_reward"][:, 0]
+    assert bool(td["is_init"][T]) and r[T].item() == 0.0
+    # the same command again: the second episode repeats the first one's rewards
+    torch.testing.assert_close(r[T : T + 5], r[:5], atol=1e-6, rtol=1e-6)
+
+
+def test_forward_relabels_stored_trajectories(model, pushes):
+    transform = PredictionErrorReward(model)
+    td = _rollout(transform)
+    relabelled = transform.forward(td.clone())
+    torch.testing.assert_close(relabelled["next", "intrinsic_reward"], td["next", "intrinsic_reward"], atol=1e-5, rtol=1e-5)
+    batch = transform.forward(pushes.clone())
+    assert batch["next", "intrinsic_reward"].shape == (2, T, 1)
+    torch.testing.assert_close(batch["next", "intrinsic_reward"][0], td["next", "intrinsic_reward"], atol=1e-5, rtol=1e-5)
+
+
+def test_trained_model_gives_lower_reward(model, pushes):
+    trained = model.clone()
+    trainer = WorldModelTrainer(trained, make_train_config(lr=1e-2))
+    torch.manual_seed(0)
+    for _ in range(200):
+        trainer.step(pushes)
+    before = _rollout(PredictionErrorReward(model))["next", "intrinsic_reward"].sum()
+    after = _rollout(PredictionErrorReward(trained))["next", "intrinsic_reward"].sum()
+    assert after < 0.1 * before
+
+
+def test_add_to_reward_and_scale(model):
+    plain = _rollout(PredictionErrorReward(model))
+    added = _rollout(PredictionErrorReward(model, add_to_reward=True, scale=0.25))
+    intrinsic = added["next", "intrinsic_reward"]
+    torch.testing.assert_close(intrinsic, plain["next", "intrinsic_reward"])
+    torch.testing.assert_close(added["next", "reward"], plain["next", "reward"] + 0.25 * intrinsic)
+
+
+def test_normalize_keeps_running_stats_as_buffers(model):
+    raw = _rollout(PredictionErrorReward(model))["next", "intrinsic_reward"][1:, 0]
+    transform = PredictionErrorReward(model, normalize=True)
+    state = transform.state_dict()
+    assert {"reward_mean", "reward_var", "reward_count"} <= set(state)
+    assert {k for k, _ in transform.named_buffers()} >= {"reward_mean", "reward_var", "reward_count"}
+    env = TransformedEnv(make_push_env(), transform)
+    policy = HoldCommand(_action(0))
+    r = env.rollout(T, policy)["next", "intrinsic_reward"][:, 0]
+    assert r[0].item() == 0.0
+    assert transform.reward_count.item() == T - 1  # the first step (no prediction) is not counted
+    torch.testing.assert_close(transform.reward_mean, raw.mean(), rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(transform.reward_var, raw.var(unbiased=False), rtol=1e-4, atol=1e-6)
+    # the last reward is divided by the std of all the rewards seen
+    torch.testing.assert_close(r[-1], raw[-1] / raw.var(unbiased=False).sqrt(), rtol=1e-4, atol=1e-6)
+    assert transform.state_dict()["reward_count"].item() == T - 1
+    # frozen statistics are used without updating them; a copy loads them
+    transform.update_stats = False
+    frozen = env.rollout(T, policy)["next", "intrinsic_reward"][:, 0]
+    assert transform.reward_count.item() == T - 1
+    torch.testing.assert_close(frozen[1:], raw / raw.var(unbiased=False).sqrt(), rtol=1e-4, atol=1e-6)
+    other = PredictionErrorReward(model, normalize=True)
+    other.load_state_dict(transform.state_dict())
+    assert other.reward_count.item() == T - 1
+
+
+def test_batched_serial_env_matches_single_envs(model):
+    env = TransformedEnv(SerialEnv(2, make_push_env), PredictionErrorReward(model))
+    try:
+        actions = torch.stack([_action(0), _action(1)])
+        td = env.rollout(T, HoldCommand(actions))
+        assert td.batch_size == (2, T)
+        r = td["next", "intrinsic_reward"]
+        assert r.shape == (2, T, 1) and (r[:, 0] == 0).all()
+        for i in range(2):
+            single = _rollout(PredictionErrorReward(model), i=i)
+            torch.testing.assert_close(r[i], single["next", "intrinsic_reward"], atol=1e-5, rtol=1e-5)
+        # a partial reset zeroes the carried state of the reset env only
+        out = env.reset()
+        out = env.step(out.set("action", actions))
+        out = step_mdp(out)
+        h_before = out["world_model_state", "recurrent_state_h"].clone()
+        assert (h_before != 0).all(-1).all()
+        out.set("_reset", torch.tensor([[True], [False]]))
+        out = env.reset(out)
+        h = out["world_model_state", "recurrent_state_h"]
+        assert (h[0] == 0).all() and torch.equal(h[1], h_before[1])
+        assert not out["world_model_state", "has_prediction"][0] and out["world_model_state", "has_prediction"][1]
+    finally:
+        env.close()
+
+
+def test_custom_keys(model):
+    transform = PredictionErrorReward(model, reward_key="curiosity", state_key=("wm", "s"))
+    td = _rollout(transform)
+    assert "curiosity" in td["next"].keys() and "intrinsic_reward" not in td["next"].keys()
+    assert ("wm", "s", "prediction") in td.keys(True, True)
+
+
+# ---------------------------------------------------------------- learning progress
+
+
+def test_learning_progress_equals_iac_interest_and_follows_updates():
+    iac = _theta_iac()
+    env = TransformedEnv(make_push_env(), LearningProgressReward(iac, command_fn=_theta))
+    policy = HoldCommand(_action(0))
+    command = torch.tensor([math.radians(COMMANDS[0][1])], dtype=torch.float64)
+    # a region without samples: empty_reward (0), not the -1e5 ranking sentinel
+    assert (env.rollout(T, policy)["next", "intrinsic_reward"] == 0).all()
+    for error in (1.0, 0.6):
+        iac.update(command, torch.zeros(3, 2), error)
+    r1 = env.rollout(T, policy)["next", "intrinsic_reward"]
+    lp1 = iac.interest(iac.region_of(command))
+    assert r1.shape == (T, 1)
+    torch.testing.assert_close(r1, torch.full((T, 1), lp1))
+    assert lp1 != 0
+    iac.update(command, torch.zeros(3, 2), 0.1)
+    r2 = env.rollout(T, policy)["next", "intrinsic_reward"]
+    lp2 = iac.interest(iac.region_of(command))
+    assert lp2 != lp1
+    torch.testing.assert_close(r2, torch.full((T, 1), lp2))
+
+
+def test_learning_progress_batched_and_added_to_reward():
+    iac = _theta_iac()
+    for th, errors in ((60.0, (1.0, 0.5)), (80.0, (1.0, 0.9)), (100.0, (0.2, 0.8)), (115.0, (1.0, 0.1)), (70.0, (0.5,))):
+        for e in errors:
+            iac.update(torch.tensor([math.radians(th)], dtype=torch.float64), torch.full((2, 1), th), e)
+    assert len(iac.regions) > 1
+    env = TransformedEnv(SerialEnv(2, make_push_env), LearningProgressReward(iac, command_fn=_theta, add_to_reward=True, scale=2.0))
+    try:
+        actions = torch.stack([_action(0), _action(1)])
+        td = env.rollout(5, HoldCommand(actions))
+        r = td["next", "intrinsic_reward"]
+        assert r.shape == (2, 5, 1)
+        for i in range(2):
+            region = iac.region_of(torch.tensor([math.radians(COMMANDS[i][1])], dtype=torch.float64))
+            expected = iac.interest(region)
+            expected = 0.0 if expected == -1e5 else expected
+            torch.testing.assert_close(r[i], torch.full((5, 1), expected))
+        base = make_push_env().rollout(5, HoldCommand(_action(0)))["next", "reward"]
+        torch.testing.assert_close(td["next", "reward"][0], base + 2.0 * r[0])
+    finally:
+        env.close()
+
+
+def test_learning_progress_forward_and_command_fn_none(pushes):
+    iac = _theta_iac()
+    iac.update(torch.tensor([math.pi / 2], dtype=torch.float64), torch.zeros(1, 1), 1.0)
+    iac.update(torch.tensor([math.pi / 2], dtype=torch.float64), torch.zeros(1, 1), 0.5)
+    lp = iac.interest(0)
+    assert lp == pytest.approx(0.25)  # tau=1, theta=2: mean(1.0) - mean(1.0, 0.5)
+    out = LearningProgressReward(iac, command_fn=_theta).forward(pushes.clone())
+    torch.testing.assert_close(out["next", "intrinsic_reward"], torch.full((2, T, 1), lp))
+    none = LearningProgressReward(iac, command_fn=lambda m: None).forward(pushes.clone())
+    assert (none["next", "intrinsic_reward"] == 0).all()
+
+
+def test_learning_progress_command_outside_box_raises():
+    env = TransformedEnv(make_push_env(), LearningProgressReward(_theta_iac()))  # identity: a 7-D command
+    with pytest.raises(ValueError, match="command_fn"):
+        env.rollout(2, HoldCommand(_action(0)))
+
+
+# ---------------------------------------------------------------- bad arguments
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"units": "metres"}, "units"),
+        ({"scale": float("nan")}, "scale"),
+        ({"scale": "1"}, "scale"),
+        ({"add_to_reward": 1}, "add_to_reward"),
+        ({"normalize": "yes"}, "normalize"),
+        ({"update_stats": None}, "update_stats"),
+        ({"reward_key": ""}, "reward_key"),
+        ({"reward_key": "reward"}, "reward_key"),
+        ({"target_key": ("next", "polyflap_pose")}, "target_key"),
+        ({"target_key": 3}, "target_key"),
+        ({"state_key": None}, "state_key"),
+        ({"state_specs": {"h": 3}}, "state_specs"),
+        ({"feature_block": 1}, "feature_block"),
+    ],
+)
+def test_prediction_error_bad_arguments(model, kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        PredictionErrorReward(model, **kwargs)
+
+
+def test_prediction_error_bad_model():
+    with pytest.raises(ValueError, match="model"):
+        PredictionErrorReward("not a model")
+    plain = torch.nn.Linear(2, 2)
+    with pytest.raises(ValueError, match="target_key"):
+        PredictionErrorReward(plain)
+    with pytest.raises(ValueError, match="units"):
+        PredictionErrorReward(plain, target_key="polyflap_pose", prediction_key="pred", state_specs={})
+    with pytest.raises(ValueError, match="state_specs"):
+        PredictionErrorReward(plain, target_key="polyflap_pose", prediction_key="pred", units="physical")
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"command_fn": 3}, "command_fn"),
+        ({"empty_reward": float("inf")}, "empty_reward"),
+        ({"command_key": ()}, "command_key"),
+        ({"scale": None}, "scale"),
+    ],
+)
+def test_learning_progress_bad_arguments(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        LearningProgressReward(_theta_iac(), **kwargs)
+
+
+def test_learning_progress_bad_iac():
+    with pytest.raises(ValueError, match="iac"):
+        LearningProgressReward(object())
