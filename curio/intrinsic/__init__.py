@@ -7,7 +7,9 @@ epsilon-greedily by learning progress (:mod:`curio.intrinsic._iac`).
 :class:`RegionLearner` keeps a world model and a replay buffer per region and
 :class:`CuriosityPolicy` drives a TorchRL collector with it
 (:mod:`curio.intrinsic._curiosity`); :class:`RegionEnsemble` routes sequences
-to their region's model.
+to their region's model. :class:`PredictionErrorReward` and
+:class:`LearningProgressReward` are TorchRL transforms that write curiosity
+rewards for other experiments (:mod:`curio.intrinsic._reward`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from curio.intrinsic._experiment import (
     run_curiosity_experiment,
     run_loop,
 )
+from curio.intrinsic._reward import LearningProgressReward, PredictionErrorReward
 from curio.intrinsic._iac import (
     EMPTY_REGION_SCORE,
     IAC,
@@ -41,6 +44,8 @@ from curio.intrinsic._iac import (
 )
 
 __all__ = [
+    "LearningProgressReward",
+    "PredictionErrorReward",
     "D0_POSITIONS",
     "METHODS",
     "CuriosityConfig",

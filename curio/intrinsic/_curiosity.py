@@ -325,8 +325,11 @@ class RegionLearner:
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue exactly: interest model, models, optimisers, buffers, generators."""
-        return {
+        """Everything needed to continue exactly: interest model, models, optimisers, buffers, generators.
+
+        A copy: it does not change as the learner goes on.
+        """
+        return copy.deepcopy({
             "version": 1,
             "options": dataclasses.asdict(self.options),
             "iac": self.iac.state_dict(),
@@ -336,8 +339,8 @@ class RegionLearner:
             "buffers": {k: _buffer_contents(b) for k, b in self.buffers.items()},
             "pending": self.pending,
             "pending_random": self.pending_random,
-            "history": copy.deepcopy(self.history),
-        }
+            "history": self.history,
+        })
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a :meth:`state_dict` (into a learner built with the same model config and options)."""

@@ -189,7 +189,7 @@ class PredictionErrorReward(_IntrinsicReward):
         >>> from torchrl.envs import TransformedEnv, check_env_specs
         >>> from curio.envs import make_push_env, command_to_action, HoldCommand
         >>> from curio.world_models import LSTMWorldModel
-        >>> from curio.intrinsic._reward import PredictionErrorReward
+        >>> from curio.intrinsic import PredictionErrorReward
         >>> env = make_push_env()
         >>> push = env.rollout(91, HoldCommand(command_to_action(5, 90.0)))
         >>> model = LSTMWorldModel(generator=torch.Generator().manual_seed(0))
@@ -496,7 +496,7 @@ class LearningProgressReward(_IntrinsicReward):
         >>> from torchrl.envs import TransformedEnv
         >>> from curio.envs import make_push_env, command_to_action, HoldCommand
         >>> from curio.intrinsic import IAC
-        >>> from curio.intrinsic._reward import LearningProgressReward
+        >>> from curio.intrinsic import LearningProgressReward
         >>> iac = IAC(torch.tensor([math.pi / 3]), torch.tensor([2 * math.pi / 3]), kappa=4, tau=1, theta=2, seed=0)
         >>> theta = lambda m: m[-1:].double()  # the push direction, the last entry of m
         >>> env = TransformedEnv(make_push_env(), LearningProgressReward(iac, command_fn=theta))

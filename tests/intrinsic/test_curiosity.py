@@ -1,0 +1,186 @@
+"""The active loop: region learner, collector policy, ensemble, checkpoints and resume."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import pytest
+import torch
+from torchrl.collectors import Collector
+
+from curio.envs import EPISODE_STEPS, collect_pushes, make_push_env
+from curio.intrinsic import (
+    CuriosityConfig,
+    CuriosityPolicy,
+    LearnerOptions,
+    PushCommandSpace,
+    RegionEnsemble,
+    RegionLearner,
+    run_loop,
+)
+from curio.world_models import LSTMWorldModel, sequence_errors
+
+
+@pytest.fixture(scope="module")
+def model():
+    pushes = collect_pushes([2, 17, 11, 5], [90.0, 90.0, 70.0, 100.0], num_workers=1, progress=False)
+    m = LSTMWorldModel(generator=torch.Generator().manual_seed(0))
+    m.fit_normalization(pushes)
+    return m
+
+
+def _run(learner: RegionLearner, n: int) -> list:
+    env = make_push_env()
+    collector = Collector(env, CuriosityPolicy(learner), frames_per_batch=EPISODE_STEPS, total_frames=EPISODE_STEPS * n)
+    pushes = []
+    try:
+        for batch in collector:
+            push = batch.reshape(-1).exclude("collector")
+            learner.observe(push)
+            pushes.append(push)
+    finally:
+        collector.shutdown()
+    return pushes
+
+
+def test_command_space_round_trip_and_sampler():
+    space = PushCommandSpace()
+    for position in (1, 9, 10, 18):
+        assert space.decode(space.encode(position, 73.0)) == (position, 73.0)
+    cands = space.sampler(500, torch.Generator().manual_seed(0))
+    assert ((cands >= space.low) & (cands <= space.high)).all()
+    assert {space.decode(c)[0] for c in cands} == set(range(1, 19))
+    with pytest.raises(ValueError, match="position"):
+        space.encode(19, 90.0)
+    with pytest.raises(ValueError, match="motor_command"):
+        space.from_motor_command(torch.zeros(3))
+
+
+def test_pushes_reach_their_regions_buffer_and_splits_divide_it(model):
+    learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=0)
+    pushes = _run(learner, 10)
+    assert len(learner.iac.events) >= 2
+    assert sorted(learner.models) == sorted(r.id for r in learner.iac.regions)
+    total = 0
+    for region in learner.iac.regions:
+        buffer = learner.buffers[region.id]
+        assert len(buffer) == region.n_samples
+        total += len(buffer)
+        if len(buffer):
+            stored = buffer.storage[torch.arange(len(buffer))]
+            commands = learner.space.from_motor_command(stored["next", "motor_command"][:, 0])
+            assert learner.iac.regions_of(commands).tolist() == [region.id] * len(buffer)
+    assert total == len(pushes) == 10
+    # Each push was made with a command the learner drew: theta in whole degrees, as its sampler draws.
+    assert all(abs(h["theta_deg"] - round(h["theta_deg"])) < 1e-3 for h in learner.history)
+
+
+def test_children_inherit_weights_optimiser_and_histories(model):
+    learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=1)
+    env = make_push_env()
+    policy = CuriosityPolicy(learner)
+    for _ in range(12):
+        parent = {k: {n: v.clone() for n, v in m.state_dict().items()} for k, m in learner.models.items()}
+        parent_opt = {k: copy.deepcopy(o.state_dict()["state"]) for k, o in learner.optimizers.items()}
+        errors = {r.id: list(r.errors) for r in learner.iac.regions}
+        n_events = len(learner.iac.events)
+        push = env.rollout(EPISODE_STEPS, policy)
+        result = learner.observe(push)
+        if len(learner.iac.events) > n_events:
+            event = learner.iac.events[-1]
+            other = event.right if result["region"] == event.left else event.left
+            for name, value in learner.models[other].state_dict().items():
+                assert torch.equal(value, parent[event.parent][name]), name
+            assert list(learner.iac.node(other).errors) == errors[event.parent]
+            assert list(learner.iac.node(result["region"]).errors) == errors[event.parent] + [pytest.approx(result["error"])]
+            assert event.parent not in learner.models
+            other_state = learner.optimizers[other].state_dict()["state"]
+            assert other_state.keys() == parent_opt[event.parent].keys()
+            for i, st in other_state.items():
+                for name, value in st.items():
+                    assert torch.equal(torch.as_tensor(value), torch.as_tensor(parent_opt[event.parent][i][name]))
+            break
+    else:
+        pytest.fail("no split in 12 pushes with kappa=3")
+
+
+def test_error_is_recorded_before_or_after_the_update(model):
+    push = collect_pushes([17], [90.0], num_workers=1, progress=False)[0]
+    errors = {}
+    for timing in ("before", "after"):
+        learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(updates_per_push=20, batch_size=1, error_timing=timing), seed=0)
+        learner.next_command()
+        learner.pending = learner.space.from_motor_command(push["next", "motor_command"][0])
+        errors[timing] = learner.observe(push)["error"]
+    untrained = float(sequence_errors(model, push.unsqueeze(0))[0])
+    assert errors["before"] == pytest.approx(untrained, rel=1e-5)
+    assert errors["after"] < 0.5 * errors["before"]
+
+
+def test_a_pushed_command_that_is_not_the_pending_one_is_refused(model):
+    learner = RegionLearner(model, PushCommandSpace(), seed=0)
+    learner.next_command()
+    learner.pending = learner.space.encode(1, 60.0)
+    push = collect_pushes([18], [119.0], num_workers=1, progress=False)[0]
+    with pytest.raises(ValueError, match="pending command"):
+        learner.observe(push)
+
+
+def test_ensemble_routes_each_sequence_to_its_region_model(model):
+    learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=2, batch_size=2), seed=2)
+    pushes = torch.stack(_run(learner, 8))
+    ensemble = learner.ensemble()
+    assert isinstance(ensemble, RegionEnsemble) and len(ensemble.members) == len(learner.models)
+    regions = ensemble.regions_of(pushes)
+    expected = torch.stack([sequence_errors(learner.models[int(r)], pushes[i : i + 1])[0] for i, r in enumerate(regions)])
+    assert torch.allclose(ensemble.sequence_errors(pushes), expected, rtol=1e-5, atol=1e-7)
+    forecast = ensemble.open_loop_forecast(pushes)
+    assert forecast.shape == (8, EPISODE_STEPS, 6)
+    out = ensemble(pushes.clone())
+    assert out["next", "polyflap_pose_pred"].shape == (8, EPISODE_STEPS, 6)
+    stats = ensemble.evaluate(pushes)
+    assert stats["avg_sse"] == pytest.approx(float(expected.mean()), rel=1e-5)
+
+
+def test_learner_state_dict_round_trip_continues_identically(model):
+    a = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=3)
+    _run(a, 5)
+    b = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=99)
+    b.load_state_dict(a.state_dict())
+    _run(a, 3)
+    _run(b, 3)
+    assert a.history == b.history
+    for k in a.models:
+        for (n, va), vb in zip(a.models[k].state_dict().items(), b.models[k].state_dict().values()):
+            assert torch.equal(va, vb), n
+    with pytest.raises(ValueError, match="LearnerOptions"):
+        RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=5), seed=0).load_state_dict(a.state_dict())
+
+
+def test_resume_after_an_interruption_equals_the_uninterrupted_run(model, tmp_path):
+    cfg = CuriosityConfig(out=str(tmp_path), iterations=7, checkpoint_every=3, kappa=3, updates_per_push=1, batch_size=2,
+                          n_candidates=50, progress=False)
+    whole = run_loop(model, cfg, "active", 0, tmp_path / "whole")
+    with pytest.raises(KeyboardInterrupt):
+        run_loop(model, cfg, "active", 0, tmp_path / "killed", stop_after=5)
+    assert (tmp_path / "killed" / "checkpoint.pt").exists() and not (tmp_path / "killed" / "result.pt").exists()
+    resumed = run_loop(model, cfg, "active", 0, tmp_path / "killed")
+    assert resumed["history"] == whole["history"]
+    assert resumed["pushes"].batch_size == (7, EPISODE_STEPS)
+    assert torch.equal(resumed["pushes"]["next", "polyflap_pose"], whole["pushes"]["next", "polyflap_pose"])
+    for k, sd in whole["learner"]["models"].items():
+        for name, value in sd.items():
+            assert torch.equal(value, resumed["learner"]["models"][k][name]), name
+    assert not (tmp_path / "killed" / "checkpoint.pt").exists()
+
+
+def test_random_baselines_pick_uniformly_and_the_single_model_never_splits(model, tmp_path):
+    cfg = CuriosityConfig(out=str(tmp_path), iterations=6, kappa=2, updates_per_push=1, batch_size=2, progress=False)
+    assert cfg.learner_options("random").epsilon == 1.0 and not cfg.learner_options("random").split
+    assert cfg.learner_options("active").epsilon == pytest.approx(0.3)
+    res = run_loop(model, cfg, "random", 0, tmp_path / "random")
+    assert all(h["random"] for h in res["history"])
+    assert all(h["n_regions"] == 1 for h in res["history"])
+    with pytest.raises(ValueError, match="methods"):
+        dataclasses.replace(cfg, methods=("greedy",))
