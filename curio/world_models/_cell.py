@@ -28,7 +28,9 @@ from typing import Callable
 import torch
 from torch import nn
 
-__all__ = ["PeepholeLSTM", "lstm_scan"]
+from ._kernel import kernel, ptr
+
+__all__ = ["PeepholeLSTM", "fused_lstm_scan", "lstm_rollout", "lstm_scan"]
 
 
 def lstm_scan(
@@ -95,6 +97,184 @@ def lstm_scan(
         outputs.append(h)
         cells.append(c)
     return torch.stack(outputs, dim=2), torch.stack(cells, dim=2), h, c
+
+
+class _FusedScan(torch.autograd.Function):
+    """The recurrence of :func:`lstm_scan` with a hand-written backward through time.
+
+    Inputs are time-major: ``xp [T, M, B, 4H]`` (the input projection plus bias,
+    computed outside for all steps in one matmul), ``keep [T, M, B, 1]`` or
+    ``None``. The forward loop does one small matmul (``h W_hh^T``) and a few
+    in-place element-wise ops per step into preallocated buffers; the backward
+    loop one matmul (``da W_hh``) and four element-wise ops per step, with every
+    term that does not depend on the recurrence computed for all steps at once.
+    """
+
+    @staticmethod
+    def forward(ctx, xp, weight_hh, weight_peephole, h0, c0, keep):  # type: ignore[override]
+        T, M, B, G4 = xp.shape
+        H = G4 // 4
+        gates = torch.empty_like(xp)
+        hs = xp.new_empty(T, M, B, H)
+        cs = xp.new_empty(T, M, B, H)
+        tcs = xp.new_empty(T, M, B, H)
+        h0, c0 = h0.contiguous(), c0.contiguous()
+        lib = _kernel_for(xp)
+        ctx.use_kernel = lib is not None
+        if lib is not None:
+            weight_hh = weight_hh.contiguous()
+            wp = weight_peephole.contiguous() if weight_peephole is not None else None
+            fn = lib.lstm_fwd_f32 if xp.dtype == torch.float32 else lib.lstm_fwd_f64
+            fn(T, M, B, H, *map(ptr, (xp, weight_hh, wp, h0, c0, keep, gates, hs, cs, tcs)))
+            ctx.save_for_backward(gates, hs, cs, tcs, weight_hh, wp, h0, c0, keep)
+            ctx.set_materialize_grads(False)
+            return hs, cs
+        w_hh_t = weight_hh.transpose(1, 2)
+        peep = weight_peephole is not None
+        if peep:
+            p_i = weight_peephole[:, 0].unsqueeze(1)
+            p_f = weight_peephole[:, 1].unsqueeze(1)
+            p_o = weight_peephole[:, 2].unsqueeze(1)
+        g_all = gates.unbind(0)
+        g_i = gates[..., :H].unbind(0)
+        g_f = gates[..., H : 2 * H].unbind(0)
+        g_if = gates[..., : 2 * H].unbind(0)
+        g_g = gates[..., 2 * H : 3 * H].unbind(0)
+        g_o = gates[..., 3 * H :].unbind(0)
+        xs, hl, cl, tl = xp.unbind(0), hs.unbind(0), cs.unbind(0), tcs.unbind(0)
+        ks = keep.unbind(0) if keep is not None else None
+        h, c = h0, c0
+        for t in range(T):
+            if ks is not None:
+                h = h * ks[t]
+                c = c * ks[t]
+            torch.baddbmm(xs[t], h, w_hh_t, out=g_all[t])
+            if peep:
+                torch.addcmul(g_i[t], p_i, c, out=g_i[t])
+                torch.addcmul(g_f[t], p_f, c, out=g_f[t])
+            torch.sigmoid(g_if[t], out=g_if[t])
+            torch.tanh(g_g[t], out=g_g[t])
+            c_new = torch.mul(g_f[t], c, out=cl[t])
+            c_new.addcmul_(g_i[t], g_g[t])
+            if peep:
+                torch.addcmul(g_o[t], p_o, c_new, out=g_o[t])
+            torch.sigmoid(g_o[t], out=g_o[t])
+            tc = torch.tanh(c_new, out=tl[t])
+            h = torch.mul(g_o[t], tc, out=hl[t])
+            c = c_new
+        ctx.save_for_backward(gates, hs, cs, tcs, weight_hh, weight_peephole, h0, c0, keep)
+        ctx.set_materialize_grads(False)
+        return hs, cs
+
+    @staticmethod
+    def backward(ctx, d_hs, d_cs):  # type: ignore[override]
+        gates, hs, cs, tcs, weight_hh, weight_peephole, h0, c0, keep = ctx.saved_tensors
+        T, M, B, G4 = gates.shape
+        H = G4 // 4
+        peep = weight_peephole is not None
+        # the states each step read (after the resets)
+        h_prev = torch.cat([h0.unsqueeze(0), hs[:-1]], 0)
+        c_prev = torch.cat([c0.unsqueeze(0), cs[:-1]], 0)
+        if keep is not None:
+            h_prev = h_prev * keep
+            c_prev = c_prev * keep
+        if ctx.use_kernel:
+            lib = kernel()
+            da = gates.new_empty(T, M, B, 4 * H)
+            dh_rec = gates.new_zeros(M, B, H)
+            dc_next = gates.new_zeros(M, B, H)
+            d_hs = d_hs.contiguous() if d_hs is not None else None
+            d_cs = d_cs.contiguous() if d_cs is not None else None
+            fn = lib.lstm_bwd_f32 if gates.dtype == torch.float32 else lib.lstm_bwd_f64
+            fn(T, M, B, H, *map(ptr, (gates, cs, tcs, weight_hh, weight_peephole, c0, keep, d_hs, d_cs, da, dh_rec, dc_next)))
+            return _FusedScan._weight_grads(ctx, da, h_prev, c_prev, cs, dh_rec, dc_next, weight_peephole)
+        i, f, g, o = gates[..., :H], gates[..., H : 2 * H], gates[..., 2 * H : 3 * H], gates[..., 3 * H :]
+        # da_o = dh * A ; dc = dc_next + d_cs + dh * Bc ; da_{i,f,g} = dc * C ; dc_prev = dc * D
+        A = tcs * o * (1 - o)
+        Bc = o * (1 - tcs * tcs)
+        C = torch.stack([g * i * (1 - i), c_prev * f * (1 - f), i * (1 - g * g)], -2)  # [T, M, B, 3, H]
+        D = f.clone()
+        if peep:
+            p_i = weight_peephole[:, 0].view(1, M, 1, H)
+            p_f = weight_peephole[:, 1].view(1, M, 1, H)
+            p_o = weight_peephole[:, 2].view(1, M, 1, H)
+            Bc = Bc + A * p_o
+            D = D + C[..., 0, :] * p_i + C[..., 1, :] * p_f
+        if keep is not None:
+            D = D * keep
+        da = gates.new_empty(T, M, B, 4 * H)
+        da_ifg = da[..., : 3 * H].view(T, M, B, 3, H).unbind(0)
+        da_o = da[..., 3 * H :].unbind(0)
+        das = da.unbind(0)
+        Cs, As, Bs, Ds = C.unbind(0), A.unbind(0), Bc.unbind(0), D.unbind(0)
+        ks = keep.unbind(0) if keep is not None else None
+        dhs = d_hs.unbind(0) if d_hs is not None else None
+        dcs = d_cs.unbind(0) if d_cs is not None else None
+        dh_rec = gates.new_zeros(M, B, H)
+        dc_next = gates.new_zeros(M, B, H)
+        for t in range(T - 1, -1, -1):
+            dh = dh_rec + dhs[t] if dhs is not None else dh_rec
+            dc = torch.addcmul(dc_next, dh, Bs[t])
+            if dcs is not None:
+                dc = dc + dcs[t]
+            torch.mul(Cs[t], dc.unsqueeze(-2), out=da_ifg[t])
+            torch.mul(dh, As[t], out=da_o[t])
+            dc_next = dc * Ds[t]
+            dh_rec = torch.bmm(das[t], weight_hh)
+            if ks is not None:
+                dh_rec = dh_rec * ks[t]
+        return _FusedScan._weight_grads(ctx, da, h_prev, c_prev, cs, dh_rec, dc_next, weight_peephole)
+
+    @staticmethod
+    def _weight_grads(ctx, da, h_prev, c_prev, cs, dh0, dc0, weight_peephole):
+        T, M, B, G4 = da.shape
+        H = G4 // 4
+        d_w_hh = None
+        if ctx.needs_input_grad[1]:
+            d_w_hh = torch.bmm(da.permute(1, 3, 0, 2).reshape(M, 4 * H, T * B), h_prev.permute(1, 0, 2, 3).reshape(M, T * B, H))
+        d_peep = None
+        if weight_peephole is not None and ctx.needs_input_grad[2]:
+            d_peep = torch.stack(
+                [(da[..., :H] * c_prev).sum((0, 2)), (da[..., H : 2 * H] * c_prev).sum((0, 2)), (da[..., 3 * H :] * cs).sum((0, 2))], 1
+            )
+        return da, d_w_hh, d_peep, dh0, dc0, None
+
+
+def _kernel_for(x: torch.Tensor):
+    if x.device.type != "cpu" or x.dtype not in (torch.float32, torch.float64):
+        return None
+    return kernel()
+
+
+def fused_lstm_scan(
+    x: torch.Tensor,
+    weight_ih: torch.Tensor,
+    weight_hh: torch.Tensor,
+    bias: torch.Tensor,
+    weight_peephole: torch.Tensor | None,
+    h: torch.Tensor,
+    c: torch.Tensor,
+    keep: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`lstm_scan` computed by a fused loop with a hand-written backward (same arguments and results).
+
+    The input projection of all steps is one matmul; the loops over time (forward
+    and backward) each do one small matmul per step. Several times faster than
+    autograd over :func:`lstm_scan`'s loop at small batches.
+
+    Examples:
+        >>> M, B, T, I, H = 1, 2, 3, 4, 5
+        >>> args = (torch.randn(M, B, T, I), torch.randn(M, 4 * H, I), torch.randn(M, 4 * H, H),
+        ...     torch.randn(M, 4 * H), torch.randn(M, 3, H), torch.zeros(M, B, H), torch.zeros(M, B, H))
+        >>> torch.allclose(fused_lstm_scan(*args)[0], lstm_scan(*args)[0], atol=1e-6)
+        True
+    """
+    M, B, T, I = x.shape
+    # time-major input projection [T, M, B, 4H] in one matmul
+    xp = torch.matmul(x.permute(2, 0, 1, 3), weight_ih.transpose(1, 2)) + bias.unsqueeze(1)
+    k = keep.permute(2, 0, 1, 3).contiguous() if keep is not None else None
+    hs, cs = _FusedScan.apply(xp.contiguous(), weight_hh, weight_peephole, h, c, k)
+    return hs.permute(1, 2, 0, 3), cs.permute(1, 2, 0, 3), hs[-1], cs[-1]
 
 
 _COMPILED: dict[str, Callable] = {}
@@ -270,7 +450,7 @@ class PeepholeLSTM(nn.Module):
         if squeeze and w_p is None and keep is None and not return_cells:
             out, (hn, cn) = self._torch_lstm(x[0], h[0], c[0])
             return out, (hn, cn)
-        fn = _compiled_scan() if self.compile else lstm_scan
+        fn = _compiled_scan() if self.compile else fused_lstm_scan
         out, cells, hn, cn = fn(x, w_ih, w_hh, b, w_p, h, c, keep)
         if squeeze:
             out, cells, hn, cn = out[0], cells[0], hn[0], cn[0]
@@ -282,3 +462,73 @@ class PeepholeLSTM(nn.Module):
         params = [self.weight_ih, self.weight_hh, self.bias, torch.zeros_like(self.bias)]
         out, hn, cn = torch.lstm(x, (h.unsqueeze(0), c.unsqueeze(0)), params, True, 1, 0.0, self.training, False, True)
         return out, (hn[0], cn[0])
+
+
+def lstm_rollout(
+    x_ctrl: torch.Tensor,
+    p0: torch.Tensor,
+    weight_ih: torch.Tensor,
+    weight_hh: torch.Tensor,
+    bias: torch.Tensor,
+    weight_peephole: torch.Tensor | None,
+    head_weight: torch.Tensor,
+    head_bias: torch.Tensor,
+    residual: bool,
+) -> torch.Tensor:
+    """Runs a stack of ``M`` peephole LSTMs + linear heads *free*: each step's pose input is the last prediction.
+
+    The input of step t is ``[x_ctrl_t, p^_t]`` with ``p^_0 = p0`` and
+    ``p^_{t+1} = W_out h_t + b_out (+ p^_t if residual)``; differentiable (autograd
+    over the loop), used for the open-loop (multi-step) training loss.
+
+    Args:
+        x_ctrl: the non-pose part of the inputs ``[M, B, L, I - P]`` (motor, commanded effector).
+        p0: the first pose input ``[M, B, P]``.
+        weight_ih: ``[M, 4H, I]`` (its last ``P`` columns act on the pose).
+        weight_hh: ``[M, 4H, H]``.
+        bias: ``[M, 4H]``.
+        weight_peephole: ``[M, 3, H]`` or ``None``.
+        head_weight: ``[M, P, H]``.
+        head_bias: ``[M, P]``.
+        residual: the head predicts the change of the pose.
+
+    Returns:
+        the predictions ``p^_1 .. p^_L``: ``[M, B, L, P]``.
+
+    Examples:
+        >>> M, B, L, H = 1, 2, 3, 5
+        >>> lstm_rollout(torch.zeros(M, B, L, 13), torch.zeros(M, B, 6), torch.zeros(M, 4 * H, 19),
+        ...     torch.zeros(M, 4 * H, H), torch.zeros(M, 4 * H), None, torch.zeros(M, 6, H),
+        ...     torch.zeros(M, 6), True).shape
+        torch.Size([1, 2, 3, 6])
+    """
+    M, B, L, Ic = x_ctrl.shape
+    H = weight_hh.shape[-1]
+    xp = torch.baddbmm(bias.unsqueeze(1), x_ctrl.reshape(M, B * L, Ic), weight_ih[..., :Ic].transpose(1, 2))
+    xs = xp.view(M, B, L, 4 * H).unbind(2)
+    # one matmul per step for the recurrent and the pose input: [h, p] @ [W_hh, W_ip]^T
+    w_rec = torch.cat([weight_hh, weight_ih[..., Ic:]], -1).transpose(1, 2)  # [M, H + P, 4H]
+    w_out = head_weight.transpose(1, 2)
+    b_out = head_bias.unsqueeze(1)
+    if weight_peephole is not None:
+        p_i = weight_peephole[:, 0].unsqueeze(1)
+        p_f = weight_peephole[:, 1].unsqueeze(1)
+        p_o = weight_peephole[:, 2].unsqueeze(1)
+    h = x_ctrl.new_zeros(M, B, H)
+    c = x_ctrl.new_zeros(M, B, H)
+    p = p0
+    outputs = []
+    for t in range(L):
+        gates = torch.baddbmm(xs[t], torch.cat([h, p], -1), w_rec)
+        a_i, a_f, a_g, a_o = gates.chunk(4, dim=-1)
+        if weight_peephole is not None:
+            a_i = torch.addcmul(a_i, p_i, c)
+            a_f = torch.addcmul(a_f, p_f, c)
+        c = torch.addcmul(torch.sigmoid(a_f) * c, torch.sigmoid(a_i), torch.tanh(a_g))
+        if weight_peephole is not None:
+            a_o = torch.addcmul(a_o, p_o, c)
+        h = torch.sigmoid(a_o) * torch.tanh(c)
+        y = torch.baddbmm(b_out, h, w_out)
+        p = p + y if residual else y
+        outputs.append(p)
+    return torch.stack(outputs, dim=2)

@@ -21,7 +21,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
-from ._cell import PeepholeLSTM
+from ._cell import PeepholeLSTM, lstm_rollout
 from ._features import FeatureLayout, NormalizationKind, PushFeatures, trajectory_tensors
 
 __all__ = ["LSTMWorldModel", "NestedKey"]
@@ -258,6 +258,46 @@ class LSTMWorldModel(TensorDictModuleBase):
         if self.residual:
             y = y + x[..., self.layout.motor_dim + self.layout.effector_dim :]
         return y
+
+    def free_run_features(self, x_ctrl: torch.Tensor, p0: torch.Tensor) -> torch.Tensor:
+        """Runs the model on its own predictions (open loop), in normalised units; differentiable.
+
+        Args:
+            x_ctrl: the motor and effector part of the features ``[(M,) B, L, 13]``
+                (motor in the first step only, as :meth:`PushFeatures.inputs` builds it).
+            p0: the normalised first pose ``[(M,) B, 6]``.
+
+        Returns:
+            the predicted normalised poses ``p^_1 .. p^_L``: ``[(M,) B, L, 6]``.
+        """
+        squeeze = self.num_models is None
+        if squeeze:
+            x_ctrl, p0 = x_ctrl.unsqueeze(0), p0.unsqueeze(0)
+        w_ih, w_hh, b, w_p = self.lstm._stacked()
+        hw, hb = self.head.weight, self.head.bias
+        if squeeze:
+            hw, hb = hw.unsqueeze(0), hb.unsqueeze(0)
+        out = lstm_rollout(x_ctrl, p0, w_ih, w_hh, b, w_p, hw, hb, self.residual)
+        return out[0] if squeeze else out
+
+    def open_loop_pairs(
+        self, data: TensorDictBase, effector_key: NestedKey | None = ("next", "effector_target")
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Open-loop ``(x_ctrl [(M,) N, T-1, 13], p0 [(M,) N, 6], targets [(M,) N, T-1, 6])``, normalised.
+
+        ``x_ctrl`` holds the motor command (first step) and the effector pose read
+        at ``effector_key`` (the commanded path, as :func:`open_loop_forecast` feeds
+        it; ``None`` or a missing key: the model's measured effector key).
+        """
+        m, e, p = self.trajectory_tensors(data)
+        if effector_key is not None:
+            e = data.get(effector_key, e)
+        if self.num_models is not None and data.batch_dims == 2:
+            M = self.num_models
+            m, e, p = (t.unsqueeze(0).expand(M, *t.shape) for t in (m, e, p))
+        x, y = self.features.pairs(m, e, p)
+        k = self.layout.motor_dim + self.layout.effector_dim
+        return x[..., :k], x[..., 0, k:], y
 
     def training_pairs(self, data: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """Teacher-forced ``(inputs [(M,) N, T-1, 19], targets [(M,) N, T-1, 6])`` in normalised units."""

@@ -61,6 +61,11 @@ class TrainConfig:
         input_noise: std of Gaussian noise added to the (normalised) polyflap-pose
             inputs during training, so that the model learns to rely less on its
             own pose input; makes open-loop forecasts (fed back predictions) sturdier.
+        open_loop_weight: weight of a free-running (multi-step) loss added to the
+            teacher-forced one: the model is rolled out on its own predictions along
+            the commanded effector path (what :func:`open_loop_forecast` feeds it)
+            and its trajectory SSE, in the same units as the one-step loss, is added
+            with this weight (0: teacher forcing only, as in the paper).
     """
 
     optimizer: Literal["sgd", "adam"] = "adam"
@@ -77,6 +82,7 @@ class TrainConfig:
     compile: bool = False
     residual: bool = True
     input_noise: float = 0.0
+    open_loop_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if self.optimizer not in ("sgd", "adam"):
@@ -93,6 +99,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.grad_clip must be None or > 0, got {self.grad_clip!r}")
         if not (math.isfinite(self.input_noise) and self.input_noise >= 0):
             raise ValueError(f"TrainConfig.input_noise must be a finite number >= 0, got {self.input_noise!r}")
+        if not (math.isfinite(self.open_loop_weight) and self.open_loop_weight >= 0):
+            raise ValueError(f"TrainConfig.open_loop_weight must be a finite number >= 0, got {self.open_loop_weight!r}")
         if self.normalization not in ("standard", "minmax"):
             raise ValueError(f"TrainConfig.normalization must be 'standard' or 'minmax', got {self.normalization!r}")
 
@@ -180,10 +188,15 @@ def _step_tensors(
     x: torch.Tensor,
     y: torch.Tensor,
     grad_clip: float | None,
+    open_loop: tuple[torch.Tensor, torch.Tensor, float] | None = None,
 ) -> torch.Tensor:
     pred, _ = model.forward_features(x)
     per_seq = sse_per_sequence(pred, y)  # [(M,) B], 1/(2L) sum
     loss = (per_seq * y.shape[-2]).mean(-1).sum()
+    if open_loop is not None:
+        x_ctrl, p0, weight = open_loop
+        free = model.free_run_features(x_ctrl, p0)
+        loss = loss + weight * (sse_per_sequence(free, y) * y.shape[-2]).mean(-1).sum()
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     if grad_clip is not None:
@@ -198,6 +211,7 @@ def train_on_sequences(
     batch: TensorDictBase,
     *,
     grad_clip: float | None = None,
+    open_loop_weight: float = 0.0,
 ) -> torch.Tensor:
     """One forward and backward pass and one update on a batch of trajectories.
 
@@ -206,9 +220,11 @@ def train_on_sequences(
         optimizer: over ``model``'s parameters.
         batch: trajectories ``[B, T]`` (``[M, B, T]`` for a stack; ``[B, T]`` is then shared).
         grad_clip: clip each model's gradient norm.
+        open_loop_weight: weight of the free-running loss (see :class:`TrainConfig`);
+            it needs the commanded effector path ``("next", "effector_target")``.
 
     Returns:
-        the mean error ``E_i`` of the batch *before* the update (normalised units):
+        the (teacher-forced) mean error ``E_i`` of the batch *before* the update (normalised units):
         a scalar, or ``[M]`` for a stack.
 
     Examples:
@@ -220,7 +236,11 @@ def train_on_sequences(
         torch.Size([])
     """
     x, y = model.training_pairs(batch)
-    return _step_tensors(model, optimizer, x, y, grad_clip)
+    ol = None
+    if open_loop_weight > 0:
+        x_ctrl, p0, _ = model.open_loop_pairs(batch)
+        ol = (x_ctrl, p0, float(open_loop_weight))
+    return _step_tensors(model, optimizer, x, y, grad_clip, ol)
 
 
 class WorldModelTrainer:
@@ -254,7 +274,9 @@ class WorldModelTrainer:
 
     def step(self, batch: TensorDictBase) -> torch.Tensor:
         """One update on ``batch``; returns its error before the update (see :func:`train_on_sequences`)."""
-        return train_on_sequences(self.model, self.optimizer, batch, grad_clip=self.config.grad_clip)
+        return train_on_sequences(
+            self.model, self.optimizer, batch, grad_clip=self.config.grad_clip, open_loop_weight=self.config.open_loop_weight
+        )
 
     def errors(self, batch: TensorDictBase) -> torch.Tensor:
         """Per-sequence errors ``E_i`` of ``batch`` (``[N]`` or ``[M, N]``), no update."""
@@ -342,8 +364,10 @@ def fit(
     model.features.check_fitted()
     x_tr, y_tr = model.training_pairs(train)
     x_te, y_te = model.training_pairs(test)
+    use_ol = config.open_loop_weight > 0
+    c_tr, p0_tr = (model.open_loop_pairs(train)[:2]) if use_ol else (x_tr, x_tr)
     if M is None:
-        x_tr, y_tr, x_te, y_te = (t.unsqueeze(0) for t in (x_tr, y_tr, x_te, y_te))
+        x_tr, y_tr, x_te, y_te, c_tr, p0_tr = (t.unsqueeze(0) for t in (x_tr, y_tr, x_te, y_te, c_tr, p0_tr))
     Mx, N = x_tr.shape[:2]
     if N < 1 or x_te.shape[1] < 1:
         raise ValueError("fit: train and test must each hold at least one sequence")
@@ -369,9 +393,14 @@ def fit(
                 xb = xb.clone()
                 p0 = model.layout.motor_dim + model.layout.effector_dim
                 xb[..., p0:] += config.input_noise * torch.randn(xb[..., p0:].shape, generator=generator)
+            ol = None
+            if use_ol:
+                ol = (c_tr[rows, idx], p0_tr[rows, idx], config.open_loop_weight)
             if M is None:
                 xb, yb = xb[0], yb[0]
-            err = _step_tensors(model, optimizer, xb, yb, config.grad_clip)
+                if ol is not None:
+                    ol = (ol[0][0], ol[1][0], ol[2])
+            err = _step_tensors(model, optimizer, xb, yb, config.grad_clip, ol)
             train_err += err.reshape(Mx) * idx.shape[1]
         train_err /= N
         model.eval()
