@@ -504,6 +504,11 @@ def lstm_rollout(
     """
     M, B, L, Ic = x_ctrl.shape
     H = weight_hh.shape[-1]
+    if _kernel_for(x_ctrl) is not None:
+        xs_tm = torch.matmul(x_ctrl.permute(2, 0, 1, 3), weight_ih[..., :Ic].transpose(1, 2)) + bias.unsqueeze(1)
+        w_rec = torch.cat([weight_hh, weight_ih[..., Ic:]], -1)
+        ps = _FusedRollout.apply(xs_tm.contiguous(), p0, w_rec, weight_peephole, head_weight, head_bias, residual)
+        return ps.permute(1, 2, 0, 3)
     xp = torch.baddbmm(bias.unsqueeze(1), x_ctrl.reshape(M, B * L, Ic), weight_ih[..., :Ic].transpose(1, 2))
     xs = xp.view(M, B, L, 4 * H).unbind(2)
     # one matmul per step for the recurrent and the pose input: [h, p] @ [W_hh, W_ip]^T
@@ -532,3 +537,53 @@ def lstm_rollout(
         p = p + y if residual else y
         outputs.append(p)
     return torch.stack(outputs, dim=2)
+
+
+class _FusedRollout(torch.autograd.Function):
+    """The loop of :func:`lstm_rollout` in the compiled kernel, with its hand-written backward through time."""
+
+    @staticmethod
+    def forward(ctx, xs, p0, w_rec, weight_peephole, head_weight, head_bias, residual):  # type: ignore[override]
+        L, M, B, G4 = xs.shape
+        H = G4 // 4
+        P = p0.shape[-1]
+        lib = kernel()
+        p0, w_rec, head_weight, head_bias = p0.contiguous(), w_rec.contiguous(), head_weight.contiguous(), head_bias.contiguous()
+        wp = weight_peephole.contiguous() if weight_peephole is not None else None
+        gates = torch.empty_like(xs)
+        hs, cs, tcs = (xs.new_empty(L, M, B, H) for _ in range(3))
+        ps = xs.new_empty(L, M, B, P)
+        fn = lib.rollout_fwd_f32 if xs.dtype == torch.float32 else lib.rollout_fwd_f64
+        fn(L, M, B, H, P, int(bool(residual)), *map(ptr, (xs, p0, w_rec, wp, head_weight, head_bias, gates, hs, cs, tcs, ps)))
+        ctx.residual = bool(residual)
+        ctx.save_for_backward(gates, hs, cs, tcs, ps, p0, w_rec, wp, head_weight)
+        return ps
+
+    @staticmethod
+    def backward(ctx, d_ps):  # type: ignore[override]
+        gates, hs, cs, tcs, ps, p0, w_rec, wp, head_weight = ctx.saved_tensors
+        L, M, B, G4 = gates.shape
+        H = G4 // 4
+        P = p0.shape[-1]
+        lib = kernel()
+        d_ps = d_ps.contiguous()
+        da = torch.empty_like(gates)
+        gps = torch.empty_like(ps)
+        dh, dc = gates.new_zeros(M, B, H), gates.new_zeros(M, B, H)
+        d_p0 = gates.new_zeros(M, B, P)
+        fn = lib.rollout_bwd_f32 if gates.dtype == torch.float32 else lib.rollout_bwd_f64
+        fn(L, M, B, H, P, int(ctx.residual), *map(ptr, (gates, cs, tcs, w_rec, wp, head_weight, d_ps, da, gps, dh, dc, d_p0)))
+        zeros = gates.new_zeros(1, M, B, H)
+        h_prev = torch.cat([zeros, hs[:-1]], 0)
+        c_prev = torch.cat([zeros, cs[:-1]], 0)
+        p_in = torch.cat([p0.unsqueeze(0), ps[:-1]], 0)
+        inputs = torch.cat([h_prev, p_in], -1)  # [L, M, B, H + P]
+        d_rec = torch.bmm(da.permute(1, 3, 0, 2).reshape(M, 4 * H, L * B), inputs.permute(1, 0, 2, 3).reshape(M, L * B, H + P))
+        d_peep = None
+        if wp is not None:
+            d_peep = torch.stack(
+                [(da[..., :H] * c_prev).sum((0, 2)), (da[..., H : 2 * H] * c_prev).sum((0, 2)), (da[..., 3 * H :] * cs).sum((0, 2))], 1
+            )
+        d_wo = torch.bmm(gps.permute(1, 3, 0, 2).reshape(M, P, L * B), hs.permute(1, 0, 2, 3).reshape(M, L * B, H))
+        d_bo = gps.sum((0, 2))
+        return da, d_p0, d_rec, d_peep, d_wo, d_bo, None

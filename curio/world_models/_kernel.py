@@ -10,9 +10,11 @@ tensors. When no compiler is found, the compile fails, or
 ``CURIO_NO_KERNEL=1`` is set, :func:`kernel` returns ``None`` and the caller
 falls back to its PyTorch loop (same results up to rounding).
 
-The kernel computes exactly the recurrence of :func:`curio.world_models.lstm_scan`
+The kernels compute exactly the recurrence of :func:`curio.world_models.lstm_scan`
 (gate order i, f, g, o; peepholes on c(t-1) for i and f, on c(t) for o; the
-state multiplied by ``keep`` before each step). Everything that is one big
+state multiplied by ``keep`` before each step) and of
+:func:`curio.world_models.lstm_rollout` (the free-running model, head
+included). Everything that is one big
 matmul (the input projection, the weight gradients) stays in PyTorch.
 """
 
@@ -35,7 +37,7 @@ _SOURCE = r"""
 #include <math.h>
 #include <stddef.h>
 
-#define DEFINE_LSTM(T_, SUF, EXP)                                                              \
+#define DEFINE_LSTM(T_, SUF, EXP, TANH)                                                              \
 static T_ sig_##SUF(T_ x) { return (T_)1 / ((T_)1 + EXP(-x)); }                              \
 void lstm_fwd_##SUF(long T, long M, long B, long H, const T_* xp, const T_* whh,            \
                     const T_* wp, const T_* h0, const T_* c0, const T_* keep,                \
@@ -66,10 +68,10 @@ void lstm_fwd_##SUF(long T, long M, long B, long H, const T_* xp, const T_* whh,
                 for (long j = 0; j < H; ++j) {                                               \
                     T_ ai = a[j], af = a[H + j], ag = a[2 * H + j], ao = a[3 * H + j];       \
                     if (P) { ai += P[j] * cp[j]; af += P[H + j] * cp[j]; }                   \
-                    T_ i = sig_##SUF(ai), f = sig_##SUF(af), g = (T_)tanh(ag);              \
+                    T_ i = sig_##SUF(ai), f = sig_##SUF(af), g = TANH(ag);              \
                     T_ cn = f * cp[j] + i * g;                                               \
                     if (P) ao += P[2 * H + j] * cn;                                          \
-                    T_ o = sig_##SUF(ao), tcn = (T_)tanh(cn);                                \
+                    T_ o = sig_##SUF(ao), tcn = TANH(cn);                                \
                     a[j] = i; a[H + j] = f; a[2 * H + j] = g; a[3 * H + j] = o;              \
                     c[j] = cn; tc[j] = tcn; h[j] = o * tcn;                                  \
                 }                                                                            \
@@ -124,8 +126,108 @@ void lstm_bwd_##SUF(long T, long M, long B, long H, const T_* gates, const T_* c
     }                                                                                        \
 }
 
-DEFINE_LSTM(float, f32, expf)
-DEFINE_LSTM(double, f64, exp)
+DEFINE_LSTM(float, f32, expf, tanhf)
+DEFINE_LSTM(double, f64, exp, tanh)
+#define DEFINE_ROLLOUT(T_, SUF, EXP, TANH)                                                           \
+void rollout_fwd_##SUF(long L, long M, long B, long H, long P, long residual,               \
+                       const T_* xs, const T_* p0, const T_* wrec, const T_* wp,             \
+                       const T_* wo, const T_* bo,                                           \
+                       T_* gates, T_* hs, T_* cs, T_* tcs, T_* ps) {                         \
+    long G = 4 * H, K = H + P;                                                               \
+    T_ in[K];                                                                                \
+    for (long t = 0; t < L; ++t) {                                                           \
+        for (long m = 0; m < M; ++m) {                                                       \
+            const T_* W = wrec + m * G * K;                                                  \
+            const T_* Pw = wp ? wp + m * 3 * H : NULL;                                       \
+            const T_* Wo = wo + m * P * H;                                                   \
+            for (long b = 0; b < B; ++b) {                                                   \
+                long s = m * B + b, r = t * M * B + s, r1 = r - M * B;                       \
+                const T_* pin = t ? ps + r1 * P : p0 + s * P;                                \
+                for (long q = 0; q < H; ++q) in[q] = t ? hs[r1 * H + q] : (T_)0;             \
+                for (long q = 0; q < P; ++q) in[H + q] = pin[q];                             \
+                const T_* x = xs + r * G;                                                    \
+                T_* a = gates + r * G;                                                       \
+                for (long j = 0; j < G; ++j) {                                               \
+                    T_ acc = x[j];                                                           \
+                    const T_* w = W + j * K;                                                 \
+                    for (long q = 0; q < K; ++q) acc += w[q] * in[q];                        \
+                    a[j] = acc;                                                              \
+                }                                                                            \
+                T_* h = hs + r * H;                                                          \
+                for (long j = 0; j < H; ++j) {                                               \
+                    T_ cp = t ? cs[r1 * H + j] : (T_)0;                                      \
+                    T_ ai = a[j], af = a[H + j], ag = a[2 * H + j], ao = a[3 * H + j];       \
+                    if (Pw) { ai += Pw[j] * cp; af += Pw[H + j] * cp; }                      \
+                    T_ i = (T_)1 / ((T_)1 + EXP(-ai)), f = (T_)1 / ((T_)1 + EXP(-af));       \
+                    T_ g = TANH(ag);                                                     \
+                    T_ cn = f * cp + i * g;                                                  \
+                    if (Pw) ao += Pw[2 * H + j] * cn;                                        \
+                    T_ o = (T_)1 / ((T_)1 + EXP(-ao)), tcn = TANH(cn);                   \
+                    a[j] = i; a[H + j] = f; a[2 * H + j] = g; a[3 * H + j] = o;              \
+                    cs[r * H + j] = cn; tcs[r * H + j] = tcn; h[j] = o * tcn;                \
+                }                                                                            \
+                T_* pout = ps + r * P;                                                       \
+                for (long j = 0; j < P; ++j) {                                               \
+                    T_ acc = bo[m * P + j];                                                  \
+                    for (long q = 0; q < H; ++q) acc += Wo[j * H + q] * h[q];                \
+                    pout[j] = residual ? pin[j] + acc : acc;                                 \
+                }                                                                            \
+            }                                                                                \
+        }                                                                                    \
+    }                                                                                        \
+}                                                                                            \
+void rollout_bwd_##SUF(long L, long M, long B, long H, long P, long residual,               \
+                       const T_* gates, const T_* cs, const T_* tcs, const T_* wrec,         \
+                       const T_* wp, const T_* wo, const T_* dps,                            \
+                       T_* da, T_* gps, T_* dh, T_* dc, T_* gc) {                            \
+    /* dh, dc [M, B, H] and gc [M, B, P] zero on entry; gc ends as the gradient of p0 */    \
+    long G = 4 * H, K = H + P;                                                               \
+    T_ dhh[H], nx[K];                                                                        \
+    for (long t = L - 1; t >= 0; --t) {                                                      \
+        for (long m = 0; m < M; ++m) {                                                       \
+            const T_* W = wrec + m * G * K;                                                  \
+            const T_* Pw = wp ? wp + m * 3 * H : NULL;                                       \
+            const T_* Wo = wo + m * P * H;                                                   \
+            for (long b = 0; b < B; ++b) {                                                   \
+                long s = m * B + b, r = t * M * B + s, r1 = r - M * B;                       \
+                T_* gp = gps + r * P;                                                        \
+                for (long j = 0; j < P; ++j) gp[j] = dps[r * P + j] + gc[s * P + j];         \
+                for (long q = 0; q < H; ++q) dhh[q] = dh[s * H + q];                         \
+                for (long j = 0; j < P; ++j)                                                 \
+                    for (long q = 0; q < H; ++q) dhh[q] += gp[j] * Wo[j * H + q];            \
+                const T_* a = gates + r * G;                                                 \
+                const T_* tc = tcs + r * H;                                                  \
+                T_* d = da + r * G;                                                          \
+                for (long j = 0; j < H; ++j) {                                               \
+                    T_ i = a[j], f = a[H + j], g = a[2 * H + j], o = a[3 * H + j];           \
+                    T_ cp = t ? cs[r1 * H + j] : (T_)0;                                      \
+                    T_ dhj = dhh[j];                                                         \
+                    T_ dao = dhj * tc[j] * o * ((T_)1 - o);                                  \
+                    T_ dcj = dc[s * H + j] + dhj * o * ((T_)1 - tc[j] * tc[j]);              \
+                    if (Pw) dcj += dao * Pw[2 * H + j];                                      \
+                    T_ dai = dcj * g * i * ((T_)1 - i);                                      \
+                    T_ daf = dcj * cp * f * ((T_)1 - f);                                     \
+                    T_ dag = dcj * i * ((T_)1 - g * g);                                      \
+                    T_ dcp = dcj * f;                                                        \
+                    if (Pw) dcp += dai * Pw[j] + daf * Pw[H + j];                            \
+                    d[j] = dai; d[H + j] = daf; d[2 * H + j] = dag; d[3 * H + j] = dao;      \
+                    dc[s * H + j] = dcp;                                                     \
+                }                                                                            \
+                for (long q = 0; q < K; ++q) nx[q] = 0;                                      \
+                for (long j = 0; j < G; ++j) {                                               \
+                    T_ dj = d[j];                                                            \
+                    const T_* w = W + j * K;                                                 \
+                    for (long q = 0; q < K; ++q) nx[q] += dj * w[q];                         \
+                }                                                                            \
+                for (long q = 0; q < H; ++q) dh[s * H + q] = nx[q];                          \
+                for (long q = 0; q < P; ++q) gc[s * P + q] = nx[H + q] + (residual ? gp[q] : (T_)0); \
+            }                                                                                \
+        }                                                                                    \
+    }                                                                                        \
+}
+
+DEFINE_ROLLOUT(float, f32, expf, tanhf)
+DEFINE_ROLLOUT(double, f64, exp, tanh)
 """
 
 _LOCK = threading.Lock()
@@ -152,7 +254,7 @@ def _build() -> ctypes.CDLL | None:
                 src = Path(tmp) / "lstm.c"
                 src.write_text(_SOURCE)
                 so = Path(tmp) / "lstm.so"
-                subprocess.run([cc, "-O2", "-shared", "-fPIC", "-std=c99", str(src), "-o", str(so), "-lm"],
+                subprocess.run([cc, "-O3", "-shared", "-fPIC", "-std=c99", str(src), "-o", str(so), "-lm"],
                                check=True, capture_output=True, timeout=120)
                 os.replace(so, path)  # atomic: concurrent builds are harmless
         except (OSError, subprocess.SubprocessError):
@@ -165,8 +267,10 @@ def _build() -> ctypes.CDLL | None:
     for suf in ("f32", "f64"):
         getattr(lib, f"lstm_fwd_{suf}").argtypes = [L, L, L, L] + [P] * 10
         getattr(lib, f"lstm_bwd_{suf}").argtypes = [L, L, L, L] + [P] * 12
-        getattr(lib, f"lstm_fwd_{suf}").restype = None
-        getattr(lib, f"lstm_bwd_{suf}").restype = None
+        getattr(lib, f"rollout_fwd_{suf}").argtypes = [L] * 6 + [P] * 11
+        getattr(lib, f"rollout_bwd_{suf}").argtypes = [L] * 6 + [P] * 12
+        for name in ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd"):
+            getattr(lib, f"{name}_{suf}").restype = None
     return lib
 
 

@@ -140,7 +140,9 @@ def open_loop_forecast(
 
     The model starts from the true ``p_0`` and is fed its own predictions:
     ``f_0 = [m, e*_0, p_0]``, ``f_t = [0, e*_t, p^_t]``, where ``e*`` is the commanded
-    effector pose (``effector_key``), never the measured one.
+    effector pose (``effector_key``), never the measured one. Runs as one pass of
+    :meth:`LSTMWorldModel.free_run_features` (equal to stepping the model one
+    step at a time and feeding each prediction back).
 
     Args:
         model: a fitted model (single or a stack).
@@ -166,20 +168,13 @@ def open_loop_forecast(
         raise ValueError(f"open_loop_forecast: batch[{effector_key!r}] must be {tuple(poses.shape[:-1])} + (6,), got {tuple(target.shape)}")
     motor, target, poses = _expand_for(model, motor, 2), _expand_for(model, target, 3), _expand_for(model, poses, 3)
     feats = model.features
-    T = poses.shape[-2]
+    k = model.layout.motor_dim + model.layout.effector_dim
     with torch.no_grad():
-        m_n = feats.normalize("motor", motor)
-        e_n = feats.normalize("effector", target)
-        p_hat = poses[..., 0, :]
-        out = [p_hat]
-        state = None
-        for t in range(T - 1):
-            m_t = m_n if t == 0 else torch.zeros_like(m_n)
-            x = torch.cat([m_t, e_n[..., t, :], feats.normalize("polyflap", p_hat)], -1).unsqueeze(-2)
-            y, state = model.forward_features(x, state)
-            p_hat = feats.denormalize("polyflap", y[..., 0, :])
-            out.append(p_hat)
-    return torch.stack(out, dim=-2)
+        # one free-running pass (the same loop the open-loop training loss uses)
+        x_ctrl = feats.inputs(motor, target[..., :-1, :], poses[..., :-1, :])[..., :k]
+        p0 = poses[..., 0, :]
+        pred = model.free_run_features(x_ctrl, feats.normalize("polyflap", p0))
+        return torch.cat([p0.unsqueeze(-2), feats.denormalize("polyflap", pred)], -2)
 
 
 def _default_classifier() -> Callable[[torch.Tensor], Sequence[str]]:

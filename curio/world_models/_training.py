@@ -50,7 +50,9 @@ class TrainConfig:
         batch_size: sequences per update (the paper: 1, one update per sequence).
         max_epochs: hard cap on epochs (the paper has none).
         patience: stop after this many epochs without a new best test error
-            (the paper's 20; the authors' code effectively 50).
+            (the paper's 20; the authors' code effectively 50). The test error that
+            selects the best epoch is the training objective on the test set: the
+            one-step Avg SSE, plus ``open_loop_weight`` times the free-running one.
         grad_clip: clip each model's gradient norm to this (``None``: no clipping).
         hidden_size: LSTM memory blocks (one cell each).
         peephole: peephole connections in the LSTM.
@@ -291,7 +293,7 @@ class FitResult:
 
     Attributes:
         best_epoch: epoch (1-based) of each model's best test error.
-        best_test_avg_sse: each model's best test Avg SSE.
+        best_test_avg_sse: each model's (one-step) test Avg SSE at its best epoch.
         stopped_epoch: last epoch each model counted before its early stop (or the cap).
         epochs_run: epochs run in all (the stack runs until every member stopped).
         history: one dict per epoch: ``epoch``, ``train_loss`` and ``test_avg_sse`` (lists over models).
@@ -310,7 +312,10 @@ class FitResult:
             if h["epoch"] > self.stopped_epoch[k]:
                 break
             best = min(best, h["test_avg_sse"][k])
-            rows.append({"epoch": h["epoch"], "train_avg_sse": h["train_loss"][k], "test_avg_sse": h["test_avg_sse"][k], "best_test_avg_sse": best})
+            row = {"epoch": h["epoch"], "train_avg_sse": h["train_loss"][k], "test_avg_sse": h["test_avg_sse"][k], "best_test_avg_sse": best}
+            if "test_open_loop_sse" in h:
+                row["test_open_loop_sse"] = h["test_open_loop_sse"][k]
+            rows.append(row)
         return rows
 
 
@@ -366,14 +371,18 @@ def fit(
     x_te, y_te = model.training_pairs(test)
     use_ol = config.open_loop_weight > 0
     c_tr, p0_tr = (model.open_loop_pairs(train)[:2]) if use_ol else (x_tr, x_tr)
+    c_te, p0_te = (model.open_loop_pairs(test)[:2]) if use_ol else (x_te, x_te)
     if M is None:
-        x_tr, y_tr, x_te, y_te, c_tr, p0_tr = (t.unsqueeze(0) for t in (x_tr, y_tr, x_te, y_te, c_tr, p0_tr))
+        x_tr, y_tr, x_te, y_te, c_tr, p0_tr, c_te, p0_te = (
+            t.unsqueeze(0) for t in (x_tr, y_tr, x_te, y_te, c_tr, p0_tr, c_te, p0_te)
+        )
     Mx, N = x_tr.shape[:2]
     if N < 1 or x_te.shape[1] < 1:
         raise ValueError("fit: train and test must each hold at least one sequence")
     optimizer = make_optimizer(model, config)
     rows = torch.arange(Mx).unsqueeze(1)
-    best = torch.full((Mx,), math.inf)
+    best = torch.full((Mx,), math.inf)  # the selection criterion
+    best_sse = torch.full((Mx,), math.inf)  # the one-step test Avg SSE at the best criterion
     best_epoch = [0] * Mx
     stopped = [0] * Mx
     since = torch.zeros(Mx, dtype=torch.long)
@@ -407,11 +416,17 @@ def fit(
         with torch.no_grad():
             pred, _ = model.forward_features(x_te[0] if M is None else x_te)
             test_err = sse_per_sequence(pred, y_te[0] if M is None else y_te).reshape(Mx, -1).mean(-1)
-        if not bool(torch.isfinite(test_err).all()):
-            test_err = torch.nan_to_num(test_err, nan=math.inf)
-        improved = (test_err < best) & active
+            crit = test_err
+            if use_ol:
+                free = model.free_run_features(c_te[0] if M is None else c_te, p0_te[0] if M is None else p0_te)
+                test_ol = sse_per_sequence(free, y_te[0] if M is None else y_te).reshape(Mx, -1).mean(-1)
+                crit = test_err + config.open_loop_weight * test_ol
+        if not bool(torch.isfinite(crit).all()):
+            crit = torch.nan_to_num(crit, nan=math.inf)
+        improved = (crit < best) & active
         if bool(improved.any()):
-            best = torch.where(improved, test_err, best)
+            best = torch.where(improved, crit, best)
+            best_sse = torch.where(improved, test_err, best_sse)
             state = model.state_dict()
             for k, v in state.items():
                 if M is None:
@@ -425,7 +440,10 @@ def fit(
             if active[k]:
                 stopped[k] = epoch
         active &= since < config.patience
-        history.append({"epoch": epoch, "train_loss": train_err.tolist(), "test_avg_sse": test_err.tolist()})
+        row = {"epoch": epoch, "train_loss": train_err.tolist(), "test_avg_sse": test_err.tolist()}
+        if use_ol:
+            row["test_open_loop_sse"] = test_ol.tolist()
+        history.append(row)
         if logger is not None:
             for k in range(Mx):
                 if stopped[k] == epoch:
@@ -439,7 +457,7 @@ def fit(
     model.load_state_dict(best_state)
     return FitResult(
         best_epoch=best_epoch,
-        best_test_avg_sse=best.tolist(),
+        best_test_avg_sse=best_sse.tolist(),
         stopped_epoch=stopped,
         epochs_run=epoch,
         history=history,

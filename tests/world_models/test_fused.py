@@ -1,0 +1,160 @@
+"""The fused LSTM scan, the free-running rollout (kernel and PyTorch fallback) and the open-loop loss."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from curio.world_models import (
+    LSTMWorldModel,
+    TrainConfig,
+    fit,
+    make_synthetic_pushes,
+    make_train_config,
+    make_world_model,
+    open_loop_forecast,
+    sequence_errors,
+)
+from curio.world_models import _cell
+from curio.world_models._cell import fused_lstm_scan, lstm_rollout, lstm_scan
+from curio.world_models._kernel import kernel_available
+
+D = torch.float64
+
+
+def _g(seed: int) -> torch.Generator:
+    return torch.Generator().manual_seed(seed)
+
+
+def _scan_args(peephole: bool, seed: int = 0):
+    M, B, T, I, H = 2, 3, 6, 4, 3
+    g = _g(seed)
+    args = [
+        torch.randn(M, B, T, I, dtype=D, generator=g),
+        torch.randn(M, 4 * H, I, dtype=D, generator=g),
+        torch.randn(M, 4 * H, H, dtype=D, generator=g),
+        torch.randn(M, 4 * H, dtype=D, generator=g),
+        torch.randn(M, 3, H, dtype=D, generator=g) if peephole else None,
+        torch.randn(M, B, H, dtype=D, generator=g),
+        torch.randn(M, B, H, dtype=D, generator=g),
+    ]
+    keep = (torch.rand(M, B, T, 1, generator=g) > 0.3).to(D)
+    return [a.requires_grad_(True) if a is not None else None for a in args], keep
+
+
+@pytest.fixture(params=["kernel", "pytorch"])
+def backend(request, monkeypatch):
+    if request.param == "kernel" and not kernel_available():
+        pytest.skip("no C compiler here: the kernel is unavailable")
+    if request.param == "pytorch":
+        monkeypatch.setattr(_cell, "_kernel_for", lambda x: None)
+    return request.param
+
+
+@pytest.mark.parametrize("peephole", [True, False])
+@pytest.mark.parametrize("use_keep", [True, False])
+def test_fused_scan_equals_the_autograd_loop(backend, peephole, use_keep):
+    args, keep = _scan_args(peephole)
+    keep = keep if use_keep else None
+    live = [a for a in args if a is not None]
+    outs = fused_lstm_scan(*args, keep)
+    refs = lstm_scan(*args, keep)
+    for o, r in zip(outs, refs):
+        torch.testing.assert_close(o, r)
+    w = [torch.randn(o.shape, dtype=D, generator=_g(9)) for o in outs]
+    g1 = torch.autograd.grad(sum((o * wi).sum() for o, wi in zip(outs, w)), live)
+    g2 = torch.autograd.grad(sum((r * wi).sum() for r, wi in zip(refs, w)), live)
+    for a, b in zip(g1, g2):
+        torch.testing.assert_close(a, b)
+
+
+def test_fused_scan_gradcheck(backend):
+    args, keep = _scan_args(True, seed=1)
+    assert torch.autograd.gradcheck(lambda *a: fused_lstm_scan(*a, keep), args, eps=1e-6, atol=1e-5)
+
+
+def _rollout_args(peephole: bool, seed: int = 0):
+    M, B, L, H = 2, 3, 5, 4
+    g = _g(seed)
+    args = [
+        torch.randn(M, B, L, 13, dtype=D, generator=g),
+        torch.randn(M, B, 6, dtype=D, generator=g),
+        torch.randn(M, 4 * H, 19, dtype=D, generator=g),
+        torch.randn(M, 4 * H, H, dtype=D, generator=g),
+        torch.randn(M, 4 * H, dtype=D, generator=g),
+        torch.randn(M, 3, H, dtype=D, generator=g) if peephole else None,
+        0.3 * torch.randn(M, 6, H, dtype=D, generator=g),
+        torch.randn(M, 6, dtype=D, generator=g),
+    ]
+    return [a.requires_grad_(True) if a is not None else None for a in args]
+
+
+@pytest.mark.parametrize("peephole", [True, False])
+@pytest.mark.parametrize("residual", [True, False])
+def test_rollout_gradcheck(backend, peephole, residual):
+    args = _rollout_args(peephole)
+    idx = [i for i, a in enumerate(args) if a is not None]
+
+    def f(*live):
+        full = list(args)
+        for i, v in zip(idx, live):
+            full[i] = v
+        return lstm_rollout(*full, residual)
+
+    assert torch.autograd.gradcheck(f, [args[i] for i in idx], eps=1e-6, atol=1e-5)
+
+
+def test_rollout_backends_agree(monkeypatch):
+    if not kernel_available():
+        pytest.skip("no C compiler here")
+    args = _rollout_args(True, seed=3)
+    a = lstm_rollout(*args, True)
+    monkeypatch.setattr(_cell, "_kernel_for", lambda x: None)
+    torch.testing.assert_close(lstm_rollout(*args, True), a)
+
+
+def _stepwise_forecast(model: LSTMWorldModel, data) -> torch.Tensor:
+    """The open-loop forecast the slow way: one step of the model at a time, each prediction fed back."""
+    feats = model.features
+    motor, _, poses = model.trajectory_tensors(data)
+    target = data["next", "effector_target"]
+    m_n, e_n = feats.normalize("motor", motor), feats.normalize("effector", target)
+    p_hat, out, state = poses[..., 0, :], [poses[..., 0, :]], None
+    with torch.no_grad():
+        for t in range(poses.shape[-2] - 1):
+            m_t = m_n if t == 0 else torch.zeros_like(m_n)
+            x = torch.cat([m_t, e_n[..., t, :], feats.normalize("polyflap", p_hat)], -1).unsqueeze(-2)
+            y, state = model.forward_features(x, state)
+            p_hat = feats.denormalize("polyflap", y[..., 0, :])
+            out.append(p_hat)
+    return torch.stack(out, -2)
+
+
+@pytest.mark.parametrize("residual", [True, False])
+def test_open_loop_forecast_equals_stepping_the_model(residual):
+    data = make_synthetic_pushes(5, T=14, seed=2)
+    model = LSTMWorldModel(residual=residual, init_range=0.3, generator=_g(0))
+    model.fit_normalization(data)
+    torch.testing.assert_close(open_loop_forecast(model, data), _stepwise_forecast(model, data), atol=1e-5, rtol=1e-4)
+
+
+def test_open_loop_loss_trains_the_free_running_model():
+    train, test = make_synthetic_pushes(48, T=21, seed=0), make_synthetic_pushes(16, T=21, seed=1)
+    poses = test["next", "polyflap_pose"]
+    cfg = make_train_config(max_epochs=10, batch_size=8, open_loop_weight=1.0)
+    model = make_world_model(cfg, generator=_g(0))
+    model.fit_normalization(train)
+
+    def final_mm() -> float:
+        return 1000 * float((open_loop_forecast(model, test)[:, -1, :3] - poses[:, -1, :3]).norm(dim=-1).mean())
+
+    before = final_mm()
+    fit(model, train, test, cfg, generator=_g(0), progress=False)
+    assert bool(torch.isfinite(sequence_errors(model, test)).all())
+    # measured: 116 mm -> 45 mm; assert 2x
+    assert final_mm() < before / 2
+
+
+def test_open_loop_weight_is_validated():
+    with pytest.raises(ValueError, match="open_loop_weight"):
+        TrainConfig(open_loop_weight=-1.0)
