@@ -1,15 +1,17 @@
 #!/usr/bin/env python
 """Benchmark the world model's training speed: seconds per epoch over N sequences of length T.
 
-Rows: nn.LSTM + Linear, the peephole cell (eager and torch.compile), at batch 1 and
-at the default batch; and 10 folds trained as one stacked model against ten
-sequential single-model runs. Epochs are timed on ``--sequences`` sequences;
-``--measure`` sequences are actually run per row and the time scaled up (batch 1
-eager is slow). Prints a table with ratios and writes JSON.
+Rows, all measured in one run: nn.LSTM + Linear and the peephole world model
+(eager; torch.compile with ``--compile``) at batch 1 and at the default batch;
+and ``--folds`` models trained as one stacked model against the same number of
+single-model runs trained one after another (both actually run, ``--epochs``
+epochs each). Every row runs ``--measure`` sequences per epoch (default: all of
+them) after one warm-up batch and scales to the epoch. Prints a table with
+ratios and writes JSON.
 
 Example:
     python scripts/bench_world_model.py --out bench_world_model.json
-    python scripts/bench_world_model.py --no-compile --measure 50
+    python scripts/bench_world_model.py --compile --measure 100
 """
 
 from __future__ import annotations
@@ -30,10 +32,11 @@ class BenchConfig:
 
     sequences: int = dataclasses.field(default=500, metadata={"help": "sequences per epoch"})
     steps: int = dataclasses.field(default=90, metadata={"help": "steps per sequence (T-1 of the default 91)"})
-    measure: int = dataclasses.field(default=100, metadata={"help": "sequences actually run per batch-1 row (scaled to an epoch)"})
-    folds: int = dataclasses.field(default=10, metadata={"help": "folds of the batched-vs-sequential row"})
+    measure: int = dataclasses.field(default=0, metadata={"help": "sequences actually run per row and epoch (0: all; scaled to an epoch)"})
+    epochs: int = dataclasses.field(default=2, metadata={"help": "epochs run by the batched and the sequential folds rows"})
+    folds: int = dataclasses.field(default=10, metadata={"help": "folds of the batched-vs-sequential rows"})
     threads: int = dataclasses.field(default=1, metadata={"help": "torch CPU threads"})
-    no_compile: bool = dataclasses.field(default=False, metadata={"help": "skip the torch.compile rows (a cold compile takes minutes)"})
+    compile: bool = dataclasses.field(default=False, metadata={"help": "add the torch.compile rows (a cold compile takes minutes)"})
     out: str = dataclasses.field(default="bench_world_model.json", metadata={"help": "JSON output"})
 
 
@@ -48,68 +51,87 @@ def _epoch_time(step, n_batches: int, measure_batches: int) -> float:
 def run(cfg: BenchConfig) -> dict[str, Any]:
     """Runs the benchmark; returns (and writes) the results."""
     from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer
+    from curio.world_models._kernel import kernel_available
 
     torch.set_num_threads(cfg.threads)
     B = TrainConfig().batch_size
-    I, H, O, T, N = 19, 10, 6, cfg.steps, cfg.sequences
+    I, H, O, T, N, F = 19, 10, 6, cfg.steps, cfg.sequences, cfg.folds
     g = torch.Generator().manual_seed(0)
-    x = torch.randn(cfg.folds, max(B, 1), T, I, generator=g)
-    y = torch.randn(cfg.folds, max(B, 1), T, O, generator=g)
-    results: dict[str, Any] = {"config": dataclasses.asdict(cfg), "batch_default": B, "seconds_per_epoch": {}}
+    x = torch.randn(F, N, T, I, generator=g)
+    y = torch.randn(F, N, T, O, generator=g)
+    results: dict[str, Any] = {"config": dataclasses.asdict(cfg), "batch_default": B, "kernel": kernel_available(), "seconds_per_epoch": {}}
     sec = results["seconds_per_epoch"]
+    measure = cfg.measure or N
 
     def lstm_step(b: int):
         lstm, lin = torch.nn.LSTM(I, H, batch_first=True), torch.nn.Linear(H, O)
         opt = torch.optim.SGD([*lstm.parameters(), *lin.parameters()], lr=1e-4, momentum=0.9)
+        state = {"i": 0}
 
         def step():
+            i = state["i"] % (N - b + 1)
+            state["i"] += b
             opt.zero_grad()
-            (0.5 * (lin(lstm(x[0, :b])[0]) - y[0, :b]).pow(2).sum()).backward()
+            (0.5 * (lin(lstm(x[0, i : i + b])[0]) - y[0, i : i + b]).pow(2).sum()).backward()
             opt.step()
 
         return step
 
-    def model_step(b: int, *, compile: bool = False, num_models: int | None = None):
+    def model_step(b: int, *, compile: bool = False, num_models: int | None = None, member: int = 0):
         model = LSTMWorldModel(H, num_models=num_models, compile=compile)
         opt = make_optimizer(model, TrainConfig(optimizer="sgd", lr=1e-4))
-        xb = x[0, :b] if num_models is None else x[:num_models, :b]
-        yb = y[0, :b] if num_models is None else y[:num_models, :b]
+        xs = x[member] if num_models is None else x[:num_models]
+        ys = y[member] if num_models is None else y[:num_models]
+        state = {"i": 0}
 
         def step():
+            i = state["i"] % (N - b + 1)
+            state["i"] += b
             opt.zero_grad()
-            pred, _ = model.forward_features(xb)
-            (0.5 * (pred - yb).pow(2).sum()).backward()
+            pred, _ = model.forward_features(xs[..., i : i + b, :, :])
+            (0.5 * (pred - ys[..., i : i + b, :, :]).pow(2).sum()).backward()
             opt.step()
 
         return step
 
     for b in (1, B):
         n_batches = -(-N // b)
-        meas = max(1, min(n_batches, cfg.measure // b if b == 1 else max(3, cfg.measure // b)))
+        meas = max(1, min(n_batches, -(-measure // b)))
         sec[f"nn.LSTM b={b}"] = _epoch_time(lstm_step(b), n_batches, meas)
         sec[f"peephole eager b={b}"] = _epoch_time(model_step(b), n_batches, meas)
-        if not cfg.no_compile:
+        if cfg.compile:
             t0 = time.perf_counter()
             step = model_step(b, compile=True)
             step()
             results[f"compile_seconds b={b}"] = time.perf_counter() - t0
             sec[f"peephole compiled b={b}"] = _epoch_time(step, n_batches, meas)
         print({k: round(v, 3) for k, v in sec.items()}, flush=True)
-    F = cfg.folds
+    # F folds: one stacked model against F single models run one after the other, each for cfg.epochs epochs
     n_batches = -(-N // B)
-    meas = max(3, min(n_batches, cfg.measure // B))
-    sec[f"{F} folds batched b={B}"] = _epoch_time(model_step(B, num_models=F), n_batches, meas)
-    sec[f"{F} folds sequential b={B}"] = F * sec[f"peephole eager b={B}"]
+    meas = max(1, min(n_batches, -(-measure // B)))
+    stacked = model_step(B, num_models=F)
+    stacked()  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(cfg.epochs * meas):
+        stacked()
+    sec[f"{F} folds batched b={B}"] = (time.perf_counter() - t0) / (cfg.epochs * meas) * n_batches
+    singles = [model_step(B, member=k) for k in range(F)]
+    singles[0]()  # warm-up
+    t0 = time.perf_counter()
+    for step in singles:
+        for _ in range(cfg.epochs * meas):
+            step()
+    sec[f"{F} folds sequential b={B}"] = (time.perf_counter() - t0) / (cfg.epochs * meas) * n_batches
     ratios = {
         "peephole eager / nn.LSTM, b=1": sec["peephole eager b=1"] / sec["nn.LSTM b=1"],
         f"peephole eager / nn.LSTM, b={B}": sec[f"peephole eager b={B}"] / sec[f"nn.LSTM b={B}"],
         f"sequential / batched, {F} folds": sec[f"{F} folds sequential b={B}"] / sec[f"{F} folds batched b={B}"],
     }
-    if not cfg.no_compile:
+    if cfg.compile:
         ratios["peephole compiled / nn.LSTM, b=1"] = sec["peephole compiled b=1"] / sec["nn.LSTM b=1"]
         ratios[f"peephole compiled / nn.LSTM, b={B}"] = sec[f"peephole compiled b={B}"] / sec[f"nn.LSTM b={B}"]
     results["ratios"] = ratios
-    print(f"\nseconds per epoch ({N} sequences x {T} steps, {cfg.threads} thread(s)):")
+    print(f"\nseconds per epoch ({N} sequences x {T} steps, {cfg.threads} thread(s), kernel={results['kernel']}):")
     width = max(map(len, sec))
     for k, v in sec.items():
         print(f"  {k:<{width}}  {v:8.3f}")

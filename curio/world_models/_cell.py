@@ -172,22 +172,25 @@ class _FusedScan(torch.autograd.Function):
         T, M, B, G4 = gates.shape
         H = G4 // 4
         peep = weight_peephole is not None
+        if ctx.use_kernel:
+            # the kernel accumulates the weight gradients itself (no [T, ..] temporaries to reshape)
+            lib = kernel()
+            da = gates.new_empty(T, M, B, 4 * H)
+            dh_rec = gates.new_zeros(M, B, H)
+            dc_next = gates.new_zeros(M, B, H)
+            d_w_hh = torch.zeros_like(weight_hh)
+            d_peep = torch.zeros_like(weight_peephole) if peep else None
+            d_hs = d_hs.contiguous() if d_hs is not None else None
+            d_cs = d_cs.contiguous() if d_cs is not None else None
+            fn = lib.lstm_bwd_f32 if gates.dtype == torch.float32 else lib.lstm_bwd_f64
+            fn(T, M, B, H, *map(ptr, (gates, cs, tcs, weight_hh, weight_peephole, c0, keep, d_hs, d_cs, hs, h0, da, dh_rec, dc_next, d_w_hh, d_peep)))
+            return da, d_w_hh, d_peep, dh_rec, dc_next, None
         # the states each step read (after the resets)
         h_prev = torch.cat([h0.unsqueeze(0), hs[:-1]], 0)
         c_prev = torch.cat([c0.unsqueeze(0), cs[:-1]], 0)
         if keep is not None:
             h_prev = h_prev * keep
             c_prev = c_prev * keep
-        if ctx.use_kernel:
-            lib = kernel()
-            da = gates.new_empty(T, M, B, 4 * H)
-            dh_rec = gates.new_zeros(M, B, H)
-            dc_next = gates.new_zeros(M, B, H)
-            d_hs = d_hs.contiguous() if d_hs is not None else None
-            d_cs = d_cs.contiguous() if d_cs is not None else None
-            fn = lib.lstm_bwd_f32 if gates.dtype == torch.float32 else lib.lstm_bwd_f64
-            fn(T, M, B, H, *map(ptr, (gates, cs, tcs, weight_hh, weight_peephole, c0, keep, d_hs, d_cs, da, dh_rec, dc_next)))
-            return _FusedScan._weight_grads(ctx, da, h_prev, c_prev, cs, dh_rec, dc_next, weight_peephole)
         i, f, g, o = gates[..., :H], gates[..., H : 2 * H], gates[..., 2 * H : 3 * H], gates[..., 3 * H :]
         # da_o = dh * A ; dc = dc_next + d_cs + dh * Bc ; da_{i,f,g} = dc * C ; dc_prev = dc * D
         A = tcs * o * (1 - o)

@@ -37,6 +37,9 @@ _SOURCE = r"""
 #include <math.h>
 #include <stddef.h>
 
+/* float tanh through expf (glibc's tanhf costs several expf); exact enough for float32 */
+static inline float tanh_f32(float x) { return 2.0f / (1.0f + expf(-2.0f * x)) - 1.0f; }
+
 #define DEFINE_LSTM(T_, SUF, EXP, TANH)                                                              \
 static T_ sig_##SUF(T_ x) { return (T_)1 / ((T_)1 + EXP(-x)); }                              \
 void lstm_fwd_##SUF(long T, long M, long B, long H, const T_* xp, const T_* whh,            \
@@ -81,10 +84,12 @@ void lstm_fwd_##SUF(long T, long M, long B, long H, const T_* xp, const T_* whh,
 }                                                                                            \
 void lstm_bwd_##SUF(long T, long M, long B, long H, const T_* gates, const T_* cs,          \
                     const T_* tcs, const T_* whh, const T_* wp, const T_* c0,                \
-                    const T_* keep, const T_* dhs, const T_* dcs, T_* da, T_* dh, T_* dc) {  \
-    /* dh, dc: [M, B, H], zero on entry; on exit the gradients of h0, c0 */                 \
+                    const T_* keep, const T_* dhs, const T_* dcs, const T_* hs, const T_* h0, \
+                    T_* da, T_* dh, T_* dc, T_* dwhh, T_* dwp) {                             \
+    /* dh, dc: [M, B, H], dwhh [M, 4H, H], dwp [M, 3, H] (or NULL): zero on entry;          \
+       on exit the gradients of h0, c0, W_hh and the peepholes */                           \
     long G = 4 * H;                                                                          \
-    T_ nh[H];                                                                                \
+    T_ nh[H], hp[H];                                                                         \
     for (long t = T - 1; t >= 0; --t) {                                                      \
         for (long m = 0; m < M; ++m) {                                                       \
             const T_* W = whh + m * G * H;                                                   \
@@ -113,12 +118,20 @@ void lstm_bwd_##SUF(long T, long M, long B, long H, const T_* gates, const T_* c
                     if (P) dcp += dai * P[j] + daf * P[H + j];                               \
                     d[j] = dai; d[H + j] = daf; d[2 * H + j] = dag; d[3 * H + j] = dao;      \
                     dcv[j] = dcp * k;                                                        \
+                    if (dwp) {                                                               \
+                        T_* Q = dwp + m * 3 * H;                                             \
+                        Q[j] += dai * cp; Q[H + j] += daf * cp;                              \
+                        Q[2 * H + j] += dao * cs[r * H + j];                                 \
+                    }                                                                        \
                 }                                                                            \
-                for (long q = 0; q < H; ++q) nh[q] = 0;                                      \
+                const T_* hq = t ? hs + ((t - 1) * M * B + s) * H : h0 + s * H;              \
+                T_* DW = dwhh + m * G * H;                                                   \
+                for (long q = 0; q < H; ++q) { nh[q] = 0; hp[q] = hq[q] * k; }               \
                 for (long j = 0; j < G; ++j) {                                               \
                     T_ dj = d[j];                                                            \
                     const T_* w = W + j * H;                                                 \
-                    for (long q = 0; q < H; ++q) nh[q] += dj * w[q];                         \
+                    T_* dw = DW + j * H;                                                     \
+                    for (long q = 0; q < H; ++q) { nh[q] += dj * w[q]; dw[q] += dj * hp[q]; } \
                 }                                                                            \
                 for (long q = 0; q < H; ++q) dhv[q] = nh[q] * k;                             \
             }                                                                                \
@@ -126,7 +139,7 @@ void lstm_bwd_##SUF(long T, long M, long B, long H, const T_* gates, const T_* c
     }                                                                                        \
 }
 
-DEFINE_LSTM(float, f32, expf, tanhf)
+DEFINE_LSTM(float, f32, expf, tanh_f32)
 DEFINE_LSTM(double, f64, exp, tanh)
 #define DEFINE_ROLLOUT(T_, SUF, EXP, TANH)                                                           \
 void rollout_fwd_##SUF(long L, long M, long B, long H, long P, long residual,               \
@@ -226,7 +239,7 @@ void rollout_bwd_##SUF(long L, long M, long B, long H, long P, long residual,   
     }                                                                                        \
 }
 
-DEFINE_ROLLOUT(float, f32, expf, tanhf)
+DEFINE_ROLLOUT(float, f32, expf, tanh_f32)
 DEFINE_ROLLOUT(double, f64, exp, tanh)
 """
 
@@ -266,7 +279,7 @@ def _build() -> ctypes.CDLL | None:
     L, P = ctypes.c_long, ctypes.c_void_p
     for suf in ("f32", "f64"):
         getattr(lib, f"lstm_fwd_{suf}").argtypes = [L, L, L, L] + [P] * 10
-        getattr(lib, f"lstm_bwd_{suf}").argtypes = [L, L, L, L] + [P] * 12
+        getattr(lib, f"lstm_bwd_{suf}").argtypes = [L, L, L, L] + [P] * 16
         getattr(lib, f"rollout_fwd_{suf}").argtypes = [L] * 6 + [P] * 11
         getattr(lib, f"rollout_bwd_{suf}").argtypes = [L] * 6 + [P] * 12
         for name in ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd"):

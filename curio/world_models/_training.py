@@ -68,6 +68,8 @@ class TrainConfig:
             the commanded effector path (what :func:`open_loop_forecast` feeds it)
             and its trajectory SSE, in the same units as the one-step loss, is added
             with this weight (0: teacher forcing only, as in the paper).
+        lr_decay: the learning rate is multiplied by this after every epoch
+            (1: constant, as in the paper).
     """
 
     optimizer: Literal["sgd", "adam"] = "adam"
@@ -85,6 +87,7 @@ class TrainConfig:
     residual: bool = True
     input_noise: float = 0.0
     open_loop_weight: float = 0.0
+    lr_decay: float = 1.0
 
     def __post_init__(self) -> None:
         if self.optimizer not in ("sgd", "adam"):
@@ -103,6 +106,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.input_noise must be a finite number >= 0, got {self.input_noise!r}")
         if not (math.isfinite(self.open_loop_weight) and self.open_loop_weight >= 0):
             raise ValueError(f"TrainConfig.open_loop_weight must be a finite number >= 0, got {self.open_loop_weight!r}")
+        if not (isinstance(self.lr_decay, (int, float)) and 0 < self.lr_decay <= 1):
+            raise ValueError(f"TrainConfig.lr_decay must lie in (0, 1], got {self.lr_decay!r}")
         if self.normalization not in ("standard", "minmax"):
             raise ValueError(f"TrainConfig.normalization must be 'standard' or 'minmax', got {self.normalization!r}")
 
@@ -412,6 +417,9 @@ def fit(
             err = _step_tensors(model, optimizer, xb, yb, config.grad_clip, ol)
             train_err += err.reshape(Mx) * idx.shape[1]
         train_err /= N
+        if config.lr_decay != 1.0:
+            for group in optimizer.param_groups:
+                group["lr"] *= config.lr_decay
         model.eval()
         with torch.no_grad():
             pred, _ = model.forward_features(x_te[0] if M is None else x_te)
