@@ -12,18 +12,16 @@ Optionally (--collect N) it also times ``collect_dataset`` on all cores.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import sys
 import time
-from pathlib import Path
 
 import mujoco
-import numpy as np
 import torch
 from torchrl.envs import ParallelEnv
 
 from curio._cli import parse_config
+from curio._io import atomic_write_json
 from curio.envs import EPISODE_STEPS, HoldCommand, actions_for, collect_dataset, make_push_env, sample_commands
 from curio.envs.push import PUSH_STEPS, load
 
@@ -120,11 +118,7 @@ def run(cfg: BenchConfig) -> dict:
         summary["collect_dataset"] = {"pushes": cfg.collect, "seconds": time.perf_counter() - t}
         print(f"collect_dataset: {cfg.collect} pushes on all cores in {summary['collect_dataset']['seconds']:.1f} s")
     if cfg.out:
-        out = Path(cfg.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text(json.dumps(summary, indent=1))
-        os.replace(tmp, out)
+        atomic_write_json(cfg.out, summary)
     return summary
 
 

@@ -11,12 +11,12 @@ the first flip of the dataset, rendered offscreen.
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
 
 from curio._cli import parse_config
+from curio._io import atomic_write_json
 from curio.envs import collect_dataset, load_dataset_metadata, render_push
 
 
@@ -55,7 +55,7 @@ def run(cfg: CollectConfig) -> dict:
     summary = {"n": cfg.n, "seconds": seconds, "pushes_per_second": cfg.n / seconds,
                "outcome_rates": meta["outcome_rates"], "config": dataclasses.asdict(cfg)}
     out = Path(cfg.out)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    atomic_write_json(out / "summary.json", summary)
     print(f"{cfg.n} pushes in {seconds:.1f} s ({cfg.n / seconds:.1f} pushes/s) -> {out}")
     print("outcomes: " + ", ".join(f"{k} {v:.1%}" for k, v in meta["outcome_rates"].items()))
     if cfg.render:

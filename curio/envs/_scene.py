@@ -189,7 +189,6 @@ def build_mjcf(spec: SceneSpec | None = None) -> str:
     """
     spec = spec or SceneSpec()
     pf, arm = spec.polyflap, spec.arm
-    a = math.radians(pf.fold_angle_deg)
     t = pf.thickness
     area_lying = pf.lying_length * pf.width
     area_standing = pf.standing_height * pf.width

@@ -24,7 +24,6 @@ import dataclasses
 import json
 import multiprocessing
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,7 @@ from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 import curio
+from curio._io import atomic_torch_save, atomic_write_text
 from curio.envs import EPISODE_STEPS, collect_dataset, load_dataset, make_push_env
 from curio.intrinsic._curiosity import CuriosityPolicy, LearnerOptions, PushCommandSpace, RegionLearner
 from curio.world_models import (
@@ -66,7 +66,7 @@ class CuriosityConfig:
         d0_size: pushes in D_0.
         d0_positions: start positions of D_0 (the offline machine's subset).
         iterations: active iterations I (pushes in D_1).
-        test_size: held-out uniformly random pushes over all positions, per seed.
+        test_size: held-out uniformly random pushes over all positions (one set for all seeds).
         methods: loops to run: active, random, random_regions.
         kappa: split threshold (the original: pushes / 18, at least 4).
         epsilon: probability of a random command in the active loop.
@@ -124,26 +124,6 @@ class CuriosityConfig:
         )
 
 
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def load_config(out: str | os.PathLike) -> CuriosityConfig:
     """The config saved in an experiment folder (for ``--resume``)."""
     path = Path(out) / "config.json"
@@ -161,21 +141,32 @@ def _dataset(path: Path, n: int, seed: int, positions: Sequence[int] | None, pro
     return collect_dataset(n, seed=seed, out=path, start_positions=positions, progress=progress, num_workers=workers)
 
 
-def _offline_model(cfg: CuriosityConfig, seed: int, d0: TensorDictBase, folder: Path) -> LSTMWorldModel:
-    path = folder / "offline.pt"
-    if path.exists():
-        return load_checkpoint(path)
+def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Path) -> list[LSTMWorldModel]:
+    """The offline machine of every seed, trained on its D_0 as one batched (stacked) computation.
+
+    A tenth of each D_0 is held out for Algorithm 1's early stopping. Models
+    already saved (``seed_k/offline.pt``) are loaded instead; ``cfg.offline``
+    replaces the training by a given checkpoint.
+    """
+    paths = [out / f"seed_{s}" / "offline.pt" for s in range(len(d0s))]
+    if all(p.exists() for p in paths):
+        return [load_checkpoint(p) for p in paths]
     if cfg.offline is not None:
-        model = load_checkpoint(cfg.offline)
+        models = [load_checkpoint(cfg.offline) for _ in d0s]
     else:
-        g = torch.Generator().manual_seed(10_000 + seed)
-        perm = torch.randperm(d0.batch_size[0], generator=g)
-        n_test = max(1, d0.batch_size[0] // 10)
+        g = torch.Generator().manual_seed(10_000)
+        n = min(int(d.batch_size[0]) for d in d0s)
+        n_test = max(1, n // 10)
+        perms = [torch.randperm(n, generator=g) for _ in d0s]
+        train = torch.stack([d[:n][p[n_test:]] for d, p in zip(d0s, perms)])
+        test = torch.stack([d[:n][p[:n_test]] for d, p in zip(d0s, perms)])
         config = make_train_config("default", max_epochs=cfg.offline_max_epochs)
-        model = make_world_model(config, generator=g)
-        fit(model, d0[perm[n_test:]], d0[perm[:n_test]], config, generator=g, progress=cfg.progress)
-    save_checkpoint(model, path, extra={"seed": seed, "d0_size": int(d0.batch_size[0])})
-    return model
+        stack = make_world_model(config, num_models=len(d0s), generator=g)
+        fit(stack, train, test, config, generator=g, progress=cfg.progress)
+        models = [stack.member(k) for k in range(len(d0s))]
+    for seed, (model, path) in enumerate(zip(models, paths)):
+        save_checkpoint(model, path, extra={"seed": seed, "d0_size": int(d0s[seed].batch_size[0])})
+    return models
 
 
 # ---------------------------------------------------------------------------- one loop
@@ -238,14 +229,14 @@ def run_loop(
                 bar.update(1)
                 done = len(pushes)
                 if done % cfg.checkpoint_every == 0 and done < cfg.iterations:
-                    _atomic_torch_save({"learner": learner.state_dict(), "pushes": torch.stack(pushes)}, ckpt_path)
+                    atomic_torch_save({"learner": learner.state_dict(), "pushes": torch.stack(pushes)}, ckpt_path)
                 if stop_after is not None and done >= stop_after:
                     raise KeyboardInterrupt(f"stopped after {done} pushes")
         finally:
             bar.close()
             collector.shutdown()
     result = {"pushes": torch.stack(pushes), "learner": learner.state_dict(), "history": learner.history}
-    _atomic_torch_save(result, result_path)
+    atomic_torch_save(result, result_path)
     ckpt_path.unlink(missing_ok=True)
     return result
 
@@ -279,19 +270,17 @@ def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
     config_path = out / "config.json"
     if config_path.exists() and json.loads(config_path.read_text()) != json.loads(cfg_json):
         raise ValueError(f"out={str(out)!r} holds an experiment with another config; use --resume or another --out")
-    _atomic_write_text(config_path, cfg_json)
+    atomic_write_text(config_path, cfg_json)
 
-    jobs = []
-    models: dict[int, LSTMWorldModel] = {}
     data: dict[int, dict[str, TensorDictBase]] = {}
+    # One held-out set for every seed and machine: uniformly random pushes over all 18 positions.
+    test = _dataset(out / "heldout", cfg.test_size, 999, None, cfg.progress, cfg.workers)
     for seed in range(cfg.seeds):
-        folder = out / f"seed_{seed}"
-        d0 = _dataset(folder / "d0", cfg.d0_size, 100 + seed, cfg.d0_positions, cfg.progress, cfg.workers)
-        test = _dataset(folder / "test", cfg.test_size, 200 + seed, None, cfg.progress, cfg.workers)
-        models[seed] = _offline_model(cfg, seed, d0, folder)
+        d0 = _dataset(out / f"seed_{seed}" / "d0", cfg.d0_size, 100 + seed, cfg.d0_positions, cfg.progress, cfg.workers)
         data[seed] = {"d0": d0, "test": test}
-        for method in cfg.methods:
-            jobs.append((str(folder / "offline.pt"), dataclasses.asdict(cfg), method, seed, str(folder / method)))
+    models = dict(enumerate(_offline_models(cfg, [data[s]["d0"] for s in range(cfg.seeds)], out)))
+    jobs = [(str(out / f"seed_{seed}" / "offline.pt"), dataclasses.asdict(cfg), method, seed, str(out / f"seed_{seed}" / method))
+            for seed in range(cfg.seeds) for method in cfg.methods]
 
     workers = min(cfg.workers or os.cpu_count() or 1, len(jobs))
     bar = tqdm(total=len(jobs), desc="loops", unit="loop", disable=not cfg.progress)
@@ -341,7 +330,7 @@ def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
     table["config"] = {**dataclasses.asdict(cfg), "curio_version": curio.__version__,
                        "test_set": "D_0 u D_1 of the active run (Table 1); heldout: uniform pushes over all 18 positions"}
     table["per_seed"] = per_seed
-    _atomic_write_text(out / "table1.json", json.dumps(table, indent=1))
+    atomic_write_text(out / "table1.json", json.dumps(table, indent=1))
 
     from curio.intrinsic._plots import write_figures
 

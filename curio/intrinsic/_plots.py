@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from curio._io import atomic_write
 
 __all__ = ["sliding_frequency", "plot_start_position_frequency", "plot_region_frequency", "plot_region_progress",
            "plot_partition", "write_figures"]
@@ -27,14 +28,9 @@ def _pyplot():
 
 
 def _save(fig, path: str | os.PathLike) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
+    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"))
     _pyplot().close(fig)
-    return path
+    return out
 
 
 def sliding_frequency(flags: Sequence[bool], window: int = 20) -> torch.Tensor:
