@@ -34,6 +34,9 @@ class TrainWorldModelConfig:
     batch_size: int | None = dataclasses.field(default=None, metadata={"help": "sequences per update (default: the preset's)"})
     lr: float | None = dataclasses.field(default=None, metadata={"help": "learning rate (default: the preset's)"})
     normalization: str | None = dataclasses.field(default=None, metadata={"help": "standard (paper) or minmax (code)"})
+    hidden_size: int | None = dataclasses.field(default=None, metadata={"help": "LSTM memory blocks (default: the preset's)"})
+    open_loop_weight: float | None = dataclasses.field(default=None, metadata={"help": "weight of the free-running training loss (default: the preset's; 0: teacher forcing only)"})
+    lr_decay: float | None = dataclasses.field(default=None, metadata={"help": "learning-rate factor per epoch (default: the preset's)"})
     seed: int = dataclasses.field(default=0, metadata={"help": "seed of data, folds, weights and shuffles"})
     logger: str = dataclasses.field(default="csv", metadata={"help": "metrics logger: csv, tensorboard or none"})
     threads: int = dataclasses.field(default=1, metadata={"help": "torch CPU threads"})
@@ -80,6 +83,9 @@ def run(config: TrainWorldModelConfig) -> dict[str, Any]:
         batch_size=config.batch_size,
         lr=config.lr,
         normalization=config.normalization,
+        hidden_size=config.hidden_size,
+        open_loop_weight=config.open_loop_weight,
+        lr_decay=config.lr_decay,
     )
 
 

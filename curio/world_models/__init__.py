@@ -19,7 +19,7 @@ Examples:
 
 from __future__ import annotations
 
-from ._cell import PeepholeLSTM, lstm_scan
+from ._cell import PeepholeLSTM, fused_lstm_scan, lstm_rollout, lstm_scan
 from ._checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from ._crossval import CVResult, cross_validate, kfold_indices
 from ._experiment import load_or_collect_pushes, make_logger, run_cv_experiment
@@ -65,9 +65,11 @@ __all__ = [
     "evaluate_one_step",
     "evaluate_open_loop",
     "fit",
+    "fused_lstm_scan",
     "kfold_indices",
     "load_checkpoint",
     "load_or_collect_pushes",
+    "lstm_rollout",
     "lstm_scan",
     "make_logger",
     "make_optimizer",

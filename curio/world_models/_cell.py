@@ -15,6 +15,14 @@ With the peepholes switched off this is exactly :class:`torch.nn.LSTM` (one
 layer, ``batch_first``; its two biases summed into one), and the layer then
 runs on ``torch.lstm`` as its fast path.
 
+With peepholes (or resets, or a stack) the layer runs :func:`fused_lstm_scan`:
+the input projection of all steps in one matmul, then a loop over time with a
+hand-written backward, both in a small compiled C kernel
+(:mod:`curio.world_models._kernel`) or, where none can be built, in PyTorch.
+:func:`lstm_scan` is the plain autograd reference (and what ``compile=True``
+hands to ``torch.compile``); :func:`lstm_rollout` runs the model on its own
+predictions (open loop) for the free-running training loss.
+
 The layer optionally holds a stack of ``num_models`` independent networks
 (every parameter gets a leading dimension ``[M]``): the models then run as one
 batched computation, used to train the folds of a cross-validation together.

@@ -160,15 +160,26 @@ def run_cv_experiment(
     one_step = evaluate_one_step(model, test)
     open_loop = evaluate_open_loop(model, test, classify=classify)
     # every fold's open-loop affordance accuracy on its own held-out fold (all held out)
-    fold_acc = []
+    fold_acc, fold_pos, fold_ang, fold_ratio = [], [], [], []
     for j in range(folds):
-        fold_acc.append(evaluate_open_loop(best.model.member(j), pushes[:n_best][best.test_index[j]], classify=classify)["affordance_accuracy"])
+        member, held_out = best.model.member(j), pushes[:n_best][best.test_index[j]]
+        ol = evaluate_open_loop(member, held_out, classify=classify)
+        fold_acc.append(ol["affordance_accuracy"])
+        fold_pos.append(ol["final_position_mm"])
+        fold_ang.append(ol["final_angle_deg"])
+        fold_ratio.append(evaluate_one_step(member, held_out)["ratio_to_baseline"])
     best_info = {
         "size": n_best,
         "fold": k,
         "one_step": one_step,
         "open_loop": {kk: v for kk, v in open_loop.items() if kk in ("final_position_mm", "final_angle_deg", "affordance_accuracy")},
         "open_loop_affordance_accuracy_all_folds": sum(fold_acc) / len(fold_acc),
+        "all_folds": {
+            "open_loop_affordance_accuracy": sum(fold_acc) / len(fold_acc),
+            "open_loop_final_position_mm": sum(fold_pos) / len(fold_pos),
+            "open_loop_final_angle_deg": sum(fold_ang) / len(fold_ang),
+            "one_step_ratio_to_baseline": sum(fold_ratio) / len(fold_ratio),
+        },
     }
     summary["best_model"] = best_info
     summary["config"] = {

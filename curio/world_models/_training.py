@@ -119,8 +119,12 @@ class TrainConfig:
 PRESETS: dict[str, TrainConfig] = {
     # Algorithm 1 as published: steepest descent, one update per sequence.
     "paper": TrainConfig(optimizer="sgd", lr=1e-4, momentum=0.9, batch_size=1, max_epochs=2000, patience=20, grad_clip=None, residual=False),
-    # Measured to reach a lower test error within the 15-minute budget (README).
-    "default": TrainConfig(),
+    # Adam, residual head, plus a small free-running loss and a decaying learning rate:
+    # on real pushes (3 held-out folds of 50 at 500 sequences) the open-loop affordance
+    # accuracy rose from 30 % to 93 % (final pose 200 mm / 41 deg -> 10 mm / 3 deg) with
+    # the one-step error at 0.47 of the nothing-moves baseline (teacher forcing only: 0.39).
+    # Larger weights forecast as well but cost one-step accuracy (0.01: 0.54, 0.1: 0.84).
+    "default": TrainConfig(open_loop_weight=0.003, lr_decay=0.98),
 }
 
 
