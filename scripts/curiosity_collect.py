@@ -4,8 +4,9 @@ Writes to OUT: table1.json (Table 1: Avg SSE of the offline machine, the
 active ensemble and the random baselines on D_0 u D_1 and on held-out
 pushes, mean and std over seeds), fig5_start_position_frequency.png,
 fig6_region_frequency.png, fig7_region_progress.png, partition.png,
-fig8_flip_ensemble.png, fig9_slide_ensemble.png, and per seed the datasets,
-the offline model and each loop's pushes and final state. A killed run goes
+fig8_flip_ensemble.png, fig9_slide_ensemble.png, the held-out pushes
+(heldout/), and per seed D_0 (seed_k/d0), the offline model and each loop's
+pushes and final state. A killed run goes
 on where it stopped with --resume OUT.
 
     python scripts/curiosity_collect.py --out runs/curiosity

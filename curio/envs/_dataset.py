@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import json
-import multiprocessing
 import os
 import shutil
 import tempfile
@@ -25,6 +24,7 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 import curio
+from curio._io import process_context
 from curio.envs._commands import THETA_RANGE_DEG, check_start_positions
 from curio.envs._outcome import OUTCOMES, classify_outcomes
 from curio.envs._scene import SceneSpec
@@ -123,7 +123,7 @@ def collect_pushes(
                 results[i] = _run_pushes(chunk, env)
                 bar.update(len(chunk))
         else:
-            ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+            ctx = process_context()
             pool = concurrent.futures.ProcessPoolExecutor(
                 max_workers=min(workers, len(chunks)), mp_context=ctx, initializer=_worker_init, initargs=(env_kwargs,)
             )

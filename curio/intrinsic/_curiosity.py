@@ -134,6 +134,9 @@ class LearnerOptions:
             ``"after"`` it (the authors' code, which trains 100 passes and keeps
             the last error; biased low, as the model has just fitted the push).
         buffer_capacity: pushes each region's replay buffer can hold.
+        replay_prior: also replay the learner's prior pushes (e.g. D_0) that
+            lie in the region when updating its model, so that region models
+            specialise on all the data of their region and do not forget it.
     """
 
     kappa: int = 17
@@ -146,6 +149,7 @@ class LearnerOptions:
     batch_size: int = 8
     error_timing: Literal["before", "after"] = "before"
     buffer_capacity: int = 4096
+    replay_prior: bool = True
 
     def __post_init__(self) -> None:
         for name in ("kappa", "updates_per_push", "batch_size", "n_candidates", "buffer_capacity"):
@@ -165,6 +169,12 @@ class LearnerOptions:
         return (self.tau or tau, self.theta or theta)
 
 
+def _extra_keys(a: TensorDictBase, b: TensorDictBase) -> list:
+    """Keys of ``a`` that ``b`` lacks (so that the two can be concatenated)."""
+    keys_b = set(b.keys(True, True))
+    return [k for k in a.keys(True, True) if k not in keys_b]
+
+
 def _make_buffer(capacity: int) -> ReplayBuffer:
     return ReplayBuffer(storage=LazyTensorStorage(capacity))
 
@@ -182,6 +192,9 @@ class RegionLearner:
         space: the command space (its start positions are the ones the learner may choose).
         options: how it learns.
         train_config: the optimiser of the region models (lr, Adam/SGD, grad clip).
+        prior: pushes known before the loop (D_0, [P, T]); with
+            ``options.replay_prior`` a region's updates replay those that lie
+            in it alongside its own. They do not count as the region's samples.
         seed: seed of every random draw (command choice and replay sampling).
 
     Examples:
@@ -201,9 +214,16 @@ class RegionLearner:
         options: LearnerOptions | None = None,
         train_config: TrainConfig | None = None,
         *,
+        prior: TensorDictBase | None = None,
         seed: int = 0,
     ) -> None:
         model.features.check_fitted()
+        if prior is not None and prior.batch_dims != 2:
+            raise ValueError(f"prior must be pushes [P, T], got batch size {tuple(prior.batch_size)}")
+        self.prior = prior if (prior is not None and (options is None or options.replay_prior)) else None
+        self._prior_commands = (
+            space.from_motor_command(self.prior.get(MOTOR_KEY)[:, 0]) if self.prior is not None else None
+        )
         self.space = space
         self.options = options or LearnerOptions()
         self.train_config = train_config or TrainConfig()
@@ -251,12 +271,18 @@ class RegionLearner:
     def _train(self, region: int) -> None:
         buffer, model, opt = self.buffers[region], self.models[region], self.optimizers[region]
         n = len(buffer)
+        prior_idx = torch.zeros(0, dtype=torch.long)
+        if self.prior is not None:
+            prior_idx = (self.iac.regions_of(self._prior_commands) == region).nonzero().reshape(-1)
+        pool = n - 1 + len(prior_idx)  # replayable: the region's older pushes, then its prior pushes
         for _ in range(self.options.updates_per_push):
-            extra = min(self.options.batch_size - 1, n - 1)
-            idx = [n - 1]
-            if extra > 0:
-                idx += (torch.randperm(n - 1, generator=self.generator)[:extra]).tolist()
-            train_on_sequences(model, opt, buffer.storage[torch.tensor(idx)], grad_clip=self.train_config.grad_clip)
+            picks = torch.randperm(pool, generator=self.generator)[: self.options.batch_size - 1] if pool else torch.zeros(0, dtype=torch.long)
+            own = torch.cat([torch.tensor([n - 1]), picks[picks < n - 1]])
+            batch = buffer.storage[own]
+            from_prior = picks[picks >= n - 1] - (n - 1)
+            if len(from_prior):
+                batch = torch.cat([batch, self.prior[prior_idx[from_prior]].exclude(*_extra_keys(self.prior, batch))], 0)
+            train_on_sequences(model, opt, batch, grad_clip=self.train_config.grad_clip)
 
     def _error(self, region: int, push: TensorDictBase) -> float:
         return float(_sequence_errors(self.models[region], push.unsqueeze(0))[0])

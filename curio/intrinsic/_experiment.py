@@ -22,7 +22,6 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import json
-import multiprocessing
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -33,7 +32,7 @@ from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 import curio
-from curio._io import atomic_torch_save, atomic_write_text
+from curio._io import atomic_torch_save, atomic_write_text, process_context
 from curio.envs import EPISODE_STEPS, collect_dataset, load_dataset, make_push_env
 from curio.intrinsic._curiosity import CuriosityPolicy, LearnerOptions, PushCommandSpace, RegionLearner
 from curio.world_models import (
@@ -75,6 +74,7 @@ class CuriosityConfig:
         batch_size: pushes per update (the new one plus replayed ones).
         error_timing: record errors before or after the update (before/after).
         lr: learning rate of the region models (Adam).
+        replay_d0: region models also replay the D_0 pushes that lie in their region.
         offline: a world-model checkpoint to use as the offline machine (default: train one on D_0).
         offline_max_epochs: epoch cap of the offline training.
         checkpoint_every: save a loop's state every this many pushes.
@@ -96,6 +96,7 @@ class CuriosityConfig:
     batch_size: int = 8
     error_timing: str = "before"
     lr: float = 3e-3
+    replay_d0: bool = True
     offline: str | None = None
     offline_max_epochs: int = 150
     checkpoint_every: int = 20
@@ -121,6 +122,7 @@ class CuriosityConfig:
             kappa=self.kappa, epsilon=self.epsilon if method == "active" else 1.0, n_candidates=self.n_candidates,
             split=method != "random", updates_per_push=self.updates_per_push, batch_size=self.batch_size,
             error_timing=self.error_timing,  # type: ignore[arg-type]
+            replay_prior=self.replay_d0,
         )
 
 
@@ -177,6 +179,7 @@ def run_loop(
     seed: int,
     folder: str | os.PathLike,
     *,
+    d0: TensorDictBase | None = None,
     stop_after: int | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) one active/random loop of ``cfg.iterations`` pushes.
@@ -192,6 +195,7 @@ def run_loop(
         method: ``"active"``, ``"random"`` or ``"random_regions"``.
         seed: the loop's seed.
         folder: where its checkpoint and result go.
+        d0: the offline data, replayed by the region models if ``cfg.replay_d0``.
         stop_after: stop (raise ``KeyboardInterrupt``) once this many pushes
             are done, as a kill would, without a final checkpoint (for tests).
 
@@ -207,7 +211,7 @@ def run_loop(
     torch.set_num_threads(1)
     space = PushCommandSpace()
     learner = RegionLearner(model, space, cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
-                            seed=1000 * seed + METHODS.index(method))
+                            prior=d0, seed=1000 * seed + METHODS.index(method))
     pushes: list[TensorDictBase] = []
     if ckpt_path.exists():
         ckpt = torch.load(ckpt_path, weights_only=False)
@@ -242,10 +246,11 @@ def run_loop(
 
 
 def _loop_job(args: tuple) -> tuple[str, int]:
-    model_path, cfg_dict, method, seed, folder = args
+    model_path, d0_path, cfg_dict, method, seed, folder = args
+    torch.set_num_threads(1)
     cfg = CuriosityConfig(**cfg_dict)
     cfg.progress = False
-    run_loop(load_checkpoint(model_path), cfg, method, seed, folder)
+    run_loop(load_checkpoint(model_path), cfg, method, seed, folder, d0=load_dataset(d0_path))
     return method, seed
 
 
@@ -279,7 +284,8 @@ def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
         d0 = _dataset(out / f"seed_{seed}" / "d0", cfg.d0_size, 100 + seed, cfg.d0_positions, cfg.progress, cfg.workers)
         data[seed] = {"d0": d0, "test": test}
     models = dict(enumerate(_offline_models(cfg, [data[s]["d0"] for s in range(cfg.seeds)], out)))
-    jobs = [(str(out / f"seed_{seed}" / "offline.pt"), dataclasses.asdict(cfg), method, seed, str(out / f"seed_{seed}" / method))
+    jobs = [(str(out / f"seed_{seed}" / "offline.pt"), str(out / f"seed_{seed}" / "d0"), dataclasses.asdict(cfg), method, seed,
+             str(out / f"seed_{seed}" / method))
             for seed in range(cfg.seeds) for method in cfg.methods]
 
     workers = min(cfg.workers or os.cpu_count() or 1, len(jobs))
@@ -289,7 +295,7 @@ def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
             _loop_job(job)
             bar.update(1)
     else:
-        ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+        ctx = process_context()
         with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             for fut in concurrent.futures.as_completed([pool.submit(_loop_job, j) for j in jobs]):
                 fut.result()
@@ -304,7 +310,7 @@ def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
         d0, test = data[seed]["d0"], data[seed]["test"]
         row: dict[str, Any] = {"seed": seed}
         for method in cfg.methods:
-            res = run_loop(models[seed], cfg, method, seed, folder / method)
+            res = run_loop(models[seed], cfg, method, seed, folder / method, d0=d0)
             results[(method, seed)] = res
             learners[(method, seed)] = restore_learner(models[seed], cfg, method, res["learner"])
         d1 = results[("active", seed)]["pushes"] if "active" in cfg.methods else results[(cfg.methods[0], seed)]["pushes"]

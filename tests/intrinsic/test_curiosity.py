@@ -184,3 +184,23 @@ def test_random_baselines_pick_uniformly_and_the_single_model_never_splits(model
     assert all(h["n_regions"] == 1 for h in res["history"])
     with pytest.raises(ValueError, match="methods"):
         dataclasses.replace(cfg, methods=("greedy",))
+
+
+def test_region_models_replay_the_prior_pushes_of_their_region(model):
+    prior = collect_pushes([2, 17, 11], [90.0, 90.0, 70.0], num_workers=1, progress=False)
+    push = collect_pushes([17], [95.0], num_workers=1, progress=False)[0]
+
+    def trained(options: LearnerOptions, with_prior: bool):
+        learner = RegionLearner(model, PushCommandSpace(), options, prior=prior if with_prior else None, seed=0)
+        learner.next_command()
+        learner.pending = learner.space.from_motor_command(push["next", "motor_command"][0])
+        learner.observe(push)
+        return learner.models[0].state_dict()
+
+    opts = LearnerOptions(updates_per_push=2, batch_size=3)
+    alone, replayed = trained(opts, False), trained(opts, True)
+    ignored = trained(dataclasses.replace(opts, replay_prior=False), True)
+    assert any(not torch.equal(alone[k], replayed[k]) for k in alone)  # the prior pushes were trained on
+    assert all(torch.equal(alone[k], ignored[k]) for k in alone)
+    with pytest.raises(ValueError, match="prior"):
+        RegionLearner(model, PushCommandSpace(), prior=prior[0])
