@@ -158,3 +158,30 @@ def test_open_loop_loss_trains_the_free_running_model():
 def test_open_loop_weight_is_validated():
     with pytest.raises(ValueError, match="open_loop_weight"):
         TrainConfig(open_loop_weight=-1.0)
+
+
+def test_lr_decay_is_applied_and_validated(monkeypatch):
+    from curio.world_models import _training
+
+    with pytest.raises(ValueError, match="lr_decay"):
+        TrainConfig(lr_decay=0.0)
+    made, real = [], _training.make_optimizer
+
+    def spy(model, config=None):
+        made.append(real(model, config))
+        return made[-1]
+
+    monkeypatch.setattr(_training, "make_optimizer", spy)
+    train, test = make_synthetic_pushes(8, T=9, seed=0), make_synthetic_pushes(4, T=9, seed=1)
+    cfg = make_train_config(max_epochs=3, patience=5, lr=1e-2, lr_decay=0.5)
+    res = fit(make_world_model(cfg, generator=_g(0)), train, test, cfg, generator=_g(0), progress=False)
+    assert res.epochs_run == 3
+    assert made[0].param_groups[0]["lr"] == pytest.approx(1e-2 * 0.5**3)
+
+
+def test_presets():
+    from curio.world_models import PRESETS
+
+    assert PRESETS["paper"].open_loop_weight == 0.0 and PRESETS["paper"].lr_decay == 1.0
+    assert PRESETS["paper"].optimizer == "sgd" and PRESETS["paper"].batch_size == 1
+    assert PRESETS["default"].open_loop_weight > 0 and PRESETS["default"].lr_decay < 1
