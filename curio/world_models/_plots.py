@@ -180,8 +180,8 @@ def plot_polyflap_prediction(
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.set_zlabel("z (m)")
-        ax.set_title(f"{name}: grey true, blue first -> red last predicted")
-    fig.suptitle(title)
+        ax.set_title(name)
+    fig.suptitle(f"{title}\ngrey: true poses; predicted: blue (first) to red (last)" if title else "grey: true poses; predicted: blue (first) to red (last)")
     out = _save(fig, path)
     plt.close(fig)
     return out
