@@ -10,7 +10,11 @@ here (SGD with momentum, Adam) act element-wise, so a member trains exactly as
 it would alone; each member keeps its own best weights and stopping epoch.
 
 The training loss of a sequence is RNNLIB's: ``1/2 sum_t sum_d (y - y')^2``
-(the un-normalised SSE), averaged over the sequences of a minibatch.
+(the un-normalised SSE), averaged over the sequences of a minibatch. With
+``TrainConfig.open_loop_weight > 0`` the same SSE of a free-running rollout
+(the model fed its own predictions along the commanded effector path, as
+:func:`~curio.world_models.open_loop_forecast` runs it) is added with that
+weight, and the same sum on the test set selects the best epoch.
 """
 
 from __future__ import annotations
