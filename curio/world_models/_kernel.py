@@ -5,7 +5,8 @@ loop over time spends nearly all its time in per-operation overhead. This
 module compiles (once, with the system C compiler, in about a second) a
 forward and a backward loop through time written in plain C, caches the
 shared library under ``$CURIO_KERNEL_CACHE`` (default
-``~/.cache/curio/kernels``), and calls it on the raw buffers of contiguous CPU
+``~/.cache/curio/kernels``; compiler flags from ``$CURIO_KERNEL_CFLAGS``,
+default ``-O3``), and calls it on the raw buffers of contiguous CPU
 tensors. When no compiler is found, the compile fails, or
 ``CURIO_NO_KERNEL=1`` is set, :func:`kernel` returns ``None`` and the caller
 falls back to its PyTorch loop (same results up to rounding).
@@ -258,7 +259,8 @@ def _build() -> ctypes.CDLL | None:
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
     if cc is None:
         return None
-    tag = hashlib.sha256(_SOURCE.encode()).hexdigest()[:16]
+    flags = os.environ.get("CURIO_KERNEL_CFLAGS", "-O3").split()
+    tag = hashlib.sha256((_SOURCE + " ".join(flags)).encode()).hexdigest()[:16]
     path = _cache_dir() / f"curio_lstm_{tag}.so"
     if not path.exists():
         try:
@@ -267,7 +269,7 @@ def _build() -> ctypes.CDLL | None:
                 src = Path(tmp) / "lstm.c"
                 src.write_text(_SOURCE)
                 so = Path(tmp) / "lstm.so"
-                subprocess.run([cc, "-O3", "-shared", "-fPIC", "-std=c99", str(src), "-o", str(so), "-lm"],
+                subprocess.run([cc, *flags, "-shared", "-fPIC", "-std=c99", str(src), "-o", str(so), "-lm"],
                                check=True, capture_output=True, timeout=120)
                 os.replace(so, path)  # atomic: concurrent builds are harmless
         except (OSError, subprocess.SubprocessError):
