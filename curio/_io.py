@@ -7,7 +7,6 @@ previous file (or none) in place.
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
 import tempfile
 from collections.abc import Callable
@@ -16,7 +15,7 @@ from typing import Any
 
 import torch
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_torch_save", "process_context"]
+__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_torch_save"]
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
@@ -55,12 +54,3 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
     """``torch.save(obj)`` to ``path`` atomically."""
     return atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
-
-def process_context() -> multiprocessing.context.BaseContext:
-    """The start method for curio's worker processes: ``forkserver`` where it exists, else ``spawn``.
-
-    Never plain ``fork``: a process that has run torch (whose intra-op thread
-    pool does not survive a fork) can deadlock its forked children.
-    """
-    methods = multiprocessing.get_all_start_methods()
-    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")

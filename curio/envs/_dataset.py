@@ -10,7 +10,6 @@ place at the end, so an interrupted collection never leaves a dataset behind.
 
 from __future__ import annotations
 
-import concurrent.futures
 import json
 import os
 import shutil
@@ -24,7 +23,7 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 import curio
-from curio._io import process_context
+from curio._parallel import imap_unordered
 from curio.envs._commands import THETA_RANGE_DEG, check_start_positions
 from curio.envs._outcome import OUTCOMES, classify_outcomes
 from curio.envs._scene import SceneSpec
@@ -117,28 +116,10 @@ def collect_pushes(
     bar = tqdm(total=len(actions), desc="pushes", unit="push", disable=not progress)
     results: list[TensorDict | None] = [None] * len(chunks)
     try:
-        if workers == 1 or len(chunks) == 1:
-            env = make_push_env(**env_kwargs)
-            for i, chunk in enumerate(chunks):
-                results[i] = _run_pushes(chunk, env)
-                bar.update(len(chunk))
-        else:
-            ctx = process_context()
-            pool = concurrent.futures.ProcessPoolExecutor(
-                max_workers=min(workers, len(chunks)), mp_context=ctx, initializer=_worker_init, initargs=(env_kwargs,)
-            )
-            try:
-                futures = {pool.submit(_run_pushes, chunk): i for i, chunk in enumerate(chunks)}
-                for fut in concurrent.futures.as_completed(futures):
-                    results[futures[fut]] = fut.result()
-                    bar.update(len(chunks[futures[fut]]))
-            except BaseException:
-                # Interrupted: drop the queued work and stop the workers now.
-                for proc in list(getattr(pool, "_processes", {}).values()):
-                    proc.terminate()
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
-            pool.shutdown()
+        n_proc = 1 if len(chunks) == 1 else min(workers, len(chunks))
+        for i, result in imap_unordered(_run_pushes, chunks, n_proc, initializer=_worker_init, initargs=(env_kwargs,)):
+            results[i] = result
+            bar.update(len(chunks[i]))
     finally:
         bar.close()
     return torch.cat(results, 0)

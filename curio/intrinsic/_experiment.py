@@ -19,7 +19,6 @@ killed run to the same result as an uninterrupted one.
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import json
 import os
@@ -32,7 +31,8 @@ from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 import curio
-from curio._io import atomic_torch_save, atomic_write_text, process_context
+from curio._io import atomic_torch_save, atomic_write_text
+from curio._parallel import imap_unordered
 from curio.envs import EPISODE_STEPS, collect_dataset, load_dataset, make_push_env
 from curio.intrinsic._curiosity import CuriosityPolicy, LearnerOptions, PushCommandSpace, RegionLearner
 from curio.world_models import (
@@ -92,10 +92,10 @@ class CuriosityConfig:
     kappa: int = 17
     epsilon: float = 0.3
     n_candidates: int = 1000
-    updates_per_push: int = 4
+    updates_per_push: int = 16
     batch_size: int = 8
     error_timing: str = "before"
-    lr: float = 3e-3
+    lr: float = 5e-3
     replay_d0: bool = True
     offline: str | None = None
     offline_max_epochs: int = 150
@@ -290,16 +290,8 @@ def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
 
     workers = min(cfg.workers or os.cpu_count() or 1, len(jobs))
     bar = tqdm(total=len(jobs), desc="loops", unit="loop", disable=not cfg.progress)
-    if workers <= 1:
-        for job in jobs:
-            _loop_job(job)
-            bar.update(1)
-    else:
-        ctx = process_context()
-        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            for fut in concurrent.futures.as_completed([pool.submit(_loop_job, j) for j in jobs]):
-                fut.result()
-                bar.update(1)
+    for _ in imap_unordered(_loop_job, jobs, workers):
+        bar.update(1)
     bar.close()
 
     per_seed: list[dict[str, Any]] = []
