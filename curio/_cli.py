@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import re
+import types
 import typing
 from collections.abc import Sequence
 
@@ -57,8 +58,11 @@ def _own_field_docs(cls: type) -> dict[str, str]:
 
 
 def _inner(tp):
-    args = [a for a in typing.get_args(tp) if a is not type(None)]
-    return args[0] if args else tp
+    """``X`` of ``X | None`` (other types unchanged)."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return args[0] if args else tp
+    return tp
 
 
 def parse_config(cls: type, argv: Sequence[str] | None = None, description: str | None = None):

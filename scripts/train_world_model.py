@@ -10,7 +10,6 @@ Callable as a function too: ``main(["--synthetic", ...])`` or ``run(TrainWorldMo
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
@@ -18,48 +17,55 @@ from typing import Any, Sequence
 
 import torch
 
+from curio._cli import parse_config
+
 
 @dataclasses.dataclass
 class TrainWorldModelConfig:
-    """Settings of one cross-validation run (every field is a command-line option)."""
+    """Settings of one cross-validation run (every field is a command-line option).
 
-    sizes: list[int] = dataclasses.field(default_factory=lambda: [100, 200, 500], metadata={"help": "dataset sizes to cross-validate"})
-    folds: int = dataclasses.field(default=10, metadata={"help": "folds per dataset size"})
-    out: str = dataclasses.field(default="runs/world_model", metadata={"help": "output folder"})
-    data: str | None = dataclasses.field(default=None, metadata={"help": "dataset folder: loaded if it exists, else collected into it"})
-    synthetic: bool = dataclasses.field(default=False, metadata={"help": "use the toy analytic pushes instead of MuJoCo"})
-    preset: str = dataclasses.field(default="default", metadata={"help": "training preset: default or paper"})
-    max_epochs: int | None = dataclasses.field(default=None, metadata={"help": "cap on epochs (default: the preset's)"})
-    patience: int | None = dataclasses.field(default=None, metadata={"help": "epochs without a new best before stopping (paper 20, code 50)"})
-    batch_size: int | None = dataclasses.field(default=None, metadata={"help": "sequences per update (default: the preset's)"})
-    lr: float | None = dataclasses.field(default=None, metadata={"help": "learning rate (default: the preset's)"})
-    normalization: str | None = dataclasses.field(default=None, metadata={"help": "standard (paper) or minmax (code)"})
-    hidden_size: int | None = dataclasses.field(default=None, metadata={"help": "LSTM memory blocks (default: the preset's)"})
-    open_loop_weight: float | None = dataclasses.field(default=None, metadata={"help": "weight of the free-running training loss (default: the preset's; 0: teacher forcing only)"})
-    lr_decay: float | None = dataclasses.field(default=None, metadata={"help": "learning-rate factor per epoch (default: the preset's)"})
-    seed: int = dataclasses.field(default=0, metadata={"help": "seed of data, folds, weights and shuffles"})
-    logger: str = dataclasses.field(default="csv", metadata={"help": "metrics logger: csv, tensorboard or none"})
-    threads: int = dataclasses.field(default=1, metadata={"help": "torch CPU threads"})
-    no_progress: bool = dataclasses.field(default=False, metadata={"help": "hide progress bars"})
-    no_figures: bool = dataclasses.field(default=False, metadata={"help": "skip the figures"})
+    Attributes:
+        sizes: dataset sizes to cross-validate.
+        folds: folds per dataset size.
+        out: output folder.
+        data: dataset folder: loaded if it exists, else collected into it.
+        synthetic: use the toy analytic pushes instead of MuJoCo.
+        preset: training preset: default or paper.
+        max_epochs: cap on epochs (default: the preset's).
+        patience: epochs without a new best before stopping (paper 20, code 50).
+        batch_size: sequences per update (default: the preset's).
+        lr: learning rate (default: the preset's).
+        normalization: standard (paper) or minmax (code).
+        hidden_size: LSTM memory blocks (default: the preset's).
+        open_loop_weight: weight of the free-running training loss (default: the
+            preset's; 0: teacher forcing only).
+        lr_decay: learning-rate factor per epoch (default: the preset's).
+        seed: seed of data, folds, weights and shuffles.
+        logger: metrics logger: csv, tensorboard or none.
+        threads: torch CPU threads.
+        progress: show progress bars.
+        figures: write the figures.
+    """
 
-
-def build_parser() -> argparse.ArgumentParser:
-    """An argparse parser with one option per :class:`TrainWorldModelConfig` field."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    defaults = TrainWorldModelConfig()
-    for f in dataclasses.fields(TrainWorldModelConfig):
-        flag = "--" + f.name.replace("_", "-")
-        default = getattr(defaults, f.name)
-        help_ = f.metadata.get("help", "")
-        if f.type in ("bool", bool):
-            parser.add_argument(flag, action="store_true", help=help_)
-        elif f.name == "sizes":
-            parser.add_argument(flag, type=int, nargs="+", default=default, help=f"{help_} (default {default})")
-        else:
-            kind = {"int": int, "int | None": int, "float | None": float}.get(str(f.type), str)
-            parser.add_argument(flag, type=kind, default=default, help=f"{help_} (default {default})")
-    return parser
+    sizes: list[int] = dataclasses.field(default_factory=lambda: [100, 200, 500])
+    folds: int = 10
+    out: str = "runs/world_model"
+    data: str | None = None
+    synthetic: bool = False
+    preset: str = "default"
+    max_epochs: int | None = None
+    patience: int | None = None
+    batch_size: int | None = None
+    lr: float | None = None
+    normalization: str | None = None
+    hidden_size: int | None = None
+    open_loop_weight: float | None = None
+    lr_decay: float | None = None
+    seed: int = 0
+    logger: str = "csv"
+    threads: int = 1
+    progress: bool = True
+    figures: bool = True
 
 
 def run(config: TrainWorldModelConfig) -> dict[str, Any]:
@@ -76,8 +82,8 @@ def run(config: TrainWorldModelConfig) -> dict[str, Any]:
         preset=config.preset,
         seed=config.seed,
         logger=config.logger,
-        progress=not config.no_progress,
-        figures=not config.no_figures,
+        progress=config.progress,
+        figures=config.figures,
         max_epochs=config.max_epochs,
         patience=config.patience,
         batch_size=config.batch_size,
@@ -91,8 +97,7 @@ def run(config: TrainWorldModelConfig) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Parses ``argv``, runs, prints the per-size errors."""
-    args = build_parser().parse_args(argv)
-    summary = run(TrainWorldModelConfig(**vars(args)))
+    summary = run(parse_config(TrainWorldModelConfig, argv, description=__doc__.splitlines()[1]))
     for n, s in summary["sizes"].items():
         print(f"size {n:>5}: Avg SSE {s['mean_sse']:.5f} +- {s['std_sse']:.5f} over {len(s['folds'])} folds")
     print(json.dumps({"best_model": summary["best_model"], "timing_s": summary["timing_s"]}, indent=2))
