@@ -119,21 +119,29 @@ class _FusedScan(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, xp, weight_hh, weight_peephole, h0, c0, keep):  # type: ignore[override]
-        T, M, B, G4 = xp.shape
+    def forward(ctx, xp, weight_hh, weight_peephole, h0, c0, keep, batch_major=False):  # type: ignore[override]
+        # time-major [T, M, B, .] buffers; batch-major [M, B, T, .] (kernel only) spares the
+        # caller the permutes (and copies) of the inputs and outputs
+        if batch_major:
+            M, B, T, G4 = xp.shape
+            ctx.strides = (1, T)
+        else:
+            T, M, B, G4 = xp.shape
+            ctx.strides = (M * B, 1)
         H = G4 // 4
         gates = torch.empty_like(xp)
-        hs = xp.new_empty(T, M, B, H)
-        cs = xp.new_empty(T, M, B, H)
-        tcs = xp.new_empty(T, M, B, H)
+        hs = xp.new_empty(*xp.shape[:-1], H)
+        cs = xp.new_empty(*xp.shape[:-1], H)
+        tcs = xp.new_empty(*xp.shape[:-1], H)
         h0, c0 = h0.contiguous(), c0.contiguous()
         lib = _kernel_for(xp)
         ctx.use_kernel = lib is not None
+        ctx.dims = (T, M, B, H)
         if lib is not None:
             weight_hh = weight_hh.contiguous()
             wp = weight_peephole.contiguous() if weight_peephole is not None else None
             fn = lib.lstm_fwd_f32 if xp.dtype == torch.float32 else lib.lstm_fwd_f64
-            fn(T, M, B, H, *map(ptr, (xp, weight_hh, wp, h0, c0, keep, gates, hs, cs, tcs)))
+            fn(T, M, B, H, *ctx.strides, *map(ptr, (xp, weight_hh, wp, h0, c0, keep, gates, hs, cs, tcs)))
             ctx.save_for_backward(gates, hs, cs, tcs, weight_hh, wp, h0, c0, keep)
             ctx.set_materialize_grads(False)
             return hs, cs
@@ -177,22 +185,28 @@ class _FusedScan(torch.autograd.Function):
     @staticmethod
     def backward(ctx, d_hs, d_cs):  # type: ignore[override]
         gates, hs, cs, tcs, weight_hh, weight_peephole, h0, c0, keep = ctx.saved_tensors
-        T, M, B, G4 = gates.shape
-        H = G4 // 4
+        T, M, B, H = ctx.dims
         peep = weight_peephole is not None
         if ctx.use_kernel:
             # the kernel accumulates the weight gradients itself (no [T, ..] temporaries to reshape)
             lib = kernel()
-            da = gates.new_empty(T, M, B, 4 * H)
+            da = torch.empty_like(gates)
             dh_rec = gates.new_zeros(M, B, H)
             dc_next = gates.new_zeros(M, B, H)
-            d_w_hh = torch.zeros_like(weight_hh)
+            # batch-major float: W_hh's gradient is one bmm over all steps (faster than in the loop)
+            outside = ctx.strides[0] == 1 and gates.dtype == torch.float32
+            d_w_hh = None if outside else torch.zeros_like(weight_hh)
             d_peep = torch.zeros_like(weight_peephole) if peep else None
             d_hs = d_hs.contiguous() if d_hs is not None else None
             d_cs = d_cs.contiguous() if d_cs is not None else None
             fn = lib.lstm_bwd_f32 if gates.dtype == torch.float32 else lib.lstm_bwd_f64
-            fn(T, M, B, H, *map(ptr, (gates, cs, tcs, weight_hh, weight_peephole, c0, keep, d_hs, d_cs, hs, h0, da, dh_rec, dc_next, d_w_hh, d_peep)))
-            return da, d_w_hh, d_peep, dh_rec, dc_next, None
+            fn(T, M, B, H, *ctx.strides, *map(ptr, (gates, cs, tcs, weight_hh, weight_peephole, c0, keep, d_hs, d_cs, hs, h0, da, dh_rec, dc_next, d_w_hh, d_peep)))
+            if outside and ctx.needs_input_grad[1]:
+                h_prev = torch.cat([h0.unsqueeze(2), hs[:, :, :-1]], 2)
+                if keep is not None:
+                    h_prev = h_prev * keep
+                d_w_hh = torch.bmm(da.view(M, B * T, 4 * H).transpose(1, 2), h_prev.reshape(M, B * T, H))
+            return da, d_w_hh, d_peep, dh_rec, dc_next, None, None
         # the states each step read (after the resets)
         h_prev = torch.cat([h0.unsqueeze(0), hs[:-1]], 0)
         c_prev = torch.cat([c0.unsqueeze(0), cs[:-1]], 0)
@@ -234,7 +248,7 @@ class _FusedScan(torch.autograd.Function):
             dh_rec = torch.bmm(das[t], weight_hh)
             if ks is not None:
                 dh_rec = dh_rec * ks[t]
-        return _FusedScan._weight_grads(ctx, da, h_prev, c_prev, cs, dh_rec, dc_next, weight_peephole)
+        return (*_FusedScan._weight_grads(ctx, da, h_prev, c_prev, cs, dh_rec, dc_next, weight_peephole), None)
 
     @staticmethod
     def _weight_grads(ctx, da, h_prev, c_prev, cs, dh0, dc0, weight_peephole):
@@ -281,6 +295,12 @@ def fused_lstm_scan(
         True
     """
     M, B, T, I = x.shape
+    if _kernel_for(x) is not None:
+        # batch-major: the input projection is one bmm per model, and no permutes
+        xp = torch.baddbmm(bias.unsqueeze(1), x.reshape(M, B * T, I), weight_ih.transpose(1, 2)).view(M, B, T, -1)
+        k = keep.contiguous() if keep is not None else None
+        hs, cs = _FusedScan.apply(xp, weight_hh, weight_peephole, h, c, k, True)
+        return hs, cs, hs[:, :, -1], cs[:, :, -1]
     # time-major input projection [T, M, B, 4H] in one matmul
     xp = torch.matmul(x.permute(2, 0, 1, 3), weight_ih.transpose(1, 2)) + bias.unsqueeze(1)
     k = keep.permute(2, 0, 1, 3).contiguous() if keep is not None else None

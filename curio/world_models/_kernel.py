@@ -37,13 +37,171 @@ __all__ = ["kernel", "kernel_available"]
 _SOURCE = r"""
 #include <math.h>
 #include <stddef.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* lets gcc if-convert (and so vectorise) the float compares of the clamps; no result changes */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC optimize("no-trapping-math")
+#endif
 
 /* float tanh through expf (glibc's tanhf costs several expf); exact enough for float32 */
 static inline float tanh_f32(float x) { return 2.0f / (1.0f + expf(-2.0f * x)) - 1.0f; }
 
+/* A branch-free expf (Cephes' polynomial, about 1 ulp) that gcc vectorises at -O3 without
+   -ffast-math: the loops of the float kernels below apply it to whole rows of gates. */
+static inline float vexp_f32(float x) {
+    x = x < -87.0f ? -87.0f : x;
+    x = x > 88.0f ? 88.0f : x;
+    float n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;  /* round to nearest */
+    float r = x - n * 0.693359375f;
+    r = r - n * -2.12194440e-4f;
+    float p = 1.9875691500E-4f;
+    p = p * r + 1.3981999507E-3f;
+    p = p * r + 8.3334519073E-3f;
+    p = p * r + 4.1665795894E-2f;
+    p = p * r + 1.6666665459E-1f;
+    p = p * r + 5.0000001201E-1f;
+    p = p * r * r + r + 1.0f;
+    int bits = ((int)n + 127) << 23;
+    float s;
+    memcpy(&s, &bits, sizeof s);
+    return p * s;
+}
+
+/* The float kernels run on the block of the B sequences of one model at a time (contiguous
+   [B, 4H] / [B, H] rows), with every inner loop over the gate or unit index and no
+   reductions in it, so that gcc vectorises them: the recurrent matvec as a sum of the
+   columns of W_hh (W_hh transposed once per call), the nonlinearities as one loop each. */
+void lstm_fwd_f32(long T, long M, long B, long H, long ST, long SS, const float* xp, const float* whh,
+                  const float* wp, const float* h0, const float* c0, const float* keep,
+                  float* gates, float* hs, float* cs, float* tcs) {
+    long G = 4 * H;
+    float* wt = malloc(sizeof(float) * (size_t)(M * G * H + 3 * H + 4 * H));
+    if (!wt) return;
+    float* zp = wt + M * G * H;  /* zero peepholes */
+    float* tmp = zp + 3 * H;
+    for (long q = 0; q < 3 * H; ++q) zp[q] = 0.0f;
+    for (long m = 0; m < M; ++m)
+        for (long j = 0; j < G; ++j)
+            for (long q = 0; q < H; ++q) wt[(m * H + q) * G + j] = whh[(m * G + j) * H + q];
+    for (long t = 0; t < T; ++t) {
+        for (long m = 0; m < M; ++m) {
+            const float* restrict W = wt + m * H * G;
+            const float* restrict P = wp ? wp + m * 3 * H : zp;
+            for (long b = 0; b < B; ++b) {
+                long s = m * B + b, r = t * ST + s * SS;
+                const float* restrict hq = t ? hs + (r - ST) * H : h0 + s * H;
+                const float* restrict cq = t ? cs + (r - ST) * H : c0 + s * H;
+                float k = keep ? keep[r] : 1.0f;
+                const float* restrict x = xp + r * G;
+                float* restrict a = gates + r * G;
+                float* restrict c = cs + r * H;
+                float* restrict tc = tcs + r * H;
+                float* restrict h = hs + r * H;
+                float* restrict cp = tmp;
+                for (long j = 0; j < G; ++j) a[j] = x[j];
+                for (long q = 0; q < H; ++q) {
+                    float hv = hq[q] * k;
+                    const float* w = W + q * G;
+                    for (long j = 0; j < G; ++j) a[j] += w[j] * hv;
+                }
+                for (long j = 0; j < H; ++j) {
+                    cp[j] = cq[j] * k;
+                    a[j] = -(a[j] + P[j] * cp[j]);
+                    a[H + j] = -(a[H + j] + P[H + j] * cp[j]);
+                    a[2 * H + j] = -2.0f * a[2 * H + j];
+                }
+                for (long j = 0; j < 3 * H; ++j) a[j] = 1.0f / (1.0f + vexp_f32(a[j]));
+                for (long j = 0; j < H; ++j) {
+                    float g = 2.0f * a[2 * H + j] - 1.0f;
+                    a[2 * H + j] = g;
+                    float cn = a[H + j] * cp[j] + a[j] * g;
+                    c[j] = cn;
+                    a[3 * H + j] = -(a[3 * H + j] + P[2 * H + j] * cn);
+                    tc[j] = -2.0f * cn;
+                }
+                for (long j = 0; j < H; ++j) {
+                    float o = 1.0f / (1.0f + vexp_f32(a[3 * H + j]));
+                    float tcn = 2.0f / (1.0f + vexp_f32(tc[j])) - 1.0f;
+                    a[3 * H + j] = o; tc[j] = tcn; h[j] = o * tcn;
+                }
+            }
+        }
+    }
+    free(wt);
+}
+
+void lstm_bwd_f32(long T, long M, long B, long H, long ST, long SS, const float* gates, const float* cs,
+                  const float* tcs, const float* whh, const float* wp, const float* c0,
+                  const float* keep, const float* dhs, const float* dcs, const float* hs, const float* h0,
+                  float* da, float* dh, float* dc, float* dwhh, float* dwp) {
+    long G = 4 * H;
+    float* buf = malloc(sizeof(float) * (size_t)(3 * H + 3 * H + 2 * H + H + H));
+    if (!buf) return;
+    float* zp = buf;          /* zero peepholes */
+    float* zq = zp + 3 * H;   /* scratch for the peephole gradient when not wanted */
+    float* zero = zq + 3 * H; /* zero dh/dc inputs */
+    float* restrict nh = zero + 2 * H;
+    float* restrict cp = nh + H;
+    for (long q = 0; q < 8 * H; ++q) buf[q] = 0.0f;
+    for (long t = T - 1; t >= 0; --t) {
+        for (long m = 0; m < M; ++m) {
+            const float* restrict W = whh + m * G * H;
+            const float* restrict P = wp ? wp + m * 3 * H : zp;
+            float* restrict Q = dwp ? dwp + m * 3 * H : zq;
+            float* restrict DW = dwhh ? dwhh + m * G * H : NULL;  /* NULL: the caller computes it */
+            for (long b = 0; b < B; ++b) {
+                long s = m * B + b, r = t * ST + s * SS;
+                const float* restrict a = gates + r * G;
+                const float* restrict tc = tcs + r * H;
+                const float* restrict cn = cs + r * H;
+                const float* restrict cq = t ? cs + (r - ST) * H : c0 + s * H;
+                const float* restrict hq = t ? hs + (r - ST) * H : h0 + s * H;
+                const float* restrict ext_h = dhs ? dhs + r * H : zero;
+                const float* restrict ext_c = dcs ? dcs + r * H : zero;
+                float k = keep ? keep[r] : 1.0f;
+                float* restrict d = da + r * G;
+                float* restrict dhv = dh + s * H;
+                float* restrict dcv = dc + s * H;
+                for (long j = 0; j < H; ++j) {
+                    float i = a[j], f = a[H + j], g = a[2 * H + j], o = a[3 * H + j];
+                    float cpj = cq[j] * k;
+                    float dhj = dhv[j] + ext_h[j];
+                    float dao = dhj * tc[j] * o * (1.0f - o);
+                    float dcj = dcv[j] + ext_c[j] + dhj * o * (1.0f - tc[j] * tc[j]);
+                    dcj += dao * P[2 * H + j];
+                    float dai = dcj * g * i * (1.0f - i);
+                    float daf = dcj * cpj * f * (1.0f - f);
+                    float dag = dcj * i * (1.0f - g * g);
+                    float dcp = dcj * f + (dai * P[j] + daf * P[H + j]);
+                    d[j] = dai; d[H + j] = daf; d[2 * H + j] = dag; d[3 * H + j] = dao;
+                    dcv[j] = dcp * k;
+                    Q[j] += dai * cpj; Q[H + j] += daf * cpj; Q[2 * H + j] += dao * cn[j];
+                    cp[j] = hq[j] * k;  /* h(t-1) as read */
+                    nh[j] = 0.0f;
+                }
+                for (long j = 0; j < G; ++j) {
+                    float dj = d[j];
+                    const float* restrict w = W + j * H;
+                    for (long q = 0; q < H; ++q) nh[q] += dj * w[q];
+                }
+                if (DW)
+                    for (long j = 0; j < G; ++j) {
+                        float dj = d[j];
+                        float* restrict dw = DW + j * H;
+                        for (long q = 0; q < H; ++q) dw[q] += dj * cp[q];
+                    }
+                for (long q = 0; q < H; ++q) dhv[q] = nh[q] * k;
+            }
+        }
+    }
+    free(buf);
+}
+
 #define DEFINE_LSTM(T_, SUF, EXP, TANH)                                                              \
 static T_ sig_##SUF(T_ x) { return (T_)1 / ((T_)1 + EXP(-x)); }                              \
-void lstm_fwd_##SUF(long T, long M, long B, long H, const T_* xp, const T_* whh,            \
+void lstm_fwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* xp, const T_* whh,            \
                     const T_* wp, const T_* h0, const T_* c0, const T_* keep,                \
                     T_* gates, T_* hs, T_* cs, T_* tcs) {                                    \
     long G = 4 * H;                                                                          \
@@ -54,21 +212,21 @@ void lstm_fwd_##SUF(long T, long M, long B, long H, const T_* xp, const T_* whh,
             const T_* P = wp ? wp + m * 3 * H : NULL;                                        \
             for (long b = 0; b < B; ++b) {                                                   \
                 long s = m * B + b;                                                          \
-                const T_* hq = t ? hs + ((t - 1) * M * B + s) * H : h0 + s * H;              \
-                const T_* cq = t ? cs + ((t - 1) * M * B + s) * H : c0 + s * H;              \
-                T_ k = keep ? keep[t * M * B + s] : (T_)1;                                   \
+                const T_* hq = t ? hs + ((t - 1) * ST + s * SS) * H : h0 + s * H;              \
+                const T_* cq = t ? cs + ((t - 1) * ST + s * SS) * H : c0 + s * H;              \
+                T_ k = keep ? keep[t * ST + s * SS] : (T_)1;                                   \
                 for (long j = 0; j < H; ++j) { hp[j] = hq[j] * k; cp[j] = cq[j] * k; }       \
-                const T_* x = xp + (t * M * B + s) * G;                                      \
-                T_* a = gates + (t * M * B + s) * G;                                         \
+                const T_* x = xp + (t * ST + s * SS) * G;                                      \
+                T_* a = gates + (t * ST + s * SS) * G;                                         \
                 for (long j = 0; j < G; ++j) {                                               \
                     T_ acc = x[j];                                                           \
                     const T_* w = W + j * H;                                                 \
                     for (long q = 0; q < H; ++q) acc += w[q] * hp[q];                        \
                     a[j] = acc;                                                              \
                 }                                                                            \
-                T_* c = cs + (t * M * B + s) * H;                                            \
-                T_* tc = tcs + (t * M * B + s) * H;                                          \
-                T_* h = hs + (t * M * B + s) * H;                                            \
+                T_* c = cs + (t * ST + s * SS) * H;                                            \
+                T_* tc = tcs + (t * ST + s * SS) * H;                                          \
+                T_* h = hs + (t * ST + s * SS) * H;                                            \
                 for (long j = 0; j < H; ++j) {                                               \
                     T_ ai = a[j], af = a[H + j], ag = a[2 * H + j], ao = a[3 * H + j];       \
                     if (P) { ai += P[j] * cp[j]; af += P[H + j] * cp[j]; }                   \
@@ -83,7 +241,7 @@ void lstm_fwd_##SUF(long T, long M, long B, long H, const T_* xp, const T_* whh,
         }                                                                                    \
     }                                                                                        \
 }                                                                                            \
-void lstm_bwd_##SUF(long T, long M, long B, long H, const T_* gates, const T_* cs,          \
+void lstm_bwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* gates, const T_* cs,          \
                     const T_* tcs, const T_* whh, const T_* wp, const T_* c0,                \
                     const T_* keep, const T_* dhs, const T_* dcs, const T_* hs, const T_* h0, \
                     T_* da, T_* dh, T_* dc, T_* dwhh, T_* dwp) {                             \
@@ -96,10 +254,10 @@ void lstm_bwd_##SUF(long T, long M, long B, long H, const T_* gates, const T_* c
             const T_* W = whh + m * G * H;                                                   \
             const T_* P = wp ? wp + m * 3 * H : NULL;                                        \
             for (long b = 0; b < B; ++b) {                                                   \
-                long s = m * B + b, r = t * M * B + s;                                       \
+                long s = m * B + b, r = t * ST + s * SS;                                       \
                 const T_* a = gates + r * G;                                                 \
                 const T_* tc = tcs + r * H;                                                  \
-                const T_* cq = t ? cs + ((t - 1) * M * B + s) * H : c0 + s * H;              \
+                const T_* cq = t ? cs + ((t - 1) * ST + s * SS) * H : c0 + s * H;              \
                 T_ k = keep ? keep[r] : (T_)1;                                               \
                 T_* d = da + r * G;                                                          \
                 T_* dhv = dh + s * H;                                                        \
@@ -125,7 +283,7 @@ void lstm_bwd_##SUF(long T, long M, long B, long H, const T_* gates, const T_* c
                         Q[2 * H + j] += dao * cs[r * H + j];                                 \
                     }                                                                        \
                 }                                                                            \
-                const T_* hq = t ? hs + ((t - 1) * M * B + s) * H : h0 + s * H;              \
+                const T_* hq = t ? hs + ((t - 1) * ST + s * SS) * H : h0 + s * H;              \
                 T_* DW = dwhh + m * G * H;                                                   \
                 for (long q = 0; q < H; ++q) { nh[q] = 0; hp[q] = hq[q] * k; }               \
                 for (long j = 0; j < G; ++j) {                                               \
@@ -140,7 +298,6 @@ void lstm_bwd_##SUF(long T, long M, long B, long H, const T_* gates, const T_* c
     }                                                                                        \
 }
 
-DEFINE_LSTM(float, f32, expf, tanh_f32)
 DEFINE_LSTM(double, f64, exp, tanh)
 #define DEFINE_ROLLOUT(T_, SUF, EXP, TANH)                                                           \
 void rollout_fwd_##SUF(long L, long M, long B, long H, long P, long residual,               \
@@ -280,8 +437,8 @@ def _build() -> ctypes.CDLL | None:
         return None
     L, P = ctypes.c_long, ctypes.c_void_p
     for suf in ("f32", "f64"):
-        getattr(lib, f"lstm_fwd_{suf}").argtypes = [L, L, L, L] + [P] * 10
-        getattr(lib, f"lstm_bwd_{suf}").argtypes = [L, L, L, L] + [P] * 16
+        getattr(lib, f"lstm_fwd_{suf}").argtypes = [L] * 6 + [P] * 10
+        getattr(lib, f"lstm_bwd_{suf}").argtypes = [L] * 6 + [P] * 16
         getattr(lib, f"rollout_fwd_{suf}").argtypes = [L] * 6 + [P] * 11
         getattr(lib, f"rollout_bwd_{suf}").argtypes = [L] * 6 + [P] * 12
         for name in ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd"):
