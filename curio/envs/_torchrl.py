@@ -10,7 +10,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from dm_env import StepType
 from tensordict import TensorDict
-from torchrl.envs import DMControlWrapper, EnvBase, InitTracker, TransformedEnv
+from torchrl.data import Categorical
+from torchrl.envs import DMControlWrapper, EnvBase, TransformedEnv
 
 from curio.envs import push as push_task
 from curio.envs._commands import command_to_action, check_start_positions
@@ -27,14 +28,22 @@ class PushWrapper(DMControlWrapper):
 
     The task already emits float32 observations, actions and rewards, so a
     step turns the dm_control time step into tensors directly (no per-key
-    spec encoding, no dtype casts); everything else (specs, seeding, reset,
-    pixels) is ``DMControlWrapper``'s.
+    spec encoding, no dtype casts). It also writes ``"is_init"`` (True in the
+    observation a reset returns, False after a step), as ``InitTracker``
+    would, without a transform's per-step cost. Everything else (specs,
+    seeding, reset, pixels) is ``DMControlWrapper``'s.
     """
 
     def _make_specs(self, env) -> None:
         super()._make_specs(env)
         # dm_control's default reward spec is float64; the task's rewards are float32.
         self.reward_spec = self.reward_spec.clone().to(torch.float32)
+        self.observation_spec["is_init"] = Categorical(2, shape=(*self.batch_size, 1), dtype=torch.bool, device=self.device)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        out = super()._reset(tensordict, **kwargs)
+        out.set("is_init", torch.ones(*self.batch_size, 1, dtype=torch.bool, device=self.device))
+        return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(self.action_key)
@@ -46,6 +55,7 @@ class PushWrapper(DMControlWrapper):
         out["done"] = torch.tensor([last])
         out["terminated"] = torch.tensor([terminated])
         out["truncated"] = torch.tensor([last and not terminated])
+        out["is_init"] = torch.zeros(1, dtype=torch.bool)
         if self.device is not None and self.device.type != "cpu":
             return TensorDict(out, batch_size=self.batch_size).to(self.device)
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
@@ -58,14 +68,16 @@ def make_push_env(
     polyflap: PolyflapSpec | dict | None = None,
     device: str | torch.device = "cpu",
     seed: int | None = None,
-) -> TransformedEnv:
+) -> PushWrapper:
     """The polyflap pushing task as a TorchRL environment.
 
     The suite-style task (:mod:`curio.envs.push`) wrapped by
     ``torchrl.envs.DMControlWrapper`` (:class:`PushWrapper`, whose step is
-    leaner; the task emits float32 throughout, so no ``DoubleToFloat`` is
-    needed) and an ``InitTracker`` transform (an ``"is_init"`` flag at each
-    episode start, which recurrent and command-holding policies read).
+    leaner). It needs no transform: the task emits float32 throughout (no
+    ``DoubleToFloat``) and the wrapper writes the ``"is_init"`` flag that
+    recurrent and command-holding policies read (no ``InitTracker``). Compose
+    your own transforms with ``TransformedEnv(make_push_env(), ...)`` or
+    ``make_push_env().append_transform(...)``.
 
     One episode is one push of :data:`EPISODE_STEPS` (91) steps: the action
     is read at the first step (see :func:`curio.envs.command_to_action` for
@@ -99,7 +111,6 @@ def make_push_env(
                           physics_timestep=scene.physics_timestep)
     dm_env = push_task.load(start_positions=start_positions, scene=scene, random=seed)
     env = PushWrapper(dm_env, device=device)
-    env = TransformedEnv(env, InitTracker())
     if seed is not None:
         env.set_seed(seed)
     return env
