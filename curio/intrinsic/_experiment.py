@@ -92,10 +92,10 @@ class CuriosityConfig:
     kappa: int = 17
     epsilon: float = 0.3
     n_candidates: int = 1000
-    updates_per_push: int = 16
-    batch_size: int = 8
+    updates_per_push: int = 32
+    batch_size: int = 16
     error_timing: str = "before"
-    lr: float = 5e-3
+    lr: float = 1e-2
     replay_d0: bool = True
     offline: str | None = None
     offline_max_epochs: int = 150
