@@ -170,7 +170,7 @@ class CommandSchedule(TensorDictModuleBase):
     Args:
         actions: the actions, [n, 2].
         action_key: where to write the action.
-        is_init_key: the episode-start flag (written by ``InitTracker``).
+        is_init_key: the episode-start flag (written by the environment, or ``InitTracker``).
     """
 
     def __init__(self, actions: torch.Tensor, action_key: str = "action", is_init_key: str = "is_init") -> None:

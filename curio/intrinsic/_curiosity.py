@@ -401,7 +401,7 @@ class CuriosityPolicy(TensorDictModuleBase):
     Args:
         learner: the :class:`RegionLearner` (or anything with ``next_action()``).
         action_key: where to write the action.
-        is_init_key: the episode-start flag (``InitTracker``).
+        is_init_key: the episode-start flag (written by the push environment, or ``InitTracker``).
     """
 
     def __init__(self, learner: RegionLearner, action_key: str = "action", is_init_key: str = "is_init") -> None:
