@@ -10,7 +10,7 @@ them) after one warm-up batch and scales to the epoch. Prints a table with
 ratios and writes JSON.
 
 Example:
-    python scripts/bench_world_model.py --out bench_world_model.json
+    python scripts/bench_world_model.py --out runs/bench_world_model.json
     python scripts/bench_world_model.py --compile --measure 100
 """
 
@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from typing import Any, Sequence
 
 import torch
+
+from curio._io import atomic_write_json
 
 
 @dataclasses.dataclass
@@ -37,7 +38,7 @@ class BenchConfig:
     folds: int = dataclasses.field(default=10, metadata={"help": "folds of the batched-vs-sequential rows"})
     threads: int = dataclasses.field(default=1, metadata={"help": "torch CPU threads"})
     compile: bool = dataclasses.field(default=False, metadata={"help": "add the torch.compile rows (a cold compile takes minutes)"})
-    out: str = dataclasses.field(default="bench_world_model.json", metadata={"help": "JSON output"})
+    out: str = dataclasses.field(default="runs/bench_world_model.json", metadata={"help": "JSON output"})
 
 
 def _epoch_time(step, n_batches: int, measure_batches: int) -> float:
@@ -138,8 +139,7 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
     print("ratios:")
     for k, v in ratios.items():
         print(f"  {k:<{width + 8}}  {v:6.2f}x")
-    with open(cfg.out, "w") as f:
-        json.dump(results, f, indent=2)
+    atomic_write_json(cfg.out, results)
     return results
 
 
