@@ -27,6 +27,8 @@ from tensordict import TensorDictBase
 from ._checkpoint import save_checkpoint
 from ._crossval import cross_validate
 from ._metrics import evaluate_one_step, evaluate_open_loop
+from curio._io import atomic_write, atomic_write_text
+
 from ._plots import plot_polyflap_prediction, plot_sse_vs_size
 from ._synthetic import make_synthetic_pushes, synthetic_classify_outcomes
 from ._training import make_train_config
@@ -34,21 +36,14 @@ from ._training import make_train_config
 __all__ = ["load_or_collect_pushes", "make_logger", "run_cv_experiment"]
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["epoch"])
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, path)
+    def write(tmp: str) -> None:
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["epoch"])
+            w.writeheader()
+            w.writerows(rows)
+
+    atomic_write(path, write)
 
 
 def load_or_collect_pushes(
@@ -213,5 +208,5 @@ def run_cv_experiment(
                 effector=e[i],
             )
     summary["timing_s"]["total"] = time.perf_counter() - t0
-    _atomic_write_text(out / "cv_summary.json", json.dumps(summary, indent=2))
+    atomic_write_text(out / "cv_summary.json", json.dumps(summary, indent=2))
     return summary

@@ -9,6 +9,8 @@ from typing import Any, Mapping
 
 import torch
 
+from curio._io import atomic_write
+
 __all__ = ["plot_sse_vs_size", "polyflap_corners", "plot_polyflap_prediction", "euler_to_matrix"]
 
 
@@ -22,12 +24,7 @@ def _pyplot():
 
 
 def _save(fig: Any, path: str | os.PathLike) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=120, bbox_inches="tight")
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png"))
 
 
 def plot_sse_vs_size(summary: Mapping[str, Any], path: str | os.PathLike, *, title: str | None = None) -> Path:
