@@ -103,9 +103,12 @@ def test_corrupt_or_mismatched_datasets_fail_clearly(dataset, tmp_path):
 
 def test_interrupted_collection_leaves_no_dataset(tmp_path):
     out = tmp_path / "killed"
+    # A shell's background jobs inherit SIGINT ignored; give the child the default disposition,
+    # so that Python turns Ctrl-C into KeyboardInterrupt as it does in a terminal.
     proc = subprocess.Popen(
         [sys.executable, str(REPO / "scripts" / "collect_dataset.py"), "--n", "400", "--seed", "0", "--out", str(out)],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     time.sleep(8.0)
     assert proc.poll() is None, "the collection finished before it could be interrupted"
