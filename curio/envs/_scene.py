@@ -21,7 +21,10 @@ from __future__ import annotations
 import dataclasses
 import math
 
-__all__ = ["ArmSpec", "PolyflapSpec", "SceneSpec", "build_mjcf"]
+__all__ = ["ARM_JOINTS", "ArmSpec", "PolyflapSpec", "SceneSpec", "build_mjcf"]
+
+# The arm's joints, base to finger; actuator k drives joint k.
+ARM_JOINTS: tuple[str, ...] = ("j1_base_yaw", "j2_shoulder", "j3_elbow", "j4_wrist_pitch", "j5_wrist_roll", "j6_finger")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -207,10 +210,14 @@ def build_mjcf(spec: SceneSpec | None = None) -> str:
         # ctrlrange is not converted by compiler angle="degree": radians here.
         return _f(*(math.radians(v) for v in ranges[idx]))
 
-    def joint(name: str, axis: str, idx: int) -> str:
+    def joint(idx: int, axis: str) -> str:
         lo, hi = ranges[idx]
-        return f'<joint name="{name}" type="hinge" axis="{axis}" range="{_f(lo, hi)}" damping="0.5" armature="0.01"/>'
+        return f'<joint name="{ARM_JOINTS[idx]}" type="hinge" axis="{axis}" range="{_f(lo, hi)}" damping="0.5" armature="0.01"/>'
 
+    actuators = "\n".join(
+        f'    <position name="a{i + 1}_{joint.split("_", 1)[1]}" joint="{joint}" kp="{arm.kp:.6g}" dampratio="1" ctrlrange="{ctrlrange(i)}"/>'
+        for i, joint in enumerate(ARM_JOINTS)
+    )
     return f"""<mujoco model="curio_push">
   <compiler angle="degree" autolimits="true"/>
   <option timestep="{spec.physics_timestep!r}" integrator="implicitfast" cone="elliptic" impratio="10"/>
@@ -237,22 +244,22 @@ def build_mjcf(spec: SceneSpec | None = None) -> str:
     <body name="arm_base" pos="0 0 0">
       <geom name="base_column" class="arm_link" type="cylinder" size="0.06 {arm.base_height / 2:.6g}" pos="0 0 {arm.base_height / 2:.6g}"/>
       <body name="link1" pos="0 0 {arm.base_height:.6g}" gravcomp="1">
-        {joint("j1_base_yaw", "0 0 1", 0)}
+        {joint(0, "0 0 1")}
         <geom name="shoulder_housing" class="arm_link" type="sphere" size="0.04"/>
         <body name="link2" pos="0 0 0" gravcomp="1">
-          {joint("j2_shoulder", "0 1 0", 1)}
+          {joint(1, "0 1 0")}
           <geom name="upper_arm" class="arm_link" fromto="0 0 0 0 0 {arm.upper_arm:.6g}" size="{link_r}"/>
           <body name="link3" pos="0 0 {arm.upper_arm:.6g}" gravcomp="1">
-            {joint("j3_elbow", "0 1 0", 2)}
+            {joint(2, "0 1 0")}
             <geom name="forearm" class="arm_link" fromto="0 0 0 0 0 {arm.forearm:.6g}" size="{link_r * 0.9:.6g}"/>
             <body name="link4" pos="0 0 {arm.forearm:.6g}" gravcomp="1">
-              {joint("j4_wrist_pitch", "0 1 0", 3)}
+              {joint(3, "0 1 0")}
               <geom name="wrist_link" class="arm_link" fromto="0 0 0 0 0 {arm.wrist:.6g}" size="{link_r * 0.8:.6g}"/>
               <body name="link5" pos="0 0 {arm.wrist:.6g}" gravcomp="1">
-                {joint("j5_wrist_roll", "0 0 1", 4)}
+                {joint(4, "0 0 1")}
                 <geom name="wrist_roll_housing" class="arm_link" type="sphere" size="0.02"/>
                 <body name="finger" pos="0 0 0" gravcomp="1">
-                  {joint("j6_finger", "1 0 0", 5)}
+                  {joint(5, "1 0 0")}
                   <geom name="finger_link" class="arm_link" fromto="0 0 0 0 0 {arm.finger - r:.6g}" size="{link_r * 0.4:.6g}"/>
                   <geom name="fingertip" type="sphere" pos="0 0 {arm.finger:.6g}" size="{r:.6g}" material="fingertip_mat"
                         contype="1" conaffinity="1" friction="{arm.fingertip_friction:.6g} 0.005 0.0001" density="1000"/>
@@ -279,12 +286,7 @@ def build_mjcf(spec: SceneSpec | None = None) -> str:
     <exclude name="no_base_table" body1="world" body2="arm_base"/>
   </contact>
   <actuator>
-    <position name="a1_base_yaw" joint="j1_base_yaw" kp="{arm.kp:.6g}" dampratio="1" ctrlrange="{ctrlrange(0)}"/>
-    <position name="a2_shoulder" joint="j2_shoulder" kp="{arm.kp:.6g}" dampratio="1" ctrlrange="{ctrlrange(1)}"/>
-    <position name="a3_elbow" joint="j3_elbow" kp="{arm.kp:.6g}" dampratio="1" ctrlrange="{ctrlrange(2)}"/>
-    <position name="a4_wrist_pitch" joint="j4_wrist_pitch" kp="{arm.kp:.6g}" dampratio="1" ctrlrange="{ctrlrange(3)}"/>
-    <position name="a5_wrist_roll" joint="j5_wrist_roll" kp="{arm.kp:.6g}" dampratio="1" ctrlrange="{ctrlrange(4)}"/>
-    <position name="a6_finger" joint="j6_finger" kp="{arm.kp:.6g}" dampratio="1" ctrlrange="{ctrlrange(5)}"/>
+{actuators}
   </actuator>
 </mujoco>
 """

@@ -45,7 +45,7 @@ from curio.envs._commands import (
     start_position_xyz,
 )
 from curio.envs._kinematics import DifferentialIK, euler_from_matrix, unwrap_angles
-from curio.envs._scene import SceneSpec, build_mjcf
+from curio.envs._scene import ARM_JOINTS, SceneSpec, build_mjcf
 
 __all__ = ["CONTROL_TIMESTEP", "PUSH_LENGTH", "PUSH_DURATION", "PUSH_STEPS", "EPISODE_STEPS", "PushPlan",
            "Physics", "Push", "get_model_and_assets", "load"]
@@ -57,7 +57,6 @@ PUSH_STEPS = round(PUSH_DURATION / CONTROL_TIMESTEP)  # 90 control steps of push
 EPISODE_STEPS = PUSH_STEPS + 1  # plus the step that places the arm at its start pose
 SETTLE_TIME = 1.0  # s the polyflap is simulated alone to find its resting state
 _HOME_Q = np.array([0.785, 0.3, 1.0, 1.0, 0.0, 0.0])  # rad: fingertip 0.2 m above the table, beyond the polyflap
-_ARM_JOINTS = ("j1_base_yaw", "j2_shoulder", "j3_elbow", "j4_wrist_pitch", "j5_wrist_roll", "j6_finger")
 
 
 def get_model_and_assets(scene: SceneSpec | None = None) -> tuple[str, dict]:
@@ -103,7 +102,7 @@ class Physics(dm_mujoco.Physics):
     def _lookup(self) -> dict:
         if self._ids is None:
             m = self.model
-            joints = [m.name2id(j, "joint") for j in _ARM_JOINTS]
+            joints = [m.name2id(j, "joint") for j in ARM_JOINTS]
             free = m.name2id("polyflap_free", "joint")
             self._ids = {
                 "site": m.name2id("fingertip_site", "site"),
