@@ -7,7 +7,6 @@ import torch
 
 from curio.world_models import (
     FeatureLayout,
-    LSTMWorldModel,
     WorldModelTrainer,
     baseline_sequence_errors,
     cross_validate,
