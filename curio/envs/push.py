@@ -227,7 +227,6 @@ class Push(base.Task):
     def __init__(self, start_positions: Sequence[int] | None = None, random=None) -> None:
         self.start_positions = check_start_positions(start_positions)
         self._planner: PushPlanner | None = None
-        self._scene: SceneSpec | None = None
         self._rest: tuple[np.ndarray, np.ndarray] | None = None
         self._plan: PushPlan | None = None
         self._step = 0
@@ -242,7 +241,6 @@ class Push(base.Task):
 
     def bind(self, physics: Physics, scene: SceneSpec) -> None:
         """Prepare the planner and the polyflap's resting state for ``physics``."""
-        self._scene = scene
         self._planner = PushPlanner(physics.model.ptr, scene)
         with physics.reset_context():
             physics.set_arm(_HOME_Q)
