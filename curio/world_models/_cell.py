@@ -15,10 +15,13 @@ With the peepholes switched off this is exactly :class:`torch.nn.LSTM` (one
 layer, ``batch_first``; its two biases summed into one), and the layer then
 runs on ``torch.lstm`` as its fast path.
 
-With peepholes (or resets, or a stack) the layer runs :func:`fused_lstm_scan`:
-the input projection of all steps in one matmul, then a loop over time with a
-hand-written backward, both in a small compiled C kernel
-(:mod:`curio.world_models._kernel`) or, where none can be built, in PyTorch.
+With peepholes (or resets, or a stack) the layer runs :func:`fused_lstm_scan`
+with a hand-written backward: in float32 the whole layer (input projection,
+recurrence, all gradients) is one call of a small compiled C kernel
+(:mod:`curio.world_models._kernel`) that runs the sequences of a model in SIMD
+lanes and the models of a stack on ``torch.get_num_threads()`` threads; in
+float64 the input projection is one matmul and the loop over time is in C;
+where no kernel can be built, everything runs in PyTorch.
 :func:`lstm_scan` is the plain autograd reference (and what ``compile=True``
 hands to ``torch.compile``); :func:`lstm_rollout` runs the model on its own
 predictions (open loop) for the free-running training loss.
@@ -31,12 +34,13 @@ batched computation, used to train the folds of a cross-validation together.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import torch
 from torch import nn
 
-from ._kernel import kernel, ptr
+from ._kernel import kernel, lane_count, ptr
 
 __all__ = ["PeepholeLSTM", "fused_lstm_scan", "lstm_rollout", "lstm_scan"]
 
@@ -129,22 +133,23 @@ class _FusedScan(torch.autograd.Function):
             T, M, B, G4 = xp.shape
             ctx.strides = (M * B, 1)
         H = G4 // 4
-        gates = torch.empty_like(xp)
         hs = xp.new_empty(*xp.shape[:-1], H)
         cs = xp.new_empty(*xp.shape[:-1], H)
-        tcs = xp.new_empty(*xp.shape[:-1], H)
         h0, c0 = h0.contiguous(), c0.contiguous()
-        lib = _kernel_for(xp)
+        lib = _kernel_for(xp) if xp.dtype == torch.float64 else None  # float32 has _LaneLayer
         ctx.use_kernel = lib is not None
         ctx.dims = (T, M, B, H)
         if lib is not None:
             weight_hh = weight_hh.contiguous()
             wp = weight_peephole.contiguous() if weight_peephole is not None else None
-            fn = lib.lstm_fwd_f32 if xp.dtype == torch.float32 else lib.lstm_fwd_f64
-            fn(T, M, B, H, *ctx.strides, *map(ptr, (xp, weight_hh, wp, h0, c0, keep, gates, hs, cs, tcs)))
+            gates = torch.empty_like(xp)
+            tcs = xp.new_empty(*xp.shape[:-1], H)
+            lib.lstm_fwd_f64(T, M, B, H, *ctx.strides, *map(ptr, (xp, weight_hh, wp, h0, c0, keep, gates, hs, cs, tcs)))
             ctx.save_for_backward(gates, hs, cs, tcs, weight_hh, wp, h0, c0, keep)
             ctx.set_materialize_grads(False)
             return hs, cs
+        gates = torch.empty_like(xp)
+        tcs = xp.new_empty(*xp.shape[:-1], H)
         w_hh_t = weight_hh.transpose(1, 2)
         peep = weight_peephole is not None
         if peep:
@@ -184,28 +189,19 @@ class _FusedScan(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, d_hs, d_cs):  # type: ignore[override]
-        gates, hs, cs, tcs, weight_hh, weight_peephole, h0, c0, keep = ctx.saved_tensors
         T, M, B, H = ctx.dims
+        d_hs = d_hs.contiguous() if d_hs is not None else None
+        d_cs = d_cs.contiguous() if d_cs is not None else None
+        gates, hs, cs, tcs, weight_hh, weight_peephole, h0, c0, keep = ctx.saved_tensors
         peep = weight_peephole is not None
         if ctx.use_kernel:
-            # the kernel accumulates the weight gradients itself (no [T, ..] temporaries to reshape)
             lib = kernel()
             da = torch.empty_like(gates)
             dh_rec = gates.new_zeros(M, B, H)
             dc_next = gates.new_zeros(M, B, H)
-            # batch-major float: W_hh's gradient is one bmm over all steps (faster than in the loop)
-            outside = ctx.strides[0] == 1 and gates.dtype == torch.float32
-            d_w_hh = None if outside else torch.zeros_like(weight_hh)
+            d_w_hh = torch.zeros_like(weight_hh)
             d_peep = torch.zeros_like(weight_peephole) if peep else None
-            d_hs = d_hs.contiguous() if d_hs is not None else None
-            d_cs = d_cs.contiguous() if d_cs is not None else None
-            fn = lib.lstm_bwd_f32 if gates.dtype == torch.float32 else lib.lstm_bwd_f64
-            fn(T, M, B, H, *ctx.strides, *map(ptr, (gates, cs, tcs, weight_hh, weight_peephole, c0, keep, d_hs, d_cs, hs, h0, da, dh_rec, dc_next, d_w_hh, d_peep)))
-            if outside and ctx.needs_input_grad[1]:
-                h_prev = torch.cat([h0.unsqueeze(2), hs[:, :, :-1]], 2)
-                if keep is not None:
-                    h_prev = h_prev * keep
-                d_w_hh = torch.bmm(da.view(M, B * T, 4 * H).transpose(1, 2), h_prev.reshape(M, B * T, H))
+            lib.lstm_bwd_f64(T, M, B, H, *ctx.strides, *map(ptr, (gates, cs, tcs, weight_hh, weight_peephole, c0, keep, d_hs, d_cs, hs, h0, da, dh_rec, dc_next, d_w_hh, d_peep)))
             return da, d_w_hh, d_peep, dh_rec, dc_next, None, None
         # the states each step read (after the resets)
         h_prev = torch.cat([h0.unsqueeze(0), hs[:-1]], 0)
@@ -265,6 +261,94 @@ class _FusedScan(torch.autograd.Function):
         return da, d_w_hh, d_peep, dh0, dc0, None
 
 
+class _LaneLayer(torch.autograd.Function):
+    """The whole float32 layer (input projection, recurrence, their gradients) in the lane kernel.
+
+    ``x [M, B, T, I]`` with contiguous features (other strides free, so a batch
+    expanded over the models is not copied); ``keep [M, B, T, 1]`` contiguous or
+    ``None``. Returns ``hs, cs [M, B, T, H]``. The kernel keeps everything the
+    backward pass needs in one lane-layout buffer; the models are split over
+    ``torch.get_num_threads()`` threads (each model's numbers do not depend on it).
+    """
+
+    @staticmethod
+    def forward(ctx, x, weight_ih, bias, weight_hh, weight_peephole, h0, c0, keep):  # type: ignore[override]
+        if x.stride(-1) != 1:
+            x = x.contiguous()
+        M, B, T, I = x.shape
+        H = weight_hh.shape[-1]
+        lanes = lane_count()
+        ws = [w.contiguous() if w is not None else None for w in (weight_ih, bias, weight_hh, weight_peephole)]
+        h0, c0 = h0.contiguous(), c0.contiguous()
+        hs, cs = x.new_empty(M, B, T, H), x.new_empty(M, B, T, H)
+        work = _aligned_empty(x, (M, -(-B // lanes), T, I + 8 * H, lanes))
+        sxm, sxb, sxt = x.stride()[:3]
+        _over_models(kernel().lane_fwd, M, (T, M, B, I, H, 1, T), (ptr(x), sxm, sxb, sxt, *map(ptr, (*ws, h0, c0, keep, work, hs, cs))))
+        ctx.save_for_backward(work, *ws, c0, keep)
+        ctx.dims = (T, M, B, I, H)
+        ctx.set_materialize_grads(False)
+        return hs, cs
+
+    @staticmethod
+    def backward(ctx, d_hs, d_cs):  # type: ignore[override]
+        work, w_ih, bias, w_hh, w_p, c0, keep = ctx.saved_tensors
+        T, M, B, I, H = ctx.dims
+        need = ctx.needs_input_grad
+        d_hs = d_hs.contiguous() if d_hs is not None else None
+        d_cs = d_cs.contiguous() if d_cs is not None else None
+        dx = work.new_empty(M, B, T, I) if need[0] else None
+        d_w_ih = torch.empty_like(w_ih) if need[1] else None
+        d_bias = torch.empty_like(bias) if need[2] else None
+        d_w_hh = torch.empty_like(w_hh) if need[3] else None
+        d_peep = torch.empty_like(w_p) if w_p is not None and need[4] else None
+        dh0, dc0 = work.new_empty(M, B, H), work.new_empty(M, B, H)
+        grads = (dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0)
+        lanes = work.shape[-1]
+        pointers = tuple(map(ptr, (work, w_ih, w_hh, w_p, c0, keep, d_hs, d_cs, *grads)))
+        # each part of the models gets its own room for a group's gate gradients [T, 4H, lanes]
+        n = _parts(M)
+        room = _aligned_empty(work, (n, T, 4 * H, lanes))
+        _over_models(kernel().lane_bwd, M, (T, M, B, I, H, 1, T), pointers, [(ptr(room[k]),) for k in range(n)])
+        return (*grads, None)
+
+
+_POOL: list[ThreadPoolExecutor] = []
+
+
+def _parts(M: int) -> int:
+    """In how many parts :func:`_over_models` splits ``M`` models."""
+    return max(1, min(torch.get_num_threads(), M))
+
+
+def _over_models(fn: Callable, M: int, dims: tuple[int, ...], args: tuple, extra: list[tuple] | None = None) -> None:
+    """Calls a lane kernel for models ``[m0, m1)`` in :func:`_parts` parts, on as many threads.
+
+    ctypes releases the GIL during the call, so the parts run in parallel; a
+    model's arithmetic is the same whichever part holds it. ``extra[k]``: more
+    arguments for part ``k`` (its scratch memory).
+    """
+    n = _parts(M)
+    cuts = [M * k // n for k in range(n + 1)]
+    calls = [(*dims, cuts[k], cuts[k + 1], *args, *(extra[k] if extra else ())) for k in range(n)]
+    if n == 1:
+        fn(*calls[0])
+        return
+    if not _POOL or _POOL[0]._max_workers < n - 1:
+        _POOL[:] = [ThreadPoolExecutor(max_workers=n - 1, thread_name_prefix="curio-lstm")]
+    futures = [_POOL[0].submit(fn, *call) for call in calls[1:]]
+    fn(*calls[0])
+    for f in futures:
+        f.result()
+
+
+def _aligned_empty(like: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
+    """An empty tensor whose data start on a 64-byte boundary (the lane kernels load whole vectors)."""
+    n = math.prod(shape)
+    flat = like.new_empty(n + 16)
+    off = (-flat.data_ptr() % 64) // flat.element_size()
+    return flat[off : off + n].view(shape)
+
+
 def _kernel_for(x: torch.Tensor):
     if x.device.type != "cpu" or x.dtype not in (torch.float32, torch.float64):
         return None
@@ -295,6 +379,10 @@ def fused_lstm_scan(
         True
     """
     M, B, T, I = x.shape
+    if x.dtype == torch.float32 and _kernel_for(x) is not None:
+        k = keep.contiguous() if keep is not None else None
+        hs, cs = _LaneLayer.apply(x, weight_ih, bias, weight_hh, weight_peephole, h, c, k)
+        return hs, cs, hs[:, :, -1], cs[:, :, -1]
     if _kernel_for(x) is not None:
         # batch-major: the input projection is one bmm per model, and no permutes
         xp = torch.baddbmm(bias.unsqueeze(1), x.reshape(M, B * T, I), weight_ih.transpose(1, 2)).view(M, B, T, -1)

@@ -2,21 +2,29 @@
 
 The peephole LSTM of the world model is tiny (10 cells): at batch 1 a Python
 loop over time spends nearly all its time in per-operation overhead. This
-module compiles (once, with the system C compiler, in about a second) a
-forward and a backward loop through time written in plain C, caches the
-shared library under ``$CURIO_KERNEL_CACHE`` (default
-``~/.cache/curio/kernels``; compiler flags from ``$CURIO_KERNEL_CFLAGS``,
-default ``-O3``), and calls it on the raw buffers of contiguous CPU
-tensors. When no compiler is found, the compile fails, or
-``CURIO_NO_KERNEL=1`` is set, :func:`kernel` returns ``None`` and the caller
-falls back to its PyTorch loop (same results up to rounding).
+module compiles (once, with the system C compiler, in a second or two) loops
+through time written in C, caches the shared library under
+``$CURIO_KERNEL_CACHE`` (default ``~/.cache/curio/kernels``; keyed by the
+source, the flags and the CPU), and calls them on the raw buffers of CPU
+tensors. Compiler flags come from ``$CURIO_KERNEL_CFLAGS``; by default
+``-O3 -march=native``, or ``-O3`` where the compiler refuses that. When no
+compiler is found, the compile fails, or ``CURIO_NO_KERNEL=1`` is set,
+:func:`kernel` returns ``None`` and the callers fall back to PyTorch (same
+results up to rounding).
 
-The kernels compute exactly the recurrence of :func:`curio.world_models.lstm_scan`
+- float32, the layer (``lane_fwd`` / ``lane_bwd``): the input projection, the
+  recurrence and every gradient, with the sequences of a model in SIMD lane
+  groups (:func:`lane_count` of them per group: 16 with AVX-512, else 8) so
+  that each operation of the cell is one vector operation over a group. The
+  callers split the models of a stack over threads.
+- float64 (``lstm_*_f64``, used by the gradient checks): the recurrence on a
+  precomputed input projection, one sequence at a time.
+- ``rollout_*``: the free-running model of :func:`curio.world_models.lstm_rollout`,
+  head included.
+
+All compute exactly the recurrence of :func:`curio.world_models.lstm_scan`
 (gate order i, f, g, o; peepholes on c(t-1) for i and f, on c(t) for o; the
-state multiplied by ``keep`` before each step) and of
-:func:`curio.world_models.lstm_rollout` (the free-running model, head
-included). Everything that is one big
-matmul (the input projection, the weight gradients) stays in PyTorch.
+state multiplied by ``keep`` before each step).
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -32,7 +41,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["kernel", "kernel_available"]
+__all__ = ["kernel", "kernel_available", "lane_count"]
 
 _SOURCE = r"""
 #include <math.h>
@@ -48,155 +57,258 @@ _SOURCE = r"""
 /* float tanh through expf (glibc's tanhf costs several expf); exact enough for float32 */
 static inline float tanh_f32(float x) { return 2.0f / (1.0f + expf(-2.0f * x)) - 1.0f; }
 
-/* A branch-free expf (Cephes' polynomial, about 1 ulp) that gcc vectorises at -O3 without
-   -ffast-math: the loops of the float kernels below apply it to whole rows of gates. */
-static inline float vexp_f32(float x) {
-    x = x < -87.0f ? -87.0f : x;
-    x = x > 88.0f ? 88.0f : x;
-    float n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;  /* round to nearest */
-    float r = x - n * 0.693359375f;
+/* ---- float32: the whole layer, LANES sequences of one model per SIMD lane group ----
+   GCC/Clang vector extensions: LANES floats per vector (one AVX-512 register, or one AVX2 one).
+   A group's state lives in "lane layout" ([unit][lane]), so that every operation of the
+   recurrence is one vector operation over LANES sequences with no tails, and each matvec
+   broadcasts one weight per FMA. The input projection is done here too (no [.., 4H]
+   buffer goes through memory), and the backward pass sums the weight and bias gradients
+   itself. Models m0 <= m < m1 only: callers may split the models across threads (each
+   model's result is the same whichever thread runs it).
+   Layouts: x row (m, b, t) at x + m * sxm + b * sxb + t * sxt (features contiguous);
+   keep, hs, cs rows r = t * ST + s * SS of sequence s = m * B + b. */
+#if defined(__AVX512F__)
+#define LANES 16
+#else
+#define LANES 8
+#endif
+long lane_count(void) { return LANES; }
+typedef float vf __attribute__((vector_size(4 * LANES)));
+typedef int vi __attribute__((vector_size(4 * LANES)));
+
+static inline vf vsplat(float x) { vf v = {0}; return v + x; }
+static inline vf vblend(vi m, vf a, vf b) { return (vf)(((vi)a & m) | ((vi)b & ~m)); }  /* m ? a : b */
+/* A branch-free expf (Cephes' polynomial, about 1 ulp), lane-wise */
+static inline vf vexp(vf x) {
+    x = vblend(x < -87.0f, vsplat(-87.0f), x);
+    x = vblend(x > 88.0f, vsplat(88.0f), x);
+    vf n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;  /* round to nearest */
+    vf r = x - n * 0.693359375f;
     r = r - n * -2.12194440e-4f;
-    float p = 1.9875691500E-4f;
+    vf p = vsplat(1.9875691500E-4f);
     p = p * r + 1.3981999507E-3f;
     p = p * r + 8.3334519073E-3f;
     p = p * r + 4.1665795894E-2f;
     p = p * r + 1.6666665459E-1f;
     p = p * r + 5.0000001201E-1f;
     p = p * r * r + r + 1.0f;
-    int bits = ((int)n + 127) << 23;
-    float s;
-    memcpy(&s, &bits, sizeof s);
-    return p * s;
+    vi bits = (__builtin_convertvector(n, vi) + 127) << 23;
+    return p * (vf)bits;
+}
+static inline vf vsig(vf x) { return 1.0f / (1.0f + vexp(-x)); }
+static inline vf vtanh(vf x) { return 2.0f / (1.0f + vexp(-2.0f * x)) - 1.0f; }
+
+/* out[j] += sum_q W[j * ld + q] v[q] for j < n, q < m: eight independent FMA chains, one
+   broadcast weight each */
+static inline void matvec(long n, long m, const float* W, long ld, const vf* v, vf* out) {
+    long j = 0;
+    for (; j + 8 <= n; j += 8) {
+        vf s[8];
+        for (int u = 0; u < 8; ++u) s[u] = out[j + u];
+        for (long q = 0; q < m; ++q) {
+            vf x = v[q];
+            for (int u = 0; u < 8; ++u) s[u] += W[(j + u) * ld + q] * x;
+        }
+        for (int u = 0; u < 8; ++u) out[j + u] = s[u];
+    }
+    for (; j < n; ++j) {
+        vf s = out[j];
+        for (long q = 0; q < m; ++q) s += W[j * ld + q] * v[q];
+        out[j] = s;
+    }
 }
 
-/* The float kernels run on the block of the B sequences of one model at a time (contiguous
-   [B, 4H] / [B, H] rows), with every inner loop over the gate or unit index and no
-   reductions in it, so that gcc vectorises them: the recurrent matvec as a sum of the
-   columns of W_hh (W_hh transposed once per call), the nonlinearities as one loop each. */
-void lstm_fwd_f32(long T, long M, long B, long H, long ST, long SS, const float* xp, const float* whh,
-                  const float* wp, const float* h0, const float* c0, const float* keep,
-                  float* gates, float* hs, float* cs, float* tcs) {
-    long G = 4 * H;
-    float* wt = malloc(sizeof(float) * (size_t)(M * G * H + 3 * H + 4 * H));
-    if (!wt) return;
-    float* zp = wt + M * G * H;  /* zero peepholes */
-    float* tmp = zp + 3 * H;
-    for (long q = 0; q < 3 * H; ++q) zp[q] = 0.0f;
-    for (long m = 0; m < M; ++m)
-        for (long j = 0; j < G; ++j)
-            for (long q = 0; q < H; ++q) wt[(m * H + q) * G + j] = whh[(m * G + j) * H + q];
-    for (long t = 0; t < T; ++t) {
-        for (long m = 0; m < M; ++m) {
-            const float* restrict W = wt + m * H * G;
-            const float* restrict P = wp ? wp + m * 3 * H : zp;
-            for (long b = 0; b < B; ++b) {
-                long s = m * B + b, r = t * ST + s * SS;
-                const float* restrict hq = t ? hs + (r - ST) * H : h0 + s * H;
-                const float* restrict cq = t ? cs + (r - ST) * H : c0 + s * H;
-                float k = keep ? keep[r] : 1.0f;
-                const float* restrict x = xp + r * G;
-                float* restrict a = gates + r * G;
-                float* restrict c = cs + r * H;
-                float* restrict tc = tcs + r * H;
-                float* restrict h = hs + r * H;
-                float* restrict cp = tmp;
-                for (long j = 0; j < G; ++j) a[j] = x[j];
-                for (long q = 0; q < H; ++q) {
-                    float hv = hq[q] * k;
-                    const float* w = W + q * G;
-                    for (long j = 0; j < G; ++j) a[j] += w[j] * hv;
+/* out[q] = sum_j W[j * ld + q] d[j] for q < m, j < n (the transposed product) */
+static inline void matvec_t(long n, long m, const float* W, long ld, const vf* d, vf* out) {
+    long q = 0;
+    for (; q + 8 <= m; q += 8) {
+        vf s[8] = {0};
+        for (long j = 0; j < n; ++j) {
+            vf x = d[j];
+            for (int u = 0; u < 8; ++u) s[u] += W[j * ld + q + u] * x;
+        }
+        for (int u = 0; u < 8; ++u) out[q + u] = s[u];
+    }
+    for (; q < m; ++q) {
+        vf s = {0};
+        for (long j = 0; j < n; ++j) s += W[j * ld + q] * d[j];
+        out[q] = s;
+    }
+}
+
+/* group-step block of `work` (K = I + H vectors of inputs, then 7H): the inputs as read
+   [x; h(t-1) * keep], gates i, f, g, o after their nonlinearities, c, tanh(c), h */
+#define BLOCK(I, H) ((I) + (H) + 7 * (H))
+
+void lane_fwd(long T, long M, long B, long I, long H, long ST, long SS, long m0, long m1,
+              const float* x, long sxm, long sxb, long sxt, const float* wih, const float* bias,
+              const float* whh, const float* wp, const float* h0, const float* c0, const float* keep,
+              vf* work, float* hs, float* cs) {
+    long G = 4 * H, K = I + H, C = (B + LANES - 1) / LANES, NB = BLOCK(I, H);
+    vf cp[H], zero = vsplat(0.0f);
+    for (long m = m0; m < m1; ++m) {
+        const float* Wi = wih + m * G * I;
+        const float* Wh = whh + m * G * H;
+        const float* bm = bias + m * G;
+        const float* P = wp ? wp + m * 3 * H : NULL;
+        for (long c = 0; c < C; ++c) {
+            long b0 = c * LANES, nb = B - b0 < LANES ? B - b0 : LANES, s0 = m * B + b0;
+            vf hn[H];
+            for (long q = 0; q < H; ++q) { hn[q] = zero; cp[q] = zero; }
+            for (long l = 0; l < nb; ++l)
+                for (long q = 0; q < H; ++q) { hn[q][l] = h0[(s0 + l) * H + q]; cp[q][l] = c0[(s0 + l) * H + q]; }
+            for (long t = 0; t < T; ++t) {
+                vf* in = work + ((m * C + c) * T + t) * NB;
+                vf* hp = in + I;
+                vf* a = in + K; vf* cn = a + G; vf* tc = cn + H; vf* h = tc + H;
+                long r0 = t * ST + s0 * SS;
+                vf k = vsplat(1.0f);
+                if (keep) for (long l = 0; l < nb; ++l) k[l] = keep[r0 + l * SS];
+                for (long q = 0; q < H; ++q) { hp[q] = hn[q] * k; cp[q] *= k; }
+                if (nb < LANES) for (long i = 0; i < I; ++i) in[i] = zero;
+                for (long l = 0; l < nb; ++l) {
+                    const float* xr = x + m * sxm + (b0 + l) * sxb + t * sxt;
+                    for (long i = 0; i < I; ++i) in[i][l] = xr[i];
                 }
+                for (long j = 0; j < G; ++j) a[j] = vsplat(bm[j]);
+                matvec(G, I, Wi, I, in, a);
+                matvec(G, H, Wh, H, hp, a);
                 for (long j = 0; j < H; ++j) {
-                    cp[j] = cq[j] * k;
-                    a[j] = -(a[j] + P[j] * cp[j]);
-                    a[H + j] = -(a[H + j] + P[H + j] * cp[j]);
-                    a[2 * H + j] = -2.0f * a[2 * H + j];
+                    vf ai = a[j], af = a[H + j], ao = a[3 * H + j];
+                    if (P) { ai += P[j] * cp[j]; af += P[H + j] * cp[j]; }
+                    vf i = vsig(ai), f = vsig(af), g = vtanh(a[2 * H + j]);
+                    vf cj = f * cp[j] + i * g;
+                    if (P) ao += P[2 * H + j] * cj;
+                    vf o = vsig(ao), tcj = vtanh(cj), hj = o * tcj;
+                    a[j] = i; a[H + j] = f; a[2 * H + j] = g; a[3 * H + j] = o;
+                    cn[j] = cj; tc[j] = tcj; h[j] = hj;
+                    hn[j] = hj; cp[j] = cj;
                 }
-                for (long j = 0; j < 3 * H; ++j) a[j] = 1.0f / (1.0f + vexp_f32(a[j]));
-                for (long j = 0; j < H; ++j) {
-                    float g = 2.0f * a[2 * H + j] - 1.0f;
-                    a[2 * H + j] = g;
-                    float cn = a[H + j] * cp[j] + a[j] * g;
-                    c[j] = cn;
-                    a[3 * H + j] = -(a[3 * H + j] + P[2 * H + j] * cn);
-                    tc[j] = -2.0f * cn;
-                }
-                for (long j = 0; j < H; ++j) {
-                    float o = 1.0f / (1.0f + vexp_f32(a[3 * H + j]));
-                    float tcn = 2.0f / (1.0f + vexp_f32(tc[j])) - 1.0f;
-                    a[3 * H + j] = o; tc[j] = tcn; h[j] = o * tcn;
+                for (long l = 0; l < nb; ++l) {
+                    float* ho = hs + (r0 + l * SS) * H;
+                    float* co = cs + (r0 + l * SS) * H;
+                    for (long q = 0; q < H; ++q) { ho[q] = h[q][l]; co[q] = cn[q][l]; }
                 }
             }
         }
     }
-    free(wt);
 }
 
-void lstm_bwd_f32(long T, long M, long B, long H, long ST, long SS, const float* gates, const float* cs,
-                  const float* tcs, const float* whh, const float* wp, const float* c0,
-                  const float* keep, const float* dhs, const float* dcs, const float* hs, const float* h0,
-                  float* da, float* dh, float* dc, float* dwhh, float* dwp) {
-    long G = 4 * H;
-    float* buf = malloc(sizeof(float) * (size_t)(3 * H + 3 * H + 2 * H + H + H));
-    if (!buf) return;
-    float* zp = buf;          /* zero peepholes */
-    float* zq = zp + 3 * H;   /* scratch for the peephole gradient when not wanted */
-    float* zero = zq + 3 * H; /* zero dh/dc inputs */
-    float* restrict nh = zero + 2 * H;
-    float* restrict cp = nh + H;
-    for (long q = 0; q < 8 * H; ++q) buf[q] = 0.0f;
-    for (long t = T - 1; t >= 0; --t) {
-        for (long m = 0; m < M; ++m) {
-            const float* restrict W = whh + m * G * H;
-            const float* restrict P = wp ? wp + m * 3 * H : zp;
-            float* restrict Q = dwp ? dwp + m * 3 * H : zq;
-            float* restrict DW = dwhh ? dwhh + m * G * H : NULL;  /* NULL: the caller computes it */
-            for (long b = 0; b < B; ++b) {
-                long s = m * B + b, r = t * ST + s * SS;
-                const float* restrict a = gates + r * G;
-                const float* restrict tc = tcs + r * H;
-                const float* restrict cn = cs + r * H;
-                const float* restrict cq = t ? cs + (r - ST) * H : c0 + s * H;
-                const float* restrict hq = t ? hs + (r - ST) * H : h0 + s * H;
-                const float* restrict ext_h = dhs ? dhs + r * H : zero;
-                const float* restrict ext_c = dcs ? dcs + r * H : zero;
-                float k = keep ? keep[r] : 1.0f;
-                float* restrict d = da + r * G;
-                float* restrict dhv = dh + s * H;
-                float* restrict dcv = dc + s * H;
-                for (long j = 0; j < H; ++j) {
-                    float i = a[j], f = a[H + j], g = a[2 * H + j], o = a[3 * H + j];
-                    float cpj = cq[j] * k;
-                    float dhj = dhv[j] + ext_h[j];
-                    float dao = dhj * tc[j] * o * (1.0f - o);
-                    float dcj = dcv[j] + ext_c[j] + dhj * o * (1.0f - tc[j] * tc[j]);
-                    dcj += dao * P[2 * H + j];
-                    float dai = dcj * g * i * (1.0f - i);
-                    float daf = dcj * cpj * f * (1.0f - f);
-                    float dag = dcj * i * (1.0f - g * g);
-                    float dcp = dcj * f + (dai * P[j] + daf * P[H + j]);
-                    d[j] = dai; d[H + j] = daf; d[2 * H + j] = dag; d[3 * H + j] = dao;
-                    dcv[j] = dcp * k;
-                    Q[j] += dai * cpj; Q[H + j] += daf * cpj; Q[2 * H + j] += dao * cn[j];
-                    cp[j] = hq[j] * k;  /* h(t-1) as read */
-                    nh[j] = 0.0f;
-                }
-                for (long j = 0; j < G; ++j) {
-                    float dj = d[j];
-                    const float* restrict w = W + j * H;
-                    for (long q = 0; q < H; ++q) nh[q] += dj * w[q];
-                }
-                if (DW)
-                    for (long j = 0; j < G; ++j) {
-                        float dj = d[j];
-                        float* restrict dw = DW + j * H;
-                        for (long q = 0; q < H; ++q) dw[q] += dj * cp[q];
-                    }
-                for (long q = 0; q < H; ++q) dhv[q] = nh[q] * k;
+/* sum over lanes */
+static inline float vsum(vf v) {
+    float s = 0.0f;
+    for (long l = 0; l < LANES; ++l) s += v[l];
+    return s;
+}
+
+/* out[j * ldo + q] += sum_t sum_lanes d_t[j] * in_t[q] for j < G, q < n: the weight gradient
+   of one group, register-blocked 4 x 4 over (j, q); d_t = d + t * G, in_t = in + t * NB */
+static void outer_sum(long T, long G, long n, long NB, const vf* d, const vf* in, float* out, long ldo) {
+    for (long j = 0; j < G; j += 4) {
+        long q = 0;
+        for (; q + 4 <= n; q += 4) {
+            vf s[4][4] = {{{0}}};
+            for (long t = 0; t < T; ++t) {
+                const vf* dt = d + t * G + j;
+                const vf* it = in + t * NB + q;
+                for (int u = 0; u < 4; ++u)
+                    for (int v = 0; v < 4; ++v) s[u][v] += dt[u] * it[v];
             }
+            for (int u = 0; u < 4; ++u)
+                for (int v = 0; v < 4; ++v) out[(j + u) * ldo + q + v] += vsum(s[u][v]);
+        }
+        for (; q < n; ++q) {
+            vf s[4] = {0};
+            for (long t = 0; t < T; ++t)
+                for (int u = 0; u < 4; ++u) s[u] += d[t * G + j + u] * in[t * NB + q];
+            for (int u = 0; u < 4; ++u) out[(j + u) * ldo + q] += vsum(s[u]);
         }
     }
-    free(buf);
+}
+
+/* Writes (does not accumulate) dx ([M, B, T, I] contiguous, or NULL), dwih [M, 4H, I],
+   dbias [M, 4H], dwhh [M, 4H, H], dwp [M, 3, H] (or NULL), dh0 and dc0 [M, B, H].
+   dbuf: room for the gate gradients of one group, [T, 4H] vectors. */
+void lane_bwd(long T, long M, long B, long I, long H, long ST, long SS, long m0, long m1,
+              const vf* work, const float* wih, const float* whh, const float* wp,
+              const float* c0, const float* keep, const float* dhs, const float* dcs,
+              float* dx, float* dwih, float* dbias, float* dwhh, float* dwp, float* dh0, float* dc0, vf* dbuf) {
+    long G = 4 * H, K = I + H, C = (B + LANES - 1) / LANES, NB = BLOCK(I, H);
+    float sums[G * K + G + 3 * H];  /* d[W_ih W_hh] [G, K], the bias, the peepholes */
+    vf dP[3 * H], one[1];
+    vf dh[H], dc[H], cq[H], nx[K], zero = vsplat(0.0f);
+    one[0] = vsplat(1.0f);
+    for (long m = m0; m < m1; ++m) {
+        const float* Wi = wih + m * G * I;
+        const float* Wh = whh + m * G * H;
+        const float* P = wp ? wp + m * 3 * H : NULL;
+        float* sW = sums; float* sB = sums + G * K; float* sP = sB + G;
+        for (long j = 0; j < G * K + G + 3 * H; ++j) sums[j] = 0.0f;
+        for (long j = 0; j < 3 * H; ++j) dP[j] = zero;
+        for (long c = 0; c < C; ++c) {
+            long b0 = c * LANES, nb = B - b0 < LANES ? B - b0 : LANES, s0 = m * B + b0;
+            const vf* grp = work + (m * C + c) * T * NB;
+            for (long q = 0; q < H; ++q) { dh[q] = zero; dc[q] = zero; }
+            for (long t = T - 1; t >= 0; --t) {
+                const vf* in = grp + t * NB;
+                const vf* a = in + K; const vf* cn = a + G; const vf* tc = cn + H;
+                vf* D = dbuf + t * G;
+                long r0 = t * ST + s0 * SS;
+                vf k = vsplat(1.0f);
+                if (keep) for (long l = 0; l < nb; ++l) k[l] = keep[r0 + l * SS];
+                if (t) {
+                    const vf* pc = in - NB + K + G;  /* c(t-1) */
+                    for (long q = 0; q < H; ++q) cq[q] = pc[q] * k;
+                } else {
+                    for (long q = 0; q < H; ++q) cq[q] = zero;
+                    for (long l = 0; l < nb; ++l)
+                        for (long q = 0; q < H; ++q) cq[q][l] = c0[(s0 + l) * H + q] * k[l];
+                }
+                if (dhs) for (long l = 0; l < nb; ++l) {
+                    const float* e = dhs + (r0 + l * SS) * H;
+                    for (long q = 0; q < H; ++q) dh[q][l] += e[q];
+                }
+                if (dcs) for (long l = 0; l < nb; ++l) {
+                    const float* e = dcs + (r0 + l * SS) * H;
+                    for (long q = 0; q < H; ++q) dc[q][l] += e[q];
+                }
+                for (long j = 0; j < H; ++j) {
+                    vf i = a[j], f = a[H + j], g = a[2 * H + j], o = a[3 * H + j], tcj = tc[j], dhj = dh[j];
+                    vf dao = dhj * tcj * o * (1.0f - o);
+                    vf dcj = dc[j] + dhj * o * (1.0f - tcj * tcj);
+                    if (P) dcj += dao * P[2 * H + j];
+                    vf dai = dcj * g * i * (1.0f - i);
+                    vf daf = dcj * cq[j] * f * (1.0f - f);
+                    vf dag = dcj * i * (1.0f - g * g);
+                    vf dcp = dcj * f;
+                    if (P) dcp += dai * P[j] + daf * P[H + j];
+                    D[j] = dai; D[H + j] = daf; D[2 * H + j] = dag; D[3 * H + j] = dao;
+                    dc[j] = dcp * k;
+                    dP[j] += dai * cq[j]; dP[H + j] += daf * cq[j]; dP[2 * H + j] += dao * cn[j];
+                }
+                /* the gradients of the inputs as read: h(t-1) (and x where wanted) = W^T D,
+                   four independent FMA chains */
+                if (dx) matvec_t(G, I, Wi, I, D, nx);
+                matvec_t(G, H, Wh, H, D, nx + I);
+                for (long q = 0; q < H; ++q) dh[q] = nx[I + q] * k;
+                if (dx) for (long l = 0; l < nb; ++l) {
+                    float* d = dx + ((s0 + l) * T + t) * I;
+                    for (long q = 0; q < I; ++q) d[q] = nx[q][l];
+                }
+            }
+            outer_sum(T, G, K, NB, dbuf, grp, sW, K);  /* d[W_ih W_hh] += D [x; h(t-1)]^T */
+            outer_sum(T, G, 1, 0, dbuf, one, sB, 1);   /* d bias += D */
+            for (long l = 0; l < nb; ++l)
+                for (long q = 0; q < H; ++q) { dh0[(s0 + l) * H + q] = dh[q][l]; dc0[(s0 + l) * H + q] = dc[q][l]; }
+        }
+        for (long j = 0; j < 3 * H; ++j) sP[j] = vsum(dP[j]);
+        for (long j = 0; j < G; ++j) {
+            if (dwih) for (long q = 0; q < I; ++q) dwih[(m * G + j) * I + q] = sW[j * K + q];
+            if (dwhh) for (long q = 0; q < H; ++q) dwhh[(m * G + j) * H + q] = sW[j * K + I + q];
+            if (dbias) dbias[m * G + j] = sB[j];
+        }
+        if (dwp) for (long j = 0; j < 3 * H; ++j) dwp[m * 3 * H + j] = sP[j];
+    }
 }
 
 #define DEFINE_LSTM(T_, SUF, EXP, TANH)                                                              \
@@ -410,39 +522,63 @@ def _cache_dir() -> Path:
     return Path(root) if root else Path.home() / ".cache" / "curio" / "kernels"
 
 
+def _machine_id() -> str:
+    """What a cached ``-march=native`` build depends on: the CPU's model and feature flags."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        return "\n".join(next((x for x in lines if x.startswith(k)), "") for k in ("model name", "flags"))
+    except OSError:
+        return f"{platform.machine()} {platform.processor()}"
+
+
+def _compile(cc: str, flags: list[str]) -> Path | None:
+    tag = hashlib.sha256("\n".join((_SOURCE, " ".join(flags), _machine_id())).encode()).hexdigest()[:16]
+    path = _cache_dir() / f"curio_lstm_{tag}.so"
+    if path.exists():
+        return path
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
+            src = Path(tmp) / "lstm.c"
+            src.write_text(_SOURCE)
+            so = Path(tmp) / "lstm.so"
+            subprocess.run([cc, *flags, "-shared", "-fPIC", "-std=c99", str(src), "-o", str(so), "-lm"],
+                           check=True, capture_output=True, timeout=120)
+            os.replace(so, path)  # atomic: concurrent builds are harmless
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return path
+
+
 def _build() -> ctypes.CDLL | None:
     if os.environ.get("CURIO_NO_KERNEL", "") not in ("", "0"):
         return None
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
     if cc is None:
         return None
-    flags = os.environ.get("CURIO_KERNEL_CFLAGS", "-O3").split()
-    tag = hashlib.sha256((_SOURCE + " ".join(flags)).encode()).hexdigest()[:16]
-    path = _cache_dir() / f"curio_lstm_{tag}.so"
-    if not path.exists():
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
-                src = Path(tmp) / "lstm.c"
-                src.write_text(_SOURCE)
-                so = Path(tmp) / "lstm.so"
-                subprocess.run([cc, *flags, "-shared", "-fPIC", "-std=c99", str(src), "-o", str(so), "-lm"],
-                               check=True, capture_output=True, timeout=120)
-                os.replace(so, path)  # atomic: concurrent builds are harmless
-        except (OSError, subprocess.SubprocessError):
-            return None
+    user = os.environ.get("CURIO_KERNEL_CFLAGS")
+    # the vector code wants the machine's widest SIMD (AVX-512 here); a compiler that does not
+    # know -march=native gets the portable build
+    candidates = [user.split()] if user is not None else [["-O3", "-march=native"], ["-O3"]]
+    path = next((p for p in (_compile(cc, f) for f in candidates) if p is not None), None)
+    if path is None:
+        return None
     try:
         lib = ctypes.CDLL(str(path))
     except OSError:
         return None
     L, P = ctypes.c_long, ctypes.c_void_p
+    lib.lane_count.argtypes, lib.lane_count.restype = [], L
+    lib.lane_fwd.argtypes = [L] * 9 + [P, L, L, L] + [P] * 10
+    lib.lane_bwd.argtypes = [L] * 9 + [P] * 16
+    lib.lstm_fwd_f64.argtypes = [L] * 6 + [P] * 10
+    lib.lstm_bwd_f64.argtypes = [L] * 6 + [P] * 16
     for suf in ("f32", "f64"):
-        getattr(lib, f"lstm_fwd_{suf}").argtypes = [L] * 6 + [P] * 10
-        getattr(lib, f"lstm_bwd_{suf}").argtypes = [L] * 6 + [P] * 16
         getattr(lib, f"rollout_fwd_{suf}").argtypes = [L] * 6 + [P] * 11
         getattr(lib, f"rollout_bwd_{suf}").argtypes = [L] * 6 + [P] * 12
-        for name in ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd"):
-            getattr(lib, f"{name}_{suf}").restype = None
+    for name in ("lane_fwd", "lane_bwd", "lstm_fwd_f64", "lstm_bwd_f64", "rollout_fwd_f32", "rollout_bwd_f32",
+                 "rollout_fwd_f64", "rollout_bwd_f64"):
+        getattr(lib, name).restype = None
     return lib
 
 
@@ -451,7 +587,7 @@ def kernel() -> ctypes.CDLL | None:
 
     Examples:
         >>> lib = kernel()
-        >>> lib is None or hasattr(lib, "lstm_fwd_f32")
+        >>> lib is None or lib.lane_count() in (8, 16)
         True
     """
     if not _LIB:
@@ -459,6 +595,12 @@ def kernel() -> ctypes.CDLL | None:
             if not _LIB:
                 _LIB.append(_build())
     return _LIB[0]
+
+
+def lane_count() -> int:
+    """Sequences per SIMD lane group of the float32 kernels (16 with AVX-512, else 8); 0 without a kernel."""
+    lib = kernel()
+    return int(lib.lane_count()) if lib is not None else 0
 
 
 def kernel_available() -> bool:

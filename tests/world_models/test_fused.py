@@ -185,3 +185,96 @@ def test_presets():
     assert PRESETS["paper"].open_loop_weight == 0.0 and PRESETS["paper"].lr_decay == 1.0
     assert PRESETS["paper"].optimizer == "sgd" and PRESETS["paper"].batch_size == 1
     assert PRESETS["default"].open_loop_weight > 0 and PRESETS["default"].lr_decay < 1
+
+
+# ---- the float32 lane kernel (the whole layer: input projection, recurrence, gradients) ----
+
+needs_kernel = pytest.mark.skipif(not kernel_available(), reason="no C compiler here: the kernel is unavailable")
+
+
+def _f32_case(M: int, B: int, peephole: bool, expand_x: bool, seed: int = 0):
+    T, I, H = 7, 5, 6
+    g = _g(seed)
+    x = torch.randn(B, T, I, generator=g) if expand_x else torch.randn(M, B, T, I, generator=g)
+    ws = [
+        0.4 * torch.randn(M, 4 * H, I, generator=g),
+        0.4 * torch.randn(M, 4 * H, H, generator=g),
+        0.4 * torch.randn(M, 4 * H, generator=g),
+        0.4 * torch.randn(M, 3, H, generator=g) if peephole else None,
+        torch.randn(M, B, H, generator=g),
+        torch.randn(M, B, H, generator=g),
+    ]
+    keep = (torch.rand(M, B, T, 1, generator=g) > 0.3).float()
+    return [x.requires_grad_(True)] + [w.requires_grad_(True) if w is not None else None for w in ws], keep
+
+
+def _scan_and_grads(fn, args, keep, dtype):
+    cast = [a.detach().to(dtype).requires_grad_(True) if a is not None else None for a in args]
+    x = cast[0]
+    xs = x.unsqueeze(0).expand(cast[1].shape[0], *x.shape) if x.dim() == 3 else x
+    outs = fn(xs, *cast[1:], keep.to(dtype))
+    w = [torch.randn(o.shape, generator=_g(5)).to(dtype) for o in outs]
+    live = [a for a in cast if a is not None]
+    grads = torch.autograd.grad(sum((o * wi).sum() for o, wi in zip(outs, w)), live)
+    return outs, grads
+
+
+@needs_kernel
+@pytest.mark.parametrize(
+    "M, B, peephole, expand_x",
+    [(1, 16, True, False), (3, 19, True, False), (2, 5, False, True), (4, 33, True, True)],
+)
+def test_lane_kernel_float32_equals_the_float64_loop(M, B, peephole, expand_x):
+    # B = 19, 33: groups padded with unused lanes; expand_x: one batch for all models (stride 0)
+    args, keep = _f32_case(M, B, peephole, expand_x)
+    outs, grads = _scan_and_grads(fused_lstm_scan, args, keep, torch.float32)
+    refs, ref_grads = _scan_and_grads(lstm_scan, args, keep, torch.float64)
+    for o, r in zip(outs, refs):
+        torch.testing.assert_close(o.double(), r, atol=2e-6, rtol=1e-5)
+    for a, b in zip(grads, ref_grads):
+        assert a.shape == b.shape
+        torch.testing.assert_close(a.double(), b, atol=1e-5, rtol=1e-4)
+
+
+@needs_kernel
+def test_lane_kernel_threads_split_models_without_changing_a_bit():
+    args, keep = _f32_case(5, 9, True, False, seed=3)
+    before = torch.get_num_threads()
+    try:
+        results = []
+        for threads in (1, 2, 3):
+            torch.set_num_threads(threads)
+            results.append(_scan_and_grads(fused_lstm_scan, args, keep, torch.float32))
+    finally:
+        torch.set_num_threads(before)
+    for outs, grads in results[1:]:
+        assert all(torch.equal(a, b) for a, b in zip(outs, results[0][0]))
+        assert all(torch.equal(a, b) for a, b in zip(grads, results[0][1]))
+
+
+@needs_kernel
+def test_portable_kernel_build_agrees(tmp_path):
+    # the build without -march=native (8 lanes) gives the same numbers up to rounding
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import torch\n"
+        "from curio.world_models._kernel import lane_count\n"
+        "from curio.world_models._cell import fused_lstm_scan\n"
+        "g = torch.Generator().manual_seed(0)\n"
+        "a = [torch.randn(2, 11, 6, 5, generator=g), 0.4 * torch.randn(2, 24, 5, generator=g),\n"
+        "     0.4 * torch.randn(2, 24, 6, generator=g), torch.zeros(2, 24), 0.4 * torch.randn(2, 3, 6, generator=g),\n"
+        "     torch.zeros(2, 11, 6), torch.zeros(2, 11, 6)]\n"
+        "print(lane_count(), float(fused_lstm_scan(*a)[0].sum()))\n"
+    )
+    env = {**os.environ, "CURIO_KERNEL_CFLAGS": "-O3", "CURIO_KERNEL_CACHE": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.split()
+    g = torch.Generator().manual_seed(0)
+    a = [torch.randn(2, 11, 6, 5, generator=g), 0.4 * torch.randn(2, 24, 5, generator=g),
+         0.4 * torch.randn(2, 24, 6, generator=g), torch.zeros(2, 24), 0.4 * torch.randn(2, 3, 6, generator=g),
+         torch.zeros(2, 11, 6), torch.zeros(2, 11, 6)]
+    ref = float(lstm_scan(*[t.double() for t in a])[0].sum())
+    assert int(out[0]) == 8
+    assert float(out[1]) == pytest.approx(ref, abs=1e-4)
