@@ -266,50 +266,94 @@ class _LaneLayer(torch.autograd.Function):
 
     ``x [M, B, T, I]`` with contiguous features (other strides free, so a batch
     expanded over the models is not copied); ``keep [M, B, T, 1]`` contiguous or
-    ``None``. Returns ``hs, cs [M, B, T, H]``. The kernel keeps everything the
-    backward pass needs in one lane-layout buffer; the models are split over
+    ``None``. Without a readout returns ``hs, cs [M, B, T, H]`` and the last
+    state ``hN, cN [M, B, H]``; with one (``w_o [M, P, H]``, ``b_o [M, P]``)
+    returns ``ys = w_o h + b_o [M, B, T, P]``, ``hN, cN`` (the outputs ``h`` then
+    never go through memory). The kernel keeps everything the backward pass
+    needs in one lane-layout buffer; the models are split over
     ``torch.get_num_threads()`` threads (each model's numbers do not depend on it).
     """
 
     @staticmethod
-    def forward(ctx, x, weight_ih, bias, weight_hh, weight_peephole, h0, c0, keep):  # type: ignore[override]
+    def forward(ctx, x, weight_ih, bias, weight_hh, weight_peephole, h0, c0, keep, w_o=None, b_o=None):  # type: ignore[override]
         if x.stride(-1) != 1:
             x = x.contiguous()
         M, B, T, I = x.shape
         H = weight_hh.shape[-1]
+        P = 0 if w_o is None else w_o.shape[1]
         lanes = lane_count()
-        ws = [w.contiguous() if w is not None else None for w in (weight_ih, bias, weight_hh, weight_peephole)]
+        ws = [w.contiguous() if w is not None else None for w in (weight_ih, bias, weight_hh, weight_peephole, w_o, b_o)]
         h0, c0 = h0.contiguous(), c0.contiguous()
-        hs, cs = x.new_empty(M, B, T, H), x.new_empty(M, B, T, H)
+        hs = cs = ys = None
+        if P:
+            ys = x.new_empty(M, B, T, P)
+        else:
+            hs, cs = x.new_empty(M, B, T, H), x.new_empty(M, B, T, H)
+        hN, cN = x.new_empty(M, B, H), x.new_empty(M, B, H)
         work = _aligned_empty(x, (M, -(-B // lanes), T, I + 8 * H, lanes))
         sxm, sxb, sxt = x.stride()[:3]
-        _over_models(kernel().lane_fwd, M, (T, M, B, I, H, 1, T), (ptr(x), sxm, sxb, sxt, *map(ptr, (*ws, h0, c0, keep, work, hs, cs))))
-        ctx.save_for_backward(work, *ws, c0, keep)
-        ctx.dims = (T, M, B, I, H)
+        _over_models(
+            kernel().lane_fwd, M, (T, M, B, I, H, P, 1, T),
+            (ptr(x), sxm, sxb, sxt, *map(ptr, (*ws, h0, c0, keep, work, hs, cs, ys, hN, cN))),
+        )
+        ctx.save_for_backward(work, ws[0], ws[2], ws[3], ws[4], c0, keep)
+        ctx.dims = (T, M, B, I, H, P)
         ctx.set_materialize_grads(False)
-        return hs, cs
+        return (ys, hN, cN) if P else (hs, cs, hN, cN)
 
     @staticmethod
-    def backward(ctx, d_hs, d_cs):  # type: ignore[override]
-        work, w_ih, bias, w_hh, w_p, c0, keep = ctx.saved_tensors
-        T, M, B, I, H = ctx.dims
+    def backward(ctx, *grads_out):  # type: ignore[override]
+        work, w_ih, w_hh, w_p, w_o, c0, keep = ctx.saved_tensors
+        T, M, B, I, H, P = ctx.dims
         need = ctx.needs_input_grad
-        d_hs = d_hs.contiguous() if d_hs is not None else None
-        d_cs = d_cs.contiguous() if d_cs is not None else None
+        grads_out = [g.contiguous() if g is not None else None for g in grads_out]
+        if P:
+            d_ys, d_hN, d_cN = grads_out
+            d_hs = d_cs = None
+        else:
+            d_hs, d_cs, d_hN, d_cN = grads_out
+            d_ys = None
         dx = work.new_empty(M, B, T, I) if need[0] else None
         d_w_ih = torch.empty_like(w_ih) if need[1] else None
-        d_bias = torch.empty_like(bias) if need[2] else None
+        d_bias = work.new_empty(M, 4 * H) if need[2] else None
         d_w_hh = torch.empty_like(w_hh) if need[3] else None
         d_peep = torch.empty_like(w_p) if w_p is not None and need[4] else None
+        d_w_o = torch.empty_like(w_o) if P and need[8] else None
+        d_b_o = work.new_empty(M, P) if P and need[9] else None
         dh0, dc0 = work.new_empty(M, B, H), work.new_empty(M, B, H)
-        grads = (dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0)
         lanes = work.shape[-1]
-        pointers = tuple(map(ptr, (work, w_ih, w_hh, w_p, c0, keep, d_hs, d_cs, *grads)))
-        # each part of the models gets its own room for a group's gate gradients [T, 4H, lanes]
+        pointers = tuple(
+            map(ptr, (work, w_ih, w_hh, w_p, w_o, c0, keep, d_hs, d_cs, d_ys, d_hN, d_cN,
+                      dx, d_w_ih, d_bias, d_w_hh, d_peep, d_w_o, d_b_o, dh0, dc0))
+        )
+        # each part of the models gets its own room for a group's gradients [T, 4H + P, lanes]
         n = _parts(M)
-        room = _aligned_empty(work, (n, T, 4 * H, lanes))
-        _over_models(kernel().lane_bwd, M, (T, M, B, I, H, 1, T), pointers, [(ptr(room[k]),) for k in range(n)])
-        return (*grads, None)
+        room = _aligned_empty(work, (n, T, 4 * H + P, lanes))
+        _over_models(kernel().lane_bwd, M, (T, M, B, I, H, P, 1, T), pointers, [(ptr(room[k]),) for k in range(n)])
+        return dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, None, d_w_o, d_b_o
+
+
+def lane_layer(
+    x: torch.Tensor,
+    weight_ih: torch.Tensor,
+    weight_hh: torch.Tensor,
+    bias: torch.Tensor,
+    weight_peephole: torch.Tensor | None,
+    h: torch.Tensor,
+    c: torch.Tensor,
+    keep: torch.Tensor | None = None,
+    readout: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> tuple[torch.Tensor, ...] | None:
+    """The float32 layer in the lane kernel, or ``None`` where it does not apply (float64, no kernel, not CPU).
+
+    Arguments as :func:`lstm_scan`; ``readout = (weight [M, P, H], bias [M, P])``.
+    Returns ``(hs, cs, hN, cN)``, or with a readout ``(ys, hN, cN)``.
+    """
+    if x.dtype != torch.float32 or _kernel_for(x) is None:
+        return None
+    k = keep.contiguous() if keep is not None else None
+    w_o, b_o = readout if readout is not None else (None, None)
+    return _LaneLayer.apply(x, weight_ih, bias, weight_hh, weight_peephole, h, c, k, w_o, b_o)
 
 
 _POOL: list[ThreadPoolExecutor] = []
@@ -379,10 +423,9 @@ def fused_lstm_scan(
         True
     """
     M, B, T, I = x.shape
-    if x.dtype == torch.float32 and _kernel_for(x) is not None:
-        k = keep.contiguous() if keep is not None else None
-        hs, cs = _LaneLayer.apply(x, weight_ih, bias, weight_hh, weight_peephole, h, c, k)
-        return hs, cs, hs[:, :, -1], cs[:, :, -1]
+    out = lane_layer(x, weight_ih, weight_hh, bias, weight_peephole, h, c, keep)
+    if out is not None:
+        return out
     if _kernel_for(x) is not None:
         # batch-major: the input projection is one bmm per model, and no permutes
         xp = torch.baddbmm(bias.unsqueeze(1), x.reshape(M, B * T, I), weight_ih.transpose(1, 2)).view(M, B, T, -1)
@@ -517,6 +560,7 @@ class PeepholeLSTM(nn.Module):
         is_init: torch.Tensor | None = None,
         *,
         return_cells: bool = False,
+        readout: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """Runs the layer over sequences.
 
@@ -527,9 +571,14 @@ class PeepholeLSTM(nn.Module):
                 to zero before that step (a new trajectory starts there).
             return_cells: return the cell state of every step as well:
                 ``(outputs, cells, (h, c))``.
+            readout: ``(weight [(M,) P, H], bias [(M,) P])`` of a linear map applied
+                to every output: the layer then returns ``weight h + bias`` instead
+                of ``h`` (fused into the compiled kernel where it runs, so that the
+                outputs never go through memory).
 
         Returns:
-            ``(outputs [.., B, T, H], (h, c))`` with the state after the last step.
+            ``(outputs [.., B, T, H], (h, c))`` with the state after the last step;
+            ``[.., B, T, P]`` outputs with a readout.
         """
         M = self.num_models
         if x.dim() not in (3, 4) or x.shape[-1] != self.input_size:
@@ -565,22 +614,48 @@ class PeepholeLSTM(nn.Module):
             else:
                 k0 = (~is_init[..., 0]).unsqueeze(-1).to(x.dtype)
                 h, c = h * k0, c * k0
+        if readout is not None:
+            if return_cells:
+                raise ValueError("PeepholeLSTM: return_cells and readout exclude each other")
+            w_o, b_o = readout
+            if squeeze:
+                w_o, b_o = w_o.unsqueeze(0), b_o.unsqueeze(0)
+            if w_o.dim() != 3 or w_o.shape[0] != Mx or w_o.shape[2] != H or b_o.shape != w_o.shape[:2]:
+                raise ValueError(
+                    f"PeepholeLSTM: readout must be (weight [(M,) P, {H}], bias [(M,) P]), got "
+                    f"{tuple(readout[0].shape)} and {tuple(readout[1].shape)}"
+                )
         w_ih, w_hh, b, w_p = self._stacked()
+        if readout is not None and not self.compile:
+            fused = lane_layer(x, w_ih, w_hh, b, w_p, h, c, keep, (w_o, b_o))
+            if fused is not None:
+                y, hn, cn = fused
+                return (y[0], (hn[0], cn[0])) if squeeze else (y, (hn, cn))
         if squeeze and w_p is None and keep is None and not return_cells:
             out, (hn, cn) = self._torch_lstm(x[0], h[0], c[0])
-            return out, (hn, cn)
+            return _apply_readout(out, readout), (hn, cn)
         fn = _compiled_scan() if self.compile else fused_lstm_scan
         out, cells, hn, cn = fn(x, w_ih, w_hh, b, w_p, h, c, keep)
         if squeeze:
             out, cells, hn, cn = out[0], cells[0], hn[0], cn[0]
         if return_cells:
             return out, cells, (hn, cn)  # type: ignore[return-value]
-        return out, (hn, cn)
+        return _apply_readout(out, readout), (hn, cn)
 
     def _torch_lstm(self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor):
         params = [self.weight_ih, self.weight_hh, self.bias, torch.zeros_like(self.bias)]
         out, hn, cn = torch.lstm(x, (h.unsqueeze(0), c.unsqueeze(0)), params, True, 1, 0.0, self.training, False, True)
         return out, (hn[0], cn[0])
+
+
+def _apply_readout(out: torch.Tensor, readout: tuple[torch.Tensor, torch.Tensor] | None) -> torch.Tensor:
+    """``weight h + bias`` of outputs ``[(M,) B, T, H]`` (weight ``[(M,) P, H]``); ``out`` without a readout."""
+    if readout is None:
+        return out
+    w, b = readout
+    if w.dim() == 2:
+        return torch.nn.functional.linear(out, w, b)
+    return torch.matmul(out, w.transpose(1, 2).unsqueeze(1)) + b[:, None, None, :]
 
 
 def lstm_rollout(

@@ -64,9 +64,8 @@ static inline float tanh_f32(float x) { return 2.0f / (1.0f + expf(-2.0f * x)) -
    broadcasts one weight per FMA. The input projection is done here too (no [.., 4H]
    buffer goes through memory), and the backward pass sums the weight and bias gradients
    itself. Models m0 <= m < m1 only: callers may split the models across threads (each
-   model's result is the same whichever thread runs it).
-   Layouts: x row (m, b, t) at x + m * sxm + b * sxb + t * sxt (features contiguous);
-   keep, hs, cs rows r = t * ST + s * SS of sequence s = m * B + b. */
+   model's result is the same whichever thread runs it). An optional linear readout
+   (the world model's head) is fused in as well. */
 #if defined(__AVX512F__)
 #define LANES 16
 #else
@@ -77,11 +76,25 @@ typedef float vf __attribute__((vector_size(4 * LANES)));
 typedef int vi __attribute__((vector_size(4 * LANES)));
 
 static inline vf vsplat(float x) { vf v = {0}; return v + x; }
-static inline vf vblend(vi m, vf a, vf b) { return (vf)(((vi)a & m) | ((vi)b & ~m)); }  /* m ? a : b */
+#if defined(__AVX512F__) || defined(__AVX__)
+#include <immintrin.h>
+#endif
+/* x clamped to [lo, hi] */
+static inline vf vclamp(vf x, float lo, float hi) {
+#if defined(__AVX512F__)
+    return (vf)_mm512_min_ps(_mm512_max_ps((__m512)x, _mm512_set1_ps(lo)), _mm512_set1_ps(hi));
+#elif defined(__AVX__)
+    return (vf)_mm256_min_ps(_mm256_max_ps((__m256)x, _mm256_set1_ps(lo)), _mm256_set1_ps(hi));
+#else
+    vi m = x < lo;
+    x = (vf)(((vi)vsplat(lo) & m) | ((vi)x & ~m));
+    m = x > hi;
+    return (vf)(((vi)vsplat(hi) & m) | ((vi)x & ~m));
+#endif
+}
 /* A branch-free expf (Cephes' polynomial, about 1 ulp), lane-wise */
 static inline vf vexp(vf x) {
-    x = vblend(x < -87.0f, vsplat(-87.0f), x);
-    x = vblend(x > 88.0f, vsplat(88.0f), x);
+    x = vclamp(x, -87.0f, 88.0f);
     vf n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;  /* round to nearest */
     vf r = x - n * 0.693359375f;
     r = r - n * -2.12194440e-4f;
@@ -111,10 +124,13 @@ static inline void matvec(long n, long m, const float* W, long ld, const vf* v, 
         }
         for (int u = 0; u < 8; ++u) out[j + u] = s[u];
     }
-    for (; j < n; ++j) {
-        vf s = out[j];
-        for (long q = 0; q < m; ++q) s += W[j * ld + q] * v[q];
-        out[j] = s;
+    for (; j < n; ++j) {  /* the rest: four chains over q */
+        vf s0 = out[j], s1 = {0}, s2 = {0}, s3 = {0};
+        const float* w = W + j * ld;
+        long q = 0;
+        for (; q + 4 <= m; q += 4) { s0 += w[q] * v[q]; s1 += w[q + 1] * v[q + 1]; s2 += w[q + 2] * v[q + 2]; s3 += w[q + 3] * v[q + 3]; }
+        for (; q < m; ++q) s0 += w[q] * v[q];
+        out[j] = (s0 + s1) + (s2 + s3);
     }
 }
 
@@ -129,10 +145,16 @@ static inline void matvec_t(long n, long m, const float* W, long ld, const vf* d
         }
         for (int u = 0; u < 8; ++u) out[q + u] = s[u];
     }
-    for (; q < m; ++q) {
-        vf s = {0};
-        for (long j = 0; j < n; ++j) s += W[j * ld + q] * d[j];
-        out[q] = s;
+    for (; q < m; ++q) {  /* the rest: four chains over j */
+        vf s0 = {0}, s1 = {0}, s2 = {0}, s3 = {0};
+        const float* w = W + q;
+        long j = 0;
+        for (; j + 4 <= n; j += 4) {
+            s0 += w[j * ld] * d[j]; s1 += w[(j + 1) * ld] * d[j + 1];
+            s2 += w[(j + 2) * ld] * d[j + 2]; s3 += w[(j + 3) * ld] * d[j + 3];
+        }
+        for (; j < n; ++j) s0 += w[j * ld] * d[j];
+        out[q] = (s0 + s1) + (s2 + s3);
     }
 }
 
@@ -140,20 +162,25 @@ static inline void matvec_t(long n, long m, const float* W, long ld, const vf* d
    [x; h(t-1) * keep], gates i, f, g, o after their nonlinearities, c, tanh(c), h */
 #define BLOCK(I, H) ((I) + (H) + 7 * (H))
 
-void lane_fwd(long T, long M, long B, long I, long H, long ST, long SS, long m0, long m1,
+/* Rows r = t * ST + s * SS of sequence s = m * B + b (keep, hs, cs, ys and their gradients);
+   x row (m, b, t) at x + m * sxm + b * sxb + t * sxt (features contiguous).
+   hs, cs [rows, H] are written where not NULL; with a readout (wo [M, P, H], bo [M, P]) the
+   predictions ys [rows, P] = wo h + bo; hN, cN [M, B, H] get the state after the last step. */
+void lane_fwd(long T, long M, long B, long I, long H, long P, long ST, long SS, long m0, long m1,
               const float* x, long sxm, long sxb, long sxt, const float* wih, const float* bias,
-              const float* whh, const float* wp, const float* h0, const float* c0, const float* keep,
-              vf* work, float* hs, float* cs) {
+              const float* whh, const float* wp, const float* wo, const float* bo,
+              const float* h0, const float* c0, const float* keep,
+              vf* work, float* hs, float* cs, float* ys, float* hN, float* cN) {
     long G = 4 * H, K = I + H, C = (B + LANES - 1) / LANES, NB = BLOCK(I, H);
-    vf cp[H], zero = vsplat(0.0f);
+    vf cp[H], hn[H], y[P > 0 ? P : 1], zero = vsplat(0.0f);
     for (long m = m0; m < m1; ++m) {
         const float* Wi = wih + m * G * I;
         const float* Wh = whh + m * G * H;
         const float* bm = bias + m * G;
-        const float* P = wp ? wp + m * 3 * H : NULL;
+        const float* Pw = wp ? wp + m * 3 * H : NULL;
+        const float* Wo = wo ? wo + m * P * H : NULL;
         for (long c = 0; c < C; ++c) {
             long b0 = c * LANES, nb = B - b0 < LANES ? B - b0 : LANES, s0 = m * B + b0;
-            vf hn[H];
             for (long q = 0; q < H; ++q) { hn[q] = zero; cp[q] = zero; }
             for (long l = 0; l < nb; ++l)
                 for (long q = 0; q < H; ++q) { hn[q][l] = h0[(s0 + l) * H + q]; cp[q][l] = c0[(s0 + l) * H + q]; }
@@ -175,21 +202,31 @@ void lane_fwd(long T, long M, long B, long I, long H, long ST, long SS, long m0,
                 matvec(G, H, Wh, H, hp, a);
                 for (long j = 0; j < H; ++j) {
                     vf ai = a[j], af = a[H + j], ao = a[3 * H + j];
-                    if (P) { ai += P[j] * cp[j]; af += P[H + j] * cp[j]; }
+                    if (Pw) { ai += Pw[j] * cp[j]; af += Pw[H + j] * cp[j]; }
                     vf i = vsig(ai), f = vsig(af), g = vtanh(a[2 * H + j]);
                     vf cj = f * cp[j] + i * g;
-                    if (P) ao += P[2 * H + j] * cj;
+                    if (Pw) ao += Pw[2 * H + j] * cj;
                     vf o = vsig(ao), tcj = vtanh(cj), hj = o * tcj;
                     a[j] = i; a[H + j] = f; a[2 * H + j] = g; a[3 * H + j] = o;
                     cn[j] = cj; tc[j] = tcj; h[j] = hj;
                     hn[j] = hj; cp[j] = cj;
                 }
-                for (long l = 0; l < nb; ++l) {
+                if (Wo) {
+                    for (long o = 0; o < P; ++o) y[o] = vsplat(bo[m * P + o]);
+                    matvec(P, H, Wo, H, h, y);
+                    for (long l = 0; l < nb; ++l) {
+                        float* yo = ys + (r0 + l * SS) * P;
+                        for (long o = 0; o < P; ++o) yo[o] = y[o][l];
+                    }
+                }
+                if (hs) for (long l = 0; l < nb; ++l) {
                     float* ho = hs + (r0 + l * SS) * H;
                     float* co = cs + (r0 + l * SS) * H;
                     for (long q = 0; q < H; ++q) { ho[q] = h[q][l]; co[q] = cn[q][l]; }
                 }
             }
+            for (long l = 0; l < nb; ++l)
+                for (long q = 0; q < H; ++q) { hN[(s0 + l) * H + q] = hn[q][l]; cN[(s0 + l) * H + q] = cp[q][l]; }
         }
     }
 }
@@ -201,54 +238,77 @@ static inline float vsum(vf v) {
     return s;
 }
 
-/* out[j * ldo + q] += sum_t sum_lanes d_t[j] * in_t[q] for j < G, q < n: the weight gradient
-   of one group, register-blocked 4 x 4 over (j, q); d_t = d + t * G, in_t = in + t * NB */
-static void outer_sum(long T, long G, long n, long NB, const vf* d, const vf* in, float* out, long ldo) {
-    for (long j = 0; j < G; j += 4) {
+/* out[j * ldo + q] += sum_t sum_lanes d_t[j] * in_t[q] for j < n, q < m: a weight gradient
+   of one group, register-blocked 4 x 4 over (j, q) (fixed trip counts, so that the 16
+   accumulators stay in registers); d_t = d + t * ldd, in_t = in + t * ldi */
+static void outer_sum(long T, long n, long m, const vf* d, long ldd, const vf* in, long ldi, float* out, long ldo) {
+    long j = 0;
+    for (; j + 4 <= n; j += 4) {
         long q = 0;
-        for (; q + 4 <= n; q += 4) {
+        for (; q + 4 <= m; q += 4) {
             vf s[4][4] = {{{0}}};
             for (long t = 0; t < T; ++t) {
-                const vf* dt = d + t * G + j;
-                const vf* it = in + t * NB + q;
+                const vf* dt = d + t * ldd + j;
+                const vf* it = in + t * ldi + q;
                 for (int u = 0; u < 4; ++u)
                     for (int v = 0; v < 4; ++v) s[u][v] += dt[u] * it[v];
             }
             for (int u = 0; u < 4; ++u)
                 for (int v = 0; v < 4; ++v) out[(j + u) * ldo + q + v] += vsum(s[u][v]);
         }
-        for (; q < n; ++q) {
+        for (; q < m; ++q) {
             vf s[4] = {0};
             for (long t = 0; t < T; ++t)
-                for (int u = 0; u < 4; ++u) s[u] += d[t * G + j + u] * in[t * NB + q];
+                for (int u = 0; u < 4; ++u) s[u] += d[t * ldd + j + u] * in[t * ldi + q];
             for (int u = 0; u < 4; ++u) out[(j + u) * ldo + q] += vsum(s[u]);
+        }
+    }
+    for (; j < n; ++j) {  /* rows left over (n not a multiple of 4) */
+        long q = 0;
+        for (; q + 4 <= m; q += 4) {
+            vf s[4] = {0};
+            for (long t = 0; t < T; ++t)
+                for (int v = 0; v < 4; ++v) s[v] += d[t * ldd + j] * in[t * ldi + q + v];
+            for (int v = 0; v < 4; ++v) out[j * ldo + q + v] += vsum(s[v]);
+        }
+        for (; q < m; ++q) {
+            vf s = {0};
+            for (long t = 0; t < T; ++t) s += d[t * ldd + j] * in[t * ldi + q];
+            out[j * ldo + q] += vsum(s);
         }
     }
 }
 
 /* Writes (does not accumulate) dx ([M, B, T, I] contiguous, or NULL), dwih [M, 4H, I],
-   dbias [M, 4H], dwhh [M, 4H, H], dwp [M, 3, H] (or NULL), dh0 and dc0 [M, B, H].
-   dbuf: room for the gate gradients of one group, [T, 4H] vectors. */
-void lane_bwd(long T, long M, long B, long I, long H, long ST, long SS, long m0, long m1,
-              const vf* work, const float* wih, const float* whh, const float* wp,
-              const float* c0, const float* keep, const float* dhs, const float* dcs,
-              float* dx, float* dwih, float* dbias, float* dwhh, float* dwp, float* dh0, float* dc0, vf* dbuf) {
+   dbias [M, 4H], dwhh [M, 4H, H], dwp [M, 3, H], dwo [M, P, H], dbo [M, P] (each may be
+   NULL), dh0 and dc0 [M, B, H]. Incoming gradients (each may be NULL): dhs, dcs [rows, H],
+   dys [rows, P], dhN, dcN [M, B, H]. dbuf: room for one group's gradients, [T, 4H + P] vectors. */
+void lane_bwd(long T, long M, long B, long I, long H, long P, long ST, long SS, long m0, long m1,
+              const vf* work, const float* wih, const float* whh, const float* wp, const float* wo,
+              const float* c0, const float* keep, const float* dhs, const float* dcs, const float* dys,
+              const float* dhN, const float* dcN,
+              float* dx, float* dwih, float* dbias, float* dwhh, float* dwp, float* dwo, float* dbo,
+              float* dh0, float* dc0, vf* dbuf) {
     long G = 4 * H, K = I + H, C = (B + LANES - 1) / LANES, NB = BLOCK(I, H);
-    float sums[G * K + G + 3 * H];  /* d[W_ih W_hh] [G, K], the bias, the peepholes */
+    float sums[G * K + G + 3 * H + P * H + P];  /* d[W_ih W_hh] [G, K], bias, peepholes, W_o, b_o */
     vf dP[3 * H], one[1];
     vf dh[H], dc[H], cq[H], nx[K], zero = vsplat(0.0f);
     one[0] = vsplat(1.0f);
-    for (long m = m0; m < m1; ++m) {
+    for (long m = m1 - 1; m >= m0; --m) {  /* last written first: its state is still in cache */
         const float* Wi = wih + m * G * I;
         const float* Wh = whh + m * G * H;
-        const float* P = wp ? wp + m * 3 * H : NULL;
-        float* sW = sums; float* sB = sums + G * K; float* sP = sB + G;
-        for (long j = 0; j < G * K + G + 3 * H; ++j) sums[j] = 0.0f;
+        const float* Pw = wp ? wp + m * 3 * H : NULL;
+        const float* Wo = wo ? wo + m * P * H : NULL;
+        float* sW = sums; float* sB = sW + G * K; float* sP = sB + G; float* sO = sP + 3 * H; float* sOb = sO + P * H;
+        for (long j = 0; j < G * K + G + 3 * H + P * H + P; ++j) sums[j] = 0.0f;
         for (long j = 0; j < 3 * H; ++j) dP[j] = zero;
-        for (long c = 0; c < C; ++c) {
+        for (long c = C - 1; c >= 0; --c) {
             long b0 = c * LANES, nb = B - b0 < LANES ? B - b0 : LANES, s0 = m * B + b0;
             const vf* grp = work + (m * C + c) * T * NB;
+            vf* Y = dbuf + T * G;  /* the readout's gradients [T, P] */
             for (long q = 0; q < H; ++q) { dh[q] = zero; dc[q] = zero; }
+            if (dhN) for (long l = 0; l < nb; ++l) for (long q = 0; q < H; ++q) dh[q][l] = dhN[(s0 + l) * H + q];
+            if (dcN) for (long l = 0; l < nb; ++l) for (long q = 0; q < H; ++q) dc[q][l] = dcN[(s0 + l) * H + q];
             for (long t = T - 1; t >= 0; --t) {
                 const vf* in = grp + t * NB;
                 const vf* a = in + K; const vf* cn = a + G; const vf* tc = cn + H;
@@ -272,22 +332,31 @@ void lane_bwd(long T, long M, long B, long I, long H, long ST, long SS, long m0,
                     const float* e = dcs + (r0 + l * SS) * H;
                     for (long q = 0; q < H; ++q) dc[q][l] += e[q];
                 }
+                if (Wo) {
+                    vf* Yt = Y + t * P;
+                    for (long o = 0; o < P; ++o) Yt[o] = zero;
+                    if (dys) for (long l = 0; l < nb; ++l) {
+                        const float* e = dys + (r0 + l * SS) * P;
+                        for (long o = 0; o < P; ++o) Yt[o][l] = e[o];
+                    }
+                    matvec_t(P, H, Wo, H, Yt, nx);
+                    for (long q = 0; q < H; ++q) dh[q] += nx[q];
+                }
                 for (long j = 0; j < H; ++j) {
                     vf i = a[j], f = a[H + j], g = a[2 * H + j], o = a[3 * H + j], tcj = tc[j], dhj = dh[j];
                     vf dao = dhj * tcj * o * (1.0f - o);
                     vf dcj = dc[j] + dhj * o * (1.0f - tcj * tcj);
-                    if (P) dcj += dao * P[2 * H + j];
+                    if (Pw) dcj += dao * Pw[2 * H + j];
                     vf dai = dcj * g * i * (1.0f - i);
                     vf daf = dcj * cq[j] * f * (1.0f - f);
                     vf dag = dcj * i * (1.0f - g * g);
                     vf dcp = dcj * f;
-                    if (P) dcp += dai * P[j] + daf * P[H + j];
+                    if (Pw) dcp += dai * Pw[j] + daf * Pw[H + j];
                     D[j] = dai; D[H + j] = daf; D[2 * H + j] = dag; D[3 * H + j] = dao;
                     dc[j] = dcp * k;
                     dP[j] += dai * cq[j]; dP[H + j] += daf * cq[j]; dP[2 * H + j] += dao * cn[j];
                 }
-                /* the gradients of the inputs as read: h(t-1) (and x where wanted) = W^T D,
-                   four independent FMA chains */
+                /* the gradients of the inputs as read: h(t-1) (and x where wanted) = W^T D */
                 if (dx) matvec_t(G, I, Wi, I, D, nx);
                 matvec_t(G, H, Wh, H, D, nx + I);
                 for (long q = 0; q < H; ++q) dh[q] = nx[I + q] * k;
@@ -296,8 +365,12 @@ void lane_bwd(long T, long M, long B, long I, long H, long ST, long SS, long m0,
                     for (long q = 0; q < I; ++q) d[q] = nx[q][l];
                 }
             }
-            outer_sum(T, G, K, NB, dbuf, grp, sW, K);  /* d[W_ih W_hh] += D [x; h(t-1)]^T */
-            outer_sum(T, G, 1, 0, dbuf, one, sB, 1);   /* d bias += D */
+            outer_sum(T, G, K, dbuf, G, grp, NB, sW, K);  /* d[W_ih W_hh] += D [x; h(t-1)]^T */
+            outer_sum(T, G, 1, dbuf, G, one, 0, sB, 1);   /* d bias += D */
+            if (Wo) {
+                outer_sum(T, P, H, Y, P, grp + K + G + 2 * H, NB, sO, H);  /* d W_o += dy h^T */
+                outer_sum(T, P, 1, Y, P, one, 0, sOb, 1);
+            }
             for (long l = 0; l < nb; ++l)
                 for (long q = 0; q < H; ++q) { dh0[(s0 + l) * H + q] = dh[q][l]; dc0[(s0 + l) * H + q] = dc[q][l]; }
         }
@@ -308,6 +381,8 @@ void lane_bwd(long T, long M, long B, long I, long H, long ST, long SS, long m0,
             if (dbias) dbias[m * G + j] = sB[j];
         }
         if (dwp) for (long j = 0; j < 3 * H; ++j) dwp[m * 3 * H + j] = sP[j];
+        if (dwo) for (long j = 0; j < P * H; ++j) dwo[m * P * H + j] = sO[j];
+        if (dbo) for (long j = 0; j < P; ++j) dbo[m * P + j] = sOb[j];
     }
 }
 
@@ -569,8 +644,8 @@ def _build() -> ctypes.CDLL | None:
         return None
     L, P = ctypes.c_long, ctypes.c_void_p
     lib.lane_count.argtypes, lib.lane_count.restype = [], L
-    lib.lane_fwd.argtypes = [L] * 9 + [P, L, L, L] + [P] * 10
-    lib.lane_bwd.argtypes = [L] * 9 + [P] * 16
+    lib.lane_fwd.argtypes = [L] * 10 + [P, L, L, L] + [P] * 15
+    lib.lane_bwd.argtypes = [L] * 10 + [P] * 22
     lib.lstm_fwd_f64.argtypes = [L] * 6 + [P] * 10
     lib.lstm_bwd_f64.argtypes = [L] * 6 + [P] * 16
     for suf in ("f32", "f64"):

@@ -250,11 +250,10 @@ class LSTMWorldModel(TensorDictModuleBase):
         is_init: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """Normalised features ``[(M,) B, L, 19]`` to normalised predictions ``[(M,) B, L, 6]``."""
-        h, state = self.lstm(x, state, is_init)
-        return self._output(h, x), state
+        y, state = self.lstm(x, state, is_init, readout=(self.head.weight, self.head.bias))
+        return self._residual(y, x), state
 
-    def _output(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        y = self.head(h)
+    def _residual(self, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         if self.residual:
             y = y + x[..., self.layout.motor_dim + self.layout.effector_dim :]
         return y
@@ -351,7 +350,7 @@ class LSTMWorldModel(TensorDictModuleBase):
             state = (h0[..., 0, :], c0[..., 0, :])
         x = self.features.inputs(motor, effector, polyflap, is_init)
         hs, cs, _ = self.lstm(x, state, is_init, return_cells=True)
-        y = self.features.denormalize("polyflap", self._output(hs, x))
+        y = self.features.denormalize("polyflap", self._residual(self.head(hs), x))
         out = flat.empty()
         out.set(self.out_key, y)
         out.set(("next", self.recurrent_state_h), hs)

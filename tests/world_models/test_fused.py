@@ -278,3 +278,44 @@ def test_portable_kernel_build_agrees(tmp_path):
     ref = float(lstm_scan(*[t.double() for t in a])[0].sum())
     assert int(out[0]) == 8
     assert float(out[1]) == pytest.approx(ref, abs=1e-4)
+
+
+@pytest.mark.parametrize("M", [None, 3])
+@pytest.mark.parametrize("B", [4, 21])
+def test_fused_readout_equals_the_layer_then_a_linear_map(monkeypatch, M, B):
+    # the kernel's fused readout (head) against the layer's outputs mapped in PyTorch, values and
+    # gradients of everything (x, weights, the readout, the initial and the last state)
+    from curio.world_models import PeepholeLSTM
+
+    g = _g(4)
+    lead = () if M is None else (M,)
+    layer = PeepholeLSTM(5, 6, num_models=M, init_range=0.4, generator=g)
+    x = torch.randn(*lead, B, 8, 5, generator=g, requires_grad=True)
+    w = (0.4 * torch.randn(*lead, 3, 6, generator=g)).requires_grad_(True)
+    b = (0.4 * torch.randn(*lead, 3, generator=g)).requires_grad_(True)
+    h0 = torch.randn(*lead, B, 6, generator=g, requires_grad=True)
+    c0 = torch.randn(*lead, B, 6, generator=g, requires_grad=True)
+    is_init = torch.rand(*lead, B, 8, generator=g) < 0.2
+
+    def run():
+        y, (hn, cn) = layer(x, (h0, c0), is_init, readout=(w, b))
+        loss = (y * torch.linspace(-1, 1, y.numel()).view(y.shape)).sum() + (hn * 0.3).sum() + cn.sum()
+        return (y, hn, cn), torch.autograd.grad(loss, [x, w, b, h0, c0, *layer.parameters()])
+
+    fused = run()
+    monkeypatch.setattr(_cell, "_kernel_for", lambda x: None)
+    ref = run()
+    assert fused[0][0].shape == (*lead, B, 8, 3)
+    for a, r in zip(fused[0] + fused[1], ref[0] + ref[1]):
+        torch.testing.assert_close(a, r, atol=2e-5, rtol=1e-4)
+
+
+def test_readout_arguments_are_checked():
+    from curio.world_models import PeepholeLSTM
+
+    layer = PeepholeLSTM(5, 6)
+    x = torch.randn(2, 4, 5)
+    with pytest.raises(ValueError, match="readout"):
+        layer(x, readout=(torch.zeros(3, 7), torch.zeros(3)))
+    with pytest.raises(ValueError, match="return_cells and readout"):
+        layer(x, return_cells=True, readout=(torch.zeros(3, 6), torch.zeros(3)))
