@@ -275,12 +275,15 @@ class _LaneLayer(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, x, weight_ih, bias, weight_hh, weight_peephole, h0, c0, keep, w_o=None, b_o=None):  # type: ignore[override]
+    def forward(ctx, x, weight_ih, bias, weight_hh, weight_peephole, h0, c0, keep, w_o=None, b_o=None, p0=None, residual=False):  # type: ignore[override]
         if x.stride(-1) != 1:
             x = x.contiguous()
-        M, B, T, I = x.shape
+        M, B, T, _ = x.shape
+        I = weight_ih.shape[-1]
         H = weight_hh.shape[-1]
         P = 0 if w_o is None else w_o.shape[1]
+        feedback = p0 is not None
+        p0 = p0.contiguous() if feedback else None
         lanes = lane_count()
         ws = [w.contiguous() if w is not None else None for w in (weight_ih, bias, weight_hh, weight_peephole, w_o, b_o)]
         h0, c0 = h0.contiguous(), c0.contiguous()
@@ -292,19 +295,19 @@ class _LaneLayer(torch.autograd.Function):
         hN, cN = x.new_empty(M, B, H), x.new_empty(M, B, H)
         work = _aligned_empty(x, (M, -(-B // lanes), T, I + 8 * H, lanes))
         sxm, sxb, sxt = x.stride()[:3]
+        ctx.dims = (T, M, B, I, H, P, int(feedback), int(bool(residual)), 1, T)
         _over_models(
-            kernel().lane_fwd, M, (T, M, B, I, H, P, 1, T),
-            (ptr(x), sxm, sxb, sxt, *map(ptr, (*ws, h0, c0, keep, work, hs, cs, ys, hN, cN))),
+            kernel().lane_fwd, M, ctx.dims,
+            (ptr(x), sxm, sxb, sxt, *map(ptr, (*ws, h0, c0, p0, keep, work, hs, cs, ys, hN, cN))),
         )
         ctx.save_for_backward(work, ws[0], ws[2], ws[3], ws[4], c0, keep)
-        ctx.dims = (T, M, B, I, H, P)
         ctx.set_materialize_grads(False)
         return (ys, hN, cN) if P else (hs, cs, hN, cN)
 
     @staticmethod
     def backward(ctx, *grads_out):  # type: ignore[override]
         work, w_ih, w_hh, w_p, w_o, c0, keep = ctx.saved_tensors
-        T, M, B, I, H, P = ctx.dims
+        T, M, B, I, H, P, feedback = ctx.dims[:7]
         need = ctx.needs_input_grad
         grads_out = [g.contiguous() if g is not None else None for g in grads_out]
         if P:
@@ -313,7 +316,7 @@ class _LaneLayer(torch.autograd.Function):
         else:
             d_hs, d_cs, d_hN, d_cN = grads_out
             d_ys = None
-        dx = work.new_empty(M, B, T, I) if need[0] else None
+        dx = work.new_empty(M, B, T, I - P if feedback else I) if need[0] else None
         d_w_ih = torch.empty_like(w_ih) if need[1] else None
         d_bias = work.new_empty(M, 4 * H) if need[2] else None
         d_w_hh = torch.empty_like(w_hh) if need[3] else None
@@ -321,16 +324,17 @@ class _LaneLayer(torch.autograd.Function):
         d_w_o = torch.empty_like(w_o) if P and need[8] else None
         d_b_o = work.new_empty(M, P) if P and need[9] else None
         dh0, dc0 = work.new_empty(M, B, H), work.new_empty(M, B, H)
+        d_p0 = work.new_empty(M, B, P) if feedback and need[10] else None
         lanes = work.shape[-1]
         pointers = tuple(
             map(ptr, (work, w_ih, w_hh, w_p, w_o, c0, keep, d_hs, d_cs, d_ys, d_hN, d_cN,
-                      dx, d_w_ih, d_bias, d_w_hh, d_peep, d_w_o, d_b_o, dh0, dc0))
+                      dx, d_w_ih, d_bias, d_w_hh, d_peep, d_w_o, d_b_o, dh0, dc0, d_p0))
         )
         # each part of the models gets its own room for a group's gradients [T, 4H + P, lanes]
         n = _parts(M)
         room = _aligned_empty(work, (n, T, 4 * H + P, lanes))
-        _over_models(kernel().lane_bwd, M, (T, M, B, I, H, P, 1, T), pointers, [(ptr(room[k]),) for k in range(n)])
-        return dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, None, d_w_o, d_b_o
+        _over_models(kernel().lane_bwd, M, ctx.dims, pointers, [(ptr(room[k]),) for k in range(n)])
+        return dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, None, d_w_o, d_b_o, d_p0, None
 
 
 def lane_layer(
@@ -698,7 +702,13 @@ def lstm_rollout(
     """
     M, B, L, Ic = x_ctrl.shape
     H = weight_hh.shape[-1]
-    if _kernel_for(x_ctrl) is not None:
+    if x_ctrl.dtype == torch.float32 and _kernel_for(x_ctrl) is not None:
+        zeros = x_ctrl.new_zeros(M, B, H)
+        ys, _, _ = _LaneLayer.apply(
+            x_ctrl, weight_ih, bias, weight_hh, weight_peephole, zeros, zeros, None, head_weight, head_bias, p0, residual
+        )
+        return ys
+    if _kernel_for(x_ctrl) is not None:  # float64
         xs_tm = torch.matmul(x_ctrl.permute(2, 0, 1, 3), weight_ih[..., :Ic].transpose(1, 2)) + bias.unsqueeze(1)
         w_rec = torch.cat([weight_hh, weight_ih[..., Ic:]], -1)
         ps = _FusedRollout.apply(xs_tm.contiguous(), p0, w_rec, weight_peephole, head_weight, head_bias, residual)
@@ -734,7 +744,7 @@ def lstm_rollout(
 
 
 class _FusedRollout(torch.autograd.Function):
-    """The loop of :func:`lstm_rollout` in the compiled kernel, with its hand-written backward through time."""
+    """The loop of :func:`lstm_rollout` in the float64 kernel, with its hand-written backward through time."""
 
     @staticmethod
     def forward(ctx, xs, p0, w_rec, weight_peephole, head_weight, head_bias, residual):  # type: ignore[override]
@@ -747,8 +757,7 @@ class _FusedRollout(torch.autograd.Function):
         gates = torch.empty_like(xs)
         hs, cs, tcs = (xs.new_empty(L, M, B, H) for _ in range(3))
         ps = xs.new_empty(L, M, B, P)
-        fn = lib.rollout_fwd_f32 if xs.dtype == torch.float32 else lib.rollout_fwd_f64
-        fn(L, M, B, H, P, int(bool(residual)), *map(ptr, (xs, p0, w_rec, wp, head_weight, head_bias, gates, hs, cs, tcs, ps)))
+        lib.rollout_fwd_f64(L, M, B, H, P, int(bool(residual)), *map(ptr, (xs, p0, w_rec, wp, head_weight, head_bias, gates, hs, cs, tcs, ps)))
         ctx.residual = bool(residual)
         ctx.save_for_backward(gates, hs, cs, tcs, ps, p0, w_rec, wp, head_weight)
         return ps
@@ -765,8 +774,7 @@ class _FusedRollout(torch.autograd.Function):
         gps = torch.empty_like(ps)
         dh, dc = gates.new_zeros(M, B, H), gates.new_zeros(M, B, H)
         d_p0 = gates.new_zeros(M, B, P)
-        fn = lib.rollout_bwd_f32 if gates.dtype == torch.float32 else lib.rollout_bwd_f64
-        fn(L, M, B, H, P, int(ctx.residual), *map(ptr, (gates, cs, tcs, w_rec, wp, head_weight, d_ps, da, gps, dh, dc, d_p0)))
+        lib.rollout_bwd_f64(L, M, B, H, P, int(ctx.residual), *map(ptr, (gates, cs, tcs, w_rec, wp, head_weight, d_ps, da, gps, dh, dc, d_p0)))
         zeros = gates.new_zeros(1, M, B, H)
         h_prev = torch.cat([zeros, hs[:-1]], 0)
         c_prev = torch.cat([zeros, cs[:-1]], 0)

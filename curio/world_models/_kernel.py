@@ -16,11 +16,12 @@ results up to rounding).
   recurrence and every gradient, with the sequences of a model in SIMD lane
   groups (:func:`lane_count` of them per group: 16 with AVX-512, else 8) so
   that each operation of the cell is one vector operation over a group. The
-  callers split the models of a stack over threads.
+  callers split the models of a stack over threads. Optionally with a fused
+  linear readout (the world model's head) and, free running, the readout fed
+  back as the next step's pose input (:func:`curio.world_models.lstm_rollout`).
 - float64 (``lstm_*_f64``, used by the gradient checks): the recurrence on a
   precomputed input projection, one sequence at a time.
-- ``rollout_*``: the free-running model of :func:`curio.world_models.lstm_rollout`,
-  head included.
+- float64 ``rollout_*``: the free-running model one sequence at a time.
 
 All compute exactly the recurrence of :func:`curio.world_models.lstm_scan`
 (gate order i, f, g, o; peepholes on c(t-1) for i and f, on c(t) for o; the
@@ -49,13 +50,10 @@ _SOURCE = r"""
 #include <stdlib.h>
 #include <string.h>
 
-/* lets gcc if-convert (and so vectorise) the float compares of the clamps; no result changes */
+/* lets gcc if-convert the float compares of the portable clamps; no result changes */
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC optimize("no-trapping-math")
 #endif
-
-/* float tanh through expf (glibc's tanhf costs several expf); exact enough for float32 */
-static inline float tanh_f32(float x) { return 2.0f / (1.0f + expf(-2.0f * x)) - 1.0f; }
 
 /* ---- float32: the whole layer, LANES sequences of one model per SIMD lane group ----
    GCC/Clang vector extensions: LANES floats per vector (one AVX-512 register, or one AVX2 one).
@@ -165,14 +163,18 @@ static inline void matvec_t(long n, long m, const float* W, long ld, const vf* d
 /* Rows r = t * ST + s * SS of sequence s = m * B + b (keep, hs, cs, ys and their gradients);
    x row (m, b, t) at x + m * sxm + b * sxb + t * sxt (features contiguous).
    hs, cs [rows, H] are written where not NULL; with a readout (wo [M, P, H], bo [M, P]) the
-   predictions ys [rows, P] = wo h + bo; hN, cN [M, B, H] get the state after the last step. */
-void lane_fwd(long T, long M, long B, long I, long H, long P, long ST, long SS, long m0, long m1,
-              const float* x, long sxm, long sxb, long sxt, const float* wih, const float* bias,
+   predictions ys [rows, P] = wo h + bo (+ the pose input where `residual`, which is for the
+   free-running mode only: its gradient reaches the pose through the feedback); hN, cN [M, B, H]
+   get the state after the last step. Free running (`feedback`, needs the readout): x holds
+   only the first I - P features of each step; the last P inputs of step t are the
+   prediction of step t - 1 (p0 [M, B, P] at t = 0). */
+void lane_fwd(long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST, long SS,
+              long m0, long m1, const float* x, long sxm, long sxb, long sxt, const float* wih, const float* bias,
               const float* whh, const float* wp, const float* wo, const float* bo,
-              const float* h0, const float* c0, const float* keep,
+              const float* h0, const float* c0, const float* p0, const float* keep,
               vf* work, float* hs, float* cs, float* ys, float* hN, float* cN) {
-    long G = 4 * H, K = I + H, C = (B + LANES - 1) / LANES, NB = BLOCK(I, H);
-    vf cp[H], hn[H], y[P > 0 ? P : 1], zero = vsplat(0.0f);
+    long G = 4 * H, K = I + H, C = (B + LANES - 1) / LANES, NB = BLOCK(I, H), Ix = feedback ? I - P : I;
+    vf cp[H], hn[H], y[P > 0 ? P : 1], pc[P > 0 ? P : 1], zero = vsplat(0.0f);
     for (long m = m0; m < m1; ++m) {
         const float* Wi = wih + m * G * I;
         const float* Wh = whh + m * G * H;
@@ -184,6 +186,11 @@ void lane_fwd(long T, long M, long B, long I, long H, long P, long ST, long SS, 
             for (long q = 0; q < H; ++q) { hn[q] = zero; cp[q] = zero; }
             for (long l = 0; l < nb; ++l)
                 for (long q = 0; q < H; ++q) { hn[q][l] = h0[(s0 + l) * H + q]; cp[q][l] = c0[(s0 + l) * H + q]; }
+            if (feedback) {
+                for (long o = 0; o < P; ++o) pc[o] = zero;
+                for (long l = 0; l < nb; ++l)
+                    for (long o = 0; o < P; ++o) pc[o][l] = p0[(s0 + l) * P + o];
+            }
             for (long t = 0; t < T; ++t) {
                 vf* in = work + ((m * C + c) * T + t) * NB;
                 vf* hp = in + I;
@@ -192,11 +199,12 @@ void lane_fwd(long T, long M, long B, long I, long H, long P, long ST, long SS, 
                 vf k = vsplat(1.0f);
                 if (keep) for (long l = 0; l < nb; ++l) k[l] = keep[r0 + l * SS];
                 for (long q = 0; q < H; ++q) { hp[q] = hn[q] * k; cp[q] *= k; }
-                if (nb < LANES) for (long i = 0; i < I; ++i) in[i] = zero;
+                if (nb < LANES) for (long i = 0; i < Ix; ++i) in[i] = zero;
                 for (long l = 0; l < nb; ++l) {
                     const float* xr = x + m * sxm + (b0 + l) * sxb + t * sxt;
-                    for (long i = 0; i < I; ++i) in[i][l] = xr[i];
+                    for (long i = 0; i < Ix; ++i) in[i][l] = xr[i];
                 }
+                if (feedback) for (long o = 0; o < P; ++o) in[Ix + o] = pc[o];
                 for (long j = 0; j < G; ++j) a[j] = vsplat(bm[j]);
                 matvec(G, I, Wi, I, in, a);
                 matvec(G, H, Wh, H, hp, a);
@@ -214,6 +222,8 @@ void lane_fwd(long T, long M, long B, long I, long H, long P, long ST, long SS, 
                 if (Wo) {
                     for (long o = 0; o < P; ++o) y[o] = vsplat(bo[m * P + o]);
                     matvec(P, H, Wo, H, h, y);
+                    if (residual) for (long o = 0; o < P; ++o) y[o] += in[I - P + o];
+                    if (feedback) for (long o = 0; o < P; ++o) pc[o] = y[o];
                     for (long l = 0; l < nb; ++l) {
                         float* yo = ys + (r0 + l * SS) * P;
                         for (long o = 0; o < P; ++o) yo[o] = y[o][l];
@@ -281,15 +291,17 @@ static void outer_sum(long T, long n, long m, const vf* d, long ldd, const vf* i
 
 /* Writes (does not accumulate) dx ([M, B, T, I] contiguous, or NULL), dwih [M, 4H, I],
    dbias [M, 4H], dwhh [M, 4H, H], dwp [M, 3, H], dwo [M, P, H], dbo [M, P] (each may be
-   NULL), dh0 and dc0 [M, B, H]. Incoming gradients (each may be NULL): dhs, dcs [rows, H],
-   dys [rows, P], dhN, dcN [M, B, H]. dbuf: room for one group's gradients, [T, 4H + P] vectors. */
-void lane_bwd(long T, long M, long B, long I, long H, long P, long ST, long SS, long m0, long m1,
-              const vf* work, const float* wih, const float* whh, const float* wp, const float* wo,
-              const float* c0, const float* keep, const float* dhs, const float* dcs, const float* dys,
-              const float* dhN, const float* dcN,
+   NULL), dh0 and dc0 [M, B, H], dp0 [M, B, P] (free running, may be NULL). Incoming gradients
+   (each may be NULL): dhs, dcs [rows, H], dys [rows, P], dhN, dcN [M, B, H]. dbuf: room for
+   one group's gradients, [T, 4H + P] vectors. dx is [M, B, T, I - P] when free running. */
+void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST, long SS,
+              long m0, long m1, const vf* work, const float* wih, const float* whh, const float* wp,
+              const float* wo, const float* c0, const float* keep, const float* dhs, const float* dcs,
+              const float* dys, const float* dhN, const float* dcN,
               float* dx, float* dwih, float* dbias, float* dwhh, float* dwp, float* dwo, float* dbo,
-              float* dh0, float* dc0, vf* dbuf) {
-    long G = 4 * H, K = I + H, C = (B + LANES - 1) / LANES, NB = BLOCK(I, H);
+              float* dh0, float* dc0, float* dp0, vf* dbuf) {
+    long G = 4 * H, K = I + H, C = (B + LANES - 1) / LANES, NB = BLOCK(I, H), Ix = feedback ? I - P : I;
+    vf gp[P > 0 ? P : 1];  /* free running: the gradient of the pose input of step t + 1 (the prediction of t) */
     float sums[G * K + G + 3 * H + P * H + P];  /* d[W_ih W_hh] [G, K], bias, peepholes, W_o, b_o */
     vf dP[3 * H], one[1];
     vf dh[H], dc[H], cq[H], nx[K], zero = vsplat(0.0f);
@@ -309,6 +321,7 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long ST, long SS, 
             for (long q = 0; q < H; ++q) { dh[q] = zero; dc[q] = zero; }
             if (dhN) for (long l = 0; l < nb; ++l) for (long q = 0; q < H; ++q) dh[q][l] = dhN[(s0 + l) * H + q];
             if (dcN) for (long l = 0; l < nb; ++l) for (long q = 0; q < H; ++q) dc[q][l] = dcN[(s0 + l) * H + q];
+            for (long o = 0; o < P; ++o) gp[o] = zero;
             for (long t = T - 1; t >= 0; --t) {
                 const vf* in = grp + t * NB;
                 const vf* a = in + K; const vf* cn = a + G; const vf* tc = cn + H;
@@ -339,6 +352,7 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long ST, long SS, 
                         const float* e = dys + (r0 + l * SS) * P;
                         for (long o = 0; o < P; ++o) Yt[o][l] = e[o];
                     }
+                    if (feedback) for (long o = 0; o < P; ++o) Yt[o] += gp[o];
                     matvec_t(P, H, Wo, H, Yt, nx);
                     for (long q = 0; q < H; ++q) dh[q] += nx[q];
                 }
@@ -357,13 +371,16 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long ST, long SS, 
                     dP[j] += dai * cq[j]; dP[H + j] += daf * cq[j]; dP[2 * H + j] += dao * cn[j];
                 }
                 /* the gradients of the inputs as read: h(t-1) (and x where wanted) = W^T D */
-                if (dx) matvec_t(G, I, Wi, I, D, nx);
+                if (dx) matvec_t(G, Ix, Wi, I, D, nx);
+                if (feedback) matvec_t(G, P, Wi + Ix, I, D, nx + Ix);
                 matvec_t(G, H, Wh, H, D, nx + I);
                 for (long q = 0; q < H; ++q) dh[q] = nx[I + q] * k;
                 if (dx) for (long l = 0; l < nb; ++l) {
-                    float* d = dx + ((s0 + l) * T + t) * I;
-                    for (long q = 0; q < I; ++q) d[q] = nx[q][l];
+                    float* d = dx + ((s0 + l) * T + t) * Ix;
+                    for (long q = 0; q < Ix; ++q) d[q] = nx[q][l];
                 }
+                if (feedback)  /* the pose input is the last prediction: its gradient goes on to step t - 1 */
+                    for (long o = 0; o < P; ++o) gp[o] = nx[Ix + o] + (residual ? dbuf[T * G + t * P + o] : zero);
             }
             outer_sum(T, G, K, dbuf, G, grp, NB, sW, K);  /* d[W_ih W_hh] += D [x; h(t-1)]^T */
             outer_sum(T, G, 1, dbuf, G, one, 0, sB, 1);   /* d bias += D */
@@ -373,6 +390,9 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long ST, long SS, 
             }
             for (long l = 0; l < nb; ++l)
                 for (long q = 0; q < H; ++q) { dh0[(s0 + l) * H + q] = dh[q][l]; dc0[(s0 + l) * H + q] = dc[q][l]; }
+            if (feedback && dp0)
+                for (long l = 0; l < nb; ++l)
+                    for (long o = 0; o < P; ++o) dp0[(s0 + l) * P + o] = gp[o][l];
         }
         for (long j = 0; j < 3 * H; ++j) sP[j] = vsum(dP[j]);
         for (long j = 0; j < G; ++j) {
@@ -584,7 +604,6 @@ void rollout_bwd_##SUF(long L, long M, long B, long H, long P, long residual,   
     }                                                                                        \
 }
 
-DEFINE_ROLLOUT(float, f32, expf, tanh_f32)
 DEFINE_ROLLOUT(double, f64, exp, tanh)
 """
 
@@ -644,15 +663,13 @@ def _build() -> ctypes.CDLL | None:
         return None
     L, P = ctypes.c_long, ctypes.c_void_p
     lib.lane_count.argtypes, lib.lane_count.restype = [], L
-    lib.lane_fwd.argtypes = [L] * 10 + [P, L, L, L] + [P] * 15
-    lib.lane_bwd.argtypes = [L] * 10 + [P] * 22
+    lib.lane_fwd.argtypes = [L] * 12 + [P, L, L, L] + [P] * 16
+    lib.lane_bwd.argtypes = [L] * 12 + [P] * 23
     lib.lstm_fwd_f64.argtypes = [L] * 6 + [P] * 10
     lib.lstm_bwd_f64.argtypes = [L] * 6 + [P] * 16
-    for suf in ("f32", "f64"):
-        getattr(lib, f"rollout_fwd_{suf}").argtypes = [L] * 6 + [P] * 11
-        getattr(lib, f"rollout_bwd_{suf}").argtypes = [L] * 6 + [P] * 12
-    for name in ("lane_fwd", "lane_bwd", "lstm_fwd_f64", "lstm_bwd_f64", "rollout_fwd_f32", "rollout_bwd_f32",
-                 "rollout_fwd_f64", "rollout_bwd_f64"):
+    lib.rollout_fwd_f64.argtypes = [L] * 6 + [P] * 11
+    lib.rollout_bwd_f64.argtypes = [L] * 6 + [P] * 12
+    for name in ("lane_fwd", "lane_bwd", "lstm_fwd_f64", "lstm_bwd_f64", "rollout_fwd_f64", "rollout_bwd_f64"):
         getattr(lib, name).restype = None
     return lib
 

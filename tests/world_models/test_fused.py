@@ -319,3 +319,35 @@ def test_readout_arguments_are_checked():
         layer(x, readout=(torch.zeros(3, 7), torch.zeros(3)))
     with pytest.raises(ValueError, match="return_cells and readout"):
         layer(x, return_cells=True, readout=(torch.zeros(3, 6), torch.zeros(3)))
+
+
+@needs_kernel
+@pytest.mark.parametrize("residual", [True, False])
+@pytest.mark.parametrize("M, B", [(1, 16), (3, 21)])
+def test_free_running_lane_kernel_equals_the_float64_loop(monkeypatch, residual, M, B):
+    # the float32 rollout (the lane kernel with the readout fed back) against PyTorch in float64
+    g = _g(6)
+    H, L = 6, 9
+    args = [
+        torch.randn(M, B, L, 13, generator=g),
+        torch.randn(M, B, 6, generator=g),
+        0.3 * torch.randn(M, 4 * H, 19, generator=g),
+        0.3 * torch.randn(M, 4 * H, H, generator=g),
+        0.3 * torch.randn(M, 4 * H, generator=g),
+        0.3 * torch.randn(M, 3, H, generator=g),
+        0.3 * torch.randn(M, 6, H, generator=g),
+        0.3 * torch.randn(M, 6, generator=g),
+    ]
+    w = torch.randn(M, B, L, 6, generator=_g(7))
+
+    def run(dtype):
+        live = [a.to(dtype).requires_grad_(True) for a in args]
+        y = lstm_rollout(*live, residual)
+        return y, torch.autograd.grad((y * w.to(dtype)).sum(), live)
+
+    y32, g32 = run(torch.float32)
+    monkeypatch.setattr(_cell, "_kernel_for", lambda x: None)
+    y64, g64 = run(torch.float64)
+    torch.testing.assert_close(y32.double(), y64, atol=1e-5, rtol=1e-5)
+    for a, b in zip(g32, g64):
+        torch.testing.assert_close(a.double(), b, atol=1e-4, rtol=1e-4)
