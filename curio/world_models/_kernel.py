@@ -625,8 +625,13 @@ def _machine_id() -> str:
         return f"{platform.machine()} {platform.processor()}"
 
 
+# -ffp-contract=fast: ISO C mode would otherwise keep every a * b + c as two operations (no FMA)
+_FIXED_FLAGS = ["-shared", "-fPIC", "-std=c99", "-ffp-contract=fast"]
+
+
 def _compile(cc: str, flags: list[str]) -> Path | None:
-    tag = hashlib.sha256("\n".join((_SOURCE, " ".join(flags), _machine_id())).encode()).hexdigest()[:16]
+    flags = [*flags, *_FIXED_FLAGS]
+    tag = hashlib.sha256("\n".join((_SOURCE, cc, " ".join(flags), _machine_id())).encode()).hexdigest()[:16]
     path = _cache_dir() / f"curio_lstm_{tag}.so"
     if path.exists():
         return path
@@ -636,7 +641,7 @@ def _compile(cc: str, flags: list[str]) -> Path | None:
             src = Path(tmp) / "lstm.c"
             src.write_text(_SOURCE)
             so = Path(tmp) / "lstm.so"
-            subprocess.run([cc, *flags, "-shared", "-fPIC", "-std=c99", str(src), "-o", str(so), "-lm"],
+            subprocess.run([cc, *flags, str(src), "-o", str(so), "-lm"],
                            check=True, capture_output=True, timeout=120)
             os.replace(so, path)  # atomic: concurrent builds are harmless
     except (OSError, subprocess.SubprocessError):
