@@ -136,7 +136,7 @@ class _FusedScan(torch.autograd.Function):
         hs = xp.new_empty(*xp.shape[:-1], H)
         cs = xp.new_empty(*xp.shape[:-1], H)
         h0, c0 = h0.contiguous(), c0.contiguous()
-        lib = _kernel_for(xp) if xp.dtype == torch.float64 else None  # float32 has _LaneLayer
+        lib = _kernel_for(xp)
         ctx.use_kernel = lib is not None
         ctx.dims = (T, M, B, H)
         if lib is not None:
@@ -144,7 +144,8 @@ class _FusedScan(torch.autograd.Function):
             wp = weight_peephole.contiguous() if weight_peephole is not None else None
             gates = torch.empty_like(xp)
             tcs = xp.new_empty(*xp.shape[:-1], H)
-            lib.lstm_fwd_f64(T, M, B, H, *ctx.strides, *map(ptr, (xp, weight_hh, wp, h0, c0, keep, gates, hs, cs, tcs)))
+            fn = lib.lstm_fwd_f32 if xp.dtype == torch.float32 else lib.lstm_fwd_f64
+            fn(T, M, B, H, *ctx.strides, *map(ptr, (xp, weight_hh, wp, h0, c0, keep, gates, hs, cs, tcs)))
             ctx.save_for_backward(gates, hs, cs, tcs, weight_hh, wp, h0, c0, keep)
             ctx.set_materialize_grads(False)
             return hs, cs
@@ -201,7 +202,8 @@ class _FusedScan(torch.autograd.Function):
             dc_next = gates.new_zeros(M, B, H)
             d_w_hh = torch.zeros_like(weight_hh)
             d_peep = torch.zeros_like(weight_peephole) if peep else None
-            lib.lstm_bwd_f64(T, M, B, H, *ctx.strides, *map(ptr, (gates, cs, tcs, weight_hh, weight_peephole, c0, keep, d_hs, d_cs, hs, h0, da, dh_rec, dc_next, d_w_hh, d_peep)))
+            fn = lib.lstm_bwd_f32 if gates.dtype == torch.float32 else lib.lstm_bwd_f64
+            fn(T, M, B, H, *ctx.strides, *map(ptr, (gates, cs, tcs, weight_hh, weight_peephole, c0, keep, d_hs, d_cs, hs, h0, da, dh_rec, dc_next, d_w_hh, d_peep)))
             return da, d_w_hh, d_peep, dh_rec, dc_next, None, None
         # the states each step read (after the resets)
         h_prev = torch.cat([h0.unsqueeze(0), hs[:-1]], 0)
@@ -348,12 +350,15 @@ def lane_layer(
     keep: torch.Tensor | None = None,
     readout: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, ...] | None:
-    """The float32 layer in the lane kernel, or ``None`` where it does not apply (float64, no kernel, not CPU).
+    """The float32 layer in the lane kernel, or ``None`` where it does not apply.
 
-    Arguments as :func:`lstm_scan`; ``readout = (weight [M, P, H], bias [M, P])``.
-    Returns ``(hs, cs, hN, cN)``, or with a readout ``(ys, hN, cN)``.
+    It does not for float64, without a kernel, off the CPU, and for batches of
+    fewer than a quarter of a lane group (:func:`_lanes_pay`), where the
+    per-sequence kernel is faster. Arguments as :func:`lstm_scan`;
+    ``readout = (weight [M, P, H], bias [M, P])``. Returns ``(hs, cs, hN, cN)``,
+    or with a readout ``(ys, hN, cN)``.
     """
-    if x.dtype != torch.float32 or _kernel_for(x) is None:
+    if x.dtype != torch.float32 or _kernel_for(x) is None or not _lanes_pay(x.shape[1]):
         return None
     k = keep.contiguous() if keep is not None else None
     w_o, b_o = readout if readout is not None else (None, None)
@@ -387,6 +392,16 @@ def _over_models(fn: Callable, M: int, dims: tuple[int, ...], args: tuple, extra
     fn(*calls[0])
     for f in futures:
         f.result()
+
+
+def _lanes_pay(batch: int) -> bool:
+    """Whether ``batch`` sequences fill enough of a lane group for the lane kernel to beat the per-sequence one.
+
+    Measured (``B`` sequences of 90 steps, forward and backward, 16 lanes): the
+    per-sequence kernel takes 0.16 / 0.20 / 0.30 / 0.50 ms at B = 1 / 2 / 4 / 8,
+    the lane kernel 0.26 / 0.26 / 0.27 / 0.28 ms.
+    """
+    return 4 * batch >= lane_count()
 
 
 def _aligned_empty(like: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
@@ -702,13 +717,13 @@ def lstm_rollout(
     """
     M, B, L, Ic = x_ctrl.shape
     H = weight_hh.shape[-1]
-    if x_ctrl.dtype == torch.float32 and _kernel_for(x_ctrl) is not None:
+    if x_ctrl.dtype == torch.float32 and _kernel_for(x_ctrl) is not None and _lanes_pay(B):
         zeros = x_ctrl.new_zeros(M, B, H)
         ys, _, _ = _LaneLayer.apply(
             x_ctrl, weight_ih, bias, weight_hh, weight_peephole, zeros, zeros, None, head_weight, head_bias, p0, residual
         )
         return ys
-    if _kernel_for(x_ctrl) is not None:  # float64
+    if _kernel_for(x_ctrl) is not None:  # float64, or a small batch
         xs_tm = torch.matmul(x_ctrl.permute(2, 0, 1, 3), weight_ih[..., :Ic].transpose(1, 2)) + bias.unsqueeze(1)
         w_rec = torch.cat([weight_hh, weight_ih[..., Ic:]], -1)
         ps = _FusedRollout.apply(xs_tm.contiguous(), p0, w_rec, weight_peephole, head_weight, head_bias, residual)
@@ -757,7 +772,8 @@ class _FusedRollout(torch.autograd.Function):
         gates = torch.empty_like(xs)
         hs, cs, tcs = (xs.new_empty(L, M, B, H) for _ in range(3))
         ps = xs.new_empty(L, M, B, P)
-        lib.rollout_fwd_f64(L, M, B, H, P, int(bool(residual)), *map(ptr, (xs, p0, w_rec, wp, head_weight, head_bias, gates, hs, cs, tcs, ps)))
+        fn = lib.rollout_fwd_f32 if xs.dtype == torch.float32 else lib.rollout_fwd_f64
+        fn(L, M, B, H, P, int(bool(residual)), *map(ptr, (xs, p0, w_rec, wp, head_weight, head_bias, gates, hs, cs, tcs, ps)))
         ctx.residual = bool(residual)
         ctx.save_for_backward(gates, hs, cs, tcs, ps, p0, w_rec, wp, head_weight)
         return ps
@@ -774,7 +790,8 @@ class _FusedRollout(torch.autograd.Function):
         gps = torch.empty_like(ps)
         dh, dc = gates.new_zeros(M, B, H), gates.new_zeros(M, B, H)
         d_p0 = gates.new_zeros(M, B, P)
-        lib.rollout_bwd_f64(L, M, B, H, P, int(ctx.residual), *map(ptr, (gates, cs, tcs, w_rec, wp, head_weight, d_ps, da, gps, dh, dc, d_p0)))
+        fn = lib.rollout_bwd_f32 if gates.dtype == torch.float32 else lib.rollout_bwd_f64
+        fn(L, M, B, H, P, int(ctx.residual), *map(ptr, (gates, cs, tcs, w_rec, wp, head_weight, d_ps, da, gps, dh, dc, d_p0)))
         zeros = gates.new_zeros(1, M, B, H)
         h_prev = torch.cat([zeros, hs[:-1]], 0)
         c_prev = torch.cat([zeros, cs[:-1]], 0)

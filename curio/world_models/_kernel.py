@@ -19,9 +19,10 @@ results up to rounding).
   callers split the models of a stack over threads. Optionally with a fused
   linear readout (the world model's head) and, free running, the readout fed
   back as the next step's pose input (:func:`curio.world_models.lstm_rollout`).
-- float64 (``lstm_*_f64``, used by the gradient checks): the recurrence on a
-  precomputed input projection, one sequence at a time.
-- float64 ``rollout_*``: the free-running model one sequence at a time.
+- one sequence at a time, float32 and float64 (``lstm_*``, ``rollout_*``): the
+  recurrence on a precomputed input projection, vectorised over the gates;
+  for float64 (the gradient checks) and for float32 batches too small to fill
+  a lane group.
 
 All compute exactly the recurrence of :func:`curio.world_models.lstm_scan`
 (gate order i, f, g, o; peepholes on c(t-1) for i and f, on c(t) for o; the
@@ -54,6 +55,9 @@ _SOURCE = r"""
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC optimize("no-trapping-math")
 #endif
+
+/* float tanh through expf (glibc's tanhf costs several expf); exact enough for float32 */
+static inline float tanh_f32(float x) { return 2.0f / (1.0f + expf(-2.0f * x)) - 1.0f; }
 
 /* ---- float32: the whole layer, LANES sequences of one model per SIMD lane group ----
    GCC/Clang vector extensions: LANES floats per vector (one AVX-512 register, or one AVX2 one).
@@ -505,6 +509,7 @@ void lstm_bwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* 
     }                                                                                        \
 }
 
+DEFINE_LSTM(float, f32, expf, tanh_f32)
 DEFINE_LSTM(double, f64, exp, tanh)
 #define DEFINE_ROLLOUT(T_, SUF, EXP, TANH)                                                           \
 void rollout_fwd_##SUF(long L, long M, long B, long H, long P, long residual,               \
@@ -604,6 +609,7 @@ void rollout_bwd_##SUF(long L, long M, long B, long H, long P, long residual,   
     }                                                                                        \
 }
 
+DEFINE_ROLLOUT(float, f32, expf, tanh_f32)
 DEFINE_ROLLOUT(double, f64, exp, tanh)
 """
 
@@ -670,11 +676,12 @@ def _build() -> ctypes.CDLL | None:
     lib.lane_count.argtypes, lib.lane_count.restype = [], L
     lib.lane_fwd.argtypes = [L] * 12 + [P, L, L, L] + [P] * 16
     lib.lane_bwd.argtypes = [L] * 12 + [P] * 23
-    lib.lstm_fwd_f64.argtypes = [L] * 6 + [P] * 10
-    lib.lstm_bwd_f64.argtypes = [L] * 6 + [P] * 16
-    lib.rollout_fwd_f64.argtypes = [L] * 6 + [P] * 11
-    lib.rollout_bwd_f64.argtypes = [L] * 6 + [P] * 12
-    for name in ("lane_fwd", "lane_bwd", "lstm_fwd_f64", "lstm_bwd_f64", "rollout_fwd_f64", "rollout_bwd_f64"):
+    for suf in ("f32", "f64"):
+        getattr(lib, f"lstm_fwd_{suf}").argtypes = [L] * 6 + [P] * 10
+        getattr(lib, f"lstm_bwd_{suf}").argtypes = [L] * 6 + [P] * 16
+        getattr(lib, f"rollout_fwd_{suf}").argtypes = [L] * 6 + [P] * 11
+        getattr(lib, f"rollout_bwd_{suf}").argtypes = [L] * 6 + [P] * 12
+    for name in ("lane_fwd", "lane_bwd", *(f"{n}_{suf}" for n in ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd") for suf in ("f32", "f64"))):
         getattr(lib, name).restype = None
     return lib
 

@@ -222,10 +222,11 @@ def _scan_and_grads(fn, args, keep, dtype):
 @needs_kernel
 @pytest.mark.parametrize(
     "M, B, peephole, expand_x",
-    [(1, 16, True, False), (3, 19, True, False), (2, 5, False, True), (4, 33, True, True)],
+    [(1, 16, True, False), (3, 19, True, False), (2, 5, False, True), (4, 33, True, True), (2, 2, True, False), (1, 1, False, True)],
 )
-def test_lane_kernel_float32_equals_the_float64_loop(M, B, peephole, expand_x):
-    # B = 19, 33: groups padded with unused lanes; expand_x: one batch for all models (stride 0)
+def test_float32_kernels_equal_the_float64_loop(M, B, peephole, expand_x):
+    # B = 19, 33: lane groups padded with unused lanes; expand_x: one batch for all models (stride 0);
+    # B = 1, 2: too few for a lane group, the per-sequence kernel
     args, keep = _f32_case(M, B, peephole, expand_x)
     outs, grads = _scan_and_grads(fused_lstm_scan, args, keep, torch.float32)
     refs, ref_grads = _scan_and_grads(lstm_scan, args, keep, torch.float64)
@@ -281,7 +282,7 @@ def test_portable_kernel_build_agrees(tmp_path):
 
 
 @pytest.mark.parametrize("M", [None, 3])
-@pytest.mark.parametrize("B", [4, 21])
+@pytest.mark.parametrize("B", [1, 4, 21])
 def test_fused_readout_equals_the_layer_then_a_linear_map(monkeypatch, M, B):
     # the kernel's fused readout (head) against the layer's outputs mapped in PyTorch, values and
     # gradients of everything (x, weights, the readout, the initial and the last state)
@@ -323,8 +324,8 @@ def test_readout_arguments_are_checked():
 
 @needs_kernel
 @pytest.mark.parametrize("residual", [True, False])
-@pytest.mark.parametrize("M, B", [(1, 16), (3, 21)])
-def test_free_running_lane_kernel_equals_the_float64_loop(monkeypatch, residual, M, B):
+@pytest.mark.parametrize("M, B", [(1, 16), (3, 21), (2, 1)])
+def test_free_running_float32_kernels_equal_the_float64_loop(monkeypatch, residual, M, B):
     # the float32 rollout (the lane kernel with the readout fed back) against PyTorch in float64
     g = _g(6)
     H, L = 6, 9
