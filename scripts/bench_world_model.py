@@ -5,12 +5,14 @@ Rows, all measured in one run: nn.LSTM + Linear and the peephole world model
 (eager; torch.compile with ``--compile``) at batch 1 and at the default batch;
 and ``--folds`` models trained as one stacked model against the same number of
 single-model runs trained one after another (both actually run, ``--epochs``
-epochs each). Every row runs ``--measure`` sequences per epoch (default: all of
-them) after one warm-up batch and scales to the epoch. Prints a table with
-ratios and writes JSON.
+epochs each, the two rows alternating epoch by epoch). Every row runs
+``--measure`` sequences per epoch (default: all of them) after one warm-up
+batch and scales to the epoch. ``--threads`` applies to every row (torch's
+intra-op threads, which the compiled kernel also uses for the models of a
+stack). Prints a table with ratios and writes JSON.
 
 Example:
-    python scripts/bench_world_model.py --out runs/bench_world_model.json
+    python scripts/bench_world_model.py --threads 2 --out runs/bench_world_model.json
     python scripts/bench_world_model.py --compile --measure 100
 """
 
@@ -37,6 +39,7 @@ class BenchConfig:
     epochs: int = dataclasses.field(default=2, metadata={"help": "epochs run by the batched and the sequential folds rows"})
     folds: int = dataclasses.field(default=10, metadata={"help": "folds of the batched-vs-sequential rows"})
     threads: int = dataclasses.field(default=1, metadata={"help": "torch CPU threads"})
+    kernel_threads: int = dataclasses.field(default=0, metadata={"help": "threads of the compiled kernel (0: the same as --threads)"})
     compile: bool = dataclasses.field(default=False, metadata={"help": "add the torch.compile rows (a cold compile takes minutes)"})
     out: str = dataclasses.field(default="runs/bench_world_model.json", metadata={"help": "JSON output"})
 
@@ -54,7 +57,10 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
     from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer
     from curio.world_models._kernel import kernel_available
 
+    from curio.world_models import set_kernel_threads
+
     torch.set_num_threads(cfg.threads)
+    set_kernel_threads(cfg.kernel_threads or None)
     B = TrainConfig().batch_size
     I, H, O, T, N, F = 19, 10, 6, cfg.steps, cfg.sequences, cfg.folds
     g = torch.Generator().manual_seed(0)
@@ -107,22 +113,28 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             results[f"compile_seconds b={b}"] = time.perf_counter() - t0
             sec[f"peephole compiled b={b}"] = _epoch_time(step, n_batches, meas)
         print({k: round(v, 3) for k, v in sec.items()}, flush=True)
-    # F folds: one stacked model against F single models run one after the other, each for cfg.epochs epochs
+    # F folds: one stacked model against F single models run one after the other, cfg.epochs
+    # epochs each; the two rows alternate epoch by epoch, so that a load that comes and goes
+    # on the machine falls on both alike
     n_batches = -(-N // B)
     meas = max(1, min(n_batches, -(-measure // B)))
     stacked = model_step(B, num_models=F)
-    stacked()  # warm-up
-    t0 = time.perf_counter()
-    for _ in range(cfg.epochs * meas):
-        stacked()
-    sec[f"{F} folds batched b={B}"] = (time.perf_counter() - t0) / (cfg.epochs * meas) * n_batches
     singles = [model_step(B, member=k) for k in range(F)]
-    singles[0]()  # warm-up
-    t0 = time.perf_counter()
-    for step in singles:
-        for _ in range(cfg.epochs * meas):
-            step()
-    sec[f"{F} folds sequential b={B}"] = (time.perf_counter() - t0) / (cfg.epochs * meas) * n_batches
+    stacked()  # warm-up
+    singles[0]()
+    spent = {"batched": 0.0, "sequential": 0.0}
+    for _ in range(cfg.epochs):
+        t0 = time.perf_counter()
+        for _ in range(meas):
+            stacked()
+        spent["batched"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for step in singles:
+            for _ in range(meas):
+                step()
+        spent["sequential"] += time.perf_counter() - t0
+    for row, t in spent.items():
+        sec[f"{F} folds {row} b={B}"] = t / (cfg.epochs * meas) * n_batches
     ratios = {
         "peephole eager / nn.LSTM, b=1": sec["peephole eager b=1"] / sec["nn.LSTM b=1"],
         f"peephole eager / nn.LSTM, b={B}": sec[f"peephole eager b={B}"] / sec[f"nn.LSTM b={B}"],

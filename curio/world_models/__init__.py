@@ -19,7 +19,7 @@ Examples:
 
 from __future__ import annotations
 
-from ._cell import PeepholeLSTM, fused_lstm_scan, lstm_rollout, lstm_scan
+from ._cell import PeepholeLSTM, fused_lstm_scan, kernel_threads, lstm_rollout, lstm_scan, set_kernel_threads
 from ._checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from ._crossval import CVResult, cross_validate, kfold_indices
 from ._experiment import load_or_collect_pushes, make_logger, run_cv_experiment
@@ -66,6 +66,7 @@ __all__ = [
     "evaluate_open_loop",
     "fit",
     "fused_lstm_scan",
+    "kernel_threads",
     "kfold_indices",
     "load_checkpoint",
     "load_or_collect_pushes",
@@ -83,6 +84,7 @@ __all__ = [
     "pose_errors",
     "run_cv_experiment",
     "save_checkpoint",
+    "set_kernel_threads",
     "sequence_errors",
     "sse_per_sequence",
     "synthetic_classify_outcomes",

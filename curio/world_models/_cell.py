@@ -42,7 +42,7 @@ from torch import nn
 
 from ._kernel import kernel, lane_count, ptr
 
-__all__ = ["PeepholeLSTM", "fused_lstm_scan", "lstm_rollout", "lstm_scan"]
+__all__ = ["PeepholeLSTM", "fused_lstm_scan", "kernel_threads", "lstm_rollout", "lstm_scan", "set_kernel_threads"]
 
 
 def lstm_scan(
@@ -366,11 +366,38 @@ def lane_layer(
 
 
 _POOL: list[ThreadPoolExecutor] = []
+_KERNEL_THREADS: list[int | None] = [None]
+
+
+def set_kernel_threads(n: int | None) -> None:
+    """Sets how many threads the compiled kernel splits the models of a stack over.
+
+    ``None`` (the default) follows ``torch.get_num_threads()``. A separate setting
+    because torch's own thread pool spins for a while after each parallel
+    operation: with small tensors ``torch.set_num_threads(1)`` and two kernel
+    threads can be the faster pair on two cores. Each model's numbers do not
+    depend on it.
+
+    Examples:
+        >>> set_kernel_threads(2); kernel_threads()
+        2
+        >>> set_kernel_threads(None); kernel_threads() == torch.get_num_threads()
+        True
+    """
+    if n is not None and (not isinstance(n, int) or n < 1):
+        raise ValueError(f"set_kernel_threads: n must be a positive int or None, got {n!r}")
+    _KERNEL_THREADS[0] = n
+
+
+def kernel_threads() -> int:
+    """The threads the kernel uses now (see :func:`set_kernel_threads`)."""
+    n = _KERNEL_THREADS[0]
+    return torch.get_num_threads() if n is None else n
 
 
 def _parts(M: int) -> int:
     """In how many parts :func:`_over_models` splits ``M`` models."""
-    return max(1, min(torch.get_num_threads(), M))
+    return max(1, min(kernel_threads(), M))
 
 
 def _over_models(fn: Callable, M: int, dims: tuple[int, ...], args: tuple, extra: list[tuple] | None = None) -> None:

@@ -352,3 +352,16 @@ def test_free_running_float32_kernels_equal_the_float64_loop(monkeypatch, residu
     torch.testing.assert_close(y32.double(), y64, atol=1e-5, rtol=1e-5)
     for a, b in zip(g32, g64):
         torch.testing.assert_close(a.double(), b, atol=1e-4, rtol=1e-4)
+
+
+def test_kernel_threads_setting_is_validated_and_follows_torch_by_default():
+    from curio.world_models import kernel_threads, set_kernel_threads
+
+    with pytest.raises(ValueError, match="set_kernel_threads"):
+        set_kernel_threads(0)
+    try:
+        set_kernel_threads(3)
+        assert kernel_threads() == 3
+    finally:
+        set_kernel_threads(None)
+    assert kernel_threads() == torch.get_num_threads()
