@@ -37,7 +37,7 @@ from curio.envs._scene import PolyflapSpec
 from curio.intrinsic._iac import IAC, SplitEvent, windows_from_kappa
 from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer, open_loop_forecast, pose_errors
 from curio.world_models import sequence_errors as _sequence_errors
-from curio.world_models import train_on_sequences
+from curio.world_models import fit, train_on_sequences
 
 __all__ = ["PushCommandSpace", "LearnerOptions", "RegionLearner", "CuriosityPolicy", "RegionEnsemble"]
 
@@ -137,6 +137,16 @@ class LearnerOptions:
         replay_prior: also replay the learner's prior pushes (e.g. D_0) that
             lie in the region when updating its model, so that region models
             specialise on all the data of their region and do not forget it.
+        consolidate_epochs: epochs of :meth:`RegionLearner.consolidate` (0: no
+            consolidation): each leaf's model trained on all the pushes of its
+            region (its buffer, plus its prior pushes with ``replay_prior``).
+        consolidate_lr: learning rate of the consolidation (None: the region
+            models' learning rate).
+        consolidate_lr_decay: the consolidation's learning rate is multiplied
+            by this after every epoch (None: the region models' ``lr_decay``).
+        consolidate_holdout: share of a region's pushes held out to pick the
+            consolidation's best epoch (0: the epoch with the lowest error on
+            all the region's pushes).
     """
 
     kappa: int = 17
@@ -150,6 +160,10 @@ class LearnerOptions:
     error_timing: Literal["before", "after"] = "before"
     buffer_capacity: int = 4096
     replay_prior: bool = True
+    consolidate_epochs: int = 0
+    consolidate_lr: float | None = None
+    consolidate_lr_decay: float | None = None
+    consolidate_holdout: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("kappa", "updates_per_push", "batch_size", "n_candidates", "buffer_capacity"):
@@ -160,6 +174,14 @@ class LearnerOptions:
             raise ValueError(f"LearnerOptions.kappa must be >= 2, got {self.kappa!r}")
         if not 0.0 <= self.epsilon <= 1.0:
             raise ValueError(f"LearnerOptions.epsilon must lie in [0, 1], got {self.epsilon!r}")
+        if not isinstance(self.consolidate_epochs, int) or isinstance(self.consolidate_epochs, bool) or self.consolidate_epochs < 0:
+            raise ValueError(f"LearnerOptions.consolidate_epochs must be an int >= 0, got {self.consolidate_epochs!r}")
+        if self.consolidate_lr is not None and not (math.isfinite(self.consolidate_lr) and self.consolidate_lr > 0):
+            raise ValueError(f"LearnerOptions.consolidate_lr must be None or a finite number > 0, got {self.consolidate_lr!r}")
+        if self.consolidate_lr_decay is not None and not 0.0 < self.consolidate_lr_decay <= 1.0:
+            raise ValueError(f"LearnerOptions.consolidate_lr_decay must be None or lie in (0, 1], got {self.consolidate_lr_decay!r}")
+        if not 0.0 <= self.consolidate_holdout < 1.0:
+            raise ValueError(f"LearnerOptions.consolidate_holdout must lie in [0, 1), got {self.consolidate_holdout!r}")
         if self.error_timing not in ("before", "after"):
             raise ValueError(f"LearnerOptions.error_timing must be 'before' or 'after', got {self.error_timing!r}")
 
@@ -337,6 +359,85 @@ class RegionLearner:
             if indices:
                 buffer.extend(contents[torch.tensor(list(indices))])
             self.models[child], self.optimizers[child], self.buffers[child] = model, opt, buffer
+
+    # ---------------------------------------------------------- consolidation
+    def region_pushes(self, region: int) -> TensorDictBase | None:
+        """All the pushes of a leaf region: its buffer, then the prior pushes that lie in it.
+
+        The prior pushes count only where the learner replays them
+        (``options.replay_prior``); ``None`` if the region holds none.
+        """
+        own = _buffer_contents(self.buffers[region])
+        if self.prior is None:
+            return own
+        idx = (self.iac.regions_of(self._prior_commands) == region).nonzero().reshape(-1)
+        if not len(idx):
+            return own
+        prior = self.prior[idx]
+        if own is None:
+            return prior
+        return torch.cat([own.exclude(*_extra_keys(own, prior)), prior.exclude(*_extra_keys(prior, own))], 0)
+
+    def consolidate(
+        self,
+        epochs: int | None = None,
+        *,
+        lr: float | None = None,
+        lr_decay: float | None = None,
+        holdout: float | None = None,
+    ) -> dict[int, dict[str, float]]:
+        """Train each leaf's model for some epochs on all the pushes of its region.
+
+        Beyond the paper: after the loop, each region model has seen its
+        region's pushes only in the few replayed updates that followed each
+        new push. This pass runs Algorithm 1 (:func:`~curio.world_models.fit`:
+        shuffled minibatches of ``options.batch_size``, the region models'
+        optimiser settings, the best epoch kept) on
+        :meth:`region_pushes`. The best epoch is the one with the lowest error
+        on all of them, or with ``holdout`` on a held-out share of them
+        (stopping after ``train_config.patience`` epochs without a new best).
+        One model and no partition (``options.split=False``) is the same pass
+        over all the learner's pushes.
+
+        Args:
+            epochs: epochs per region (default ``options.consolidate_epochs``; 0 does nothing).
+            lr: learning rate (default ``options.consolidate_lr``, else the region models').
+            lr_decay: factor on the learning rate after each epoch (default
+                ``options.consolidate_lr_decay``, else the region models' ``lr_decay``).
+            holdout: share held out to pick the best epoch (default ``options.consolidate_holdout``).
+
+        Returns:
+            per region: ``n`` (its pushes), ``before`` and ``after`` (their Avg SSE), ``best_epoch``.
+        """
+        epochs = self.options.consolidate_epochs if epochs is None else int(epochs)
+        lr = lr if lr is not None else (self.options.consolidate_lr or self.train_config.lr)
+        lr_decay = lr_decay if lr_decay is not None else (self.options.consolidate_lr_decay or self.train_config.lr_decay)
+        holdout = self.options.consolidate_holdout if holdout is None else float(holdout)
+        if epochs < 0 or not 0.0 <= holdout < 1.0:
+            raise ValueError(f"consolidate: epochs must be >= 0 and holdout in [0, 1), got {epochs!r}, {holdout!r}")
+        stats: dict[int, dict[str, float]] = {}
+        if epochs == 0:
+            return stats
+        base = dataclasses.replace(self.train_config, lr=float(lr), lr_decay=float(lr_decay), max_epochs=epochs,
+                                   batch_size=self.options.batch_size, open_loop_weight=0.0, input_noise=0.0)
+        for region in sorted(self.models):
+            data = self.region_pushes(region)
+            if data is None:
+                continue
+            model, n = self.models[region], int(data.batch_size[0])
+            n_test = int(n * holdout)
+            if n_test >= 1 and n - n_test >= 1:
+                perm = torch.randperm(n, generator=self.generator)
+                train, test = data[perm[n_test:]], data[perm[:n_test]]
+                config = dataclasses.replace(base, patience=min(epochs, self.train_config.patience))
+            else:
+                train = test = data
+                config = dataclasses.replace(base, patience=epochs)
+            before = float(_sequence_errors(model, data).mean())
+            res = fit(model, train, test, config, generator=self.generator, progress=False, fit_normalization=False)
+            stats[region] = {"n": n, "before": before, "after": float(_sequence_errors(model, data).mean()),
+                             "best_epoch": res.best_epoch[0]}
+        return stats
 
     # -------------------------------------------------------------- ensembles
     def ensemble(self) -> RegionEnsemble:

@@ -8,7 +8,10 @@ model trained on it, then the 300-push loops over all 18 positions:
 - ``random_regions``: uniformly random commands with the region partition;
 
 every loop starting from the offline model and run by a torchrl ``Collector``
-driving a :class:`~curio.intrinsic.CuriosityPolicy`. Each machine is tested on
+driving a :class:`~curio.intrinsic.CuriosityPolicy`, and ending (beyond the
+paper) with the same consolidation pass for every method: each region model
+trained on all the pushes of its region, D_0's included
+(:meth:`~curio.intrinsic.RegionLearner.consolidate`). Each machine is tested on
 D_0 u D_1 of the active run (the paper's Table 1 protocol; D_1 is the data the
 active loop made) and on a common held-out set of uniformly random pushes
 over all positions (the same for every machine, so the comparison is fair).
@@ -19,9 +22,11 @@ killed run to the same result as an uninterrupted one.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import os
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -75,6 +80,15 @@ class CuriosityConfig:
         error_timing: record errors before or after the update (before/after).
         lr: learning rate of the region models (Adam).
         replay_d0: region models also replay the D_0 pushes that lie in their region.
+        consolidate_epochs: after the loop, train each region model this many
+            epochs on all the pushes of its region, D_0's included with
+            ``replay_d0`` (beyond the paper; the same pass for every method:
+            the one-model baseline trains on D_0 plus its D_1; 0: none).
+        consolidate_lr: learning rate of that pass (None: ``lr``).
+        consolidate_lr_decay: factor on that pass's learning rate after each
+            epoch (None: the region models' 0.98).
+        consolidate_holdout: share of a region's pushes held out to pick the
+            pass's best epoch (0: the epoch with the lowest error on all of them).
         offline: a world-model checkpoint to use as the offline machine (default: train one on D_0).
         offline_max_epochs: epoch cap of the offline training.
         checkpoint_every: save a loop's state every this many pushes.
@@ -97,6 +111,10 @@ class CuriosityConfig:
     error_timing: str = "before"
     lr: float = 1e-2
     replay_d0: bool = True
+    consolidate_epochs: int = 150
+    consolidate_lr: float | None = 0.03
+    consolidate_lr_decay: float | None = 0.99
+    consolidate_holdout: float = 0.0
     offline: str | None = None
     offline_max_epochs: int = 150
     checkpoint_every: int = 20
@@ -122,7 +140,9 @@ class CuriosityConfig:
             kappa=self.kappa, epsilon=self.epsilon if method == "active" else 1.0, n_candidates=self.n_candidates,
             split=method != "random", updates_per_push=self.updates_per_push, batch_size=self.batch_size,
             error_timing=self.error_timing,  # type: ignore[arg-type]
-            replay_prior=self.replay_d0,
+            replay_prior=self.replay_d0, consolidate_epochs=self.consolidate_epochs,
+            consolidate_lr=self.consolidate_lr, consolidate_lr_decay=self.consolidate_lr_decay,
+            consolidate_holdout=self.consolidate_holdout,
         )
 
 
@@ -186,7 +206,10 @@ def run_loop(
 
     The learner's state and the pushes so far are checkpointed to
     ``folder/checkpoint.pt`` every ``cfg.checkpoint_every`` pushes; a call on a
-    folder with a checkpoint continues from it. The finished loop is saved to
+    folder with a checkpoint continues from it. After the last push,
+    :meth:`RegionLearner.consolidate` trains each region model on its region's
+    pushes for ``cfg.consolidate_epochs`` epochs (a kill during it resumes from
+    the last checkpoint, to the same result). The finished loop is saved to
     ``folder/result.pt`` (and returned from there on later calls).
 
     Args:
@@ -200,7 +223,9 @@ def run_loop(
             are done, as a kill would, without a final checkpoint (for tests).
 
     Returns:
-        ``{"pushes": TensorDict [I, T], "learner": state_dict, "history": [...]}``.
+        ``{"pushes": TensorDict [I, T], "learner": state_dict, "history": [...],
+        "models_before_consolidation": {region: state_dict},
+        "consolidation": {region: {"n", "before", "after", "best_epoch"}}, "consolidation_seconds": float}``.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
@@ -239,7 +264,12 @@ def run_loop(
         finally:
             bar.close()
             collector.shutdown()
-    result = {"pushes": torch.stack(pushes), "learner": learner.state_dict(), "history": learner.history}
+    before = {k: copy.deepcopy(m.state_dict()) for k, m in learner.models.items()}
+    start = time.perf_counter()
+    consolidation = learner.consolidate()
+    result = {"pushes": torch.stack(pushes), "learner": learner.state_dict(), "history": learner.history,
+              "models_before_consolidation": before, "consolidation": consolidation,
+              "consolidation_seconds": time.perf_counter() - start}
     atomic_torch_save(result, result_path)
     ckpt_path.unlink(missing_ok=True)
     return result
@@ -316,6 +346,13 @@ def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
                            "own_d0_d1_avg_sse": float(ens.sequence_errors(own).mean()),
                            "heldout_avg_sse": float(ens.sequence_errors(test).mean()),
                            "n_regions": len(ens.members)}
+            before = results[(method, seed)].get("models_before_consolidation")
+            if cfg.consolidate_epochs and before is not None:
+                for k, sd in before.items():
+                    ens.member(k).load_state_dict(sd)
+                row[method]["before_consolidation"] = {"avg_sse": float(ens.sequence_errors(union).mean()),
+                                                       "heldout_avg_sse": float(ens.sequence_errors(test).mean()),
+                                                       "consolidation_seconds": results[(method, seed)].get("consolidation_seconds")}
         per_seed.append(row)
 
     table: dict[str, Any] = {}
@@ -325,6 +362,10 @@ def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
         mean, std = _mean_std(sse)
         hmean, hstd = _mean_std(held)
         table[name] = {"avg_sse": mean, "std": std, "heldout_avg_sse": hmean, "heldout_std": hstd, "per_seed": sse}
+        if all("before_consolidation" in r[name] for r in per_seed):
+            b = [r[name]["before_consolidation"] for r in per_seed]
+            (bm, bs), (bhm, bhs) = _mean_std([x["avg_sse"] for x in b]), _mean_std([x["heldout_avg_sse"] for x in b])
+            table[name]["before_consolidation"] = {"avg_sse": bm, "std": bs, "heldout_avg_sse": bhm, "heldout_std": bhs}
     table["config"] = {**dataclasses.asdict(cfg), "curio_version": curio.__version__,
                        "test_set": "D_0 u D_1 of the active run (Table 1); heldout: uniform pushes over all 18 positions"}
     table["per_seed"] = per_seed
@@ -338,12 +379,25 @@ def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
 
 
 def format_table(table: dict[str, Any]) -> str:
-    """Table 1 as text: Avg SSE on D_0 u D_1 and on the held-out set, mean +- std over seeds."""
-    lines = [f"{'machine':<16}{'Avg SSE (D0 u D1)':>22}{'Avg SSE (held-out)':>22}"]
+    """Table 1 as text: Avg SSE on D_0 u D_1 and on the held-out set, mean +- std over seeds.
+
+    Machines whose region models were consolidated also get a row with their
+    numbers before the consolidation, and the active/offline ratio is the last line.
+    """
+    lines = [f"{'machine':<28}{'Avg SSE (D0 u D1)':>22}{'Avg SSE (held-out)':>22}"]
     paper = {"offline": "0.4251", "active": "0.2120"}
+
+    def line(label: str, row: dict[str, Any], note: str = "") -> str:
+        return (f"{label:<28}{row['avg_sse']:>14.5f} +- {row['std']:<7.5f}{row['heldout_avg_sse']:>13.5f} +- "
+                f"{row['heldout_std']:<7.5f}{note}")
+
     for name, row in table.items():
         if name in ("config", "per_seed"):
             continue
-        lines.append(f"{name:<16}{row['avg_sse']:>14.4f} +- {row['std']:<6.4f}{row['heldout_avg_sse']:>14.4f} +- {row['heldout_std']:<6.4f}"
-                     + (f"  (paper: {paper[name]})" if name in paper else ""))
+        lines.append(line(name, row, f"  (paper: {paper[name]})" if name in paper else ""))
+        if "before_consolidation" in row:
+            lines.append(line(f"  {name}, not consolidated", row["before_consolidation"]))
+    if "offline" in table and "active" in table:
+        ratio = table["active"]["avg_sse"] / table["offline"]["avg_sse"]
+        lines.append(f"active / offline on D0 u D1: {ratio:.3f} (paper: 0.499)")
     return "\n".join(lines)

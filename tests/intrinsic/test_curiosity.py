@@ -172,6 +172,7 @@ def test_resume_after_an_interruption_equals_the_uninterrupted_run(model, tmp_pa
     for k, sd in whole["learner"]["models"].items():
         for name, value in sd.items():
             assert torch.equal(value, resumed["learner"]["models"][k][name]), name
+    assert resumed["consolidation"] == whole["consolidation"] and whole["consolidation"]  # the pass ran, identically
     assert not (tmp_path / "killed" / "checkpoint.pt").exists()
 
 
@@ -204,3 +205,65 @@ def test_region_models_replay_the_prior_pushes_of_their_region(model):
     assert all(torch.equal(alone[k], ignored[k]) for k in alone)
     with pytest.raises(ValueError, match="prior"):
         RegionLearner(model, PushCommandSpace(), prior=prior[0])
+
+
+def test_consolidation_lowers_each_region_models_error_on_all_its_pushes(model):
+    prior = collect_pushes([2, 17, 11, 5, 14], [90.0, 90.0, 70.0, 100.0, 80.0], num_workers=1, progress=False)
+    options = LearnerOptions(kappa=3, updates_per_push=1, batch_size=2)
+    learner = RegionLearner(model, PushCommandSpace(), options, prior=prior, seed=4)
+    _run(learner, 8)
+    assert len(learner.models) >= 2
+    # A region's pushes: its buffer, then the prior pushes that lie in it; every push in exactly one region.
+    prior_regions = learner.iac.regions_of(learner.space.from_motor_command(prior["next", "motor_command"][:, 0]))
+    sizes = {}
+    for region in learner.iac.regions:
+        data = learner.region_pushes(region.id)
+        sizes[region.id] = 0 if data is None else int(data.batch_size[0])
+        assert sizes[region.id] == region.n_samples + int((prior_regions == region.id).sum())
+    assert sum(sizes.values()) == 8 + 5
+    before = {k: {n: v.clone() for n, v in m.state_dict().items()} for k, m in learner.models.items()}
+    stats = learner.consolidate(epochs=30, lr=1e-2)
+    assert set(stats) == {k for k, n in sizes.items() if n}
+    for region, s in stats.items():
+        assert s["n"] == sizes[region]
+        measured = float(sequence_errors(learner.models[region], learner.region_pushes(region)).mean())
+        assert s["after"] == pytest.approx(measured, rel=1e-5)
+        assert s["after"] < 0.3 * s["before"], (region, s)  # measured: 0.02-0.07 of the error before (an untrained model)
+        assert 1 <= s["best_epoch"] <= 30
+    for k in learner.models:
+        if sizes[k] == 0:  # a region without pushes keeps its model
+            assert all(torch.equal(before[k][n], v) for n, v in learner.models[k].state_dict().items())
+    assert learner.consolidate(epochs=0) == {}
+    with pytest.raises(ValueError, match="holdout"):
+        learner.consolidate(epochs=1, holdout=1.0)
+    with pytest.raises(ValueError, match="consolidate_epochs"):
+        LearnerOptions(consolidate_epochs=-1)
+    with pytest.raises(ValueError, match="consolidate_lr"):
+        LearnerOptions(consolidate_lr=0.0)
+
+
+def test_consolidation_with_a_holdout_keeps_the_best_epoch_on_the_held_out_share(model):
+    prior = collect_pushes([2, 17, 11, 5, 14, 8], [90.0, 90.0, 70.0, 100.0, 80.0, 110.0], num_workers=1, progress=False)
+    learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(split=False, updates_per_push=1, batch_size=2),
+                            prior=prior, seed=5)
+    stats = learner.consolidate(epochs=5, holdout=0.5)
+    assert stats[0]["n"] == 6 and 1 <= stats[0]["best_epoch"] <= 5 and stats[0]["after"] < stats[0]["before"]
+
+
+def test_every_method_gets_the_same_consolidation_over_all_its_pushes(model, tmp_path):
+    d0 = collect_pushes([2, 17, 11], [90.0, 90.0, 70.0], num_workers=1, progress=False)
+    cfg = CuriosityConfig(out=str(tmp_path), iterations=6, kappa=3, updates_per_push=1, batch_size=2, n_candidates=50,
+                          consolidate_epochs=3, progress=False)
+    for method in ("active", "random", "random_regions"):
+        res = run_loop(model, cfg, method, 0, tmp_path / method, d0=d0)
+        stats = res["consolidation"]
+        # Each machine's models trained on D_0 plus its own D_1, each push once, in its region.
+        assert sum(s["n"] for s in stats.values()) == 6 + 3, method
+        if method == "random":
+            assert list(stats) == [0]
+        assert all(s["after"] < s["before"] for s in stats.values()), method
+        changed = [k for k, sd in res["models_before_consolidation"].items()
+                   if any(not torch.equal(v, res["learner"]["models"][k][n]) for n, v in sd.items())]
+        assert sorted(changed) == sorted(stats), method
+    none = run_loop(model, dataclasses.replace(cfg, consolidate_epochs=0), "random", 0, tmp_path / "none", d0=d0)
+    assert none["consolidation"] == {}

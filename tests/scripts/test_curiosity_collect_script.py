@@ -14,7 +14,7 @@ SCRIPT = REPO / "scripts" / "curiosity_collect.py"
 def test_curiosity_collect_script_runs_and_resumes(tmp_path):
     out = tmp_path / "cur"
     tiny = ["--seeds", "1", "--d0-size", "12", "--iterations", "6", "--test-size", "6", "--offline-max-epochs", "3",
-            "--kappa", "3", "--n-candidates", "50", "--checkpoint-every", "2", "--workers", "1", "--no-progress"]
+            "--kappa", "3", "--n-candidates", "50", "--checkpoint-every", "2", "--consolidate-epochs", "4", "--workers", "1", "--no-progress"]
     proc = subprocess.run([sys.executable, str(SCRIPT), "--out", str(out), *tiny], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     table = json.loads((out / "table1.json").read_text())
@@ -22,6 +22,9 @@ def test_curiosity_collect_script_runs_and_resumes(tmp_path):
         assert set(table[name]) >= {"avg_sse", "std", "heldout_avg_sse"}
         assert table[name]["avg_sse"] > 0
     assert table["config"]["iterations"] == 6
+    for name in ("active", "random", "random_regions"):  # every method consolidated, the numbers before it kept
+        assert set(table[name]["before_consolidation"]) >= {"avg_sse", "heldout_avg_sse"}
+    assert "not consolidated" in proc.stdout and "active / offline" in proc.stdout
     for fig in ("fig5_start_position_frequency.png", "fig6_region_frequency.png", "fig7_region_progress.png", "partition.png"):
         assert (out / fig).stat().st_size > 1000, fig
     assert "active" in proc.stdout and "offline" in proc.stdout
