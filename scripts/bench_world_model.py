@@ -5,7 +5,8 @@ Rows, all measured in one run: nn.LSTM + Linear and the peephole world model
 (eager; torch.compile with ``--compile``) at batch 1 and at the default batch;
 and ``--folds`` models trained as one stacked model against the same number of
 single-model runs trained one after another (both actually run, ``--epochs``
-epochs each, the two rows alternating epoch by epoch). Every row runs
+epochs each, the two rows alternating epoch by epoch; each reports its fastest
+epoch, the one least disturbed by other load). Every row runs
 ``--measure`` sequences per epoch (default: all of them) after one warm-up
 batch and scales to the epoch. ``--threads`` applies to every row (torch's
 intra-op threads, which the compiled kernel also uses for the models of a
@@ -36,7 +37,7 @@ class BenchConfig:
     sequences: int = dataclasses.field(default=500, metadata={"help": "sequences per epoch"})
     steps: int = dataclasses.field(default=90, metadata={"help": "steps per sequence (T-1 of the default 91)"})
     measure: int = dataclasses.field(default=0, metadata={"help": "sequences actually run per row and epoch (0: all; scaled to an epoch)"})
-    epochs: int = dataclasses.field(default=2, metadata={"help": "epochs run by the batched and the sequential folds rows"})
+    epochs: int = dataclasses.field(default=5, metadata={"help": "epochs run by the batched and the sequential folds rows (each row reports its fastest)"})
     folds: int = dataclasses.field(default=10, metadata={"help": "folds of the batched-vs-sequential rows"})
     threads: int = dataclasses.field(default=1, metadata={"help": "torch CPU threads"})
     kernel_threads: int = dataclasses.field(default=0, metadata={"help": "threads of the compiled kernel (0: the same as --threads)"})
@@ -54,10 +55,8 @@ def _epoch_time(step, n_batches: int, measure_batches: int) -> float:
 
 def run(cfg: BenchConfig) -> dict[str, Any]:
     """Runs the benchmark; returns (and writes) the results."""
-    from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer
+    from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer, set_kernel_threads
     from curio.world_models._kernel import kernel_available
-
-    from curio.world_models import set_kernel_threads
 
     torch.set_num_threads(cfg.threads)
     set_kernel_threads(cfg.kernel_threads or None)
@@ -122,19 +121,21 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
     singles = [model_step(B, member=k) for k in range(F)]
     stacked()  # warm-up
     singles[0]()
-    spent = {"batched": 0.0, "sequential": 0.0}
+    epochs: dict[str, list[float]] = {"batched": [], "sequential": []}
     for _ in range(cfg.epochs):
         t0 = time.perf_counter()
         for _ in range(meas):
             stacked()
-        spent["batched"] += time.perf_counter() - t0
+        epochs["batched"].append((time.perf_counter() - t0) / meas * n_batches)
         t0 = time.perf_counter()
         for step in singles:
             for _ in range(meas):
                 step()
-        spent["sequential"] += time.perf_counter() - t0
-    for row, t in spent.items():
-        sec[f"{F} folds {row} b={B}"] = t / (cfg.epochs * meas) * n_batches
+        epochs["sequential"].append((time.perf_counter() - t0) / meas * n_batches)
+    # the fastest epoch of each row: the least disturbed by whatever else the machine runs
+    results["folds_epochs"] = epochs
+    for row, times in epochs.items():
+        sec[f"{F} folds {row} b={B}"] = min(times)
     ratios = {
         "peephole eager / nn.LSTM, b=1": sec["peephole eager b=1"] / sec["nn.LSTM b=1"],
         f"peephole eager / nn.LSTM, b={B}": sec[f"peephole eager b={B}"] / sec[f"nn.LSTM b={B}"],
