@@ -384,11 +384,11 @@ def format_table(table: dict[str, Any]) -> str:
     Machines whose region models were consolidated also get a row with their
     numbers before the consolidation, and the active/offline ratio is the last line.
     """
-    lines = [f"{'machine':<28}{'Avg SSE (D0 u D1)':>22}{'Avg SSE (held-out)':>22}"]
+    lines = [f"{'machine':<34}{'Avg SSE (D0 u D1)':>22}{'Avg SSE (held-out)':>22}"]
     paper = {"offline": "0.4251", "active": "0.2120"}
 
     def line(label: str, row: dict[str, Any], note: str = "") -> str:
-        return (f"{label:<28}{row['avg_sse']:>14.5f} +- {row['std']:<7.5f}{row['heldout_avg_sse']:>13.5f} +- "
+        return (f"{label:<34}{row['avg_sse']:>14.5f} +- {row['std']:<7.5f}{row['heldout_avg_sse']:>13.5f} +- "
                 f"{row['heldout_std']:<7.5f}{note}")
 
     for name, row in table.items():
