@@ -34,6 +34,7 @@ batched computation, used to train the folds of a cross-validation together.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
@@ -367,6 +368,8 @@ def lane_layer(
 
 _POOL: list[ThreadPoolExecutor] = []
 _KERNEL_THREADS: list[int | None] = [None]
+# a forked child inherits the pool object but not its threads: it makes its own
+os.register_at_fork(after_in_child=_POOL.clear)
 
 
 def set_kernel_threads(n: int | None) -> None:

@@ -365,3 +365,24 @@ def test_kernel_threads_setting_is_validated_and_follows_torch_by_default():
     finally:
         set_kernel_threads(None)
     assert kernel_threads() == torch.get_num_threads()
+
+
+@needs_kernel
+def test_kernel_threads_work_in_a_forked_child():
+    # the thread pool of the parent does not survive a fork; the child must not hang on it
+    import multiprocessing as mp
+
+    args, keep = _f32_case(4, 16, True, False, seed=8)
+    try:
+        _cell.set_kernel_threads(2)
+        expected = fused_lstm_scan(*[a.detach() if a is not None else None for a in args], keep)[0]
+        ctx = mp.get_context("fork")
+        with ctx.Pool(1) as pool:
+            got = pool.apply_async(_scan_in_child, (args, keep)).get(timeout=60)
+    finally:
+        _cell.set_kernel_threads(None)
+    assert torch.equal(got, expected)
+
+
+def _scan_in_child(args, keep):
+    return fused_lstm_scan(*[a.detach() if a is not None else None for a in args], keep)[0]
