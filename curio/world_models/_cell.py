@@ -296,7 +296,7 @@ class _LaneLayer(torch.autograd.Function):
         else:
             hs, cs = x.new_empty(M, B, T, H), x.new_empty(M, B, T, H)
         hN, cN = x.new_empty(M, B, H), x.new_empty(M, B, H)
-        work = _aligned_empty(x, (M, -(-B // lanes), T, I + 8 * H, lanes))
+        work = _aligned_empty(x, (M, -(-B // lanes), T, I + 6 * H, lanes))
         sxm, sxb, sxt = x.stride()[:3]
         ctx.dims = (T, M, B, I, H, P, int(feedback), int(bool(residual)), 1, T)
         _over_models(
@@ -333,9 +333,9 @@ class _LaneLayer(torch.autograd.Function):
             map(ptr, (work, w_ih, w_hh, w_p, w_o, c0, keep, d_hs, d_cs, d_ys, d_hN, d_cN,
                       dx, d_w_ih, d_bias, d_w_hh, d_peep, d_w_o, d_b_o, dh0, dc0, d_p0))
         )
-        # each part of the models gets its own room for a group's gradients [T, 4H + P, lanes]
+        # each part of the models gets its own room for a group's gradients [T, 5H + P, lanes]
         n = _parts(M)
-        room = _aligned_empty(work, (n, T, 4 * H + P, lanes))
+        room = _aligned_empty(work, (n, T, 5 * H + P, lanes))
         _over_models(kernel().lane_bwd, M, ctx.dims, pointers, [(ptr(room[k]),) for k in range(n)])
         return dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, None, d_w_o, d_b_o, d_p0, None
 

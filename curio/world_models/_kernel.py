@@ -160,9 +160,11 @@ static inline void matvec_t(long n, long m, const float* W, long ld, const vf* d
     }
 }
 
-/* group-step block of `work` (K = I + H vectors of inputs, then 7H): the inputs as read
-   [x; h(t-1) * keep], gates i, f, g, o after their nonlinearities, c, tanh(c), h */
-#define BLOCK(I, H) ((I) + (H) + 7 * (H))
+/* group-step block of `work` (K = I + H vectors of inputs, then 5H): the inputs as read
+   [x; h(t-1) * keep], gates i, f, g, o after their nonlinearities, c. tanh(c) and h are
+   recomputed in the backward pass instead (79 vectors a block, not 99: a stack's blocks
+   outgrow the L2 cache, and the smaller they are the less of them does). */
+#define BLOCK(I, H) ((I) + (H) + 5 * (H))
 
 /* Rows r = t * ST + s * SS of sequence s = m * B + b (keep, hs, cs, ys and their gradients);
    x row (m, b, t) at x + m * sxm + b * sxb + t * sxt (features contiguous).
@@ -198,7 +200,7 @@ void lane_fwd(long T, long M, long B, long I, long H, long P, long feedback, lon
             for (long t = 0; t < T; ++t) {
                 vf* in = work + ((m * C + c) * T + t) * NB;
                 vf* hp = in + I;
-                vf* a = in + K; vf* cn = a + G; vf* tc = cn + H; vf* h = tc + H;
+                vf* a = in + K; vf* cn = a + G; vf* h = hn;
                 long r0 = t * ST + s0 * SS;
                 vf k = vsplat(1.0f);
                 if (keep) for (long l = 0; l < nb; ++l) k[l] = keep[r0 + l * SS];
@@ -220,7 +222,7 @@ void lane_fwd(long T, long M, long B, long I, long H, long P, long feedback, lon
                     if (Pw) ao += Pw[2 * H + j] * cj;
                     vf o = vsig(ao), tcj = vtanh(cj), hj = o * tcj;
                     a[j] = i; a[H + j] = f; a[2 * H + j] = g; a[3 * H + j] = o;
-                    cn[j] = cj; tc[j] = tcj; h[j] = hj;
+                    cn[j] = cj;
                     hn[j] = hj; cp[j] = cj;
                 }
                 if (Wo) {
@@ -297,7 +299,7 @@ static void outer_sum(long T, long n, long m, const vf* d, long ldd, const vf* i
    dbias [M, 4H], dwhh [M, 4H, H], dwp [M, 3, H], dwo [M, P, H], dbo [M, P] (each may be
    NULL), dh0 and dc0 [M, B, H], dp0 [M, B, P] (free running, may be NULL). Incoming gradients
    (each may be NULL): dhs, dcs [rows, H], dys [rows, P], dhN, dcN [M, B, H]. dbuf: room for
-   one group's gradients, [T, 4H + P] vectors. dx is [M, B, T, I - P] when free running. */
+   one group's gradients, [T, 5H + P] vectors. dx is [M, B, T, I - P] when free running. */
 void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST, long SS,
               long m0, long m1, const vf* work, const float* wih, const float* whh, const float* wp,
               const float* wo, const float* c0, const float* keep, const float* dhs, const float* dcs,
@@ -322,13 +324,17 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, lon
             long b0 = c * LANES, nb = B - b0 < LANES ? B - b0 : LANES, s0 = m * B + b0;
             const vf* grp = work + (m * C + c) * T * NB;
             vf* Y = dbuf + T * G;  /* the readout's gradients [T, P] */
+            vf* Hs = Y + T * P;    /* h, recomputed [T, H] */
             for (long q = 0; q < H; ++q) { dh[q] = zero; dc[q] = zero; }
             if (dhN) for (long l = 0; l < nb; ++l) for (long q = 0; q < H; ++q) dh[q][l] = dhN[(s0 + l) * H + q];
             if (dcN) for (long l = 0; l < nb; ++l) for (long q = 0; q < H; ++q) dc[q][l] = dcN[(s0 + l) * H + q];
             for (long o = 0; o < P; ++o) gp[o] = zero;
             for (long t = T - 1; t >= 0; --t) {
                 const vf* in = grp + t * NB;
-                const vf* a = in + K; const vf* cn = a + G; const vf* tc = cn + H;
+                const vf* a = in + K; const vf* cn = a + G;
+                vf tc[H];
+                for (long q = 0; q < H; ++q) tc[q] = vtanh(cn[q]);
+                if (Wo) for (long q = 0; q < H; ++q) Hs[t * H + q] = a[3 * H + q] * tc[q];
                 vf* D = dbuf + t * G;
                 long r0 = t * ST + s0 * SS;
                 vf k = vsplat(1.0f);
@@ -389,7 +395,7 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, lon
             outer_sum(T, G, K, dbuf, G, grp, NB, sW, K);  /* d[W_ih W_hh] += D [x; h(t-1)]^T */
             outer_sum(T, G, 1, dbuf, G, one, 0, sB, 1);   /* d bias += D */
             if (Wo) {
-                outer_sum(T, P, H, Y, P, grp + K + G + 2 * H, NB, sO, H);  /* d W_o += dy h^T */
+                outer_sum(T, P, H, Y, P, Hs, H, sO, H);  /* d W_o += dy h^T */
                 outer_sum(T, P, 1, Y, P, one, 0, sOb, 1);
             }
             for (long l = 0; l < nb; ++l)
