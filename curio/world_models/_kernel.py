@@ -416,6 +416,27 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, lon
     }
 }
 
+/* The gate backward of cell j of the per-sequence kernels (scan and rollout): from the
+   gradients of h(t) (dhj) and of c(t) (dcj: later steps, outside), with the gates a after
+   their nonlinearities, tanh(c(t)) and c(t-1) as read (cp), writes the gradients of the
+   gate pre-activations d[j], d[H + j], d[2H + j], d[3H + j] and returns that of c(t-1). */
+#define DEFINE_GATE_BWD(T_, SUF)                                                                                  \
+static inline T_ gate_bwd_##SUF(const T_* a, T_ tcj, T_ cp, T_ dhj, T_ dcj, const T_* P, long j, long H, T_* d) { \
+    T_ i = a[j], f = a[H + j], g = a[2 * H + j], o = a[3 * H + j];                                                \
+    T_ dao = dhj * tcj * o * ((T_)1 - o);                                                                         \
+    dcj += dhj * o * ((T_)1 - tcj * tcj);                                                                         \
+    if (P) dcj += dao * P[2 * H + j];                                                                             \
+    T_ dai = dcj * g * i * ((T_)1 - i);                                                                           \
+    T_ daf = dcj * cp * f * ((T_)1 - f);                                                                          \
+    T_ dag = dcj * i * ((T_)1 - g * g);                                                                           \
+    T_ dcp = dcj * f;                                                                                             \
+    if (P) dcp += dai * P[j] + daf * P[H + j];                                                                    \
+    d[j] = dai; d[H + j] = daf; d[2 * H + j] = dag; d[3 * H + j] = dao;                                           \
+    return dcp;                                                                                                   \
+}
+DEFINE_GATE_BWD(float, f32)
+DEFINE_GATE_BWD(double, f64)
+
 #define DEFINE_LSTM(T_, SUF, EXP, TANH)                                                              \
 static T_ sig_##SUF(T_ x) { return (T_)1 / ((T_)1 + EXP(-x)); }                              \
 void lstm_fwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* xp, const T_* whh,            \
@@ -480,24 +501,14 @@ void lstm_bwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* 
                 T_* dhv = dh + s * H;                                                        \
                 T_* dcv = dc + s * H;                                                        \
                 for (long j = 0; j < H; ++j) {                                               \
-                    T_ i = a[j], f = a[H + j], g = a[2 * H + j], o = a[3 * H + j];           \
                     T_ cp = cq[j] * k;                                                       \
                     T_ dhj = dhv[j] + (dhs ? dhs[r * H + j] : (T_)0);                        \
-                    T_ dao = dhj * tc[j] * o * ((T_)1 - o);                                  \
-                    T_ dcj = dcv[j] + (dcs ? dcs[r * H + j] : (T_)0)                         \
-                             + dhj * o * ((T_)1 - tc[j] * tc[j]);                            \
-                    if (P) dcj += dao * P[2 * H + j];                                        \
-                    T_ dai = dcj * g * i * ((T_)1 - i);                                      \
-                    T_ daf = dcj * cp * f * ((T_)1 - f);                                     \
-                    T_ dag = dcj * i * ((T_)1 - g * g);                                      \
-                    T_ dcp = dcj * f;                                                        \
-                    if (P) dcp += dai * P[j] + daf * P[H + j];                               \
-                    d[j] = dai; d[H + j] = daf; d[2 * H + j] = dag; d[3 * H + j] = dao;      \
-                    dcv[j] = dcp * k;                                                        \
+                    T_ dcj = dcv[j] + (dcs ? dcs[r * H + j] : (T_)0);                        \
+                    dcv[j] = gate_bwd_##SUF(a, tc[j], cp, dhj, dcj, P, j, H, d) * k;         \
                     if (dwp) {                                                               \
                         T_* Q = dwp + m * 3 * H;                                             \
-                        Q[j] += dai * cp; Q[H + j] += daf * cp;                              \
-                        Q[2 * H + j] += dao * cs[r * H + j];                                 \
+                        Q[j] += d[j] * cp; Q[H + j] += d[H + j] * cp;                        \
+                        Q[2 * H + j] += d[3 * H + j] * cs[r * H + j];                        \
                     }                                                                        \
                 }                                                                            \
                 const T_* hq = t ? hs + ((t - 1) * ST + s * SS) * H : h0 + s * H;              \
@@ -588,19 +599,8 @@ void rollout_bwd_##SUF(long L, long M, long B, long H, long P, long residual,   
                 const T_* tc = tcs + r * H;                                                  \
                 T_* d = da + r * G;                                                          \
                 for (long j = 0; j < H; ++j) {                                               \
-                    T_ i = a[j], f = a[H + j], g = a[2 * H + j], o = a[3 * H + j];           \
                     T_ cp = t ? cs[r1 * H + j] : (T_)0;                                      \
-                    T_ dhj = dhh[j];                                                         \
-                    T_ dao = dhj * tc[j] * o * ((T_)1 - o);                                  \
-                    T_ dcj = dc[s * H + j] + dhj * o * ((T_)1 - tc[j] * tc[j]);              \
-                    if (Pw) dcj += dao * Pw[2 * H + j];                                      \
-                    T_ dai = dcj * g * i * ((T_)1 - i);                                      \
-                    T_ daf = dcj * cp * f * ((T_)1 - f);                                     \
-                    T_ dag = dcj * i * ((T_)1 - g * g);                                      \
-                    T_ dcp = dcj * f;                                                        \
-                    if (Pw) dcp += dai * Pw[j] + daf * Pw[H + j];                            \
-                    d[j] = dai; d[H + j] = daf; d[2 * H + j] = dag; d[3 * H + j] = dao;      \
-                    dc[s * H + j] = dcp;                                                     \
+                    dc[s * H + j] = gate_bwd_##SUF(a, tc[j], cp, dhh[j], dc[s * H + j], Pw, j, H, d); \
                 }                                                                            \
                 for (long q = 0; q < K; ++q) nx[q] = 0;                                      \
                 for (long j = 0; j < G; ++j) {                                               \
