@@ -460,9 +460,12 @@ def fused_lstm_scan(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`lstm_scan` computed by a fused loop with a hand-written backward (same arguments and results).
 
-    The input projection of all steps is one matmul; the loops over time (forward
-    and backward) each do one small matmul per step. Several times faster than
-    autograd over :func:`lstm_scan`'s loop at small batches.
+    float32 batches that fill a lane group run in one call of the lane kernel
+    (:func:`lane_layer`); otherwise the input projection of all steps is one
+    matmul and the loops over time (forward and backward) run in the
+    per-sequence C kernel, or without one in PyTorch with one small matmul per
+    step. Each is several times faster than autograd over :func:`lstm_scan`'s
+    loop at small batches.
 
     Examples:
         >>> M, B, T, I, H = 1, 2, 3, 4, 5
