@@ -8,12 +8,12 @@ single-model runs trained one after another (both actually run, ``--epochs``
 epochs each, the two rows alternating epoch by epoch; each reports its fastest
 epoch, the one least disturbed by other load). Every row runs
 ``--measure`` sequences per epoch (default: all of them) after one warm-up
-batch and scales to the epoch. ``--threads`` applies to every row (torch's
-intra-op threads, which the compiled kernel also uses for the models of a
-stack). Prints a table with ratios and writes JSON.
+batch and scales to the epoch. ``--threads`` (torch's intra-op threads) and
+``--kernel-threads`` (the compiled kernel's, over the models of a stack) apply
+to every row. Prints a table with ratios and writes JSON.
 
 Example:
-    python scripts/bench_world_model.py --threads 2 --out runs/bench_world_model.json
+    python scripts/bench_world_model.py --kernel-threads 2 --out runs/bench_world_model.json
     python scripts/bench_world_model.py --compile --measure 100
 """
 
@@ -40,7 +40,7 @@ class BenchConfig:
     epochs: int = dataclasses.field(default=5, metadata={"help": "epochs run by the batched and the sequential folds rows (each row reports its fastest)"})
     folds: int = dataclasses.field(default=10, metadata={"help": "folds of the batched-vs-sequential rows"})
     threads: int = dataclasses.field(default=1, metadata={"help": "torch CPU threads"})
-    kernel_threads: int = dataclasses.field(default=0, metadata={"help": "threads of the compiled kernel (0: the same as --threads)"})
+    kernel_threads: int = dataclasses.field(default=1, metadata={"help": "threads of the compiled kernel over the models of a stack"})
     compile: bool = dataclasses.field(default=False, metadata={"help": "add the torch.compile rows (a cold compile takes minutes)"})
     out: str = dataclasses.field(default="runs/bench_world_model.json", metadata={"help": "JSON output"})
 
@@ -59,7 +59,7 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
     from curio.world_models._kernel import kernel_available
 
     torch.set_num_threads(cfg.threads)
-    set_kernel_threads(cfg.kernel_threads or None)
+    set_kernel_threads(cfg.kernel_threads)
     B = TrainConfig().batch_size
     I, H, O, T, N, F = 19, 10, 6, cfg.steps, cfg.sequences, cfg.folds
     g = torch.Generator().manual_seed(0)
@@ -145,7 +145,8 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
         ratios["peephole compiled / nn.LSTM, b=1"] = sec["peephole compiled b=1"] / sec["nn.LSTM b=1"]
         ratios[f"peephole compiled / nn.LSTM, b={B}"] = sec[f"peephole compiled b={B}"] / sec[f"nn.LSTM b={B}"]
     results["ratios"] = ratios
-    print(f"\nseconds per epoch ({N} sequences x {T} steps, {cfg.threads} thread(s), kernel={results['kernel']}):")
+    print(f"\nseconds per epoch ({N} sequences x {T} steps, {cfg.threads} torch thread(s), "
+          f"{cfg.kernel_threads} kernel thread(s), kernel={results['kernel']}):")
     width = max(map(len, sec))
     for k, v in sec.items():
         print(f"  {k:<{width}}  {v:8.3f}")

@@ -19,7 +19,7 @@ With peepholes (or resets, or a stack) the layer runs :func:`fused_lstm_scan`
 with a hand-written backward: in float32 the whole layer (input projection,
 recurrence, all gradients) is one call of a small compiled C kernel
 (:mod:`curio.world_models._kernel`) that runs the sequences of a model in SIMD
-lanes and the models of a stack on ``torch.get_num_threads()`` threads; in
+lanes (the models of a stack on :func:`set_kernel_threads` threads); in
 float64 the input projection is one matmul and the loop over time is in C;
 where no kernel can be built, everything runs in PyTorch.
 :func:`lstm_scan` is the plain autograd reference (and what ``compile=True``
@@ -34,9 +34,7 @@ batched computation, used to train the folds of a cross-validation together.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 
 import torch
 from torch import nn
@@ -274,7 +272,7 @@ class _LaneLayer(torch.autograd.Function):
     returns ``ys = w_o h + b_o [M, B, T, P]``, ``hN, cN`` (the outputs ``h`` then
     never go through memory). The kernel keeps everything the backward pass
     needs in one lane-layout buffer; the models are split over
-    ``torch.get_num_threads()`` threads (each model's numbers do not depend on it).
+    :func:`kernel_threads` threads (each model's numbers do not depend on it).
     """
 
     @staticmethod
@@ -299,10 +297,7 @@ class _LaneLayer(torch.autograd.Function):
         work = _aligned_empty(x, (M, -(-B // lanes), T, I + 6 * H, lanes))
         sxm, sxb, sxt = x.stride()[:3]
         ctx.dims = (T, M, B, I, H, P, int(feedback), int(bool(residual)), 1, T)
-        _over_models(
-            kernel().lane_fwd, M, ctx.dims,
-            (ptr(x), sxm, sxb, sxt, *map(ptr, (*ws, h0, c0, p0, keep, work, hs, cs, ys, hN, cN))),
-        )
+        kernel().lane_fwd_mt(_parts(M), *ctx.dims, ptr(x), sxm, sxb, sxt, *map(ptr, (*ws, h0, c0, p0, keep, work, hs, cs, ys, hN, cN)))
         ctx.save_for_backward(work, ws[0], ws[2], ws[3], ws[4], c0, keep)
         ctx.set_materialize_grads(False)
         return (ys, hN, cN) if P else (hs, cs, hN, cN)
@@ -336,7 +331,7 @@ class _LaneLayer(torch.autograd.Function):
         # each part of the models gets its own room for a group's gradients [T, 5H + P, lanes]
         n = _parts(M)
         room = _aligned_empty(work, (n, T, 5 * H + P, lanes))
-        _over_models(kernel().lane_bwd, M, ctx.dims, pointers, [(ptr(room[k]),) for k in range(n)])
+        kernel().lane_bwd_mt(n, *ctx.dims, *pointers, ptr(room), T * (5 * H + P))
         return dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, None, d_w_o, d_b_o, d_p0, None
 
 
@@ -366,28 +361,27 @@ def lane_layer(
     return _LaneLayer.apply(x, weight_ih, bias, weight_hh, weight_peephole, h, c, k, w_o, b_o)
 
 
-_POOL: list[ThreadPoolExecutor] = []
 _KERNEL_THREADS: list[int | None] = [None]
-# a forked child inherits the pool object but not its threads: it makes its own
-os.register_at_fork(after_in_child=_POOL.clear)
 
 
 def set_kernel_threads(n: int | None) -> None:
     """Sets how many threads the compiled kernel splits the models of a stack over.
 
-    ``None`` (the default) follows ``torch.get_num_threads()``. A separate setting
-    because torch's own thread pool spins for a while after each parallel
-    operation: with small tensors ``torch.set_num_threads(1)`` and two kernel
-    threads can be the faster pair on two cores. Each model's numbers do not
-    depend on it.
+    ``None`` (the default) is one. With ``n > 1`` a stack's models are split in
+    ``n`` parts, one run by the calling thread and the others by worker threads
+    that spin for up to 2 ms between calls (a training step calls the kernel
+    twice within a millisecond), then sleep. Use it with
+    ``torch.set_num_threads(1)``: torch's own pool spins after its operations
+    too, and the two pools on the same cores cost more than they save. Each
+    model's numbers do not depend on it.
 
     Examples:
         >>> set_kernel_threads(2); kernel_threads()
         2
-        >>> set_kernel_threads(None); kernel_threads() == torch.get_num_threads()
-        True
+        >>> set_kernel_threads(None); kernel_threads()
+        1
     """
-    if n is not None and (not isinstance(n, int) or n < 1):
+    if n is not None and (not isinstance(n, int) or isinstance(n, bool) or n < 1):
         raise ValueError(f"set_kernel_threads: n must be a positive int or None, got {n!r}")
     _KERNEL_THREADS[0] = n
 
@@ -395,33 +389,12 @@ def set_kernel_threads(n: int | None) -> None:
 def kernel_threads() -> int:
     """The threads the kernel uses now (see :func:`set_kernel_threads`)."""
     n = _KERNEL_THREADS[0]
-    return torch.get_num_threads() if n is None else n
+    return 1 if n is None else n
 
 
 def _parts(M: int) -> int:
-    """In how many parts :func:`_over_models` splits ``M`` models."""
+    """In how many parts (threads) the lane kernel splits ``M`` models."""
     return max(1, min(kernel_threads(), M))
-
-
-def _over_models(fn: Callable, M: int, dims: tuple[int, ...], args: tuple, extra: list[tuple] | None = None) -> None:
-    """Calls a lane kernel for models ``[m0, m1)`` in :func:`_parts` parts, on as many threads.
-
-    ctypes releases the GIL during the call, so the parts run in parallel; a
-    model's arithmetic is the same whichever part holds it. ``extra[k]``: more
-    arguments for part ``k`` (its scratch memory).
-    """
-    n = _parts(M)
-    cuts = [M * k // n for k in range(n + 1)]
-    calls = [(*dims, cuts[k], cuts[k + 1], *args, *(extra[k] if extra else ())) for k in range(n)]
-    if n == 1:
-        fn(*calls[0])
-        return
-    if not _POOL or _POOL[0]._max_workers < n - 1:
-        _POOL[:] = [ThreadPoolExecutor(max_workers=n - 1, thread_name_prefix="curio-lstm")]
-    futures = [_POOL[0].submit(fn, *call) for call in calls[1:]]
-    fn(*calls[0])
-    for f in futures:
-        f.result()
 
 
 def _lanes_pay(batch: int) -> bool:

@@ -15,8 +15,10 @@ results up to rounding).
 - float32, the layer (``lane_fwd`` / ``lane_bwd``): the input projection, the
   recurrence and every gradient, with the sequences of a model in SIMD lane
   groups (:func:`lane_count` of them per group: 16 with AVX-512, else 8) so
-  that each operation of the cell is one vector operation over a group. The
-  callers split the models of a stack over threads. Optionally with a fused
+  that each operation of the cell is one vector operation over a group.
+  ``lane_*_mt`` split the models of a stack over a small pool of persistent
+  worker threads that spin briefly between calls (a Python thread pool's
+  hand-off cost more than half of what the second core saved). Optionally with a fused
   linear readout (the world model's head) and, free running, the readout fed
   back as the next step's pose input (:func:`curio.world_models.lstm_rollout`).
 - one sequence at a time, float32 and float64 (``lstm_*``, ``rollout_*``): the
@@ -416,6 +418,157 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, lon
     }
 }
 
+/* ---- the models of a stack on several threads ----
+   A small pool of persistent worker threads: a call hands out parts [m0, m1) of the models
+   and runs part 0 itself. Between calls the workers spin for a while (a training step calls
+   the kernel twice within a millisecond or so: waking a sleeping thread would cost more than
+   the work saved), then sleep on a condition variable. Each model's arithmetic is the same
+   whichever thread runs it. */
+#include <pthread.h>
+#include <sched.h>
+#include <time.h>
+#define POOL_MAX 64
+#define POOL_SPIN_NS 2000000L  /* 2 ms */
+typedef void (*part_fn)(const void* ctx, long m0, long m1, long part);
+static struct {
+    pthread_mutex_t mu;
+    pthread_cond_t cv;
+    pthread_t threads[POOL_MAX];
+    long started;           /* workers running */
+    long gen;               /* job number, read without the lock by spinning workers */
+    long pending;           /* parts not yet finished */
+    long parts, M;
+    part_fn fn;
+    const void* ctx;
+} pool = {PTHREAD_MUTEX_INITIALIZER, PTHREAD_COND_INITIALIZER};
+
+static long now_ns(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (long)ts.tv_sec * 1000000000L + ts.tv_nsec;
+}
+static inline void cpu_relax(void) {
+#if defined(__x86_64__) || defined(__i386__)
+    __builtin_ia32_pause();
+#endif
+}
+
+static void* pool_worker(void* arg) {
+    long me = (long)arg, seen = 0;
+    for (;;) {
+        long g = __atomic_load_n(&pool.gen, __ATOMIC_ACQUIRE);
+        if (g == seen) {
+            long t0 = now_ns();
+            for (long spins = 0; (g = __atomic_load_n(&pool.gen, __ATOMIC_ACQUIRE)) == seen; ++spins) {
+                cpu_relax();
+                if ((spins & 255) == 255) {
+                    if (now_ns() - t0 > POOL_SPIN_NS) break;
+                    sched_yield();  /* let other threads waiting for this core (torch's pool) run */
+                }
+            }
+            if (g == seen) {
+                pthread_mutex_lock(&pool.mu);
+                while ((g = pool.gen) == seen) pthread_cond_wait(&pool.cv, &pool.mu);
+                pthread_mutex_unlock(&pool.mu);
+            }
+        }
+        long parts = pool.parts, M = pool.M;
+        part_fn fn = pool.fn;
+        const void* ctx = pool.ctx;
+        /* a newer job may have begun while this worker sat out the last one: read again */
+        if (__atomic_load_n(&pool.gen, __ATOMIC_ACQUIRE) != g) continue;
+        seen = g;
+        if (me < parts) {
+            fn(ctx, M * me / parts, M * (me + 1) / parts, me);
+            __atomic_sub_fetch(&pool.pending, 1, __ATOMIC_ACQ_REL);
+        }
+    }
+    return NULL;
+}
+
+static void pool_after_fork(void) {  /* the child has none of the parent's threads */
+    pthread_mutex_t mu = PTHREAD_MUTEX_INITIALIZER;
+    pthread_cond_t cv = PTHREAD_COND_INITIALIZER;
+    pool.mu = mu; pool.cv = cv; pool.started = 0;
+}
+
+/* runs fn over parts of [0, M); returns 0, or -1 where no thread could be started (the
+   caller then has run everything itself) */
+static int run_parts(part_fn fn, const void* ctx, long M, long parts) {
+    static int registered = 0;
+    if (parts > M) parts = M;
+    if (parts > POOL_MAX) parts = POOL_MAX;
+    if (parts <= 1) { fn(ctx, 0, M, 0); return 0; }
+    pthread_mutex_lock(&pool.mu);
+    if (!registered) { pthread_atfork(NULL, NULL, pool_after_fork); registered = 1; }
+    while (pool.started < parts - 1) {
+        if (pthread_create(&pool.threads[pool.started], NULL, pool_worker, (void*)(pool.started + 1)) != 0) break;
+        pthread_detach(pool.threads[pool.started]);
+        ++pool.started;
+    }
+    if (pool.started < parts - 1) parts = pool.started + 1;
+    pool.fn = fn; pool.ctx = ctx; pool.M = M; pool.parts = parts;
+    __atomic_store_n(&pool.pending, parts - 1, __ATOMIC_RELEASE);
+    __atomic_add_fetch(&pool.gen, 1, __ATOMIC_ACQ_REL);
+    pthread_cond_broadcast(&pool.cv);
+    pthread_mutex_unlock(&pool.mu);
+    fn(ctx, 0, M / parts, 0);
+    while (__atomic_load_n(&pool.pending, __ATOMIC_ACQUIRE) > 0) cpu_relax();
+    return 0;
+}
+
+typedef struct {
+    long T, M, B, I, H, P, feedback, residual, ST, SS;
+    const float* x; long sxm, sxb, sxt;
+    const float *wih, *bias, *whh, *wp, *wo, *bo, *h0, *c0, *p0, *keep;
+    vf* work; float *hs, *cs, *ys, *hN, *cN;
+} fwd_args;
+
+static void fwd_part(const void* ctx, long m0, long m1, long part) {
+    const fwd_args* a = ctx;
+    (void)part;
+    lane_fwd(a->T, a->M, a->B, a->I, a->H, a->P, a->feedback, a->residual, a->ST, a->SS, m0, m1, a->x, a->sxm,
+             a->sxb, a->sxt, a->wih, a->bias, a->whh, a->wp, a->wo, a->bo, a->h0, a->c0, a->p0, a->keep, a->work,
+             a->hs, a->cs, a->ys, a->hN, a->cN);
+}
+
+/* lane_fwd over all M models, split in `parts` parts on as many threads */
+void lane_fwd_mt(long parts, long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST,
+                 long SS, const float* x, long sxm, long sxb, long sxt, const float* wih, const float* bias,
+                 const float* whh, const float* wp, const float* wo, const float* bo,
+                 const float* h0, const float* c0, const float* p0, const float* keep,
+                 vf* work, float* hs, float* cs, float* ys, float* hN, float* cN) {
+    fwd_args a = {T, M, B, I, H, P, feedback, residual, ST, SS, x, sxm, sxb, sxt, wih, bias, whh, wp, wo, bo,
+                  h0, c0, p0, keep, work, hs, cs, ys, hN, cN};
+    run_parts(fwd_part, &a, M, parts);
+}
+
+typedef struct {
+    long T, M, B, I, H, P, feedback, residual, ST, SS;
+    const vf* work; const float *wih, *whh, *wp, *wo, *c0, *keep, *dhs, *dcs, *dys, *dhN, *dcN;
+    float *dx, *dwih, *dbias, *dwhh, *dwp, *dwo, *dbo, *dh0, *dc0, *dp0;
+    vf* dbuf; long dbuf_stride;
+} bwd_args;
+
+static void bwd_part(const void* ctx, long m0, long m1, long part) {
+    const bwd_args* a = ctx;
+    lane_bwd(a->T, a->M, a->B, a->I, a->H, a->P, a->feedback, a->residual, a->ST, a->SS, m0, m1, a->work, a->wih,
+             a->whh, a->wp, a->wo, a->c0, a->keep, a->dhs, a->dcs, a->dys, a->dhN, a->dcN, a->dx, a->dwih, a->dbias,
+             a->dwhh, a->dwp, a->dwo, a->dbo, a->dh0, a->dc0, a->dp0, a->dbuf + part * a->dbuf_stride);
+}
+
+/* lane_bwd over all M models in `parts` parts; dbuf holds `parts` rooms of dbuf_stride vectors */
+void lane_bwd_mt(long parts, long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST,
+                 long SS, const vf* work, const float* wih, const float* whh, const float* wp,
+                 const float* wo, const float* c0, const float* keep, const float* dhs, const float* dcs,
+                 const float* dys, const float* dhN, const float* dcN,
+                 float* dx, float* dwih, float* dbias, float* dwhh, float* dwp, float* dwo, float* dbo,
+                 float* dh0, float* dc0, float* dp0, vf* dbuf, long dbuf_stride) {
+    bwd_args a = {T, M, B, I, H, P, feedback, residual, ST, SS, work, wih, whh, wp, wo, c0, keep, dhs, dcs, dys,
+                  dhN, dcN, dx, dwih, dbias, dwhh, dwp, dwo, dbo, dh0, dc0, dp0, dbuf, dbuf_stride};
+    run_parts(bwd_part, &a, M, parts);
+}
+
 /* The gate backward of cell j of the per-sequence kernels (scan and rollout): from the
    gradients of h(t) (dhj) and of c(t) (dcj: later steps, outside), with the gates a after
    their nonlinearities, tanh(c(t)) and c(t-1) as read (cp), writes the gradients of the
@@ -638,7 +791,7 @@ def _machine_id() -> str:
 
 
 # -ffp-contract=fast: ISO C mode would otherwise keep every a * b + c as two operations (no FMA)
-_FIXED_FLAGS = ["-shared", "-fPIC", "-std=c99", "-ffp-contract=fast"]
+_FIXED_FLAGS = ["-shared", "-fPIC", "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-ffp-contract=fast", "-pthread"]
 
 
 def _compile(cc: str, flags: list[str]) -> Path | None:
@@ -682,12 +835,14 @@ def _build() -> ctypes.CDLL | None:
     lib.lane_count.argtypes, lib.lane_count.restype = [], L
     lib.lane_fwd.argtypes = [L] * 12 + [P, L, L, L] + [P] * 16
     lib.lane_bwd.argtypes = [L] * 12 + [P] * 23
+    lib.lane_fwd_mt.argtypes = [L] * 11 + [P, L, L, L] + [P] * 16
+    lib.lane_bwd_mt.argtypes = [L] * 11 + [P] * 23 + [L]
     for suf in ("f32", "f64"):
         getattr(lib, f"lstm_fwd_{suf}").argtypes = [L] * 6 + [P] * 10
         getattr(lib, f"lstm_bwd_{suf}").argtypes = [L] * 6 + [P] * 16
         getattr(lib, f"rollout_fwd_{suf}").argtypes = [L] * 6 + [P] * 11
         getattr(lib, f"rollout_bwd_{suf}").argtypes = [L] * 6 + [P] * 12
-    for name in ("lane_fwd", "lane_bwd", *(f"{n}_{suf}" for n in ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd") for suf in ("f32", "f64"))):
+    for name in ("lane_fwd", "lane_bwd", "lane_fwd_mt", "lane_bwd_mt", *(f"{n}_{suf}" for n in ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd") for suf in ("f32", "f64"))):
         getattr(lib, name).restype = None
     return lib
 

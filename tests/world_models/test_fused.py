@@ -239,15 +239,15 @@ def test_float32_kernels_equal_the_float64_loop(M, B, peephole, expand_x):
 
 @needs_kernel
 def test_lane_kernel_threads_split_models_without_changing_a_bit():
+    # the C worker pool: 1, 2, 3 parts, then 2 again (a worker that sat out a job joins the next)
     args, keep = _f32_case(5, 9, True, False, seed=3)
-    before = torch.get_num_threads()
     try:
         results = []
-        for threads in (1, 2, 3):
-            torch.set_num_threads(threads)
+        for threads in (1, 2, 3, 2):
+            _cell.set_kernel_threads(threads)
             results.append(_scan_and_grads(fused_lstm_scan, args, keep, torch.float32))
     finally:
-        torch.set_num_threads(before)
+        _cell.set_kernel_threads(None)
     for outs, grads in results[1:]:
         assert all(torch.equal(a, b) for a, b in zip(outs, results[0][0]))
         assert all(torch.equal(a, b) for a, b in zip(grads, results[0][1]))
@@ -354,17 +354,18 @@ def test_free_running_float32_kernels_equal_the_float64_loop(monkeypatch, residu
         torch.testing.assert_close(a.double(), b, atol=1e-4, rtol=1e-4)
 
 
-def test_kernel_threads_setting_is_validated_and_follows_torch_by_default():
+def test_kernel_threads_setting_is_validated_and_one_by_default():
     from curio.world_models import kernel_threads, set_kernel_threads
 
-    with pytest.raises(ValueError, match="set_kernel_threads"):
-        set_kernel_threads(0)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="set_kernel_threads"):
+            set_kernel_threads(bad)
     try:
         set_kernel_threads(3)
         assert kernel_threads() == 3
     finally:
         set_kernel_threads(None)
-    assert kernel_threads() == torch.get_num_threads()
+    assert kernel_threads() == 1
 
 
 @needs_kernel
