@@ -43,6 +43,8 @@ class TrainWorldModelConfig:
         seed: seed of data, folds, weights and shuffles.
         logger: metrics logger: csv, tensorboard or none.
         threads: torch CPU threads.
+        kernel_threads: threads of the compiled kernel over the folds trained as one
+            stack (use with threads 1).
         progress: show progress bars.
         figures: write the figures.
     """
@@ -64,15 +66,17 @@ class TrainWorldModelConfig:
     seed: int = 0
     logger: str = "csv"
     threads: int = 1
+    kernel_threads: int = 1
     progress: bool = True
     figures: bool = True
 
 
 def run(config: TrainWorldModelConfig) -> dict[str, Any]:
     """Runs the experiment of ``config``; returns the summary that is also written to ``cv_summary.json``."""
-    from curio.world_models import run_cv_experiment
+    from curio.world_models import run_cv_experiment, set_kernel_threads
 
     torch.set_num_threads(config.threads)
+    set_kernel_threads(config.kernel_threads)
     return run_cv_experiment(
         sizes=config.sizes,
         folds=config.folds,

@@ -12,7 +12,7 @@ def test_script_runs_end_to_end(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run(
         [sys.executable, str(ROOT / "scripts" / "train_world_model.py"), "--sizes", "20", "40", "--folds", "2",
-         "--max-epochs", "3", "--synthetic", "--out", str(out), "--no-progress"],
+         "--max-epochs", "3", "--synthetic", "--out", str(out), "--no-progress", "--kernel-threads", "2"],
         capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
