@@ -12,7 +12,7 @@ compiler is found, the compile fails, or ``CURIO_NO_KERNEL=1`` is set,
 :func:`kernel` returns ``None`` and the callers fall back to PyTorch (same
 results up to rounding).
 
-- float32, the layer (``lane_fwd`` / ``lane_bwd``): the input projection, the
+- float32, the layer (``lane_fwd_mt`` / ``lane_bwd_mt``): the input projection, the
   recurrence and every gradient, with the sequences of a model in SIMD lane
   groups (:func:`lane_count` of them per group: 16 with AVX-512, else 8) so
   that each operation of the cell is one vector operation over a group.
@@ -492,13 +492,13 @@ static void pool_after_fork(void) {  /* the child has none of the parent's threa
     pool.mu = mu; pool.cv = cv; pool.started = 0;
 }
 
-/* runs fn over parts of [0, M); returns 0, or -1 where no thread could be started (the
-   caller then has run everything itself) */
-static int run_parts(part_fn fn, const void* ctx, long M, long parts) {
+/* runs fn over `parts` parts of [0, M), part 0 on the calling thread; where fewer worker
+   threads could be started, over as many parts as there are threads */
+static void run_parts(part_fn fn, const void* ctx, long M, long parts) {
     static int registered = 0;
     if (parts > M) parts = M;
     if (parts > POOL_MAX) parts = POOL_MAX;
-    if (parts <= 1) { fn(ctx, 0, M, 0); return 0; }
+    if (parts <= 1) { fn(ctx, 0, M, 0); return; }
     pthread_mutex_lock(&pool.mu);
     if (!registered) { pthread_atfork(NULL, NULL, pool_after_fork); registered = 1; }
     while (pool.started < parts - 1) {
@@ -514,7 +514,6 @@ static int run_parts(part_fn fn, const void* ctx, long M, long parts) {
     pthread_mutex_unlock(&pool.mu);
     fn(ctx, 0, M / parts, 0);
     while (__atomic_load_n(&pool.pending, __ATOMIC_ACQUIRE) > 0) cpu_relax();
-    return 0;
 }
 
 typedef struct {
@@ -833,8 +832,6 @@ def _build() -> ctypes.CDLL | None:
         return None
     L, P = ctypes.c_long, ctypes.c_void_p
     lib.lane_count.argtypes, lib.lane_count.restype = [], L
-    lib.lane_fwd.argtypes = [L] * 12 + [P, L, L, L] + [P] * 16
-    lib.lane_bwd.argtypes = [L] * 12 + [P] * 23
     lib.lane_fwd_mt.argtypes = [L] * 11 + [P, L, L, L] + [P] * 16
     lib.lane_bwd_mt.argtypes = [L] * 11 + [P] * 23 + [L]
     for suf in ("f32", "f64"):
@@ -842,7 +839,7 @@ def _build() -> ctypes.CDLL | None:
         getattr(lib, f"lstm_bwd_{suf}").argtypes = [L] * 6 + [P] * 16
         getattr(lib, f"rollout_fwd_{suf}").argtypes = [L] * 6 + [P] * 11
         getattr(lib, f"rollout_bwd_{suf}").argtypes = [L] * 6 + [P] * 12
-    for name in ("lane_fwd", "lane_bwd", "lane_fwd_mt", "lane_bwd_mt", *(f"{n}_{suf}" for n in ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd") for suf in ("f32", "f64"))):
+    for name in ("lane_fwd_mt", "lane_bwd_mt", *(f"{n}_{suf}" for n in ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd") for suf in ("f32", "f64"))):
         getattr(lib, name).restype = None
     return lib
 
