@@ -2,11 +2,15 @@
 """Benchmark the world model's training speed: seconds per epoch over N sequences of length T.
 
 Rows, all measured in one run: nn.LSTM + Linear and the peephole world model
-(eager; torch.compile with ``--compile``) at batch 1 and at the default batch;
-and ``--folds`` models trained as one stacked model against the same number of
-single-model runs trained one after another (both actually run, ``--epochs``
-epochs each, the two rows alternating epoch by epoch; each reports its fastest
-epoch, the one least disturbed by other load). Every row runs
+(eager; torch.compile with ``--compile``) at batch 1 and at the default batch,
+each a plain SGD step on the teacher-forced loss; and ``--folds`` models
+trained as one stacked model against the same number of single-model runs
+trained one after another, twice: with the step cross-validation takes
+(:func:`curio.world_models.train_on_features` with the ``default``
+preset: Adam, the fused errors, the open-loop loss) and with the
+plain SGD step. Both rows of a pair actually run, ``--epochs`` epochs each,
+alternating epoch by epoch; each reports its fastest epoch, the one least
+disturbed by other load. Every row runs
 ``--measure`` sequences per epoch (default: all of them) after one warm-up
 batch and scales to the epoch. ``--threads`` (torch's intra-op threads) and
 ``--kernel-threads`` (the compiled kernel's, over the models of a stack) apply
@@ -55,7 +59,7 @@ def _epoch_time(step, n_batches: int, measure_batches: int) -> float:
 
 def run(cfg: BenchConfig) -> dict[str, Any]:
     """Runs the benchmark; returns (and writes) the results."""
-    from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer, set_kernel_threads
+    from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer, make_train_config, make_world_model, set_kernel_threads, train_on_features
     from curio.world_models._kernel import kernel_available
 
     torch.set_num_threads(cfg.threads)
@@ -100,6 +104,25 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
 
         return step
 
+    def train_step(num_models: int | None = None, member: int = 0):
+        # the default preset's step as fit takes it: Adam, the fused errors, the open-loop loss
+        config = make_train_config("default")
+        model = make_world_model(config, num_models=num_models)
+        opt = make_optimizer(model, config)
+        xs = x[member] if num_models is None else x[:num_models]
+        ys = y[member] if num_models is None else y[:num_models]
+        k = I - O
+        state = {"i": 0}
+
+        def step():
+            i = state["i"] % (N - B + 1)
+            state["i"] += B
+            xb, yb = xs[..., i : i + B, :, :], ys[..., i : i + B, :, :]
+            ol = (xb[..., :k], xb[..., 0, k:], config.open_loop_weight) if config.open_loop_weight > 0 else None
+            train_on_features(model, opt, xb, yb, grad_clip=config.grad_clip, open_loop=ol)
+
+        return step
+
     for b in (1, B):
         n_batches = -(-N // b)
         meas = max(1, min(n_batches, -(-measure // b)))
@@ -117,30 +140,35 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
     # on the machine falls on both alike
     n_batches = -(-N // B)
     meas = max(1, min(n_batches, -(-measure // B)))
-    stacked = model_step(B, num_models=F)
-    singles = [model_step(B, member=k) for k in range(F)]
-    stacked()  # warm-up
-    singles[0]()
-    epochs: dict[str, list[float]] = {"batched": [], "sequential": []}
-    for _ in range(cfg.epochs):
-        t0 = time.perf_counter()
-        for _ in range(meas):
-            stacked()
-        epochs["batched"].append((time.perf_counter() - t0) / meas * n_batches)
-        t0 = time.perf_counter()
-        for step in singles:
-            for _ in range(meas):
-                step()
-        epochs["sequential"].append((time.perf_counter() - t0) / meas * n_batches)
-    # the fastest epoch of each row: the least disturbed by whatever else the machine runs
-    results["folds_epochs"] = epochs
-    for row, times in epochs.items():
-        sec[f"{F} folds {row} b={B}"] = min(times)
+    results["folds_epochs"] = {}
     ratios = {
         "peephole eager / nn.LSTM, b=1": sec["peephole eager b=1"] / sec["nn.LSTM b=1"],
         f"peephole eager / nn.LSTM, b={B}": sec[f"peephole eager b={B}"] / sec[f"nn.LSTM b={B}"],
-        f"sequential / batched, {F} folds": sec[f"{F} folds sequential b={B}"] / sec[f"{F} folds batched b={B}"],
     }
+    for label, make in (("train step", train_step), ("plain SGD", lambda **kw: model_step(B, **kw))):
+        stacked = make(num_models=F)
+        singles = [make(member=k) for k in range(F)]
+        stacked()  # warm-up
+        singles[0]()
+        epochs: dict[str, list[float]] = {"batched": [], "sequential": []}
+        for _ in range(cfg.epochs):
+            t0 = time.perf_counter()
+            for _ in range(meas):
+                stacked()
+            epochs["batched"].append((time.perf_counter() - t0) / meas * n_batches)
+            t0 = time.perf_counter()
+            for step in singles:
+                for _ in range(meas):
+                    step()
+            epochs["sequential"].append((time.perf_counter() - t0) / meas * n_batches)
+        # the fastest epoch of each row: the least disturbed by whatever else the machine runs
+        results["folds_epochs"][label] = epochs
+        for row, times in epochs.items():
+            sec[f"{F} folds {row} b={B}, {label}"] = min(times)
+        ratios[f"sequential / batched, {F} folds, {label}"] = (
+            sec[f"{F} folds sequential b={B}, {label}"] / sec[f"{F} folds batched b={B}, {label}"]
+        )
+        print({k: round(v, 3) for k, v in sec.items() if "folds" in k}, flush=True)
     if cfg.compile:
         ratios["peephole compiled / nn.LSTM, b=1"] = sec["peephole compiled b=1"] / sec["nn.LSTM b=1"]
         ratios[f"peephole compiled / nn.LSTM, b={B}"] = sec[f"peephole compiled b={B}"] / sec[f"nn.LSTM b={B}"]

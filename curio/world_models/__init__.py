@@ -45,6 +45,7 @@ from ._training import (
     make_optimizer,
     make_train_config,
     make_world_model,
+    train_on_features,
     train_on_sequences,
 )
 
@@ -88,6 +89,7 @@ __all__ = [
     "sequence_errors",
     "sse_per_sequence",
     "synthetic_classify_outcomes",
+    "train_on_features",
     "train_on_sequences",
     "trajectory_tensors",
 ]

@@ -34,6 +34,7 @@ batched computation, used to train the folds of a cross-validation together.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 
 import torch
@@ -270,13 +271,16 @@ class _LaneLayer(torch.autograd.Function):
     ``None``. Without a readout returns ``hs, cs [M, B, T, H]`` and the last
     state ``hN, cN [M, B, H]``; with one (``w_o [M, P, H]``, ``b_o [M, P]``)
     returns ``ys = w_o h + b_o [M, B, T, P]``, ``hN, cN`` (the outputs ``h`` then
-    never go through memory). The kernel keeps everything the backward pass
-    needs in one lane-layout buffer; the models are split over
+    never go through memory). With a readout and ``target [M, B, T, P]``
+    (last dimension contiguous, targets of no gradient) returns instead each
+    sequence's ``sum_t sum_d (y - target)^2`` ``[M, B]``, ``hN, cN``: the
+    differences stay inside for the backward pass. The kernel keeps everything
+    the backward pass needs in one lane-layout buffer; the models are split over
     :func:`kernel_threads` threads (each model's numbers do not depend on it).
     """
 
     @staticmethod
-    def forward(ctx, x, weight_ih, bias, weight_hh, weight_peephole, h0, c0, keep, w_o=None, b_o=None, p0=None, residual=False):  # type: ignore[override]
+    def forward(ctx, x, weight_ih, bias, weight_hh, weight_peephole, h0, c0, keep, w_o=None, b_o=None, p0=None, residual=False, target=None):  # type: ignore[override]
         if x.stride(-1) != 1:
             x = x.contiguous()
         M, B, T, _ = x.shape
@@ -294,21 +298,33 @@ class _LaneLayer(torch.autograd.Function):
         else:
             hs, cs = x.new_empty(M, B, T, H), x.new_empty(M, B, T, H)
         hN, cN = x.new_empty(M, B, H), x.new_empty(M, B, H)
-        work = _aligned_empty(x, (M, -(-B // lanes), T, I + 6 * H, lanes))
+        work = _SCRATCH.empty(x, (M, -(-B // lanes), T, I + 6 * H, lanes))
         sxm, sxb, sxt = x.stride()[:3]
         ctx.dims = (T, M, B, I, H, P, int(feedback), int(bool(residual)), 1, T)
-        kernel().lane_fwd_mt(_parts(M), *ctx.dims, ptr(x), sxm, sxb, sxt, *map(ptr, (*ws, h0, c0, p0, keep, work, hs, cs, ys, hN, cN)))
-        ctx.save_for_backward(work, ws[0], ws[2], ws[3], ws[4], c0, keep)
+        err, tg = None, (0, 0, 0, 0)
+        if target is not None:
+            if target.stride(-1) != 1:
+                target = target.contiguous()
+            err = x.new_empty(M, B)
+            tg = (ptr(target), *target.stride()[:3])
+        kernel().lane_fwd_mt(_parts(M), *ctx.dims, ptr(x), sxm, sxb, sxt, *map(ptr, (*ws, h0, c0, p0, keep, work, hs, cs, ys, hN, cN)), *tg, ptr(err))
+        ctx.save_for_backward(work, ws[0], ws[2], ws[3], ws[4], c0, keep, ys if err is not None else None)
         ctx.set_materialize_grads(False)
+        if err is not None:
+            return err, hN, cN
         return (ys, hN, cN) if P else (hs, cs, hN, cN)
 
     @staticmethod
     def backward(ctx, *grads_out):  # type: ignore[override]
-        work, w_ih, w_hh, w_p, w_o, c0, keep = ctx.saved_tensors
+        work, w_ih, w_hh, w_p, w_o, c0, keep, ydiff = ctx.saved_tensors
         T, M, B, I, H, P, feedback = ctx.dims[:7]
         need = ctx.needs_input_grad
         grads_out = [g.contiguous() if g is not None else None for g in grads_out]
-        if P:
+        d_err = None
+        if ydiff is not None:
+            d_err, d_hN, d_cN = grads_out
+            d_ys = d_hs = d_cs = None
+        elif P:
             d_ys, d_hN, d_cN = grads_out
             d_hs = d_cs = None
         else:
@@ -330,9 +346,9 @@ class _LaneLayer(torch.autograd.Function):
         )
         # each part of the models gets its own room for a group's gradients [T, 5H + P, lanes]
         n = _parts(M)
-        room = _aligned_empty(work, (n, T, 5 * H + P, lanes))
-        kernel().lane_bwd_mt(n, *ctx.dims, *pointers, ptr(room), T * (5 * H + P))
-        return dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, None, d_w_o, d_b_o, d_p0, None
+        room = _SCRATCH.empty(work, (n, T, 5 * H + P, lanes))
+        kernel().lane_bwd_mt(n, *ctx.dims, *pointers, ptr(room), T * (5 * H + P), ptr(ydiff if d_err is not None else None), ptr(d_err))
+        return dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, None, d_w_o, d_b_o, d_p0, None, None
 
 
 def lane_layer(
@@ -359,6 +375,37 @@ def lane_layer(
     k = keep.contiguous() if keep is not None else None
     w_o, b_o = readout if readout is not None else (None, None)
     return _LaneLayer.apply(x, weight_ih, bias, weight_hh, weight_peephole, h, c, k, w_o, b_o)
+
+
+def lane_sse(
+    x: torch.Tensor,
+    weight_ih: torch.Tensor,
+    weight_hh: torch.Tensor,
+    bias: torch.Tensor,
+    weight_peephole: torch.Tensor | None,
+    readout: tuple[torch.Tensor, torch.Tensor],
+    target: torch.Tensor,
+    residual: bool,
+    p0: torch.Tensor | None = None,
+) -> torch.Tensor | None:
+    """Each sequence's ``sum_t sum_d (y - target)^2`` of a stack's readout, all in the lane kernel; ``None`` where it does not apply.
+
+    Teacher-forced (``p0`` None): ``x [M, B, T, I]``, ``y = w_o h + b_o`` (plus
+    the last ``P`` inputs where ``residual``). Free running: ``x`` is the
+    non-pose part ``[M, B, T, I - P]`` and ``p0 [M, B, P]`` the first pose, as
+    :func:`lstm_rollout`. ``target [M, B, T, P]``. Returns ``[M, B]``; neither the
+    predictions nor their gradient go through memory as tensors. It does not
+    apply where :func:`lane_layer` does not, nor to targets that need a gradient.
+    """
+    if x.dtype != torch.float32 or _kernel_for(x) is None or not _lanes_pay(x.shape[1]):
+        return None
+    if target.requires_grad or target.dtype != x.dtype or target.device != x.device:
+        return None
+    M, B = x.shape[:2]
+    zeros = x.new_zeros(M, B, weight_hh.shape[-1])
+    w_o, b_o = readout
+    err, _, _ = _LaneLayer.apply(x, weight_ih, bias, weight_hh, weight_peephole, zeros, zeros, None, w_o, b_o, p0, residual, target)
+    return err
 
 
 _KERNEL_THREADS: list[int | None] = [None]
@@ -413,6 +460,81 @@ def _aligned_empty(like: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
     flat = like.new_empty(n + 16)
     off = (-flat.data_ptr() % 64) // flat.element_size()
     return flat[off : off + n].view(shape)
+
+
+_use_count = getattr(torch._C, "_storage_Use_Count", None)
+
+
+class _ScratchPool:
+    """Reuses the lane kernel's large scratch buffers once nothing refers to them any more.
+
+    A training step allocates megabytes for the state the backward pass reads
+    (``work``: 4.5 MB for 10 models of a batch of 16) and frees them when the
+    graph goes; the allocator hands such blocks back to the system, and the
+    next step pays for fresh pages (measured: a stack's forward and backward
+    20 % slower). A buffer here is handed out again only when its storage has
+    no user but the pool (``torch._C._storage_Use_Count``; without it, nothing
+    is pooled), so a graph that is kept (``retain_graph``, or two graphs alive
+    at once) keeps its own. At most ``max_bytes`` stay pooled; the least
+    recently used free buffers go first.
+    """
+
+    def __init__(self, max_bytes: int = 256 << 20):
+        self.max_bytes = max_bytes
+        self._buffers: list[torch.Tensor] = []  # flat, most recently used last
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def _free(buf: torch.Tensor) -> bool:
+        # the pool's tensor and the storage object made for asking are the only users
+        return _use_count(buf.untyped_storage()._cdata) <= 2
+
+    def empty(self, like: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
+        """As :func:`_aligned_empty`, from a free pooled buffer of the same size where there is one."""
+        n = math.prod(shape) + 16
+        if _use_count is None or like.device.type != "cpu":
+            return _aligned_empty(like, shape)
+        with self._lock:
+            found = next(
+                (i for i in range(len(self._buffers) - 1, -1, -1)
+                 if self._buffers[i].numel() == n and self._buffers[i].dtype == like.dtype and self._free(self._buffers[i])),
+                None,
+            )
+            if found is None:
+                buf = like.new_empty(n)
+                self._buffers.append(buf)
+                self._trim()
+            else:
+                buf = self._buffers.pop(found)
+                self._buffers.append(buf)
+        off = (-buf.data_ptr() % 64) // buf.element_size()
+        return buf[off : off + n - 16].view(shape)
+
+    def _trim(self) -> None:
+        size = [b.numel() * b.element_size() for b in self._buffers]
+        total = sum(size)
+        keep = [True] * len(self._buffers)
+        for i, b in enumerate(self._buffers):  # the least recently used free ones first
+            if total <= self.max_bytes:
+                break
+            if self._free(b):
+                keep[i] = False
+                total -= size[i]
+        for i in range(len(self._buffers)):  # then those in use (their graphs still free them)
+            if total <= self.max_bytes:
+                break
+            if keep[i]:
+                keep[i] = False
+                total -= size[i]
+        self._buffers = [b for b, k in zip(self._buffers, keep) if k]
+
+    def clear(self) -> None:
+        """Drops every pooled buffer."""
+        with self._lock:
+            self._buffers.clear()
+
+
+_SCRATCH = _ScratchPool()
 
 
 def _kernel_for(x: torch.Tensor):

@@ -96,6 +96,49 @@ static inline vf vclamp(vf x, float lo, float hi) {
     return (vf)(((vi)vsplat(hi) & m) | ((vi)x & ~m));
 #endif
 }
+/* Lane l <-> p[l * stride] for l < nb (lanes past nb read as 0, never written): the
+   hardware gather / scatter where there is one and the offsets fit its 32-bit indices
+   (scalar copies into a vector's lanes go through memory and stall the loads after them) */
+typedef struct {
+    long stride, nb, hw;
+#if defined(__AVX512F__)
+    __m512i idx; __mmask16 k;
+#elif defined(__AVX2__)
+    __m256i idx, k;
+#endif
+} lanesel;
+static inline lanesel lanes_of(long stride, long nb) {
+    lanesel g;
+    g.stride = stride; g.nb = nb;
+    g.hw = stride >= 0 && stride * (LANES - 1) < 2147483647L;
+#if defined(__AVX512F__)
+    g.idx = _mm512_mullo_epi32(_mm512_set1_epi32((int)stride), _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15));
+    g.k = (__mmask16)(nb >= 16 ? 0xFFFF : (1u << nb) - 1);
+#elif defined(__AVX2__)
+    g.idx = _mm256_mullo_epi32(_mm256_set1_epi32((int)stride), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
+    g.k = _mm256_cmpgt_epi32(_mm256_set1_epi32((int)nb), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
+#else
+    g.hw = 0;
+#endif
+    return g;
+}
+static inline vf vgather(const float* p, const lanesel* g) {
+#if defined(__AVX512F__)
+    if (g->hw) return (vf)_mm512_mask_i32gather_ps(_mm512_setzero_ps(), g->k, g->idx, p, 4);
+#elif defined(__AVX2__)
+    if (g->hw) return (vf)_mm256_mask_i32gather_ps(_mm256_setzero_ps(), p, g->idx, _mm256_castsi256_ps(g->k), 4);
+#endif
+    vf v = {0};
+    for (long l = 0; l < g->nb; ++l) v[l] = p[l * g->stride];
+    return v;
+}
+static inline void vscatter(float* p, const lanesel* g, vf v) {
+#if defined(__AVX512F__)
+    if (g->hw) { _mm512_mask_i32scatter_ps(p, g->k, g->idx, (__m512)v, 4); return; }
+#endif
+    for (long l = 0; l < g->nb; ++l) p[l * g->stride] = v[l];
+}
+
 /* A branch-free expf (Cephes' polynomial, about 1 ulp), lane-wise */
 static inline vf vexp(vf x) {
     x = vclamp(x, -87.0f, 88.0f);
@@ -171,18 +214,21 @@ static inline void matvec_t(long n, long m, const float* W, long ld, const vf* d
 /* Rows r = t * ST + s * SS of sequence s = m * B + b (keep, hs, cs, ys and their gradients);
    x row (m, b, t) at x + m * sxm + b * sxb + t * sxt (features contiguous).
    hs, cs [rows, H] are written where not NULL; with a readout (wo [M, P, H], bo [M, P]) the
-   predictions ys [rows, P] = wo h + bo (+ the pose input where `residual`, which is for the
-   free-running mode only: its gradient reaches the pose through the feedback); hN, cN [M, B, H]
+   predictions ys [rows, P] = wo h + bo (+ the pose input, the last P inputs, where `residual`);
+   hN, cN [M, B, H]
    get the state after the last step. Free running (`feedback`, needs the readout): x holds
    only the first I - P features of each step; the last P inputs of step t are the
-   prediction of step t - 1 (p0 [M, B, P] at t = 0). */
+   prediction of step t - 1 (p0 [M, B, P] at t = 0). With targets `tg` (row (m, b, t) at
+   tg + m * stm + b * stb + t * stt, P contiguous; needs the readout) ys gets the differences
+   prediction - target instead, and err [M, B] each sequence's sum of their squares. */
 void lane_fwd(long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST, long SS,
               long m0, long m1, const float* x, long sxm, long sxb, long sxt, const float* wih, const float* bias,
               const float* whh, const float* wp, const float* wo, const float* bo,
               const float* h0, const float* c0, const float* p0, const float* keep,
-              vf* work, float* hs, float* cs, float* ys, float* hN, float* cN) {
+              vf* work, float* hs, float* cs, float* ys, float* hN, float* cN,
+              const float* tg, long stm, long stb, long stt, float* err) {
     long G = 4 * H, K = I + H, C = (B + LANES - 1) / LANES, NB = BLOCK(I, H), Ix = feedback ? I - P : I;
-    vf cp[H], hn[H], y[P > 0 ? P : 1], pc[P > 0 ? P : 1], zero = vsplat(0.0f);
+    vf cp[H], hn[H], y[P > 0 ? P : 1], pc[P > 0 ? P : 1], sq, zero = vsplat(0.0f);
     for (long m = m0; m < m1; ++m) {
         const float* Wi = wih + m * G * I;
         const float* Wh = whh + m * G * H;
@@ -191,6 +237,8 @@ void lane_fwd(long T, long M, long B, long I, long H, long P, long feedback, lon
         const float* Wo = wo ? wo + m * P * H : NULL;
         for (long c = 0; c < C; ++c) {
             long b0 = c * LANES, nb = B - b0 < LANES ? B - b0 : LANES, s0 = m * B + b0;
+            lanesel gx = lanes_of(sxb, nb), gk = lanes_of(SS, nb), gy = lanes_of(SS * P, nb), gh = lanes_of(SS * H, nb);
+            lanesel gt = lanes_of(stb, nb);
             for (long q = 0; q < H; ++q) { hn[q] = zero; cp[q] = zero; }
             for (long l = 0; l < nb; ++l)
                 for (long q = 0; q < H; ++q) { hn[q][l] = h0[(s0 + l) * H + q]; cp[q][l] = c0[(s0 + l) * H + q]; }
@@ -199,18 +247,18 @@ void lane_fwd(long T, long M, long B, long I, long H, long P, long feedback, lon
                 for (long l = 0; l < nb; ++l)
                     for (long o = 0; o < P; ++o) pc[o][l] = p0[(s0 + l) * P + o];
             }
+            sq = zero;
             for (long t = 0; t < T; ++t) {
                 vf* in = work + ((m * C + c) * T + t) * NB;
                 vf* hp = in + I;
                 vf* a = in + K; vf* cn = a + G; vf* h = hn;
                 long r0 = t * ST + s0 * SS;
                 vf k = vsplat(1.0f);
-                if (keep) for (long l = 0; l < nb; ++l) k[l] = keep[r0 + l * SS];
+                if (keep) k = vgather(keep + r0, &gk);
                 for (long q = 0; q < H; ++q) { hp[q] = hn[q] * k; cp[q] *= k; }
-                if (nb < LANES) for (long i = 0; i < Ix; ++i) in[i] = zero;
-                for (long l = 0; l < nb; ++l) {
-                    const float* xr = x + m * sxm + (b0 + l) * sxb + t * sxt;
-                    for (long i = 0; i < Ix; ++i) in[i][l] = xr[i];
+                {
+                    const float* xr = x + m * sxm + b0 * sxb + t * sxt;
+                    for (long i = 0; i < Ix; ++i) in[i] = vgather(xr + i, &gx);
                 }
                 if (feedback) for (long o = 0; o < P; ++o) in[Ix + o] = pc[o];
                 for (long j = 0; j < G; ++j) a[j] = vsplat(bm[j]);
@@ -232,19 +280,20 @@ void lane_fwd(long T, long M, long B, long I, long H, long P, long feedback, lon
                     matvec(P, H, Wo, H, h, y);
                     if (residual) for (long o = 0; o < P; ++o) y[o] += in[I - P + o];
                     if (feedback) for (long o = 0; o < P; ++o) pc[o] = y[o];
-                    for (long l = 0; l < nb; ++l) {
-                        float* yo = ys + (r0 + l * SS) * P;
-                        for (long o = 0; o < P; ++o) yo[o] = y[o][l];
+                    if (tg) {  /* lanes past nb compare with 0 and are not read */
+                        const float* tr = tg + m * stm + b0 * stb + t * stt;
+                        for (long o = 0; o < P; ++o) { y[o] -= vgather(tr + o, &gt); sq += y[o] * y[o]; }
                     }
+                    for (long o = 0; o < P; ++o) vscatter(ys + r0 * P + o, &gy, y[o]);
                 }
-                if (hs) for (long l = 0; l < nb; ++l) {
-                    float* ho = hs + (r0 + l * SS) * H;
-                    float* co = cs + (r0 + l * SS) * H;
-                    for (long q = 0; q < H; ++q) { ho[q] = h[q][l]; co[q] = cn[q][l]; }
+                if (hs) for (long q = 0; q < H; ++q) {
+                    vscatter(hs + r0 * H + q, &gh, h[q]);
+                    vscatter(cs + r0 * H + q, &gh, cn[q]);
                 }
             }
             for (long l = 0; l < nb; ++l)
                 for (long q = 0; q < H; ++q) { hN[(s0 + l) * H + q] = hn[q][l]; cN[(s0 + l) * H + q] = cp[q][l]; }
+            if (tg) for (long l = 0; l < nb; ++l) err[s0 + l] = sq[l];
         }
     }
 }
@@ -300,14 +349,16 @@ static void outer_sum(long T, long n, long m, const vf* d, long ldd, const vf* i
 /* Writes (does not accumulate) dx ([M, B, T, I] contiguous, or NULL), dwih [M, 4H, I],
    dbias [M, 4H], dwhh [M, 4H, H], dwp [M, 3, H], dwo [M, P, H], dbo [M, P] (each may be
    NULL), dh0 and dc0 [M, B, H], dp0 [M, B, P] (free running, may be NULL). Incoming gradients
-   (each may be NULL): dhs, dcs [rows, H], dys [rows, P], dhN, dcN [M, B, H]. dbuf: room for
-   one group's gradients, [T, 5H + P] vectors. dx is [M, B, T, I - P] when free running. */
+   (each may be NULL): dhs, dcs [rows, H], dys [rows, P], dhN, dcN [M, B, H]; or, for a forward
+   pass with targets, derr [M, B] (that of err) with ydiff [rows, P] (its ys): then
+   dys = 2 derr ydiff. dbuf: room for one group's gradients, [T, 5H + P] vectors. dx is
+   [M, B, T, I - P] when free running. */
 void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST, long SS,
               long m0, long m1, const vf* work, const float* wih, const float* whh, const float* wp,
               const float* wo, const float* c0, const float* keep, const float* dhs, const float* dcs,
               const float* dys, const float* dhN, const float* dcN,
               float* dx, float* dwih, float* dbias, float* dwhh, float* dwp, float* dwo, float* dbo,
-              float* dh0, float* dc0, float* dp0, vf* dbuf) {
+              float* dh0, float* dc0, float* dp0, vf* dbuf, const float* ydiff, const float* derr) {
     long G = 4 * H, K = I + H, C = (B + LANES - 1) / LANES, NB = BLOCK(I, H), Ix = feedback ? I - P : I;
     vf gp[P > 0 ? P : 1];  /* free running: the gradient of the pose input of step t + 1 (the prediction of t) */
     float sums[G * K + G + 3 * H + P * H + P];  /* d[W_ih W_hh] [G, K], bias, peepholes, W_o, b_o */
@@ -325,12 +376,15 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, lon
         for (long c = C - 1; c >= 0; --c) {
             long b0 = c * LANES, nb = B - b0 < LANES ? B - b0 : LANES, s0 = m * B + b0;
             const vf* grp = work + (m * C + c) * T * NB;
+            lanesel gk = lanes_of(SS, nb), gy = lanes_of(SS * P, nb), gh = lanes_of(SS * H, nb), gx = lanes_of(T * Ix, nb);
             vf* Y = dbuf + T * G;  /* the readout's gradients [T, P] */
             vf* Hs = Y + T * P;    /* h, recomputed [T, H] */
             for (long q = 0; q < H; ++q) { dh[q] = zero; dc[q] = zero; }
             if (dhN) for (long l = 0; l < nb; ++l) for (long q = 0; q < H; ++q) dh[q][l] = dhN[(s0 + l) * H + q];
             if (dcN) for (long l = 0; l < nb; ++l) for (long q = 0; q < H; ++q) dc[q][l] = dcN[(s0 + l) * H + q];
             for (long o = 0; o < P; ++o) gp[o] = zero;
+            vf we = zero;  /* 2 derr: dys = we * ydiff */
+            if (derr) for (long l = 0; l < nb; ++l) we[l] = 2.0f * derr[s0 + l];
             for (long t = T - 1; t >= 0; --t) {
                 const vf* in = grp + t * NB;
                 const vf* a = in + K; const vf* cn = a + G;
@@ -340,7 +394,7 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, lon
                 vf* D = dbuf + t * G;
                 long r0 = t * ST + s0 * SS;
                 vf k = vsplat(1.0f);
-                if (keep) for (long l = 0; l < nb; ++l) k[l] = keep[r0 + l * SS];
+                if (keep) k = vgather(keep + r0, &gk);
                 if (t) {
                     const vf* pc = in - NB + K + G;  /* c(t-1) */
                     for (long q = 0; q < H; ++q) cq[q] = pc[q] * k;
@@ -349,21 +403,13 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, lon
                     for (long l = 0; l < nb; ++l)
                         for (long q = 0; q < H; ++q) cq[q][l] = c0[(s0 + l) * H + q] * k[l];
                 }
-                if (dhs) for (long l = 0; l < nb; ++l) {
-                    const float* e = dhs + (r0 + l * SS) * H;
-                    for (long q = 0; q < H; ++q) dh[q][l] += e[q];
-                }
-                if (dcs) for (long l = 0; l < nb; ++l) {
-                    const float* e = dcs + (r0 + l * SS) * H;
-                    for (long q = 0; q < H; ++q) dc[q][l] += e[q];
-                }
+                if (dhs) for (long q = 0; q < H; ++q) dh[q] += vgather(dhs + r0 * H + q, &gh);
+                if (dcs) for (long q = 0; q < H; ++q) dc[q] += vgather(dcs + r0 * H + q, &gh);
                 if (Wo) {
                     vf* Yt = Y + t * P;
                     for (long o = 0; o < P; ++o) Yt[o] = zero;
-                    if (dys) for (long l = 0; l < nb; ++l) {
-                        const float* e = dys + (r0 + l * SS) * P;
-                        for (long o = 0; o < P; ++o) Yt[o][l] = e[o];
-                    }
+                    if (dys) for (long o = 0; o < P; ++o) Yt[o] = vgather(dys + r0 * P + o, &gy);
+                    if (derr) for (long o = 0; o < P; ++o) Yt[o] = we * vgather(ydiff + r0 * P + o, &gy);
                     if (feedback) for (long o = 0; o < P; ++o) Yt[o] += gp[o];
                     matvec_t(P, H, Wo, H, Yt, nx);
                     for (long q = 0; q < H; ++q) dh[q] += nx[q];
@@ -387,10 +433,9 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, lon
                 if (feedback) matvec_t(G, P, Wi + Ix, I, D, nx + Ix);
                 matvec_t(G, H, Wh, H, D, nx + I);
                 for (long q = 0; q < H; ++q) dh[q] = nx[I + q] * k;
-                if (dx) for (long l = 0; l < nb; ++l) {
-                    float* d = dx + ((s0 + l) * T + t) * Ix;
-                    for (long q = 0; q < Ix; ++q) d[q] = nx[q][l];
-                }
+                if (dx && residual && !feedback && Wo)  /* the pose input, added to the prediction */
+                    for (long o = 0; o < P; ++o) nx[I - P + o] += Y[t * P + o];
+                if (dx) for (long q = 0; q < Ix; ++q) vscatter(dx + (s0 * T + t) * Ix + q, &gx, nx[q]);
                 if (feedback)  /* the pose input is the last prediction: its gradient goes on to step t - 1 */
                     for (long o = 0; o < P; ++o) gp[o] = nx[Ix + o] + (residual ? dbuf[T * G + t * P + o] : zero);
             }
@@ -521,6 +566,7 @@ typedef struct {
     const float* x; long sxm, sxb, sxt;
     const float *wih, *bias, *whh, *wp, *wo, *bo, *h0, *c0, *p0, *keep;
     vf* work; float *hs, *cs, *ys, *hN, *cN;
+    const float* tg; long stm, stb, stt; float* err;
 } fwd_args;
 
 static void fwd_part(const void* ctx, long m0, long m1, long part) {
@@ -528,7 +574,7 @@ static void fwd_part(const void* ctx, long m0, long m1, long part) {
     (void)part;
     lane_fwd(a->T, a->M, a->B, a->I, a->H, a->P, a->feedback, a->residual, a->ST, a->SS, m0, m1, a->x, a->sxm,
              a->sxb, a->sxt, a->wih, a->bias, a->whh, a->wp, a->wo, a->bo, a->h0, a->c0, a->p0, a->keep, a->work,
-             a->hs, a->cs, a->ys, a->hN, a->cN);
+             a->hs, a->cs, a->ys, a->hN, a->cN, a->tg, a->stm, a->stb, a->stt, a->err);
 }
 
 /* lane_fwd over all M models, split in `parts` parts on as many threads */
@@ -536,9 +582,10 @@ void lane_fwd_mt(long parts, long T, long M, long B, long I, long H, long P, lon
                  long SS, const float* x, long sxm, long sxb, long sxt, const float* wih, const float* bias,
                  const float* whh, const float* wp, const float* wo, const float* bo,
                  const float* h0, const float* c0, const float* p0, const float* keep,
-                 vf* work, float* hs, float* cs, float* ys, float* hN, float* cN) {
+                 vf* work, float* hs, float* cs, float* ys, float* hN, float* cN,
+                 const float* tg, long stm, long stb, long stt, float* err) {
     fwd_args a = {T, M, B, I, H, P, feedback, residual, ST, SS, x, sxm, sxb, sxt, wih, bias, whh, wp, wo, bo,
-                  h0, c0, p0, keep, work, hs, cs, ys, hN, cN};
+                  h0, c0, p0, keep, work, hs, cs, ys, hN, cN, tg, stm, stb, stt, err};
     run_parts(fwd_part, &a, M, parts);
 }
 
@@ -547,13 +594,15 @@ typedef struct {
     const vf* work; const float *wih, *whh, *wp, *wo, *c0, *keep, *dhs, *dcs, *dys, *dhN, *dcN;
     float *dx, *dwih, *dbias, *dwhh, *dwp, *dwo, *dbo, *dh0, *dc0, *dp0;
     vf* dbuf; long dbuf_stride;
+    const float *ydiff, *derr;
 } bwd_args;
 
 static void bwd_part(const void* ctx, long m0, long m1, long part) {
     const bwd_args* a = ctx;
     lane_bwd(a->T, a->M, a->B, a->I, a->H, a->P, a->feedback, a->residual, a->ST, a->SS, m0, m1, a->work, a->wih,
              a->whh, a->wp, a->wo, a->c0, a->keep, a->dhs, a->dcs, a->dys, a->dhN, a->dcN, a->dx, a->dwih, a->dbias,
-             a->dwhh, a->dwp, a->dwo, a->dbo, a->dh0, a->dc0, a->dp0, a->dbuf + part * a->dbuf_stride);
+             a->dwhh, a->dwp, a->dwo, a->dbo, a->dh0, a->dc0, a->dp0, a->dbuf + part * a->dbuf_stride,
+             a->ydiff, a->derr);
 }
 
 /* lane_bwd over all M models in `parts` parts; dbuf holds `parts` rooms of dbuf_stride vectors */
@@ -562,9 +611,10 @@ void lane_bwd_mt(long parts, long T, long M, long B, long I, long H, long P, lon
                  const float* wo, const float* c0, const float* keep, const float* dhs, const float* dcs,
                  const float* dys, const float* dhN, const float* dcN,
                  float* dx, float* dwih, float* dbias, float* dwhh, float* dwp, float* dwo, float* dbo,
-                 float* dh0, float* dc0, float* dp0, vf* dbuf, long dbuf_stride) {
+                 float* dh0, float* dc0, float* dp0, vf* dbuf, long dbuf_stride,
+                 const float* ydiff, const float* derr) {
     bwd_args a = {T, M, B, I, H, P, feedback, residual, ST, SS, work, wih, whh, wp, wo, c0, keep, dhs, dcs, dys,
-                  dhN, dcN, dx, dwih, dbias, dwhh, dwp, dwo, dbo, dh0, dc0, dp0, dbuf, dbuf_stride};
+                  dhN, dcN, dx, dwih, dbias, dwhh, dwp, dwo, dbo, dh0, dc0, dp0, dbuf, dbuf_stride, ydiff, derr};
     run_parts(bwd_part, &a, M, parts);
 }
 
@@ -832,8 +882,8 @@ def _build() -> ctypes.CDLL | None:
         return None
     L, P = ctypes.c_long, ctypes.c_void_p
     lib.lane_count.argtypes, lib.lane_count.restype = [], L
-    lib.lane_fwd_mt.argtypes = [L] * 11 + [P, L, L, L] + [P] * 16
-    lib.lane_bwd_mt.argtypes = [L] * 11 + [P] * 23 + [L]
+    lib.lane_fwd_mt.argtypes = [L] * 11 + [P, L, L, L] + [P] * 16 + [P, L, L, L, P]
+    lib.lane_bwd_mt.argtypes = [L] * 11 + [P] * 23 + [L, P, P]
     for suf in ("f32", "f64"):
         getattr(lib, f"lstm_fwd_{suf}").argtypes = [L] * 6 + [P] * 10
         getattr(lib, f"lstm_bwd_{suf}").argtypes = [L] * 6 + [P] * 16

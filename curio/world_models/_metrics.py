@@ -63,8 +63,7 @@ def sequence_errors(model: LSTMWorldModel, batch: TensorDictBase) -> torch.Tenso
     """
     with torch.no_grad():
         x, y = model.training_pairs(batch)
-        pred, _ = model.forward_features(x)
-        return sse_per_sequence(pred, y)
+        return model.sequence_sse_features(x, y)
 
 
 def baseline_sequence_errors(model: LSTMWorldModel, batch: TensorDictBase) -> torch.Tensor:

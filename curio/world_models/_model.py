@@ -21,7 +21,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
-from ._cell import PeepholeLSTM, lstm_rollout
+from ._cell import PeepholeLSTM, lane_sse, lstm_rollout
 from ._features import FeatureLayout, NormalizationKind, PushFeatures, trajectory_tensors
 
 __all__ = ["LSTMWorldModel", "NestedKey"]
@@ -51,6 +51,12 @@ class _StackedLinear(nn.Module):
         shape = x.shape
         y = torch.baddbmm(self.bias.unsqueeze(1), x.reshape(M, -1, shape[-1]), self.weight.transpose(1, 2))
         return y.view(*shape[:-1], -1)
+
+
+def _sse(prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    from ._metrics import sse_per_sequence  # _metrics imports this module
+
+    return sse_per_sequence(prediction, target)
 
 
 def _time_mask(shape: torch.Size, device: torch.device) -> torch.Tensor:
@@ -257,6 +263,90 @@ class LSTMWorldModel(TensorDictModuleBase):
         if self.residual:
             y = y + x[..., self.layout.motor_dim + self.layout.effector_dim :]
         return y
+
+    def sequence_sse_features(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """Teacher-forced ``E_i = 1/(2L) sum_t sum_d (y' - y)^2`` of each sequence, in normalised units.
+
+        Equal (up to rounding) to ``sse_per_sequence(self.forward_features(x)[0], y)``,
+        and differentiable like it; where the compiled lane kernel runs, the
+        predictions never leave it: the differences, their squares and the
+        gradient of the error are all computed inside (a training step's
+        element-wise loss operations on ``[M, B, L, 6]`` tensors cost as much as
+        the kernel for a stack).
+
+        Args:
+            x: normalised features ``[(M,) B, L, 19]`` (a stack also takes ``[B, L, 19]``, shared).
+            y: normalised targets ``[(M,) B, L, 6]`` (or ``[B, L, 6]``, shared).
+
+        Returns:
+            ``[(M,) B]``.
+
+        Examples:
+            >>> model = LSTMWorldModel(num_models=2)
+            >>> x, y = torch.randn(2, 4, 9, 19), torch.randn(2, 4, 9, 6)
+            >>> e = model.sequence_sse_features(x, y)
+            >>> e.shape, torch.allclose(e, 0.5 * (model.forward_features(x)[0] - y).pow(2).sum((-1, -2)) / 9, atol=1e-6)
+            (torch.Size([2, 4]), True)
+        """
+        x, y, _ = self._shared(x, y, None)
+        fused = self._fused_sse(x, y, None)
+        if fused is not None:
+            return fused
+        pred, _ = self.forward_features(x)
+        return _sse(pred, y)
+
+    def free_run_sse_features(self, x_ctrl: torch.Tensor, p0: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """``E_i`` of each open-loop forecast: ``sse_per_sequence(self.free_run_features(x_ctrl, p0), y)``, fused as :meth:`sequence_sse_features`.
+
+        Examples:
+            >>> model = LSTMWorldModel()
+            >>> x_ctrl, p0, y = torch.randn(4, 9, 13), torch.randn(4, 6), torch.randn(4, 9, 6)
+            >>> e = model.free_run_sse_features(x_ctrl, p0, y)
+            >>> e.shape, torch.allclose(e, 0.5 * (model.free_run_features(x_ctrl, p0) - y).pow(2).sum((-1, -2)) / 9, atol=1e-6)
+            (torch.Size([4]), True)
+        """
+        x_ctrl, y, p0 = self._shared(x_ctrl, y, p0)
+        fused = self._fused_sse(x_ctrl, y, p0)
+        if fused is not None:
+            return fused
+        return _sse(self.free_run_features(x_ctrl, p0), y)
+
+    def _shared(self, x: torch.Tensor, y: torch.Tensor, p0: torch.Tensor | None):
+        """A stack's inputs with a batch shared by all models (``[B, ..]``) expanded to ``[M, B, ..]``."""
+        M = self.num_models
+        if M is None or x.dim() != 3:
+            return x, y, p0
+        x = x.unsqueeze(0).expand(M, *x.shape)
+        y = y.unsqueeze(0).expand(M, *y.shape) if y.dim() == 3 else y
+        p0 = p0.unsqueeze(0).expand(M, *p0.shape) if p0 is not None and p0.dim() == 2 else p0
+        return x, y, p0
+
+    def _fused_sse(self, x: torch.Tensor, y: torch.Tensor, p0: torch.Tensor | None) -> torch.Tensor | None:
+        """:meth:`sequence_sse_features` (``p0`` None) or :meth:`free_run_sse_features` in the lane kernel; ``None`` where it does not run."""
+        if self.lstm.compile:
+            return None
+        squeeze = self.num_models is None
+        M = 1 if squeeze else self.num_models
+        P = self.layout.polyflap_dim
+        k = self.layout.motor_dim + self.layout.effector_dim
+        if squeeze:
+            if x.dim() != 3 or (p0 is not None and p0.dim() != 2):
+                return None
+            x, y, p0 = x.unsqueeze(0), y.unsqueeze(0), None if p0 is None else p0.unsqueeze(0)
+        width = k if p0 is not None else k + P
+        if x.dim() != 4 or x.shape[0] != M or x.shape[-1] != width or y.shape != (*x.shape[:3], P):
+            return None  # the unfused path says what is wrong
+        if p0 is not None and p0.shape != (*x.shape[:2], P):
+            return None
+        w_ih, w_hh, b, w_p = self.lstm._stacked()
+        hw, hb = self.head.weight, self.head.bias
+        if squeeze:
+            hw, hb = hw.unsqueeze(0), hb.unsqueeze(0)
+        s = lane_sse(x, w_ih, w_hh, b, w_p, (hw, hb), y, self.residual, p0)
+        if s is None:
+            return None
+        e = s * (0.5 / y.shape[-2])
+        return e[0] if squeeze else e
 
     def free_run_features(self, x_ctrl: torch.Tensor, p0: torch.Tensor) -> torch.Tensor:
         """Runs the model on its own predictions (open loop), in normalised units; differentiable.

@@ -27,7 +27,6 @@ import torch
 from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
-from ._metrics import sse_per_sequence
 from ._model import LSTMWorldModel
 
 __all__ = [
@@ -36,6 +35,7 @@ __all__ = [
     "make_train_config",
     "make_world_model",
     "make_optimizer",
+    "train_on_features",
     "train_on_sequences",
     "WorldModelTrainer",
     "FitResult",
@@ -197,21 +197,48 @@ def _clip_per_model(model: LSTMWorldModel, max_norm: float) -> None:
         g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
 
 
-def _step_tensors(
+def train_on_features(
     model: LSTMWorldModel,
     optimizer: torch.optim.Optimizer,
     x: torch.Tensor,
     y: torch.Tensor,
-    grad_clip: float | None,
+    *,
+    grad_clip: float | None = None,
     open_loop: tuple[torch.Tensor, torch.Tensor, float] | None = None,
 ) -> torch.Tensor:
-    pred, _ = model.forward_features(x)
-    per_seq = sse_per_sequence(pred, y)  # [(M,) B], 1/(2L) sum
+    """One update on normalised feature tensors: the step :func:`fit` takes for each batch.
+
+    The loss is RNNLIB's ``1/2 sum_t sum_d (y - y')^2`` of each sequence (the
+    errors of :meth:`LSTMWorldModel.sequence_sse_features`, fused into the
+    kernel where it runs), averaged over the batch and summed over the models
+    of a stack, plus ``weight`` times the same loss of the free-running
+    forecast when ``open_loop = (x_ctrl, p0, weight)`` is given.
+
+    Args:
+        model: a single model or a stack of ``M``.
+        optimizer: over ``model``'s parameters.
+        x: inputs ``[(M,) B, L, 19]`` (see :meth:`LSTMWorldModel.training_pairs`).
+        y: targets ``[(M,) B, L, 6]``.
+        grad_clip: clip each model's gradient norm.
+        open_loop: ``(x_ctrl [(M,) B, L, 13], p0 [(M,) B, 6], weight)`` (see
+            :meth:`LSTMWorldModel.open_loop_pairs`).
+
+    Returns:
+        the teacher-forced mean error ``E_i`` of the batch before the update: a scalar, or ``[M]``.
+
+    Examples:
+        >>> model = LSTMWorldModel(num_models=2)
+        >>> opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+        >>> x, y = torch.randn(2, 4, 9, 19), torch.randn(2, 4, 9, 6)
+        >>> before = train_on_features(model, opt, x, y)
+        >>> bool((model.sequence_sse_features(x, y).mean(-1) < before).all())
+        True
+    """
+    per_seq = model.sequence_sse_features(x, y)  # [(M,) B], 1/(2L) sum
     loss = (per_seq * y.shape[-2]).mean(-1).sum()
     if open_loop is not None:
         x_ctrl, p0, weight = open_loop
-        free = model.free_run_features(x_ctrl, p0)
-        loss = loss + weight * (sse_per_sequence(free, y) * y.shape[-2]).mean(-1).sum()
+        loss = loss + weight * (model.free_run_sse_features(x_ctrl, p0, y) * y.shape[-2]).mean(-1).sum()
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     if grad_clip is not None:
@@ -255,7 +282,7 @@ def train_on_sequences(
     if open_loop_weight > 0:
         x_ctrl, p0, _ = model.open_loop_pairs(batch)
         ol = (x_ctrl, p0, float(open_loop_weight))
-    return _step_tensors(model, optimizer, x, y, grad_clip, ol)
+    return train_on_features(model, optimizer, x, y, grad_clip=grad_clip, open_loop=ol)
 
 
 class WorldModelTrainer:
@@ -422,7 +449,7 @@ def fit(
                 xb, yb = xb[0], yb[0]
                 if ol is not None:
                     ol = (ol[0][0], ol[1][0], ol[2])
-            err = _step_tensors(model, optimizer, xb, yb, config.grad_clip, ol)
+            err = train_on_features(model, optimizer, xb, yb, grad_clip=config.grad_clip, open_loop=ol)
             train_err += err.reshape(Mx) * idx.shape[1]
         train_err /= N
         if config.lr_decay != 1.0:
@@ -430,12 +457,13 @@ def fit(
                 group["lr"] *= config.lr_decay
         model.eval()
         with torch.no_grad():
-            pred, _ = model.forward_features(x_te[0] if M is None else x_te)
-            test_err = sse_per_sequence(pred, y_te[0] if M is None else y_te).reshape(Mx, -1).mean(-1)
+            test_err = model.sequence_sse_features(x_te[0] if M is None else x_te, y_te[0] if M is None else y_te)
+            test_err = test_err.reshape(Mx, -1).mean(-1)
             crit = test_err
             if use_ol:
-                free = model.free_run_features(c_te[0] if M is None else c_te, p0_te[0] if M is None else p0_te)
-                test_ol = sse_per_sequence(free, y_te[0] if M is None else y_te).reshape(Mx, -1).mean(-1)
+                test_ol = model.free_run_sse_features(
+                    c_te[0] if M is None else c_te, p0_te[0] if M is None else p0_te, y_te[0] if M is None else y_te
+                ).reshape(Mx, -1).mean(-1)
                 crit = test_err + config.open_loop_weight * test_ol
         if not bool(torch.isfinite(crit).all()):
             crit = torch.nan_to_num(crit, nan=math.inf)

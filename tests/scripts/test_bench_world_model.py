@@ -20,10 +20,11 @@ def test_bench_runs_and_writes_every_row(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads(out.read_text())
     sec = res["seconds_per_epoch"]
-    for row in ("nn.LSTM b=1", "peephole eager b=1", "nn.LSTM b=16", "peephole eager b=16",
-                "3 folds batched b=16", "3 folds sequential b=16"):
+    for row in ("nn.LSTM b=1", "peephole eager b=1", "nn.LSTM b=16", "peephole eager b=16"):
         assert sec[row] > 0, row
-    assert len(res["folds_epochs"]["batched"]) == 2 and len(res["folds_epochs"]["sequential"]) == 2
-    ratio = res["ratios"]["sequential / batched, 3 folds"]
-    assert ratio == sec["3 folds sequential b=16"] / sec["3 folds batched b=16"]
-    assert "sequential / batched, 3 folds" in proc.stdout
+    for label in ("train step", "plain SGD"):
+        assert len(res["folds_epochs"][label]["batched"]) == 2 and len(res["folds_epochs"][label]["sequential"]) == 2
+        batched, sequential = sec[f"3 folds batched b=16, {label}"], sec[f"3 folds sequential b=16, {label}"]
+        assert batched == min(res["folds_epochs"][label]["batched"]) > 0
+        assert res["ratios"][f"sequential / batched, 3 folds, {label}"] == sequential / batched
+        assert f"sequential / batched, 3 folds, {label}" in proc.stdout

@@ -253,32 +253,108 @@ def test_lane_kernel_threads_split_models_without_changing_a_bit():
         assert all(torch.equal(a, b) for a, b in zip(grads, results[0][1]))
 
 
+def _avx2_compiles() -> bool:
+    import shutil
+    import subprocess
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        return False
+    probe = subprocess.run([cc, "-mavx2", "-mfma", "-x", "c", "-E", "-dM", "-"], input="", capture_output=True, text=True)
+    with open("/proc/cpuinfo") as f:
+        return probe.returncode == 0 and " avx2 " in f.read()
+
+
 @needs_kernel
-def test_portable_kernel_build_agrees(tmp_path):
-    # the build without -march=native (8 lanes) gives the same numbers up to rounding
+@pytest.mark.parametrize("flags", ["-O3", "-O3 -mavx2 -mfma"])
+def test_portable_kernel_build_agrees(tmp_path, flags):
+    # the builds without -march=native (8 lanes; scalar lane copies, or AVX2 gathers) give the same
+    # numbers up to rounding: the layer, and the fused errors of a stack whose second lane group
+    # is partly empty (masked gathers)
     import os
     import subprocess
     import sys
 
+    if "avx2" in flags and not _avx2_compiles():
+        pytest.skip("no AVX2 here")
     code = (
         "import torch\n"
+        "from curio.world_models import LSTMWorldModel\n"
         "from curio.world_models._kernel import lane_count\n"
         "from curio.world_models._cell import fused_lstm_scan\n"
         "g = torch.Generator().manual_seed(0)\n"
         "a = [torch.randn(2, 11, 6, 5, generator=g), 0.4 * torch.randn(2, 24, 5, generator=g),\n"
         "     0.4 * torch.randn(2, 24, 6, generator=g), torch.zeros(2, 24), 0.4 * torch.randn(2, 3, 6, generator=g),\n"
         "     torch.zeros(2, 11, 6), torch.zeros(2, 11, 6)]\n"
-        "print(lane_count(), float(fused_lstm_scan(*a)[0].sum()))\n"
+        "model = LSTMWorldModel(num_models=2, generator=torch.Generator().manual_seed(1))\n"
+        "x, y = torch.randn(2, 11, 7, 19, generator=g), torch.randn(2, 11, 7, 6, generator=g)\n"
+        "print(lane_count(), float(fused_lstm_scan(*a)[0].sum()), float(model.sequence_sse_features(x, y).sum()))\n"
     )
-    env = {**os.environ, "CURIO_KERNEL_CFLAGS": "-O3", "CURIO_KERNEL_CACHE": str(tmp_path)}
+    env = {**os.environ, "CURIO_KERNEL_CFLAGS": flags, "CURIO_KERNEL_CACHE": str(tmp_path)}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.split()
     g = torch.Generator().manual_seed(0)
     a = [torch.randn(2, 11, 6, 5, generator=g), 0.4 * torch.randn(2, 24, 5, generator=g),
          0.4 * torch.randn(2, 24, 6, generator=g), torch.zeros(2, 24), 0.4 * torch.randn(2, 3, 6, generator=g),
          torch.zeros(2, 11, 6), torch.zeros(2, 11, 6)]
     ref = float(lstm_scan(*[t.double() for t in a])[0].sum())
+    model = LSTMWorldModel(num_models=2, generator=torch.Generator().manual_seed(1)).double()
+    x, y = torch.randn(2, 11, 7, 19, generator=g), torch.randn(2, 11, 7, 6, generator=g)
+    with torch.no_grad():
+        ref_err = float(model.sequence_sse_features(x.double(), y.double()).sum())
     assert int(out[0]) == 8
     assert float(out[1]) == pytest.approx(ref, abs=1e-4)
+    assert float(out[2]) == pytest.approx(ref_err, rel=1e-5)
+
+
+@needs_kernel
+@pytest.mark.parametrize("free_running", [False, True])
+@pytest.mark.parametrize("residual", [True, False])
+@pytest.mark.parametrize("M, B, shared", [(None, 16, False), (3, 21, False), (3, 17, True), (2, 2, False)])
+def test_fused_errors_equal_the_predictions_scored_in_pytorch(monkeypatch, free_running, residual, M, B, shared):
+    # E_i computed inside the kernel (differences, squares, their gradient) against the model's
+    # predictions scored by sse_per_sequence in float64 PyTorch: values, the gradients of every
+    # parameter and of the inputs; B = 21, 17: a padded lane group, shared: one batch for the
+    # whole stack, B = 2: too few for a lane group (the unfused path)
+    from curio.world_models import sse_per_sequence
+
+    g = _g(8)
+    model = LSTMWorldModel(num_models=M, residual=residual, init_range=0.3, generator=g)
+    lead = () if M is None or shared else (M,)
+    L = 9
+    x = torch.randn(*lead, B, L, 19, generator=g)
+    y = torch.randn(*lead, B, L, 6, generator=g)
+    w = torch.randn(*((M,) if M else ()), B, generator=g)
+
+    def run(m, dtype):
+        xs = x.to(dtype).requires_grad_(True)
+        ys = y.to(dtype)
+        xe, ye = (xs.expand(M, *xs.shape), ys.expand(M, *ys.shape)) if shared else (xs, ys)
+        if free_running:
+            xc, p0 = xs[..., :13], xs[..., 0, 13:]
+            fused = m.free_run_sse_features(xc, p0, ys)
+            ref = lambda: sse_per_sequence(m.free_run_features(xe[..., :13], xe[..., 0, 13:]), ye)  # noqa: E731
+        else:
+            fused = m.sequence_sse_features(xs, ys)
+            ref = lambda: sse_per_sequence(m.forward_features(xs)[0], ye)  # noqa: E731
+        return fused, torch.autograd.grad((fused * w.to(dtype)).sum(), [xs, *m.parameters()]), ref
+
+    e32, g32, _ = run(model, torch.float32)
+    monkeypatch.setattr(_cell, "_kernel_for", lambda x: None)
+    ref_model = model.clone().double()
+    e64, g64, ref = run(ref_model, torch.float64)
+    assert e32.shape == ((M,) if M else ()) + (B,)
+    torch.testing.assert_close(e64, ref(), atol=1e-12, rtol=1e-12)  # the unfused path is sse_per_sequence itself
+    torch.testing.assert_close(e32.double(), e64, atol=1e-5, rtol=1e-5)
+    for a, b in zip(g32, g64):
+        torch.testing.assert_close(a.double(), b, atol=1e-4, rtol=1e-4)
+
+
+def test_fused_errors_check_their_arguments():
+    model = LSTMWorldModel(num_models=2)
+    with pytest.raises(ValueError, match="prediction and target"):
+        model.sequence_sse_features(torch.randn(2, 16, 9, 19), torch.randn(2, 16, 8, 6))
+    with pytest.raises(ValueError, match="PeepholeLSTM"):
+        model.sequence_sse_features(torch.randn(2, 16, 9, 18), torch.randn(2, 16, 9, 6))
 
 
 @pytest.mark.parametrize("M", [None, 3])
@@ -387,3 +463,45 @@ def test_kernel_threads_work_in_a_forked_child():
 
 def _scan_in_child(args, keep):
     return fused_lstm_scan(*[a.detach() if a is not None else None for a in args], keep)[0]
+
+
+@needs_kernel
+def test_scratch_buffers_are_reused_only_once_free():
+    # the lane kernel's state for the backward pass comes from a pool: a step after a finished
+    # one gets the same buffer; a graph still alive keeps its own, so two graphs alive at once
+    # and a retained graph differentiated twice give the gradients of separate runs
+    pool = _cell._SCRATCH
+    pool.clear()
+    model = LSTMWorldModel(num_models=3, init_range=0.3, generator=_g(9))
+    g = _g(10)
+    xs = [torch.randn(3, 16, 9, 19, generator=g) for _ in range(2)]
+    ys = [torch.randn(3, 16, 9, 6, generator=g) for _ in range(2)]
+    params = list(model.parameters())
+
+    def grads(i, **kw):
+        return torch.autograd.grad(model.sequence_sse_features(xs[i], ys[i]).sum(), params, **kw)
+
+    ref = [grads(0), grads(1)]
+    n_after_two_steps = len(pool._buffers)  # one work buffer and one room buffer, reused
+    assert n_after_two_steps == 2
+    e0 = model.sequence_sse_features(xs[0], ys[0]).sum()  # alive ...
+    e1 = model.sequence_sse_features(xs[1], ys[1]).sum()  # ... so this one needs a buffer of its own
+    assert len(pool._buffers) == 3
+    for got, want in zip((torch.autograd.grad(e1, params), torch.autograd.grad(e0, params, retain_graph=True)), (ref[1], ref[0])):
+        assert all(torch.equal(a, b) for a, b in zip(got, want))
+    grads(1)  # another step in between reuses a free buffer, not e0's
+    again = torch.autograd.grad(e0, params)
+    assert all(torch.equal(a, b) for a, b in zip(again, ref[0]))
+
+
+def test_scratch_pool_keeps_to_its_size():
+    pool = _cell._ScratchPool(max_bytes=3 * 4 * (1000 + 16))
+    like = torch.empty(1)
+    held = [pool.empty(like, (1000,)) for _ in range(3)]  # in use: three buffers
+    assert len(pool._buffers) == 3
+    a = pool.empty(like, (1000,))  # a fourth: over the size, the oldest (in use) leaves the pool
+    assert len(pool._buffers) == 3 and a.data_ptr() % 64 == 0
+    del held
+    b = pool.empty(like, (1000,))  # free ones are handed out again
+    assert any(b.data_ptr() - buf.data_ptr() in range(0, 64) for buf in pool._buffers)
+    assert len(pool._buffers) == 3
