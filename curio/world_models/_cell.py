@@ -34,6 +34,7 @@ batched computation, used to train the folds of a cross-validation together.
 from __future__ import annotations
 
 import math
+import os
 import threading
 from collections.abc import Callable
 
@@ -535,6 +536,8 @@ class _ScratchPool:
 
 
 _SCRATCH = _ScratchPool()
+if hasattr(os, "register_at_fork"):  # a child must not inherit a lock another thread held
+    os.register_at_fork(after_in_child=lambda: setattr(_SCRATCH, "_lock", threading.Lock()))
 
 
 def _kernel_for(x: torch.Tensor):

@@ -260,7 +260,7 @@ def _avx2_compiles() -> bool:
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         return False
-    probe = subprocess.run([cc, "-mavx2", "-mfma", "-x", "c", "-E", "-dM", "-"], input="", capture_output=True, text=True)
+    probe = subprocess.run([cc, "-mavx2", "-mfma", "-x", "c", "-E", "-dM", "-"], input="", capture_output=True, text=True, check=False)
     with open("/proc/cpuinfo") as f:
         return probe.returncode == 0 and " avx2 " in f.read()
 
@@ -332,10 +332,10 @@ def test_fused_errors_equal_the_predictions_scored_in_pytorch(monkeypatch, free_
         if free_running:
             xc, p0 = xs[..., :13], xs[..., 0, 13:]
             fused = m.free_run_sse_features(xc, p0, ys)
-            ref = lambda: sse_per_sequence(m.free_run_features(xe[..., :13], xe[..., 0, 13:]), ye)  # noqa: E731
+            ref = lambda: sse_per_sequence(m.free_run_features(xe[..., :13], xe[..., 0, 13:]), ye)
         else:
             fused = m.sequence_sse_features(xs, ys)
-            ref = lambda: sse_per_sequence(m.forward_features(xs)[0], ye)  # noqa: E731
+            ref = lambda: sse_per_sequence(m.forward_features(xs)[0], ye)
         return fused, torch.autograd.grad((fused * w.to(dtype)).sum(), [xs, *m.parameters()]), ref
 
     e32, g32, _ = run(model, torch.float32)
@@ -503,5 +503,5 @@ def test_scratch_pool_keeps_to_its_size():
     assert len(pool._buffers) == 3 and a.data_ptr() % 64 == 0
     del held
     b = pool.empty(like, (1000,))  # free ones are handed out again
-    assert any(b.data_ptr() - buf.data_ptr() in range(0, 64) for buf in pool._buffers)
+    assert any(b.data_ptr() - buf.data_ptr() in range(64) for buf in pool._buffers)
     assert len(pool._buffers) == 3
