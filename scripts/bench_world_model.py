@@ -10,7 +10,8 @@ trained one after another, twice: with the step cross-validation takes
 preset: Adam, the fused errors, the open-loop loss) and with the
 plain SGD step. Both rows of a pair actually run, ``--epochs`` epochs each,
 alternating epoch by epoch; each reports its fastest epoch, the one least
-disturbed by other load. Every row runs
+disturbed by other load. The compiled rows come last (after torch.compile
+the whole process runs slower). Every row runs
 ``--measure`` sequences per epoch (default: all of them) after one warm-up
 batch and scales to the epoch. ``--threads`` (torch's intra-op threads) and
 ``--kernel-threads`` (the compiled kernel's, over the models of a stack) apply
@@ -128,12 +129,6 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
         meas = max(1, min(n_batches, -(-measure // b)))
         sec[f"nn.LSTM b={b}"] = _epoch_time(lstm_step(b), n_batches, meas)
         sec[f"peephole eager b={b}"] = _epoch_time(model_step(b), n_batches, meas)
-        if cfg.compile:
-            t0 = time.perf_counter()
-            step = model_step(b, compile=True)
-            step()
-            results[f"compile_seconds b={b}"] = time.perf_counter() - t0
-            sec[f"peephole compiled b={b}"] = _epoch_time(step, n_batches, meas)
         print({k: round(v, 3) for k, v in sec.items()}, flush=True)
     # F folds: one stacked model against F single models run one after the other, cfg.epochs
     # epochs each; the two rows alternate epoch by epoch, so that a load that comes and goes
@@ -169,6 +164,17 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             sec[f"{F} folds sequential b={B}, {label}"] / sec[f"{F} folds batched b={B}, {label}"]
         )
         print({k: round(v, 3) for k, v in sec.items() if "folds" in k}, flush=True)
+    if cfg.compile:
+        # last: once torch.compile has run, the process is slower at everything else (measured:
+        # the plain-SGD folds ratio 3.7-3.8x after it, 4.2-4.3x without)
+        for b in (1, B):
+            n_batches = -(-N // b)
+            meas = max(1, min(n_batches, -(-measure // b)))
+            t0 = time.perf_counter()
+            step = model_step(b, compile=True)
+            step()
+            results[f"compile_seconds b={b}"] = time.perf_counter() - t0
+            sec[f"peephole compiled b={b}"] = _epoch_time(step, n_batches, meas)
     if cfg.compile:
         ratios["peephole compiled / nn.LSTM, b=1"] = sec["peephole compiled b=1"] / sec["nn.LSTM b=1"]
         ratios[f"peephole compiled / nn.LSTM, b={B}"] = sec[f"peephole compiled b={B}"] / sec[f"nn.LSTM b={B}"]
