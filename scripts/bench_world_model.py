@@ -175,7 +175,6 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             step()
             results[f"compile_seconds b={b}"] = time.perf_counter() - t0
             sec[f"peephole compiled b={b}"] = _epoch_time(step, n_batches, meas)
-    if cfg.compile:
         ratios["peephole compiled / nn.LSTM, b=1"] = sec["peephole compiled b=1"] / sec["nn.LSTM b=1"]
         ratios[f"peephole compiled / nn.LSTM, b={B}"] = sec[f"peephole compiled b={B}"] / sec[f"nn.LSTM b={B}"]
     results["ratios"] = ratios

@@ -371,7 +371,7 @@ def lane_layer(
     ``readout = (weight [M, P, H], bias [M, P])``. Returns ``(hs, cs, hN, cN)``,
     or with a readout ``(ys, hN, cN)``.
     """
-    if x.dtype != torch.float32 or _kernel_for(x) is None or not _lanes_pay(x.shape[1]):
+    if not _lanes_apply(x):
         return None
     k = keep.contiguous() if keep is not None else None
     w_o, b_o = readout if readout is not None else (None, None)
@@ -398,7 +398,7 @@ def lane_sse(
     predictions nor their gradient go through memory as tensors. It does not
     apply where :func:`lane_layer` does not, nor to targets that need a gradient.
     """
-    if x.dtype != torch.float32 or _kernel_for(x) is None or not _lanes_pay(x.shape[1]):
+    if not _lanes_apply(x):
         return None
     if target.requires_grad or target.dtype != x.dtype or target.device != x.device:
         return None
@@ -443,6 +443,11 @@ def kernel_threads() -> int:
 def _parts(M: int) -> int:
     """In how many parts (threads) the lane kernel splits ``M`` models."""
     return max(1, min(kernel_threads(), M))
+
+
+def _lanes_apply(x: torch.Tensor) -> bool:
+    """Whether the lane kernel runs ``x [M, B, ..]``: float32 on the CPU with a kernel, and a batch for which the lanes pay."""
+    return x.dtype == torch.float32 and _kernel_for(x) is not None and _lanes_pay(x.shape[1])
 
 
 def _lanes_pay(batch: int) -> bool:
@@ -848,7 +853,7 @@ def lstm_rollout(
     """
     M, B, L, Ic = x_ctrl.shape
     H = weight_hh.shape[-1]
-    if x_ctrl.dtype == torch.float32 and _kernel_for(x_ctrl) is not None and _lanes_pay(B):
+    if _lanes_apply(x_ctrl):
         zeros = x_ctrl.new_zeros(M, B, H)
         ys, _, _ = _LaneLayer.apply(
             x_ctrl, weight_ih, bias, weight_hh, weight_peephole, zeros, zeros, None, head_weight, head_bias, p0, residual

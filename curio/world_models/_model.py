@@ -270,9 +270,9 @@ class LSTMWorldModel(TensorDictModuleBase):
         Equal (up to rounding) to ``sse_per_sequence(self.forward_features(x)[0], y)``,
         and differentiable like it; where the compiled lane kernel runs, the
         predictions never leave it: the differences, their squares and the
-        gradient of the error are all computed inside (a training step's
-        element-wise loss operations on ``[M, B, L, 6]`` tensors cost as much as
-        the kernel for a stack).
+        gradient of the error are all computed inside (measured: a single
+        model's training step 11 % faster, for the few torch operations it
+        saves; a stack's no faster).
 
         Args:
             x: normalised features ``[(M,) B, L, 19]`` (a stack also takes ``[B, L, 19]``, shared).
