@@ -3,7 +3,12 @@
 :class:`IAC` is the interest model of the paper's active-learning loop: it
 splits the motor-command box into regions by the variance of the sensory
 outcomes, tracks each region's learning progress and picks the next command
-epsilon-greedily by learning progress (:mod:`curio.intrinsic._iac`).
+epsilon-greedily by learning progress (:mod:`curio.intrinsic._iac`). Its
+rivals, with the same region tree, are :class:`RIAC` (R-IAC-style: split
+where progress differs most, choice in proportion to progress),
+:class:`ErrorMaxInterest` (the region of highest recent error) and
+:class:`UniformInterest` (uniform choice, with or without the partition)
+(:mod:`curio.intrinsic._interest`).
 :class:`RegionLearner` keeps a world model and a replay buffer per region and
 :class:`CuriosityPolicy` drives a TorchRL collector with it
 (:mod:`curio.intrinsic._curiosity`); :class:`RegionEnsemble` routes sequences
@@ -32,6 +37,7 @@ from curio.intrinsic._experiment import (
     run_loop,
 )
 from curio.intrinsic._reward import LearningProgressReward, PredictionErrorReward
+from curio.intrinsic._interest import INTEREST_MODELS, RIAC, ErrorMaxInterest, UniformInterest
 from curio.intrinsic._iac import (
     EMPTY_REGION_SCORE,
     IAC,
@@ -62,7 +68,11 @@ __all__ = [
     "EMPTY_REGION_SCORE",
     "IAC",
     "IACOptions",
+    "INTEREST_MODELS",
     "InterestModel",
+    "RIAC",
+    "ErrorMaxInterest",
+    "UniformInterest",
     "Region",
     "SplitEvent",
     "learning_progress",

@@ -34,7 +34,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from curio.envs import THETA_RANGE_DEG, check_start_positions, command_to_action, start_position_xyz
 from curio.envs._scene import PolyflapSpec
-from curio.intrinsic._iac import IAC, SplitEvent, windows_from_kappa
+from curio.intrinsic._iac import IAC, InterestModel, SplitEvent, windows_from_kappa
 from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer, open_loop_forecast, pose_errors
 from curio.world_models import sequence_errors as _sequence_errors
 from curio.world_models import fit, train_on_sequences
@@ -218,6 +218,18 @@ class RegionLearner:
             ``options.replay_prior`` a region's updates replay those that lie
             in it alongside its own. They do not count as the region's samples.
         seed: seed of every random draw (command choice and replay sampling).
+        interest: the interest model that chooses the commands and grows the
+            regions. None (default): :class:`~curio.intrinsic.IAC` as in the
+            paper. A factory (e.g. the class :class:`~curio.intrinsic.RIAC`,
+            :class:`~curio.intrinsic.ErrorMaxInterest`,
+            :class:`~curio.intrinsic.UniformInterest`, or a
+            ``functools.partial`` of one) is called as IAC is, with
+            ``(space.low, space.high, kappa=, tau=, theta=, epsilon=,
+            n_candidates=, seed=2 * seed + 1, candidate_sampler=space.sampler)``
+            from ``options``. An instance (an :class:`~curio.intrinsic.IAC` or
+            subclass over ``space``'s box, with no sample yet) is used as it
+            is: ``options``' kappa, windows, epsilon and n_candidates are then
+            its own business. Either way it is :attr:`iac`.
 
     Examples:
         >>> from curio.world_models import LSTMWorldModel
@@ -238,6 +250,7 @@ class RegionLearner:
         *,
         prior: TensorDictBase | None = None,
         seed: int = 0,
+        interest: IAC | Callable[..., IAC] | None = None,
     ) -> None:
         model.features.check_fitted()
         if prior is not None and prior.batch_dims != 2:
@@ -250,12 +263,7 @@ class RegionLearner:
         self.options = options or LearnerOptions()
         self.train_config = train_config or TrainConfig()
         self.seed = int(seed)
-        tau, theta = self.options.windows()
-        kappa = self.options.kappa if self.options.split else 2**31 - 1
-        self.iac = IAC(
-            space.low, space.high, kappa=kappa, tau=tau, theta=theta, epsilon=self.options.epsilon,
-            n_candidates=self.options.n_candidates, seed=2 * self.seed + 1, candidate_sampler=space.sampler,
-        )
+        self.iac = self._make_interest(interest, space)
         self.iac.add_split_callback(self._on_split)
         self.generator = torch.Generator().manual_seed(2 * self.seed)
         self.models: dict[int, LSTMWorldModel] = {0: model.clone()}
@@ -264,6 +272,30 @@ class RegionLearner:
         self.pending: Tensor | None = None
         self.pending_random: bool | None = None
         self.history: list[dict[str, Any]] = []
+
+    def _make_interest(self, interest: IAC | Callable[..., IAC] | None, space: PushCommandSpace) -> IAC:
+        """The interest model: IAC by default, a factory's product, or a fresh instance (checked)."""
+        if interest is None or (callable(interest) and not isinstance(interest, InterestModel)):
+            tau, theta = self.options.windows()
+            kappa = self.options.kappa if self.options.split else 2**31 - 1
+            made = (interest or IAC)(
+                space.low, space.high, kappa=kappa, tau=tau, theta=theta, epsilon=self.options.epsilon,
+                n_candidates=self.options.n_candidates, seed=2 * self.seed + 1, candidate_sampler=space.sampler,
+            )
+            if not isinstance(made, IAC):
+                raise ValueError(f"interest factory must return an IAC (or subclass), got {type(made).__name__}")
+            return made
+        if not isinstance(interest, IAC):
+            raise ValueError(
+                "interest must be None, an IAC (or subclass) instance or a factory called like IAC, "
+                f"got {type(interest).__name__}"
+            )
+        if interest.n_samples:
+            raise ValueError(f"interest must have no samples yet, got one with {interest.n_samples}")
+        if not (torch.equal(interest.low, space.low.to(interest.low.dtype))
+                and torch.equal(interest.high, space.high.to(interest.high.dtype))):
+            raise ValueError("interest must be over the command space's box [space.low, space.high]")
+        return interest
 
     @classmethod
     def for_env(cls, env, model: LSTMWorldModel | None = None, *, seed: int = 0, **kwargs) -> RegionLearner:

@@ -959,6 +959,9 @@ class IAC(InterestModel):
         """
         if not isinstance(state, dict) or state.get("version") != _STATE_VERSION:
             raise ValueError(f"state must be a dict from IAC.state_dict() (version {_STATE_VERSION})")
+        kind = state.get("kind", "iac")  # rival models (curio.intrinsic._interest) tag their states
+        if kind != getattr(type(self), "_KIND", "iac"):
+            raise ValueError(f"state must be a state dict of {type(self).__name__}, got one of kind {kind!r}")
         try:
             options = IACOptions(**state["options"])
             low, high = self._check_box(state["low"], state["high"])

@@ -267,3 +267,50 @@ def test_every_method_gets_the_same_consolidation_over_all_its_pushes(model, tmp
         assert sorted(changed) == sorted(stats), method
     none = run_loop(model, dataclasses.replace(cfg, consolidate_epochs=0), "random", 0, tmp_path / "none", d0=d0)
     assert none["consolidation"] == {}
+
+
+def test_region_learner_takes_any_interest_model(model):
+    import functools
+
+    from curio.intrinsic import IAC, RIAC, ErrorMaxInterest, UniformInterest
+
+    space = PushCommandSpace()
+    options = LearnerOptions(kappa=4, updates_per_push=1, batch_size=2)
+    # Default: the paper's IAC, drawing exactly what an IAC built the old way draws.
+    default = RegionLearner(model, space, options, seed=3)
+    assert type(default.iac) is IAC
+    tau, theta = options.windows()
+    ref = IAC(space.low, space.high, kappa=4, tau=tau, theta=theta, epsilon=0.3, n_candidates=1000, seed=7,
+              candidate_sampler=space.sampler)
+    assert torch.equal(default.next_command(), ref.sample())
+    # A factory: built with the learner's options, seed and the space's sampler; the loop runs and splits.
+    learner = RegionLearner(model, space, options, seed=3, interest=ErrorMaxInterest)
+    assert type(learner.iac) is ErrorMaxInterest and learner.iac.options.kappa == 4
+    results = _observe_pushes(learner, 6)
+    assert len(learner.iac.events) >= 1
+    assert sorted(learner.models) == sorted(r.id for r in learner.iac.regions)
+    assert results[-1]["region"] in learner.models and len(results) == 6
+    flat = RegionLearner(model, space, options, interest=functools.partial(UniformInterest, partition=False))
+    assert not flat.iac.partition and flat.iac.options.epsilon == 1.0
+    # An instance is used as it is.
+    riac = RIAC(space.low, space.high, kappa=5, tau=2, theta=3, seed=0, candidate_sampler=space.sampler)
+    assert RegionLearner(model, space, options, interest=riac).iac is riac
+    with pytest.raises(ValueError, match="interest"):
+        RegionLearner(model, space, options, interest="riac")
+    with pytest.raises(ValueError, match="interest"):
+        RegionLearner(model, space, options, interest=lambda *a, **k: object())
+    used = RIAC(space.low, space.high, kappa=5, tau=2, theta=3, seed=0, candidate_sampler=space.sampler)
+    c = used.sample()
+    used.update(c, torch.zeros(3, 12), 0.1)
+    with pytest.raises(ValueError, match="interest must have no samples"):
+        RegionLearner(model, space, options, interest=used)
+    with pytest.raises(ValueError, match="box"):
+        RegionLearner(model, space, options, interest=RIAC(torch.zeros(4), torch.ones(4), kappa=5, tau=2, theta=3))
+
+
+def _observe_pushes(learner: RegionLearner, n: int) -> list:
+    """Makes n pushes of the learner's commands and observes each; the observe() results."""
+    from curio.envs import HoldCommand
+
+    env = make_push_env()
+    return [learner.observe(env.rollout(EPISODE_STEPS, HoldCommand(learner.next_action()))) for _ in range(n)]

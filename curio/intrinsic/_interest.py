@@ -1,0 +1,487 @@
+"""Rival interest models to IAC: R-IAC-style progress, error maximisation, uniform choice.
+
+All three share :class:`~curio.intrinsic.IAC`'s box, region tree, sample
+bookkeeping, split callbacks (:class:`~curio.intrinsic.SplitEvent`) and
+persistence, so that :class:`~curio.intrinsic.RegionLearner` can grow per-region
+world models under any of them. They differ in how a region is split and how
+the next command is chosen:
+
+=========================  ==========================  ==================================
+model                      split                       choice
+=========================  ==========================  ==================================
+:class:`IAC` (the paper)   variance criterion Γ        epsilon-greedy on learning progress
+:class:`RIAC`              largest progress difference  region in proportion to abs(progress)
+:class:`ErrorMaxInterest`  variance criterion Γ        epsilon-greedy on recent mean error
+:class:`UniformInterest`   Γ, or none (one region)     uniform in the box
+=========================  ==========================  ==================================
+
+:class:`RIAC` follows Baranes & Oudeyer, "R-IAC: Robust Intrinsically
+Motivated Exploration and Active Learning", IEEE TAMD 1(3), 2009, and
+explauto's ``interest_model/tree.py`` (``split_mode="best_interest_diff"``,
+``progress_measure="abs_deriv"``). :class:`ErrorMaxInterest` is the
+"maximise the prediction error" (novelty) drive that Oudeyer, Kaplan & Hafner,
+"Intrinsic Motivation Systems for Autonomous Mental Development", IEEE TEC
+11(2), 2007, compare IAC against.
+
+Every random draw of every model comes from its one ``torch.Generator``
+(:attr:`IAC.generator`, seeded by ``seed`` or passed as ``generator``), whose
+state is part of :meth:`state_dict`: the same seed and the same updates give
+the same commands, and a restored model continues exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from curio.intrinsic._iac import (
+    EMPTY_REGION_SCORE,
+    IAC,
+    CandidateSampler,
+    _Node,
+    learning_progress,
+)
+
+__all__ = ["ErrorMaxInterest", "RIAC", "UniformInterest", "INTEREST_MODELS"]
+
+# kappa that never splits: "one region" (the same value RegionLearner uses for split=False).
+_NO_SPLIT_KAPPA: int = 2**31 - 1
+
+
+class _Tagged(IAC):
+    """IAC subclass whose state dict names the model (``"kind"``) and holds its extra options."""
+
+    _KIND: str = "iac"
+
+    def _extra_options(self) -> dict[str, Any]:
+        return {}
+
+    def _load_extra_options(self, extra: dict[str, Any]) -> None:
+        """Sets the extra options from a state dict (validated by the subclass)."""
+
+    def state_dict(self) -> dict[str, Any]:
+        """The state of :meth:`IAC.state_dict`, plus ``"kind"`` and the model's own options.
+
+        Only tensors and JSON-able values: it survives
+        ``torch.save`` / ``torch.load(weights_only=True)``.
+        """
+        state = super().state_dict()
+        state["kind"] = self._KIND
+        state["extra_options"] = self._extra_options()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores a :meth:`state_dict` of the same class; it then continues exactly as the original.
+
+        Raises:
+            ValueError: If ``state`` is not a state dict of this class (another
+                interest model's included).
+        """
+        if not isinstance(state, dict) or state.get("kind") != self._KIND:
+            got = state.get("kind", "iac") if isinstance(state, dict) else type(state).__name__
+            raise ValueError(
+                f"state must be a state dict of {type(self).__name__} (kind {self._KIND!r}), got kind {got!r}"
+            )
+        extra = state.get("extra_options")
+        if not isinstance(extra, dict):
+            raise ValueError("state is missing or has a malformed 'extra_options' entry")
+        super().load_state_dict(state)
+        self._load_extra_options(extra)
+
+    def _greedy_pick(self, score_of: Any) -> Tensor:
+        """Among ``n_candidates`` candidates, a random one of those whose leaf scores highest."""
+        cands = self._draw(self._options.n_candidates)
+        leaves = self._leaves_of(cands)
+        scores = torch.full((len(self._nodes),), EMPTY_REGION_SCORE, dtype=torch.float64)
+        for node in self._nodes:
+            if node.split is None and node.samples:
+                scores[node.id] = score_of(node)
+        cand_scores = scores[leaves]
+        best = torch.nonzero(cand_scores == cand_scores.max()).flatten()
+        pick = torch.randint(best.numel(), (1,), generator=self._gen)
+        return cands[best[pick]][0]
+
+
+class RIAC(_Tagged):
+    """R-IAC-style interest: split where progress differs most, choose in proportion to progress.
+
+    After Baranes & Oudeyer 2009 and explauto's ``InterestTree``. The region
+    tree, boundary rule and ``kappa`` are those of :class:`IAC`; what differs:
+
+    * **Interest** of a leaf: the absolute learning progress
+      ``abs(learning_progress(errors, tau, theta))`` of its *own* samples'
+      errors, oldest first (explauto's ``"abs_deriv"``: a region whose error
+      rises is as interesting as one whose error falls). With
+      ``absolute=False`` the signed progress clipped at 0.
+    * **Split** (once a leaf holds more than ``kappa`` samples): among all
+      dimensions ``c`` and cut values ``v`` (midpoints between consecutive
+      distinct values, as in IAC) the cut maximising
+      ``n1 * n2 * |I(S1) - I(S2)|``, where ``n1, n2`` are the numbers of
+      samples on each side and ``I(S)`` the interest of the errors of the
+      samples in ``S``, in time order (explauto's ``best_interest_diff``, here
+      over every cut instead of random ones, so that it draws nothing). Ties
+      go to the more balanced cut (larger ``n1 * n2``), then the lowest
+      dimension, then the lowest value. The children's error and
+      learning-progress histories are rebuilt from their own samples (not
+      inherited, as in IAC).
+    * **Choice** (:meth:`sample`): with probability ``epsilon`` a random
+      command (uniform in the box, or one draw of ``candidate_sampler``);
+      otherwise ``n_candidates`` candidates are drawn, a leaf among those that
+      hold candidates is chosen with probability proportional to its
+      interest, and one of its candidates is returned uniformly at random. If
+      every such leaf has interest 0 (e.g. before the first update), a
+      uniformly random candidate is returned.
+
+    Args:
+        low: Lower corner of the command box, a finite 1-D tensor ``[d]``.
+        high: Upper corner ``[d]``, strictly above ``low`` in every dimension.
+        kappa: Split threshold (an int >= 2).
+        tau: Delay between the learning-progress windows (an int >= 1).
+        theta: Smoothing window of the learning progress (an int >= 1).
+        epsilon: Probability of a random command, in ``[0, 1]``.
+        n_candidates: Candidates drawn per choice (an int >= 1).
+        seed: Seed of a new CPU generator; None seeds it non-deterministically.
+        candidate_sampler: Optional ``fn(n, generator) -> Tensor [n, d]``
+            drawing candidates inside the box (see :class:`IAC`).
+        generator: A CPU ``torch.Generator`` to use instead of ``seed``.
+        absolute: Interest is the absolute progress (True, R-IAC) or the
+            progress clipped at 0 (False).
+
+    Raises:
+        ValueError: On a malformed box, option, sampler or ``absolute``; the
+            message names the argument.
+
+    Examples:
+        >>> import torch
+        >>> from curio.intrinsic import RIAC
+        >>> model = RIAC(torch.zeros(1), torch.ones(1), kappa=6, tau=2, theta=2, seed=0)
+        >>> for i in range(7):  # left half learns (error falls), right half does not
+        ...     c = torch.tensor([i / 7.0])
+        ...     err = 1.0 / (i + 1) if c < 0.5 else 1.0
+        ...     _ = model.update(c, c.repeat(2, 1), err)
+        >>> [r.id for r in model.regions], round(model.events[0].value, 4)
+        ([1, 2], 0.5)
+        >>> model.interest(1) > model.interest(2)
+        True
+        >>> bool(((model.sample() >= 0) & (model.sample() <= 1)).all())
+        True
+    """
+
+    _KIND = "riac"
+
+    def __init__(
+        self,
+        low: Tensor,
+        high: Tensor,
+        *,
+        kappa: int,
+        tau: int,
+        theta: int,
+        epsilon: float = 0.3,
+        n_candidates: int = 1000,
+        seed: int | None = None,
+        candidate_sampler: CandidateSampler | None = None,
+        generator: torch.Generator | None = None,
+        absolute: bool = True,
+    ) -> None:
+        if not isinstance(absolute, bool):
+            raise ValueError(f"absolute must be a bool, got {absolute!r}")
+        self._absolute = absolute
+        super().__init__(
+            low, high, kappa=kappa, tau=tau, theta=theta, epsilon=epsilon, n_candidates=n_candidates,
+            seed=seed, candidate_sampler=candidate_sampler, generator=generator,
+        )
+
+    @property
+    def absolute(self) -> bool:
+        """Whether the interest is the absolute progress (else the progress clipped at 0)."""
+        return self._absolute
+
+    def _extra_options(self) -> dict[str, Any]:
+        return {"absolute": self._absolute}
+
+    def _load_extra_options(self, extra: dict[str, Any]) -> None:
+        absolute = extra.get("absolute")
+        if not isinstance(absolute, bool):
+            raise ValueError(f"state's extra_options.absolute must be a bool, got {absolute!r}")
+        self._absolute = absolute
+
+    def _progress_interest(self, errors: list[float]) -> float:
+        lp = learning_progress(errors, self._options.tau, self._options.theta)
+        return abs(lp) if self._absolute else max(lp, 0.0)
+
+    def _leaf_interest(self, node: _Node) -> float:
+        return self._progress_interest(node.errors) if node.errors else 0.0
+
+    def interest(self, node_id: int) -> float:
+        """Interest of a node as weighted by :meth:`sample`.
+
+        The absolute (or clipped) learning progress of a leaf's errors; 0.0 for
+        a leaf with no sample; :data:`EMPTY_REGION_SCORE` for an inner node.
+
+        Raises:
+            ValueError: If ``node_id`` is not the id of a node.
+        """
+        n = self._nodes[self.node(node_id).id]  # validates node_id
+        if n.split is not None:
+            return EMPTY_REGION_SCORE
+        return self._leaf_interest(n)
+
+    def _best_cut(self, sample_ids: list[int]) -> tuple[int, int, Tensor] | None:
+        n = len(sample_ids)
+        x = torch.stack([self._command_list[i] for i in sample_ids])  # [n, d]
+        ids = torch.tensor(sample_ids)
+        errors = torch.tensor([self._errors[i] for i in sample_ids], dtype=torch.float64)
+        order = torch.argsort(x, dim=0, stable=True)
+        xs = torch.gather(x, 0, order)
+        best: tuple[float, int, int, int] | None = None  # (Q, n1 * n2, -dim, -pos) maximised
+        best_cut: tuple[int, int] | None = None
+        for dim in range(x.shape[1]):
+            col = order[:, dim]
+            for pos in range(n - 1):
+                if not bool(xs[pos + 1, dim] > xs[pos, dim]):
+                    continue
+                sides = []
+                for part in (col[: pos + 1], col[pos + 1 :]):
+                    by_time = torch.argsort(ids[part])
+                    sides.append(self._progress_interest(errors[part][by_time].tolist()))
+                n1 = pos + 1
+                key = (n1 * (n - n1) * abs(sides[0] - sides[1]), n1 * (n - n1), -dim, -pos)
+                if best is None or key > best:
+                    best, best_cut = key, (dim, pos)
+        if best_cut is None:
+            return None
+        dim, pos = best_cut
+        return dim, pos, xs[:, dim]
+
+    def _split(self, nid: int) -> Any:
+        event = super()._split(nid)
+        if event is not None:
+            # IAC.update records the triggering sample's error after the split: leave it out here.
+            current = len(self._errors) - 1
+            tau, theta = self._options.tau, self._options.theta
+            for cid in (event.left, event.right):
+                node = self._nodes[cid]
+                node.errors = [self._errors[i] for i in node.samples if i != current]
+                node.lp = [learning_progress(node.errors[: k + 1], tau, theta) for k in range(len(node.errors))]
+        return event
+
+    def sample(self) -> Tensor:
+        """Chooses the next command: epsilon random, else a region in proportion to its interest.
+
+        Returns:
+            A command ``[d]`` in the box's dtype; :attr:`last_sample_random`
+            tells whether it was a random (epsilon) pick.
+
+        Raises:
+            ValueError: If the candidate sampler returns a malformed tensor.
+        """
+        is_random = bool(torch.rand((), generator=self._gen).item() < self._options.epsilon)
+        if is_random:
+            command = self._draw(1)[0]
+        else:
+            cands = self._draw(self._options.n_candidates)
+            leaves = self._leaves_of(cands)
+            present = leaves.unique()
+            weights = torch.tensor([self._leaf_interest(self._nodes[int(i)]) for i in present], dtype=torch.float64)
+            if float(weights.sum()) > 0.0 and math.isfinite(float(weights.sum())):
+                chosen = present[torch.multinomial(weights, 1, generator=self._gen)]
+                members = torch.nonzero(leaves == chosen).flatten()
+            else:
+                members = torch.arange(cands.shape[0])
+            pick = torch.randint(members.numel(), (1,), generator=self._gen)
+            command = cands[members[pick]][0]
+        self._last_random = is_random
+        return command
+
+    def __repr__(self) -> str:
+        return super().__repr__().replace("IAC(", "RIAC(", 1)[:-1] + f", absolute={self._absolute})"
+
+
+class ErrorMaxInterest(_Tagged):
+    """Error maximisation: epsilon-greedy on the region's recent mean prediction error.
+
+    The novelty drive Oudeyer et al. 2007 compare IAC against: go where the
+    machine predicts worst. Partition, boundary rule, inherited histories and
+    split callbacks are exactly :class:`IAC`'s; only the score differs. The
+    score of a leaf is the mean of its last ``theta`` errors (all of them if
+    it has fewer), or :data:`EMPTY_REGION_SCORE` for a leaf with no sample.
+    :meth:`sample` returns, with probability ``epsilon``, a random command;
+    otherwise one, chosen uniformly at random, of the ``n_candidates``
+    candidates whose leaf has the highest score (``tau`` is kept for
+    :attr:`Region.learning_progress`, which is still recorded).
+
+    Args:
+        low: Lower corner of the command box, a finite 1-D tensor ``[d]``.
+        high: Upper corner ``[d]``, strictly above ``low`` in every dimension.
+        kappa: Split threshold (an int >= 2).
+        tau: Delay of the recorded learning progress (an int >= 1).
+        theta: Window of the recent mean error (an int >= 1).
+        epsilon: Probability of a random command, in ``[0, 1]``.
+        n_candidates: Candidates ranked per greedy choice (an int >= 1).
+        seed: Seed of a new CPU generator; None seeds it non-deterministically.
+        candidate_sampler: Optional ``fn(n, generator) -> Tensor [n, d]`` (see :class:`IAC`).
+        generator: A CPU ``torch.Generator`` to use instead of ``seed``.
+
+    Raises:
+        ValueError: On a malformed box, option or sampler; the message names the argument.
+
+    Examples:
+        >>> import torch
+        >>> from curio.intrinsic import ErrorMaxInterest
+        >>> model = ErrorMaxInterest(torch.zeros(1), torch.ones(1), kappa=4, tau=1, theta=2,
+        ...                          epsilon=0.0, seed=0)
+        >>> for x in (0.1, 0.2, 0.3, 0.7, 0.8):  # high error on the right
+        ...     c = torch.tensor([x])
+        ...     _ = model.update(c, c.repeat(2, 1), 1.0 if x > 0.5 else 0.1)
+        >>> [r.id for r in model.regions]
+        [1, 2]
+        >>> bool(model.sample() >= model.events[0].value)
+        True
+    """
+
+    _KIND = "error_max"
+
+    def _score(self, node: _Node) -> float:
+        recent = node.errors[-self._options.theta :]
+        return float(sum(recent) / len(recent)) if recent else 0.0
+
+    def interest(self, node_id: int) -> float:
+        """Score of a node as ranked by :meth:`sample`: its recent mean error.
+
+        :data:`EMPTY_REGION_SCORE` for an inner node or a leaf with no sample.
+
+        Raises:
+            ValueError: If ``node_id`` is not the id of a node.
+        """
+        n = self._nodes[self.node(node_id).id]  # validates node_id
+        if n.split is not None or not n.samples:
+            return EMPTY_REGION_SCORE
+        return self._score(n)
+
+    def sample(self) -> Tensor:
+        """Chooses the next command (epsilon-greedy on the recent mean error).
+
+        Returns:
+            A command ``[d]``; :attr:`last_sample_random` tells whether it was a random pick.
+
+        Raises:
+            ValueError: If the candidate sampler returns a malformed tensor.
+        """
+        is_random = bool(torch.rand((), generator=self._gen).item() < self._options.epsilon)
+        command = self._draw(1)[0] if is_random else self._greedy_pick(self._score)
+        self._last_random = is_random
+        return command
+
+    def __repr__(self) -> str:
+        return super().__repr__().replace("IAC(", "ErrorMaxInterest(", 1)
+
+
+class UniformInterest(_Tagged):
+    """Uniform random choice, with IAC's partition (per-region models) or without it.
+
+    Every :meth:`sample` is a random command (uniform in the box, or one draw
+    of ``candidate_sampler``); :attr:`last_sample_random` is always True.
+    With ``partition=True`` the regions grow exactly as :class:`IAC` grows
+    them (criterion Γ, ``kappa``), so a :class:`~curio.intrinsic.RegionLearner`
+    keeps one model per region: "random with the partition". Its draws are
+    those of an :class:`IAC` with ``epsilon=1`` and the same seed. With
+    ``partition=False`` there is one region (id 0) for ever, ``kappa`` is not
+    used: "random, one model".
+
+    Args:
+        low: Lower corner of the command box, a finite 1-D tensor ``[d]``.
+        high: Upper corner ``[d]``, strictly above ``low`` in every dimension.
+        kappa: Split threshold (an int >= 2); required with the partition,
+            not used without it.
+        tau: Delay of the recorded learning progress (an int >= 1).
+        theta: Smoothing window of the recorded learning progress (an int >= 1).
+        epsilon: Not used (every choice is random); accepted so that the class
+            has :class:`IAC`'s signature and can be passed as a
+            :class:`~curio.intrinsic.RegionLearner` ``interest`` factory.
+            Must still be a number in ``[0, 1]``.
+        n_candidates: Not used (kept for the same reason; an int >= 1).
+        seed: Seed of a new CPU generator; None seeds it non-deterministically.
+        candidate_sampler: Optional ``fn(n, generator) -> Tensor [n, d]`` (see :class:`IAC`).
+        generator: A CPU ``torch.Generator`` to use instead of ``seed``.
+        partition: Grow IAC's regions (True) or keep one region (False).
+
+    Raises:
+        ValueError: On a malformed box, option, sampler or ``partition``.
+
+    Examples:
+        >>> import torch
+        >>> from curio.intrinsic import UniformInterest
+        >>> flat = UniformInterest(torch.zeros(2), torch.ones(2), kappa=3, tau=1, theta=1,
+        ...                        seed=0, partition=False)
+        >>> for _ in range(10):
+        ...     c = flat.sample()
+        ...     _ = flat.update(c, c.repeat(2, 1), 0.5)
+        >>> [r.id for r in flat.regions], flat.last_sample_random
+        ([0], True)
+    """
+
+    _KIND = "uniform"
+
+    def __init__(
+        self,
+        low: Tensor,
+        high: Tensor,
+        *,
+        kappa: int | None = None,
+        tau: int = 1,
+        theta: int = 1,
+        epsilon: float = 1.0,
+        n_candidates: int = 1,
+        seed: int | None = None,
+        candidate_sampler: CandidateSampler | None = None,
+        generator: torch.Generator | None = None,
+        partition: bool = True,
+    ) -> None:
+        if not isinstance(partition, bool):
+            raise ValueError(f"partition must be a bool, got {partition!r}")
+        self._partition = partition
+        if partition and kappa is None:
+            raise ValueError("kappa must be an int >= 2 with partition=True (it is not used without the partition)")
+        super().__init__(
+            low, high, kappa=_NO_SPLIT_KAPPA if kappa is None else kappa, tau=tau, theta=theta, epsilon=epsilon, n_candidates=n_candidates,
+            seed=seed, candidate_sampler=candidate_sampler, generator=generator,
+        )
+        self._set_split_threshold()
+
+    def _set_split_threshold(self) -> None:
+        # epsilon 1: IAC.sample's one uniform draw then the random command, as an IAC(epsilon=1).
+        kappa = self._options.kappa if self._partition else _NO_SPLIT_KAPPA
+        self._options = type(self._options)(
+            kappa=kappa, tau=self._options.tau, theta=self._options.theta, epsilon=1.0,
+            n_candidates=self._options.n_candidates,
+        )
+
+    @property
+    def partition(self) -> bool:
+        """Whether the regions grow (else one region)."""
+        return self._partition
+
+    def _extra_options(self) -> dict[str, Any]:
+        return {"partition": self._partition}
+
+    def _load_extra_options(self, extra: dict[str, Any]) -> None:
+        partition = extra.get("partition")
+        if not isinstance(partition, bool):
+            raise ValueError(f"state's extra_options.partition must be a bool, got {partition!r}")
+        self._partition = partition
+
+    def __repr__(self) -> str:
+        return super().__repr__().replace("IAC(", "UniformInterest(", 1)[:-1] + f", partition={self._partition})"
+
+
+# Names of the interest models, for options and command lines.
+INTEREST_MODELS: dict[str, type[IAC]] = {
+    "iac": IAC,
+    "riac": RIAC,
+    "error_max": ErrorMaxInterest,
+    "uniform": UniformInterest,
+}

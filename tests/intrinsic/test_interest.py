@@ -1,0 +1,261 @@
+"""Tests of the rival interest models (curio.intrinsic._interest) against IAC."""
+
+from __future__ import annotations
+
+import functools
+import io
+
+import pytest
+import torch
+
+from curio.intrinsic import (
+    IAC,
+    INTEREST_MODELS,
+    RIAC,
+    ErrorMaxInterest,
+    InterestModel,
+    UniformInterest,
+    learning_progress,
+    windows_from_kappa,
+)
+
+LOW, HIGH = torch.zeros(2, dtype=torch.float64), torch.ones(2, dtype=torch.float64)
+KAPPA = 20
+TAU, THETA = windows_from_kappa(KAPPA)
+
+
+def _sector(c: torch.Tensor) -> int:
+    """0: unlearnable (x < 1/3), 1: learnable, 2: trivial (x >= 2/3)."""
+    x = float(c[0])
+    return 0 if x < 1 / 3 else (1 if x < 2 / 3 else 2)
+
+
+class _World:
+    """A synthetic 2-D command space with an unlearnable, a learnable and a trivial third.
+
+    Unlearnable: random outcomes and a constant high, noisy error. Learnable:
+    outcomes a smooth function of the command, error falling with the number
+    of samples taken there. Trivial: zero outcomes and a constant error ~0.
+    """
+
+    def __init__(self, seed: int) -> None:
+        self.gen = torch.Generator().manual_seed(1000 + seed)
+        self.n_learn = 0
+
+    def __call__(self, c: torch.Tensor) -> tuple[torch.Tensor, float]:
+        s = _sector(c)
+        if s == 0:
+            return torch.randn(4, 2, generator=self.gen, dtype=torch.float64), 0.5 + 0.05 * float(
+                torch.randn((), generator=self.gen)
+            )
+        if s == 1:
+            err = 0.5 / (1 + self.n_learn / 20)
+            self.n_learn += 1
+            return 0.3 * torch.stack([c.sin(), c.cos()]).T.repeat(2, 1), err
+        return torch.zeros(4, 2, dtype=torch.float64), 0.001
+
+
+def _make(name: str, seed: int) -> IAC:
+    cls = {"uniform_flat": functools.partial(UniformInterest, partition=False)}.get(name, INTEREST_MODELS.get(name))
+    return cls(LOW, HIGH, kappa=KAPPA, tau=TAU, theta=THETA, seed=seed)
+
+
+def _shares(name: str, seeds: range, n: int = 450, warmup: int = 100) -> list[float]:
+    """Share of the samples after the warm-up in each sector, pooled over seeds."""
+    counts = torch.zeros(3)
+    for seed in seeds:
+        model, world = _make(name, seed), _World(seed)
+        for i in range(n):
+            c = model.sample()
+            outcome, err = world(c)
+            model.update(c, outcome, err)
+            if i >= warmup:
+                counts[_sector(c)] += 1
+    return (counts / counts.sum()).tolist()
+
+
+def test_learning_progress_models_avoid_the_unlearnable_third_error_max_seeks_it() -> None:
+    seeds = range(3)
+    uniform = _shares("uniform", seeds)
+    iac, riac, error_max = (_shares(m, seeds) for m in ("iac", "riac", "error_max"))
+    # Uniform choice: about a third everywhere.
+    assert all(abs(s - 1 / 3) < 0.06 for s in uniform), uniform
+    # IAC: under half uniform's share in the unlearnable part, most samples in the learnable one.
+    assert iac[0] < 0.5 * uniform[0], (iac, uniform)
+    assert iac[1] > 0.5, iac
+    # R-IAC-style: clearly less than uniform (measured 0.23 vs 0.35 here; its |progress| is
+    # drawn by the noise of the unlearnable errors, so less than IAC's avoidance).
+    assert riac[0] < 0.8 * uniform[0], (riac, uniform)
+    assert riac[1] > uniform[1], (riac, uniform)
+    # Error maximisation: goes to the unlearnable part.
+    assert error_max[0] > 0.65, error_max
+
+
+def test_uniform_with_partition_draws_like_iac_with_epsilon_one() -> None:
+    uni = UniformInterest(LOW, HIGH, kappa=5, tau=2, theta=3, seed=3)
+    iac = IAC(LOW, HIGH, kappa=5, tau=2, theta=3, epsilon=1.0, seed=3)
+    world_a, world_b = _World(0), _World(0)
+    for _ in range(40):
+        a, b = uni.sample(), iac.sample()
+        assert torch.equal(a, b) and uni.last_sample_random
+        assert uni.update(a, *world_a(a)) == iac.update(b, *world_b(b))
+    assert [r.id for r in uni.regions] == [r.id for r in iac.regions] and len(uni.regions) > 2
+
+
+def test_uniform_without_partition_keeps_one_region() -> None:
+    flat = _make("uniform_flat", 0)
+    world = _World(0)
+    for _ in range(60):
+        c = flat.sample()
+        assert flat.update(c, *world(c)) == 0
+    assert [r.id for r in flat.regions] == [0] and flat.events == []
+
+
+def _brute_force_riac_cut(xs: list[float], errors: list[float], tau: int, theta: int) -> tuple[float, float]:
+    """(value, Q) of the 1-D cut maximising n1 * n2 * |I(left) - I(right)|, by exhaustive search."""
+    best = (float("nan"), -1.0)
+    vals = sorted(set(xs))
+    for lo, hi in zip(vals[:-1], vals[1:]):
+        v = (lo + hi) / 2
+        left = [e for x, e in zip(xs, errors) if x < v]
+        right = [e for x, e in zip(xs, errors) if x >= v]
+        q = len(left) * len(right) * abs(abs(learning_progress(left, tau, theta)) - abs(learning_progress(right, tau, theta)))
+        if q > best[1] + 1e-12:
+            best = (v, q)
+    return best
+
+
+def test_riac_splits_where_progress_differs_and_rebuilds_histories() -> None:
+    model = RIAC(torch.zeros(1, dtype=torch.float64), torch.ones(1, dtype=torch.float64), kappa=9, tau=2, theta=3, seed=0)
+    xs = [0.05, 0.85, 0.15, 0.95, 0.25, 0.75, 0.35, 0.65, 0.45, 0.55]
+    errors = [1.0 / (i + 1) if x < 0.5 else 0.7 for i, x in enumerate(xs)]  # left learns, right is flat
+    for x, err in zip(xs, errors):
+        model.update(torch.tensor([x], dtype=torch.float64), torch.tensor([[x]]), err)
+    (event,) = model.events
+    value, q = _brute_force_riac_cut(xs, errors, 2, 3)
+    assert q > 0 and event.dim == 0 and event.value == pytest.approx(value)
+    left, right = model.node(event.left), model.node(event.right)
+    # Own samples' errors, in time order (not the parent's, as IAC would inherit).
+    assert list(left.errors) == [e for x, e in zip(xs, errors) if x < value]
+    assert list(right.errors) == [e for x, e in zip(xs, errors) if x >= value]
+    for node in (left, right):
+        assert list(node.lp_history) == pytest.approx(
+            [learning_progress(list(node.errors[: k + 1]), 2, 3) for k in range(len(node.errors))]
+        )
+        assert model.interest(node.id) == pytest.approx(abs(learning_progress(list(node.errors), 2, 3)))
+    assert model.interest(0) < 0  # an inner node is never chosen
+
+
+def test_riac_cut_ties_go_to_the_balanced_cut() -> None:
+    model = RIAC(torch.zeros(1, dtype=torch.float64), torch.ones(1, dtype=torch.float64), kappa=5, tau=1, theta=1, seed=0)
+    for x in (0.1, 0.2, 0.3, 0.4, 0.5, 0.6):  # flat errors everywhere: every Q is 0
+        model.update(torch.tensor([x], dtype=torch.float64), torch.tensor([[x]]), 0.5)
+    assert model.events[0].value == pytest.approx(0.35)
+
+
+def test_riac_proportional_choice_matches_interests() -> None:
+    model = RIAC(torch.zeros(1), torch.ones(1), kappa=9, tau=1, theta=1, epsilon=0.0, seed=0)
+    # Left: progress 0.3 at the end, right: progress 0.1.
+    for x, e in [(0.1, 1.0), (0.9, 1.0), (0.2, 0.9), (0.8, 0.95), (0.3, 0.8), (0.7, 0.9),
+                 (0.35, 0.7), (0.65, 0.85), (0.4, 0.6), (0.6, 0.75)]:
+        model.update(torch.tensor([x]), torch.tensor([[x]]), e)
+    a, b = (r.id for r in model.regions)
+    ia, ib = model.interest(a), model.interest(b)
+    assert ia > 0 and ib > 0
+    n = 2000
+    left = sum(model.region_of(model.sample()) == a for _ in range(n)) / n
+    expected = ia / (ia + ib)
+    assert abs(left - expected) < 4 * (expected * (1 - expected) / n) ** 0.5 + 1e-9, (left, expected)
+
+
+def test_error_max_picks_highest_recent_mean_error() -> None:
+    model = ErrorMaxInterest(torch.zeros(1), torch.ones(1), kappa=4, tau=1, theta=2, epsilon=0.0, seed=0)
+    for x, e in [(0.1, 0.2), (0.2, 0.2), (0.3, 0.2), (0.7, 0.9), (0.8, 0.1)]:
+        model.update(torch.tensor([x]), torch.tensor([[x]] * 2), e)
+    a, b = (r.id for r in model.regions)
+    # IAC's mechanics: both children inherit the parent's errors [.2, .2, .2, .9]; b then gets 0.1.
+    assert model.interest(a) == pytest.approx(0.55)  # mean of the last theta=2 errors: .2, .9
+    assert model.interest(b) == pytest.approx(0.5)  # .9, .1
+    assert all(model.region_of(model.sample()) == a for _ in range(20))
+    model.update(torch.tensor([0.15]), torch.tensor([[0.15]] * 2), 0.0)  # a's recent error falls
+    assert model.interest(a) == pytest.approx(0.45)
+    assert all(model.region_of(model.sample()) == b for _ in range(20))
+
+
+@pytest.mark.parametrize("name", ["iac", "riac", "error_max", "uniform", "uniform_flat"])
+def test_state_dict_round_trip_gives_identical_next_samples(name: str) -> None:
+    model, world = _make(name, 5), _World(5)
+    for _ in range(70):
+        c = model.sample()
+        model.update(c, *world(c))
+    buf = io.BytesIO()
+    torch.save(model.state_dict(), buf)
+    buf.seek(0)
+    state = torch.load(buf, weights_only=True)
+    clone = _make(name, 99)
+    clone.load_state_dict(state)
+    assert repr(clone) == repr(model)
+    world_b = _World(5)
+    world_b.gen.set_state(world.gen.get_state())
+    world_b.n_learn = world.n_learn
+    for _ in range(30):
+        a, b = model.sample(), clone.sample()
+        assert torch.equal(a, b)
+        assert model.update(a, *world(a)) == clone.update(b, *world_b(b))
+    assert [r.id for r in model.regions] == [r.id for r in clone.regions]
+
+
+def test_states_of_other_models_are_refused() -> None:
+    models = {name: _make(name, 0) for name in ("iac", "riac", "error_max", "uniform")}
+    for name, model in models.items():
+        for other, src in models.items():
+            if other != name:
+                with pytest.raises(ValueError, match="state"):
+                    model.load_state_dict(src.state_dict())
+
+
+def test_same_seed_same_commands_and_all_are_interest_models() -> None:
+    for name in ("riac", "error_max", "uniform"):
+        runs = []
+        for _ in range(2):
+            model, world = _make(name, 11), _World(11)
+            cs = []
+            for _ in range(40):
+                c = model.sample()
+                model.update(c, *world(c))
+                cs.append(c)
+            runs.append(torch.stack(cs))
+        assert isinstance(model, InterestModel)
+        assert torch.equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize(
+    ("build", "match"),
+    [
+        (lambda: RIAC(LOW, HIGH, kappa=4, tau=1, theta=1, absolute=1), "absolute"),
+        (lambda: RIAC(LOW, HIGH, kappa=1, tau=1, theta=1), "kappa"),
+        (lambda: RIAC(LOW, HIGH, kappa=4, tau=0, theta=1), "tau"),
+        (lambda: ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, epsilon=2.0), "epsilon"),
+        (lambda: ErrorMaxInterest(LOW, torch.zeros(2), kappa=4, tau=1, theta=1), "low must be < high"),
+        (lambda: UniformInterest(LOW, HIGH, partition="yes"), "partition"),
+        (lambda: UniformInterest(LOW, HIGH), "kappa"),
+        (lambda: UniformInterest(LOW, HIGH, kappa=4, seed=1.5), "seed"),
+    ],
+)
+def test_bad_arguments_raise_naming_them(build, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        build()
+
+
+@pytest.mark.parametrize("name", ["riac", "error_max", "uniform"])
+def test_bad_updates_raise_naming_the_argument(name: str) -> None:
+    model = _make(name, 0)
+    c = model.sample()
+    with pytest.raises(ValueError, match="command"):
+        model.update(torch.tensor([2.0, 0.0], dtype=torch.float64), torch.zeros(3, 2), 0.1)
+    with pytest.raises(ValueError, match="outcome"):
+        model.update(c, torch.tensor([[float("nan"), 0.0]]), 0.1)
+    with pytest.raises(ValueError, match="error"):
+        model.update(c, torch.zeros(3, 2), float("inf"))
+    with pytest.raises(ValueError, match="state"):
+        model.load_state_dict({"kind": model.state_dict()["kind"], "version": 1})
