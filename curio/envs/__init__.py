@@ -35,6 +35,7 @@ from curio.envs._dataset import (  # noqa: E402
 )
 from curio.envs._outcome import OUTCOMES, classify_outcome, classify_outcomes  # noqa: E402
 from curio.envs._render import render_push, save_frames  # noqa: E402
+from curio.envs._scenario import SCENARIOS, SECTORS, PushPerturbation, Scenario, Sector, check_scenario  # noqa: E402
 from curio.envs._scene import ArmSpec, PolyflapSpec, SceneSpec, build_mjcf  # noqa: E402
 from curio.envs._torchrl import (  # noqa: E402
     EPISODE_STEPS,
@@ -57,6 +58,12 @@ __all__ = [
     "OBSERVATION_KEYS",
     "OUTCOMES",
     "ArmSpec",
+    "SCENARIOS",
+    "SECTORS",
+    "PushPerturbation",
+    "Scenario",
+    "Sector",
+    "check_scenario",
     "PolyflapSpec",
     "SceneSpec",
     "build_mjcf",

@@ -15,6 +15,7 @@ from torchrl.envs import DMControlWrapper, EnvBase, TransformedEnv
 
 from curio.envs import push as push_task
 from curio.envs._commands import command_to_action, check_start_positions
+from curio.envs._scenario import Scenario
 from curio.envs._scene import PolyflapSpec, SceneSpec
 
 __all__ = ["PushWrapper", "make_push_env", "push_task_of", "HoldCommand", "CommandSchedule", "EPISODE_STEPS", "OBSERVATION_KEYS"]
@@ -68,6 +69,7 @@ def make_push_env(
     polyflap: PolyflapSpec | dict | None = None,
     device: str | torch.device = "cpu",
     seed: int | None = None,
+    scenario: Scenario | str | None = None,
 ) -> PushWrapper:
     """The polyflap pushing task as a TorchRL environment.
 
@@ -90,7 +92,12 @@ def make_push_env(
         polyflap: the polyflap alone (a :class:`PolyflapSpec` or its fields
             as a dict), replacing ``scene.polyflap``.
         device: the device of the TorchRL tensors.
-        seed: seed of the environment (the task itself draws nothing).
+        seed: seed of the environment (in the paper's scenario the task
+            draws nothing; in another, the perturbations are drawn from it).
+        scenario: a :class:`~curio.envs.Scenario` or a name (``"paper"``,
+            ``"distractor"``); None is the paper's scenario, unchanged. See
+            :mod:`curio.envs._scenario` for what the distractor scenario does
+            to the unlearnable and trivial start positions.
 
     Examples:
         >>> from curio.envs import make_push_env, command_to_action, HoldCommand
@@ -109,7 +116,7 @@ def make_push_env(
             raise ValueError(f"polyflap must be a PolyflapSpec or a dict of its fields, got {type(polyflap).__name__}")
         scene = SceneSpec(polyflap=polyflap, arm=scene.arm, table_friction=scene.table_friction,
                           physics_timestep=scene.physics_timestep)
-    dm_env = push_task.load(start_positions=start_positions, scene=scene, random=seed)
+    dm_env = push_task.load(start_positions=start_positions, scene=scene, random=seed, scenario=scenario)
     env = PushWrapper(dm_env, device=device)
     if seed is not None:
         env.set_seed(seed)

@@ -45,6 +45,7 @@ from curio.envs._commands import (
     start_position_xyz,
 )
 from curio.envs._kinematics import DifferentialIK, euler_from_matrix, unwrap_angles
+from curio.envs._scenario import PushPerturbation, Scenario, check_scenario
 from curio.envs._scene import ARM_JOINTS, SceneSpec, build_mjcf
 
 __all__ = ["CONTROL_TIMESTEP", "PUSH_LENGTH", "PUSH_DURATION", "PUSH_STEPS", "EPISODE_STEPS", "PushPlan",
@@ -219,12 +220,22 @@ class Push(base.Task):
     Args:
         start_positions: the allowed start positions (default all 18); the
             action's first entry picks among them.
-        random: a seed or ``np.random.RandomState``; the task itself draws
-            nothing (every push starts from the same state), the seed is kept
-            for subclasses that randomise.
+        random: a seed or ``np.random.RandomState``; in the paper's scenario
+            the task draws nothing (every push starts from the same state); in
+            another scenario the per-push perturbations are drawn from it.
+        scenario: a :class:`~curio.envs.Scenario`, a name (``"paper"``,
+            ``"distractor"``) or None (the paper's). Outside the paper's
+            scenario, at the first step of every push the task applies
+            ``scenario.perturb(position, scene, rest_qpos, self.random)``
+            (:attr:`perturbation`) to the physics.
     """
 
-    def __init__(self, start_positions: Sequence[int] | None = None, random=None) -> None:
+    def __init__(
+        self, start_positions: Sequence[int] | None = None, random=None, scenario: Scenario | str | None = None
+    ) -> None:
+        self.scenario = check_scenario(scenario)
+        self._perturbation: PushPerturbation | None = None
+        self._scene: SceneSpec | None = None
         self.start_positions = check_start_positions(start_positions)
         self._planner: PushPlanner | None = None
         self._rest: tuple[np.ndarray, np.ndarray] | None = None
@@ -235,6 +246,11 @@ class Push(base.Task):
         super().__init__(random=random)
 
     @property
+    def perturbation(self) -> PushPerturbation | None:
+        """The scenario's perturbation of the current push (None in the paper's scenario or before the first step)."""
+        return self._perturbation
+
+    @property
     def plan(self) -> PushPlan | None:
         """The current push's plan (``None`` before the first step)."""
         return self._plan
@@ -242,6 +258,7 @@ class Push(base.Task):
     def bind(self, physics: Physics, scene: SceneSpec) -> None:
         """Prepare the planner and the polyflap's resting state for ``physics``."""
         self._planner = PushPlanner(physics.model.ptr, scene)
+        self._scene = scene
         with physics.reset_context():
             physics.set_arm(_HOME_Q)
         n = round(SETTLE_TIME / physics.model.opt.timestep)
@@ -260,6 +277,7 @@ class Push(base.Task):
         physics.set_arm(_HOME_Q)
         physics.set_polyflap_state(*self._rest)
         self._plan = None
+        self._perturbation = None
         self._step = 0
         self._prev_effector = None
         self._prev_polyflap = None
@@ -274,6 +292,9 @@ class Push(base.Task):
             self._plan = self.planner.plan(position, theta)
             physics.set_arm(self._plan.start_q)
             physics.set_polyflap_state(*self._rest)
+            if not self.scenario.is_paper:
+                self._perturbation = self.scenario.perturb(position, self._scene, self._rest[0], self.random)
+                self._perturbation.apply(physics.model.ptr, physics.data.ptr)
             physics.forward()
         else:
             physics.data.ctrl[:] = self._plan.joint_targets[min(self._step, PUSH_STEPS)]
@@ -312,6 +333,7 @@ def load(
     scene: SceneSpec | None = None,
     random=None,
     environment_kwargs: dict | None = None,
+    scenario: Scenario | str | None = None,
 ) -> control.Environment:
     """Build the pushing environment (a ``dm_control.rl.control.Environment``).
 
@@ -320,10 +342,11 @@ def load(
         scene: the scene (polyflap shape and material, arm, timestep).
         random: seed or ``np.random.RandomState`` for the task.
         environment_kwargs: extra arguments of ``control.Environment``.
+        scenario: the scenario (see :class:`Push`; default the paper's).
     """
     scene = scene or SceneSpec()
     physics = Physics.from_xml_string(*get_model_and_assets(scene))
-    task = Push(start_positions=start_positions, random=random)
+    task = Push(start_positions=start_positions, random=random, scenario=scenario)
     task.bind(physics, scene)
     kwargs = dict(environment_kwargs or {})
     kwargs.setdefault("control_timestep", CONTROL_TIMESTEP)
