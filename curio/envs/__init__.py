@@ -25,6 +25,7 @@ from curio.envs._commands import (  # noqa: E402
     start_position_name,
     start_position_xyz,
 )
+from curio.envs._batch import PushSimulator, rollout_pushes  # noqa: E402
 from curio.envs._dataset import (  # noqa: E402
     collect_dataset,
     collect_pushes,
@@ -67,6 +68,8 @@ __all__ = [
     "push_direction",
     "start_position_name",
     "start_position_xyz",
+    "PushSimulator",
+    "rollout_pushes",
     "collect_dataset",
     "collect_pushes",
     "load_dataset",

@@ -251,6 +251,13 @@ class Push(base.Task):
         self._rest = (qpos, np.zeros(6))
 
     @property
+    def rest_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The polyflap's resting free-joint state (qpos [7], qvel [6]) every push starts from."""
+        if self._rest is None:
+            raise RuntimeError("Push.bind(physics, scene) must be called before use (load() does it)")
+        return self._rest[0].copy(), self._rest[1].copy()
+
+    @property
     def planner(self) -> PushPlanner:
         if self._planner is None:
             raise RuntimeError("Push.bind(physics, scene) must be called before use (load() does it)")

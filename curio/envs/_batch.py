@@ -1,0 +1,319 @@
+"""Whole pushes in MuJoCo's C threads: the batch path of the pushing task.
+
+A push's servo targets are planned before it starts
+(:attr:`curio.envs.push.PushPlan.joint_targets`), so its physics is open loop:
+:class:`PushSimulator` hands many pushes at once to ``mujoco.rollout``'s
+persistent thread pool (``mujoco.rollout.Rollout(nthread=...)``), each from
+the full physics state the environment's first step sets up (the arm at the
+command's start pose, the polyflap at rest) with each step's targets held for
+the control step's physics substeps, and reads the poses at 30 Hz from the
+states it returns. The result is the TensorDict [N, 91] that
+``make_push_env().rollout(91, HoldCommand(action))`` gives push by push: the
+same keys, dtypes and shapes and the same numbers, bit for bit (the same
+plans, the same ``mj_step`` sequence, the same kinematics and the same angle
+convention and unwrapping; ``tests/envs/test_batch.py`` checks it).
+
+Planning the next chunk of pushes and reading the poses of the last one run
+in Python while the rollout of the current chunk runs in C without the GIL.
+
+The TorchRL environment stays the per-step interface (and the one the active
+loop's collector drives); this path is for pushes whose commands are known in
+advance: datasets, held-out sets, random baselines.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import functools
+import math
+from collections.abc import Sequence
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tqdm.auto import tqdm
+
+from curio.envs import push as push_task
+from curio.envs._commands import action_to_command, check_start_positions
+from curio.envs._kinematics import unwrap_angles
+from curio.envs._scene import SceneSpec
+
+__all__ = ["PushSimulator", "rollout_pushes"]
+
+_FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
+_OBS_KEYS = ("effector_pose", "polyflap_pose", "joint_angles", "motor_command", "effector_target")
+
+
+def _euler_rows(mats: np.ndarray) -> np.ndarray:
+    """:func:`curio.envs._kinematics.euler_from_matrix` of each row of ``mats`` [M, 9], the same float operations."""
+    m21, m20, m22, m01, m11 = (mats[:, i].tolist() for i in (7, 6, 8, 1, 4))
+    out = np.empty((len(mats), 3))
+    out[:, 0] = [math.asin(max(-1.0, min(1.0, v))) for v in m21]
+    out[:, 1] = [math.atan2(-a, b) for a, b in zip(m20, m22)]
+    out[:, 2] = [math.atan2(-a, b) for a, b in zip(m01, m11)]
+    return out
+
+
+def _check_actions(actions) -> torch.Tensor:
+    if not isinstance(actions, (torch.Tensor, np.ndarray, list, tuple)):
+        raise TypeError(f"actions must be a tensor [N, 2] (curio.envs.actions_for), got {type(actions).__name__}")
+    a = torch.as_tensor(actions)
+    if a.dtype.is_complex or a.dtype == torch.bool:
+        raise TypeError(f"actions must be real numbers, got dtype {a.dtype}")
+    a = a.to(torch.float32)
+    if a.ndim != 2 or a.shape[-1] != 2 or a.shape[0] == 0:
+        raise ValueError(f"actions must have shape [N, 2] with N >= 1 (start position code, theta code), got {tuple(a.shape)}")
+    if not torch.isfinite(a).all():
+        raise ValueError("actions must be finite (found NaN or inf)")
+    if (a.abs() > 1).any():
+        raise ValueError(f"actions must lie in [-1, 1], got values up to {float(a.abs().max())}")
+    return a
+
+
+def _positive_int(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+class PushSimulator:
+    """Simulates many pushes at once with ``mujoco.rollout`` (persistent thread pool).
+
+    Args:
+        start_positions: the allowed start positions, as in :func:`curio.envs.make_push_env`
+            (the action's first entry picks among them; default all 18).
+        scene: the scene (default: the original's).
+        nthread: threads of MuJoCo's rollout pool (1: the rollout runs on one
+            thread beside the Python one that plans and reads).
+        chunk_size: pushes per rollout call (memory: about ``chunk_size * 91 *
+            substeps * 26 * 8`` bytes, twice, e.g. 24 MB for 16 pushes at 1/1200 s).
+
+    Examples:
+        >>> from curio.envs import PushSimulator, actions_for, classify_outcomes
+        >>> with PushSimulator() as sim:
+        ...     pushes = sim.rollout(actions_for([17, 5], [90.0, 90.0]))
+        >>> pushes.batch_size, classify_outcomes(pushes)
+        (torch.Size([2, 91]), ['flip', 'slide'])
+    """
+
+    def __init__(
+        self,
+        *,
+        start_positions: Sequence[int] | None = None,
+        scene: SceneSpec | None = None,
+        nthread: int = 1,
+        chunk_size: int = 16,
+    ) -> None:
+        if scene is not None and not isinstance(scene, SceneSpec):
+            raise TypeError(f"scene must be a SceneSpec, got {type(scene).__name__}")
+        self.nthread = _positive_int(nthread, "nthread")
+        self.chunk_size = _positive_int(chunk_size, "chunk_size")
+        self.scene = scene or SceneSpec()
+        self.start_positions = check_start_positions(start_positions)
+        env = push_task.load(start_positions=self.start_positions, scene=self.scene)
+        self._env, self._task, self._physics = env, env.task, env.physics
+        self._model = self._physics.model.ptr
+        m = self._model
+        self.substeps = round(push_task.CONTROL_TIMESTEP / m.opt.timestep)
+        self._nstate = mujoco.mj_stateSize(m, _FULL)
+        self._pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
+        self._scratch = mujoco.MjData(m)
+        self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="curio-rollout")
+        ids = self._physics._lookup()
+        self._site, self._body, self._arm_qpos = ids["site"], ids["body"], ids["arm_qpos"]
+        self._rest = self._task.rest_state
+        # The observation a reset returns (the same for every push) and the state it leaves.
+        obs = self._env.reset().observation
+        self._reset_obs = {k: np.array(obs[k]) for k in _OBS_KEYS}
+        # Unwrapping starts from the reset observation's float64 angles: recompute them as the task did.
+        d = self._physics.data
+        eff = np.concatenate([d.site_xpos[self._site], _euler_rows(d.site_xmat[self._site][None])[0]])
+        flap = np.concatenate([d.xpos[self._body], _euler_rows(d.xmat[self._body][None])[0]])
+        self._reset_angles = (eff[3:], flap[3:])
+        self._closed = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        """Stop the rollout's thread pool (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self._executor.shutdown(wait=True)
+            self._pool.close()
+
+    def __enter__(self) -> PushSimulator:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ stages
+    def plans(self, actions: torch.Tensor) -> list[push_task.PushPlan]:
+        """The pushes' plans, decoded from the actions as the environment's first step does."""
+        planner = self._task.planner
+        return [planner.plan(*action_to_command(a, self.start_positions)) for a in actions.numpy()]
+
+    def initial_states(self, plans: Sequence[push_task.PushPlan]) -> np.ndarray:
+        """The full physics state the environment's first step sets up for each plan [n, nstate]."""
+        physics, m = self._physics, self._model
+        out = np.empty((len(plans), self._nstate))
+        for i, plan in enumerate(plans):
+            physics.set_arm(plan.start_q)
+            physics.set_polyflap_state(*self._rest)
+            mujoco.mj_getState(m, physics.data.ptr, out[i], _FULL)
+        return out
+
+    def controls(self, plans: Sequence[push_task.PushPlan]) -> np.ndarray:
+        """Each plan's servo targets, held for every physics substep of their control step [n, 91 * substeps, 6]."""
+        targets = np.stack([p.joint_targets for p in plans])  # [n, 91, 6]: step k holds joint_targets[k]
+        return np.repeat(targets, self.substeps, axis=1)
+
+    def simulate(self, state0: np.ndarray, control: np.ndarray, state: np.ndarray | None = None) -> np.ndarray:
+        """The physics alone: ``mujoco.rollout`` of these initial states and controls; the states after every substep."""
+        n, nstep = control.shape[:2]
+        if state is None or state.shape[0] < n:
+            state = np.empty((n, nstep, self._nstate))
+        out = state[:n]
+        self._pool.rollout(self._model, self._datas, state0, control, state=out)
+        return out
+
+    def read(self, plans: Sequence[push_task.PushPlan], states: np.ndarray) -> dict[str, np.ndarray]:
+        """The 30 Hz observations of simulated pushes, as the task emits them ([n, 91, ...] float32)."""
+        n, steps = len(plans), push_task.EPISODE_STEPS
+        sub = self.substeps
+        picked = states[:n, sub - 1 :: sub]  # the state after each control step [n, 91, nstate]
+        if picked.shape[1] != steps:
+            raise RuntimeError(f"expected {steps} control steps in the rollout, got {picked.shape[1]}")
+        # mujoco.rollout stops a rollout whose warning counters rose and repeats its last state: time stops.
+        stalled = np.nonzero(states[:n, -1, 0] <= states[:n, -2, 0])[0]
+        if len(stalled):
+            raise RuntimeError(f"MuJoCo raised a warning during pushes {stalled.tolist()} of this batch; "
+                               "their physics diverged (the TorchRL environment would raise PhysicsError)")
+        m, d = self._model, self._scratch
+        flat = picked.reshape(n * steps, self._nstate)
+        site_pos, site_mat = np.empty((n * steps, 3)), np.empty((n * steps, 9))
+        body_pos, body_mat = np.empty((n * steps, 3)), np.empty((n * steps, 9))
+        qpos = np.empty((n * steps, self._model.nq))
+        s, b = self._site, self._body
+        for j in range(n * steps):
+            mujoco.mj_setState(m, d, flat[j], _FULL)
+            mujoco.mj_kinematics(m, d)
+            site_pos[j], site_mat[j] = d.site_xpos[s], d.site_xmat[s]
+            body_pos[j], body_mat[j] = d.xpos[b], d.xmat[b]
+            qpos[j] = d.qpos
+        eff_ang = _euler_rows(site_mat).reshape(n, steps, 3)
+        flap_ang = _euler_rows(body_mat).reshape(n, steps, 3)
+        prev_e = np.broadcast_to(self._reset_angles[0], (n, 3))
+        prev_f = np.broadcast_to(self._reset_angles[1], (n, 3))
+        for k in range(steps):  # in time, as the task unwraps them
+            eff_ang[:, k] = prev_e = unwrap_angles(eff_ang[:, k], prev_e)
+            flap_ang[:, k] = prev_f = unwrap_angles(flap_ang[:, k], prev_f)
+        obs = {
+            "effector_pose": np.concatenate([site_pos.reshape(n, steps, 3), eff_ang], -1).astype(np.float32),
+            "polyflap_pose": np.concatenate([body_pos.reshape(n, steps, 3), flap_ang], -1).astype(np.float32),
+            "joint_angles": qpos[:, self._arm_qpos].reshape(n, steps, 6).astype(np.float32),
+        }
+        command = np.stack([p.motor_command.astype(np.float32) for p in plans])
+        obs["motor_command"] = np.repeat(command[:, None], steps, axis=1)
+        target = np.stack([np.concatenate([p.path, np.broadcast_to(p.start_pose[3:], (steps, 3))], -1) for p in plans])
+        obs["effector_target"] = target.astype(np.float32)
+        return obs
+
+    def _trajectories(self, actions: torch.Tensor, obs: dict[str, np.ndarray]) -> TensorDict:
+        """The TensorDict [n, 91] of ``env.rollout(91, HoldCommand(action))``, stacked."""
+        n, steps = actions.shape[0], push_task.EPISODE_STEPS
+        nxt = {k: torch.from_numpy(v) for k, v in obs.items()}
+        root = {}
+        for k, v in nxt.items():
+            first = torch.from_numpy(self._reset_obs[k]).expand(n, 1, *v.shape[2:])
+            root[k] = torch.cat([first, v[:, :-1]], 1)
+        false = torch.zeros(n, steps, 1, dtype=torch.bool)
+        last = false.clone()
+        last[:, -1] = True
+        is_init = false.clone()
+        is_init[:, 0] = True
+        nxt.update({"done": last, "terminated": last.clone(), "truncated": false.clone(), "is_init": false.clone(),
+                    "reward": torch.zeros(n, steps, 1)})
+        root.update({"action": actions[:, None].expand(n, steps, 2).clone(), "done": false.clone(),
+                     "terminated": false.clone(), "truncated": false.clone(), "is_init": is_init, "next": nxt})
+        return TensorDict(root, batch_size=[n, steps], device="cpu")
+
+    # ------------------------------------------------------------------ all of it
+    def rollout(self, actions, *, progress: bool = False) -> TensorDict:
+        """Simulate pushes: ``actions`` [N, 2] (:func:`curio.envs.actions_for`) to trajectories [N, 91].
+
+        Planning the next chunk and reading the previous one overlap the
+        current chunk's rollout (which releases the GIL).
+
+        Raises:
+            ValueError: actions of the wrong shape, non-finite or outside [-1, 1].
+            RuntimeError: the simulator is closed, or MuJoCo warned during a push.
+        """
+        if self._closed:
+            raise RuntimeError("this PushSimulator is closed")
+        actions = _check_actions(actions)
+        chunks = list(torch.split(actions, self.chunk_size))
+        nstep = push_task.EPISODE_STEPS * self.substeps
+        buffers = [np.empty((min(self.chunk_size, len(actions)), nstep, self._nstate)) for _ in range(min(2, len(chunks)))]
+        results: list[dict[str, np.ndarray]] = []
+        bar = tqdm(total=len(actions), desc="pushes", unit="push", disable=not progress)
+
+        def prepare(k: int):
+            plans = self.plans(chunks[k])
+            return plans, self.initial_states(plans), self.controls(plans)
+
+        try:
+            plans, state0, ctrl = prepare(0)
+            running = self._executor.submit(self.simulate, state0, ctrl, buffers[0])
+            for k in range(1, len(chunks) + 1):
+                nxt = prepare(k) if k < len(chunks) else None  # overlaps rollout k - 1
+                states = running.result()
+                done_plans = plans
+                if nxt is not None:
+                    plans, state0, ctrl = nxt
+                    running = self._executor.submit(self.simulate, state0, ctrl, buffers[k % 2])
+                results.append(self.read(done_plans, states))  # overlaps rollout k
+                bar.update(len(done_plans))
+        finally:
+            bar.close()
+        obs = {key: np.concatenate([r[key] for r in results]) for key in _OBS_KEYS}
+        return self._trajectories(actions, obs)
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_simulator(scene: SceneSpec, start_positions: tuple[int, ...], nthread: int, chunk_size: int) -> PushSimulator:
+    return PushSimulator(start_positions=start_positions, scene=scene, nthread=nthread, chunk_size=chunk_size)
+
+
+def rollout_pushes(
+    actions,
+    *,
+    start_positions: Sequence[int] | None = None,
+    scene: SceneSpec | None = None,
+    nthread: int = 1,
+    chunk_size: int = 16,
+    progress: bool = False,
+) -> TensorDict:
+    """Simulate pushes with a :class:`PushSimulator` kept for the scene (its plans stay cached).
+
+    The simulator of each (scene, start positions, threads, chunk size) is
+    built once per process and reused (a few are kept), so that repeated
+    calls, in a worker process or a Ray task, plan each command once.
+
+    Examples:
+        >>> from curio.envs import actions_for, make_push_env, HoldCommand, rollout_pushes
+        >>> import torch
+        >>> action = actions_for([17], [75.0])
+        >>> batch = rollout_pushes(action)
+        >>> push = make_push_env().rollout(91, HoldCommand(action[0]))
+        >>> torch.equal(batch[0]["next", "polyflap_pose"], push["next", "polyflap_pose"])
+        True
+    """
+    scene = scene or SceneSpec()
+    if not isinstance(scene, SceneSpec):
+        raise TypeError(f"scene must be a SceneSpec, got {type(scene).__name__}")
+    sim = _cached_simulator(scene, check_start_positions(start_positions),
+                            _positive_int(nthread, "nthread"), _positive_int(chunk_size, "chunk_size"))
+    return sim.rollout(actions, progress=progress)

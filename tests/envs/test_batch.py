@@ -1,0 +1,111 @@
+"""The batch path: whole pushes in mujoco.rollout's threads equal the TorchRL environment's, bit for bit."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from curio.envs import (
+    EPISODE_STEPS,
+    HoldCommand,
+    PushSimulator,
+    SceneSpec,
+    actions_for,
+    classify_outcomes,
+    make_push_env,
+    rollout_pushes,
+    sample_commands,
+)
+
+
+def _env_pushes(actions: torch.Tensor, **env_kwargs) -> torch.Tensor:
+    env = make_push_env(**env_kwargs)
+    return torch.stack([env.rollout(EPISODE_STEPS, HoldCommand(a)) for a in actions])
+
+
+def _assert_identical(ref, out) -> None:
+    keys = sorted(ref.keys(True, True), key=str)
+    assert keys == sorted(out.keys(True, True), key=str)
+    assert ref.batch_size == out.batch_size and ref.device == out.device
+    for key in keys:
+        a, b = ref.get(key), out.get(key)
+        assert a.dtype == b.dtype and a.shape == b.shape, key
+        assert torch.equal(a, b), f"{key}: max difference {(a.double() - b.double()).abs().max()}"
+
+
+def test_batch_trajectories_equal_the_environments_bit_for_bit(push_env):
+    positions, thetas = sample_commands(5, seed=11)
+    positions, thetas = [17, 5, *positions], [90.0, 90.0, *thetas]  # a flip and a slide among them
+    actions = actions_for(positions, thetas)
+    ref = torch.stack([push_env.rollout(EPISODE_STEPS, HoldCommand(a)) for a in actions])
+    with PushSimulator(nthread=2, chunk_size=3) as sim:  # chunks of 3: the pipeline runs several rollouts
+        out = sim.rollout(actions)
+    _assert_identical(ref, out)
+    assert classify_outcomes(out)[:2] == ["flip", "slide"]
+    # The poses move in time (a real simulation), and the angles are unwrapped: no 2 pi jumps.
+    flap = out["next", "polyflap_pose"]
+    assert (flap[:, -1, :3] - flap[:, 0, :3]).abs().max() > 0.01
+    assert (flap[:, 1:, 3:] - flap[:, :-1, 3:]).abs().max() < 1.0
+
+
+def test_batch_matches_other_scenes_and_start_positions():
+    scene = SceneSpec(physics_timestep=1 / 600, table_friction=0.3)
+    allowed = [3, 12, 16]
+    positions, thetas = sample_commands(3, seed=2, start_positions=allowed, whole_degrees=False)
+    actions = actions_for(positions, thetas, allowed)
+    ref = _env_pushes(actions, scene=scene, start_positions=allowed)
+    out = rollout_pushes(actions, scene=scene, start_positions=allowed)
+    _assert_identical(ref, out)
+
+
+def test_threads_and_chunks_do_not_change_the_result():
+    actions = actions_for(*sample_commands(5, seed=4))
+    one = rollout_pushes(actions, nthread=1, chunk_size=5)
+    with PushSimulator(nthread=2, chunk_size=2) as sim:
+        two = sim.rollout(actions)
+        again = sim.rollout(actions[3:])
+    _assert_identical(one, two)
+    _assert_identical(one[3:], again)
+
+
+def test_physics_only_stage_gives_every_substep():
+    with PushSimulator(chunk_size=4) as sim:
+        actions = actions_for([17], [90.0])
+        plans = sim.plans(actions)
+        states = sim.simulate(sim.initial_states(plans), sim.controls(plans))
+        assert states.shape[:2] == (1, EPISODE_STEPS * sim.substeps)
+        assert sim.substeps == 40
+        # time advances by one physics step per substep
+        assert states[0, -1, 0] == pytest.approx(EPISODE_STEPS / 30.0)
+        obs = sim.read(plans, states)
+        assert obs["polyflap_pose"].shape == (1, EPISODE_STEPS, 6)
+
+
+@pytest.mark.parametrize(
+    "actions, error",
+    [
+        (torch.zeros(3), ValueError),
+        (torch.zeros(0, 2), ValueError),
+        (torch.tensor([[0.0, float("nan")]]), ValueError),
+        (torch.tensor([[1.5, 0.0]]), ValueError),
+        ("0 0", TypeError),
+        (torch.zeros(1, 2, dtype=torch.bool), TypeError),
+    ],
+)
+def test_bad_actions_are_refused(actions, error):
+    with pytest.raises(error, match="actions"):
+        rollout_pushes(actions)
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="nthread"):
+        PushSimulator(nthread=0)
+    with pytest.raises(ValueError, match="chunk_size"):
+        PushSimulator(chunk_size=2.5)
+    with pytest.raises(TypeError, match="scene"):
+        rollout_pushes(torch.zeros(1, 2), scene={"physics_timestep": 0.001})
+    sim = PushSimulator()
+    sim.close()
+    sim.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        sim.rollout(torch.zeros(1, 2))
