@@ -11,4 +11,6 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+from curio._engine import Engine, LocalEngine, RayEngine, make_engine  # noqa: E402  (no heavy imports: Ray loads lazily)
+
+__all__ = ["__version__", "Engine", "LocalEngine", "RayEngine", "make_engine"]

@@ -1,4 +1,4 @@
-"""Datasets of pushes: collected on all cores, saved as memory-mapped TensorDicts.
+"""Datasets of pushes: collected on the batch path, saved as memory-mapped TensorDicts.
 
 A dataset is a folder holding a TensorDict of batch size [N, T] (``data/``,
 memory-mapped, one push per row, exactly what :func:`make_push_env` rolls
@@ -23,11 +23,12 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 import curio
-from curio._parallel import imap_unordered
+from curio._engine import Engine, make_engine
+from curio.envs._batch import rollout_pushes
 from curio.envs._commands import THETA_RANGE_DEG, check_start_positions
 from curio.envs._outcome import OUTCOMES, classify_outcomes
 from curio.envs._scene import SceneSpec
-from curio.envs._torchrl import EPISODE_STEPS, OBSERVATION_KEYS, HoldCommand, actions_for, make_push_env
+from curio.envs._torchrl import OBSERVATION_KEYS, actions_for
 
 __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "sample_commands", "collect_pushes", "collect_dataset",
            "save_dataset", "load_dataset", "load_dataset_metadata"]
@@ -65,18 +66,15 @@ def sample_commands(
     return [allowed[i] for i in idx.tolist()], theta.tolist()
 
 
-_WORKER_ENV = None
-
-
-def _worker_init(env_kwargs: dict) -> None:
-    global _WORKER_ENV
+def _worker_init() -> None:
+    """A worker process of the local engine: one torch thread (the pushes run in MuJoCo's threads)."""
     torch.set_num_threads(1)
-    _WORKER_ENV = make_push_env(**env_kwargs)
 
 
-def _run_pushes(actions: torch.Tensor, env=None) -> TensorDict:
-    env = env if env is not None else _WORKER_ENV
-    return torch.stack([env.rollout(EPISODE_STEPS, HoldCommand(a)) for a in actions])
+def _run_pushes(job: tuple[torch.Tensor, tuple[int, ...], SceneSpec, int]) -> TensorDict:
+    """One job of an engine: a chunk of pushes on the batch path, in one rollout thread."""
+    actions, allowed, scene, chunk_size = job
+    return rollout_pushes(actions, start_positions=allowed, scene=scene, nthread=1, chunk_size=chunk_size)
 
 
 def collect_pushes(
@@ -86,42 +84,69 @@ def collect_pushes(
     start_positions: Sequence[int] | None = None,
     scene: SceneSpec | None = None,
     num_workers: int | None = None,
-    chunk_size: int = 8,
+    chunk_size: int = 16,
     progress: bool = True,
+    engine: str | Engine | None = None,
+    ray_address: str | None = None,
 ) -> TensorDict:
-    """Run the given pushes, on ``num_workers`` processes, and stack them [N, T].
+    """Run the given pushes on the batch path and stack them [N, T].
 
-    Each worker builds one TorchRL push environment and rolls pushes out
-    with :class:`HoldCommand`; a push depends only on its command, so the
-    result does not depend on the number of workers.
+    The pushes are simulated whole in MuJoCo's C threads
+    (:class:`curio.envs.PushSimulator`), with trajectories equal, bit for
+    bit, to ``make_push_env(...).rollout(91, HoldCommand(action))``. A push
+    depends only on its command, so the result depends neither on the number
+    of threads or workers nor on the engine.
 
     Args:
         positions: start positions (1-18), one per push.
         thetas_deg: direction angles (degrees), one per push.
         start_positions: the environments' allowed positions (default all).
         scene: the scene (default: the original's).
-        num_workers: processes (default: all cores); 1 runs in this process.
-        chunk_size: pushes per task sent to a worker.
+        num_workers: threads of the rollout in this process (default: all
+            cores); with an engine, at most this many local worker processes.
+        chunk_size: pushes per rollout call, and per job of an engine.
         progress: show a progress bar.
+        engine: ``None`` (this process, ``num_workers`` rollout threads),
+            ``"local"`` (chunks of pushes on curio's process pool), ``"ray"``
+            (one Ray task per chunk, on the cluster at ``ray_address``, or a
+            local Ray instance without one) or an :class:`curio.Engine`.
+        ray_address: the Ray cluster of ``engine="ray"``.
     """
     if len(positions) != len(thetas_deg) or len(positions) == 0:
         raise ValueError(f"positions and thetas_deg must be non-empty and of equal length, got {len(positions)} and {len(thetas_deg)}")
     allowed = check_start_positions(start_positions)
     actions = actions_for(positions, thetas_deg, allowed)
-    env_kwargs = {"start_positions": allowed, "scene": scene}
+    scene = scene or SceneSpec()
+    if num_workers is not None and (isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1):
+        raise ValueError(f"num_workers must be a positive integer or None (all cores), got {num_workers!r}")
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    if ray_address is not None and engine != "ray":
+        raise ValueError(f"ray_address is only for engine='ray', got engine={engine!r}")
     workers = num_workers or os.cpu_count() or 1
-    if workers < 1:
-        raise ValueError(f"num_workers must be >= 1, got {num_workers!r}")
+    if engine is None:
+        return rollout_pushes(actions, start_positions=allowed, scene=scene, nthread=workers, chunk_size=chunk_size,
+                              progress=progress)
+    own = not isinstance(engine, Engine)
+    runner = make_engine(engine, address=ray_address, workers=num_workers if engine == "local" else None)
     chunks = list(torch.split(actions, chunk_size))
-    bar = tqdm(total=len(actions), desc="pushes", unit="push", disable=not progress)
     results: list[TensorDict | None] = [None] * len(chunks)
+    bar = tqdm(total=len(actions), desc="pushes", unit="push", disable=not progress)
     try:
-        n_proc = 1 if len(chunks) == 1 else min(workers, len(chunks))
-        for i, result in imap_unordered(_run_pushes, chunks, n_proc, initializer=_worker_init, initargs=(env_kwargs,)):
+        jobs = [(chunk, allowed, scene, chunk_size) for chunk in chunks]
+        init = _worker_init if runner.kind == "local" else None
+        for i, result in runner.map_unordered(_run_pushes, jobs, initializer=init):
+            if results[i] is not None or not torch.equal(result["action"][:, 0], chunks[i]):
+                raise RuntimeError(f"chunk {i} of the pushes came back twice or with other commands")
             results[i] = result
             bar.update(len(chunks[i]))
     finally:
         bar.close()
+        if own:
+            runner.close()
+    lost = [i for i, r in enumerate(results) if r is None]
+    if lost:
+        raise RuntimeError(f"chunks {lost} of the pushes never came back from engine {runner.kind!r}")
     return torch.cat(results, 0)
 
 
@@ -185,6 +210,8 @@ def collect_dataset(
     num_workers: int | None = None,
     progress: bool = True,
     overwrite: bool = False,
+    engine: str | Engine | None = None,
+    ray_address: str | None = None,
 ) -> TensorDict:
     """Collect ``n`` pushes with uniformly random commands (and save them to ``out``).
 
@@ -194,9 +221,12 @@ def collect_dataset(
         out: folder to write the dataset to (``None``: keep it in memory).
         start_positions: allowed start positions (default all 18).
         scene: the scene (default: the original's).
-        num_workers: processes (default: all cores).
+        num_workers: rollout threads, or local worker processes with ``engine="local"`` (default: all cores).
         progress: show a progress bar.
         overwrite: replace an existing dataset at ``out``.
+        engine: where the pushes run: ``None`` (this process), ``"local"``, ``"ray"`` or an
+            :class:`curio.Engine` (see :func:`collect_pushes`).
+        ray_address: the Ray cluster of ``engine="ray"`` (``None``: a local Ray instance).
 
     Returns:
         The pushes, a TensorDict [n, 91].
@@ -211,7 +241,8 @@ def collect_dataset(
     if out is not None and Path(out).exists() and not overwrite:
         raise FileExistsError(f"out={str(out)!r} exists; pass overwrite=True (or --overwrite) to replace it")
     positions, thetas = sample_commands(n, seed=seed, start_positions=allowed)
-    data = collect_pushes(positions, thetas, start_positions=allowed, scene=scene, num_workers=num_workers, progress=progress)
+    data = collect_pushes(positions, thetas, start_positions=allowed, scene=scene, num_workers=num_workers, progress=progress,
+                          engine=engine, ray_address=ray_address)
     if out is not None:
         save_dataset(data, _metadata(data, positions, thetas, allowed, scene, seed), out, overwrite=overwrite)
     return data
