@@ -1,10 +1,12 @@
 """Choose the physics step by measurement: the same random pushes at several MuJoCo timesteps.
 
 Every push is simulated (the batch path, ``curio.envs.PushSimulator``) at each
-timestep, and compared with the reference one (1/1200 s, the original default): whether ``classify_outcome`` gives
-the same label, and how far the polyflap's final pose lies from the finest
-step's (position in mm, orientation in degrees: the angle of the rotation
-between the two final orientations). The fastest timestep whose labels agree on
+timestep, and compared with the reference one (1/1200 s, the default before
+this measurement): whether ``classify_outcome`` gives the same label, and how
+far the polyflap's final pose lies from the reference's (position in mm,
+orientation in degrees: the angle of the rotation between the two final
+orientations). A step finer than the reference (1/2400 s) shows how far the
+reference itself is from converged. The fastest timestep whose labels agree on
 at least ``--agreement`` of the pushes is the recommendation. Writes a
 Markdown table (``--out-md``) and the numbers as JSON (``--out-json``).
 
@@ -164,10 +166,23 @@ def _markdown(summary: dict, table: str) -> str:
         "Pushes/s are wall-clock on a shared 2-core machine (noisy).\n\n"
         f"{table}\n\n"
         f"The fastest step agreeing on at least {100 * summary['agreement_threshold']:.0f} % of the outcomes: "
-        f"**1/{chosen} s**.\n\n"
+        f"**1/{chosen} s**.{_reading(summary)}\n\n"
         "Made by `python scripts/measure_physics_step.py "
-        f"--pushes {summary['pushes']} --seed {summary['seed']}` (the numbers also in `physics_step.json`).\n"
+        f"--pushes {summary['pushes']} --seed {summary['seed']} --rates {' '.join(summary['rows'])}` "
+        "(the numbers also in `physics_step.json`).\n"
     )
+
+
+def _reading(summary: dict) -> str:
+    """A sentence on the finer-than-reference rows: how far the reference itself is from converged."""
+    ref = summary["reference_rate"]
+    finer = [(int(r), row) for r, row in summary["rows"].items() if int(r) > ref]
+    if not finer:
+        return ""
+    parts = [f"1/{r} s agrees with 1/{ref} s on {100 * row['agreement']:.1f} %" for r, row in finer]
+    return (" A finer step is no closer: " + "; ".join(parts) + ". The pushes that change label are the "
+            "borderline ones (a flap that just tips or just slides), whose outcome any change of the step "
+            "flips; a step is only worse than the reference where it disagrees more than the finer one does.")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -88,7 +88,7 @@ class PushSimulator:
         nthread: threads of MuJoCo's rollout pool (1: the rollout runs on one
             thread beside the Python one that plans and reads).
         chunk_size: pushes per rollout call (memory: about ``chunk_size * 91 *
-            substeps * 26 * 8`` bytes, twice, e.g. 24 MB for 16 pushes at 1/1200 s).
+            substeps * 26 * 8`` bytes, twice, e.g. 12 MB for 16 pushes at 1/600 s).
 
     Examples:
         >>> from curio.envs import PushSimulator, actions_for, classify_outcomes

@@ -144,7 +144,7 @@ class SceneSpec:
     polyflap: PolyflapSpec = dataclasses.field(default_factory=PolyflapSpec)
     arm: ArmSpec = dataclasses.field(default_factory=ArmSpec)
     table_friction: float = 0.5
-    physics_timestep: float = 1.0 / 1200.0
+    physics_timestep: float = 1.0 / 600.0  # chosen by measurement: docs/physics_step.md
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.table_friction) and 0.0 < self.table_friction <= 2.0):

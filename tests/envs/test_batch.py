@@ -49,7 +49,7 @@ def test_batch_trajectories_equal_the_environments_bit_for_bit(push_env):
 
 
 def test_batch_matches_other_scenes_and_start_positions():
-    scene = SceneSpec(physics_timestep=1 / 600, table_friction=0.3)
+    scene = SceneSpec(physics_timestep=1 / 1200, table_friction=0.3)
     allowed = [3, 12, 16]
     positions, thetas = sample_commands(3, seed=2, start_positions=allowed, whole_degrees=False)
     actions = actions_for(positions, thetas, allowed)
@@ -74,7 +74,7 @@ def test_physics_only_stage_gives_every_substep():
         plans = sim.plans(actions)
         states = sim.simulate(sim.initial_states(plans), sim.controls(plans))
         assert states.shape[:2] == (1, EPISODE_STEPS * sim.substeps)
-        assert sim.substeps == 40
+        assert sim.substeps == round((1 / 30) / SceneSpec().physics_timestep)
         # time advances by one physics step per substep
         assert states[0, -1, 0] == pytest.approx(EPISODE_STEPS / 30.0)
         obs = sim.read(plans, states)
