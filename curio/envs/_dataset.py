@@ -212,6 +212,7 @@ def collect_dataset(
     overwrite: bool = False,
     engine: str | Engine | None = None,
     ray_address: str | None = None,
+    chunk_size: int = 16,
 ) -> TensorDict:
     """Collect ``n`` pushes with uniformly random commands (and save them to ``out``).
 
@@ -227,6 +228,7 @@ def collect_dataset(
         engine: where the pushes run: ``None`` (this process), ``"local"``, ``"ray"`` or an
             :class:`curio.Engine` (see :func:`collect_pushes`).
         ray_address: the Ray cluster of ``engine="ray"`` (``None``: a local Ray instance).
+        chunk_size: pushes per rollout call and per job of an engine.
 
     Returns:
         The pushes, a TensorDict [n, 91].
@@ -242,7 +244,7 @@ def collect_dataset(
         raise FileExistsError(f"out={str(out)!r} exists; pass overwrite=True (or --overwrite) to replace it")
     positions, thetas = sample_commands(n, seed=seed, start_positions=allowed)
     data = collect_pushes(positions, thetas, start_positions=allowed, scene=scene, num_workers=num_workers, progress=progress,
-                          engine=engine, ray_address=ray_address)
+                          engine=engine, ray_address=ray_address, chunk_size=chunk_size)
     if out is not None:
         save_dataset(data, _metadata(data, positions, thetas, allowed, scene, seed), out, overwrite=overwrite)
     return data
