@@ -152,8 +152,8 @@ class PushSimulator:
     # ------------------------------------------------------------------ stages
     def plans(self, actions: torch.Tensor) -> list[push_task.PushPlan]:
         """The pushes' plans, decoded from the actions as the environment's first step does."""
-        planner = self._task.planner
-        return [planner.plan(*action_to_command(a, self.start_positions)) for a in actions.numpy()]
+        commands = [action_to_command(a, self.start_positions) for a in actions.numpy()]
+        return self._task.planner.plan_many(commands)
 
     def initial_states(self, plans: Sequence[push_task.PushPlan]) -> np.ndarray:
         """The full physics state the environment's first step sets up for each plan [n, nstate]."""

@@ -23,6 +23,8 @@ import numpy as np
 
 __all__ = ["euler_from_matrix", "matrix_from_euler", "unwrap_angles", "DifferentialIK"]
 
+_BATCH_ALGEBRA_ROWS = 6  # from this many rows on, DifferentialIK.solve_many's algebra runs in numpy
+
 
 def euler_from_matrix(mat: np.ndarray) -> np.ndarray:
     """Angles ``(rx, ry, rz)`` of a rotation matrix with ``R = Rz Rx Ry``.
@@ -96,6 +98,7 @@ class DifferentialIK:
         self._low = m.jnt_range[jids, 0].copy()
         self._high = m.jnt_range[jids, 1].copy()
         self._jacp = np.zeros((3, m.nv))
+        self._low_list, self._high_list = self._low.tolist(), self._high.tolist()
 
     def site_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Fingertip position [3] (m) and rotation matrix [3, 3] at joint angles ``q``."""
@@ -160,3 +163,98 @@ class DifferentialIK:
             if done:
                 break
         return q
+
+    def solve_many(self, targets: np.ndarray, q_init: np.ndarray, iterations: int = 3, tol: float = 1e-7) -> np.ndarray:
+        """:meth:`solve` for many targets at once: ``targets`` [n, 3] (m), ``q_init`` [n, 5] -> [n, 5].
+
+        Each row takes the same damped least-squares steps as :meth:`solve`
+        (and stops after its own last one), but the 3x3 algebra is written
+        out element by element (the normal matrix as a sum in a fixed order,
+        its solve by cofactors) instead of calling LAPACK: a row's result is
+        the same whatever else is in the batch, and does not depend on the
+        BLAS kernels of the machine (AVX2 or AVX-512). It differs from
+        :meth:`solve`'s by rounding only.
+
+        Examples:
+            >>> import numpy as np
+            >>> from curio.envs.push import load
+            >>> ik = DifferentialIK(load().physics.model.ptr)
+            >>> q0 = np.array([[0.7, 0.4, 1.2, 1.4, 0.0]] * 2)
+            >>> targets = np.stack([ik.site_pose(q0[0])[0] + [0.0, 0.0, 0.01], ik.site_pose(q0[1])[0]])
+            >>> q = ik.solve_many(targets, q0, iterations=10)
+            >>> float(np.abs(ik.site_pose(q[0])[0] - targets[0]).max()) < 1e-6, bool((q[1] == q0[1]).all())
+            (True, True)
+        """
+        m, d = self.model, self._data
+        targets = np.asarray(targets, dtype=np.float64)
+        q = np.array(q_init, dtype=np.float64)
+        n = len(q)
+        pos = np.empty((n, 3))
+        jacs = np.zeros((n, 3, m.nv))
+        active = np.arange(n)
+        sid, qadr, dadr = self._site_id, self._qadr, self._dadr
+        for _ in range(iterations):
+            if not len(active):
+                break
+            for i in active:
+                d.qpos[qadr] = q[i]
+                mujoco.mj_kinematics(m, d)
+                pos[i] = d.site_xpos[sid]
+                mujoco.mj_comPos(m, d)
+                mujoco.mj_jacSite(m, d, jacs[i], None, sid)
+            jac = jacs[active][:, :, dadr]  # [k, 3, 5]
+            err = targets[active] - pos[active]  # [k, 3]
+            q_old = q[active]
+            if len(active) >= _BATCH_ALGEBRA_ROWS:
+                q_new = self._dls_steps(jac, err, q_old)
+            else:  # a few rows: the same arithmetic on Python floats (numpy's per-call cost dominates)
+                q_new = np.array([self._dls_step(jac[r].tolist(), err[r].tolist(), q_old[r].tolist())
+                                  for r in range(len(active))])
+            q[active] = q_new
+            active = active[~(np.abs(q_new - q_old).max(axis=1) < tol)]
+        return q
+
+    def _dls_steps(self, jac: np.ndarray, err: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """One damped least-squares step of each row ([k, 3, 5], [k, 3], [k, 5]), element by element."""
+        lam2 = self.damping**2
+        a = jac[:, :, None, 0] * jac[:, None, :, 0]  # A = J J^T + lam^2 I, summed over the joints in order
+        for j in range(1, jac.shape[2]):
+            a = a + jac[:, :, None, j] * jac[:, None, :, j]
+        a00, a01, a02 = a[:, 0, 0] + lam2, a[:, 0, 1], a[:, 0, 2]
+        a10, a11, a12 = a[:, 1, 0], a[:, 1, 1] + lam2, a[:, 1, 2]
+        a20, a21, a22 = a[:, 2, 0], a[:, 2, 1], a[:, 2, 2] + lam2
+        c00, c01, c02 = a11 * a22 - a12 * a21, a12 * a20 - a10 * a22, a10 * a21 - a11 * a20
+        c10, c11, c12 = a02 * a21 - a01 * a22, a00 * a22 - a02 * a20, a01 * a20 - a00 * a21
+        c20, c21, c22 = a01 * a12 - a02 * a11, a02 * a10 - a00 * a12, a00 * a11 - a01 * a10
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        e0, e1, e2 = err[:, 0], err[:, 1], err[:, 2]
+        x0 = (c00 * e0 + c10 * e1 + c20 * e2) / det
+        x1 = (c01 * e0 + c11 * e1 + c21 * e2) / det
+        x2 = (c02 * e0 + c12 * e1 + c22 * e2) / det
+        step = jac[:, 0, :] * x0[:, None] + jac[:, 1, :] * x1[:, None] + jac[:, 2, :] * x2[:, None]
+        return np.minimum(np.maximum(q + step, self._low), self._high)
+
+    def _dls_step(self, jac: list, err: list, q: list) -> list:
+        """:meth:`_dls_steps` of one row, on Python floats: the same operations in the same order."""
+        lam2 = self.damping**2
+        (j0, j1, j2), nj = jac, len(q)
+
+        def dot(u, v):
+            acc = u[0] * v[0]
+            for k in range(1, nj):
+                acc = acc + u[k] * v[k]
+            return acc
+
+        a00, a01, a02 = dot(j0, j0) + lam2, dot(j0, j1), dot(j0, j2)
+        a10, a11, a12 = dot(j1, j0), dot(j1, j1) + lam2, dot(j1, j2)
+        a20, a21, a22 = dot(j2, j0), dot(j2, j1), dot(j2, j2) + lam2
+        c00, c01, c02 = a11 * a22 - a12 * a21, a12 * a20 - a10 * a22, a10 * a21 - a11 * a20
+        c10, c11, c12 = a02 * a21 - a01 * a22, a00 * a22 - a02 * a20, a01 * a20 - a00 * a21
+        c20, c21, c22 = a01 * a12 - a02 * a11, a02 * a10 - a00 * a12, a00 * a11 - a01 * a10
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        e0, e1, e2 = err
+        x0 = (c00 * e0 + c10 * e1 + c20 * e2) / det
+        x1 = (c01 * e0 + c11 * e1 + c21 * e2) / det
+        x2 = (c02 * e0 + c12 * e1 + c22 * e2) / det
+        low, high = self._low_list, self._high_list
+        return [min(max(q[k] + (j0[k] * x0 + j1[k] * x1 + j2[k] * x2), low[k]), high[k]) for k in range(nj)]

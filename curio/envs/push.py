@@ -167,7 +167,8 @@ class PushPlanner:
     The start pose of each position is solved once (many damped least-squares
     iterations from a pose clear of the polyflap); a push's servo targets come
     from differential IK along the line, a few iterations per step, each
-    warm-started from the step before.
+    warm-started from the step before; many pushes are planned together
+    (:meth:`plan_many`), each with the same result as alone.
     """
 
     def __init__(self, model: mujoco.MjModel, scene: SceneSpec) -> None:
@@ -191,26 +192,39 @@ class PushPlanner:
 
     def plan(self, position: int, theta_deg: float) -> PushPlan:
         """The plan of a push (cached; at most 4096 plans are kept)."""
-        key = (position, float(theta_deg))
-        if key in self._plans:
+        return self.plan_many([(position, theta_deg)])[0]
+
+    def plan_many(self, commands: Sequence[tuple[int, float]]) -> list[PushPlan]:
+        """The plans of many pushes, (position, theta_deg) each; those not cached are worked out together.
+
+        The differential IK of all new pushes advances along their lines step
+        by step in one batch (:meth:`DifferentialIK.solve_many`), each push
+        exactly as it would be alone: :meth:`plan` is this with one command.
+        """
+        keys = [(int(p), float(t)) for p, t in commands]
+        todo = list(dict.fromkeys(k for k in keys if k not in self._plans))
+        if todo:
+            starts = [self.start(p) for p, _ in todo]
+            start_q = np.stack([s[0] for s in starts])
+            start_pose = np.stack([s[1] for s in starts])
+            direction = np.stack([push_direction(p, t, self.scene.polyflap) for p, t in todo])
+            fractions = np.arange(PUSH_STEPS + 1) / PUSH_STEPS
+            paths = start_pose[:, None, :3] + PUSH_LENGTH * fractions[None, :, None] * direction[:, None, :]
+            targets = np.zeros((len(todo), PUSH_STEPS + 1, 6))
+            targets[:, 0] = start_q
+            q = start_q[:, :5]
+            for k in range(1, PUSH_STEPS + 1):
+                q = self.ik.solve_many(paths[:, k], q, iterations=4)
+                targets[:, k, :5] = q
+            for i, (p, t) in enumerate(todo):
+                self._plans[(p, t)] = PushPlan(p, t, start_q[i], start_pose[i], paths[i], targets[i])
+        out = []
+        for key in keys:
             self._plans.move_to_end(key)
-            return self._plans[key]
-        start_q, start_pose = self.start(position)
-        direction = push_direction(position, theta_deg, self.scene.polyflap)
-        fractions = np.arange(PUSH_STEPS + 1) / PUSH_STEPS
-        path = start_pose[:3] + PUSH_LENGTH * fractions[:, None] * direction[None, :]
-        targets = np.empty((PUSH_STEPS + 1, 6))
-        targets[0] = start_q
-        q = start_q[:5]
-        for k in range(1, PUSH_STEPS + 1):
-            q = self.ik.solve(path[k], q, iterations=4)
-            targets[k, :5] = q
-            targets[k, 5] = 0.0
-        plan = PushPlan(position, float(theta_deg), start_q, start_pose, path, targets)
-        self._plans[key] = plan
-        if len(self._plans) > 4096:
+            out.append(self._plans[key])
+        while len(self._plans) > max(4096, len(set(keys))):
             self._plans.popitem(last=False)
-        return plan
+        return out
 
 
 class Push(base.Task):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -109,3 +110,21 @@ def test_bad_settings_are_refused():
     sim.close()
     with pytest.raises(RuntimeError, match="closed"):
         sim.rollout(torch.zeros(1, 2))
+
+
+def test_planning_many_pushes_at_once_equals_planning_each_alone():
+    """The batched IK (numpy algebra over the rows) and the one-push IK (Python floats) agree bit for bit."""
+    from curio.envs.push import PushPlanner, load
+
+    env = load()
+    commands = list(zip(*sample_commands(12, seed=9, whole_degrees=False)))
+    together = PushPlanner(env.physics.model.ptr, SceneSpec()).plan_many(commands + commands[:3])
+    alone = PushPlanner(env.physics.model.ptr, SceneSpec())
+    for plan, (position, theta) in zip(together, commands + commands[:3]):
+        single = alone.plan(position, theta)
+        assert (plan.position, plan.theta_deg) == (position, theta)
+        assert (plan.joint_targets == single.joint_targets).all() and (plan.path == single.path).all()
+    # the plan follows the line: the fingertip reaches each commanded point
+    ik = alone.ik
+    tip = np.stack([ik.site_pose(q[:5])[0] for q in together[0].joint_targets[1:]])
+    assert np.abs(tip - together[0].path[1:]).max() < 2e-3
