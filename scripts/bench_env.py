@@ -1,12 +1,24 @@
-"""Benchmark: the same pushes in raw MuJoCo, dm_control, TorchRL and a 2-worker ParallelEnv.
+"""Benchmark: the same pushes in raw MuJoCo, dm_control, TorchRL, a 2-worker ParallelEnv, and the batch path.
 
-Every variant runs the same model, the same commands and the same controller
-(the task's cached joint-space plan: differential IK along the line, fed to
-the position servos each 1/30 s), so the ratios show what each layer costs.
-The raw loop also reads the two poses at 30 Hz, as any data collector must.
-Optionally (--collect N) it also times ``collect_dataset`` on all cores.
+Every per-step variant runs the same model, the same commands and the same
+controller (the task's cached joint-space plan: differential IK along the
+line, fed to the position servos each 1/30 s), so the ratios show what each
+layer costs. The raw loop also reads the two poses at 30 Hz, as any data
+collector must.
 
-    python scripts/bench_env.py --pushes 40 --out runs/bench_env.json
+The batch rows (``--batch-pushes``) time whole pushes in ``mujoco.rollout``'s
+threads against the physics-only ceiling: ``mujoco.rollout`` of the same
+pushes' precomputed initial states and controls on the same threads, with no
+planning and no reading of poses. Every timed repetition of a batch row gets
+commands never seen before (theta drawn continuously, a new seed each time),
+so no plan comes from a cache: ``batch_*`` and ``collect_pushes_*`` include
+all the planning a new dataset needs. ``collect_pushes_ray`` runs the pushes
+as Ray tasks on a local Ray instance with as many CPUs as this machine has
+cores (``--ray``; the instance's start is not timed). Optionally
+(``--collect N``) it also times one ``collect_dataset(N)`` (whole-degree
+commands, plans cached by nothing before it).
+
+    python scripts/bench_env.py --pushes 40 --batch-pushes 160 --out runs/bench_env.json
 """
 
 from __future__ import annotations
@@ -22,7 +34,18 @@ from torchrl.envs import ParallelEnv
 
 from curio._cli import parse_config
 from curio._io import atomic_write_json
-from curio.envs import EPISODE_STEPS, HoldCommand, actions_for, collect_dataset, make_push_env, sample_commands
+from curio._engine import RayEngine, ray_available
+from curio.envs import (
+    EPISODE_STEPS,
+    HoldCommand,
+    PushSimulator,
+    actions_for,
+    collect_dataset,
+    collect_pushes,
+    make_push_env,
+    sample_commands,
+)
+from curio.envs._batch import clear_simulators
 from curio.envs.push import PUSH_STEPS, load
 
 
@@ -31,16 +54,22 @@ class BenchConfig:
     """Time pushes through each layer of the stack.
 
     Attributes:
-        pushes: pushes per variant (a multiple of 2 for the ParallelEnv).
+        pushes: pushes per per-step variant (a multiple of 2 for the ParallelEnv).
+        batch_pushes: pushes per batch-path variant (0: skip those rows).
         repeats: timed repetitions per variant (the best is kept).
         seed: seed of the commands.
+        ray: also time collect_pushes on a local Ray instance (skipped without Ray).
+        per_step: time the per-step variants (raw MuJoCo, dm_control, TorchRL, ParallelEnv).
         collect: also time collect_dataset of this many pushes (0: skip).
         out: JSON file for the results ('' to skip).
     """
 
     pushes: int = 40
+    batch_pushes: int = 160
     repeats: int = 3
     seed: int = 0
+    ray: bool = True
+    per_step: bool = True
     collect: int = 0
     out: str = "runs/bench_env.json"
 
@@ -55,8 +84,90 @@ def _best(fn, repeats: int) -> float:
     return min(times)
 
 
+def _best_fresh(fn, make_input, repeats: int) -> float:
+    """Best time of ``fn(make_input(k))`` over repetitions with new inputs (the input is made untimed)."""
+    fn(make_input(-1))  # warm-up
+    times = []
+    for k in range(repeats):
+        x = make_input(k)
+        t = time.perf_counter()
+        fn(x)
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def _fresh_commands(n: int, seed: int) -> tuple[list[int], list[float]]:
+    """Commands no cache has seen: continuous theta."""
+    return sample_commands(n, seed=seed, whole_degrees=False)
+
+
+def run_batch(cfg: BenchConfig) -> dict:
+    """The batch path, collect_pushes (local and Ray) and the physics-only ceiling, on the same cores."""
+    n, cores = cfg.batch_pushes, os.cpu_count() or 1
+    results: dict[str, dict] = {}
+
+    def record(name: str, seconds: float) -> None:
+        results[name] = {"seconds": seconds, "pushes_per_s": n / seconds}
+
+    def fresh_actions(k: int) -> torch.Tensor:
+        return actions_for(*_fresh_commands(n, 10_000 + 100 * cfg.seed + k))
+
+    for threads in sorted({1, cores}):
+        with PushSimulator(nthread=threads) as sim:
+            plans = sim.plans(fresh_actions(-2))
+            state0, control = sim.initial_states(plans), sim.controls(plans)
+            buffer = sim.simulate(state0, control)
+            record(f"physics_ceiling_{threads}", _best(lambda: sim.simulate(state0, control, buffer), cfg.repeats))
+            del buffer
+            record(f"batch_{threads}", _best_fresh(sim.rollout, fresh_actions, cfg.repeats))
+    clear_simulators()
+
+    def local(k: int) -> tuple:
+        return _fresh_commands(n, 20_000 + 100 * cfg.seed + k)
+
+    record("collect_pushes_local", _best_fresh(lambda c: collect_pushes(*c, progress=False), local, cfg.repeats))
+    if cfg.ray and ray_available():
+        with RayEngine(num_cpus=cores) as engine:
+            record("collect_pushes_ray", _best_fresh(lambda c: collect_pushes(*c, engine=engine, progress=False),
+                                                     lambda k: _fresh_commands(n, 30_000 + 100 * cfg.seed + k),
+                                                     cfg.repeats))
+    ceiling = results[f"physics_ceiling_{cores}"]["pushes_per_s"]
+    for r in results.values():
+        r["ratio_to_ceiling"] = r["pushes_per_s"] / ceiling
+    print(f"batch path: {n} pushes per run, physics step {1 / load().physics.model.opt.timestep:.0f} Hz, "
+          f"ratios to the physics-only ceiling on {cores} threads")
+    print(f"{'variant':<24}{'pushes/s':>10}{'/ ceiling':>11}")
+    for name, r in results.items():
+        print(f"{name:<24}{r['pushes_per_s']:>10.1f}{r['ratio_to_ceiling']:>11.3f}")
+    return results
+
+
 def run(cfg: BenchConfig) -> dict:
     torch.set_num_threads(1)
+    summary: dict = {"cores": os.cpu_count(), "physics_timestep": load().physics.model.opt.timestep}
+    if cfg.per_step:
+        summary.update(run_per_step(cfg))
+    if cfg.batch_pushes:
+        summary["batch_pushes"] = cfg.batch_pushes
+        summary["batch"] = run_batch(cfg)
+    if cfg.collect:
+        clear_simulators()
+        t = time.perf_counter()
+        collect_dataset(cfg.collect, seed=cfg.seed, progress=False)
+        seconds = time.perf_counter() - t
+        summary["collect_dataset"] = {"pushes": cfg.collect, "seconds": seconds, "pushes_per_s": cfg.collect / seconds}
+        line = f"collect_dataset: {cfg.collect} pushes on all cores in {seconds:.1f} s ({cfg.collect / seconds:.1f} pushes/s)"
+        if "batch" in summary:
+            ceiling = summary["batch"][f"physics_ceiling_{os.cpu_count() or 1}"]["pushes_per_s"]
+            summary["collect_dataset"]["ratio_to_ceiling"] = cfg.collect / seconds / ceiling
+            line += f", {cfg.collect / seconds / ceiling:.3f} of the physics-only ceiling"
+        print(line)
+    if cfg.out:
+        atomic_write_json(cfg.out, summary)
+    return summary
+
+
+def run_per_step(cfg: BenchConfig) -> dict:
     positions, thetas = sample_commands(cfg.pushes, seed=cfg.seed)
     actions = actions_for(positions, thetas)
 
@@ -110,16 +221,8 @@ def run(cfg: BenchConfig) -> dict:
     print(f"{'variant':<16}{'pushes/s':>10}{'steps/s':>10}{'time / raw':>12}")
     for name, r in results.items():
         print(f"{name:<16}{r['pushes_per_s']:>10.1f}{r['steps_per_s']:>10.0f}{r['time_ratio_to_raw']:>12.2f}")
-    summary = {"pushes": cfg.pushes, "episode_steps": EPISODE_STEPS, "physics_steps_per_control_step": n_sub,
-               "cores": os.cpu_count(), "results": results}
-    if cfg.collect:
-        t = time.perf_counter()
-        collect_dataset(cfg.collect, seed=cfg.seed, progress=False)
-        summary["collect_dataset"] = {"pushes": cfg.collect, "seconds": time.perf_counter() - t}
-        print(f"collect_dataset: {cfg.collect} pushes on all cores in {summary['collect_dataset']['seconds']:.1f} s")
-    if cfg.out:
-        atomic_write_json(cfg.out, summary)
-    return summary
+    return {"pushes": cfg.pushes, "episode_steps": EPISODE_STEPS, "physics_steps_per_control_step": n_sub,
+            "results": results}
 
 
 def main(argv: list[str] | None = None) -> None:

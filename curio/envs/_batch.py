@@ -40,7 +40,7 @@ from curio.envs._commands import action_to_command, check_start_positions
 from curio.envs._kinematics import unwrap_angles
 from curio.envs._scene import SceneSpec
 
-__all__ = ["PushSimulator", "rollout_pushes"]
+__all__ = ["PushSimulator", "rollout_pushes", "clear_simulators"]
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
 _OBS_KEYS = ("effector_pose", "polyflap_pose", "joint_angles", "motor_command", "effector_target")
@@ -282,9 +282,23 @@ class PushSimulator:
         return self._trajectories(actions, obs)
 
 
+_SIMULATORS: list[PushSimulator] = []
+
+
 @functools.lru_cache(maxsize=4)
 def _cached_simulator(scene: SceneSpec, start_positions: tuple[int, ...], nthread: int, chunk_size: int) -> PushSimulator:
-    return PushSimulator(start_positions=start_positions, scene=scene, nthread=nthread, chunk_size=chunk_size)
+    sim = PushSimulator(start_positions=start_positions, scene=scene, nthread=nthread, chunk_size=chunk_size)
+    _SIMULATORS.append(sim)
+    del _SIMULATORS[:-4]  # the ones the cache may still hold
+    return sim
+
+
+def clear_simulators() -> None:
+    """Close and forget the simulators :func:`rollout_pushes` keeps (and with them their cached plans)."""
+    for sim in list(_SIMULATORS):
+        sim.close()
+    _SIMULATORS.clear()
+    _cached_simulator.cache_clear()
 
 
 def rollout_pushes(

@@ -1,0 +1,28 @@
+"""scripts/bench_env.py's batch rows end to end, as a subprocess with tiny settings (no timing is asserted)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}  # this checkout's curio
+
+
+def test_bench_env_batch_rows(tmp_path):
+    out = tmp_path / "bench.json"
+    cmd = [sys.executable, str(REPO / "scripts" / "bench_env.py"), "--no-per-step", "--batch-pushes", "3",
+           "--repeats", "1", "--no-ray", "--collect", "2", "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=ENV)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(out.read_text())
+    cores = os.cpu_count() or 1
+    rows = summary["batch"]
+    assert {f"physics_ceiling_{cores}", f"batch_{cores}", "physics_ceiling_1", "batch_1", "collect_pushes_local"} <= set(rows)
+    assert rows[f"physics_ceiling_{cores}"]["ratio_to_ceiling"] == 1.0
+    assert all(r["pushes_per_s"] > 0 and r["ratio_to_ceiling"] > 0 for r in rows.values())
+    assert summary["collect_dataset"]["pushes"] == 2 and summary["collect_dataset"]["ratio_to_ceiling"] > 0
+    assert "collect_pushes_local" in proc.stdout and "of the physics-only ceiling" in proc.stdout
