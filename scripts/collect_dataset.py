@@ -1,4 +1,4 @@
-"""Collect a dataset of pushes with uniformly random commands, on all cores.
+"""Collect a dataset of pushes with uniformly random commands, on all cores (or a Ray cluster).
 
 Writes OUT/ (a memory-mapped TensorDict [n, 91] and metadata.json, see
 ``curio.envs.load_dataset``), OUT/summary.json (time, pushes/s, outcome
@@ -6,6 +6,7 @@ rates) and, with --render, OUT/pictures/{slide,flip}.png: the first slide and
 the first flip of the dataset, rendered offscreen.
 
     python scripts/collect_dataset.py --n 500 --seed 0 --out runs/dataset
+    python scripts/collect_dataset.py --n 100000 --engine ray --ray-address HEAD:6379 --out runs/big
 """
 
 from __future__ import annotations
@@ -29,7 +30,10 @@ class CollectConfig:
         seed: seed of the random commands.
         out: the dataset folder to write.
         start_positions: allowed start positions (1-18; default all 18).
-        workers: worker processes (default: all cores).
+        workers: rollout threads (default: all cores); with --engine local, worker processes.
+        engine: where the pushes run: this process's rollout threads (default), 'local'
+            (curio's process pool) or 'ray' (Ray tasks; needs the curio[ray] extra).
+        ray_address: the Ray cluster of --engine ray ('HOST:PORT'; default: start a local Ray).
         overwrite: replace an existing dataset at OUT.
         render: render the first slide and the first flip into OUT/pictures.
         progress: show a progress bar.
@@ -40,6 +44,8 @@ class CollectConfig:
     out: str = "runs/dataset"
     start_positions: list[int] | None = None
     workers: int | None = None
+    engine: str | None = None
+    ray_address: str | None = None
     overwrite: bool = False
     render: bool = True
     progress: bool = True
@@ -49,7 +55,8 @@ def run(cfg: CollectConfig) -> dict:
     """Collect, save, summarise and (optionally) render; returns the summary."""
     start = time.perf_counter()
     collect_dataset(cfg.n, seed=cfg.seed, out=cfg.out, start_positions=cfg.start_positions,
-                    num_workers=cfg.workers, progress=cfg.progress, overwrite=cfg.overwrite)
+                    num_workers=cfg.workers, progress=cfg.progress, overwrite=cfg.overwrite, engine=cfg.engine,
+                    ray_address=cfg.ray_address)
     seconds = time.perf_counter() - start
     meta = load_dataset_metadata(cfg.out)
     summary = {"n": cfg.n, "seconds": seconds, "pushes_per_second": cfg.n / seconds,
@@ -72,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
     cfg = parse_config(CollectConfig, argv, description=__doc__.split("\n")[0])
     try:
         run(cfg)
-    except (FileExistsError, FileNotFoundError, ValueError) as e:
+    except (FileExistsError, FileNotFoundError, ValueError, ImportError) as e:
         sys.exit(f"collect_dataset.py: error: {e}")
 
 
