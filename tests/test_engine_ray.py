@@ -172,3 +172,27 @@ def test_a_worker_killed_mid_task_costs_no_push(cluster, local_run):
     assert killed[0] not in _processes()  # the worker is gone
     _assert_identical(local_run, data)
     _assert_every_push(data)
+
+
+@pytest.mark.slow
+def test_ray_engine_without_an_address_starts_and_stops_a_local_instance(tmp_path):
+    """In a fresh process (a driver connects to one cluster at a time): start, collect, equal, stopped."""
+    token = tmp_path / "token"
+    token.write_text(secrets.token_hex(32))
+    code = (
+        "import torch, ray\n"
+        "from curio import RayEngine\n"
+        "from curio.envs import collect_dataset\n"
+        "with RayEngine(num_cpus=2) as engine:\n"
+        "    assert engine.workers == 2\n"
+        "    data = collect_dataset(4, seed=3, engine=engine, chunk_size=1, progress=False)\n"
+        "assert not ray.is_initialized()\n"
+        "ref = collect_dataset(4, seed=3, num_workers=1, progress=False)\n"
+        "assert all(torch.equal(ref.get(k), data.get(k)) for k in ref.keys(True, True))\n"
+        "print('same')\n"
+    )
+    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0",
+           "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env,
+                          cwd=tmp_path)
+    assert proc.returncode == 0 and "same" in proc.stdout, proc.stderr[-3000:]
