@@ -46,3 +46,20 @@ def test_ray_engine_checks_its_arguments_before_connecting(kwargs, match):
 def test_ray_engine_without_ray_says_how_to_install_it():
     with pytest.raises(ImportError, match=r"curio\[ray\]"):
         RayEngine()
+
+
+def test_collect_pushes_on_the_local_engine_equals_this_process():
+    import torch
+
+    from curio.envs import collect_pushes, sample_commands
+
+    positions, thetas = sample_commands(5, seed=21)
+    here = collect_pushes(positions, thetas, num_workers=1, progress=False)
+    pool = collect_pushes(positions, thetas, engine="local", num_workers=2, chunk_size=2, progress=False)
+    assert pool.batch_size == here.batch_size == (5, 91)
+    for key in here.keys(True, True):
+        assert torch.equal(here.get(key), pool.get(key)), key
+    with pytest.raises(ValueError, match="ray_address"):
+        collect_pushes(positions, thetas, ray_address="127.0.0.1:1", progress=False)
+    with pytest.raises(ValueError, match="chunk_size"):
+        collect_pushes(positions, thetas, chunk_size=0, progress=False)
