@@ -137,6 +137,14 @@ class RayEngine(Engine):
         runtime_env: Ray's ``runtime_env`` for the connection (e.g. to ship
             code to a cluster that lacks it).
 
+    Ray's own conventions apply: recent Ray enables token authentication by
+    default, so a cluster started with ``ray start`` needs its token on every
+    node and on this driver (``RAY_AUTH_TOKEN_PATH``, or ``~/.ray/auth_token``,
+    where a local instance writes a new one), and a local instance keeps its
+    logs under ``/tmp/ray``. Worker processes import curio from their own
+    environment: start the nodes with the same curio installed (or pass
+    ``runtime_env``).
+
     Raises:
         ImportError: Ray is not installed (``pip install 'curio[ray]'``).
     """
