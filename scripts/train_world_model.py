@@ -43,8 +43,10 @@ class TrainWorldModelConfig:
         seed: seed of data, folds, weights and shuffles.
         logger: metrics logger: csv, tensorboard or none.
         threads: torch CPU threads.
-        kernel_threads: threads of the compiled kernel over the folds trained as one
-            stack (use with threads 1).
+        kernel_threads: threads of the native kernel over the folds trained as one
+            stack (default: the cores this process may use, at most 8).
+        device: where the models train: cpu, cuda, cuda:1, ...
+        backend: the LSTM backend: auto (native kernel on the CPU where built), torch or native.
         progress: show progress bars.
         figures: write the figures.
     """
@@ -66,7 +68,9 @@ class TrainWorldModelConfig:
     seed: int = 0
     logger: str = "csv"
     threads: int = 1
-    kernel_threads: int = 1
+    kernel_threads: int | None = None
+    device: str = "cpu"
+    backend: str = "auto"
     progress: bool = True
     figures: bool = True
 
@@ -96,6 +100,8 @@ def run(config: TrainWorldModelConfig) -> dict[str, Any]:
         hidden_size=config.hidden_size,
         open_loop_weight=config.open_loop_weight,
         lr_decay=config.lr_decay,
+        device=config.device,
+        backend=config.backend,
     )
 
 

@@ -15,11 +15,15 @@ Examples:
     >>> model.fit_normalization(data)
     >>> sequence_errors(model, data).shape
     torch.Size([6])
+
+Backends: ``LSTMWorldModel(backend=...)`` takes ``"auto"`` (default),
+``"torch"`` or ``"native"``; :func:`available_backends` says which this
+machine has. The native kernel is built by ``python -m curio.world_models.build_kernel``.
 """
 
 from __future__ import annotations
 
-from ._cell import PeepholeLSTM, fused_lstm_scan, kernel_threads, lstm_rollout, lstm_scan, set_kernel_threads
+from ._backends import available_backends, kernel_threads, set_kernel_threads
 from ._checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from ._crossval import CVResult, cross_validate, kfold_indices
 from ._experiment import load_or_collect_pushes, make_logger, run_cv_experiment
@@ -33,6 +37,7 @@ from ._metrics import (
     sequence_errors,
     sse_per_sequence,
 )
+from ._layer import PeepholeLSTM
 from ._model import LSTMWorldModel
 from ._plots import euler_to_matrix, plot_polyflap_prediction, plot_sse_vs_size, polyflap_corners
 from ._synthetic import make_synthetic_pushes, synthetic_classify_outcomes
@@ -50,6 +55,7 @@ from ._training import (
 )
 
 __all__ = [
+    "available_backends",
     "CHECKPOINT_FORMAT",
     "CVResult",
     "FeatureLayout",
@@ -66,13 +72,10 @@ __all__ = [
     "evaluate_one_step",
     "evaluate_open_loop",
     "fit",
-    "fused_lstm_scan",
     "kernel_threads",
     "kfold_indices",
     "load_checkpoint",
     "load_or_collect_pushes",
-    "lstm_rollout",
-    "lstm_scan",
     "make_logger",
     "make_optimizer",
     "make_synthetic_pushes",

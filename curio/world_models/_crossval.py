@@ -97,6 +97,7 @@ def cross_validate(
     logger: Any | None = None,
     log_prefix: str = "",
     progress: bool = True,
+    device: torch.device | str | None = None,
     **model_kwargs: Any,
 ) -> CVResult:
     """Trains ``folds`` models at once, one per fold, and scores each on its held-out fold.
@@ -109,6 +110,7 @@ def cross_validate(
         logger: a torchrl logger for the learning curves.
         log_prefix: prefix of the logged names.
         progress: show a progress bar.
+        device: where the stacked model trains (``None``: the default device).
         **model_kwargs: extra :class:`LSTMWorldModel` arguments (keys).
 
     Examples:
@@ -122,7 +124,7 @@ def cross_validate(
         raise ValueError(f"cross_validate: data must be a TensorDict [n, T], got {getattr(data, 'batch_size', type(data))}")
     config = config or TrainConfig()
     train_idx, test_idx = kfold_indices(data.batch_size[0], folds, generator=generator)
-    model = make_world_model(config, num_models=folds, generator=generator, **model_kwargs)
+    model = make_world_model(config, num_models=folds, generator=generator, device=device, **model_kwargs)
     result = fit(
         model, data[train_idx], data[test_idx], config, generator=generator, logger=logger, log_prefix=log_prefix, progress=progress
     )

@@ -106,6 +106,7 @@ def run_cv_experiment(
     logger: str = "csv",
     progress: bool = True,
     figures: bool = True,
+    device: str | None = None,
     **overrides: Any,
 ) -> dict[str, Any]:
     """Cross-validates the world model for each dataset size and writes the outputs.
@@ -121,6 +122,7 @@ def run_cv_experiment(
         logger: ``"csv"``, ``"tensorboard"`` or ``"none"``.
         progress: progress bars.
         figures: write the figures.
+        device: where the models train and are evaluated (``None``: the default device).
         **overrides: :class:`TrainConfig` fields to replace (``None`` values ignored).
 
     Returns:
@@ -140,7 +142,7 @@ def run_cv_experiment(
     results = {}
     summary: dict[str, Any] = {"sizes": {}}
     for n in sizes:
-        res = cross_validate(pushes[:n], folds, config, generator=g, logger=log, log_prefix=f"size{n}_", progress=progress)
+        res = cross_validate(pushes[:n], folds, config, generator=g, logger=log, log_prefix=f"size{n}_", progress=progress, device=device)
         results[n] = res
         summary["sizes"][str(n)] = res.summary()
         for k in range(folds):
@@ -195,7 +197,8 @@ def run_cv_experiment(
             x, _ = model.training_pairs(test)
             one = model.features.denormalize("polyflap", model.forward_features(x)[0])
         forecast = open_loop["forecast"]
-        _, e, p = model.trajectory_tensors(test)
+        _, e, p = (t.cpu() for t in model.trajectory_tensors(test))
+        one, forecast = one.cpu(), forecast.cpu()
         for name, fig in (("flip", "fig8_flip.png"), ("slide", "fig9_slide.png")):
             i = _pick(labels, name)
             if i is None:

@@ -163,8 +163,9 @@ def open_loop_forecast(
     target = batch.get(effector_key, None)
     if target is None:
         raise ValueError(f"open_loop_forecast: batch has no commanded effector key {effector_key!r}")
-    if target.shape != poses.shape[:-1] + (model.layout.effector_dim,):
+    if not isinstance(target, torch.Tensor) or target.shape != poses.shape[:-1] + (model.layout.effector_dim,):
         raise ValueError(f"open_loop_forecast: batch[{effector_key!r}] must be {tuple(poses.shape[:-1])} + (6,), got {tuple(target.shape)}")
+    target = target.to(poses.device, poses.dtype)
     motor, target, poses = _expand_for(model, motor, 2), _expand_for(model, target, 3), _expand_for(model, poses, 3)
     feats = model.features
     k = model.layout.motor_dim + model.layout.effector_dim
@@ -209,8 +210,8 @@ def evaluate_open_loop(
     forecast = open_loop_forecast(model, batch, effector_key=effector_key)
     _, _, poses = model.trajectory_tensors(batch)
     err = pose_errors(forecast[:, -1], poses[:, -1])
-    true_labels = list(classify(poses))
-    pred_labels = list(classify(forecast))
+    true_labels = list(classify(poses.cpu()))
+    pred_labels = list(classify(forecast.cpu()))
     acc = sum(a == b for a, b in zip(true_labels, pred_labels)) / max(len(true_labels), 1)
     return {
         "final_position_mm": float(err["position_mm"].mean()),

@@ -14,6 +14,7 @@ carry the motor command (``f_0``).
 from __future__ import annotations
 
 import copy
+import math
 from typing import Any, Sequence
 
 import torch
@@ -21,7 +22,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
-from ._cell import PeepholeLSTM, lane_sse, lstm_rollout
+from ._backends import Backend, check_backend
+from ._layer import PeepholeLSTM, lstm_rollout, sequence_sse
 from ._features import FeatureLayout, NormalizationKind, PushFeatures, trajectory_tensors
 
 __all__ = ["LSTMWorldModel", "NestedKey"]
@@ -32,17 +34,19 @@ NestedKey = str | tuple[str, ...]
 class _StackedLinear(nn.Module):
     """``y = x W^T + b`` for one model or a stack of ``M`` (weights ``[M, out, in]``)."""
 
-    def __init__(self, in_features: int, out_features: int, num_models: int | None, dtype: torch.dtype | None = None):
+    def __init__(self, in_features: int, out_features: int, num_models: int | None, dtype: torch.dtype | None = None,
+                 device: torch.device | str | None = None):
         super().__init__()
         lead = () if num_models is None else (num_models,)
         self.num_models = num_models
-        self.weight = nn.Parameter(torch.empty(*lead, out_features, in_features, dtype=dtype))
-        self.bias = nn.Parameter(torch.empty(*lead, out_features, dtype=dtype))
+        self.weight = nn.Parameter(torch.empty(*lead, out_features, in_features, dtype=dtype, device=device))
+        self.bias = nn.Parameter(torch.empty(*lead, out_features, dtype=dtype, device=device))
 
     @torch.no_grad()
     def reset_parameters(self, init_range: float, generator: torch.Generator | None) -> None:
         for p in (self.weight, self.bias):
-            p.copy_(torch.rand(p.shape, generator=generator, dtype=p.dtype) * (2 * init_range) - init_range)
+            if p.device.type != "meta":
+                p.copy_((torch.rand(p.shape, generator=generator, dtype=p.dtype) * (2 * init_range) - init_range).to(p.device))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.num_models is None:
@@ -57,6 +61,46 @@ def _sse(prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     from ._metrics import sse_per_sequence  # _metrics imports this module
 
     return sse_per_sequence(prediction, target)
+
+
+def _key_ok(key: Any) -> bool:
+    return (isinstance(key, str) and key != "") or (
+        isinstance(key, tuple) and len(key) > 0 and all(isinstance(k, str) and k != "" for k in key)
+    )
+
+
+def _check_model_args(hidden_size, layout, peephole, normalization, num_models, init_range, compile, residual,
+                      generator, device, default_recurrent_mode, keys: dict[str, Any]) -> None:
+    """Raises a ``ValueError`` naming the first :class:`LSTMWorldModel` argument of the wrong type or range."""
+    def positive_int(name: str, v: Any, optional: bool = False) -> None:
+        if optional and v is None:
+            return
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"LSTMWorldModel: {name} must be a positive int{' or None' if optional else ''}, got {v!r}")
+
+    positive_int("hidden_size", hidden_size)
+    positive_int("num_models", num_models, optional=True)
+    if layout is not None and not isinstance(layout, FeatureLayout):
+        raise ValueError(f"LSTMWorldModel: layout must be a FeatureLayout or None, got {type(layout).__name__}")
+    for name, v in (("peephole", peephole), ("compile", compile), ("residual", residual), ("default_recurrent_mode", default_recurrent_mode)):
+        if not isinstance(v, bool):
+            raise ValueError(f"LSTMWorldModel: {name} must be a bool, got {v!r}")
+    if normalization not in ("standard", "minmax"):
+        raise ValueError(f"LSTMWorldModel: normalization must be 'standard' or 'minmax', got {normalization!r}")
+    if isinstance(init_range, bool) or not isinstance(init_range, (int, float)) or not (math.isfinite(init_range) and init_range > 0):
+        raise ValueError(f"LSTMWorldModel: init_range must be a finite number > 0, got {init_range!r}")
+    if generator is not None and not isinstance(generator, torch.Generator):
+        raise ValueError(f"LSTMWorldModel: generator must be a torch.Generator or None, got {type(generator).__name__}")
+    if generator is not None and generator.device.type != "cpu":
+        raise ValueError(f"LSTMWorldModel: generator must be a CPU generator (weights are drawn on the CPU), got {generator.device}")
+    if device is not None:
+        try:
+            torch.device(device)
+        except (RuntimeError, TypeError) as err:
+            raise ValueError(f"LSTMWorldModel: device must be a torch.device or a device string like 'cpu' or 'cuda', got {device!r}") from err
+    for name, key in keys.items():
+        if not _key_ok(key):
+            raise ValueError(f"LSTMWorldModel: {name} must be a non-empty string or tuple of strings, got {key!r}")
 
 
 def _time_mask(shape: torch.Size, device: torch.device) -> torch.Tensor:
@@ -77,7 +121,11 @@ class LSTMWorldModel(TensorDictModuleBase):
             independent models (one per fold, or per region) run as one batched
             computation; their inputs then lead with ``[M]``.
         init_range: initial weights from ``U[-init_range, init_range]``.
-        compile: run the LSTM loop through ``torch.compile``.
+        compile: run the torch backend's LSTM loop through ``torch.compile``.
+        backend: ``"auto"`` (the native kernel for float32 CPU tensors where it is
+            built, else PyTorch), ``"torch"`` (any device and dtype, ``torch.func``)
+            or ``"native"`` (see :func:`curio.world_models.available_backends`).
+        device: where the parameters and buffers live (``None``: the default device).
         residual: add the input pose ``p_t`` to the linear layer's output, so the
             layer predicts the change ``p_{t+1} - p_t`` (in normalised units); off,
             the layer predicts ``p_{t+1}`` itself, as in the paper.
@@ -116,6 +164,8 @@ class LSTMWorldModel(TensorDictModuleBase):
         init_range: float = 0.1,
         compile: bool = False,
         residual: bool = False,
+        backend: Backend = "auto",
+        device: torch.device | str | None = None,
         generator: torch.Generator | None = None,
         motor_key: NestedKey = ("next", "motor_command"),
         effector_key: NestedKey = ("next", "effector_pose"),
@@ -127,6 +177,12 @@ class LSTMWorldModel(TensorDictModuleBase):
         default_recurrent_mode: bool = True,
     ) -> None:
         super().__init__()
+        _check_model_args(hidden_size, layout, peephole, normalization, num_models, init_range, compile, residual,
+                          generator, device, default_recurrent_mode,
+                          {"motor_key": motor_key, "effector_key": effector_key, "polyflap_key": polyflap_key,
+                           "is_init_key": is_init_key, "recurrent_state_h": recurrent_state_h,
+                           "recurrent_state_c": recurrent_state_c, "out_key": out_key})
+        check_backend(backend, "LSTMWorldModel")
         self.layout = layout or FeatureLayout()
         self.hidden_size = hidden_size
         self.num_models = num_models
@@ -140,10 +196,14 @@ class LSTMWorldModel(TensorDictModuleBase):
             num_models=num_models,
             init_range=init_range,
             compile=compile,
+            backend=backend,
             generator=generator,
+            device=device,
         )
-        self.head = _StackedLinear(hidden_size, self.layout.output_dim, num_models)
+        self.head = _StackedLinear(hidden_size, self.layout.output_dim, num_models, device=device)
         self.head.reset_parameters(init_range, generator)
+        if device is not None:
+            self.features.to(device)
         self.motor_key, self.effector_key, self.polyflap_key = motor_key, effector_key, polyflap_key
         self.is_init_key = is_init_key
         self.recurrent_state_h, self.recurrent_state_c = recurrent_state_h, recurrent_state_c
@@ -167,6 +227,7 @@ class LSTMWorldModel(TensorDictModuleBase):
             "num_models": self.num_models,
             "init_range": self.init_range,
             "residual": self.residual,
+            "backend": self.lstm.backend,
             "motor_key": k(self.motor_key),
             "effector_key": k(self.effector_key),
             "polyflap_key": k(self.polyflap_key),
@@ -187,6 +248,20 @@ class LSTMWorldModel(TensorDictModuleBase):
             if isinstance(cfg.get(name), list):
                 cfg[name] = tuple(cfg[name])
         return cls(**cfg)
+
+    @property
+    def device(self) -> torch.device:
+        """The device of the model's parameters."""
+        return self.lstm.weight_ih.device
+
+    @property
+    def backend(self) -> str:
+        """The backend asked for (``"auto"``, ``"torch"`` or ``"native"``); set it to switch."""
+        return self.lstm.backend
+
+    @backend.setter
+    def backend(self, value: str) -> None:
+        self.lstm.backend = check_backend(value, "LSTMWorldModel.backend")
 
     @property
     def recurrent_mode(self) -> bool:
@@ -216,7 +291,7 @@ class LSTMWorldModel(TensorDictModuleBase):
             raise ValueError("LSTMWorldModel.member: this model is not a stack (num_models=None)")
         if not 0 <= k < self.num_models:
             raise ValueError(f"LSTMWorldModel.member: k must lie in [0, {self.num_models}), got {k}")
-        out = LSTMWorldModel.from_config(self.config(), num_models=None)
+        out = LSTMWorldModel.from_config(self.config(), num_models=None, device=self.device)
         out.load_state_dict({name: v[k].clone() for name, v in self.state_dict().items()})
         return out
 
@@ -227,9 +302,9 @@ class LSTMWorldModel(TensorDictModuleBase):
             raise ValueError("LSTMWorldModel.stack: models must not be empty")
         cfg = models[0].config()
         for m in models:
-            if m.num_models is not None or m.config() != cfg:
+            if not isinstance(m, LSTMWorldModel) or m.num_models is not None or m.config() != cfg:
                 raise ValueError("LSTMWorldModel.stack: every model must be a single model with the same config")
-        out = cls.from_config(cfg, num_models=len(models))
+        out = cls.from_config(cfg, num_models=len(models), device=models[0].device)
         states = [m.state_dict() for m in models]
         out.load_state_dict({k: torch.stack([s[k] for s in states]) for k in states[0]})
         return out
@@ -245,9 +320,11 @@ class LSTMWorldModel(TensorDictModuleBase):
 
     def trajectory_tensors(self, data: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(m, e, p)`` of trajectories ``[(M,) N, T]`` read with this model's keys."""
-        return trajectory_tensors(
+        m, e, p = trajectory_tensors(
             data, motor_key=self.motor_key, effector_key=self.effector_key, polyflap_key=self.polyflap_key, layout=self.layout
         )
+        dev, dt = self.device, self.lstm.weight_ih.dtype
+        return m.to(dev, dt), e.to(dev, dt), p.to(dev, dt)
 
     def forward_features(
         self,
@@ -322,27 +399,31 @@ class LSTMWorldModel(TensorDictModuleBase):
         return x, y, p0
 
     def _fused_sse(self, x: torch.Tensor, y: torch.Tensor, p0: torch.Tensor | None) -> torch.Tensor | None:
-        """:meth:`sequence_sse_features` (``p0`` None) or :meth:`free_run_sse_features` in the lane kernel; ``None`` where it does not run."""
-        if self.lstm.compile:
-            return None
+        """:meth:`sequence_sse_features` (``p0`` None) or :meth:`free_run_sse_features` in the native lane kernel; ``None`` where it does not run."""
         squeeze = self.num_models is None
         M = 1 if squeeze else self.num_models
         P = self.layout.polyflap_dim
         k = self.layout.motor_dim + self.layout.effector_dim
+        if not isinstance(x, torch.Tensor) or not isinstance(y, torch.Tensor) or (p0 is not None and not isinstance(p0, torch.Tensor)):
+            return None  # the unfused path says what is wrong
         if squeeze:
             if x.dim() != 3 or (p0 is not None and p0.dim() != 2):
                 return None
             x, y, p0 = x.unsqueeze(0), y.unsqueeze(0), None if p0 is None else p0.unsqueeze(0)
         width = k if p0 is not None else k + P
         if x.dim() != 4 or x.shape[0] != M or x.shape[-1] != width or y.shape != (*x.shape[:3], P):
-            return None  # the unfused path says what is wrong
+            return None
         if p0 is not None and p0.shape != (*x.shape[:2], P):
             return None
-        w_ih, w_hh, b, w_p = self.lstm._stacked()
         hw, hb = self.head.weight, self.head.bias
+        if squeeze and not self.lstm.peephole:
+            return None  # torch.lstm
+        if self.lstm.resolve(x, y, p0, hw, hb) != "native":
+            return None
+        w_ih, w_hh, b, w_p = self.lstm.stacked_parameters()
         if squeeze:
             hw, hb = hw.unsqueeze(0), hb.unsqueeze(0)
-        s = lane_sse(x, w_ih, w_hh, b, w_p, (hw, hb), y, self.residual, p0)
+        s = sequence_sse(x, w_ih, w_hh, b, w_p, (hw, hb), y, self.residual, p0)
         if s is None:
             return None
         e = s * (0.5 / y.shape[-2])
@@ -358,15 +439,33 @@ class LSTMWorldModel(TensorDictModuleBase):
 
         Returns:
             the predicted normalised poses ``p^_1 .. p^_L``: ``[(M,) B, L, 6]``.
+
+        Raises:
+            ValueError: ``x_ctrl`` or ``p0`` of the wrong shape, dtype or device.
         """
         squeeze = self.num_models is None
+        k = self.layout.motor_dim + self.layout.effector_dim
+        P = self.layout.polyflap_dim
+        lead = "" if squeeze else f"{self.num_models}, "
+        for name, t in (("x_ctrl", x_ctrl), ("p0", p0)):
+            if not isinstance(t, torch.Tensor):
+                raise ValueError(f"LSTMWorldModel.free_run_features: {name} must be a torch.Tensor, got {type(t).__name__}")
+        nd = 3 if squeeze else 4
+        if x_ctrl.dim() != nd or x_ctrl.shape[-1] != k or (not squeeze and x_ctrl.shape[0] != self.num_models):
+            raise ValueError(f"LSTMWorldModel.free_run_features: x_ctrl must be [{lead}B, L, {k}], got {tuple(x_ctrl.shape)}")
+        if tuple(p0.shape) != (*x_ctrl.shape[:-2], P):
+            raise ValueError(
+                f"LSTMWorldModel.free_run_features: p0 must be [{lead}B, {P}] = {[*x_ctrl.shape[:-2], P]}, got {tuple(p0.shape)}"
+            )
         if squeeze:
             x_ctrl, p0 = x_ctrl.unsqueeze(0), p0.unsqueeze(0)
-        w_ih, w_hh, b, w_p = self.lstm._stacked()
+        w_ih, w_hh, b, w_p = self.lstm.stacked_parameters()
         hw, hb = self.head.weight, self.head.bias
         if squeeze:
             hw, hb = hw.unsqueeze(0), hb.unsqueeze(0)
-        out = lstm_rollout(x_ctrl, p0, w_ih, w_hh, b, w_p, hw, hb, self.residual)
+        # without peepholes one model's step is torch.lstm_cell (the torch backend)
+        backend = "torch" if self.lstm.compile or (squeeze and not self.lstm.peephole) else self.lstm.backend
+        out = lstm_rollout(x_ctrl, p0, w_ih, w_hh, b, w_p, hw, hb, self.residual, backend=backend)
         return out[0] if squeeze else out
 
     def open_loop_pairs(
@@ -380,7 +479,7 @@ class LSTMWorldModel(TensorDictModuleBase):
         """
         m, e, p = self.trajectory_tensors(data)
         if effector_key is not None:
-            e = data.get(effector_key, e)
+            e = data.get(effector_key, e).to(e.device, e.dtype)
         if self.num_models is not None and data.batch_dims == 2:
             M = self.num_models
             m, e, p = (t.unsqueeze(0).expand(M, *t.shape) for t in (m, e, p))
@@ -438,8 +537,18 @@ class LSTMWorldModel(TensorDictModuleBase):
         state = None
         if h0 is not None and c0 is not None:
             state = (h0[..., 0, :], c0[..., 0, :])
+        dev, dt = self.device, self.lstm.weight_ih.dtype
+        motor, effector, polyflap = motor.to(dev, dt), effector.to(dev, dt), polyflap.to(dev, dt)
+        is_init = is_init.to(dev)
+        if state is not None:
+            state = (state[0].to(dev, dt), state[1].to(dev, dt))
         x = self.features.inputs(motor, effector, polyflap, is_init)
-        hs, cs, _ = self.lstm(x, state, is_init, return_cells=True)
+        if self.lstm.peephole or M is not None or (is_init.shape[-1] > 1 and bool(is_init[..., 1:].any())):
+            hs, cs, _ = self.lstm(x, state, is_init, return_cells=True)
+        else:
+            # torch.lstm (cuDNN / MKL-DNN): the cell state of the last step only, zeros before it (as torchrl's LSTMModule)
+            hs, (_, cn) = self.lstm(x, state, is_init)
+            cs = torch.cat([torch.zeros_like(hs[..., :-1, :]), cn.unsqueeze(-2)], -2)
         y = self.features.denormalize("polyflap", self._residual(self.head(hs), x))
         out = flat.empty()
         out.set(self.out_key, y)

@@ -62,7 +62,9 @@ class TrainConfig:
         peephole: peephole connections in the LSTM.
         normalization: ``"standard"`` (mean 0 / std 1; paper) or ``"minmax"`` ([-1, 1]; code).
         init_range: initial weights from ``U[-init_range, init_range]``.
-        compile: run the LSTM loop through ``torch.compile``.
+        compile: run the torch backend's LSTM loop through ``torch.compile``.
+        backend: the LSTM backend: ``"auto"``, ``"torch"`` or ``"native"``
+            (see :func:`curio.world_models.available_backends`).
         residual: the output layer predicts the pose change (``LSTMWorldModel(residual=True)``).
         input_noise: std of Gaussian noise added to the (normalised) polyflap-pose
             inputs during training, so that the model learns to rely less on its
@@ -88,30 +90,41 @@ class TrainConfig:
     normalization: Literal["standard", "minmax"] = "standard"
     init_range: float = 0.1
     compile: bool = False
+    backend: Literal["auto", "torch", "native"] = "auto"
     residual: bool = True
     input_noise: float = 0.0
     open_loop_weight: float = 0.0
     lr_decay: float = 1.0
 
     def __post_init__(self) -> None:
+        def number(name: str, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False, optional: bool = False) -> None:
+            v = getattr(self, name)
+            if optional and v is None:
+                return
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+            if not ok:
+                rng = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+                raise ValueError(f"TrainConfig.{name} must be a finite number in {rng}{' or None' if optional else ''}, got {v!r}")
+
         if self.optimizer not in ("sgd", "adam"):
             raise ValueError(f"TrainConfig.optimizer must be 'sgd' or 'adam', got {self.optimizer!r}")
-        if not (isinstance(self.lr, (int, float)) and math.isfinite(self.lr) and self.lr > 0):
-            raise ValueError(f"TrainConfig.lr must be a finite number > 0, got {self.lr!r}")
-        if not 0 <= self.momentum < 1:
-            raise ValueError(f"TrainConfig.momentum must lie in [0, 1), got {self.momentum!r}")
+        number("lr", 0, math.inf, lo_open=True, hi_open=True)
+        number("momentum", 0, 1, hi_open=True)
         for name in ("batch_size", "max_epochs", "patience", "hidden_size"):
             v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"TrainConfig.{name} must be a positive int, got {v!r}")
-        if self.grad_clip is not None and not self.grad_clip > 0:
-            raise ValueError(f"TrainConfig.grad_clip must be None or > 0, got {self.grad_clip!r}")
-        if not (math.isfinite(self.input_noise) and self.input_noise >= 0):
-            raise ValueError(f"TrainConfig.input_noise must be a finite number >= 0, got {self.input_noise!r}")
-        if not (math.isfinite(self.open_loop_weight) and self.open_loop_weight >= 0):
-            raise ValueError(f"TrainConfig.open_loop_weight must be a finite number >= 0, got {self.open_loop_weight!r}")
-        if not (isinstance(self.lr_decay, (int, float)) and 0 < self.lr_decay <= 1):
-            raise ValueError(f"TrainConfig.lr_decay must lie in (0, 1], got {self.lr_decay!r}")
+        number("grad_clip", 0, math.inf, lo_open=True, hi_open=True, optional=True)
+        number("init_range", 0, math.inf, lo_open=True, hi_open=True)
+        number("input_noise", 0, math.inf, hi_open=True)
+        number("open_loop_weight", 0, math.inf, hi_open=True)
+        number("lr_decay", 0, 1, lo_open=True)
+        if self.backend not in ("auto", "torch", "native"):
+            raise ValueError(f"TrainConfig.backend must be 'auto', 'torch' or 'native', got {self.backend!r}")
+        for name in ("peephole", "compile", "residual"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"TrainConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.normalization not in ("standard", "minmax"):
             raise ValueError(f"TrainConfig.normalization must be 'standard' or 'minmax', got {self.normalization!r}")
 
@@ -156,7 +169,7 @@ def make_world_model(
     generator: torch.Generator | None = None,
     **model_kwargs: Any,
 ) -> LSTMWorldModel:
-    """An untrained :class:`LSTMWorldModel` shaped by a :class:`TrainConfig`.
+    """An untrained :class:`LSTMWorldModel` shaped by a :class:`TrainConfig` (``model_kwargs``: keys, ``device``, ..).
 
     Examples:
         >>> make_world_model(num_models=2).num_models
@@ -170,6 +183,7 @@ def make_world_model(
         num_models=num_models,
         init_range=config.init_range,
         compile=config.compile,
+        backend=config.backend,
         residual=config.residual,
         generator=generator,
         **model_kwargs,
@@ -359,6 +373,23 @@ class FitResult:
         return rows
 
 
+def _check_fit_args(model, config, generator, logger, log_prefix, progress, fit_normalization) -> None:
+    """Raises a ``ValueError`` naming the first :func:`fit` argument of the wrong type."""
+    if not isinstance(model, LSTMWorldModel):
+        raise ValueError(f"fit: model must be an LSTMWorldModel, got {type(model).__name__}")
+    if config is not None and not isinstance(config, TrainConfig):
+        raise ValueError(f"fit: config must be a TrainConfig or None, got {type(config).__name__}")
+    if generator is not None and (not isinstance(generator, torch.Generator) or generator.device.type != "cpu"):
+        raise ValueError(f"fit: generator must be a CPU torch.Generator or None, got {generator!r}")
+    if logger is not None and not callable(getattr(logger, "log_scalar", None)):
+        raise ValueError(f"fit: logger must have a log_scalar(name, value, step) method, got {type(logger).__name__}")
+    if not isinstance(log_prefix, str):
+        raise ValueError(f"fit: log_prefix must be a str, got {log_prefix!r}")
+    for name, v in (("progress", progress), ("fit_normalization", fit_normalization)):
+        if not isinstance(v, bool):
+            raise ValueError(f"fit: {name} must be a bool, got {v!r}")
+
+
 def fit(
     model: LSTMWorldModel,
     train: TensorDictBase,
@@ -370,8 +401,14 @@ def fit(
     log_prefix: str = "",
     progress: bool = True,
     fit_normalization: bool = True,
+    device: torch.device | str | None = None,
 ) -> FitResult:
     """Trains ``model`` by Algorithm 1 and leaves it holding its best weights.
+
+    Everything the training and the test evaluation compute lives on the
+    model's device (``train`` and ``test`` may stay on the CPU: each is moved
+    there once). The shuffles and the input noise are drawn on the CPU from
+    ``generator`` and moved, so that a seed gives the same run on every device.
 
     Args:
         model: a single model, or a stack of ``M`` (trained as one computation).
@@ -383,9 +420,14 @@ def fit(
         log_prefix: prefix of the logged names.
         progress: show a tqdm bar over epochs.
         fit_normalization: fit the normalisation on ``train`` first (else it must be fitted).
+        device: move the model there first (``None``: train where it is).
 
     Returns:
         a :class:`FitResult`.
+
+    Raises:
+        ValueError: an argument of the wrong type, shape or range, or data with NaN
+            or infinite values (the message names it).
 
     Examples:
         >>> from curio.world_models import make_synthetic_pushes
@@ -395,7 +437,15 @@ def fit(
         >>> res.epochs_run, len(res.curve(0))
         (2, 2)
     """
+    _check_fit_args(model, config, generator, logger, log_prefix, progress, fit_normalization)
     config = config or TrainConfig()
+    if device is not None:
+        try:
+            device = torch.device(device)
+        except (RuntimeError, TypeError) as err:
+            raise ValueError(f"fit: device must be a torch.device or a device string, got {device!r}") from err
+        model.to(device)
+    dev = model.device
     M = model.num_models
     lead = 0 if M is None else 1
     for name, d in (("train", train), ("test", test)):
@@ -419,29 +469,32 @@ def fit(
     Mx, N = x_tr.shape[:2]
     if N < 1 or x_te.shape[1] < 1:
         raise ValueError("fit: train and test must each hold at least one sequence")
+    for name, t in (("train", x_tr), ("train", y_tr), ("test", x_te), ("test", y_te)):
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError(f"fit: {name} holds NaN or infinite values (after normalisation)")
     optimizer = make_optimizer(model, config)
-    rows = torch.arange(Mx).unsqueeze(1)
-    best = torch.full((Mx,), math.inf)  # the selection criterion
-    best_sse = torch.full((Mx,), math.inf)  # the one-step test Avg SSE at the best criterion
+    rows = torch.arange(Mx, device=dev).unsqueeze(1)
+    best = torch.full((Mx,), math.inf, device=dev)  # the selection criterion
+    best_sse = torch.full((Mx,), math.inf, device=dev)  # the one-step test Avg SSE at the best criterion
     best_epoch = [0] * Mx
     stopped = [0] * Mx
-    since = torch.zeros(Mx, dtype=torch.long)
-    active = torch.ones(Mx, dtype=torch.bool)
+    since = torch.zeros(Mx, dtype=torch.long, device=dev)
+    active = torch.ones(Mx, dtype=torch.bool, device=dev)
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
     history: list[dict[str, Any]] = []
     bar = tqdm(range(1, config.max_epochs + 1), desc=log_prefix.rstrip("/") or "train", disable=not progress, leave=False)
     epoch = 0
     for epoch in bar:
         model.train()
-        perm = torch.argsort(torch.rand(Mx, N, generator=generator), dim=1)
-        train_err = torch.zeros(Mx)
+        perm = torch.argsort(torch.rand(Mx, N, generator=generator), dim=1).to(dev)
+        train_err = torch.zeros(Mx, device=dev)
         for start in range(0, N, config.batch_size):
             idx = perm[:, start : start + config.batch_size]
             xb, yb = x_tr[rows, idx], y_tr[rows, idx]
             if config.input_noise > 0:
                 xb = xb.clone()
                 p0 = model.layout.motor_dim + model.layout.effector_dim
-                xb[..., p0:] += config.input_noise * torch.randn(xb[..., p0:].shape, generator=generator)
+                xb[..., p0:] += config.input_noise * torch.randn(xb[..., p0:].shape, generator=generator, dtype=xb.dtype).to(dev)
             ol = None
             if use_ol:
                 ol = (c_tr[rows, idx], p0_tr[rows, idx], config.open_loop_weight)

@@ -15,9 +15,18 @@ from curio.world_models import (
     open_loop_forecast,
     sequence_errors,
 )
-from curio.world_models import _cell
-from curio.world_models._cell import fused_lstm_scan, lstm_rollout, lstm_scan
-from curio.world_models._kernel import kernel_available
+from curio.world_models import _scratch, kernel_threads, set_kernel_threads
+from curio.world_models._layer import lstm_layer, lstm_rollout
+from curio.world_models._native import kernel_status
+from curio.world_models._reference import lstm_scan
+
+
+def kernel_available() -> bool:
+    return kernel_status()[0]
+
+
+def fused_lstm_scan(*args):
+    return lstm_layer(*args, backend="native")
 
 D = torch.float64
 
@@ -42,12 +51,10 @@ def _scan_args(peephole: bool, seed: int = 0):
     return [a.requires_grad_(True) if a is not None else None for a in args], keep
 
 
-@pytest.fixture(params=["kernel", "pytorch"])
-def backend(request, monkeypatch):
-    if request.param == "kernel" and not kernel_available():
-        pytest.skip("no C compiler here: the kernel is unavailable")
-    if request.param == "pytorch":
-        monkeypatch.setattr(_cell, "_kernel_for", lambda x: None)
+@pytest.fixture(params=["native", "torch"])
+def backend(request):
+    if request.param == "native" and not kernel_available():
+        pytest.skip(f"the native kernel is unavailable: {kernel_status()[1]}")
     return request.param
 
 
@@ -57,7 +64,7 @@ def test_fused_scan_equals_the_autograd_loop(backend, peephole, use_keep):
     args, keep = _scan_args(peephole)
     keep = keep if use_keep else None
     live = [a for a in args if a is not None]
-    outs = fused_lstm_scan(*args, keep)
+    outs = lstm_layer(*args, keep, backend=backend)
     refs = lstm_scan(*args, keep)
     for o, r in zip(outs, refs):
         torch.testing.assert_close(o, r)
@@ -70,7 +77,7 @@ def test_fused_scan_equals_the_autograd_loop(backend, peephole, use_keep):
 
 def test_fused_scan_gradcheck(backend):
     args, keep = _scan_args(True, seed=1)
-    assert torch.autograd.gradcheck(lambda *a: fused_lstm_scan(*a, keep), args, eps=1e-6, atol=1e-5)
+    assert torch.autograd.gradcheck(lambda *a: lstm_layer(*a, keep, backend=backend), args, eps=1e-6, atol=1e-5)
 
 
 def _rollout_args(peephole: bool, seed: int = 0):
@@ -99,18 +106,17 @@ def test_rollout_gradcheck(backend, peephole, residual):
         full = list(args)
         for i, v in zip(idx, live):
             full[i] = v
-        return lstm_rollout(*full, residual)
+        return lstm_rollout(*full, residual, backend=backend)
 
     assert torch.autograd.gradcheck(f, [args[i] for i in idx], eps=1e-6, atol=1e-5)
 
 
-def test_rollout_backends_agree(monkeypatch):
+def test_rollout_backends_agree():
     if not kernel_available():
-        pytest.skip("no C compiler here")
+        pytest.skip("the native kernel is unavailable")
     args = _rollout_args(True, seed=3)
-    a = lstm_rollout(*args, True)
-    monkeypatch.setattr(_cell, "_kernel_for", lambda x: None)
-    torch.testing.assert_close(lstm_rollout(*args, True), a)
+    a = lstm_rollout(*args, True, backend="native")
+    torch.testing.assert_close(lstm_rollout(*args, True, backend="torch"), a)
 
 
 def _stepwise_forecast(model: LSTMWorldModel, data) -> torch.Tensor:
@@ -244,10 +250,10 @@ def test_lane_kernel_threads_split_models_without_changing_a_bit():
     try:
         results = []
         for threads in (1, 2, 3, 2):
-            _cell.set_kernel_threads(threads)
+            set_kernel_threads(threads)
             results.append(_scan_and_grads(fused_lstm_scan, args, keep, torch.float32))
     finally:
-        _cell.set_kernel_threads(None)
+        set_kernel_threads(None)
     for outs, grads in results[1:]:
         assert all(torch.equal(a, b) for a, b in zip(outs, results[0][0]))
         assert all(torch.equal(a, b) for a, b in zip(grads, results[0][1]))
@@ -280,13 +286,15 @@ def test_portable_kernel_build_agrees(tmp_path, flags):
     code = (
         "import torch\n"
         "from curio.world_models import LSTMWorldModel\n"
-        "from curio.world_models._kernel import lane_count\n"
-        "from curio.world_models._cell import fused_lstm_scan\n"
+        "from curio.world_models._native import build_kernel, lane_count\n"
+        "from curio.world_models._layer import lstm_layer\n"
+        "build_kernel()\n"
+        "fused_lstm_scan = lambda *a: lstm_layer(*a, backend='native')\n"
         "g = torch.Generator().manual_seed(0)\n"
         "a = [torch.randn(2, 11, 6, 5, generator=g), 0.4 * torch.randn(2, 24, 5, generator=g),\n"
         "     0.4 * torch.randn(2, 24, 6, generator=g), torch.zeros(2, 24), 0.4 * torch.randn(2, 3, 6, generator=g),\n"
         "     torch.zeros(2, 11, 6), torch.zeros(2, 11, 6)]\n"
-        "model = LSTMWorldModel(num_models=2, generator=torch.Generator().manual_seed(1))\n"
+        "model = LSTMWorldModel(num_models=2, generator=torch.Generator().manual_seed(1), backend='native')\n"
         "x, y = torch.randn(2, 11, 7, 19, generator=g), torch.randn(2, 11, 7, 6, generator=g)\n"
         "print(lane_count(), float(fused_lstm_scan(*a)[0].sum()), float(model.sequence_sse_features(x, y).sum()))\n"
     )
@@ -338,9 +346,10 @@ def test_fused_errors_equal_the_predictions_scored_in_pytorch(monkeypatch, free_
             ref = lambda: sse_per_sequence(m.forward_features(xs)[0], ye)
         return fused, torch.autograd.grad((fused * w.to(dtype)).sum(), [xs, *m.parameters()]), ref
 
+    model.backend = "native"
     e32, g32, _ = run(model, torch.float32)
-    monkeypatch.setattr(_cell, "_kernel_for", lambda x: None)
     ref_model = model.clone().double()
+    ref_model.backend = "torch"
     e64, g64, ref = run(ref_model, torch.float64)
     assert e32.shape == ((M,) if M else ()) + (B,)
     torch.testing.assert_close(e64, ref(), atol=1e-12, rtol=1e-12)  # the unfused path is sse_per_sequence itself
@@ -357,6 +366,7 @@ def test_fused_errors_check_their_arguments():
         model.sequence_sse_features(torch.randn(2, 16, 9, 18), torch.randn(2, 16, 9, 6))
 
 
+@needs_kernel
 @pytest.mark.parametrize("M", [None, 3])
 @pytest.mark.parametrize("B", [1, 4, 21])
 def test_fused_readout_equals_the_layer_then_a_linear_map(monkeypatch, M, B):
@@ -379,8 +389,9 @@ def test_fused_readout_equals_the_layer_then_a_linear_map(monkeypatch, M, B):
         loss = (y * torch.linspace(-1, 1, y.numel()).view(y.shape)).sum() + (hn * 0.3).sum() + cn.sum()
         return (y, hn, cn), torch.autograd.grad(loss, [x, w, b, h0, c0, *layer.parameters()])
 
+    layer.backend = "native"
     fused = run()
-    monkeypatch.setattr(_cell, "_kernel_for", lambda x: None)
+    layer.backend = "torch"
     ref = run()
     assert fused[0][0].shape == (*lead, B, 8, 3)
     for a, r in zip(fused[0] + fused[1], ref[0] + ref[1]):
@@ -419,19 +430,18 @@ def test_free_running_float32_kernels_equal_the_float64_loop(monkeypatch, residu
 
     def run(dtype):
         live = [a.to(dtype).requires_grad_(True) for a in args]
-        y = lstm_rollout(*live, residual)
+        y = lstm_rollout(*live, residual, backend="native" if dtype == torch.float32 else "torch")
         return y, torch.autograd.grad((y * w.to(dtype)).sum(), live)
 
     y32, g32 = run(torch.float32)
-    monkeypatch.setattr(_cell, "_kernel_for", lambda x: None)
     y64, g64 = run(torch.float64)
     torch.testing.assert_close(y32.double(), y64, atol=1e-5, rtol=1e-5)
     for a, b in zip(g32, g64):
         torch.testing.assert_close(a.double(), b, atol=1e-4, rtol=1e-4)
 
 
-def test_kernel_threads_setting_is_validated_and_one_by_default():
-    from curio.world_models import kernel_threads, set_kernel_threads
+def test_kernel_threads_setting_is_validated_and_the_cores_by_default():
+    import os
 
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="set_kernel_threads"):
@@ -441,7 +451,7 @@ def test_kernel_threads_setting_is_validated_and_one_by_default():
         assert kernel_threads() == 3
     finally:
         set_kernel_threads(None)
-    assert kernel_threads() == 1
+    assert kernel_threads() == max(1, min(8, len(os.sched_getaffinity(0))))
 
 
 @needs_kernel
@@ -451,13 +461,13 @@ def test_kernel_threads_work_in_a_forked_child():
 
     args, keep = _f32_case(4, 16, True, False, seed=8)
     try:
-        _cell.set_kernel_threads(2)
+        set_kernel_threads(2)
         expected = fused_lstm_scan(*[a.detach() if a is not None else None for a in args], keep)[0]
         ctx = mp.get_context("fork")
         with ctx.Pool(1) as pool:
             got = pool.apply_async(_scan_in_child, (args, keep)).get(timeout=60)
     finally:
-        _cell.set_kernel_threads(None)
+        set_kernel_threads(None)
     assert torch.equal(got, expected)
 
 
@@ -470,7 +480,7 @@ def test_scratch_buffers_are_reused_only_once_free():
     # the lane kernel's state for the backward pass comes from a pool: a step after a finished
     # one gets the same buffer; a graph still alive keeps its own, so two graphs alive at once
     # and a retained graph differentiated twice give the gradients of separate runs
-    pool = _cell._SCRATCH
+    pool = _scratch.SCRATCH
     pool.clear()
     model = LSTMWorldModel(num_models=3, init_range=0.3, generator=_g(9))
     g = _g(10)
@@ -495,7 +505,7 @@ def test_scratch_buffers_are_reused_only_once_free():
 
 
 def test_scratch_pool_keeps_to_its_size():
-    pool = _cell._ScratchPool(max_bytes=3 * 4 * (1000 + 16))
+    pool = _scratch._ScratchPool(max_bytes=3 * 4 * (1000 + 16))
     like = torch.empty(1)
     held = [pool.empty(like, (1000,)) for _ in range(3)]  # in use: three buffers
     assert len(pool._buffers) == 3

@@ -1,53 +1,13 @@
-"""An optional compiled kernel for the LSTM recurrence (plain C, loaded through ctypes).
+/* The compiled kernel of curio's peephole LSTM (curio.world_models, the "native" backend).
 
-The peephole LSTM of the world model is tiny (10 cells): at batch 1 a Python
-loop over time spends nearly all its time in per-operation overhead. This
-module compiles (once, with the system C compiler, in a second or two) loops
-through time written in C, caches the shared library under
-``$CURIO_KERNEL_CACHE`` (default ``~/.cache/curio/kernels``; keyed by the
-source, the flags and the CPU), and calls them on the raw buffers of CPU
-tensors. Compiler flags come from ``$CURIO_KERNEL_CFLAGS``; by default
-``-O3 -march=native``, or ``-O3`` where the compiler refuses that. When no
-compiler is found, the compile fails, or ``CURIO_NO_KERNEL=1`` is set,
-:func:`kernel` returns ``None`` and the callers fall back to PyTorch (same
-results up to rounding).
+   Built by `python -m curio.world_models.build_kernel` with -Wall -Wextra -Werror and loaded
+   through ctypes; every pointer and size it gets has been checked by
+   curio/world_models/_native.py. Every entry point returns 0, or -1 where it could not
+   allocate its scratch memory (no buffer on the stack is sized by the model).
 
-- float32, the layer (``lane_fwd_mt`` / ``lane_bwd_mt``): the input projection, the
-  recurrence and every gradient, with the sequences of a model in SIMD lane
-  groups (:func:`lane_count` of them per group: 16 with AVX-512, else 8) so
-  that each operation of the cell is one vector operation over a group.
-  ``lane_*_mt`` split the models of a stack over a small pool of persistent
-  worker threads that spin briefly between calls (a Python thread pool's
-  hand-off cost more than half of what the second core saved). Optionally with a fused
-  linear readout (the world model's head) and, free running, the readout fed
-  back as the next step's pose input (:func:`curio.world_models.lstm_rollout`).
-- one sequence at a time, float32 and float64 (``lstm_*``, ``rollout_*``): the
-  recurrence on a precomputed input projection, vectorised over the gates;
-  for float64 (the gradient checks) and for float32 batches too small to fill
-  a lane group.
-
-All compute exactly the recurrence of :func:`curio.world_models.lstm_scan`
-(gate order i, f, g, o; peepholes on c(t-1) for i and f, on c(t) for o; the
-state multiplied by ``keep`` before each step).
-"""
-
-from __future__ import annotations
-
-import ctypes
-import hashlib
-import os
-import platform
-import shutil
-import subprocess
-import tempfile
-import threading
-from pathlib import Path
-
-import torch
-
-__all__ = ["kernel", "kernel_available", "lane_count"]
-
-_SOURCE = r"""
+   All compute exactly the recurrence of curio.world_models.lstm_scan (gate order i, f, g, o;
+   peepholes on c(t-1) for i and f, on c(t) for o; the state multiplied by `keep` before each
+   step). */
 #include <math.h>
 #include <stddef.h>
 #include <stdlib.h>
@@ -80,17 +40,24 @@ typedef float vf __attribute__((vector_size(4 * LANES)));
 typedef int vi __attribute__((vector_size(4 * LANES)));
 
 static inline vf vsplat(float x) { vf v = {0}; return v + x; }
+/* n vectors of heap scratch (64-byte aligned), or NULL */
+static vf* vf_alloc(long n) {
+    void* p = NULL;
+    if (n < 1) n = 1;
+    if (posix_memalign(&p, 64, (size_t)n * sizeof(vf)) != 0) return NULL;
+    return (vf*)p;
+}
 #if defined(__AVX512F__) || defined(__AVX__)
 #include <immintrin.h>
 #endif
-/* x clamped to [lo, hi] */
+/* x clamped to [lo, hi]; NaN stays NaN (max/min return their second operand on NaN) */
 static inline vf vclamp(vf x, float lo, float hi) {
 #if defined(__AVX512F__)
-    return (vf)_mm512_min_ps(_mm512_max_ps((__m512)x, _mm512_set1_ps(lo)), _mm512_set1_ps(hi));
+    return (vf)_mm512_min_ps(_mm512_set1_ps(hi), _mm512_max_ps(_mm512_set1_ps(lo), (__m512)x));
 #elif defined(__AVX__)
-    return (vf)_mm256_min_ps(_mm256_max_ps((__m256)x, _mm256_set1_ps(lo)), _mm256_set1_ps(hi));
+    return (vf)_mm256_min_ps(_mm256_set1_ps(hi), _mm256_max_ps(_mm256_set1_ps(lo), (__m256)x));
 #else
-    vi m = x < lo;
+    vi m = x < lo;  /* false for NaN: a NaN stays NaN */
     x = (vf)(((vi)vsplat(lo) & m) | ((vi)x & ~m));
     m = x > hi;
     return (vf)(((vi)vsplat(hi) & m) | ((vi)x & ~m));
@@ -221,14 +188,17 @@ static inline void matvec_t(long n, long m, const float* W, long ld, const vf* d
    prediction of step t - 1 (p0 [M, B, P] at t = 0). With targets `tg` (row (m, b, t) at
    tg + m * stm + b * stb + t * stt, P contiguous; needs the readout) ys gets the differences
    prediction - target instead, and err [M, B] each sequence's sum of their squares. */
-void lane_fwd(long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST, long SS,
+static int lane_fwd(long T, long B, long I, long H, long P, long feedback, long residual, long ST, long SS,
               long m0, long m1, const float* x, long sxm, long sxb, long sxt, const float* wih, const float* bias,
               const float* whh, const float* wp, const float* wo, const float* bo,
               const float* h0, const float* c0, const float* p0, const float* keep,
               vf* work, float* hs, float* cs, float* ys, float* hN, float* cN,
               const float* tg, long stm, long stb, long stt, float* err) {
     long G = 4 * H, K = I + H, C = (B + LANES - 1) / LANES, NB = BLOCK(I, H), Ix = feedback ? I - P : I;
-    vf cp[H], hn[H], y[P > 0 ? P : 1], pc[P > 0 ? P : 1], sq, zero = vsplat(0.0f);
+    long P1 = P > 0 ? P : 1;
+    vf* scratch = vf_alloc(2 * H + 2 * P1);
+    if (!scratch) return -1;
+    vf *cp = scratch, *hn = cp + H, *y = hn + H, *pc = y + P1, sq, zero = vsplat(0.0f);
     for (long m = m0; m < m1; ++m) {
         const float* Wi = wih + m * G * I;
         const float* Wh = whh + m * G * H;
@@ -296,6 +266,8 @@ void lane_fwd(long T, long M, long B, long I, long H, long P, long feedback, lon
             if (tg) for (long l = 0; l < nb; ++l) err[s0 + l] = sq[l];
         }
     }
+    free(scratch);
+    return 0;
 }
 
 /* sum over lanes */
@@ -353,17 +325,20 @@ static void outer_sum(long T, long n, long m, const vf* d, long ldd, const vf* i
    pass with targets, derr [M, B] (that of err) with ydiff [rows, P] (its ys): then
    dys = 2 derr ydiff. dbuf: room for one group's gradients, [T, 5H + P] vectors. dx is
    [M, B, T, I - P] when free running. */
-void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST, long SS,
+static int lane_bwd(long T, long B, long I, long H, long P, long feedback, long residual, long ST, long SS,
               long m0, long m1, const vf* work, const float* wih, const float* whh, const float* wp,
               const float* wo, const float* c0, const float* keep, const float* dhs, const float* dcs,
               const float* dys, const float* dhN, const float* dcN,
               float* dx, float* dwih, float* dbias, float* dwhh, float* dwp, float* dwo, float* dbo,
               float* dh0, float* dc0, float* dp0, vf* dbuf, const float* ydiff, const float* derr) {
     long G = 4 * H, K = I + H, C = (B + LANES - 1) / LANES, NB = BLOCK(I, H), Ix = feedback ? I - P : I;
-    vf gp[P > 0 ? P : 1];  /* free running: the gradient of the pose input of step t + 1 (the prediction of t) */
-    float sums[G * K + G + 3 * H + P * H + P];  /* d[W_ih W_hh] [G, K], bias, peepholes, W_o, b_o */
-    vf dP[3 * H], one[1];
-    vf dh[H], dc[H], cq[H], nx[K], zero = vsplat(0.0f);
+    long P1 = P > 0 ? P : 1, NS = G * K + G + 3 * H + P * H + P;
+    vf* scratch = vf_alloc(P1 + 3 * H + 5 * H + K + 1);
+    float* sums = malloc((size_t)NS * sizeof(float));  /* d[W_ih W_hh] [G, K], bias, peepholes, W_o, b_o */
+    if (!scratch || !sums) { free(scratch); free(sums); return -1; }
+    vf* gp = scratch;  /* free running: the gradient of the pose input of step t + 1 (the prediction of t) */
+    vf *dP = gp + P1, *dh = dP + 3 * H, *dc = dh + H, *cq = dc + H, *tc = cq + H, *nx = tc + H, *one = nx + K;
+    vf zero = vsplat(0.0f);
     one[0] = vsplat(1.0f);
     for (long m = m1 - 1; m >= m0; --m) {  /* last written first: its state is still in cache */
         const float* Wi = wih + m * G * I;
@@ -371,7 +346,7 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, lon
         const float* Pw = wp ? wp + m * 3 * H : NULL;
         const float* Wo = wo ? wo + m * P * H : NULL;
         float* sW = sums; float* sB = sW + G * K; float* sP = sB + G; float* sO = sP + 3 * H; float* sOb = sO + P * H;
-        for (long j = 0; j < G * K + G + 3 * H + P * H + P; ++j) sums[j] = 0.0f;
+        for (long j = 0; j < NS; ++j) sums[j] = 0.0f;
         for (long j = 0; j < 3 * H; ++j) dP[j] = zero;
         for (long c = C - 1; c >= 0; --c) {
             long b0 = c * LANES, nb = B - b0 < LANES ? B - b0 : LANES, s0 = m * B + b0;
@@ -388,7 +363,6 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, lon
             for (long t = T - 1; t >= 0; --t) {
                 const vf* in = grp + t * NB;
                 const vf* a = in + K; const vf* cn = a + G;
-                vf tc[H];
                 for (long q = 0; q < H; ++q) tc[q] = vtanh(cn[q]);
                 if (Wo) for (long q = 0; q < H; ++q) Hs[t * H + q] = a[3 * H + q] * tc[q];
                 vf* D = dbuf + t * G;
@@ -461,31 +435,40 @@ void lane_bwd(long T, long M, long B, long I, long H, long P, long feedback, lon
         if (dwo) for (long j = 0; j < P * H; ++j) dwo[m * P * H + j] = sO[j];
         if (dbo) for (long j = 0; j < P; ++j) dbo[m * P + j] = sOb[j];
     }
+    free(scratch);
+    free(sums);
+    return 0;
 }
 
 /* ---- the models of a stack on several threads ----
    A small pool of persistent worker threads: a call hands out parts [m0, m1) of the models
-   and runs part 0 itself. Between calls the workers spin for a while (a training step calls
-   the kernel twice within a millisecond or so: waking a sleeping thread would cost more than
-   the work saved), then sleep on a condition variable. Each model's arithmetic is the same
-   whichever thread runs it. */
+   and runs part 0 itself. Between calls the workers spin for at most POOL_SPIN_NS (a training
+   step calls the kernel twice within a millisecond or so), then sleep on a condition
+   variable: an idle process uses no CPU. One call at a time uses the pool (`busy`); a call
+   made while another holds it runs all its models on its own thread. Each model's arithmetic
+   is the same whichever thread runs it, so the results never depend on the split. A forked
+   child starts with an empty pool (pthread_atfork). */
 #include <pthread.h>
 #include <sched.h>
+#include <stdint.h>
 #include <time.h>
 #define POOL_MAX 64
-#define POOL_SPIN_NS 2000000L  /* 2 ms */
-typedef void (*part_fn)(const void* ctx, long m0, long m1, long part);
+#define POOL_SPIN_NS 200000L  /* 0.2 ms */
+typedef int (*part_fn)(const void* ctx, long m0, long m1, long part);
 static struct {
-    pthread_mutex_t mu;
+    pthread_mutex_t busy;   /* held by the call that uses the workers */
+    pthread_mutex_t mu;     /* guards the job fields and gen */
     pthread_cond_t cv;
-    pthread_t threads[POOL_MAX];
     long started;           /* workers running */
-    long gen;               /* job number, read without the lock by spinning workers */
+    long gen;               /* job number (also read without the lock by spinning workers) */
     long pending;           /* parts not yet finished */
+    long status;            /* nonzero once a part failed */
     long parts, M;
     part_fn fn;
     const void* ctx;
-} pool = {PTHREAD_MUTEX_INITIALIZER, PTHREAD_COND_INITIALIZER};
+    long first_gen[POOL_MAX + 1];  /* the job number a worker was started at */
+} pool = {PTHREAD_MUTEX_INITIALIZER, PTHREAD_MUTEX_INITIALIZER, PTHREAD_COND_INITIALIZER,
+          0, 0, 0, 0, 0, 0, NULL, NULL, {0}};
 
 static long now_ns(void) {
     struct timespec ts;
@@ -499,32 +482,25 @@ static inline void cpu_relax(void) {
 }
 
 static void* pool_worker(void* arg) {
-    long me = (long)arg, seen = 0;
+    long me = (long)(intptr_t)arg, seen = pool.first_gen[me];
     for (;;) {
-        long g = __atomic_load_n(&pool.gen, __ATOMIC_ACQUIRE);
-        if (g == seen) {
-            long t0 = now_ns();
-            for (long spins = 0; (g = __atomic_load_n(&pool.gen, __ATOMIC_ACQUIRE)) == seen; ++spins) {
-                cpu_relax();
-                if ((spins & 255) == 255) {
-                    if (now_ns() - t0 > POOL_SPIN_NS) break;
-                    sched_yield();  /* let other threads waiting for this core (torch's pool) run */
-                }
-            }
-            if (g == seen) {
-                pthread_mutex_lock(&pool.mu);
-                while ((g = pool.gen) == seen) pthread_cond_wait(&pool.cv, &pool.mu);
-                pthread_mutex_unlock(&pool.mu);
+        long t0 = now_ns();
+        for (long spins = 0; __atomic_load_n(&pool.gen, __ATOMIC_ACQUIRE) == seen; ++spins) {
+            cpu_relax();
+            if ((spins & 255) == 255) {
+                if (now_ns() - t0 > POOL_SPIN_NS) break;
+                sched_yield();  /* let other threads waiting for this core run */
             }
         }
-        long parts = pool.parts, M = pool.M;
+        pthread_mutex_lock(&pool.mu);
+        while (pool.gen == seen) pthread_cond_wait(&pool.cv, &pool.mu);
+        long g = pool.gen, parts = pool.parts, M = pool.M;  /* one consistent job */
         part_fn fn = pool.fn;
         const void* ctx = pool.ctx;
-        /* a newer job may have begun while this worker sat out the last one: read again */
-        if (__atomic_load_n(&pool.gen, __ATOMIC_ACQUIRE) != g) continue;
+        pthread_mutex_unlock(&pool.mu);
         seen = g;
         if (me < parts) {
-            fn(ctx, M * me / parts, M * (me + 1) / parts, me);
+            if (fn(ctx, M * me / parts, M * (me + 1) / parts, me) != 0) __atomic_store_n(&pool.status, 1, __ATOMIC_RELEASE);
             __atomic_sub_fetch(&pool.pending, 1, __ATOMIC_ACQ_REL);
         }
     }
@@ -532,33 +508,43 @@ static void* pool_worker(void* arg) {
 }
 
 static void pool_after_fork(void) {  /* the child has none of the parent's threads */
-    pthread_mutex_t mu = PTHREAD_MUTEX_INITIALIZER;
+    pthread_mutex_t busy = PTHREAD_MUTEX_INITIALIZER, mu = PTHREAD_MUTEX_INITIALIZER;
     pthread_cond_t cv = PTHREAD_COND_INITIALIZER;
-    pool.mu = mu; pool.cv = cv; pool.started = 0;
+    pool.busy = busy; pool.mu = mu; pool.cv = cv;
+    pool.started = 0; pool.pending = 0; pool.status = 0;
 }
 
+__attribute__((constructor)) static void pool_register(void) { pthread_atfork(NULL, NULL, pool_after_fork); }
+
 /* runs fn over `parts` parts of [0, M), part 0 on the calling thread; where fewer worker
-   threads could be started, over as many parts as there are threads */
-static void run_parts(part_fn fn, const void* ctx, long M, long parts) {
-    static int registered = 0;
+   threads could be started, or another call is using them, over fewer parts. 0 or -1. */
+static int run_parts(part_fn fn, const void* ctx, long M, long parts) {
     if (parts > M) parts = M;
     if (parts > POOL_MAX) parts = POOL_MAX;
-    if (parts <= 1) { fn(ctx, 0, M, 0); return; }
+    if (parts <= 1 || pthread_mutex_trylock(&pool.busy) != 0) return fn(ctx, 0, M, 0);
     pthread_mutex_lock(&pool.mu);
-    if (!registered) { pthread_atfork(NULL, NULL, pool_after_fork); registered = 1; }
     while (pool.started < parts - 1) {
-        if (pthread_create(&pool.threads[pool.started], NULL, pool_worker, (void*)(pool.started + 1)) != 0) break;
-        pthread_detach(pool.threads[pool.started]);
+        pthread_t th;
+        long me = pool.started + 1;
+        pool.first_gen[me] = pool.gen;
+        if (pthread_create(&th, NULL, pool_worker, (void*)(intptr_t)me) != 0) break;
+        pthread_detach(th);
         ++pool.started;
     }
     if (pool.started < parts - 1) parts = pool.started + 1;
-    pool.fn = fn; pool.ctx = ctx; pool.M = M; pool.parts = parts;
+    pool.fn = fn; pool.ctx = ctx; pool.M = M; pool.parts = parts; pool.status = 0;
     __atomic_store_n(&pool.pending, parts - 1, __ATOMIC_RELEASE);
     __atomic_add_fetch(&pool.gen, 1, __ATOMIC_ACQ_REL);
     pthread_cond_broadcast(&pool.cv);
     pthread_mutex_unlock(&pool.mu);
-    fn(ctx, 0, M / parts, 0);
-    while (__atomic_load_n(&pool.pending, __ATOMIC_ACQUIRE) > 0) cpu_relax();
+    int rc = parts > 1 ? fn(ctx, 0, M / parts, 0) : fn(ctx, 0, M, 0);
+    for (long spins = 0; __atomic_load_n(&pool.pending, __ATOMIC_ACQUIRE) > 0; ++spins) {
+        cpu_relax();
+        if ((spins & 1023) == 1023) sched_yield();
+    }
+    if (__atomic_load_n(&pool.status, __ATOMIC_ACQUIRE)) rc = -1;
+    pthread_mutex_unlock(&pool.busy);
+    return rc;
 }
 
 typedef struct {
@@ -569,16 +555,16 @@ typedef struct {
     const float* tg; long stm, stb, stt; float* err;
 } fwd_args;
 
-static void fwd_part(const void* ctx, long m0, long m1, long part) {
+static int fwd_part(const void* ctx, long m0, long m1, long part) {
     const fwd_args* a = ctx;
     (void)part;
-    lane_fwd(a->T, a->M, a->B, a->I, a->H, a->P, a->feedback, a->residual, a->ST, a->SS, m0, m1, a->x, a->sxm,
+    return lane_fwd(a->T, a->B, a->I, a->H, a->P, a->feedback, a->residual, a->ST, a->SS, m0, m1, a->x, a->sxm,
              a->sxb, a->sxt, a->wih, a->bias, a->whh, a->wp, a->wo, a->bo, a->h0, a->c0, a->p0, a->keep, a->work,
              a->hs, a->cs, a->ys, a->hN, a->cN, a->tg, a->stm, a->stb, a->stt, a->err);
 }
 
 /* lane_fwd over all M models, split in `parts` parts on as many threads */
-void lane_fwd_mt(long parts, long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST,
+int lane_fwd_mt(long parts, long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST,
                  long SS, const float* x, long sxm, long sxb, long sxt, const float* wih, const float* bias,
                  const float* whh, const float* wp, const float* wo, const float* bo,
                  const float* h0, const float* c0, const float* p0, const float* keep,
@@ -586,7 +572,7 @@ void lane_fwd_mt(long parts, long T, long M, long B, long I, long H, long P, lon
                  const float* tg, long stm, long stb, long stt, float* err) {
     fwd_args a = {T, M, B, I, H, P, feedback, residual, ST, SS, x, sxm, sxb, sxt, wih, bias, whh, wp, wo, bo,
                   h0, c0, p0, keep, work, hs, cs, ys, hN, cN, tg, stm, stb, stt, err};
-    run_parts(fwd_part, &a, M, parts);
+    return run_parts(fwd_part, &a, M, parts);
 }
 
 typedef struct {
@@ -597,16 +583,16 @@ typedef struct {
     const float *ydiff, *derr;
 } bwd_args;
 
-static void bwd_part(const void* ctx, long m0, long m1, long part) {
+static int bwd_part(const void* ctx, long m0, long m1, long part) {
     const bwd_args* a = ctx;
-    lane_bwd(a->T, a->M, a->B, a->I, a->H, a->P, a->feedback, a->residual, a->ST, a->SS, m0, m1, a->work, a->wih,
+    return lane_bwd(a->T, a->B, a->I, a->H, a->P, a->feedback, a->residual, a->ST, a->SS, m0, m1, a->work, a->wih,
              a->whh, a->wp, a->wo, a->c0, a->keep, a->dhs, a->dcs, a->dys, a->dhN, a->dcN, a->dx, a->dwih, a->dbias,
              a->dwhh, a->dwp, a->dwo, a->dbo, a->dh0, a->dc0, a->dp0, a->dbuf + part * a->dbuf_stride,
              a->ydiff, a->derr);
 }
 
 /* lane_bwd over all M models in `parts` parts; dbuf holds `parts` rooms of dbuf_stride vectors */
-void lane_bwd_mt(long parts, long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST,
+int lane_bwd_mt(long parts, long T, long M, long B, long I, long H, long P, long feedback, long residual, long ST,
                  long SS, const vf* work, const float* wih, const float* whh, const float* wp,
                  const float* wo, const float* c0, const float* keep, const float* dhs, const float* dcs,
                  const float* dys, const float* dhN, const float* dcN,
@@ -615,7 +601,7 @@ void lane_bwd_mt(long parts, long T, long M, long B, long I, long H, long P, lon
                  const float* ydiff, const float* derr) {
     bwd_args a = {T, M, B, I, H, P, feedback, residual, ST, SS, work, wih, whh, wp, wo, c0, keep, dhs, dcs, dys,
                   dhN, dcN, dx, dwih, dbias, dwhh, dwp, dwo, dbo, dh0, dc0, dp0, dbuf, dbuf_stride, ydiff, derr};
-    run_parts(bwd_part, &a, M, parts);
+    return run_parts(bwd_part, &a, M, parts);
 }
 
 /* The gate backward of cell j of the per-sequence kernels (scan and rollout): from the
@@ -641,11 +627,11 @@ DEFINE_GATE_BWD(double, f64)
 
 #define DEFINE_LSTM(T_, SUF, EXP, TANH)                                                              \
 static T_ sig_##SUF(T_ x) { return (T_)1 / ((T_)1 + EXP(-x)); }                              \
-void lstm_fwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* xp, const T_* whh,            \
+int lstm_fwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* xp, const T_* whh,            \
                     const T_* wp, const T_* h0, const T_* c0, const T_* keep,                \
                     T_* gates, T_* hs, T_* cs, T_* tcs) {                                    \
     long G = 4 * H;                                                                          \
-    T_ hp[H], cp[H];                                                                         \
+    T_* hp = malloc(2 * (size_t)H * sizeof(T_));   if (!hp) return -1;  T_* cp = hp + H;                                                                           \
     for (long t = 0; t < T; ++t) {                                                           \
         for (long m = 0; m < M; ++m) {                                                       \
             const T_* W = whh + m * G * H;                                                   \
@@ -680,15 +666,17 @@ void lstm_fwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* 
             }                                                                                \
         }                                                                                    \
     }                                                                                        \
+    free(hp);                                                                            \
+    return 0;                                                                            \
 }                                                                                            \
-void lstm_bwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* gates, const T_* cs,          \
+int lstm_bwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* gates, const T_* cs,          \
                     const T_* tcs, const T_* whh, const T_* wp, const T_* c0,                \
                     const T_* keep, const T_* dhs, const T_* dcs, const T_* hs, const T_* h0, \
                     T_* da, T_* dh, T_* dc, T_* dwhh, T_* dwp) {                             \
     /* dh, dc: [M, B, H], dwhh [M, 4H, H], dwp [M, 3, H] (or NULL): zero on entry;          \
        on exit the gradients of h0, c0, W_hh and the peepholes */                           \
     long G = 4 * H;                                                                          \
-    T_ nh[H], hp[H];                                                                         \
+    T_* nh = malloc(2 * (size_t)H * sizeof(T_));   if (!nh) return -1;  T_* hp = nh + H;                                                                           \
     for (long t = T - 1; t >= 0; --t) {                                                      \
         for (long m = 0; m < M; ++m) {                                                       \
             const T_* W = whh + m * G * H;                                                   \
@@ -726,17 +714,19 @@ void lstm_bwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* 
             }                                                                                \
         }                                                                                    \
     }                                                                                        \
+    free(nh);                                                                            \
+    return 0;                                                                            \
 }
 
 DEFINE_LSTM(float, f32, expf, tanh_f32)
 DEFINE_LSTM(double, f64, exp, tanh)
 #define DEFINE_ROLLOUT(T_, SUF, EXP, TANH)                                                           \
-void rollout_fwd_##SUF(long L, long M, long B, long H, long P, long residual,               \
+int rollout_fwd_##SUF(long L, long M, long B, long H, long P, long residual,               \
                        const T_* xs, const T_* p0, const T_* wrec, const T_* wp,             \
                        const T_* wo, const T_* bo,                                           \
                        T_* gates, T_* hs, T_* cs, T_* tcs, T_* ps) {                         \
     long G = 4 * H, K = H + P;                                                               \
-    T_ in[K];                                                                                \
+    T_* in = malloc((size_t)K * sizeof(T_)); if (!in) return -1;                                                                          \
     for (long t = 0; t < L; ++t) {                                                           \
         for (long m = 0; m < M; ++m) {                                                       \
             const T_* W = wrec + m * G * K;                                                  \
@@ -777,14 +767,16 @@ void rollout_fwd_##SUF(long L, long M, long B, long H, long P, long residual,   
             }                                                                                \
         }                                                                                    \
     }                                                                                        \
+    free(in);                                                                            \
+    return 0;                                                                            \
 }                                                                                            \
-void rollout_bwd_##SUF(long L, long M, long B, long H, long P, long residual,               \
+int rollout_bwd_##SUF(long L, long M, long B, long H, long P, long residual,               \
                        const T_* gates, const T_* cs, const T_* tcs, const T_* wrec,         \
                        const T_* wp, const T_* wo, const T_* dps,                            \
                        T_* da, T_* gps, T_* dh, T_* dc, T_* gc) {                            \
     /* dh, dc [M, B, H] and gc [M, B, P] zero on entry; gc ends as the gradient of p0 */    \
     long G = 4 * H, K = H + P;                                                               \
-    T_ dhh[H], nx[K];                                                                        \
+    T_* dhh = malloc((size_t)(H + K) * sizeof(T_)); if (!dhh) return -1; T_* nx = dhh + H;                                                                        \
     for (long t = L - 1; t >= 0; --t) {                                                      \
         for (long m = 0; m < M; ++m) {                                                       \
             const T_* W = wrec + m * G * K;                                                  \
@@ -815,111 +807,9 @@ void rollout_bwd_##SUF(long L, long M, long B, long H, long P, long residual,   
             }                                                                                \
         }                                                                                    \
     }                                                                                        \
+    free(dhh);                                                                           \
+    return 0;                                                                            \
 }
 
 DEFINE_ROLLOUT(float, f32, expf, tanh_f32)
 DEFINE_ROLLOUT(double, f64, exp, tanh)
-"""
-
-_LOCK = threading.Lock()
-_LIB: list = []  # [] not tried yet, [None] unavailable, [lib] loaded
-
-
-def _cache_dir() -> Path:
-    root = os.environ.get("CURIO_KERNEL_CACHE")
-    return Path(root) if root else Path.home() / ".cache" / "curio" / "kernels"
-
-
-def _machine_id() -> str:
-    """What a cached ``-march=native`` build depends on: the CPU's model and feature flags."""
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-        return "\n".join(next((x for x in lines if x.startswith(k)), "") for k in ("model name", "flags"))
-    except OSError:
-        return f"{platform.machine()} {platform.processor()}"
-
-
-# -ffp-contract=fast: ISO C mode would otherwise keep every a * b + c as two operations (no FMA)
-_FIXED_FLAGS = ["-shared", "-fPIC", "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-ffp-contract=fast", "-pthread"]
-
-
-def _compile(cc: str, flags: list[str]) -> Path | None:
-    flags = [*flags, *_FIXED_FLAGS]
-    tag = hashlib.sha256("\n".join((_SOURCE, cc, " ".join(flags), _machine_id())).encode()).hexdigest()[:16]
-    path = _cache_dir() / f"curio_lstm_{tag}.so"
-    if path.exists():
-        return path
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
-            src = Path(tmp) / "lstm.c"
-            src.write_text(_SOURCE)
-            so = Path(tmp) / "lstm.so"
-            subprocess.run([cc, *flags, str(src), "-o", str(so), "-lm"],
-                           check=True, capture_output=True, timeout=120)
-            os.replace(so, path)  # atomic: concurrent builds are harmless
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return path
-
-
-def _build() -> ctypes.CDLL | None:
-    if os.environ.get("CURIO_NO_KERNEL", "") not in ("", "0"):
-        return None
-    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
-    if cc is None:
-        return None
-    user = os.environ.get("CURIO_KERNEL_CFLAGS")
-    # the vector code wants the machine's widest SIMD (AVX-512 here); a compiler that does not
-    # know -march=native gets the portable build
-    candidates = [user.split()] if user is not None else [["-O3", "-march=native"], ["-O3"]]
-    path = next((p for p in (_compile(cc, f) for f in candidates) if p is not None), None)
-    if path is None:
-        return None
-    try:
-        lib = ctypes.CDLL(str(path))
-    except OSError:
-        return None
-    L, P = ctypes.c_long, ctypes.c_void_p
-    lib.lane_count.argtypes, lib.lane_count.restype = [], L
-    lib.lane_fwd_mt.argtypes = [L] * 11 + [P, L, L, L] + [P] * 16 + [P, L, L, L, P]
-    lib.lane_bwd_mt.argtypes = [L] * 11 + [P] * 23 + [L, P, P]
-    for suf in ("f32", "f64"):
-        getattr(lib, f"lstm_fwd_{suf}").argtypes = [L] * 6 + [P] * 10
-        getattr(lib, f"lstm_bwd_{suf}").argtypes = [L] * 6 + [P] * 16
-        getattr(lib, f"rollout_fwd_{suf}").argtypes = [L] * 6 + [P] * 11
-        getattr(lib, f"rollout_bwd_{suf}").argtypes = [L] * 6 + [P] * 12
-    for name in ("lane_fwd_mt", "lane_bwd_mt", *(f"{n}_{suf}" for n in ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd") for suf in ("f32", "f64"))):
-        getattr(lib, name).restype = None
-    return lib
-
-
-def kernel() -> ctypes.CDLL | None:
-    """The loaded kernel library, or ``None`` where it cannot be built (the callers then use PyTorch).
-
-    Examples:
-        >>> lib = kernel()
-        >>> lib is None or lib.lane_count() in (8, 16)
-        True
-    """
-    if not _LIB:
-        with _LOCK:
-            if not _LIB:
-                _LIB.append(_build())
-    return _LIB[0]
-
-
-def lane_count() -> int:
-    """Sequences per SIMD lane group of the float32 kernels (16 with AVX-512, else 8); 0 without a kernel."""
-    lib = kernel()
-    return int(lib.lane_count()) if lib is not None else 0
-
-
-def kernel_available() -> bool:
-    """Whether :func:`kernel` could be built and loaded here."""
-    return kernel() is not None
-
-
-def ptr(t: torch.Tensor | None) -> int | None:
-    """The data pointer of a contiguous tensor, ``None`` for ``None``."""
-    return None if t is None else t.data_ptr()

@@ -1,0 +1,125 @@
+"""Which backend runs the peephole LSTM, and how many threads the native kernel uses.
+
+Backends:
+
+- ``"torch"``: plain PyTorch (:mod:`curio.world_models._reference`): every
+  device and dtype, autograd, ``torch.func``, ``torch.compile``.
+- ``"native"``: the compiled CPU kernel (:mod:`curio.world_models._native`),
+  float32 and float64 CPU tensors; raises where it is not built.
+- ``"auto"`` (the default): ``"native"`` for float32 CPU tensors where the
+  kernel is built and no ``torch.func`` transform or fake tensor is involved,
+  else ``"torch"``.
+
+Without peepholes, a single model's whole-sequence pass runs ``torch.lstm``
+(cuDNN / MKL-DNN) on every backend.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Literal
+
+import torch
+
+from . import _native
+
+__all__ = ["BACKENDS", "Backend", "available_backends", "kernel_threads", "resolve_backend", "set_kernel_threads"]
+
+Backend = Literal["auto", "torch", "native"]
+BACKENDS: tuple[str, ...] = ("auto", "torch", "native")
+
+
+def available_backends() -> dict[str, str]:
+    """The backends this machine can run, each with a line saying why or why not.
+
+    Returns:
+        ``{"torch": "available", "native": "available" | "unavailable: <reason>"}``.
+
+    Examples:
+        >>> sorted(available_backends())
+        ['native', 'torch']
+        >>> available_backends()["torch"]
+        'available'
+    """
+    ok, why = _native.kernel_status()
+    return {"torch": "available", "native": "available" if ok else f"unavailable: {why}"}
+
+
+def check_backend(backend: object, where: str) -> str:
+    """``backend`` if it is one of :data:`BACKENDS`, else a ``ValueError`` naming ``where``."""
+    if not isinstance(backend, str) or backend not in BACKENDS:
+        raise ValueError(f"{where}: backend must be one of {list(BACKENDS)}, got {backend!r}")
+    return backend
+
+
+def _plain(t: torch.Tensor) -> bool:
+    """Whether ``t`` holds real CPU data the kernel may read (no functorch wrapper, no fake/meta tensor)."""
+    if t.device.type != "cpu":
+        return False
+    if torch._C._functorch.is_functorch_wrapped_tensor(t):
+        return False
+    if isinstance(t, torch._subclasses.FakeTensor) or type(t) not in (torch.Tensor, torch.nn.Parameter):
+        return False
+    return True
+
+
+def resolve_backend(backend: str, tensors: list[torch.Tensor | None], where: str) -> str:
+    """``"torch"`` or ``"native"`` for a call on ``tensors``; raises where ``"native"`` is asked for and cannot run."""
+    live = [t for t in tensors if t is not None]
+    if backend == "torch":
+        return "torch"
+    if backend == "auto":
+        if live and all(t.dtype == torch.float32 and _plain(t) for t in live) and _native.load_kernel() is not None:
+            return "native"
+        return "torch"
+    ok, why = _native.kernel_status()
+    if not ok:
+        raise RuntimeError(f"{where}: the native backend is unavailable here: {why}")
+    for t in live:
+        if t.device.type != "cpu":
+            raise ValueError(f"{where}: the native backend runs on the CPU only, got a tensor on {t.device} (use backend='torch')")
+        if t.dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"{where}: the native backend takes float32 or float64, got {t.dtype} (use backend='torch')")
+        if not _plain(t):
+            raise ValueError(
+                f"{where}: the native backend cannot run under torch.func transforms, torch.compile or on fake tensors "
+                "(use backend='torch')"
+            )
+    dtypes = {t.dtype for t in live}
+    if len(dtypes) > 1:
+        raise ValueError(f"{where}: every tensor must have the same dtype for the native backend, got {sorted(map(str, dtypes))}")
+    return "native"
+
+
+_KERNEL_THREADS: list[int | None] = [None]
+
+
+def set_kernel_threads(n: int | None) -> None:
+    """Sets how many threads the native kernel splits the models of a stack over.
+
+    ``None`` (the default) uses the cores this process may run on (at most
+    8, never more than the stack has models). Each model's numbers do not
+    depend on it. torch's own thread count is not touched.
+
+    Examples:
+        >>> set_kernel_threads(2); kernel_threads()
+        2
+        >>> set_kernel_threads(None); kernel_threads() >= 1
+        True
+    """
+    if n is not None and (not isinstance(n, int) or isinstance(n, bool) or n < 1):
+        raise ValueError(f"set_kernel_threads: n must be a positive int or None, got {n!r}")
+    _KERNEL_THREADS[0] = n
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def kernel_threads() -> int:
+    """The threads the native kernel uses now (see :func:`set_kernel_threads`)."""
+    n = _KERNEL_THREADS[0]
+    return max(1, min(8, _cores())) if n is None else n

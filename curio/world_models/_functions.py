@@ -1,0 +1,204 @@
+"""The autograd functions of the "native" backend: forward and hand-written backward in the compiled kernel.
+
+All use the ``forward`` / ``setup_context`` form. Their tensors are checked
+(:mod:`curio.world_models._native`) before they reach C. They run on CPU
+tensors only and have no ``vmap`` rule: under ``torch.func`` transforms the
+layer uses the "torch" backend.
+
+- :class:`LaneLayer`: the whole float32 layer (input projection, recurrence,
+  optional fused readout, optional fused squared error, every gradient), the
+  sequences of a model in SIMD lane groups, the models of a stack split over
+  the kernel's threads.
+- :class:`SeqScan`: the recurrence on a precomputed input projection, one
+  sequence at a time (float64, and float32 batches too small to fill lanes).
+- :class:`SeqRollout`: the free-running loop, one sequence at a time.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from . import _native
+from ._scratch import SCRATCH
+
+__all__ = ["LaneLayer", "SeqRollout", "SeqScan"]
+
+
+class LaneLayer(torch.autograd.Function):
+    """The float32 layer in the lane kernel.
+
+    ``forward(x [M, B, T, I'], weight_ih, bias, weight_hh, weight_peephole, h0, c0,
+    keep [M, B, T, 1] | None, w_o [M, P, H] | None, b_o [M, P] | None, p0 [M, B, P] | None,
+    residual, target [M, B, T, P] | None, parts)``. Without a readout returns
+    ``(hs, cs, hN, cN, work)``; with one ``(ys, hN, cN, work)``; with a target
+    ``(err [M, B], hN, cN, work, ydiff)``, ``err`` each sequence's
+    ``sum_t sum_d (y - target)^2``. Free running (``p0`` given) ``x`` holds the
+    first ``I - P`` features; the pose input of each step is the last prediction.
+    ``work`` (and ``ydiff``) are what the backward pass reads.
+    """
+
+    @staticmethod
+    def forward(x, weight_ih, bias, weight_hh, weight_peephole, h0, c0, keep, w_o, b_o, p0, residual, target, parts):  # type: ignore[override]
+        M, B, T, _ = x.shape
+        I = weight_ih.shape[-1]
+        H = weight_hh.shape[-1]
+        P = 0 if w_o is None else w_o.shape[1]
+        feedback = p0 is not None
+        lanes = _native.lane_count()
+        hs = cs = ys = err = None
+        if P:
+            ys = x.new_empty(M, B, T, P)
+        else:
+            hs, cs = x.new_empty(M, B, T, H), x.new_empty(M, B, T, H)
+        hN, cN = x.new_empty(M, B, H), x.new_empty(M, B, H)
+        work = SCRATCH.empty(x, (M, -(-B // lanes), T, I + 6 * H, lanes))
+        if target is not None:
+            err = x.new_empty(M, B)
+        dims = (T, M, B, I, H, P, int(feedback), int(bool(residual)))
+        _native.lane_forward_call(parts, dims, x, weight_ih, bias, weight_hh, weight_peephole, w_o, b_o, h0, c0, p0, keep,
+                                  work, hs, cs, ys, hN, cN, target, err)
+        if err is not None:
+            return err, hN, cN, work, ys
+        return (ys, hN, cN, work) if P else (hs, cs, hN, cN, work)
+
+    @staticmethod
+    def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
+        x, w_ih, _, w_hh, w_p, _, c0, keep, w_o, _, p0, residual, target, parts = inputs
+        work = output[3] if (w_o is not None) else output[4]
+        ydiff = output[4] if target is not None else None
+        M, B, T, _ = x.shape
+        H = w_hh.shape[-1]
+        P = 0 if w_o is None else w_o.shape[1]
+        ctx.dims = (T, M, B, w_ih.shape[-1], H, P, int(p0 is not None), int(bool(residual)))
+        ctx.parts = parts
+        ctx.mode = "sse" if target is not None else ("readout" if P else "states")
+        ctx.mark_non_differentiable(*(t for t in (work, ydiff) if t is not None))
+        ctx.save_for_backward(work, w_ih, w_hh, w_p, w_o, c0, keep, ydiff)
+        ctx.set_materialize_grads(False)
+
+    @staticmethod
+    def backward(ctx: Any, *grads_out):  # type: ignore[override]
+        work, w_ih, w_hh, w_p, w_o, c0, keep, ydiff = ctx.saved_tensors
+        T, M, B, I, H, P, feedback, residual = ctx.dims
+        need = ctx.needs_input_grad
+        g = [t.contiguous() if t is not None else None for t in grads_out]
+        d_err = d_ys = d_hs = d_cs = None
+        if ctx.mode == "sse":
+            d_err, d_hN, d_cN = g[:3]
+            if d_err is None:
+                ydiff = None
+        elif ctx.mode == "readout":
+            d_ys, d_hN, d_cN = g[:3]
+        else:
+            d_hs, d_cs, d_hN, d_cN = g[:4]
+        dx = work.new_empty(M, B, T, I - P if feedback else I) if need[0] else None
+        d_w_ih = torch.empty_like(w_ih) if need[1] else None
+        d_bias = work.new_empty(M, 4 * H) if need[2] else None
+        d_w_hh = torch.empty_like(w_hh) if need[3] else None
+        d_peep = torch.empty_like(w_p) if w_p is not None and need[4] else None
+        d_w_o = torch.empty_like(w_o) if P and need[8] else None
+        d_b_o = work.new_empty(M, P) if P and need[9] else None
+        dh0, dc0 = work.new_empty(M, B, H), work.new_empty(M, B, H)
+        d_p0 = work.new_empty(M, B, P) if feedback and need[10] else None
+        lanes = work.shape[-1]
+        n = max(1, min(ctx.parts, M))
+        room = SCRATCH.empty(work, (n, T, 5 * H + P, lanes))
+        _native.lane_backward_call(n, ctx.dims, work, w_ih, w_hh, w_p, w_o, c0, keep, d_hs, d_cs, d_ys, d_hN, d_cN,
+                                   dx, d_w_ih, d_bias, d_w_hh, d_peep, d_w_o, d_b_o, dh0, dc0, d_p0, room, ydiff, d_err)
+        return dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, None, d_w_o, d_b_o, d_p0, None, None, None
+
+
+class SeqScan(torch.autograd.Function):
+    """The recurrence of :func:`lstm_scan` on ``xp = W_ih x + b`` ``[M, B, T, 4H]``, one sequence at a time in C.
+
+    ``forward(xp, weight_hh, weight_peephole, h0, c0, keep [M, B, T, 1] | None)``
+    returns ``(hs, cs, gates, tcs)`` (``[M, B, T, .]``; the last two are saved state).
+    """
+
+    @staticmethod
+    def forward(xp, weight_hh, weight_peephole, h0, c0, keep):  # type: ignore[override]
+        M, B, T, G4 = xp.shape
+        H = G4 // 4
+        hs, cs, tcs = (xp.new_empty(M, B, T, H) for _ in range(3))
+        gates = torch.empty_like(xp)
+        _native.scan_forward_call((T, M, B, H), xp, weight_hh, weight_peephole, h0, c0, keep, gates, hs, cs, tcs)
+        return hs, cs, gates, tcs
+
+    @staticmethod
+    def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
+        _, w_hh, w_p, h0, c0, keep = inputs
+        hs, cs, gates, tcs = output
+        ctx.mark_non_differentiable(gates, tcs)
+        ctx.save_for_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep)
+        ctx.set_materialize_grads(False)
+
+    @staticmethod
+    def backward(ctx: Any, d_hs, d_cs, _dg=None, _dt=None):  # type: ignore[override]
+        gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep = ctx.saved_tensors
+        M, B, T, G4 = gates.shape
+        H = G4 // 4
+        d_hs = d_hs.contiguous() if d_hs is not None else None
+        d_cs = d_cs.contiguous() if d_cs is not None else None
+        da = torch.empty_like(gates)
+        dh, dc = gates.new_zeros(M, B, H), gates.new_zeros(M, B, H)
+        d_w_hh = torch.zeros_like(w_hh)
+        d_peep = torch.zeros_like(w_p) if w_p is not None else None
+        _native.scan_backward_call((T, M, B, H), gates, cs, tcs, w_hh, w_p, c0, keep, d_hs, d_cs, hs, h0, da, dh, dc, d_w_hh, d_peep)
+        return da, d_w_hh, d_peep, dh, dc, None
+
+
+class SeqRollout(torch.autograd.Function):
+    """The loop of :func:`lstm_rollout` on time-major ``xs = W_ic x_ctrl + b`` ``[L, M, B, 4H]``, in C.
+
+    ``forward(xs, p0 [M, B, P], w_rec [M, 4H, H + P], weight_peephole, head_weight, head_bias, residual)``
+    returns ``(ps [L, M, B, P], gates, hs, cs, tcs)`` (the last four are saved state).
+    """
+
+    @staticmethod
+    def forward(xs, p0, w_rec, weight_peephole, head_weight, head_bias, residual):  # type: ignore[override]
+        L, M, B, G4 = xs.shape
+        H = G4 // 4
+        P = p0.shape[-1]
+        gates = torch.empty_like(xs)
+        hs, cs, tcs = (xs.new_empty(L, M, B, H) for _ in range(3))
+        ps = xs.new_empty(L, M, B, P)
+        _native.rollout_forward_call((L, M, B, H, P), bool(residual), xs, p0, w_rec, weight_peephole, head_weight, head_bias,
+                                     gates, hs, cs, tcs, ps)
+        return ps, gates, hs, cs, tcs
+
+    @staticmethod
+    def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
+        _, p0, w_rec, w_p, head_weight, _, residual = inputs
+        ps, gates, hs, cs, tcs = output
+        ctx.residual = bool(residual)
+        ctx.mark_non_differentiable(gates, hs, cs, tcs)
+        ctx.save_for_backward(gates, hs, cs, tcs, ps, p0, w_rec, w_p, head_weight)
+
+    @staticmethod
+    def backward(ctx: Any, d_ps, *_):  # type: ignore[override]
+        gates, hs, cs, tcs, ps, p0, w_rec, wp, head_weight = ctx.saved_tensors
+        L, M, B, G4 = gates.shape
+        H = G4 // 4
+        P = p0.shape[-1]
+        d_ps = d_ps.contiguous() if d_ps is not None else torch.zeros_like(ps)
+        da = torch.empty_like(gates)
+        gps = torch.empty_like(ps)
+        dh, dc = gates.new_zeros(M, B, H), gates.new_zeros(M, B, H)
+        d_p0 = gates.new_zeros(M, B, P)
+        _native.rollout_backward_call((L, M, B, H, P), ctx.residual, gates, cs, tcs, w_rec, wp, head_weight, d_ps, da, gps, dh, dc, d_p0)
+        zeros = gates.new_zeros(1, M, B, H)
+        h_prev = torch.cat([zeros, hs[:-1]], 0)
+        c_prev = torch.cat([zeros, cs[:-1]], 0)
+        p_in = torch.cat([p0.unsqueeze(0), ps[:-1]], 0)
+        inputs = torch.cat([h_prev, p_in], -1)  # [L, M, B, H + P]
+        d_rec = torch.bmm(da.permute(1, 3, 0, 2).reshape(M, 4 * H, L * B), inputs.permute(1, 0, 2, 3).reshape(M, L * B, H + P))
+        d_peep = None
+        if wp is not None:
+            d_peep = torch.stack(
+                [(da[..., :H] * c_prev).sum((0, 2)), (da[..., H : 2 * H] * c_prev).sum((0, 2)), (da[..., 3 * H :] * cs).sum((0, 2))], 1
+            )
+        d_wo = torch.bmm(gps.permute(1, 3, 0, 2).reshape(M, P, L * B), hs.permute(1, 0, 2, 3).reshape(M, L * B, H))
+        d_bo = gps.sum((0, 2))
+        return da, d_p0, d_rec, d_peep, d_wo, d_bo, None

@@ -1,0 +1,497 @@
+"""The native backend's compiled kernel: building it, finding it, and calling it with checked arguments.
+
+The C source is ``_lstm_kernel.c`` next to this file. It is compiled only by
+:func:`build_kernel` (run by ``python -m curio.world_models.build_kernel``),
+never inside a forward pass, with ``-Wall -Wextra -Werror``. The library lives
+in a cache folder (``$CURIO_KERNEL_CACHE``, default ``~/.cache/curio/kernels``)
+under a name keyed by the source and the CPU; a manifest next to it records the
+compiler and its version, the flags, and the library's SHA-256. :func:`load_kernel`
+loads the library only when the manifest matches this source and this CPU and the
+file's checksum is intact; :func:`build_kernel` rebuilds whenever any of source,
+flags, compiler version or CPU changed, or the library is missing or corrupt.
+
+Every call into C goes through one of the ``*_call`` functions below: each
+checks every tensor it passes (device CPU, one dtype for all, contiguity or
+the strides the kernel reads, exact shapes) and raises a ``ValueError`` naming
+the argument before any pointer reaches C.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import json
+import logging
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import threading
+from pathlib import Path
+from typing import Sequence
+
+import torch
+
+__all__ = [
+    "KernelBuildError",
+    "build_kernel",
+    "kernel_cache_dir",
+    "kernel_status",
+    "lane_count",
+    "load_kernel",
+]
+
+log = logging.getLogger("curio.world_models")
+
+SOURCE = Path(__file__).with_name("_lstm_kernel.c")
+# -ffp-contract=fast: ISO C mode would otherwise keep every a * b + c as two operations (no FMA);
+# -Wno-psabi: the vector helpers are static inline, their ABI never crosses a call boundary
+FIXED_FLAGS = ("-shared", "-fPIC", "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-ffp-contract=fast", "-pthread")
+WARNING_FLAGS = ("-Wall", "-Wextra", "-Werror", "-Wno-psabi")
+DEFAULT_FLAG_SETS: tuple[tuple[str, ...], ...] = (("-O3", "-march=native"), ("-O3",))
+
+
+class KernelBuildError(RuntimeError):
+    """The kernel could not be compiled (no compiler, or the compiler failed; the message has its output)."""
+
+
+def kernel_cache_dir() -> Path:
+    """The folder of the compiled library: ``$CURIO_KERNEL_CACHE`` or ``~/.cache/curio/kernels``."""
+    root = os.environ.get("CURIO_KERNEL_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "curio" / "kernels"
+
+
+def _machine_id() -> str:
+    """What a ``-march=native`` build depends on: the CPU's model and feature flags."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        return "\n".join(next((x for x in lines if x.startswith(k)), "") for k in ("model name", "flags"))
+    except OSError:
+        return f"{platform.machine()} {platform.processor()}"
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _slot(cache: Path | None = None) -> tuple[Path, Path]:
+    """``(library, manifest)`` paths for this source on this CPU."""
+    key = _sha256(SOURCE.read_bytes() + b"\0" + _machine_id().encode())[:16]
+    root = cache or kernel_cache_dir()
+    return root / f"curio_lstm_{key}.so", root / f"curio_lstm_{key}.json"
+
+
+def _compiler() -> str | None:
+    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+
+
+def _compiler_version(cc: str) -> str:
+    try:
+        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30, check=False)
+        return out.stdout.splitlines()[0] if out.stdout else out.stderr.strip()
+    except (OSError, subprocess.SubprocessError) as err:
+        return f"unknown ({err})"
+
+
+def _read_manifest(manifest: Path) -> dict | None:
+    try:
+        data = json.loads(manifest.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _check_slot(library: Path, manifest: Path) -> tuple[dict | None, str]:
+    """The manifest of a usable cached library, or ``(None, why not)``."""
+    if not manifest.is_file() or not library.is_file():
+        return None, "it is not built (run `python -m curio.world_models.build_kernel`)"
+    data = _read_manifest(manifest)
+    if data is None:
+        return None, f"its manifest {str(manifest)!r} is corrupt (rebuild: `python -m curio.world_models.build_kernel`)"
+    if data.get("source_sha256") != _sha256(SOURCE.read_bytes()) or data.get("machine") != _machine_id():
+        return None, "the cached library is stale (rebuild: `python -m curio.world_models.build_kernel`)"
+    try:
+        digest = _sha256(library.read_bytes())
+    except OSError as err:
+        return None, f"the cached library cannot be read ({err})"
+    if digest != data.get("library_sha256"):
+        return None, f"the cached library {str(library)!r} is corrupt (rebuild: `python -m curio.world_models.build_kernel`)"
+    return data, ""
+
+
+def build_kernel(
+    flags: Sequence[str] | None = None,
+    *,
+    force: bool = False,
+    cache: str | os.PathLike | None = None,
+    compiler: str | None = None,
+) -> Path:
+    """Compiles the kernel into the cache unless an intact build of the same source, flags, compiler and CPU is there.
+
+    Args:
+        flags: optimisation flags (default: ``-O3 -march=native``, then ``-O3``
+            where the compiler refuses that; ``$CURIO_KERNEL_CFLAGS`` overrides the
+            default). ``-Wall -Wextra -Werror`` are always added.
+        force: rebuild even when the cached build is current.
+        cache: the cache folder (default :func:`kernel_cache_dir`).
+        compiler: the C compiler (default ``$CC``, else ``cc``, ``gcc`` or ``clang``).
+
+    Returns:
+        the path of the library.
+
+    Raises:
+        KernelBuildError: no compiler was found, or every flag set failed (the
+            message holds the compiler's output).
+    """
+    cc = compiler or _compiler()
+    if cc is None:
+        raise KernelBuildError("no C compiler found (set $CC, or install cc/gcc/clang)")
+    if flags is not None:
+        flag_sets = [tuple(flags)]
+    elif os.environ.get("CURIO_KERNEL_CFLAGS") is not None:
+        flag_sets = [tuple(os.environ["CURIO_KERNEL_CFLAGS"].split())]
+    else:
+        flag_sets = list(DEFAULT_FLAG_SETS)
+    library, manifest = _slot(Path(cache) if cache is not None else None)
+    version = _compiler_version(cc)
+    current, _ = _check_slot(library, manifest)
+    if (
+        current is not None
+        and not force
+        and current.get("compiler") == cc
+        and current.get("compiler_version") == version
+        and tuple(current.get("flags", ())) in [(*f, *WARNING_FLAGS, *FIXED_FLAGS) for f in flag_sets]
+    ):
+        return library
+    errors = []
+    library.parent.mkdir(parents=True, exist_ok=True)
+    for fl in flag_sets:
+        full = (*fl, *WARNING_FLAGS, *FIXED_FLAGS)
+        with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as tmp:
+            so = Path(tmp) / "lib.so"
+            try:
+                proc = subprocess.run(
+                    [cc, *full, str(SOURCE), "-o", str(so), "-lm"], capture_output=True, text=True, timeout=300, check=False
+                )
+            except (OSError, subprocess.SubprocessError) as err:
+                errors.append(f"{' '.join(fl)}: {err}")
+                continue
+            if proc.returncode != 0:
+                errors.append(f"{' '.join(fl)}: {proc.stderr.strip()[-2000:]}")
+                continue
+            data = {
+                "source_sha256": _sha256(SOURCE.read_bytes()),
+                "machine": _machine_id(),
+                "compiler": cc,
+                "compiler_version": version,
+                "flags": list(full),
+                "library_sha256": _sha256(so.read_bytes()),
+            }
+            mtmp = Path(tmp) / "manifest.json"
+            mtmp.write_text(json.dumps(data, indent=1))
+            # the library first, then the manifest that vouches for it: a kill in between leaves a
+            # manifest that does not match, which load_kernel refuses and the next build replaces
+            os.replace(so, library)
+            os.replace(mtmp, manifest)
+        with _LOCK:
+            _STATE.clear()
+        return library
+    raise KernelBuildError(f"compiling {SOURCE.name} with {cc} failed:\n" + "\n".join(errors))
+
+
+_LOCK = threading.Lock()
+_STATE: dict[str, object] = {}  # "lib": ctypes.CDLL | None, "reason": str
+
+
+def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
+    L, P, I = ctypes.c_long, ctypes.c_void_p, ctypes.c_int
+    lib.lane_count.argtypes, lib.lane_count.restype = [], L
+    lib.lane_fwd_mt.argtypes = [L] * 11 + [P, L, L, L] + [P] * 16 + [P, L, L, L, P]
+    lib.lane_bwd_mt.argtypes = [L] * 11 + [P] * 23 + [L, P, P]
+    for suf in ("f32", "f64"):
+        getattr(lib, f"lstm_fwd_{suf}").argtypes = [L] * 6 + [P] * 10
+        getattr(lib, f"lstm_bwd_{suf}").argtypes = [L] * 6 + [P] * 16
+        getattr(lib, f"rollout_fwd_{suf}").argtypes = [L] * 6 + [P] * 11
+        getattr(lib, f"rollout_bwd_{suf}").argtypes = [L] * 6 + [P] * 12
+    for name in ("lane_fwd_mt", "lane_bwd_mt", *(f"{n}_{s}" for n in ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd") for s in ("f32", "f64"))):
+        getattr(lib, name).restype = I
+    return lib
+
+
+def _load() -> tuple[ctypes.CDLL | None, str]:
+    if os.environ.get("CURIO_NO_KERNEL", "") not in ("", "0"):
+        return None, "CURIO_NO_KERNEL is set"
+    try:
+        library, manifest = _slot()
+    except OSError as err:
+        return None, f"its source {SOURCE.name} cannot be read ({err})"
+    data, why = _check_slot(library, manifest)
+    if data is None:
+        return None, why
+    try:
+        return _bind(ctypes.CDLL(str(library))), ""
+    except (OSError, AttributeError) as err:
+        return None, f"the cached library {str(library)!r} does not load ({err}; rebuild: `python -m curio.world_models.build_kernel`)"
+
+
+def load_kernel() -> ctypes.CDLL | None:
+    """The loaded kernel library, or ``None`` where it is not built or not usable (:func:`kernel_status` says why).
+
+    Never compiles. The first call that finds no kernel logs one warning.
+
+    Examples:
+        >>> lib = load_kernel()
+        >>> lib is None or lib.lane_count() in (8, 16)
+        True
+    """
+    if "lib" not in _STATE:
+        with _LOCK:
+            if "lib" not in _STATE:
+                lib, why = _load()
+                _STATE["reason"] = why
+                _STATE["lib"] = lib
+                if lib is None:
+                    log.warning("curio.world_models: the native LSTM kernel is unavailable (%s); the 'auto' backend runs PyTorch", why)
+    return _STATE["lib"]  # type: ignore[return-value]
+
+
+def kernel_status() -> tuple[bool, str]:
+    """``(available, reason)``: whether the native kernel is loaded here, and if not, why."""
+    lib = load_kernel()
+    return lib is not None, "" if lib is not None else str(_STATE.get("reason", ""))
+
+
+def lane_count() -> int:
+    """Sequences per SIMD lane group of the float32 kernels (16 with AVX-512, else 8); 0 without a kernel."""
+    lib = load_kernel()
+    return int(lib.lane_count()) if lib is not None else 0
+
+
+# ---------------------------------------------------------------------------- checked calls
+def _ptr(t: torch.Tensor | None) -> int | None:
+    return None if t is None else t.data_ptr()
+
+
+def _check(name: str, t: torch.Tensor | None, shape: tuple[int, ...], dtype: torch.dtype, *, optional: bool = False,
+           contiguous: bool = True, last_contiguous: bool = False) -> None:
+    """Raises a ``ValueError`` naming ``name`` unless ``t`` is a CPU tensor of ``dtype`` and exactly ``shape``."""
+    if t is None:
+        if optional:
+            return
+        raise ValueError(f"native kernel: {name} is required")
+    if not isinstance(t, torch.Tensor):
+        raise ValueError(f"native kernel: {name} must be a torch.Tensor, got {type(t).__name__}")
+    if t.device.type != "cpu":
+        raise ValueError(f"native kernel: {name} must be on the CPU, got device {t.device}")
+    if t.dtype != dtype:
+        raise ValueError(f"native kernel: {name} must be {dtype} like the other inputs, got {t.dtype}")
+    if tuple(t.shape) != tuple(shape):
+        raise ValueError(f"native kernel: {name} must have shape {tuple(shape)}, got {tuple(t.shape)}")
+    if contiguous and not t.is_contiguous():
+        raise ValueError(f"native kernel: {name} must be contiguous, got strides {t.stride()}")
+    if last_contiguous and (t.stride(-1) != 1 or any(s < 0 for s in t.stride())):
+        raise ValueError(f"native kernel: {name} must have a contiguous last dimension, got strides {t.stride()}")
+    if t.numel() and (t.is_conj() or t.is_neg() or t.layout != torch.strided):
+        raise ValueError(f"native kernel: {name} must be a plain strided tensor")
+
+
+def _need() -> ctypes.CDLL:
+    lib = load_kernel()
+    if lib is None:
+        raise RuntimeError(f"the native backend is unavailable: {kernel_status()[1]}")
+    return lib
+
+
+def _status(rc: int, what: str) -> None:
+    if rc != 0:
+        raise MemoryError(f"native kernel: {what} could not allocate its scratch memory")
+
+
+def lane_forward_call(parts: int, dims: tuple[int, ...], x, w_ih, bias, w_hh, w_p, w_o, b_o, h0, c0, p0, keep,
+                      work, hs, cs, ys, hN, cN, target, err) -> None:
+    """``lane_fwd_mt`` after checking every argument against ``dims = (T, M, B, I, H, P, feedback, residual)``."""
+    T, M, B, I, H, P, feedback, residual = dims
+    f = torch.float32
+    lanes = lane_count()
+    Ix = I - P if feedback else I
+    _check("x", x, (M, B, T, Ix), f, contiguous=False, last_contiguous=True)
+    _check("weight_ih", w_ih, (M, 4 * H, I), f)
+    _check("bias", bias, (M, 4 * H), f)
+    _check("weight_hh", w_hh, (M, 4 * H, H), f)
+    _check("weight_peephole", w_p, (M, 3, H), f, optional=True)
+    _check("head weight", w_o, (M, P, H), f, optional=not P)
+    _check("head bias", b_o, (M, P), f, optional=not P)
+    _check("h0", h0, (M, B, H), f)
+    _check("c0", c0, (M, B, H), f)
+    if feedback and not P:
+        raise ValueError("native kernel: free running needs a readout")
+    _check("p0", p0, (M, B, P), f, optional=not feedback)
+    if not feedback and p0 is not None:
+        raise ValueError("native kernel: p0 is only taken when free running")
+    _check("keep", keep, (M, B, T, 1), f, optional=True)
+    C = -(-B // lanes)
+    _check("work", work, (M, C, T, I + 6 * H, lanes), f)
+    if work.data_ptr() % 64:
+        raise ValueError("native kernel: work must be 64-byte aligned")
+    if P:
+        _check("ys", ys, (M, B, T, P), f)
+    else:
+        _check("hs", hs, (M, B, T, H), f)
+        _check("cs", cs, (M, B, T, H), f)
+    _check("hN", hN, (M, B, H), f)
+    _check("cN", cN, (M, B, H), f)
+    tg = (0, 0, 0, 0)
+    if target is not None:
+        if not P:
+            raise ValueError("native kernel: a target needs a readout")
+        _check("target", target, (M, B, T, P), f, contiguous=False, last_contiguous=True)
+        _check("err", err, (M, B), f)
+        tg = (target.data_ptr(), *target.stride()[:3])
+    sxm, sxb, sxt = x.stride()[:3]
+    rc = _need().lane_fwd_mt(
+        parts, T, M, B, I, H, P, feedback, residual, 1, T, x.data_ptr(), sxm, sxb, sxt,
+        *map(_ptr, (w_ih, bias, w_hh, w_p, w_o, b_o, h0, c0, p0, keep, work, hs, cs, ys, hN, cN)), *tg, _ptr(err),
+    )
+    _status(rc, "the layer's forward pass")
+
+
+def lane_backward_call(parts: int, dims: tuple[int, ...], work, w_ih, w_hh, w_p, w_o, c0, keep, d_hs, d_cs, d_ys,
+                       d_hN, d_cN, dx, d_w_ih, d_bias, d_w_hh, d_peep, d_w_o, d_b_o, dh0, dc0, d_p0, room,
+                       ydiff, d_err) -> None:
+    """``lane_bwd_mt`` after checking every argument against ``dims``."""
+    T, M, B, I, H, P, feedback, residual = dims
+    f = torch.float32
+    lanes = lane_count()
+    Ix = I - P if feedback else I
+    C = -(-B // lanes)
+    _check("work", work, (M, C, T, I + 6 * H, lanes), f)
+    _check("weight_ih", w_ih, (M, 4 * H, I), f)
+    _check("weight_hh", w_hh, (M, 4 * H, H), f)
+    _check("weight_peephole", w_p, (M, 3, H), f, optional=True)
+    _check("head weight", w_o, (M, P, H), f, optional=not P)
+    _check("c0", c0, (M, B, H), f)
+    _check("keep", keep, (M, B, T, 1), f, optional=True)
+    _check("grad hs", d_hs, (M, B, T, H), f, optional=True)
+    _check("grad cs", d_cs, (M, B, T, H), f, optional=True)
+    _check("grad ys", d_ys, (M, B, T, P), f, optional=True)
+    _check("grad hN", d_hN, (M, B, H), f, optional=True)
+    _check("grad cN", d_cN, (M, B, H), f, optional=True)
+    _check("grad x", dx, (M, B, T, Ix), f, optional=True)
+    _check("grad weight_ih", d_w_ih, (M, 4 * H, I), f, optional=True)
+    _check("grad bias", d_bias, (M, 4 * H), f, optional=True)
+    _check("grad weight_hh", d_w_hh, (M, 4 * H, H), f, optional=True)
+    _check("grad weight_peephole", d_peep, (M, 3, H), f, optional=True)
+    if d_peep is not None and w_p is None:
+        raise ValueError("native kernel: grad weight_peephole without weight_peephole")
+    if P == 0 and any(t is not None for t in (d_ys, d_w_o, d_b_o, ydiff, d_err)):
+        raise ValueError("native kernel: readout gradients without a readout")
+    _check("grad head weight", d_w_o, (M, P, H), f, optional=True)
+    _check("grad head bias", d_b_o, (M, P), f, optional=True)
+    _check("grad h0", dh0, (M, B, H), f)
+    _check("grad c0", dc0, (M, B, H), f)
+    _check("grad p0", d_p0, (M, B, P), f, optional=True)
+    if d_p0 is not None and not feedback:
+        raise ValueError("native kernel: grad p0 is only given when free running")
+    n = max(1, min(parts, M))
+    _check("room", room, (n, T, 5 * H + P, lanes), f)
+    if room.data_ptr() % 64:
+        raise ValueError("native kernel: room must be 64-byte aligned")
+    if (ydiff is None) != (d_err is None):
+        raise ValueError("native kernel: ydiff and grad err go together")
+    _check("ydiff", ydiff, (M, B, T, P), f, optional=True)
+    _check("grad err", d_err, (M, B), f, optional=True)
+    rc = _need().lane_bwd_mt(
+        n, T, M, B, I, H, P, feedback, residual, 1, T,
+        *map(_ptr, (work, w_ih, w_hh, w_p, w_o, c0, keep, d_hs, d_cs, d_ys, d_hN, d_cN,
+                    dx, d_w_ih, d_bias, d_w_hh, d_peep, d_w_o, d_b_o, dh0, dc0, d_p0, room)),
+        T * (5 * H + P), _ptr(ydiff), _ptr(d_err),
+    )
+    _status(rc, "the layer's backward pass")
+
+
+def _seq_fn(name: str, dtype: torch.dtype):
+    if dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"native kernel: the per-sequence kernels take float32 or float64, got {dtype}")
+    return getattr(_need(), f"{name}_{'f32' if dtype == torch.float32 else 'f64'}")
+
+
+def scan_forward_call(dims: tuple[int, int, int, int], xp, w_hh, w_p, h0, c0, keep, gates, hs, cs, tcs) -> None:
+    """``lstm_fwd_*`` (batch-major ``[M, B, T, .]`` buffers) after checking every argument."""
+    T, M, B, H = dims
+    d = xp.dtype
+    _check("xp", xp, (M, B, T, 4 * H), d)
+    _check("weight_hh", w_hh, (M, 4 * H, H), d)
+    _check("weight_peephole", w_p, (M, 3, H), d, optional=True)
+    _check("h0", h0, (M, B, H), d)
+    _check("c0", c0, (M, B, H), d)
+    _check("keep", keep, (M, B, T, 1), d, optional=True)
+    for name, t, w in (("gates", gates, 4 * H), ("hs", hs, H), ("cs", cs, H), ("tcs", tcs, H)):
+        _check(name, t, (M, B, T, w), d)
+    _status(_seq_fn("lstm_fwd", d)(T, M, B, H, 1, T, *map(_ptr, (xp, w_hh, w_p, h0, c0, keep, gates, hs, cs, tcs))), "the scan")
+
+
+def scan_backward_call(dims: tuple[int, int, int, int], gates, cs, tcs, w_hh, w_p, c0, keep, d_hs, d_cs, hs, h0,
+                       da, dh, dc, d_w_hh, d_peep) -> None:
+    """``lstm_bwd_*`` after checking every argument (``dh, dc, d_w_hh, d_peep`` zero on entry)."""
+    T, M, B, H = dims
+    d = gates.dtype
+    _check("gates", gates, (M, B, T, 4 * H), d)
+    for name, t in (("cs", cs), ("tcs", tcs), ("hs", hs)):
+        _check(name, t, (M, B, T, H), d)
+    _check("weight_hh", w_hh, (M, 4 * H, H), d)
+    _check("weight_peephole", w_p, (M, 3, H), d, optional=True)
+    _check("c0", c0, (M, B, H), d)
+    _check("h0", h0, (M, B, H), d)
+    _check("keep", keep, (M, B, T, 1), d, optional=True)
+    _check("grad hs", d_hs, (M, B, T, H), d, optional=True)
+    _check("grad cs", d_cs, (M, B, T, H), d, optional=True)
+    _check("grad gates", da, (M, B, T, 4 * H), d)
+    _check("grad h0", dh, (M, B, H), d)
+    _check("grad c0", dc, (M, B, H), d)
+    _check("grad weight_hh", d_w_hh, (M, 4 * H, H), d)
+    _check("grad weight_peephole", d_peep, (M, 3, H), d, optional=w_p is None)
+    if w_p is None and d_peep is not None:
+        raise ValueError("native kernel: grad weight_peephole without weight_peephole")
+    rc = _seq_fn("lstm_bwd", d)(
+        T, M, B, H, 1, T, *map(_ptr, (gates, cs, tcs, w_hh, w_p, c0, keep, d_hs, d_cs, hs, h0, da, dh, dc, d_w_hh, d_peep))
+    )
+    _status(rc, "the scan's backward pass")
+
+
+def rollout_forward_call(dims: tuple[int, ...], residual: bool, xs, p0, w_rec, w_p, w_o, b_o, gates, hs, cs, tcs, ps) -> None:
+    """``rollout_fwd_*`` (time-major ``[L, M, B, .]`` buffers) after checking every argument."""
+    L, M, B, H, P = dims
+    d = xs.dtype
+    _check("xs", xs, (L, M, B, 4 * H), d)
+    _check("p0", p0, (M, B, P), d)
+    _check("weight_rec", w_rec, (M, 4 * H, H + P), d)
+    _check("weight_peephole", w_p, (M, 3, H), d, optional=True)
+    _check("head weight", w_o, (M, P, H), d)
+    _check("head bias", b_o, (M, P), d)
+    _check("gates", gates, (L, M, B, 4 * H), d)
+    for name, t in (("hs", hs), ("cs", cs), ("tcs", tcs)):
+        _check(name, t, (L, M, B, H), d)
+    _check("ps", ps, (L, M, B, P), d)
+    rc = _seq_fn("rollout_fwd", d)(L, M, B, H, P, int(residual), *map(_ptr, (xs, p0, w_rec, w_p, w_o, b_o, gates, hs, cs, tcs, ps)))
+    _status(rc, "the rollout")
+
+
+def rollout_backward_call(dims: tuple[int, ...], residual: bool, gates, cs, tcs, w_rec, w_p, w_o, d_ps, da, gps, dh, dc, d_p0) -> None:
+    """``rollout_bwd_*`` after checking every argument (``dh, dc, d_p0`` zero on entry)."""
+    L, M, B, H, P = dims
+    d = gates.dtype
+    _check("gates", gates, (L, M, B, 4 * H), d)
+    _check("cs", cs, (L, M, B, H), d)
+    _check("tcs", tcs, (L, M, B, H), d)
+    _check("weight_rec", w_rec, (M, 4 * H, H + P), d)
+    _check("weight_peephole", w_p, (M, 3, H), d, optional=True)
+    _check("head weight", w_o, (M, P, H), d)
+    _check("grad ps", d_ps, (L, M, B, P), d)
+    _check("grad gates", da, (L, M, B, 4 * H), d)
+    _check("gps", gps, (L, M, B, P), d)
+    _check("grad h", dh, (M, B, H), d)
+    _check("grad c", dc, (M, B, H), d)
+    _check("grad p0", d_p0, (M, B, P), d)
+    rc = _seq_fn("rollout_bwd", d)(L, M, B, H, P, int(residual), *map(_ptr, (gates, cs, tcs, w_rec, w_p, w_o, d_ps, da, gps, dh, dc, d_p0)))
+    _status(rc, "the rollout's backward pass")
