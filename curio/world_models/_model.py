@@ -365,6 +365,7 @@ class LSTMWorldModel(TensorDictModuleBase):
             >>> e.shape, torch.allclose(e, 0.5 * (model.forward_features(x)[0] - y).pow(2).sum((-1, -2)) / 9, atol=1e-6)
             (torch.Size([2, 4]), True)
         """
+        self._check_tensors("sequence_sse_features", x=x, y=y)
         x, y, _ = self._shared(x, y, None)
         fused = self._fused_sse(x, y, None)
         if fused is not None:
@@ -382,11 +383,21 @@ class LSTMWorldModel(TensorDictModuleBase):
             >>> e.shape, torch.allclose(e, 0.5 * (model.free_run_features(x_ctrl, p0) - y).pow(2).sum((-1, -2)) / 9, atol=1e-6)
             (torch.Size([4]), True)
         """
+        self._check_tensors("free_run_sse_features", x_ctrl=x_ctrl, p0=p0, y=y)
         x_ctrl, y, p0 = self._shared(x_ctrl, y, p0)
         fused = self._fused_sse(x_ctrl, y, p0)
         if fused is not None:
             return fused
         return _sse(self.free_run_features(x_ctrl, p0), y)
+
+    def _check_tensors(self, where: str, **tensors: Any) -> None:
+        """A ``ValueError`` naming the first of ``tensors`` that is no tensor or not of the model's dtype and device."""
+        dt, dev = self.lstm.weight_ih.dtype, self.device
+        for name, t in tensors.items():
+            if not isinstance(t, torch.Tensor):
+                raise ValueError(f"LSTMWorldModel.{where}: {name} must be a torch.Tensor, got {type(t).__name__}")
+            if t.dtype != dt or t.device != dev:
+                raise ValueError(f"LSTMWorldModel.{where}: {name} must have the model's dtype and device ({dt}, {dev}), got {t.dtype} on {t.device}")
 
     def _shared(self, x: torch.Tensor, y: torch.Tensor, p0: torch.Tensor | None):
         """A stack's inputs with a batch shared by all models (``[B, ..]``) expanded to ``[M, B, ..]``."""
@@ -446,6 +457,7 @@ class LSTMWorldModel(TensorDictModuleBase):
         squeeze = self.num_models is None
         k = self.layout.motor_dim + self.layout.effector_dim
         P = self.layout.polyflap_dim
+        self._check_tensors("free_run_features", x_ctrl=x_ctrl, p0=p0)
         lead = "" if squeeze else f"{self.num_models}, "
         for name, t in (("x_ctrl", x_ctrl), ("p0", p0)):
             if not isinstance(t, torch.Tensor):

@@ -10,7 +10,7 @@ that must not fail without a compiler.
 
 Examples:
     python -m curio.world_models.build_kernel
-    python -m curio.world_models.build_kernel --force --cflags "-O3"
+    python -m curio.world_models.build_kernel --force --cflags=-O3
     python -m curio.world_models.build_kernel --optional
 """
 

@@ -1,0 +1,379 @@
+"""Bad input, threads, forks and the build of the native kernel: each case in a subprocess, so a crash fails the test."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from curio.world_models._native import kernel_status
+
+ROOT = Path(__file__).resolve().parents[2]
+needs_kernel = pytest.mark.skipif(not kernel_status()[0], reason=f"the native kernel is unavailable: {kernel_status()[1]}")
+
+PRELUDE = """
+import os, sys, threading, time
+import torch
+from curio.world_models import LSTMWorldModel, PeepholeLSTM, set_kernel_threads
+from curio.world_models import _native
+def refuses(fn, *words):
+    try:
+        fn()
+    except ValueError as e:
+        msg = str(e)
+        assert all(w in msg for w in words), (words, msg)
+        return msg
+    raise AssertionError(f"no ValueError (expected one naming {words})")
+"""
+
+
+def _run(code: str, env: dict | None = None, timeout: int = 240) -> str:
+    """Runs ``code`` in a fresh interpreter; fails the test on any non-zero exit (a signal included)."""
+    proc = subprocess.run(
+        [sys.executable, "-c", PRELUDE + textwrap.dedent(code)],
+        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})},
+        capture_output=True, text=True, timeout=timeout,
+    )
+    assert proc.returncode == 0, f"exit {proc.returncode}\nstdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-3000:]}"
+    return proc.stdout
+
+
+@needs_kernel
+def test_mixed_dtypes_and_devices_are_refused():
+    # a float64 model fed a float32 batch returned values near 1e19 before the checks
+    _run("""
+    m = LSTMWorldModel(backend="native").double()
+    x, y = torch.randn(16, 9, 19), torch.randn(16, 9, 6)
+    refuses(lambda: m.sequence_sse_features(x, y), "x", "dtype")
+    refuses(lambda: m.forward_features(x), "x", "dtype")
+    refuses(lambda: m.free_run_features(x[..., :13], x[:, 0, 13:]), "x_ctrl", "dtype")
+    m32 = LSTMWorldModel(backend="native")
+    refuses(lambda: m32.sequence_sse_features(x, y.double()), "y", "dtype")
+    refuses(lambda: m32.free_run_sse_features(x[..., :13], x[:, 0, 13:].double(), y), "p0", "dtype")
+    refuses(lambda: m32.forward_features(x.to("meta")), "x", "device")
+    layer = PeepholeLSTM(19, 10, backend="native")
+    refuses(lambda: layer(x, (torch.zeros(16, 10, dtype=torch.float64), torch.zeros(16, 10))), "state h")
+    refuses(lambda: layer(x, (torch.zeros(16, 10), torch.zeros(16, 10, device="meta"))), "state c")
+    refuses(lambda: layer(x, readout=(torch.zeros(6, 10, dtype=torch.float64), torch.zeros(6))), "readout")
+    print("ok")
+    """)
+
+
+@needs_kernel
+def test_wrong_shapes_of_the_free_running_inputs_are_refused():
+    # a wrongly shaped p0 or x_ctrl returned a tensor of the right shape or segfaulted before
+    _run("""
+    for M in (None, 3):
+        m = LSTMWorldModel(num_models=M, backend="native")
+        lead = () if M is None else (M,)
+        y = torch.randn(*lead, 16, 9, 6)
+        good_x, good_p = torch.randn(*lead, 16, 9, 13), torch.randn(*lead, 16, 6)
+        for x_ctrl, p0, name in ((good_x, torch.randn(*lead, 16, 5), "p0"), (good_x, torch.randn(*lead, 15, 6), "p0"),
+                                 (good_x, torch.randn(16, 9, 6), "p0"), (torch.randn(*lead, 16, 9, 12), good_p, "x_ctrl"),
+                                 (torch.randn(*lead, 16, 9, 19), good_p, "x_ctrl"), (torch.randn(16, 13), good_p, "x_ctrl")):
+            refuses(lambda: m.free_run_features(x_ctrl, p0), name)
+            if M is None or x_ctrl.dim() == 4:
+                refuses(lambda: m.free_run_sse_features(x_ctrl, p0, y), name)
+    print("ok")
+    """)
+
+
+@needs_kernel
+def test_every_kernel_argument_is_checked_before_c():
+    # each tensor handed to the lane kernel, the per-sequence scan and the rollout, replaced by one
+    # of the wrong shape, dtype, device or layout: a ValueError naming it, never a call into C
+    _run("""
+    T, M, B, I, H, P = 5, 2, 16, 19, 10, 6
+    lanes = _native.lane_count()
+    C = -(-B // lanes)
+    f = lambda *s: torch.zeros(*s)
+    def fwd_args():
+        return dict(x=f(M, B, T, I), w_ih=f(M, 4 * H, I), bias=f(M, 4 * H), w_hh=f(M, 4 * H, H), w_p=f(M, 3, H),
+                    w_o=f(M, P, H), b_o=f(M, P), h0=f(M, B, H), c0=f(M, B, H), p0=None, keep=f(M, B, T, 1),
+                    work=_native_work(), hs=None, cs=None, ys=f(M, B, T, P), hN=f(M, B, H), cN=f(M, B, H),
+                    target=f(M, B, T, P), err=f(M, B))
+    from curio.world_models._scratch import aligned_empty
+    def _native_work():
+        return aligned_empty(torch.empty(1), (M, C, T, I + 6 * H, lanes))
+    dims = (T, M, B, I, H, P, 0, 0)
+    _native.lane_forward_call(1, dims, **fwd_args())  # the good call runs
+    names = {"w_ih": "weight_ih", "w_hh": "weight_hh", "w_p": "weight_peephole", "w_o": "head weight", "b_o": "head bias"}
+    for key, val in fwd_args().items():
+        if val is None:
+            continue
+        label = names.get(key, key)
+        bads = [val[..., :-1].contiguous(), val.double(), val.to("meta")]
+        if val.dim() > 1 and key not in ("x", "target"):
+            bads.append(val.transpose(-1, -2) if val.shape[-1] != val.shape[-2] else val.flip(-1).as_strided(val.shape, (*val.stride()[:-2], 1, val.shape[-2])))
+        if key in ("x", "target"):
+            bads.append(torch.zeros(*val.shape[:-1], 2 * val.shape[-1])[..., ::2])
+        for bad in bads:
+            a = fwd_args(); a[key] = bad
+            refuses(lambda: _native.lane_forward_call(1, dims, **a), label)
+    a = fwd_args(); a["p0"] = f(M, B, P)
+    refuses(lambda: _native.lane_forward_call(1, dims, **a), "p0")
+    # the backward call
+    def bwd_args():
+        return dict(work=_native_work(), w_ih=f(M, 4 * H, I), w_hh=f(M, 4 * H, H), w_p=f(M, 3, H), w_o=f(M, P, H), c0=f(M, B, H),
+                    keep=None, d_hs=None, d_cs=None, d_ys=f(M, B, T, P), d_hN=f(M, B, H), d_cN=f(M, B, H), dx=f(M, B, T, I),
+                    d_w_ih=f(M, 4 * H, I), d_bias=f(M, 4 * H), d_w_hh=f(M, 4 * H, H), d_peep=f(M, 3, H), d_w_o=f(M, P, H),
+                    d_b_o=f(M, P), dh0=f(M, B, H), dc0=f(M, B, H), d_p0=None,
+                    room=aligned_empty(torch.empty(1), (1, T, 5 * H + P, lanes)), ydiff=None, d_err=None)
+    _native.lane_backward_call(1, dims, **bwd_args())
+    for key, val in bwd_args().items():
+        if val is None:
+            continue
+        for bad in (val[..., :-1].contiguous(), val.double()):
+            a = bwd_args(); a[key] = bad
+            refuses(lambda: _native.lane_backward_call(1, dims, **a), "native kernel")
+    # the per-sequence scan and rollout
+    sd = (T, M, B, H)
+    def scan_args(d=torch.float64):
+        z = lambda *s: torch.zeros(*s, dtype=d)
+        return [z(M, B, T, 4 * H), z(M, 4 * H, H), z(M, 3, H), z(M, B, H), z(M, B, H), None,
+                z(M, B, T, 4 * H), z(M, B, T, H), z(M, B, T, H), z(M, B, T, H)]
+    _native.scan_forward_call(sd, *scan_args())
+    for i, val in enumerate(scan_args()):
+        if val is None:
+            continue
+        a = scan_args(); a[i] = val[..., :-1].contiguous()
+        refuses(lambda: _native.scan_forward_call(sd, *a), "native kernel")
+        a = scan_args(); a[i] = val.float()
+        refuses(lambda: _native.scan_forward_call(sd, *a), "native kernel")
+    rd = (T, M, B, H, P)
+    def roll_args():
+        z = lambda *s: torch.zeros(*s, dtype=torch.float64)
+        return [z(T, M, B, 4 * H), z(M, B, P), z(M, 4 * H, H + P), None, z(M, P, H), z(M, P),
+                z(T, M, B, 4 * H), z(T, M, B, H), z(T, M, B, H), z(T, M, B, H), z(T, M, B, P)]
+    _native.rollout_forward_call(rd, True, *roll_args())
+    for i, val in enumerate(roll_args()):
+        if val is None:
+            continue
+        a = roll_args(); a[i] = val[..., :-1].contiguous()
+        refuses(lambda: _native.rollout_forward_call(rd, True, *a), "native kernel")
+    print("ok")
+    """)
+
+
+@needs_kernel
+def test_a_large_hidden_size_runs_like_the_torch_backend():
+    # hidden_size=1000 segfaulted in the backward pass (a stack array sized by the model)
+    _run("""
+    for B in (1, 16):
+        layer = PeepholeLSTM(19, 1000, backend="native", init_range=0.05, generator=torch.Generator().manual_seed(0))
+        x = torch.randn(B, 4, 19, generator=torch.Generator().manual_seed(1), requires_grad=True)
+        res = {}
+        for be in ("native", "torch"):
+            layer.backend = be
+            out, (h, c) = layer(x)
+            res[be] = (out, c, *torch.autograd.grad(out.sum() + c.sum(), [x, *layer.parameters()]))
+        for a, b in zip(res["native"], res["torch"]):
+            torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-3)
+    m = LSTMWorldModel(hidden_size=1000, num_models=2, backend="native")
+    e = m.free_run_sse_features(torch.randn(2, 16, 5, 13), torch.randn(2, 16, 6), torch.randn(2, 16, 5, 6))
+    e.sum().backward()
+    assert torch.isfinite(m.lstm.weight_hh.grad).all()
+    print("ok")
+    """, timeout=400)
+
+
+@needs_kernel
+def test_nan_anywhere_in_the_input_gives_nan_outputs_and_loss():
+    # one NaN in a batch of 16 gave a finite loss and NaN gradients before (the vector clamp dropped it)
+    _run("""
+    for M in (None, 2):
+        lead = () if M is None else (M,)
+        m = LSTMWorldModel(num_models=M, backend="native")
+        for B in (2, 16):
+            x, y = torch.randn(*lead, B, 9, 19), torch.randn(*lead, B, 9, 6)
+            x[..., 1, 4, 8] = float("nan")  # an effector feature: the teacher-forced and the free-running input
+            e = m.sequence_sse_features(x, y)
+            assert torch.isnan(e[..., 1]).all() and not torch.isnan(e[..., 0]).any(), e
+            assert torch.isnan(e.mean())
+            m.zero_grad(); e.mean().backward()
+            assert torch.isnan(m.lstm.weight_ih.grad).any()
+            ef = m.free_run_sse_features(x[..., :13], x[..., 0, 13:], y)
+            assert torch.isnan(ef[..., 1]).all() and not torch.isnan(ef[..., 0]).any()
+            pred = m.forward_features(x)[0]
+            assert torch.isnan(pred[..., 1, 4:, :]).all() and not torch.isnan(pred[..., 0, :, :]).any()
+            big = torch.full_like(x, 1e30); big[..., 0, 0, 0] = float("nan")
+            assert torch.isnan(m.forward_features(big)[0][..., 0, :, :]).all()
+    print("ok")
+    """)
+
+
+@needs_kernel
+def test_non_contiguous_inputs_give_the_torch_results():
+    _run("""
+    g = torch.Generator().manual_seed(0)
+    layer = PeepholeLSTM(19, 10, num_models=2, init_range=0.3, generator=g, backend="native")
+    x = torch.randn(2, 9, 16, 19, generator=g).transpose(1, 2)          # [2, 16, 9, 19], strided
+    h0 = torch.randn(2, 10, 16, generator=g).transpose(1, 2)
+    c0 = torch.randn(16, 2, 10, generator=g).transpose(0, 1)
+    w = torch.randn(2, 10, 6, generator=g).transpose(1, 2)
+    b = torch.randn(6, 2, generator=g).t()
+    outs = {}
+    for be in ("native", "torch"):
+        layer.backend = be
+        outs[be] = layer(x, (h0, c0), readout=(w, b))[0]
+    torch.testing.assert_close(outs["native"], outs["torch"], atol=1e-5, rtol=1e-4)
+    print("ok")
+    """)
+
+
+@needs_kernel
+def test_threads_at_once_give_the_results_each_gives_alone_and_a_fork_works():
+    # two Python threads with two kernel threads gave wrong results, then SIGSEGV, before
+    out = _run("""
+    set_kernel_threads(2)
+    models = [LSTMWorldModel(num_models=4, backend="native", generator=torch.Generator().manual_seed(i)) for i in range(3)]
+    g = torch.Generator().manual_seed(0)
+    data = [(torch.randn(4, 16, 30, 19, generator=g), torch.randn(4, 16, 30, 6, generator=g)) for _ in range(3)]
+    def run(i):
+        m = models[i]; x, y = data[i]
+        e = m.sequence_sse_features(x, y) + m.free_run_sse_features(x[..., :13], x[..., 0, 13:], y)
+        return [e.detach(), *torch.autograd.grad(e.sum(), list(m.parameters()))]
+    alone = [run(i) for i in range(3)]
+    bad = []
+    def worker(i):
+        for _ in range(20):
+            if not all(torch.equal(a, b) for a, b in zip(run(i), alone[i])):
+                bad.append(i)
+    ts = [threading.Thread(target=worker, args=(i,)) for i in range(3)]
+    [t.start() for t in ts]; [t.join() for t in ts]
+    assert not bad, bad
+    # fork while another thread is inside the kernel: the child computes the same numbers
+    stop = threading.Event()
+    def busy():
+        while not stop.is_set():
+            run(0)
+    t = threading.Thread(target=busy); t.start(); time.sleep(0.2)
+    codes = []
+    for _ in range(4):
+        pid = os.fork()
+        if pid == 0:
+            ok = all(torch.equal(a, b) for a, b in zip(run(1), alone[1]))
+            os._exit(0 if ok else 3)
+        codes.append(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
+    stop.set(); t.join()
+    assert codes == [0, 0, 0, 0], codes
+    # an idle process uses no CPU: the kernel's workers sleep between calls
+    time.sleep(0.1)
+    t0 = os.times(); time.sleep(1.0); t1 = os.times()
+    print("idle", (t1.user - t0.user) + (t1.system - t0.system))
+    """)
+    idle = float(out.split("idle")[-1])
+    assert idle < 0.05
+
+
+def test_an_unbuilt_corrupt_or_stale_kernel_is_visible_and_rebuilt(tmp_path):
+    # no compiler inside forward: a cache without the library means the native backend is
+    # unavailable (one warning; native raises saying why; auto runs torch); the build command
+    # builds it; a corrupt or stale library is refused and rebuilt
+    _run(f"""
+    import logging, io, json
+    from pathlib import Path
+    stream = io.StringIO()
+    logging.getLogger("curio.world_models").addHandler(logging.StreamHandler(stream))
+    from curio.world_models import available_backends
+    assert available_backends()["native"].startswith("unavailable: it is not built"), available_backends()
+    m = LSTMWorldModel()
+    m.forward_features(torch.randn(16, 9, 19)); m.forward_features(torch.randn(16, 9, 19))
+    assert stream.getvalue().count("native LSTM kernel is unavailable") == 1, stream.getvalue()
+    assert m.lstm.resolve(torch.randn(2, 3, 19)) == "torch"
+    try:
+        LSTMWorldModel(backend="native").forward_features(torch.randn(16, 9, 19))
+        raise AssertionError("native ran without a kernel")
+    except RuntimeError as e:
+        assert "not built" in str(e) and "build_kernel" in str(e), e
+    from curio.world_models import build_kernel
+    assert build_kernel.main(["--cflags=-O1"]) == 0
+    assert _native.kernel_status()[0]
+    print("ok")
+    """, env={"CURIO_KERNEL_CACHE": str(tmp_path)})
+    import json
+
+    from curio.world_models import _native
+
+    lib, manifest = _native._slot(tmp_path)
+    data = lib.read_bytes()
+    lib.write_bytes(data[: len(data) // 2])  # corrupt (truncated), while no process has it loaded
+    rebuild = """
+    ok, why = _native.kernel_status()
+    assert not ok and "{word}" in why, why
+    from curio.world_models import build_kernel
+    assert build_kernel.main(["--cflags=-O1"]) == 0
+    assert _native.kernel_status()[0]
+    print("ok")
+    """
+    _run(rebuild.format(word="corrupt"), env={"CURIO_KERNEL_CACHE": str(tmp_path)})
+    assert lib.read_bytes() != data[: len(data) // 2]
+    meta = json.loads(manifest.read_text())
+    meta["source_sha256"] = "0" * 64  # as if built from another version of the source
+    manifest.write_text(json.dumps(meta))
+    _run(rebuild.format(word="stale"), env={"CURIO_KERNEL_CACHE": str(tmp_path)})
+    assert json.loads(manifest.read_text())["source_sha256"] != "0" * 64
+
+
+def test_no_kernel_env_and_a_failing_build():
+    _run("""
+    from curio.world_models import available_backends
+    assert available_backends()["native"] == "unavailable: CURIO_NO_KERNEL is set"
+    try:
+        PeepholeLSTM(3, 4, backend="native")(torch.randn(2, 5, 3))
+        raise AssertionError("native ran")
+    except RuntimeError as e:
+        assert "CURIO_NO_KERNEL" in str(e)
+    from curio.world_models import build_kernel
+    assert build_kernel.main(["--cflags", "-O3 --no-such-flag"]) == 1
+    assert build_kernel.main(["--cflags", "-O3 --no-such-flag", "--optional"]) == 0
+    print("ok")
+    """, env={"CURIO_NO_KERNEL": "1", "CURIO_KERNEL_CACHE": "/tmp/curio-test-nokernel"})
+
+
+@pytest.mark.slow
+@needs_kernel
+def test_kernel_is_clean_under_address_and_undefined_behaviour_sanitizers(tmp_path):
+    # the kernel built with -fsanitize=address,undefined (errors abort) and run through every entry
+    # point: stacks and single models, lane groups full and padded, small batches, float64, free
+    # running, the fused errors, several kernel threads and a large hidden size
+    import shutil
+
+    cc = shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no gcc")
+    libs = [subprocess.run([cc, f"-print-file-name={n}"], capture_output=True, text=True).stdout.strip() for n in ("libasan.so", "libubsan.so")]
+    if not all(os.path.isabs(p) and os.path.exists(p) for p in libs):
+        pytest.skip("no sanitizer runtime")
+    flags = "-O1 -g -march=native -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer"
+    env = {"CURIO_KERNEL_CACHE": str(tmp_path)}
+    _run(f"""
+    from curio.world_models import build_kernel
+    assert build_kernel.main(["--cflags", "{flags}", "--cache", "{tmp_path}"]) == 0
+    """, env=env)
+    out = _run("""
+    set_kernel_threads(2)
+    assert _native.kernel_status()[0], _native.kernel_status()
+    for M in (None, 3):
+        for B in (1, 5, 16, 21):
+            for peephole in (True, False):
+                m = LSTMWorldModel(num_models=M, backend="native", residual=True, peephole=peephole)
+                lead = () if M is None else (M,)
+                x, y = torch.randn(*lead, B, 9, 19), torch.randn(*lead, B, 9, 6)
+                is_init = torch.rand(*lead, B, 9) < 0.2
+                loss = (m.sequence_sse_features(x, y).sum() + m.free_run_sse_features(x[..., :13], x[..., 0, 13:], y).sum()
+                        + m.forward_features(x, None, is_init)[0].sum() + m.free_run_features(x[..., :13], x[..., 0, 13:]).sum())
+                loss.backward()
+                md = m.clone().double()
+                (md.forward_features(x.double(), None, is_init)[0].sum()
+                 + md.free_run_features(x[..., :13].double(), x[..., 0, 13:].double()).sum()).backward()
+    big = PeepholeLSTM(19, 300, backend="native")
+    for B in (1, 16):
+        out, _ = big(torch.randn(B, 4, 19, requires_grad=True)); out.sum().backward()
+    print("sanitized ok")
+    """, env={**env, "LD_PRELOAD": ":".join(libs), "ASAN_OPTIONS": "detect_leaks=0:abort_on_error=1"}, timeout=600)
+    assert "sanitized ok" in out
