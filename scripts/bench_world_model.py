@@ -1,25 +1,25 @@
 #!/usr/bin/env python
 """Benchmark the world model's training speed: seconds per epoch over N sequences of length T.
 
-Rows, all measured in one run: nn.LSTM + Linear and the peephole world model
-(eager; torch.compile with ``--compile``) at batch 1 and at the default batch,
-each a plain SGD step on the teacher-forced loss; and ``--folds`` models
-trained as one stacked model against the same number of single-model runs
-trained one after another, twice: with the step cross-validation takes
-(:func:`curio.world_models.train_on_features` with the ``default``
-preset: Adam, the fused errors, the open-loop loss) and with the
-plain SGD step. Both rows of a pair actually run, ``--epochs`` epochs each,
+Rows, all measured in one run, with the thread settings a user gets unless
+``--threads`` / ``--kernel-threads`` say otherwise: nn.LSTM + Linear and the
+peephole world model on each backend (native, torch) at batch 1 and at the
+default batch, each a plain SGD step on the teacher-forced loss; and
+``--folds`` models trained as one stacked model against the same number of
+single-model runs trained one after another, on each backend, twice: with the
+step cross-validation takes (:func:`curio.world_models.train_on_features`
+with the ``default`` preset: Adam, the fused errors, the open-loop loss) and
+with the plain SGD step. Both rows of a pair run ``--epochs`` epochs each,
 alternating epoch by epoch; each reports its fastest epoch, the one least
-disturbed by other load. The compiled rows come last (after torch.compile
-the whole process runs slower). Every row runs
-``--measure`` sequences per epoch (default: all of them) after one warm-up
-batch and scales to the epoch. ``--threads`` (torch's intra-op threads) and
-``--kernel-threads`` (the compiled kernel's, over the models of a stack) apply
-to every row. Prints a table with ratios and writes JSON.
+disturbed by other load. The torch backend's rows run ``--torch-measure``
+sequences per epoch (it is several times slower on the CPU), the others
+``--measure`` (default: all); every row scales to a whole epoch. The compiled
+rows (``--compile``) come last (after torch.compile the whole process runs
+slower). Prints a table with ratios and writes JSON.
 
 Example:
-    python scripts/bench_world_model.py --kernel-threads 2 --out runs/bench_world_model.json
-    python scripts/bench_world_model.py --compile --measure 100
+    python scripts/bench_world_model.py --out runs/bench_world_model.json
+    python scripts/bench_world_model.py --threads 1 --kernel-threads 1
 """
 
 from __future__ import annotations
@@ -42,10 +42,12 @@ class BenchConfig:
     sequences: int = dataclasses.field(default=500, metadata={"help": "sequences per epoch"})
     steps: int = dataclasses.field(default=90, metadata={"help": "steps per sequence (T-1 of the default 91)"})
     measure: int = dataclasses.field(default=0, metadata={"help": "sequences actually run per row and epoch (0: all; scaled to an epoch)"})
+    torch_measure: int = dataclasses.field(default=64, metadata={"help": "sequences run per epoch by the torch backend's rows (0: as --measure)"})
     epochs: int = dataclasses.field(default=5, metadata={"help": "epochs run by the batched and the sequential folds rows (each row reports its fastest)"})
     folds: int = dataclasses.field(default=10, metadata={"help": "folds of the batched-vs-sequential rows"})
-    threads: int = dataclasses.field(default=1, metadata={"help": "torch CPU threads"})
-    kernel_threads: int = dataclasses.field(default=1, metadata={"help": "threads of the compiled kernel over the models of a stack"})
+    threads: int = dataclasses.field(default=0, metadata={"help": "torch CPU threads (0: torch's default, what a user gets)"})
+    kernel_threads: int = dataclasses.field(default=0, metadata={"help": "threads of the native kernel over the models of a stack (0: the library's default)"})
+    backends: str = dataclasses.field(default="native,torch", metadata={"help": "comma-separated backends to measure (those not available are left out)"})
     compile: bool = dataclasses.field(default=False, metadata={"help": "add the torch.compile rows (a cold compile takes minutes)"})
     out: str = dataclasses.field(default="runs/bench_world_model.json", metadata={"help": "JSON output"})
 
@@ -60,19 +62,33 @@ def _epoch_time(step, n_batches: int, measure_batches: int) -> float:
 
 def run(cfg: BenchConfig) -> dict[str, Any]:
     """Runs the benchmark; returns (and writes) the results."""
-    from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer, make_train_config, make_world_model, set_kernel_threads, train_on_features
-    from curio.world_models._kernel import kernel_available
+    from curio.world_models import (
+        LSTMWorldModel, TrainConfig, available_backends, kernel_threads, make_optimizer, make_train_config, make_world_model,
+        set_kernel_threads, train_on_features,
+    )
 
-    torch.set_num_threads(cfg.threads)
-    set_kernel_threads(cfg.kernel_threads)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    if cfg.kernel_threads:
+        set_kernel_threads(cfg.kernel_threads)
+    avail = available_backends()
+    backends = [b for b in cfg.backends.split(",") if avail.get(b) == "available"]
     B = TrainConfig().batch_size
     I, H, O, T, N, F = 19, 10, 6, cfg.steps, cfg.sequences, cfg.folds
     g = torch.Generator().manual_seed(0)
     x = torch.randn(F, N, T, I, generator=g)
     y = torch.randn(F, N, T, O, generator=g)
-    results: dict[str, Any] = {"config": dataclasses.asdict(cfg), "batch_default": B, "kernel": kernel_available(), "seconds_per_epoch": {}}
+    results: dict[str, Any] = {
+        "config": dataclasses.asdict(cfg), "batch_default": B, "backends": avail, "measured_backends": backends,
+        "torch_threads": torch.get_num_threads(), "kernel_threads": kernel_threads(), "seconds_per_epoch": {},
+    }
     sec = results["seconds_per_epoch"]
-    measure = cfg.measure or N
+    ratios: dict[str, float] = {}
+
+    def measure_for(backend: str | None) -> int:
+        if backend == "torch" and cfg.torch_measure:
+            return min(N, cfg.torch_measure)
+        return cfg.measure or N
 
     def lstm_step(b: int):
         lstm, lin = torch.nn.LSTM(I, H, batch_first=True), torch.nn.Linear(H, O)
@@ -88,8 +104,8 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
 
         return step
 
-    def model_step(b: int, *, compile: bool = False, num_models: int | None = None, member: int = 0):
-        model = LSTMWorldModel(H, num_models=num_models, compile=compile)
+    def model_step(b: int, *, backend: str = "auto", compile: bool = False, num_models: int | None = None, member: int = 0):
+        model = LSTMWorldModel(H, num_models=num_models, compile=compile, backend=backend)
         opt = make_optimizer(model, TrainConfig(optimizer="sgd", lr=1e-4))
         xs = x[member] if num_models is None else x[:num_models]
         ys = y[member] if num_models is None else y[:num_models]
@@ -105,9 +121,9 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
 
         return step
 
-    def train_step(num_models: int | None = None, member: int = 0):
+    def train_step(*, backend: str = "auto", num_models: int | None = None, member: int = 0):
         # the default preset's step as fit takes it: Adam, the fused errors, the open-loop loss
-        config = make_train_config("default")
+        config = make_train_config("default", backend=backend)
         model = make_world_model(config, num_models=num_models)
         opt = make_optimizer(model, config)
         xs = x[member] if num_models is None else x[:num_models]
@@ -124,62 +140,80 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
 
         return step
 
+    # the single-model rows of one batch size alternate epoch by epoch (cfg.epochs rounds), each
+    # reporting its fastest epoch, so that load that comes and goes falls on all rows alike
     for b in (1, B):
         n_batches = -(-N // b)
-        meas = max(1, min(n_batches, -(-measure // b)))
-        sec[f"nn.LSTM b={b}"] = _epoch_time(lstm_step(b), n_batches, meas)
-        sec[f"peephole eager b={b}"] = _epoch_time(model_step(b), n_batches, meas)
+        rows = {f"nn.LSTM b={b}": (lstm_step(b), None)}
+        for be in backends:
+            rows[f"peephole {be} b={b}"] = (model_step(b, backend=be), be)
+        times: dict[str, list[float]] = {k: [] for k in rows}
+        for step, _ in rows.values():
+            step()  # warm-up
+        for _ in range(cfg.epochs):
+            for name, (step, be) in rows.items():
+                meas = max(1, min(n_batches, -(-measure_for(be) // b)))
+                t0 = time.perf_counter()
+                for _ in range(meas):
+                    step()
+                times[name].append((time.perf_counter() - t0) / meas * n_batches)
+        for name, ts in times.items():
+            sec[name] = min(ts)
+        for be in backends:
+            ratios[f"peephole {be} / nn.LSTM, b={b}"] = sec[f"peephole {be} b={b}"] / sec[f"nn.LSTM b={b}"]
+        if {"native", "torch"} <= set(backends):
+            ratios[f"peephole torch / native, b={b}"] = sec[f"peephole torch b={b}"] / sec[f"peephole native b={b}"]
         print({k: round(v, 3) for k, v in sec.items()}, flush=True)
     # F folds: one stacked model against F single models run one after the other, cfg.epochs
     # epochs each; the two rows alternate epoch by epoch, so that a load that comes and goes
     # on the machine falls on both alike
     n_batches = -(-N // B)
-    meas = max(1, min(n_batches, -(-measure // B)))
     results["folds_epochs"] = {}
-    ratios = {
-        "peephole eager / nn.LSTM, b=1": sec["peephole eager b=1"] / sec["nn.LSTM b=1"],
-        f"peephole eager / nn.LSTM, b={B}": sec[f"peephole eager b={B}"] / sec[f"nn.LSTM b={B}"],
-    }
-    for label, make in (("train step", train_step), ("plain SGD", lambda **kw: model_step(B, **kw))):
-        stacked = make(num_models=F)
-        singles = [make(member=k) for k in range(F)]
-        stacked()  # warm-up
-        singles[0]()
-        epochs: dict[str, list[float]] = {"batched": [], "sequential": []}
-        for _ in range(cfg.epochs):
-            t0 = time.perf_counter()
-            for _ in range(meas):
-                stacked()
-            epochs["batched"].append((time.perf_counter() - t0) / meas * n_batches)
-            t0 = time.perf_counter()
-            for step in singles:
+    for be in backends:
+        meas = max(1, min(n_batches, -(-measure_for(be) // B)))
+        for label, make in (("train step", train_step), ("plain SGD", lambda **kw: model_step(B, **kw))):
+            stacked = make(backend=be, num_models=F)
+            singles = [make(backend=be, member=k) for k in range(F)]
+            stacked()  # warm-up
+            singles[0]()
+            epochs: dict[str, list[float]] = {"batched": [], "sequential": []}
+            for _ in range(cfg.epochs):
+                t0 = time.perf_counter()
                 for _ in range(meas):
-                    step()
-            epochs["sequential"].append((time.perf_counter() - t0) / meas * n_batches)
-        # the fastest epoch of each row: the least disturbed by whatever else the machine runs
-        results["folds_epochs"][label] = epochs
-        for row, times in epochs.items():
-            sec[f"{F} folds {row} b={B}, {label}"] = min(times)
-        ratios[f"sequential / batched, {F} folds, {label}"] = (
-            sec[f"{F} folds sequential b={B}, {label}"] / sec[f"{F} folds batched b={B}, {label}"]
-        )
-        print({k: round(v, 3) for k, v in sec.items() if "folds" in k}, flush=True)
+                    stacked()
+                epochs["batched"].append((time.perf_counter() - t0) / meas * n_batches)
+                t0 = time.perf_counter()
+                for step in singles:
+                    for _ in range(meas):
+                        step()
+                epochs["sequential"].append((time.perf_counter() - t0) / meas * n_batches)
+            # the fastest epoch of each row: the least disturbed by whatever else the machine runs
+            results["folds_epochs"][f"{be}, {label}"] = epochs
+            for row, times in epochs.items():
+                sec[f"{F} folds {row} b={B}, {be}, {label}"] = min(times)
+            ratios[f"sequential / batched, {F} folds, {be}, {label}"] = (
+                sec[f"{F} folds sequential b={B}, {be}, {label}"] / sec[f"{F} folds batched b={B}, {be}, {label}"]
+            )
+            print({k: round(v, 3) for k, v in sec.items() if "folds" in k and be in k}, flush=True)
+    if {"native", "torch"} <= set(backends):
+        for label in ("train step", "plain SGD"):
+            ratios[f"{F} folds batched torch / native, {label}"] = (
+                sec[f"{F} folds batched b={B}, torch, {label}"] / sec[f"{F} folds batched b={B}, native, {label}"]
+            )
     if cfg.compile:
-        # last: once torch.compile has run, the process is slower at everything else (measured:
-        # the plain-SGD folds ratio 3.7-3.8x after it, 4.2-4.3x without)
+        # last: once torch.compile has run, the process is slower at everything else
         for b in (1, B):
             n_batches = -(-N // b)
-            meas = max(1, min(n_batches, -(-measure // b)))
+            meas = max(1, min(n_batches, -(-measure_for(None) // b)))
             t0 = time.perf_counter()
             step = model_step(b, compile=True)
             step()
             results[f"compile_seconds b={b}"] = time.perf_counter() - t0
             sec[f"peephole compiled b={b}"] = _epoch_time(step, n_batches, meas)
-        ratios["peephole compiled / nn.LSTM, b=1"] = sec["peephole compiled b=1"] / sec["nn.LSTM b=1"]
-        ratios[f"peephole compiled / nn.LSTM, b={B}"] = sec[f"peephole compiled b={B}"] / sec[f"nn.LSTM b={B}"]
+            ratios[f"peephole compiled / nn.LSTM, b={b}"] = sec[f"peephole compiled b={b}"] / sec[f"nn.LSTM b={b}"]
     results["ratios"] = ratios
-    print(f"\nseconds per epoch ({N} sequences x {T} steps, {cfg.threads} torch thread(s), "
-          f"{cfg.kernel_threads} kernel thread(s), kernel={results['kernel']}):")
+    print(f"\nseconds per epoch ({N} sequences x {T} steps, {results['torch_threads']} torch thread(s), "
+          f"{results['kernel_threads']} kernel thread(s), backends measured: {', '.join(backends)}):")
     width = max(map(len, sec))
     for k, v in sec.items():
         print(f"  {k:<{width}}  {v:8.3f}")

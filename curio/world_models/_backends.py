@@ -53,14 +53,8 @@ def check_backend(backend: object, where: str) -> str:
 
 
 def _plain(t: torch.Tensor) -> bool:
-    """Whether ``t`` holds real CPU data the kernel may read (no functorch wrapper, no fake/meta tensor)."""
-    if t.device.type != "cpu":
-        return False
-    if torch._C._functorch.is_functorch_wrapped_tensor(t):
-        return False
-    if isinstance(t, torch._subclasses.FakeTensor) or type(t) not in (torch.Tensor, torch.nn.Parameter):
-        return False
-    return True
+    """Whether ``t`` holds real CPU data the kernel may read (a plain tensor: no fake, meta or subclass tensor)."""
+    return t.device.type == "cpu" and type(t) in (torch.Tensor, torch.nn.Parameter)
 
 
 def resolve_backend(backend: str, tensors: list[torch.Tensor | None], where: str) -> str:
@@ -68,8 +62,9 @@ def resolve_backend(backend: str, tensors: list[torch.Tensor | None], where: str
     live = [t for t in tensors if t is not None]
     if backend == "torch":
         return "torch"
+    transformed = torch._C._are_functorch_transforms_active()
     if backend == "auto":
-        if live and all(t.dtype == torch.float32 and _plain(t) for t in live) and _native.load_kernel() is not None:
+        if not transformed and live and all(t.dtype == torch.float32 and _plain(t) for t in live) and _native.load_kernel() is not None:
             return "native"
         return "torch"
     ok, why = _native.kernel_status()
@@ -80,7 +75,7 @@ def resolve_backend(backend: str, tensors: list[torch.Tensor | None], where: str
             raise ValueError(f"{where}: the native backend runs on the CPU only, got a tensor on {t.device} (use backend='torch')")
         if t.dtype not in (torch.float32, torch.float64):
             raise ValueError(f"{where}: the native backend takes float32 or float64, got {t.dtype} (use backend='torch')")
-        if not _plain(t):
+        if transformed or not _plain(t):
             raise ValueError(
                 f"{where}: the native backend cannot run under torch.func transforms, torch.compile or on fake tensors "
                 "(use backend='torch')"

@@ -23,7 +23,12 @@ import torch
 from . import _native
 from ._scratch import SCRATCH
 
-__all__ = ["LaneLayer", "SeqRollout", "SeqScan"]
+__all__ = ["LaneLayer", "SeqRollout", "SeqScan", "apply"]
+
+
+def apply(fn: type[torch.autograd.Function], *args: Any):
+    """``fn.apply(*args)`` without its per-call signature binding (every argument is given; never under torch.func)."""
+    return super(torch.autograd.Function, fn).apply(*args)  # type: ignore[misc]
 
 
 class LaneLayer(torch.autograd.Function):

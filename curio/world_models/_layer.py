@@ -31,7 +31,7 @@ from torch import nn
 
 from . import _native
 from ._backends import Backend, check_backend, kernel_threads, resolve_backend
-from ._functions import LaneLayer, SeqRollout, SeqScan
+from ._functions import LaneLayer, SeqRollout, SeqScan, apply
 from ._reference import lstm_rollout_reference, lstm_scan, torch_lstm
 
 __all__ = ["PeepholeLSTM", "lstm_layer", "lstm_rollout", "sequence_sse"]
@@ -92,13 +92,13 @@ def lstm_layer(
         if x.stride(-1) != 1:
             x = x.contiguous()
         if readout is not None:
-            ys, hn, cn, _ = LaneLayer.apply(x, w_ih, b, w_hh, w_p, h, c, keep, _c(readout[0]), _c(readout[1]), None, False, None, parts)
+            ys, hn, cn, _ = apply(LaneLayer, x, w_ih, b, w_hh, w_p, h, c, keep, _c(readout[0]), _c(readout[1]), None, False, None, parts)
             return ys, hn, cn
-        hs, cs, hn, cn, _ = LaneLayer.apply(x, w_ih, b, w_hh, w_p, h, c, keep, None, None, None, False, None, parts)
+        hs, cs, hn, cn, _ = apply(LaneLayer, x, w_ih, b, w_hh, w_p, h, c, keep, None, None, None, False, None, parts)
         return hs, cs, hn, cn
     M, B, T, I = x.shape
     xp = torch.baddbmm(b.unsqueeze(1), x.reshape(M, B * T, I), w_ih.transpose(1, 2)).view(M, B, T, -1)
-    hs, cs, _, _ = SeqScan.apply(xp, w_hh, w_p, h, c, keep)
+    hs, cs, _, _ = apply(SeqScan, xp, w_hh, w_p, h, c, keep)
     if readout is not None:
         return _apply_readout(hs, readout), hs[:, :, -1], cs[:, :, -1]
     return hs, cs, hs[:, :, -1], cs[:, :, -1]
@@ -178,11 +178,11 @@ def lstm_rollout(
         if x_ctrl.stride(-1) != 1:
             x_ctrl = x_ctrl.contiguous()
         zeros = x_ctrl.new_zeros(M, B, H)
-        ys, _, _, _ = LaneLayer.apply(x_ctrl, w_ih, b, w_hh, w_p, zeros, zeros, None, w_o, b_o, p0, residual, None, kernel_threads())
+        ys, _, _, _ = apply(LaneLayer, x_ctrl, w_ih, b, w_hh, w_p, zeros, zeros, None, w_o, b_o, p0, residual, None, kernel_threads())
         return ys
     xs_tm = torch.matmul(x_ctrl.permute(2, 0, 1, 3), w_ih[..., :Ic].transpose(1, 2)) + b.unsqueeze(1)
     w_rec = torch.cat([w_hh, w_ih[..., Ic:]], -1).contiguous()
-    ps = SeqRollout.apply(xs_tm.contiguous(), p0, w_rec, w_p, w_o, b_o, residual)[0]
+    ps = apply(SeqRollout, xs_tm.contiguous(), p0, w_rec, w_p, w_o, b_o, residual)[0]
     return ps.permute(1, 2, 0, 3)
 
 
@@ -215,7 +215,7 @@ def sequence_sse(
         target = target.contiguous()
     zeros = x.new_zeros(M, B, weight_hh.shape[-1])
     w_ih, w_hh, b, w_p, w_o, b_o, p0 = map(_c, (weight_ih, weight_hh, bias, weight_peephole, readout[0], readout[1], p0))
-    err = LaneLayer.apply(x, w_ih, b, w_hh, w_p, zeros, zeros, None, w_o, b_o, p0, residual, target, kernel_threads())[0]
+    err = apply(LaneLayer, x, w_ih, b, w_hh, w_p, zeros, zeros, None, w_o, b_o, p0, residual, target, kernel_threads())[0]
     return err
 
 

@@ -453,7 +453,9 @@ static int lane_bwd(long T, long B, long I, long H, long P, long feedback, long 
 #include <stdint.h>
 #include <time.h>
 #define POOL_MAX 64
+#ifndef POOL_SPIN_NS
 #define POOL_SPIN_NS 200000L  /* 0.2 ms */
+#endif
 typedef int (*part_fn)(const void* ctx, long m0, long m1, long part);
 static struct {
     pthread_mutex_t busy;   /* held by the call that uses the workers */

@@ -273,6 +273,9 @@ def _ptr(t: torch.Tensor | None) -> int | None:
     return None if t is None else t.data_ptr()
 
 
+_CPU = torch.device("cpu")
+
+
 def _check(name: str, t: torch.Tensor | None, shape: tuple[int, ...], dtype: torch.dtype, *, optional: bool = False,
            contiguous: bool = True, last_contiguous: bool = False) -> None:
     """Raises a ``ValueError`` naming ``name`` unless ``t`` is a CPU tensor of ``dtype`` and exactly ``shape``."""
@@ -280,6 +283,17 @@ def _check(name: str, t: torch.Tensor | None, shape: tuple[int, ...], dtype: tor
         if optional:
             return
         raise ValueError(f"native kernel: {name} is required")
+    # the common case in one expression; the details only when it fails
+    if (
+        type(t) in (torch.Tensor, torch.nn.Parameter)
+        and t.device == _CPU
+        and t.dtype == dtype
+        and t.shape == shape
+        and (t.is_contiguous() if contiguous else (not last_contiguous or (t.stride(-1) == 1 and min(t.stride()) >= 0)))
+        and not t.is_neg()
+        and t.layout == torch.strided
+    ):
+        return
     if not isinstance(t, torch.Tensor):
         raise ValueError(f"native kernel: {name} must be a torch.Tensor, got {type(t).__name__}")
     if t.device.type != "cpu":
@@ -292,8 +306,7 @@ def _check(name: str, t: torch.Tensor | None, shape: tuple[int, ...], dtype: tor
         raise ValueError(f"native kernel: {name} must be contiguous, got strides {t.stride()}")
     if last_contiguous and (t.stride(-1) != 1 or any(s < 0 for s in t.stride())):
         raise ValueError(f"native kernel: {name} must have a contiguous last dimension, got strides {t.stride()}")
-    if t.numel() and (t.is_conj() or t.is_neg() or t.layout != torch.strided):
-        raise ValueError(f"native kernel: {name} must be a plain strided tensor")
+    raise ValueError(f"native kernel: {name} must be a plain strided tensor (no subclass, negative or sparse view)")
 
 
 def _need() -> ctypes.CDLL:

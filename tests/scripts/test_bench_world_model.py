@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from curio.world_models import available_backends
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -14,17 +16,25 @@ def test_bench_runs_and_writes_every_row(tmp_path):
     out = tmp_path / "bench.json"
     proc = subprocess.run(
         [sys.executable, str(ROOT / "scripts" / "bench_world_model.py"), "--sequences", "32", "--steps", "6",
-         "--folds", "3", "--epochs", "2", "--kernel-threads", "2", "--out", str(out)],
+         "--folds", "3", "--epochs", "2", "--kernel-threads", "2", "--torch-measure", "16", "--out", str(out)],
         capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads(out.read_text())
     sec = res["seconds_per_epoch"]
-    for row in ("nn.LSTM b=1", "peephole eager b=1", "nn.LSTM b=16", "peephole eager b=16"):
-        assert sec[row] > 0, row
-    for label in ("train step", "plain SGD"):
-        assert len(res["folds_epochs"][label]["batched"]) == 2 and len(res["folds_epochs"][label]["sequential"]) == 2
-        batched, sequential = sec[f"3 folds batched b=16, {label}"], sec[f"3 folds sequential b=16, {label}"]
-        assert batched == min(res["folds_epochs"][label]["batched"]) > 0
-        assert res["ratios"][f"sequential / batched, 3 folds, {label}"] == sequential / batched
-        assert f"sequential / batched, 3 folds, {label}" in proc.stdout
+    backends = [b for b in ("native", "torch") if available_backends()[b] == "available"]
+    assert res["measured_backends"] == backends and res["kernel_threads"] == 2
+    for b in (1, 16):
+        assert sec[f"nn.LSTM b={b}"] > 0
+        for be in backends:
+            assert res["ratios"][f"peephole {be} / nn.LSTM, b={b}"] == sec[f"peephole {be} b={b}"] / sec[f"nn.LSTM b={b}"]
+    for be in backends:
+        for label in ("train step", "plain SGD"):
+            epochs = res["folds_epochs"][f"{be}, {label}"]
+            assert len(epochs["batched"]) == 2 and len(epochs["sequential"]) == 2
+            batched, sequential = sec[f"3 folds batched b=16, {be}, {label}"], sec[f"3 folds sequential b=16, {be}, {label}"]
+            assert batched == min(epochs["batched"]) > 0
+            key = f"sequential / batched, 3 folds, {be}, {label}"
+            assert res["ratios"][key] == sequential / batched and key in proc.stdout
+    if len(backends) == 2:
+        assert "peephole torch / native, b=16" in proc.stdout and "3 folds batched torch / native, train step" in proc.stdout
