@@ -527,8 +527,11 @@ class RegionEnsemble(TensorDictModuleBase):
 
     Usable wherever a single world model is: as a TensorDict module over
     trajectories [N, T] (recurrent mode), and through :meth:`sequence_errors`,
-    :meth:`open_loop_forecast` and :meth:`evaluate`, which apply the
-    single-model functions of :mod:`curio.world_models` region by region.
+    :meth:`open_loop_forecast` and :meth:`evaluate`. These run the region
+    models as one stack (:meth:`LSTMWorldModel.stack`, the mechanism the
+    cross-validation folds and the offline seeds use): each region's sequences
+    form one member's batch (padded to the largest region), computed in one
+    batched pass and put back in ``batch``'s order.
 
     Args:
         models: region id -> world model.
@@ -569,13 +572,37 @@ class RegionEnsemble(TensorDictModuleBase):
             out[idx] = value
         return out
 
+    def _stacked(self, fn: Callable[[LSTMWorldModel, TensorDictBase], Tensor], batch: TensorDictBase) -> Tensor:
+        """``fn`` of the region models as one stack on ``[R, n_max, T]`` (each region's sequences), in ``batch``'s order."""
+        if batch.batch_dims != 2:
+            raise ValueError(f"batch must be trajectories [N, T], got batch size {tuple(batch.batch_size)}")
+        regions = self.regions_of(batch)
+        present = regions.unique().tolist()
+        missing = [r for r in present if str(r) not in self.members]
+        if missing:
+            raise ValueError(f"no model for region {missing[0]}")
+        if len(present) == 1:
+            return self.map(fn, batch)
+        idx = [(regions == r).nonzero().reshape(-1) for r in present]
+        n_max = max(len(i) for i in idx)
+        padded = torch.stack([torch.cat([i, i[:1].expand(n_max - len(i))]) for i in idx])  # [R, n_max]
+        try:
+            stack = LSTMWorldModel.stack([self.member(r) for r in present])
+        except ValueError:  # members of different configs: one region at a time
+            return self.map(fn, batch)
+        value = fn(stack, torch.stack([batch[i] for i in padded]))  # [R, n_max, ..]
+        out = value.new_zeros((batch.batch_size[0], *value.shape[2:]))
+        for k, i in enumerate(idx):
+            out[i] = value[k, : len(i)]
+        return out
+
     def sequence_errors(self, batch: TensorDictBase) -> Tensor:
         """One-step error E_i [N] of each sequence by its region's model (normalised units)."""
-        return self.map(_sequence_errors, batch)
+        return self._stacked(_sequence_errors, batch)
 
     def open_loop_forecast(self, batch: TensorDictBase, **kwargs) -> Tensor:
         """Open-loop polyflap forecasts [N, T, 6] by each sequence's region model."""
-        return self.map(lambda m, b: open_loop_forecast(m, b, **kwargs), batch)
+        return self._stacked(lambda m, b: open_loop_forecast(m, b, **kwargs), batch)
 
     def predict(self, batch: TensorDictBase) -> Tensor:
         """One-step predictions p_{t+1} [N, T, 6] (teacher-forced) by each region's model."""
@@ -584,7 +611,7 @@ class RegionEnsemble(TensorDictModuleBase):
             with torch.no_grad():
                 return model(sub.clone()).get(model.out_key)
 
-        return self.map(one, batch)
+        return self._stacked(one, batch)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         first = next(iter(self.members.values()))

@@ -93,6 +93,8 @@ class CuriosityConfig:
         offline_max_epochs: epoch cap of the offline training.
         checkpoint_every: save a loop's state every this many pushes.
         workers: processes for the loops (default: all cores).
+        device: where the world models train and are evaluated (cpu, cuda, cuda:1, ...);
+            off the CPU the loops run one after another in this process.
         progress: show progress bars.
     """
 
@@ -119,6 +121,7 @@ class CuriosityConfig:
     offline_max_epochs: int = 150
     checkpoint_every: int = 20
     workers: int | None = None
+    device: str = "cpu"
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -131,6 +134,10 @@ class CuriosityConfig:
                 raise ValueError(f"CuriosityConfig.{name} must be a positive int, got {v!r}")
         if self.d0_size < 4:
             raise ValueError(f"CuriosityConfig.d0_size must be >= 4 (a tenth is held out for early stopping), got {self.d0_size}")
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError) as err:
+            raise ValueError(f"CuriosityConfig.device must be a device string like 'cpu' or 'cuda', got {self.device!r}") from err
         self.d0_positions = tuple(int(p) for p in self.d0_positions)
         self.methods = tuple(self.methods)
 
@@ -172,9 +179,9 @@ def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Pa
     """
     paths = [out / f"seed_{s}" / "offline.pt" for s in range(len(d0s))]
     if all(p.exists() for p in paths):
-        return [load_checkpoint(p) for p in paths]
+        return [load_checkpoint(p).to(cfg.device) for p in paths]
     if cfg.offline is not None:
-        models = [load_checkpoint(cfg.offline) for _ in d0s]
+        models = [load_checkpoint(cfg.offline).to(cfg.device) for _ in d0s]
     else:
         g = torch.Generator().manual_seed(10_000)
         n = min(int(d.batch_size[0]) for d in d0s)
@@ -183,7 +190,7 @@ def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Pa
         train = torch.stack([d[:n][p[n_test:]] for d, p in zip(d0s, perms)])
         test = torch.stack([d[:n][p[:n_test]] for d, p in zip(d0s, perms)])
         config = make_train_config("default", max_epochs=cfg.offline_max_epochs)
-        stack = make_world_model(config, num_models=len(d0s), generator=g)
+        stack = make_world_model(config, num_models=len(d0s), generator=g, device=cfg.device)
         fit(stack, train, test, config, generator=g, progress=cfg.progress)
         models = [stack.member(k) for k in range(len(d0s))]
     for seed, (model, path) in enumerate(zip(models, paths)):
@@ -235,6 +242,7 @@ def run_loop(
         return torch.load(result_path, weights_only=False)
     torch.set_num_threads(1)
     space = PushCommandSpace()
+    model = model.to(cfg.device)
     learner = RegionLearner(model, space, cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
                             prior=d0, seed=1000 * seed + METHODS.index(method))
     pushes: list[TensorDictBase] = []
@@ -286,7 +294,7 @@ def _loop_job(args: tuple) -> tuple[str, int]:
 
 def restore_learner(model: LSTMWorldModel, cfg: CuriosityConfig, method: str, state: dict) -> RegionLearner:
     """A :class:`RegionLearner` holding a loop's saved state."""
-    learner = RegionLearner(model, PushCommandSpace(), cfg.learner_options(method), make_train_config("default", lr=cfg.lr))
+    learner = RegionLearner(model.to(cfg.device), PushCommandSpace(), cfg.learner_options(method), make_train_config("default", lr=cfg.lr))
     learner.load_state_dict(state)
     return learner
 
@@ -318,7 +326,7 @@ def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
              str(out / f"seed_{seed}" / method))
             for seed in range(cfg.seeds) for method in cfg.methods]
 
-    workers = min(cfg.workers or os.cpu_count() or 1, len(jobs))
+    workers = min(cfg.workers or os.cpu_count() or 1, len(jobs)) if torch.device(cfg.device).type == "cpu" else 1
     bar = tqdm(total=len(jobs), desc="loops", unit="loop", disable=not cfg.progress)
     for _ in imap_unordered(_loop_job, jobs, workers):
         bar.update(1)

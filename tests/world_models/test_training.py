@@ -71,10 +71,16 @@ def test_kfold_indices_are_disjoint_and_cover():
         kfold_indices(3, 5)
 
 
-def test_stacked_folds_train_like_separate_runs():
+@pytest.mark.parametrize("backend", ["torch", "native"])
+def test_stacked_folds_train_like_separate_runs(backend):
+    # a stack gives the results of a loop over its members, each keeping its own best epoch
+    from curio.world_models import available_backends
+
+    if available_backends()[backend] != "available":
+        pytest.skip(available_backends()[backend])
     data = make_synthetic_pushes(12, T=9, seed=0)
     tr_idx, te_idx = kfold_indices(12, 2, generator=_g())
-    cfg = make_train_config(max_epochs=4, batch_size=6)  # full batch: the order does not matter
+    cfg = make_train_config(max_epochs=4, batch_size=6, backend=backend)  # full batch: the order does not matter
     stack = make_world_model(cfg, num_models=2, generator=_g(3))
     init = {k: v.clone() for k, v in stack.state_dict().items()}
     res = fit(stack, data[tr_idx], data[te_idx], cfg, generator=_g(), progress=False)
@@ -83,6 +89,7 @@ def test_stacked_folds_train_like_separate_runs():
         single.load_state_dict({n: v[k] for n, v in init.items()})
         r = fit(single, data[tr_idx[k]], data[te_idx[k]], cfg, generator=_g(), progress=False)
         assert r.best_test_avg_sse[0] == pytest.approx(res.best_test_avg_sse[k], rel=1e-4)
+        assert r.best_epoch[0] == res.best_epoch[k]
         for n, v in single.state_dict().items():
             torch.testing.assert_close(v, stack.state_dict()[n][k], atol=1e-5, rtol=1e-4)
 
