@@ -345,11 +345,9 @@ class LSTMWorldModel(TensorDictModuleBase):
         """Teacher-forced ``E_i = 1/(2L) sum_t sum_d (y' - y)^2`` of each sequence, in normalised units.
 
         Equal (up to rounding) to ``sse_per_sequence(self.forward_features(x)[0], y)``,
-        and differentiable like it; where the compiled lane kernel runs, the
+        and differentiable like it; where the native lane kernel runs, the
         predictions never leave it: the differences, their squares and the
-        gradient of the error are all computed inside (measured: a single
-        model's training step 11 % faster, for the few torch operations it
-        saves; a stack's no faster).
+        gradient of the error are all computed inside.
 
         Args:
             x: normalised features ``[(M,) B, L, 19]`` (a stack also takes ``[B, L, 19]``, shared).

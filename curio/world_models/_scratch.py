@@ -28,8 +28,7 @@ class _ScratchPool:
     A training step allocates megabytes for the state the backward pass reads
     (``work``: 4.5 MB for 10 models of a batch of 16) and frees them when the
     graph goes; the allocator hands such blocks back to the system, and the
-    next step pays for fresh pages (measured: a stack's forward and backward
-    20 % slower). A buffer here is handed out again only when its storage has
+    next step would pay for fresh pages (docs/world_model.md). A buffer here is handed out again only when its storage has
     no user but the pool (``torch._C._storage_Use_Count``; without it, nothing
     is pooled), so a graph that is kept (``retain_graph``, or two graphs alive
     at once) keeps its own. At most ``max_bytes`` stay pooled; the least
