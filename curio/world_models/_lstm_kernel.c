@@ -453,6 +453,9 @@ static int lane_bwd(long T, long B, long I, long H, long P, long feedback, long 
 #include <stdint.h>
 #include <time.h>
 #define POOL_MAX 64
+#ifndef POOL_WAIT_SPIN_NS
+#define POOL_WAIT_SPIN_NS 20000L  /* 20 us */
+#endif
 #ifndef POOL_SPIN_NS
 #define POOL_SPIN_NS 200000L  /* 0.2 ms */
 #endif
@@ -460,7 +463,8 @@ typedef int (*part_fn)(const void* ctx, long m0, long m1, long part);
 static struct {
     pthread_mutex_t busy;   /* held by the call that uses the workers */
     pthread_mutex_t mu;     /* guards the job fields and gen */
-    pthread_cond_t cv;
+    pthread_cond_t cv;      /* a new job */
+    pthread_cond_t done;    /* the last part of a job finished */
     long started;           /* workers running */
     long gen;               /* job number (also read without the lock by spinning workers) */
     long pending;           /* parts not yet finished */
@@ -469,7 +473,7 @@ static struct {
     part_fn fn;
     const void* ctx;
     long first_gen[POOL_MAX + 1];  /* the job number a worker was started at */
-} pool = {PTHREAD_MUTEX_INITIALIZER, PTHREAD_MUTEX_INITIALIZER, PTHREAD_COND_INITIALIZER,
+} pool = {PTHREAD_MUTEX_INITIALIZER, PTHREAD_MUTEX_INITIALIZER, PTHREAD_COND_INITIALIZER, PTHREAD_COND_INITIALIZER,
           0, 0, 0, 0, 0, 0, NULL, NULL, {0}};
 
 static long now_ns(void) {
@@ -503,7 +507,11 @@ static void* pool_worker(void* arg) {
         seen = g;
         if (me < parts) {
             if (fn(ctx, M * me / parts, M * (me + 1) / parts, me) != 0) __atomic_store_n(&pool.status, 1, __ATOMIC_RELEASE);
-            __atomic_sub_fetch(&pool.pending, 1, __ATOMIC_ACQ_REL);
+            if (__atomic_sub_fetch(&pool.pending, 1, __ATOMIC_ACQ_REL) == 0) {
+                pthread_mutex_lock(&pool.mu);  /* the caller may be asleep on `done` */
+                pthread_cond_broadcast(&pool.done);
+                pthread_mutex_unlock(&pool.mu);
+            }
         }
     }
     return NULL;
@@ -511,8 +519,8 @@ static void* pool_worker(void* arg) {
 
 static void pool_after_fork(void) {  /* the child has none of the parent's threads */
     pthread_mutex_t busy = PTHREAD_MUTEX_INITIALIZER, mu = PTHREAD_MUTEX_INITIALIZER;
-    pthread_cond_t cv = PTHREAD_COND_INITIALIZER;
-    pool.busy = busy; pool.mu = mu; pool.cv = cv;
+    pthread_cond_t cv = PTHREAD_COND_INITIALIZER, done = PTHREAD_COND_INITIALIZER;
+    pool.busy = busy; pool.mu = mu; pool.cv = cv; pool.done = done;
     pool.started = 0; pool.pending = 0; pool.status = 0;
 }
 
@@ -540,9 +548,16 @@ static int run_parts(part_fn fn, const void* ctx, long M, long parts) {
     pthread_cond_broadcast(&pool.cv);
     pthread_mutex_unlock(&pool.mu);
     int rc = parts > 1 ? fn(ctx, 0, M / parts, 0) : fn(ctx, 0, M, 0);
+    /* the other parts: a short spin, then sleep (a spinning waiter would take the core a
+       descheduled worker needs) */
+    long t0 = now_ns();
     for (long spins = 0; __atomic_load_n(&pool.pending, __ATOMIC_ACQUIRE) > 0; ++spins) {
         cpu_relax();
-        if ((spins & 1023) == 1023) sched_yield();
+        if ((spins & 255) == 255 && now_ns() - t0 > POOL_WAIT_SPIN_NS) {
+            pthread_mutex_lock(&pool.mu);
+            while (__atomic_load_n(&pool.pending, __ATOMIC_ACQUIRE) > 0) pthread_cond_wait(&pool.done, &pool.mu);
+            pthread_mutex_unlock(&pool.mu);
+        }
     }
     if (__atomic_load_n(&pool.status, __ATOMIC_ACQUIRE)) rc = -1;
     pthread_mutex_unlock(&pool.busy);
