@@ -237,3 +237,15 @@ def test_meta_device_shapes_on_the_torch_backend():
     if NATIVE:
         with pytest.raises(ValueError, match="CPU"):
             LSTMWorldModel(backend="native", device="meta").forward_features(torch.empty(4, 9, 19, device="meta"))
+
+
+def test_checkpoints_keep_the_backend_and_old_ones_load_as_auto(tmp_path):
+    from curio.world_models import load_checkpoint, save_checkpoint
+
+    model = LSTMWorldModel(backend="torch", generator=_g(8))
+    model.fit_normalization(make_synthetic_pushes(4, T=6))
+    loaded = load_checkpoint(save_checkpoint(model, tmp_path / "wm.pt"))
+    assert loaded.backend == "torch" and loaded.config() == model.config()
+    cfg = model.config()
+    del cfg["backend"]  # a checkpoint written before backends existed
+    assert LSTMWorldModel.from_config(cfg).backend == "auto"
