@@ -1,21 +1,112 @@
-"""Atomic file writes: write to a temporary file beside the target, then rename.
+"""Atomic writes of files and folders, and the clean-up of what a killed write left.
 
-A reader never sees a half-written file, and an interrupted write leaves the
-previous file (or none) in place.
+Every file and folder curio writes goes through here: it is written under a
+temporary name beside its target and renamed into place, so that a reader
+never sees it half-written and a kill at any point leaves either the old
+version or the new one at the target, never a mix and never nothing.
+
+Temporary names are ``.{target}.tmp-{pid}-{token}`` (and, while a folder is
+swapped on a file system without an atomic exchange, ``.{target}.old-{pid}-{token}``).
+The pid says which process wrote it: :func:`clean_leftovers`, which every write
+calls first, removes the temporaries of processes that are no longer running
+(and puts back an ``.old-`` folder whose swap a kill interrupted), so the next
+run in a place cleans what a killed one left there.
 """
 
 from __future__ import annotations
 
+import ctypes
+import errno
 import json
 import os
-import tempfile
+import re
+import secrets
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import torch
+__all__ = [
+    "atomic_write",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "atomic_write_json",
+    "temp_path",
+    "replace_dir",
+    "clean_leftovers",
+]
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_json", "atomic_torch_save"]
+_LEFTOVER = re.compile(r"^\.(?P<target>.+)\.(?P<kind>tmp|old)-(?P<pid>\d+)-[0-9a-f]{8}(?:\..*)?$")
+
+
+def temp_path(path: str | os.PathLike, kind: str = "tmp", suffix: str = "") -> Path:
+    """A fresh temporary name beside ``path`` that names this process (nothing is created).
+
+    Examples:
+        >>> temp_path("/data/pushes").name.startswith(".pushes.tmp-")
+        True
+    """
+    path = Path(path)
+    return path.parent / f".{path.name}.{kind}-{os.getpid()}-{secrets.token_hex(4)}{suffix}"
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
+
+
+def clean_leftovers(path: str | os.PathLike) -> list[Path]:
+    """Remove what killed writes of ``path`` left beside it; returns what was removed or restored.
+
+    Temporaries of processes that still run (a concurrent write) are left
+    alone. An ``.old-`` folder of a dead process is moved back to ``path``
+    when ``path`` is missing (its swap was cut between the two renames), and
+    removed otherwise.
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp())
+        >>> _ = (d / ".x.json.tmp-999999999-0123abcd.json").write_text("half")
+        >>> [p.name for p in clean_leftovers(d / "x.json")]
+        ['.x.json.tmp-999999999-0123abcd.json']
+    """
+    path = Path(path)
+    parent = path.parent
+    if not parent.is_dir():
+        return []
+    done: list[Path] = []
+    try:
+        entries = sorted(parent.iterdir())
+    except OSError:
+        return []
+    for entry in entries:
+        m = _LEFTOVER.match(entry.name)
+        if m is None or m.group("target") != path.name or _alive(int(m.group("pid"))):
+            continue
+        if m.group("kind") == "old" and not os.path.lexists(path):
+            try:
+                os.rename(entry, path)
+                done.append(entry)
+                continue
+            except OSError:
+                pass
+        _remove(entry)
+        done.append(entry)
+    return done
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
@@ -29,15 +120,21 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
+    clean_leftovers(path)
+    tmp = temp_path(path, suffix=path.suffix)
+    os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
     try:
-        write(tmp)
+        write(str(tmp))
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes | bytearray | memoryview) -> Path:
+    """Write ``data`` to ``path`` atomically."""
+    return atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
@@ -50,7 +147,53 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
     return atomic_write_text(path, json.dumps(obj, indent=1))
 
 
-def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save(obj)`` to ``path`` atomically."""
-    return atomic_write(path, lambda tmp: torch.save(obj, tmp))
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
 
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one step (Linux ``renameat2(RENAME_EXCHANGE)``); False where unsupported."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    fn.restype = ctypes.c_int
+    if fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EPERM):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def replace_dir(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Move the finished folder ``src`` to ``dst``, replacing what is there, safe against a kill.
+
+    ``src`` should be a :func:`temp_path` of ``dst``. Where the file system
+    swaps atomically (Linux), ``dst`` holds the old folder until the swap
+    and the new one after it; the old one is then removed. Elsewhere the old
+    folder is first renamed to an ``.old-`` name, which :func:`clean_leftovers`
+    puts back if a kill comes before the new folder is in place.
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp())
+        >>> (d / "out").mkdir(); _ = (d / "out" / "v").write_text("old")
+        >>> new = temp_path(d / "out"); new.mkdir(); _ = (new / "v").write_text("new")
+        >>> (replace_dir(new, d / "out") / "v").read_text(), sorted(p.name for p in d.iterdir())
+        ('new', ['out'])
+    """
+    src, dst = Path(src), Path(dst)
+    if not os.path.lexists(dst):
+        os.rename(src, dst)
+        return dst
+    if _exchange(src, dst):
+        _remove(src)  # now the old folder
+        return dst
+    old = temp_path(dst, kind="old")
+    os.rename(dst, old)
+    os.rename(src, dst)
+    _remove(old)
+    return dst

@@ -28,6 +28,7 @@ sorted) by K equal bins over [-1, 1]; ``a[1] = (theta - 90) / 30``.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import numpy as np
@@ -68,23 +69,51 @@ def check_start_positions(start_positions: Sequence[int] | None) -> tuple[int, .
     """
     if start_positions is None:
         return ALL_START_POSITIONS
-    try:
-        values = [int(p) for p in start_positions]
-    except (TypeError, ValueError):
-        raise ValueError(f"start_positions must be integers in 1..18, got {start_positions!r}") from None
-    if not values or any(p not in ALL_START_POSITIONS for p in values) or any(
-        float(p) != float(q) for p, q in zip(values, start_positions)
-    ):
-        raise ValueError(f"start_positions must be a non-empty set of integers in 1..18, got {list(start_positions)!r}")
+    if isinstance(start_positions, (str, bytes, numbers.Number)) or not hasattr(start_positions, "__iter__"):
+        raise ValueError(f"start_positions must be a sequence of integers in 1..18 (or None), got {start_positions!r}")
+    if isinstance(start_positions, (torch.Tensor, np.ndarray)):
+        start_positions = start_positions.tolist()
+    raw = list(start_positions)
+    if not all(_is_position(p) for p in raw):
+        raise ValueError(f"start_positions must be integers in 1..18 (not bools, strings or fractions), got {raw!r}")
+    values = [int(p) for p in raw]
+    if not values:
+        raise ValueError("start_positions must be a non-empty set of integers in 1..18, got []")
     if len(set(values)) != len(values):
         raise ValueError(f"start_positions must not repeat a position, got {values!r}")
     return tuple(sorted(values))
 
 
+def _is_position(p: object) -> bool:
+    """An integer in 1..18 (an int or numpy integer, not a bool; an integral float is accepted)."""
+    if isinstance(p, (bool, np.bool_)):
+        return False
+    if isinstance(p, numbers.Integral):
+        return int(p) in ALL_START_POSITIONS
+    return isinstance(p, numbers.Real) and math.isfinite(p) and float(p).is_integer() and int(p) in ALL_START_POSITIONS
+
+
+def _check_position(position: object) -> int:
+    if not _is_position(position):
+        raise ValueError(f"position must be an integer in 1..18 (not a bool or a string), got {position!r}")
+    return int(position)  # type: ignore[call-overload]
+
+
+def _check_theta(theta_deg: object) -> float:
+    if isinstance(theta_deg, (torch.Tensor, np.ndarray)) and theta_deg.ndim == 0 and not theta_deg.dtype == torch.bool:
+        theta_deg = theta_deg.item()
+    if isinstance(theta_deg, (bool, np.bool_)) or not isinstance(theta_deg, numbers.Real):
+        raise ValueError(f"theta_deg must be a number of degrees in [60, 120], got {theta_deg!r}")
+    value = float(theta_deg)
+    lo, hi = THETA_RANGE_DEG
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise ValueError(f"theta_deg must lie in [{lo:g}, {hi:g}] degrees, got {theta_deg!r}")
+    return value
+
+
 def start_position_name(position: int) -> str:
     """Human-readable name, e.g. ``start_position_name(16) == 'back-up-left'``."""
-    check_start_positions([position])
-    i = position - 1
+    i = _check_position(position) - 1
     side = "front" if i < 9 else "back"
     return f"{side}-{_LEVELS[(i % 9) // 3]}-{_SIDES[i % 3]}"
 
@@ -102,9 +131,10 @@ def start_position_xyz(position: int, polyflap: PolyflapSpec | None = None) -> n
         >>> start_position_xyz(5).round(3).tolist()  # front-centre-middle
         [0.149, 0.2, 0.05]
     """
-    check_start_positions([position])
+    i = _check_position(position) - 1
+    if polyflap is not None and not isinstance(polyflap, PolyflapSpec):
+        raise ValueError(f"polyflap must be a PolyflapSpec or None, got {type(polyflap).__name__}")
     pf = polyflap or PolyflapSpec()
-    i = position - 1
     centre = np.asarray(pf.position) + _yaw_rotate(pf.standing_centre_local, pf.yaw_deg)
     normal = _yaw_rotate(pf.standing_normal_local, pf.yaw_deg)
     normal[2] = 0.0
@@ -120,6 +150,7 @@ def start_position_xyz(position: int, polyflap: PolyflapSpec | None = None) -> n
 
 def push_direction(position: int, theta_deg: float, polyflap: PolyflapSpec | None = None) -> np.ndarray:
     """Horizontal unit vector of the push: at the standing flap's centre, turned by theta - 90 degrees."""
+    theta_deg = _check_theta(theta_deg)
     pf = polyflap or PolyflapSpec()
     start = start_position_xyz(position, pf)
     centre = np.asarray(pf.position) + _yaw_rotate(pf.standing_centre_local, pf.yaw_deg)
@@ -146,12 +177,10 @@ def command_to_action(
         (17, 75.0)
     """
     allowed = check_start_positions(start_positions)
-    if position not in allowed:
-        raise ValueError(f"position must be one of the allowed start positions {list(allowed)}, got {position!r}")
-    theta_deg = float(theta_deg)
-    lo, hi = THETA_RANGE_DEG
-    if not (math.isfinite(theta_deg) and lo <= theta_deg <= hi):
-        raise ValueError(f"theta_deg must lie in [{lo:g}, {hi:g}] degrees, got {theta_deg!r}")
+    if not _is_position(position) or int(position) not in allowed:  # type: ignore[call-overload]
+        raise ValueError(f"position must be one of the allowed start positions {list(allowed)} (an int), got {position!r}")
+    position = int(position)  # type: ignore[call-overload]
+    theta_deg = _check_theta(theta_deg)
     k = len(allowed)
     a0 = -1.0 + (2 * allowed.index(position) + 1) / k
     return torch.tensor([a0, (theta_deg - 90.0) / 30.0], dtype=torch.float32)
@@ -166,7 +195,20 @@ def action_to_command(
         ValueError: if the action is not 2 finite numbers in [-1, 1].
     """
     allowed = check_start_positions(start_positions)
-    a = np.asarray(action.detach().cpu() if isinstance(action, torch.Tensor) else action, dtype=np.float64)
+    if isinstance(action, torch.Tensor):
+        if action.dtype == torch.bool or action.is_complex():
+            raise ValueError(f"action must be a real tensor (2,), got dtype {action.dtype}")
+        a = action.detach().cpu().to(torch.float64).numpy()
+    elif isinstance(action, np.ndarray):
+        if action.dtype.kind not in "fiu":
+            raise ValueError(f"action must be a real array (2,), got dtype {action.dtype}")
+        a = action.astype(np.float64)
+    elif isinstance(action, (list, tuple)) and all(
+        isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_)) for v in action
+    ):
+        a = np.asarray(action, dtype=np.float64)
+    else:
+        raise ValueError(f"action must be a tensor, array or sequence of 2 numbers, got {action!r}")
     if a.shape != (2,):
         raise ValueError(f"action must have shape (2,) (start position code, theta code), got shape {a.shape}")
     if not np.all(np.isfinite(a)):

@@ -4,25 +4,34 @@ A dataset is a folder holding a TensorDict of batch size [N, T] (``data/``,
 memory-mapped, one push per row, exactly what :func:`make_push_env` rolls
 out) and ``metadata.json``: the scene, the command encoding, the allowed start
 positions, each push's command and outcome, the seed and the curio version.
-A collection writes into a temporary folder beside ``out`` and renames it into
-place at the end, so an interrupted collection never leaves a dataset behind.
+The metadata also lists every entry of ``data/`` with its dtype, shape and
+the SHA-256 of its file. A save writes into a temporary folder beside ``out``
+and swaps it into place at the end (:func:`curio._io.replace_dir`), so an
+interrupted collection never leaves a dataset behind and a replaced one is
+never lost. A load checks every metadata field, the files' sizes before it
+reads them and, by default, their checksums; it opens files read-only and
+never reads anything but the listed raw arrays (no pickle).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
 import os
+import re
 import shutil
-import tempfile
+import stat
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 from tqdm.auto import tqdm
 
 import curio
+from curio._io import atomic_write_json, clean_leftovers, replace_dir, temp_path
 from curio._parallel import imap_unordered
 from curio.envs._commands import THETA_RANGE_DEG, check_start_positions
 from curio.envs._outcome import OUTCOMES, classify_outcomes
@@ -33,7 +42,7 @@ __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "sample_commands", "collect_push
            "save_dataset", "load_dataset", "load_dataset_metadata"]
 
 DATASET_FORMAT = "curio.push_dataset"
-DATASET_VERSION = 1
+DATASET_VERSION = 2
 COMMAND_ENCODING = (
     "action[0] in [-1, 1]: K equal bins over the sorted allowed start positions; "
     "action[1] = (theta_deg - 90) / 30; motor_command = [e_0 (6), theta (rad)]"
@@ -52,10 +61,14 @@ def sample_commands(
         >>> sample_commands(3, seed=0, start_positions=[16, 17])
         ([16, 17, 17], [60.0, 103.0, 99.0])
     """
-    if not isinstance(n, int) or n < 1:
+    if not _is_int(n) or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
+    if not _is_int(seed):
+        raise TypeError(f"seed must be an int, got {seed!r}")
+    if not isinstance(whole_degrees, bool):
+        raise TypeError(f"whole_degrees must be a bool, got {whole_degrees!r}")
     allowed = check_start_positions(start_positions)
-    gen = torch.Generator().manual_seed(int(seed))
+    gen = torch.Generator().manual_seed(seed)
     idx = torch.randint(len(allowed), (n,), generator=gen)
     lo, hi = THETA_RANGE_DEG
     if whole_degrees:
@@ -104,6 +117,13 @@ def collect_pushes(
         chunk_size: pushes per task sent to a worker.
         progress: show a progress bar.
     """
+    if num_workers is not None and (not _is_int(num_workers) or num_workers < 1):
+        raise ValueError(f"num_workers must be None (all cores) or an int >= 1, got {num_workers!r}")
+    if not _is_int(chunk_size) or chunk_size < 1:
+        raise ValueError(f"chunk_size must be an int >= 1, got {chunk_size!r}")
+    for name, seq in (("positions", positions), ("thetas_deg", thetas_deg)):
+        if isinstance(seq, (str, bytes)) or not hasattr(seq, "__len__"):
+            raise TypeError(f"{name} must be a sequence of numbers, got {type(seq).__name__}")
     if len(positions) != len(thetas_deg) or len(positions) == 0:
         raise ValueError(f"positions and thetas_deg must be non-empty and of equal length, got {len(positions)} and {len(thetas_deg)}")
     allowed = check_start_positions(start_positions)
@@ -146,29 +166,103 @@ def _metadata(data: TensorDict, positions, thetas, allowed, scene: SceneSpec, se
     }
 
 
-def _leaf_keys(data: TensorDict) -> list[str]:
-    return sorted("/".join((k,) if isinstance(k, str) else k) for k in data.keys(True, True))
+_KEY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
+_DTYPES: dict[str, torch.dtype] = {
+    name: getattr(torch, name) for name in ("float16", "bfloat16", "float32", "float64", "uint8", "int8", "int16", "int32", "int64", "bool")
+}
+_BATCH_NAMES = [None, "time"]
+_FIELDS = ("format", "format_version", "curio_version", "n", "episode_steps", "seed", "scene", "start_positions",
+           "command_encoding", "observation_keys", "positions", "thetas_deg", "outcomes", "outcome_rates", "entries")
+
+
+def _entry_key(key) -> str:
+    return "/".join((key,) if isinstance(key, str) else key)
+
+
+def _entries(data: TensorDict) -> dict[str, dict]:
+    """dtype and shape of every leaf of ``data`` (the checksums are added once the files are written)."""
+    out = {}
+    for key in data.keys(True, True, is_leaf=lambda cls: not issubclass(cls, TensorDictBase)):
+        name, value = _entry_key(key), data.get(key)
+        if not isinstance(value, torch.Tensor) or type(value).__name__ == "NonTensorData":
+            raise ValueError(f"data entry {name!r} is a {type(value).__name__}; a dataset holds tensors only")
+        if not _KEY_RE.match(name):
+            raise ValueError(f"data entry {name!r}: keys must be identifiers (letters, digits, _)")
+        dtype = str(value.dtype).removeprefix("torch.")
+        if dtype not in _DTYPES:
+            raise ValueError(f"data entry {name!r} has dtype {value.dtype}; a dataset holds {sorted(_DTYPES)}")
+        out[name] = {"dtype": dtype, "shape": list(value.shape)}
+    return dict(sorted(out.items()))
+
+
+def _sha256_file(path: Path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def _is_curio_dataset(path: Path) -> bool:
+    """Whether ``path`` is a folder whose metadata.json says curio wrote it (it may be corrupt otherwise)."""
+    try:
+        meta = json.loads((path / "metadata.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return path.is_dir() and not path.is_symlink() and isinstance(meta, dict) and meta.get("format") == DATASET_FORMAT
+
+
+def check_replaceable(out: str | os.PathLike, overwrite: bool) -> None:
+    """Refuse to write a dataset at ``out`` unless it is free, or ``overwrite`` and a dataset curio wrote.
+
+    Raises:
+        FileExistsError: ``out`` exists and ``overwrite`` is False, or it is not a curio dataset.
+    """
+    if not isinstance(overwrite, bool):
+        raise TypeError(f"overwrite must be a bool, got {overwrite!r}")
+    out = Path(out)
+    if not os.path.lexists(out):
+        return
+    if not overwrite:
+        raise FileExistsError(f"out={str(out)!r} exists; pass overwrite=True (or --overwrite) to replace it")
+    if not _is_curio_dataset(out):
+        raise FileExistsError(f"out={str(out)!r} exists and is not a curio dataset (no metadata.json of format "
+                              f"{DATASET_FORMAT!r}); curio only replaces folders it wrote, remove it yourself")
 
 
 def save_dataset(data: TensorDict, metadata: dict, out: str | os.PathLike, *, overwrite: bool = False) -> Path:
-    """Write a dataset folder atomically (a temporary folder renamed into place)."""
+    """Write a dataset folder atomically: a temporary folder beside ``out``, swapped into place.
+
+    The metadata gets the dtype, shape and SHA-256 of every entry's file and is
+    checked as :func:`load_dataset` checks it, so that what is written can be
+    read back. With ``overwrite`` an existing curio dataset at ``out`` is
+    replaced (never another folder), and at any moment ``out`` holds the old
+    dataset or the new one. Temporary folders of killed saves are removed first.
+
+    Raises:
+        FileExistsError: ``out`` exists (without ``overwrite``) or is not a curio dataset.
+        ValueError: ``data`` or ``metadata`` is malformed (the field is named).
+    """
+    if not isinstance(data, TensorDictBase):
+        raise TypeError(f"data must be a TensorDict [N, T], got {type(data).__name__}")
+    if not isinstance(metadata, dict):
+        raise TypeError(f"metadata must be a dict, got {type(metadata).__name__}")
+    if not isinstance(out, (str, os.PathLike)):
+        raise TypeError(f"out must be a str or os.PathLike, got {type(out).__name__}")
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise FileExistsError(f"out={str(out)!r} exists; pass overwrite=True (or --overwrite) to replace it")
+    check_replaceable(out, overwrite)
+    entries = _entries(data)
+    meta = {**{k: v for k, v in metadata.items() if k != "entries"},
+            "entries": {k: {**v, "sha256": "0" * 64} for k, v in entries.items()}}
+    _check_metadata(meta, str(out))
     out.parent.mkdir(parents=True, exist_ok=True)
-    metadata = {**metadata, "keys": _leaf_keys(data)}
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    clean_leftovers(out)
+    tmp = temp_path(out)
+    tmp.mkdir()
     try:
         data.memmap(prefix=tmp / "data")
-        with open(tmp / "metadata.json", "w") as f:
-            json.dump(metadata, f, indent=1)
-        if out.exists():
-            trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-            os.replace(out, trash / "old")
-            os.replace(tmp, out)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
+        for name in entries:
+            meta["entries"][name]["sha256"] = _sha256_file(tmp / "data" / f"{name}.memmap")
+        _check_files(tmp, meta, str(out))
+        atomic_write_json(tmp / "metadata.json", meta)
+        replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -207,9 +301,15 @@ def collect_dataset(
         torch.Size([2, 91])
     """
     allowed = check_start_positions(start_positions)
+    if scene is not None and not isinstance(scene, SceneSpec):
+        raise TypeError(f"scene must be a SceneSpec or None, got {type(scene).__name__}")
     scene = scene or SceneSpec()
-    if out is not None and Path(out).exists() and not overwrite:
-        raise FileExistsError(f"out={str(out)!r} exists; pass overwrite=True (or --overwrite) to replace it")
+    if not _is_int(seed):
+        raise TypeError(f"seed must be an int, got {seed!r}")
+    if out is not None:
+        if not isinstance(out, (str, os.PathLike)):
+            raise TypeError(f"out must be a str, os.PathLike or None, got {type(out).__name__}")
+        check_replaceable(out, overwrite)
     positions, thetas = sample_commands(n, seed=seed, start_positions=allowed)
     data = collect_pushes(positions, thetas, start_positions=allowed, scene=scene, num_workers=num_workers, progress=progress)
     if out is not None:
@@ -217,26 +317,157 @@ def collect_dataset(
     return data
 
 
+def _fail(where: str, field: str, what: str, value) -> ValueError:
+    return ValueError(f"dataset at {where!r} has a bad metadata field {field}: {what}, got {str(value)[:120]}")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_metadata(meta: dict, where: str) -> dict:
+    """Check every field of a dataset's metadata for type and range; the error names the field."""
+    if meta.get("format") != DATASET_FORMAT:
+        raise ValueError(f"dataset at {where!r} is not a {DATASET_FORMAT} (format={meta.get('format')!r})")
+    if meta.get("format_version") != DATASET_VERSION:
+        v = meta.get("format_version")
+        hint = " (written by an older curio, without checksums: collect it again)" if v == 1 else ""
+        raise ValueError(f"dataset at {where!r} has format_version {v!r}; this curio reads {DATASET_VERSION}{hint}")
+    missing = [k for k in _FIELDS if k not in meta]
+    if missing:
+        raise ValueError(f"dataset at {where!r} is corrupt: metadata lacks the fields {missing}")
+    unknown = sorted(set(meta) - set(_FIELDS))
+    if unknown:
+        raise ValueError(f"dataset at {where!r} is corrupt: metadata has unknown fields {unknown}")
+    if not isinstance(meta["curio_version"], str):
+        raise _fail(where, "curio_version", "a string", meta["curio_version"])
+    n = meta["n"]
+    if not _is_int(n) or n < 1:
+        raise _fail(where, "n", "an int >= 1", n)
+    if meta["episode_steps"] != EPISODE_STEPS or not _is_int(meta["episode_steps"]):
+        raise _fail(where, "episode_steps", f"the int {EPISODE_STEPS}", meta["episode_steps"])
+    if meta["seed"] is not None and not _is_int(meta["seed"]):
+        raise _fail(where, "seed", "an int or null", meta["seed"])
+    try:
+        SceneSpec.from_dict(meta["scene"])
+    except (TypeError, ValueError, KeyError) as e:
+        raise _fail(where, "scene", str(e), "") from None
+    sp = meta["start_positions"]
+    try:
+        allowed = check_start_positions(sp)
+    except (TypeError, ValueError) as e:
+        raise _fail(where, "start_positions", str(e), "") from None
+    if not isinstance(sp, list) or list(allowed) != sp:
+        raise _fail(where, "start_positions", "a sorted list of distinct ints in 1..18", sp)
+    if meta["command_encoding"] != COMMAND_ENCODING:
+        raise _fail(where, "command_encoding", f"the string {COMMAND_ENCODING!r}", meta["command_encoding"])
+    obs = meta["observation_keys"]
+    if not isinstance(obs, list) or not set(OBSERVATION_KEYS) <= set(obs) or not all(isinstance(k, str) for k in obs):
+        raise _fail(where, "observation_keys", f"a list of strings holding {list(OBSERVATION_KEYS)}", obs)
+    pos, th, oc = meta["positions"], meta["thetas_deg"], meta["outcomes"]
+    if not isinstance(pos, list) or len(pos) != n or not all(_is_int(p) and p in allowed for p in pos):
+        raise _fail(where, "positions", f"a list of n={n} ints among start_positions {list(allowed)}", pos)
+    lo, hi = THETA_RANGE_DEG
+    if not isinstance(th, list) or len(th) != n or not all(_is_number(t) and lo <= t <= hi for t in th):
+        raise _fail(where, "thetas_deg", f"a list of n={n} finite numbers in [{lo:g}, {hi:g}]", th)
+    if not isinstance(oc, list) or len(oc) != n or not all(isinstance(o, str) and o in OUTCOMES for o in oc):
+        raise _fail(where, "outcomes", f"a list of n={n} strings among {list(OUTCOMES)}", oc)
+    rates = meta["outcome_rates"]
+    counts = Counter(oc)
+    if not isinstance(rates, dict) or set(rates) != set(OUTCOMES) or not all(
+        _is_number(rates[k]) and abs(rates[k] - counts.get(k, 0) / n) < 1e-9 for k in OUTCOMES
+    ):
+        raise _fail(where, "outcome_rates", "the share of each outcome among outcomes", rates)
+    entries = meta["entries"]
+    if not isinstance(entries, dict) or not entries:
+        raise _fail(where, "entries", "a non-empty dict of key -> {dtype, shape, sha256}", entries)
+    for key, spec in entries.items():
+        field = f"entries[{key!r}]"
+        if not isinstance(key, str) or not _KEY_RE.match(key):
+            raise _fail(where, field, "a key of identifiers joined by '/'", key)
+        if not isinstance(spec, dict) or set(spec) != {"dtype", "shape", "sha256"}:
+            raise _fail(where, field, "a dict with exactly dtype, shape and sha256", spec)
+        if spec["dtype"] not in _DTYPES:
+            raise _fail(where, f"{field}.dtype", f"one of {sorted(_DTYPES)}", spec["dtype"])
+        shape = spec["shape"]
+        if not (isinstance(shape, list) and len(shape) >= 2 and all(_is_int(d) and d >= 0 for d in shape)
+                and shape[:2] == [n, EPISODE_STEPS]):
+            raise _fail(where, f"{field}.shape", f"a list of ints starting [n={n}, {EPISODE_STEPS}]", shape)
+        if not (isinstance(spec["sha256"], str) and re.fullmatch(r"[0-9a-f]{64}", spec["sha256"])):
+            raise _fail(where, f"{field}.sha256", "64 hex digits", spec["sha256"])
+    for k in obs:
+        for name in (k, f"next/{k}"):
+            spec = entries.get(name)
+            if spec is None:
+                raise _fail(where, "entries", f"an entry {name!r} for each observation key", sorted(entries))
+            if spec["dtype"] not in ("float32", "float64") or len(spec["shape"]) != 3:
+                raise _fail(where, f"entries[{name!r}]", "a float32/float64 entry [n, T, d]", spec)
+        if entries[k]["shape"] != entries[f"next/{k}"]["shape"] or entries[k]["dtype"] != entries[f"next/{k}"]["dtype"]:
+            raise _fail(where, f"entries['next/{k}']", f"the dtype and shape of entries[{k!r}]", entries[f"next/{k}"])
+    return meta
+
+
 def load_dataset_metadata(path: str | os.PathLike) -> dict:
-    """Read and check a dataset's ``metadata.json``."""
+    """Read a dataset's ``metadata.json`` and check every field (type, range, consistency).
+
+    Raises:
+        FileNotFoundError: no folder at ``path``.
+        ValueError: not a curio dataset, or a field is malformed (the error names it).
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
     path = Path(path)
     if not path.is_dir():
         raise FileNotFoundError(f"no dataset folder at path={str(path)!r}")
     meta_file = path / "metadata.json"
     if not meta_file.is_file():
         raise ValueError(f"path={str(path)!r} is not a curio dataset: metadata.json is missing")
+    if meta_file.stat().st_size > 256 * 2**20:
+        raise ValueError(f"dataset at {str(path)!r} is corrupt: metadata.json is larger than 256 MiB")
     try:
         meta = json.loads(meta_file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
         raise ValueError(f"dataset at {str(path)!r} is corrupt: metadata.json does not parse ({e})") from None
-    if not isinstance(meta, dict) or meta.get("format") != DATASET_FORMAT:
-        raise ValueError(f"dataset at {str(path)!r} is not a {DATASET_FORMAT} (format={meta.get('format') if isinstance(meta, dict) else None!r})")
-    if meta.get("format_version") != DATASET_VERSION:
-        raise ValueError(f"dataset at {str(path)!r} has format_version {meta.get('format_version')!r}; this curio reads {DATASET_VERSION}")
-    missing = [k for k in ("n", "episode_steps", "scene", "start_positions", "positions", "thetas_deg", "keys") if k not in meta]
-    if missing:
-        raise ValueError(f"dataset at {str(path)!r} is corrupt: metadata lacks {missing}")
-    return meta
+    if not isinstance(meta, dict):
+        raise ValueError(f"dataset at {str(path)!r} is corrupt: metadata.json is not a JSON object")
+    return _check_metadata(meta, str(path))
+
+
+def _check_files(path: Path, meta: dict, where: str) -> dict[str, int]:
+    """The data folder holds exactly the listed entries as plain files of the right sizes; returns their sizes."""
+    data_dir = path / "data"
+    if not data_dir.is_dir() or data_dir.is_symlink():
+        raise ValueError(f"dataset at {where!r} is corrupt: its data folder is missing")
+    expected = {f"{k}.memmap" for k in meta["entries"]}
+    found = set()
+    for root, dirs, files in os.walk(data_dir):
+        for name in files + [d for d in dirs if Path(root, d).is_symlink()]:
+            rel = Path(root, name).relative_to(data_dir).as_posix()
+            if name == "meta.json" and not Path(root, name).is_symlink():
+                continue
+            if rel not in expected:
+                raise ValueError(f"dataset at {where!r} holds an unexpected file data/{rel}: curio datasets hold only "
+                                 "the .memmap arrays their metadata lists (a pickle or other file is never read)")
+            found.add(rel)
+    lost = sorted(expected - found)
+    if lost:
+        raise ValueError(f"dataset at {where!r} is corrupt: entries {[x.removesuffix('.memmap') for x in lost]} are missing from its data")
+    sizes = {}
+    for key, spec in meta["entries"].items():
+        file = data_dir / f"{key}.memmap"
+        st = os.lstat(file)
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"dataset at {where!r} is corrupt: data/{key}.memmap is not a plain file")
+        want = math.prod(spec["shape"]) * torch.empty((), dtype=_DTYPES[spec["dtype"]]).element_size()
+        if st.st_size != want:
+            raise ValueError(f"dataset at {where!r} is corrupt: data/{key}.memmap has {st.st_size} bytes, its metadata "
+                             f"({spec['dtype']} {spec['shape']}) needs {want} (truncated, emptied or grown)")
+        sizes[key] = want
+    return sizes
 
 
 def load_dataset(
@@ -244,41 +475,63 @@ def load_dataset(
     *,
     expect_scene: SceneSpec | None = None,
     expect_start_positions: Sequence[int] | None = None,
+    verify: bool = True,
 ) -> TensorDict:
-    """Load a dataset folder written by :func:`collect_dataset`, checking it.
+    """Load a dataset folder written by :func:`collect_dataset`, checking it; nothing is written.
+
+    Every metadata field is checked (:func:`load_dataset_metadata`), then the
+    data folder: exactly the entries the metadata lists, each a plain file of
+    the size its dtype and shape need (checked before a byte is read). Each
+    file is opened read-only and read once; with ``verify`` its SHA-256 must be
+    the one recorded at save. Every floating entry must be finite. The pushes
+    are returned in memory: changing them never changes the files.
 
     Args:
         path: the dataset folder.
         expect_scene: if given, the dataset's scene must equal it.
         expect_start_positions: if given, the dataset's start positions must equal them.
+        verify: check every file's checksum (on by default; ``False`` skips it for speed).
 
     Raises:
         FileNotFoundError: no folder at ``path``.
-        ValueError: the dataset is corrupt (unreadable metadata or data,
-            shapes that disagree with the metadata, non-finite values) or
-            does not match what is expected.
+        ValueError: the dataset is corrupt (unreadable or malformed metadata,
+            missing, unexpected, truncated or grown files, checksums that do
+            not match, non-finite values) or does not match what is expected.
     """
+    if not isinstance(verify, bool):
+        raise TypeError(f"verify must be a bool, got {verify!r}")
+    if expect_scene is not None and not isinstance(expect_scene, SceneSpec):
+        raise TypeError(f"expect_scene must be a SceneSpec or None, got {type(expect_scene).__name__}")
     meta = load_dataset_metadata(path)
+    where = str(path)
     if expect_scene is not None and SceneSpec.from_dict(meta["scene"]) != expect_scene:
-        raise ValueError(f"dataset at {str(path)!r} was collected in another scene than expect_scene")
+        raise ValueError(f"dataset at {where!r} was collected in another scene than expect_scene")
     if expect_start_positions is not None and tuple(meta["start_positions"]) != check_start_positions(expect_start_positions):
         raise ValueError(
-            f"dataset at {str(path)!r} has start positions {meta['start_positions']}, expected {list(check_start_positions(expect_start_positions))}"
+            f"dataset at {where!r} has start positions {meta['start_positions']}, expected {list(check_start_positions(expect_start_positions))}"
         )
-    try:
-        data = TensorDict.load_memmap(Path(path) / "data").to_tensordict()
-    except Exception as e:  # noqa: BLE001 - any failure to read the arrays means corruption
-        raise ValueError(f"dataset at {str(path)!r} is corrupt: its data cannot be read ({type(e).__name__}: {e})") from None
-    lost = sorted(set(meta["keys"]) - set(_leaf_keys(data)))
-    if lost:
-        raise ValueError(f"dataset at {str(path)!r} is corrupt: entries {lost} are missing from its data")
-    expected = (meta["n"], meta["episode_steps"])
-    if tuple(data.batch_size) != expected or len(meta["positions"]) != meta["n"]:
-        raise ValueError(f"dataset at {str(path)!r} is corrupt: data has batch size {tuple(data.batch_size)}, metadata says {expected}")
-    for key in OBSERVATION_KEYS:
-        value = data.get(("next", key), None)
-        if value is None:
-            raise ValueError(f"dataset at {str(path)!r} is corrupt: key ('next', {key!r}) is missing")
-        if not torch.isfinite(value).all():
-            raise ValueError(f"dataset at {str(path)!r} is corrupt: ('next', {key!r}) holds NaN or inf")
-    return data
+    sizes = _check_files(Path(path), meta, where)
+    tree: dict = {}
+    for key, spec in meta["entries"].items():
+        buf = bytearray(sizes[key])
+        with open(Path(path) / "data" / f"{key}.memmap", "rb") as f:
+            if f.readinto(buf) != len(buf) or f.read(1):
+                raise ValueError(f"dataset at {where!r} is corrupt: data/{key}.memmap changed size while it was read")
+        if verify and hashlib.sha256(buf).hexdigest() != spec["sha256"]:
+            raise ValueError(f"dataset at {where!r} is corrupt: data/{key}.memmap does not match its checksum "
+                             "(pass verify=False to load it anyway)")
+        dtype = _DTYPES[spec["dtype"]]
+        value = torch.frombuffer(buf, dtype=dtype) if buf else torch.empty(0, dtype=dtype)
+        value = value.reshape(spec["shape"])
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            raise ValueError(f"dataset at {where!r} is corrupt: entry {key!r} holds NaN or inf")
+        node = tree
+        *parents, leaf = key.split("/")
+        for p in parents:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"dataset at {where!r} is corrupt: entry {key!r} lies under another entry")
+        if leaf in node:
+            raise ValueError(f"dataset at {where!r} is corrupt: entry {key!r} is also a folder")
+        node[leaf] = value
+    return TensorDict(tree, batch_size=[meta["n"], meta["episode_steps"]], names=_BATCH_NAMES)

@@ -20,8 +20,37 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 __all__ = ["ARM_JOINTS", "ArmSpec", "PolyflapSpec", "SceneSpec", "build_mjcf"]
+
+
+def _number(owner: str, name: str, value: object, what: str = "a finite number") -> float:
+    """``value`` as a float if it is a finite real number (not a bool or a string), else a ValueError naming it."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        raise ValueError(f"{owner}.{name} must be {what}, got {value!r}")
+    return float(value)
+
+
+def _positive(owner: str, name: str, value: object) -> None:
+    if _number(owner, name, value, "a finite number > 0") <= 0:
+        raise ValueError(f"{owner}.{name} must be a finite number > 0, got {value!r}")
+
+
+def _friction(owner: str, name: str, value: object) -> None:
+    if not 0.0 < _number(owner, name, value, "a number in (0, 2]") <= 2.0:
+        raise ValueError(f"{owner}.{name} must lie in (0, 2], got {value!r}")
+
+
+def _from_fields(cls: type, d: object, where: str) -> dict:
+    """The fields of dataclass ``cls`` from a dict with exactly those keys (for :meth:`SceneSpec.from_dict`)."""
+    names = [f.name for f in dataclasses.fields(cls)]
+    if not isinstance(d, dict):
+        raise ValueError(f"{where} must be a dict with the fields {names}, got {type(d).__name__}")
+    missing, unknown = [k for k in names if k not in d], sorted(map(str, set(d) - set(names)))
+    if missing or unknown:
+        raise ValueError(f"{where} must have exactly the fields {names}: missing {missing}, unknown {unknown}")
+    return dict(d)
 
 # The arm's joints, base to finger; actuator k drives joint k.
 ARM_JOINTS: tuple[str, ...] = ("j1_base_yaw", "j2_shoulder", "j3_elbow", "j4_wrist_pitch", "j5_wrist_roll", "j6_finger")
@@ -59,19 +88,20 @@ class PolyflapSpec:
 
     def __post_init__(self) -> None:
         for name in ("lying_length", "standing_height", "width", "thickness", "mass"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"PolyflapSpec.{name} must be a finite number > 0, got {value!r}")
-        if not 20.0 < self.fold_angle_deg < 160.0:
+            _positive("PolyflapSpec", name, getattr(self, name))
+        if not 20.0 < _number("PolyflapSpec", "fold_angle_deg", self.fold_angle_deg, "a number in (20, 160) degrees") < 160.0:
             raise ValueError(
                 f"PolyflapSpec.fold_angle_deg must lie in (20, 160) degrees, got {self.fold_angle_deg!r}"
             )
-        if not (math.isfinite(self.friction) and 0.0 < self.friction <= 2.0):
-            raise ValueError(f"PolyflapSpec.friction must lie in (0, 2], got {self.friction!r}")
+        _friction("PolyflapSpec", "friction", self.friction)
         if self.thickness >= 0.25 * min(self.lying_length, self.standing_height, self.width):
             raise ValueError("PolyflapSpec.thickness must be under a quarter of every flap dimension")
-        if len(self.position) != 3 or not all(math.isfinite(v) for v in self.position):
-            raise ValueError(f"PolyflapSpec.position must be 3 finite numbers, got {self.position!r}")
+        pos = self.position
+        if (not isinstance(pos, (tuple, list)) or len(pos) != 3
+                or not all(not isinstance(v, bool) and isinstance(v, numbers.Real) and math.isfinite(v) for v in pos)):
+            raise ValueError(f"PolyflapSpec.position must be 3 finite numbers (x, y, z in m), got {pos!r}")
+        object.__setattr__(self, "position", tuple(float(v) for v in pos))
+        _number("PolyflapSpec", "yaw_deg", self.yaw_deg)
 
     @property
     def standing_centre_local(self) -> tuple[float, float, float]:
@@ -127,6 +157,24 @@ class ArmSpec:
     )
     kp: float = 300.0
 
+    def __post_init__(self) -> None:
+        for name in ("base_height", "upper_arm", "forearm", "wrist", "finger", "fingertip_radius", "kp"):
+            _positive("ArmSpec", name, getattr(self, name))
+        _friction("ArmSpec", "fingertip_friction", self.fingertip_friction)
+        if self.fingertip_radius >= self.finger:
+            raise ValueError(f"ArmSpec.fingertip_radius must be under ArmSpec.finger ({self.finger!r}), got {self.fingertip_radius!r}")
+        ranges = self.joint_ranges_deg
+        ok = isinstance(ranges, (tuple, list)) and len(ranges) == len(ARM_JOINTS) and all(
+            isinstance(r, (tuple, list)) and len(r) == 2
+            and all(not isinstance(v, bool) and isinstance(v, numbers.Real) and math.isfinite(v) for v in r)
+            and r[0] < r[1] for r in ranges
+        )
+        if not ok:
+            raise ValueError(
+                f"ArmSpec.joint_ranges_deg must be {len(ARM_JOINTS)} pairs (low, high) of finite degrees with low < high, got {ranges!r}"
+            )
+        object.__setattr__(self, "joint_ranges_deg", tuple((float(lo), float(hi)) for lo, hi in ranges))
+
 
 @dataclasses.dataclass(frozen=True)
 class SceneSpec:
@@ -147,10 +195,14 @@ class SceneSpec:
     physics_timestep: float = 1.0 / 1200.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.table_friction) and 0.0 < self.table_friction <= 2.0):
-            raise ValueError(f"SceneSpec.table_friction must lie in (0, 2], got {self.table_friction!r}")
-        ratio = (1.0 / 30.0) / self.physics_timestep
-        if not (self.physics_timestep > 0 and abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1):
+        if not isinstance(self.polyflap, PolyflapSpec):
+            raise ValueError(f"SceneSpec.polyflap must be a PolyflapSpec, got {type(self.polyflap).__name__}")
+        if not isinstance(self.arm, ArmSpec):
+            raise ValueError(f"SceneSpec.arm must be an ArmSpec, got {type(self.arm).__name__}")
+        _friction("SceneSpec", "table_friction", self.table_friction)
+        step = _number("SceneSpec", "physics_timestep", self.physics_timestep, "a number of seconds > 0 dividing 1/30 s")
+        ratio = (1.0 / 30.0) / step if step > 0 else 0.0
+        if not (step > 0 and abs(ratio - round(ratio)) < 1e-6 and 1 <= round(ratio) <= 100_000):
             raise ValueError(
                 f"SceneSpec.physics_timestep must divide 1/30 s a whole number of times, got {self.physics_timestep!r}"
             )
@@ -161,17 +213,27 @@ class SceneSpec:
 
     @classmethod
     def from_dict(cls, d: dict) -> SceneSpec:
-        """Inverse of :meth:`to_dict`."""
-        poly = dict(d["polyflap"])
-        poly["position"] = tuple(poly["position"])
-        arm = dict(d["arm"])
-        arm["joint_ranges_deg"] = tuple(tuple(r) for r in arm["joint_ranges_deg"])
-        return cls(
-            polyflap=PolyflapSpec(**poly),
-            arm=ArmSpec(**arm),
-            table_friction=d["table_friction"],
-            physics_timestep=d["physics_timestep"],
-        )
+        """Inverse of :meth:`to_dict`; every field is checked, and a bad one named.
+
+        Raises:
+            ValueError: a missing, unknown or malformed field.
+
+        Examples:
+            >>> SceneSpec.from_dict(SceneSpec().to_dict()) == SceneSpec()
+            True
+        """
+        top = _from_fields(cls, d, "scene")
+        poly = _from_fields(PolyflapSpec, top["polyflap"], "scene.polyflap")
+        if isinstance(poly["position"], list):
+            poly["position"] = tuple(poly["position"])
+        arm = _from_fields(ArmSpec, top["arm"], "scene.arm")
+        if isinstance(arm["joint_ranges_deg"], list):
+            arm["joint_ranges_deg"] = tuple(tuple(r) if isinstance(r, list) else r for r in arm["joint_ranges_deg"])
+        try:
+            return cls(polyflap=PolyflapSpec(**poly), arm=ArmSpec(**arm),
+                       table_friction=top["table_friction"], physics_timestep=top["physics_timestep"])
+        except ValueError as e:
+            raise ValueError(f"scene: {e}") from None
 
 
 def _f(*values: float) -> str:

@@ -90,7 +90,7 @@ def test_corrupt_or_mismatched_datasets_fail_clearly(dataset, tmp_path):
     meta = json.loads((wrong_n / "metadata.json").read_text())
     meta["n"] = 7
     (wrong_n / "metadata.json").write_text(json.dumps(meta))
-    with pytest.raises(ValueError, match="batch size"):
+    with pytest.raises(ValueError, match="field positions"):
         load_dataset(wrong_n)
     missing_data = _copy(out, tmp_path / "missing_data")
     victim = next(p for p in (missing_data / "data").rglob("*.memmap"))

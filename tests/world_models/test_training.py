@@ -120,7 +120,7 @@ def test_checkpoint_round_trip_and_errors(tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="not a readable checkpoint"):
+    with pytest.raises(ValueError, match="not a curio tensor file"):
         load_checkpoint(bad)
     torch.save({"format": "other"}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="is not a"):
