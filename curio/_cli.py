@@ -14,7 +14,7 @@ import types
 import typing
 from collections.abc import Sequence
 
-__all__ = ["field_docs", "parse_config"]
+__all__ = ["field_docs", "parse_config", "given_fields"]
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -65,10 +65,10 @@ def _inner(tp):
     return tp
 
 
-def parse_config(cls: type, argv: Sequence[str] | None = None, description: str | None = None):
-    """Build an instance of the dataclass ``cls`` from command-line arguments."""
+def _parser(cls: type, description: str | None, suppress: bool) -> argparse.ArgumentParser:
     docs = field_docs(cls)
-    parser = argparse.ArgumentParser(description=description or (cls.__doc__ or "").split("\n")[0])
+    parser = argparse.ArgumentParser(description=description or (cls.__doc__ or "").split("\n")[0],
+                                     argument_default=argparse.SUPPRESS if suppress else None, allow_abbrev=False)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         flag = "--" + f.name.replace("_", "-")
@@ -76,14 +76,49 @@ def parse_config(cls: type, argv: Sequence[str] | None = None, description: str 
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
         help_text = f"{docs.get(f.name, '')} (default: {default})"
         origin = typing.get_origin(_inner(tp))
+        kw = {} if suppress else {"default": default}
         if tp is bool:
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default, help=help_text)
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, help=help_text, **kw)
         elif origin in (list, tuple, Sequence):
             elem = typing.get_args(_inner(tp))[0]
-            parser.add_argument(flag, nargs="+", type=elem, default=default, help=help_text)
+            parser.add_argument(flag, nargs="+", type=_strict(elem), help=help_text, **kw)
         else:
-            parser.add_argument(flag, type=_inner(tp), default=default, help=help_text)
-    ns = parser.parse_args(argv)
+            parser.add_argument(flag, type=_strict(_inner(tp)), help=help_text, **kw)
+    return parser
+
+
+def _strict(tp):
+    """argparse's converter for ``tp``: ``int`` refuses "1.5" and "nan"-like text, ``float`` refuses nan/inf."""
+    if tp is float:
+        def to_float(text: str) -> float:
+            value = float(text)
+            if value != value or value in (float("inf"), float("-inf")):
+                raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+            return value
+
+        to_float.__name__ = "float"
+        return to_float
+    return tp
+
+
+def given_fields(cls: type, argv: Sequence[str] | None) -> set[str]:
+    """The fields of ``cls`` whose flags ``argv`` names (given explicitly, whatever their value).
+
+    Examples:
+        >>> @dataclasses.dataclass
+        ... class C:
+        ...     n: int = 1
+        ...     m: int = 2
+        >>> given_fields(C, ["--m", "2"])
+        {'m'}
+    """
+    return set(vars(_parser(cls, None, suppress=True).parse_args(argv)))
+
+
+def parse_config(cls: type, argv: Sequence[str] | None = None, description: str | None = None):
+    """Build an instance of the dataclass ``cls`` from command-line arguments."""
+    hints = typing.get_type_hints(cls)
+    ns = _parser(cls, description, suppress=False).parse_args(argv)
     values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(cls)}
     for f in dataclasses.fields(cls):
         if typing.get_origin(_inner(hints[f.name])) is tuple and values[f.name] is not None:

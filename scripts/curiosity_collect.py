@@ -7,7 +7,11 @@ fig6_region_frequency.png, fig7_region_progress.png, partition.png,
 fig8_flip_ensemble.png, fig9_slide_ensemble.png, the held-out pushes
 (heldout/), and per seed D_0 (seed_k/d0), the offline model and each loop's
 pushes and final state. A killed run goes
-on where it stopped with --resume OUT.
+on where it stopped with --resume OUT, wherever OUT was moved or copied; with
+--resume only --progress/--no-progress and --workers may be given (the other
+settings are the run's own, in OUT/config.json). A folder that holds a run is
+never replaced without --overwrite, and --overwrite replaces only a run folder
+that curio wrote.
 
     python scripts/curiosity_collect.py --out runs/curiosity
     python scripts/curiosity_collect.py --resume runs/curiosity
@@ -18,8 +22,9 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-from curio._cli import parse_config
+from curio._cli import given_fields, parse_config
 from curio.intrinsic import CuriosityConfig, load_config, run_curiosity_experiment
+from curio.intrinsic._experiment import RESUME_FREE
 
 
 @dataclasses.dataclass
@@ -28,23 +33,39 @@ class CuriosityCollectConfig(CuriosityConfig):
 
     Attributes:
         resume: continue the experiment in this folder with its saved settings
-            (the other flags are ignored).
+            (only --progress/--no-progress and --workers may be given with it).
+        overwrite: replace the curiosity run in OUT (only a run folder that curio wrote).
     """
 
     resume: str | None = None
+    overwrite: bool = False
 
 
 def main(argv: list[str] | None = None) -> None:
-    cli = parse_config(CuriosityCollectConfig, argv, description=__doc__.split("\n")[0])
-    fields = {f.name for f in dataclasses.fields(CuriosityConfig)}
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        if cli.resume:
+        cli = parse_config(CuriosityCollectConfig, argv, description=__doc__.split("\n")[0])
+    except (TypeError, ValueError) as e:
+        sys.exit(f"curiosity_collect.py: error: {e}")
+    fields = {f.name for f in dataclasses.fields(CuriosityConfig)}
+    free = {name for name in RESUME_FREE if name in fields and name != "out"}
+    try:
+        if cli.resume is not None:
+            refused = sorted(given_fields(CuriosityCollectConfig, argv) - free - {"resume"})
+            if refused:
+                flags = ", ".join("--" + name.replace("_", "-") for name in refused)
+                allowed = ", ".join("--" + name.replace("_", "-") for name in sorted(free))
+                raise ValueError(f"{flags} cannot be given with --resume: a run keeps the settings in its config.json "
+                                 f"(only {allowed} may differ on resume)")
             cfg = load_config(cli.resume)
-            cfg.progress = cli.progress
+            for name in free:
+                setattr(cfg, name, getattr(cli, name))
+            cfg.__post_init__()
+            run_curiosity_experiment(cfg, resume=True)
         else:
             cfg = CuriosityConfig(**{k: v for k, v in dataclasses.asdict(cli).items() if k in fields})
-        run_curiosity_experiment(cfg)
-    except (FileNotFoundError, ValueError) as e:
+            run_curiosity_experiment(cfg, overwrite=cli.overwrite)
+    except (FileNotFoundError, FileExistsError, ValueError, TypeError) as e:
         sys.exit(f"curiosity_collect.py: error: {e}")
 
 

@@ -7,12 +7,12 @@ Rendering uses MuJoCo's offscreen context; on a machine without a display set
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
+from curio._io import atomic_write
 from curio.envs._commands import command_to_action
 from curio.envs._scene import SceneSpec
 from curio.envs.push import EPISODE_STEPS, load
@@ -53,6 +53,9 @@ def render_push(
     """
     if not isinstance(frames, int) or frames < 2:
         raise ValueError(f"frames must be an integer >= 2, got {frames!r}")
+    for name, value, top in (("width", width, 640), ("height", height, 480)):
+        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= top:
+            raise ValueError(f"{name} must be an int in 1..{top} (the scene's offscreen buffer), got {value!r}")
     if camera not in ("side", "overview"):
         raise ValueError(f"camera must be 'side' or 'overview', got {camera!r}")
     env = load(scene=scene)
@@ -76,21 +79,19 @@ def save_frames(frames: np.ndarray, out: str | os.PathLike, *, gif_ms: int = 120
     suffix = out.suffix.lower()
     if suffix not in (".png", ".gif"):
         raise ValueError(f"out must end in .png or .gif, got {str(out)!r}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=suffix, dir=out.parent)
-    os.close(fd)
-    try:
+    frames = np.asarray(frames)
+    if frames.ndim != 4 or frames.shape[0] < 1 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+        raise ValueError(f"frames must be uint8 [F, H, W, 3] with F >= 1, got {frames.dtype} {frames.shape}")
+
+    def write(tmp: str) -> None:
         if suffix == ".png":
             gap = np.full((frames.shape[1], 4, 3), 255, np.uint8)
             parts = []
             for f in frames:
                 parts += [f, gap]
-            Image.fromarray(np.concatenate(parts[:-1], axis=1)).save(tmp)
+            Image.fromarray(np.concatenate(parts[:-1], axis=1)).save(tmp, format="PNG")
         else:
             images = [Image.fromarray(f) for f in frames]
-            images[0].save(tmp, save_all=True, append_images=images[1:], duration=gif_ms, loop=0)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
+            images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=gif_ms, loop=0)
+
+    return atomic_write(out, write)

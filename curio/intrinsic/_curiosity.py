@@ -79,9 +79,11 @@ class PushCommandSpace:
 
     def encode(self, position: int, theta_deg: float) -> Tensor:
         """The command vector [4] of (start position, theta in degrees)."""
-        if position not in self.start_positions:
-            raise ValueError(f"position must be one of {list(self.start_positions)}, got {position!r}")
+        if isinstance(position, bool) or not isinstance(position, int) or position not in self.start_positions:
+            raise ValueError(f"position must be one of {list(self.start_positions)} (an int), got {position!r}")
         i = self.start_positions.index(position)
+        theta = command_to_action(position, theta_deg, self.start_positions)  # checks theta_deg
+        del theta
         return torch.cat([self.points[i], torch.tensor([math.radians(float(theta_deg))], dtype=torch.float64)])
 
     def decode(self, command: Tensor) -> tuple[int, float]:
@@ -470,25 +472,65 @@ class RegionLearner:
         })
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a :meth:`state_dict` (into a learner built with the same model config and options)."""
-        if state.get("version") != 1:
-            raise ValueError(f"state must be a RegionLearner state_dict (version 1), got version {state.get('version')!r}")
+        """Restore a :meth:`state_dict` (into a learner built with the same model config and options).
+
+        The state is checked before anything changes: a malformed one raises
+        ``ValueError`` and leaves the learner as it was.
+        """
+        if not isinstance(state, dict) or state.get("version") != 1:
+            got = state.get("version") if isinstance(state, dict) else type(state).__name__
+            raise ValueError(f"state must be a RegionLearner state_dict (version 1), got {got!r}")
+        missing = sorted({"options", "iac", "generator", "models", "optimizers", "buffers", "pending", "pending_random",
+                          "history"} - set(state))
+        if missing:
+            raise ValueError(f"state lacks the entries {missing}")
         if state["options"] != dataclasses.asdict(self.options):
             raise ValueError("state was saved with other LearnerOptions than this learner's")
+        models, opts, bufs = state["models"], state["optimizers"], state["buffers"]
+        if not (isinstance(models, dict) and isinstance(opts, dict) and isinstance(bufs, dict)
+                and set(models) == set(opts) == set(bufs) and models
+                and all(isinstance(k, int) and not isinstance(k, bool) for k in models)):
+            raise ValueError("state's models, optimizers and buffers must be dicts over the same region ids")
+        pending = state["pending"]
+        if pending is not None and (not isinstance(pending, Tensor) or pending.shape != (self.space.dim,)
+                                    or not torch.isfinite(pending).all()):
+            raise ValueError(f"state's pending command must be None or a finite tensor [{self.space.dim}]")
+        if state["pending_random"] not in (None, True, False) or not isinstance(state["history"], list):
+            raise ValueError("state's pending_random must be None or a bool and its history a list")
+        iac = IAC(self.space.low, self.space.high, kappa=self.iac.options.kappa, tau=self.iac.options.tau,
+                  theta=self.iac.options.theta, epsilon=self.iac.options.epsilon,
+                  n_candidates=self.iac.options.n_candidates, seed=0, candidate_sampler=self.space.sampler)
+        iac.load_state_dict(state["iac"])
+        if sorted(r.id for r in iac.regions) != sorted(models):
+            raise ValueError(f"state's region models {sorted(models)} are not its interest model's regions {[r.id for r in iac.regions]}")
+        generator = torch.Generator()
+        template = next(iter(self.models.values()))
+        new_models, new_opts, new_bufs = {}, {}, {}
+        try:
+            generator.set_state(state["generator"])
+            for k, sd in models.items():
+                model = template.clone()
+                own = model.state_dict()
+                if not isinstance(sd, dict) or set(sd) != set(own) or any(
+                    not isinstance(sd[n], Tensor) or sd[n].shape != v.shape or sd[n].dtype != v.dtype
+                    or (v.is_floating_point() and not torch.isfinite(sd[n]).all()) for n, v in own.items()
+                ):
+                    raise ValueError(f"region {k}'s model state does not fit the model (names, shapes, dtypes, finite)")
+                model.load_state_dict(sd)
+                opt = make_optimizer(model, self.train_config)
+                opt.load_state_dict(opts[k])
+                buffer = _make_buffer(self.options.buffer_capacity)
+                if bufs[k] is not None:
+                    if not isinstance(bufs[k], TensorDictBase) or bufs[k].batch_dims != 2:
+                        raise ValueError(f"region {k}'s buffer must be None or pushes [n, T]")
+                    buffer.extend(bufs[k])
+                new_models[k], new_opts[k], new_bufs[k] = model, opt, buffer
+        except (TypeError, KeyError, RuntimeError, AttributeError, IndexError) as e:
+            raise ValueError(f"state is malformed ({type(e).__name__}: {e})") from None
         self.iac.load_state_dict(state["iac"])
         self.generator.set_state(state["generator"])
-        template = next(iter(self.models.values()))
-        self.models, self.optimizers, self.buffers = {}, {}, {}
-        for k, sd in state["models"].items():
-            model = template.clone()
-            model.load_state_dict(sd)
-            opt = make_optimizer(model, self.train_config)
-            opt.load_state_dict(state["optimizers"][k])
-            buffer = _make_buffer(self.options.buffer_capacity)
-            if state["buffers"][k] is not None:
-                buffer.extend(state["buffers"][k])
-            self.models[k], self.optimizers[k], self.buffers[k] = model, opt, buffer
-        self.pending, self.pending_random = state["pending"], state["pending_random"]
+        self.models, self.optimizers, self.buffers = new_models, new_opts, new_bufs
+        self.pending, self.pending_random = pending, state["pending_random"]
         self.history = copy.deepcopy(state["history"])
 
 

@@ -18,13 +18,24 @@ over all positions (the same for every machine, so the comparison is fair).
 
 Each loop checkpoints its whole state every few pushes; ``resume`` continues a
 killed run to the same result as an uninterrupted one.
+
+A run folder means what it says: ``config.json`` holds the settings that
+shape the results (not the folder, the progress bar, the workers), so a run
+resumes wherever its folder was copied. Every file the run reuses is checked
+to be its own: the datasets' metadata (size, seed, start positions, scene),
+and the offline models and loop states, which record a digest of the run's
+settings, the method, the seed and the model they started from. Loop states
+and results are curio tensor files (:mod:`curio._tensorfile`): tensors and
+JSON, no pickle.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import json
+import math
 import os
 import time
 from collections.abc import Sequence
@@ -36,9 +47,11 @@ from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 import curio
-from curio._io import atomic_torch_save, atomic_write_text
+from curio._io import atomic_write_text, clean_leftovers, replace_dir, temp_path
 from curio._parallel import imap_unordered
-from curio.envs import EPISODE_STEPS, collect_dataset, load_dataset, make_push_env
+from curio._tensorfile import load_tensors, save_tensors
+from curio.envs import EPISODE_STEPS, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
+from curio.envs import load_dataset_metadata
 from curio.intrinsic._curiosity import CuriosityPolicy, LearnerOptions, PushCommandSpace, RegionLearner
 from curio.world_models import (
     LSTMWorldModel,
@@ -50,8 +63,14 @@ from curio.world_models import (
     sequence_errors,
 )
 
-__all__ = ["METHODS", "D0_POSITIONS", "CuriosityConfig", "run_loop", "run_curiosity_experiment", "load_config",
-           "restore_learner", "format_table"]
+__all__ = ["METHODS", "D0_POSITIONS", "RESUME_FREE", "RUN_FORMAT", "CuriosityConfig", "run_loop", "run_curiosity_experiment",
+           "load_config", "restore_learner", "format_table"]
+
+RUN_FORMAT = "curio.curiosity_run"
+_RUN_VERSION = 1
+# Settings that cannot change a run's results: they are not stored, may differ on resume.
+RESUME_FREE: tuple[str, ...] = ("out", "progress", "workers", "device")
+_CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_loop_result"
 
 METHODS: tuple[str, ...] = ("active", "random", "random_regions")
 # D_0's start positions: the front ones and the back-up ones, so that the
@@ -122,17 +141,67 @@ class CuriosityConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
+        def fail(name: str, what: str) -> ValueError:
+            return ValueError(f"CuriosityConfig.{name} must be {what}, got {getattr(self, name)!r}")
+
+        def is_int(v: Any) -> bool:
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        def is_num(v: Any) -> bool:
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        if not isinstance(self.out, (str, os.PathLike)) or not str(self.out):
+            raise fail("out", "a folder path")
+        if isinstance(self.methods, str) or not isinstance(self.methods, (tuple, list)):
+            raise fail("methods", f"a non-empty subset of {list(METHODS)}")
         bad = [m for m in self.methods if m not in METHODS]
-        if bad or not self.methods:
+        if bad or not self.methods or len(set(self.methods)) != len(self.methods):
             raise ValueError(f"methods must be a non-empty subset of {list(METHODS)}, got {list(self.methods)}")
-        for name in ("seeds", "d0_size", "iterations", "test_size", "checkpoint_every"):
+        for name in ("seeds", "d0_size", "iterations", "test_size", "checkpoint_every", "kappa", "n_candidates",
+                     "updates_per_push", "batch_size", "offline_max_epochs"):
             v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
+            if not is_int(v) or v < 1:
                 raise ValueError(f"CuriosityConfig.{name} must be a positive int, got {v!r}")
         if self.d0_size < 4:
             raise ValueError(f"CuriosityConfig.d0_size must be >= 4 (a tenth is held out for early stopping), got {self.d0_size}")
-        self.d0_positions = tuple(int(p) for p in self.d0_positions)
+        if self.kappa < 2:
+            raise fail("kappa", "an int >= 2")
+        if not is_int(self.consolidate_epochs) or self.consolidate_epochs < 0:
+            raise fail("consolidate_epochs", "an int >= 0")
+        if not is_num(self.epsilon) or not 0.0 <= self.epsilon <= 1.0:
+            raise fail("epsilon", "a number in [0, 1]")
+        if not is_num(self.lr) or self.lr <= 0:
+            raise fail("lr", "a finite number > 0")
+        if self.consolidate_lr is not None and (not is_num(self.consolidate_lr) or self.consolidate_lr <= 0):
+            raise fail("consolidate_lr", "None or a finite number > 0")
+        if self.consolidate_lr_decay is not None and (not is_num(self.consolidate_lr_decay) or not 0 < self.consolidate_lr_decay <= 1):
+            raise fail("consolidate_lr_decay", "None or a number in (0, 1]")
+        if not is_num(self.consolidate_holdout) or not 0.0 <= self.consolidate_holdout < 1.0:
+            raise fail("consolidate_holdout", "a number in [0, 1)")
+        if self.error_timing not in ("before", "after"):
+            raise fail("error_timing", "'before' or 'after'")
+        for name in ("replay_d0", "progress"):
+            if not isinstance(getattr(self, name), bool):
+                raise fail(name, "a bool")
+        if self.workers is not None and (not is_int(self.workers) or self.workers < 1):
+            raise fail("workers", "None (all cores) or an int >= 1")
+        if self.offline is not None and (not isinstance(self.offline, str) or not self.offline):
+            raise fail("offline", "None or the path of a world-model checkpoint")
+        try:
+            self.d0_positions = tuple(int(p) for p in check_start_positions(self.d0_positions))
+        except ValueError as e:
+            raise ValueError(f"CuriosityConfig.d0_positions: {e}") from None
+        if len(self.d0_positions) != len(set(self.d0_positions)):
+            raise fail("d0_positions", "distinct start positions")
         self.methods = tuple(self.methods)
+
+    def stored(self) -> dict[str, Any]:
+        """The settings that shape the results (what ``config.json`` holds): all but :data:`RESUME_FREE`."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k not in RESUME_FREE}
+
+    def digest(self) -> str:
+        """SHA-256 of :meth:`stored`, recorded in every file the run writes."""
+        return hashlib.sha256(json.dumps(self.stored(), sort_keys=True).encode()).hexdigest()
 
     def learner_options(self, method: str) -> LearnerOptions:
         """The learner of a loop: the active one, or a random baseline."""
@@ -146,21 +215,76 @@ class CuriosityConfig:
         )
 
 
+def _read_run(out: Path) -> dict[str, Any] | None:
+    """The run description in ``out/config.json`` if curio wrote it, else None."""
+    path = out / "config.json"
+    try:
+        if not path.is_file() or path.stat().st_size > 2**20:
+            return None
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(d, dict) or d.get("format") != RUN_FORMAT:
+        return None
+    return d
+
+
 def load_config(out: str | os.PathLike) -> CuriosityConfig:
-    """The config saved in an experiment folder (for ``--resume``)."""
+    """The config saved in an experiment folder (for ``--resume``), with ``out`` set to that folder.
+
+    The folder may have been moved or copied: the config never names it.
+
+    Raises:
+        FileNotFoundError: no experiment at ``out`` (config.json missing).
+        ValueError: config.json is not a curiosity run's, or a setting in it is malformed (named).
+    """
+    if not isinstance(out, (str, os.PathLike)):
+        raise TypeError(f"out must be a folder path, got {type(out).__name__}")
     path = Path(out) / "config.json"
     if not path.is_file():
         raise FileNotFoundError(f"no experiment to resume at out={str(out)!r} (config.json missing)")
-    d = json.loads(path.read_text())
-    d = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-    return CuriosityConfig(**d)
+    d = _read_run(Path(out))
+    if d is None:
+        raise ValueError(f"{str(path)!r} is not the config of a curio curiosity run (format {RUN_FORMAT!r})")
+    if d.get("format_version") != _RUN_VERSION or not isinstance(d.get("config"), dict):
+        raise ValueError(f"{str(path)!r} has format_version {d.get('format_version')!r}; this curio reads {_RUN_VERSION}")
+    stored = d["config"]
+    fields = {f.name for f in dataclasses.fields(CuriosityConfig)} - set(RESUME_FREE)
+    unknown, missing = sorted(set(stored) - fields), sorted(fields - set(stored))
+    if unknown or missing:
+        raise ValueError(f"{str(path)!r} is corrupt: unknown settings {unknown}, missing settings {missing}")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()}
+    return CuriosityConfig(**values, out=str(out))
 
 
 # ---------------------------------------------------------------------------- data and offline machine
 def _dataset(path: Path, n: int, seed: int, positions: Sequence[int] | None, progress: bool, workers: int | None) -> TensorDictBase:
-    if path.exists():
-        return load_dataset(path)
-    return collect_dataset(n, seed=seed, out=path, start_positions=positions, progress=progress, num_workers=workers)
+    """The run's dataset at ``path``: collected, or loaded if it is there and is the one this run collects."""
+    if not os.path.lexists(path):
+        return collect_dataset(n, seed=seed, out=path, start_positions=positions, progress=progress, num_workers=workers)
+    meta = load_dataset_metadata(path)
+    want = {"n": n, "seed": seed, "start_positions": list(check_start_positions(positions))}
+    got = {k: meta[k] for k in want}
+    if got != want or SceneSpec.from_dict(meta["scene"]) != SceneSpec():
+        raise ValueError(f"{str(path)!r} is not this run's dataset: it holds {got} (or another scene), this run needs "
+                         f"{want}; it was not written by this run, so it is not reused (remove it, or start the run "
+                         "in another folder)")
+    return load_dataset(path)
+
+
+def _dataset_digest(path: Path) -> str:
+    entries = load_dataset_metadata(path)["entries"]
+    return hashlib.sha256(json.dumps({k: v["sha256"] for k, v in sorted(entries.items())}).encode()).hexdigest()
+
+
+def _model_digest(model: LSTMWorldModel) -> str:
+    """SHA-256 of a model's state (names, dtypes, shapes and bytes)."""
+    h = hashlib.sha256()
+    for k, v in sorted(model.state_dict().items()):
+        t = v.detach().cpu().contiguous()
+        h.update(f"{k}:{t.dtype}:{tuple(t.shape)};".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
 
 
 def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Path) -> list[LSTMWorldModel]:
@@ -171,8 +295,17 @@ def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Pa
     replaces the training by a given checkpoint.
     """
     paths = [out / f"seed_{s}" / "offline.pt" for s in range(len(d0s))]
+    owners = [{"seed": s, "d0_size": int(d0s[s].batch_size[0]), "run": cfg.digest(),
+               "d0": _dataset_digest(out / f"seed_{s}" / "d0")} for s in range(len(d0s))]
     if all(p.exists() for p in paths):
-        return [load_checkpoint(p) for p in paths]
+        models = []
+        for p, owner in zip(paths, owners):
+            model, extra = load_checkpoint(p, return_extra=True)
+            if extra != owner:
+                raise ValueError(f"{str(p)!r} is not this run's offline model (it was trained for another run, seed or "
+                                 "D_0), so it is not reused; remove it, or start the run in another folder")
+            models.append(model)
+        return models
     if cfg.offline is not None:
         models = [load_checkpoint(cfg.offline) for _ in d0s]
     else:
@@ -186,8 +319,8 @@ def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Pa
         stack = make_world_model(config, num_models=len(d0s), generator=g)
         fit(stack, train, test, config, generator=g, progress=cfg.progress)
         models = [stack.member(k) for k in range(len(d0s))]
-    for seed, (model, path) in enumerate(zip(models, paths)):
-        save_checkpoint(model, path, extra={"seed": seed, "d0_size": int(d0s[seed].batch_size[0])})
+    for model, path, owner in zip(models, paths, owners):
+        save_checkpoint(model, path, extra=owner)
     return models
 
 
@@ -229,19 +362,31 @@ def run_loop(
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+    if not isinstance(model, LSTMWorldModel):
+        raise TypeError(f"model must be an LSTMWorldModel, got {type(model).__name__}")
+    if not isinstance(cfg, CuriosityConfig):
+        raise TypeError(f"cfg must be a CuriosityConfig, got {type(cfg).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an int >= 0, got {seed!r}")
+    if stop_after is not None and (isinstance(stop_after, bool) or not isinstance(stop_after, int) or stop_after < 1):
+        raise ValueError(f"stop_after must be None or an int >= 1, got {stop_after!r}")
     folder = Path(folder)
     result_path, ckpt_path = folder / "result.pt", folder / "checkpoint.pt"
+    owner = {"run": cfg.digest(), "method": method, "seed": seed, "model": _model_digest(model)}
     if result_path.exists():
-        return torch.load(result_path, weights_only=False)
+        return _read_loop_file(result_path, _RESULT_KIND, owner, cfg)
     torch.set_num_threads(1)
     space = PushCommandSpace()
     learner = RegionLearner(model, space, cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
                             prior=d0, seed=1000 * seed + METHODS.index(method))
     pushes: list[TensorDictBase] = []
     if ckpt_path.exists():
-        ckpt = torch.load(ckpt_path, weights_only=False)
-        learner.load_state_dict(ckpt["learner"])
-        pushes = list(ckpt["pushes"].unbind(0)) if ckpt["pushes"] is not None else []
+        ckpt = _read_loop_file(ckpt_path, _CKPT_KIND, owner, cfg)
+        try:
+            learner.load_state_dict(ckpt["learner"])
+        except (ValueError, TypeError, KeyError, RuntimeError, AttributeError) as e:
+            raise ValueError(f"{str(ckpt_path)!r} is corrupt: its learner state does not load ({type(e).__name__}: {e})") from None
+        pushes = list(ckpt["pushes"].unbind(0))
     from torchrl.collectors import Collector
 
     remaining = cfg.iterations - len(pushes)
@@ -258,7 +403,8 @@ def run_loop(
                 bar.update(1)
                 done = len(pushes)
                 if done % cfg.checkpoint_every == 0 and done < cfg.iterations:
-                    atomic_torch_save({"learner": learner.state_dict(), "pushes": torch.stack(pushes)}, ckpt_path)
+                    save_tensors(ckpt_path, {"owner": owner, "learner": learner.state_dict(), "pushes": torch.stack(pushes)},
+                                 kind=_CKPT_KIND)
                 if stop_after is not None and done >= stop_after:
                     raise KeyboardInterrupt(f"stopped after {done} pushes")
         finally:
@@ -270,9 +416,34 @@ def run_loop(
     result = {"pushes": torch.stack(pushes), "learner": learner.state_dict(), "history": learner.history,
               "models_before_consolidation": before, "consolidation": consolidation,
               "consolidation_seconds": time.perf_counter() - start}
-    atomic_torch_save(result, result_path)
+    save_tensors(result_path, {"owner": owner, **result}, kind=_RESULT_KIND)
     ckpt_path.unlink(missing_ok=True)
     return result
+
+
+def _read_loop_file(path: Path, kind: str, owner: dict[str, Any], cfg: CuriosityConfig) -> dict[str, Any]:
+    """A loop's checkpoint or result, checked to be this loop's and well-formed (no pickle is ever read)."""
+    try:
+        state = load_tensors(path, kind=kind)
+    except ValueError as e:
+        raise ValueError(f"cannot resume from {str(path)!r}: {e}") from None
+    keys = {"owner", "learner", "pushes"} | ({"history", "models_before_consolidation", "consolidation",
+                                              "consolidation_seconds"} if kind == _RESULT_KIND else set())
+    if not isinstance(state, dict) or set(state) != keys:
+        raise ValueError(f"{str(path)!r} is corrupt: it holds {sorted(map(str, state)) if isinstance(state, dict) else type(state).__name__}")
+    if state["owner"] != owner:
+        raise ValueError(f"{str(path)!r} was written by another run (its settings, method, seed or offline model "
+                         "differ), so it is not reused; remove it, or start the run in another folder")
+    pushes = state["pushes"]
+    if (not isinstance(pushes, TensorDictBase) or pushes.batch_dims != 2 or pushes.batch_size[1] != EPISODE_STEPS
+            or not 1 <= pushes.batch_size[0] <= cfg.iterations):
+        raise ValueError(f"{str(path)!r} is corrupt: its pushes are not [k <= {cfg.iterations}, {EPISODE_STEPS}]")
+    if kind == _RESULT_KIND and pushes.batch_size[0] != cfg.iterations:
+        raise ValueError(f"{str(path)!r} is corrupt: a finished loop holds {cfg.iterations} pushes, not {pushes.batch_size[0]}")
+    if not isinstance(state["learner"], dict):
+        raise ValueError(f"{str(path)!r} is corrupt: its learner state is not a dict")
+    del state["owner"]
+    return state
 
 
 def _loop_job(args: tuple) -> tuple[str, int]:
@@ -287,7 +458,10 @@ def _loop_job(args: tuple) -> tuple[str, int]:
 def restore_learner(model: LSTMWorldModel, cfg: CuriosityConfig, method: str, state: dict) -> RegionLearner:
     """A :class:`RegionLearner` holding a loop's saved state."""
     learner = RegionLearner(model, PushCommandSpace(), cfg.learner_options(method), make_train_config("default", lr=cfg.lr))
-    learner.load_state_dict(state)
+    try:
+        learner.load_state_dict(state)
+    except (ValueError, TypeError, KeyError, RuntimeError, AttributeError) as e:
+        raise ValueError(f"a saved {method} learner state does not load ({type(e).__name__}: {e})") from None
     return learner
 
 
@@ -297,15 +471,63 @@ def _mean_std(values: Sequence[float]) -> tuple[float, float]:
     return float(t.mean()), float(t.std()) if len(values) > 1 else 0.0
 
 
-def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
-    """Run (or resume) the whole experiment; writes ``table1.json`` and the figures to ``cfg.out``."""
+def _start_run_folder(cfg: CuriosityConfig, resume: bool, overwrite: bool) -> Path:
+    """Make ``cfg.out`` this run's folder: new, resumed, or (``overwrite``) a curio run replaced, safe against a kill."""
     out = Path(cfg.out)
+    clean_leftovers(out)
+    desc = {"format": RUN_FORMAT, "format_version": _RUN_VERSION, "curio_version": curio.__version__, "config": cfg.stored()}
+    text = json.dumps(desc, indent=1)
+    existing = _read_run(out) if out.is_dir() else None
+    if resume:
+        if existing is None:
+            raise FileNotFoundError(f"no experiment to resume at out={str(out)!r} (config.json missing)")
+        if existing.get("config") != json.loads(json.dumps(cfg.stored())):
+            raise ValueError(f"out={str(out)!r} holds an experiment with another config than the one resumed")
+        return out
+    if os.path.lexists(out) and not (out.is_dir() and not out.is_symlink() and not any(out.iterdir())):
+        if existing is None:
+            raise FileExistsError(f"out={str(out)!r} exists and is not a curiosity run folder that curio wrote; "
+                                  "curio never removes it: choose another --out")
+        if not overwrite:
+            state = "finished" if (out / "table1.json").exists() else "unfinished"
+            raise FileExistsError(f"out={str(out)!r} holds a {state} curiosity run; continue it with --resume "
+                                  f"{str(out)!r}, or replace it with --overwrite")
+        tmp = temp_path(out)
+        tmp.mkdir()
+        try:
+            atomic_write_text(tmp / "config.json", text)
+            replace_dir(tmp, out)
+        except BaseException:
+            import shutil
+
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return out
     out.mkdir(parents=True, exist_ok=True)
-    cfg_json = json.dumps(dataclasses.asdict(cfg), indent=1)
-    config_path = out / "config.json"
-    if config_path.exists() and json.loads(config_path.read_text()) != json.loads(cfg_json):
-        raise ValueError(f"out={str(out)!r} holds an experiment with another config; use --resume or another --out")
-    atomic_write_text(config_path, cfg_json)
+    atomic_write_text(out / "config.json", text)
+    return out
+
+
+def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, overwrite: bool = False) -> dict[str, Any]:
+    """Run (or resume) the whole experiment; writes ``table1.json`` and the figures to ``cfg.out``.
+
+    Args:
+        cfg: the settings; ``cfg.out`` is the run folder.
+        resume: continue the run in ``cfg.out`` (its config must equal ``cfg``'s, see :func:`load_config`).
+        overwrite: replace a curio run already in ``cfg.out`` (never a folder curio did not write).
+
+    Raises:
+        FileExistsError: ``cfg.out`` holds a run (without ``resume`` or ``overwrite``) or a foreign folder.
+        FileNotFoundError: ``resume`` and no run in ``cfg.out``.
+        ValueError: a file in the folder is not this run's, or is corrupt.
+    """
+    if not isinstance(cfg, CuriosityConfig):
+        raise TypeError(f"cfg must be a CuriosityConfig, got {type(cfg).__name__}")
+    if not isinstance(resume, bool) or not isinstance(overwrite, bool):
+        raise TypeError(f"resume and overwrite must be bools, got {resume!r} and {overwrite!r}")
+    if resume and overwrite:
+        raise ValueError("resume and overwrite exclude each other")
+    out = _start_run_folder(cfg, resume, overwrite)
 
     data: dict[int, dict[str, TensorDictBase]] = {}
     # One held-out set for every seed and machine: uniformly random pushes over all 18 positions.
@@ -366,7 +588,7 @@ def run_curiosity_experiment(cfg: CuriosityConfig) -> dict[str, Any]:
             b = [r[name]["before_consolidation"] for r in per_seed]
             (bm, bs), (bhm, bhs) = _mean_std([x["avg_sse"] for x in b]), _mean_std([x["heldout_avg_sse"] for x in b])
             table[name]["before_consolidation"] = {"avg_sse": bm, "std": bs, "heldout_avg_sse": bhm, "heldout_std": bhs}
-    table["config"] = {**dataclasses.asdict(cfg), "curio_version": curio.__version__,
+    table["config"] = {**cfg.stored(), "curio_version": curio.__version__,
                        "test_set": "D_0 u D_1 of the active run (Table 1); heldout: uniform pushes over all 18 positions"}
     table["per_seed"] = per_seed
     atomic_write_text(out / "table1.json", json.dumps(table, indent=1))
