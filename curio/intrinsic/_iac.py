@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import abc
 import math
+import numbers
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -507,6 +508,8 @@ class IAC(InterestModel):
                 raise ValueError(f"{name} must be a 1-D torch.Tensor, got {type(t).__name__}")
             if t.ndim != 1 or t.numel() == 0:
                 raise ValueError(f"{name} must be a non-empty 1-D tensor [d], got shape {tuple(t.shape)}")
+            if t.dtype == torch.bool or t.is_complex():
+                raise ValueError(f"{name} must be a real tensor, got dtype {t.dtype}")
         if low.shape != high.shape:
             raise ValueError(
                 f"low and high must have the same shape [d], got {tuple(low.shape)} and {tuple(high.shape)}"
@@ -646,6 +649,8 @@ class IAC(InterestModel):
             raise ValueError(f"{name} must be a torch.Tensor [{self.dim}], got {type(command).__name__}")
         if command.shape != (self.dim,):
             raise ValueError(f"{name} must have shape [{self.dim}], got {tuple(command.shape)}")
+        if command.dtype == torch.bool or command.is_complex():
+            raise ValueError(f"{name} must be a real tensor, got dtype {command.dtype}")
         c = command.detach().to("cpu", self._low.dtype)
         if not torch.isfinite(c).all():
             raise ValueError(f"{name} must be finite, got {c.tolist()}")
@@ -713,6 +718,8 @@ class IAC(InterestModel):
         if not isinstance(commands, Tensor) or commands.ndim != 2 or commands.shape[1] != self.dim:
             shape = tuple(commands.shape) if isinstance(commands, Tensor) else type(commands).__name__
             raise ValueError(f"{name} must be a tensor [n, {self.dim}], got {shape}")
+        if commands.dtype == torch.bool or commands.is_complex():
+            raise ValueError(f"{name} must be a real tensor, got dtype {commands.dtype}")
         c = commands.detach().to("cpu", self._low.dtype)
         if not torch.isfinite(c).all():
             raise ValueError(f"{name} must be finite (no NaN or inf)")
@@ -781,6 +788,8 @@ class IAC(InterestModel):
             raise ValueError(f"outcome must be a torch.Tensor [..., k], got {type(outcome).__name__}")
         if outcome.ndim == 0 or outcome.numel() == 0:
             raise ValueError(f"outcome must be a non-empty tensor [..., k], got shape {tuple(outcome.shape)}")
+        if outcome.dtype == torch.bool or outcome.is_complex():
+            raise ValueError(f"outcome must be a real tensor, got dtype {outcome.dtype}")
         k = outcome.shape[-1]
         if self._outcome_dim is not None and k != self._outcome_dim:
             raise ValueError(
@@ -796,13 +805,17 @@ class IAC(InterestModel):
         if isinstance(error, Tensor):
             if error.numel() != 1:
                 raise ValueError(f"error must be a scalar, got a tensor of shape {tuple(error.shape)}")
+            if error.dtype == torch.bool or error.is_complex():
+                raise ValueError(f"error must be a real number, got a tensor of dtype {error.dtype}")
             value = float(error.detach().reshape(()).item())
-        elif isinstance(error, (int, float)) and not isinstance(error, bool):
+        elif isinstance(error, numbers.Real) and not isinstance(error, bool):
             value = float(error)
         else:
-            raise ValueError(f"error must be a finite number or a one-element tensor, got {error!r}")
+            raise ValueError(f"error must be a finite number >= 0 or a one-element tensor, got {error!r}")
         if not math.isfinite(value):
             raise ValueError(f"error must be finite, got {value}")
+        if value < 0:
+            raise ValueError(f"error must be >= 0 (a prediction error), got {value}")
         return value
 
     def update(self, command: Tensor, outcome: Tensor, error: float | Tensor) -> int:
@@ -974,10 +987,21 @@ class IAC(InterestModel):
                 for e in state["events"]
             ]
             gen_state = state["generator_state"]
-        except (KeyError, TypeError, AttributeError) as exc:
-            raise ValueError(f"state is missing or has malformed entries: {exc}") from exc
+            probe = torch.Generator()
+            probe.set_state(gen_state)
+        except (KeyError, TypeError, AttributeError, RuntimeError, IndexError) as exc:
+            raise ValueError(f"state is missing or has malformed entries: {exc}") from None
         if commands.shape != (len(errors), low.numel()) or len(outcomes) != len(errors):
             raise ValueError("state has inconsistent numbers of commands, outcomes and errors")
+        ids = [n.id for n in nodes]
+        if ids != list(range(len(nodes))) or not nodes or any(
+            (n.split is not None and not (0 <= n.split[0] < low.numel() and 0 < n.split[2] < len(nodes) and 0 < n.split[3] < len(nodes)))
+            or any(not 0 <= i < len(errors) for i in n.samples) or n.low.shape != low.shape or n.high.shape != low.shape
+            for n in nodes
+        ):
+            raise ValueError("state has a malformed region tree (ids, splits or sample ids out of range)")
+        if not all(math.isfinite(e) and e >= 0 for e in errors) or not torch.isfinite(commands).all():
+            raise ValueError("state holds non-finite commands or errors, or negative errors")
         self._gen.set_state(gen_state)
         self._options = options
         self._low, self._high = low, high
