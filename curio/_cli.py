@@ -14,7 +14,7 @@ import types
 import typing
 from collections.abc import Sequence
 
-__all__ = ["field_docs", "parse_config", "given_fields"]
+__all__ = ["field_docs", "parse_config", "given_fields", "check_fields"]
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -124,3 +124,50 @@ def parse_config(cls: type, argv: Sequence[str] | None = None, description: str 
         if typing.get_origin(_inner(hints[f.name])) is tuple and values[f.name] is not None:
             values[f.name] = tuple(values[f.name])
     return cls(**values)
+
+
+def check_fields(config: object, rules: dict[str, str]) -> None:
+    """Check fields of a script config by short rules; the error names the flag and what it accepts.
+
+    Rules: ``"int>=N"``, ``"num>0"``, ``"num>=0"``, ``"frac"`` (in (0, 1]), ``"bool"``, ``"str"``,
+    ``"choice:a|b"``; a leading ``"?"`` also accepts None.
+
+    Examples:
+        >>> @dataclasses.dataclass
+        ... class C:
+        ...     n: int = 0
+        >>> check_fields(C(), {"n": "int>=1"})
+        Traceback (most recent call last):
+        ...
+        ValueError: --n must be an int >= 1, got 0
+    """
+    import math
+
+    for name, rule in rules.items():
+        value = getattr(config, name)
+        flag = "--" + name.replace("_", "-")
+        if rule.startswith("?"):
+            if value is None:
+                continue
+            rule = rule[1:]
+        number = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        if rule.startswith("int>="):
+            low = int(rule[5:])
+            ok, what = isinstance(value, int) and not isinstance(value, bool) and value >= low, f"an int >= {low}"
+        elif rule == "num>0":
+            ok, what = number and value > 0, "a finite number > 0"
+        elif rule == "num>=0":
+            ok, what = number and value >= 0, "a finite number >= 0"
+        elif rule == "frac":
+            ok, what = number and 0 < value <= 1, "a number in (0, 1]"
+        elif rule == "bool":
+            ok, what = isinstance(value, bool), "a bool"
+        elif rule == "str":
+            ok, what = isinstance(value, str) and bool(value), "a non-empty string"
+        elif rule.startswith("choice:"):
+            choices = rule[7:].split("|")
+            ok, what = value in choices, f"one of {choices}"
+        else:
+            raise ValueError(f"unknown rule {rule!r}")
+        if not ok:
+            raise ValueError(f"{flag} must be {what}{' (or unset)' if rules[name].startswith('?') else ''}, got {value!r}")

@@ -34,6 +34,7 @@ __all__ = [
     "temp_path",
     "replace_dir",
     "clean_leftovers",
+    "fresh_dir",
 ]
 
 _LEFTOVER = re.compile(r"^\.(?P<target>.+)\.(?P<kind>tmp|old)-(?P<pid>\d+)-[0-9a-f]{8}(?:\..*)?$")
@@ -197,3 +198,58 @@ def replace_dir(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     os.rename(src, dst)
     _remove(old)
     return dst
+
+
+def fresh_dir(
+    out: str | os.PathLike,
+    marker: str,
+    content: Any,
+    *,
+    overwrite: bool,
+    ours: Callable[[Path], bool],
+    what: str,
+    hint: str = "",
+) -> Path:
+    """Make ``out`` an empty run folder holding only the JSON file ``marker``, replacing one of ours with ``overwrite``.
+
+    ``out`` may be missing or empty. A folder that ``ours(out)`` says curio
+    wrote is replaced only with ``overwrite``, by :func:`replace_dir` (at any
+    moment ``out`` holds the old run or the new one); any other folder or file
+    is never touched.
+
+    Raises:
+        FileExistsError: ``out`` holds a run (and not ``overwrite``) or something curio did not write.
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp()) / "run"
+        >>> ours = lambda p: (p / "run.json").is_file()
+        >>> sorted(p.name for p in fresh_dir(d, "run.json", {}, overwrite=False, ours=ours, what="run").iterdir())
+        ['run.json']
+        >>> fresh_dir(d, "run.json", {}, overwrite=False, ours=ours, what="run")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        FileExistsError: out='...' holds a run; pass --overwrite (overwrite=True) to replace it
+    """
+    out = Path(out)
+    clean_leftovers(out)
+    text = json.dumps(content, indent=1)
+    empty = out.is_dir() and not out.is_symlink() and not any(out.iterdir())
+    if os.path.lexists(out) and not empty:
+        if not (out.is_dir() and not out.is_symlink() and ours(out)):
+            raise FileExistsError(f"out={str(out)!r} exists and is not a {what} folder that curio wrote; curio never "
+                                  "removes it: choose another out")
+        if not overwrite:
+            raise FileExistsError(f"out={str(out)!r} holds a {what}; {hint or 'pass --overwrite (overwrite=True) to replace it'}")
+        tmp = temp_path(out)
+        tmp.mkdir()
+        try:
+            atomic_write_text(tmp / marker, text)
+            replace_dir(tmp, out)
+        except BaseException:
+            _remove(tmp)
+            raise
+        return out
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / marker, text)
+    return out

@@ -15,9 +15,9 @@ import sys
 import time
 from pathlib import Path
 
-from curio._cli import parse_config
+from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json
-from curio.envs import collect_dataset, load_dataset_metadata, render_push
+from curio.envs import check_start_positions, collect_dataset, load_dataset_metadata, render_push
 
 
 @dataclasses.dataclass
@@ -30,7 +30,7 @@ class CollectConfig:
         out: the dataset folder to write.
         start_positions: allowed start positions (1-18; default all 18).
         workers: worker processes (default: all cores).
-        overwrite: replace an existing dataset at OUT.
+        overwrite: replace the dataset at OUT (only a dataset folder that curio wrote).
         render: render the first slide and the first flip into OUT/pictures.
         progress: show a progress bar.
     """
@@ -43,6 +43,14 @@ class CollectConfig:
     overwrite: bool = False
     render: bool = True
     progress: bool = True
+
+    def __post_init__(self) -> None:
+        check_fields(self, {"n": "int>=1", "seed": "int>=0", "out": "str", "workers": "?int>=1", "overwrite": "bool",
+                            "render": "bool", "progress": "bool"})
+        try:
+            check_start_positions(self.start_positions)
+        except ValueError as e:
+            raise ValueError(f"--start-positions: {e}") from None
 
 
 def run(cfg: CollectConfig) -> dict:
@@ -69,10 +77,10 @@ def run(cfg: CollectConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    cfg = parse_config(CollectConfig, argv, description=__doc__.split("\n")[0])
     try:
+        cfg = parse_config(CollectConfig, argv, description=__doc__.split("\n")[0])
         run(cfg)
-    except (FileExistsError, FileNotFoundError, ValueError) as e:
+    except (FileExistsError, FileNotFoundError, ValueError, TypeError) as e:
         sys.exit(f"collect_dataset.py: error: {e}")
 
 

@@ -6,6 +6,10 @@ Examples:
     python scripts/train_world_model.py --sizes 20 40 --folds 2 --max-epochs 3 --synthetic --out /tmp/wm
 
 Callable as a function too: ``main(["--synthetic", ...])`` or ``run(TrainWorldModelConfig(...))``.
+
+OUT is this run's alone: a folder that holds a run (finished or not) is refused
+without --overwrite, and --overwrite replaces only a run folder that curio wrote
+(its run.json says so), all at once, so old fold curves never mix with new ones.
 """
 
 from __future__ import annotations
@@ -13,11 +17,16 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
+from pathlib import Path
 from typing import Any, Sequence
 
 import torch
 
-from curio._cli import parse_config
+import curio
+from curio._cli import check_fields, parse_config
+from curio._io import fresh_dir
+
+RUN_FORMAT = "curio.world_model_cv_run"
 
 
 @dataclasses.dataclass
@@ -47,6 +56,7 @@ class TrainWorldModelConfig:
             stack (use with threads 1).
         progress: show progress bars.
         figures: write the figures.
+        overwrite: replace the run in OUT (only a run folder that curio wrote).
     """
 
     sizes: list[int] = dataclasses.field(default_factory=lambda: [100, 200, 500])
@@ -69,12 +79,47 @@ class TrainWorldModelConfig:
     kernel_threads: int = 1
     progress: bool = True
     figures: bool = True
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        if isinstance(self.sizes, (str, bytes)) or not isinstance(self.sizes, (list, tuple)) or not self.sizes:
+            raise ValueError(f"--sizes must be one or more ints >= 1, got {self.sizes!r}")
+        if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in self.sizes):
+            raise ValueError(f"--sizes must be ints >= 1, got {list(self.sizes)!r}")
+        check_fields(self, {
+            "folds": "int>=2", "out": "str", "data": "?str", "synthetic": "bool", "preset": "choice:default|paper",
+            "max_epochs": "?int>=1", "patience": "?int>=1", "batch_size": "?int>=1", "lr": "?num>0",
+            "normalization": "?choice:standard|minmax", "hidden_size": "?int>=1", "open_loop_weight": "?num>=0",
+            "lr_decay": "?frac", "seed": "int>=0", "logger": "choice:csv|tensorboard|none", "threads": "int>=1",
+            "kernel_threads": "int>=1", "progress": "bool", "figures": "bool", "overwrite": "bool",
+        })
+        if min(self.sizes) < self.folds:
+            raise ValueError(f"--sizes must all be >= --folds ({self.folds}), got {list(self.sizes)}")
+        if self.data is not None and self.overwrite and Path(self.data).resolve().is_relative_to(Path(self.out).resolve()):
+            raise ValueError(f"--data {self.data!r} lies inside --out {self.out!r}, which --overwrite would remove")
+
+
+def _is_run(path: Path) -> bool:
+    """Whether ``path`` is a run folder this script wrote (run.json, or the cv_summary.json of an older curio)."""
+    try:
+        marker = json.loads((path / "run.json").read_text())
+        return isinstance(marker, dict) and marker.get("format") == RUN_FORMAT
+    except (OSError, ValueError):
+        pass
+    try:
+        summary = json.loads((path / "cv_summary.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(summary, dict) and {"sizes", "config"} <= set(summary)
 
 
 def run(config: TrainWorldModelConfig) -> dict[str, Any]:
     """Runs the experiment of ``config``; returns the summary that is also written to ``cv_summary.json``."""
     from curio.world_models import run_cv_experiment, set_kernel_threads
 
+    fresh_dir(config.out, "run.json", {"format": RUN_FORMAT, "curio_version": curio.__version__,
+                                       "config": dataclasses.asdict(config)},
+              overwrite=config.overwrite, ours=_is_run, what="world-model run")
     torch.set_num_threads(config.threads)
     set_kernel_threads(config.kernel_threads)
     return run_cv_experiment(
@@ -101,7 +146,11 @@ def run(config: TrainWorldModelConfig) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Parses ``argv``, runs, prints the per-size errors."""
-    summary = run(parse_config(TrainWorldModelConfig, argv, description=__doc__.splitlines()[1]))
+    try:
+        config = parse_config(TrainWorldModelConfig, argv, description=__doc__.splitlines()[1])
+        summary = run(config)
+    except (FileExistsError, FileNotFoundError, ValueError, TypeError) as e:
+        sys.exit(f"train_world_model.py: error: {e}")
     for n, s in summary["sizes"].items():
         print(f"size {n:>5}: Avg SSE {s['mean_sse']:.5f} +- {s['std_sse']:.5f} over {len(s['folds'])} folds")
     print(json.dumps({"best_model": summary["best_model"], "timing_s": summary["timing_s"]}, indent=2))

@@ -47,7 +47,7 @@ from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 import curio
-from curio._io import atomic_write_text, clean_leftovers, replace_dir, temp_path
+from curio._io import atomic_write_text, clean_leftovers, fresh_dir
 from curio._parallel import imap_unordered
 from curio._tensorfile import load_tensors, save_tensors
 from curio.envs import EPISODE_STEPS, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
@@ -476,7 +476,6 @@ def _start_run_folder(cfg: CuriosityConfig, resume: bool, overwrite: bool) -> Pa
     out = Path(cfg.out)
     clean_leftovers(out)
     desc = {"format": RUN_FORMAT, "format_version": _RUN_VERSION, "curio_version": curio.__version__, "config": cfg.stored()}
-    text = json.dumps(desc, indent=1)
     existing = _read_run(out) if out.is_dir() else None
     if resume:
         if existing is None:
@@ -484,28 +483,10 @@ def _start_run_folder(cfg: CuriosityConfig, resume: bool, overwrite: bool) -> Pa
         if existing.get("config") != json.loads(json.dumps(cfg.stored())):
             raise ValueError(f"out={str(out)!r} holds an experiment with another config than the one resumed")
         return out
-    if os.path.lexists(out) and not (out.is_dir() and not out.is_symlink() and not any(out.iterdir())):
-        if existing is None:
-            raise FileExistsError(f"out={str(out)!r} exists and is not a curiosity run folder that curio wrote; "
-                                  "curio never removes it: choose another --out")
-        if not overwrite:
-            state = "finished" if (out / "table1.json").exists() else "unfinished"
-            raise FileExistsError(f"out={str(out)!r} holds a {state} curiosity run; continue it with --resume "
-                                  f"{str(out)!r}, or replace it with --overwrite")
-        tmp = temp_path(out)
-        tmp.mkdir()
-        try:
-            atomic_write_text(tmp / "config.json", text)
-            replace_dir(tmp, out)
-        except BaseException:
-            import shutil
-
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        return out
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "config.json", text)
-    return out
+    state = "finished" if (out / "table1.json").exists() else "unfinished"
+    return fresh_dir(out, "config.json", desc, overwrite=overwrite, ours=lambda p: _read_run(p) is not None,
+                     what="curiosity run",
+                     hint=f"it is {state}: continue it with --resume {str(out)!r}, or replace it with --overwrite")
 
 
 def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, overwrite: bool = False) -> dict[str, Any]:

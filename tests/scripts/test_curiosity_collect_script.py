@@ -33,6 +33,6 @@ def test_curiosity_collect_script_runs_and_resumes(tmp_path):
     assert json.loads((out / "table1.json").read_text())["active"] == table["active"]
     other = subprocess.run([sys.executable, str(SCRIPT), "--out", str(out), *tiny[:-1], "--iterations", "7"],
                            capture_output=True, text=True, timeout=600)
-    assert other.returncode != 0 and "holds a finished curiosity run" in other.stderr and "--overwrite" in other.stderr
+    assert other.returncode != 0 and "holds a curiosity run; it is finished" in other.stderr and "--overwrite" in other.stderr
     missing = subprocess.run([sys.executable, str(SCRIPT), "--resume", str(tmp_path / "nothing")], capture_output=True, text=True, timeout=600)
     assert missing.returncode != 0 and "config.json missing" in missing.stderr
