@@ -1,0 +1,115 @@
+"""Atomic writes, the folder swap and the clean-up of what killed writes left, with real kills."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from curio import _io
+from curio._io import atomic_write_text, clean_leftovers, fresh_dir, replace_dir, temp_path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_leftovers_of_dead_writers_are_removed_and_live_ones_kept(tmp_path):
+    target = tmp_path / "x.json"
+    target.write_text("old")
+    dead, live = _dead_pid(), os.getppid()
+    (tmp_path / f".x.json.tmp-{dead}-0123abcd.json").write_text("half")
+    (tmp_path / f".x.json.tmp-{live}-0123abcd.json").write_text("someone else is writing")
+    (tmp_path / f".x.json.old-{dead}-0123abcd").mkdir()
+    (tmp_path / ".other.tmp-1-0123abcd").write_text("not ours")
+    atomic_write_text(target, "new")
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == sorted([".other.tmp-1-0123abcd", f".x.json.tmp-{live}-0123abcd.json", "x.json"])
+    assert target.read_text() == "new"
+
+
+def test_an_old_folder_whose_swap_was_cut_is_put_back(tmp_path):
+    out = tmp_path / "ds"
+    old = tmp_path / f".ds.old-{_dead_pid()}-0123abcd"
+    old.mkdir()
+    (old / "v").write_text("old")
+    assert clean_leftovers(out) == [old]
+    assert (out / "v").read_text() == "old"
+
+
+@pytest.mark.parametrize("exchange", [True, False])
+def test_replace_dir_swaps_in_the_new_folder(tmp_path, monkeypatch, exchange):
+    if not exchange:
+        monkeypatch.setattr(_io, "_exchange", lambda a, b: False)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "v").write_text("old")
+    new = temp_path(out)
+    new.mkdir()
+    (new / "v").write_text("new")
+    replace_dir(new, out)
+    assert (out / "v").read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+_SWAPPER = r"""
+import sys, os
+sys.path.insert(0, {repo!r})
+from curio import _io
+if {fallback}:
+    _io._exchange = lambda a, b: False
+out = {out!r}
+i = 0
+print("ready", flush=True)
+while True:
+    i += 1
+    tmp = _io.temp_path(out); tmp.mkdir()
+    for k in range(20):
+        (tmp / f"f{{k}}").write_text(str(i) * 2000)
+    _io.replace_dir(tmp, out)
+"""
+
+
+@pytest.mark.parametrize("fallback", [False, True])
+def test_a_kill_at_any_point_of_the_swap_leaves_a_whole_folder(tmp_path, fallback):
+    out = tmp_path / "out"
+    out.mkdir()
+    for k in range(20):
+        (out / f"f{k}").write_text("0" * 2000)
+    for delay in (0.05, 0.11, 0.17, 0.23, 0.31, 0.37):
+        p = subprocess.Popen([sys.executable, "-c", _SWAPPER.format(repo=str(REPO), out=str(out), fallback=fallback)],
+                             stdout=subprocess.PIPE, text=True)
+        assert p.stdout.readline().strip() == "ready"
+        time.sleep(delay)
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        clean_leftovers(out)  # what the next run in that place does first
+        files = sorted(out.iterdir())
+        values = {f.read_text() for f in files}
+        assert len(files) == 20 and len(values) == 1, f"a mix or a loss after a kill at {delay} s"
+        assert [q.name for q in tmp_path.iterdir()] == ["out"]
+
+
+def test_fresh_dir_replaces_only_its_own_folders(tmp_path):
+    ours = lambda p: (p / "run.json").is_file()  # noqa: E731
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "precious").write_text("x")
+    with pytest.raises(FileExistsError, match="not a run folder that curio wrote"):
+        fresh_dir(foreign, "run.json", {}, overwrite=True, ours=ours, what="run")
+    assert (foreign / "precious").exists()
+    run = fresh_dir(tmp_path / "run", "run.json", {"a": 1}, overwrite=False, ours=ours, what="run")
+    (run / "curve.csv").write_text("old")
+    with pytest.raises(FileExistsError, match="overwrite"):
+        fresh_dir(run, "run.json", {"a": 2}, overwrite=False, ours=ours, what="run")
+    fresh_dir(run, "run.json", {"a": 2}, overwrite=True, ours=ours, what="run")
+    assert sorted(p.name for p in run.iterdir()) == ["run.json"] and json.loads((run / "run.json").read_text()) == {"a": 2}
