@@ -44,12 +44,14 @@ class AuditConfig:
         out: JSON file for the per-case results.
         only: run only the cases whose id contains this text.
         timeout: seconds per case.
+        jobs: cases run at once.
     """
 
     root: str = "."
     out: str = "runs/audit_inputs.json"
     only: str | None = None
     timeout: int = 240
+    jobs: int = 2
 
 
 PRELUDE = r'''
@@ -555,8 +557,10 @@ def main(argv: list[str] | None = None) -> None:
     print(f"fixtures built with {root} in {time.perf_counter() - t0:.0f} s")
     (tmp / "prelude.py").write_text(PRELUDE)
     (tmp / "runner.py").write_text(RUNNER)
-    rows = []
-    for i, case in enumerate(c for c in CASES if cfg.only is None or cfg.only in c["id"]):
+    cases = [c for c in CASES if cfg.only is None or cfg.only in c["id"]]
+
+    def one(i: int) -> dict:
+        case = cases[i]
         work = tmp / f"case{i}"
         work.mkdir()
         marker = tmp / f"MARKER{i}"
@@ -569,9 +573,14 @@ def main(argv: list[str] | None = None) -> None:
         except subprocess.TimeoutExpired:
             proc = None
         outcome, detail = classify(case, proc, marker, root)
-        rows.append({"id": case["id"], "group": case["group"], "expect": "error" if case["names"] is not None else "ok",
-                     "outcome": outcome, "detail": detail})
         print(f"{case['id']:<48} {outcome:<9} {detail[:110]}", flush=True)
+        return {"id": case["id"], "group": case["group"], "expect": "error" if case["names"] is not None else "ok",
+                "outcome": outcome, "detail": detail}
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max(1, cfg.jobs)) as pool:
+        rows = list(pool.map(one, range(len(cases))))
     kinds = ("clear", "correct", "crash", "silent", "code run")
     print(f"\n{'group':<14}{'cases':>6}" + "".join(f"{k:>10}" for k in kinds))
     for group in [*dict.fromkeys(r["group"] for r in rows), "all"]:

@@ -191,6 +191,8 @@ def _entries(data: TensorDict) -> dict[str, dict]:
         dtype = str(value.dtype).removeprefix("torch.")
         if dtype not in _DTYPES:
             raise ValueError(f"data entry {name!r} has dtype {value.dtype}; a dataset holds {sorted(_DTYPES)}")
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            raise ValueError(f"data entry {name!r} holds NaN or inf; a dataset holds finite values only")
         out[name] = {"dtype": dtype, "shape": list(value.shape)}
     return dict(sorted(out.items()))
 

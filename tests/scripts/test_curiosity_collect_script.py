@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import pickle
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -36,3 +40,48 @@ def test_curiosity_collect_script_runs_and_resumes(tmp_path):
     assert other.returncode != 0 and "holds a curiosity run; it is finished" in other.stderr and "--overwrite" in other.stderr
     missing = subprocess.run([sys.executable, str(SCRIPT), "--resume", str(tmp_path / "nothing")], capture_output=True, text=True, timeout=600)
     assert missing.returncode != 0 and "config.json missing" in missing.stderr
+    _copied_runs_resume_in_place(out, tmp_path)
+
+
+def _tree(path: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(path.rglob("*")):
+        h.update(str(p.relative_to(path)).encode() + (p.read_bytes() if p.is_file() else b""))
+    return h.hexdigest()
+
+
+class _Payload:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def _copied_runs_resume_in_place(out: Path, tmp_path: Path) -> None:
+    def run(*args):
+        return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True, timeout=600)
+
+    original = _tree(out)
+    moved = tmp_path / "elsewhere" / "copy"
+    shutil.copytree(out, moved)
+    (moved / "table1.json").unlink()
+    shutil.rmtree(moved / "seed_0" / "random")
+    again = run("--resume", moved, "--progress", "--workers", "1")  # flags that cannot change results may differ
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert (moved / "table1.json").exists() and (moved / "seed_0" / "random" / "result.pt").exists()
+    assert _tree(out) == original  # the original was not touched
+    assert json.loads((moved / "table1.json").read_text())["random"] == json.loads((out / "table1.json").read_text())["random"]
+    for flags, name in ((["--iterations", "50"], "--iterations"), (["--kappa", "3"], "--kappa"), (["--overwrite"], "--overwrite")):
+        refused = run("--resume", moved, *flags)
+        assert refused.returncode != 0 and name in refused.stderr and "cannot be given with --resume" in refused.stderr
+    marker = tmp_path / "MARKER"
+    (moved / "seed_0" / "active" / "result.pt").write_bytes(pickle.dumps(_Payload(marker)))
+    planted = run("--resume", moved, "--no-progress")
+    assert planted.returncode != 0 and "result.pt" in planted.stderr and "Traceback" not in planted.stderr
+    assert not marker.exists()
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "precious").write_text("x")
+    refused = run("--out", foreign, "--overwrite", "--seeds", "1")
+    assert refused.returncode != 0 and "not a curiosity run folder" in refused.stderr and (foreign / "precious").exists()

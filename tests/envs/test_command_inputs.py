@@ -1,0 +1,94 @@
+"""The command encoding and the scene specs, as a fuzzer would try them."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
+from curio.envs import (ArmSpec, PolyflapSpec, SceneSpec, action_to_command, check_start_positions, command_to_action,
+                        start_position_name, start_position_xyz)
+
+subsets = st.lists(st.integers(1, 18), min_size=1, max_size=18, unique=True)
+
+
+@given(allowed=subsets, data=st.data(), theta=st.floats(60.0, 120.0))
+def test_encoding_then_decoding_gives_the_command_back(allowed, data, theta):
+    position = data.draw(st.sampled_from(allowed))
+    action = command_to_action(position, theta, allowed)
+    assert action.shape == (2,) and bool((action.abs() <= 1).all())
+    p, t = action_to_command(action, allowed)
+    assert p == position and t == pytest.approx(theta, abs=1e-4)
+
+
+@given(action=st.lists(st.floats(-1.0, 1.0), min_size=2, max_size=2), allowed=subsets)
+def test_every_action_in_the_box_decodes_to_an_allowed_command(action, allowed):
+    p, t = action_to_command(torch.tensor(action), allowed)
+    assert p in allowed and 60.0 <= t <= 120.0
+
+
+_not_a_number = st.one_of(st.text(max_size=3), st.booleans(), st.none(), st.lists(st.integers(), max_size=2),
+                          st.just(float("nan")), st.just(float("inf")), st.floats(120.001, 1e9), st.floats(-1e9, 59.999))
+
+
+@given(theta=_not_a_number)
+def test_a_theta_that_is_not_a_degree_in_range_is_refused(theta):
+    with pytest.raises(ValueError, match="theta_deg"):
+        command_to_action(1, theta)
+
+
+@given(position=st.one_of(st.booleans(), st.text(max_size=3), st.integers(19, 1000), st.integers(-1000, 0),
+                          st.floats(1.1, 17.9).filter(lambda x: not x.is_integer()), st.none()))
+def test_a_position_that_is_not_an_int_in_1_18_is_refused(position):
+    for call in (lambda: command_to_action(position, 90.0), lambda: start_position_xyz(position),
+                 lambda: start_position_name(position)):
+        with pytest.raises(ValueError, match="position"):
+            call()
+
+
+@pytest.mark.parametrize("bad", ["12", b"12", 5, [True, 2], [1, 1], [], [1.5], ["1"], [0], [19], {1: 2}.values() and [None]])
+def test_start_position_sets_are_refused_unless_ints_in_1_18(bad):
+    with pytest.raises(ValueError, match="start_positions"):
+        check_start_positions(bad)
+
+
+def test_start_position_sets_from_arrays_and_tensors_are_accepted():
+    assert check_start_positions(np.array([3, 1])) == (1, 3) == check_start_positions(torch.tensor([1, 3]))
+
+
+@pytest.mark.parametrize("bad", [["1", "0"], [True, False], torch.tensor([True, False]), [0.0], [0.0, 0.0, 0.0],
+                                 [float("nan"), 0.0], [2.0, 0.0], "12"])
+def test_actions_that_are_not_two_numbers_in_the_box_are_refused(bad):
+    with pytest.raises(ValueError, match="action"):
+        action_to_command(bad)
+
+
+@pytest.mark.parametrize("cls, kwargs, field", [
+    (PolyflapSpec, {"fold_angle_deg": "90"}, "fold_angle_deg"), (PolyflapSpec, {"fold_angle_deg": math.nan}, "fold_angle_deg"),
+    (PolyflapSpec, {"yaw_deg": math.inf}, "yaw_deg"), (PolyflapSpec, {"mass": True}, "mass"),
+    (PolyflapSpec, {"position": (0.2, 0.2)}, "position"), (PolyflapSpec, {"position": "abc"}, "position"),
+    (PolyflapSpec, {"friction": 0}, "friction"), (ArmSpec, {"upper_arm": -0.1}, "upper_arm"),
+    (ArmSpec, {"kp": math.nan}, "kp"), (ArmSpec, {"joint_ranges_deg": ((1.0, 0.0),) * 6}, "joint_ranges_deg"),
+    (ArmSpec, {"joint_ranges_deg": ((0.0, 1.0),)}, "joint_ranges_deg"), (ArmSpec, {"fingertip_radius": 0.2}, "fingertip_radius"),
+    (SceneSpec, {"physics_timestep": 0}, "physics_timestep"), (SceneSpec, {"physics_timestep": "x"}, "physics_timestep"),
+    (SceneSpec, {"physics_timestep": 0.007}, "physics_timestep"), (SceneSpec, {"table_friction": "0.5"}, "table_friction"),
+    (SceneSpec, {"polyflap": {"mass": 1}}, "polyflap"), (SceneSpec, {"arm": None}, "arm"),
+])
+def test_scene_specs_check_every_field_at_the_boundary(cls, kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        cls(**kwargs)
+
+
+def test_scene_from_dict_names_missing_and_unknown_fields():
+    d = SceneSpec().to_dict()
+    assert SceneSpec.from_dict(d) == SceneSpec()
+    del d["polyflap"]["mass"]
+    d["arm"]["wings"] = 2
+    with pytest.raises(ValueError, match="mass"):
+        SceneSpec.from_dict(d)
+    with pytest.raises(ValueError, match="scene"):
+        SceneSpec.from_dict("not a dict")
