@@ -42,7 +42,8 @@ class AuditConfig:
     Attributes:
         root: the curio checkout to audit (its curio/ and scripts/).
         out: JSON file for the per-case results.
-        only: run only the cases whose id contains this text.
+        only: run only the cases whose id contains one of these comma-separated texts.
+        merge: with --only, put the new rows into this earlier JSON (same ids replaced) and print its table.
         timeout: seconds per case.
         jobs: cases run at once.
     """
@@ -50,6 +51,7 @@ class AuditConfig:
     root: str = "."
     out: str = "runs/audit_inputs.json"
     only: str | None = None
+    merge: str | None = None
     timeout: int = 240
     jobs: int = 2
 
@@ -278,20 +280,13 @@ CASES += [
             assert (out / 'precious.txt').exists(), '--overwrite removed a folder curio did not write'
     """, "not a curio dataset", DS),
     C("ds.leftover_temp_cleaned", """
-        import tensordict, os
         from curio.envs import collect_dataset
-        code = f'''
-import os, sys
-sys.path.insert(0, {str(ROOT)!r})
-import tensordict
-from curio.envs import collect_dataset
-orig = tensordict.TensorDict.memmap
-def dying(self, *a, **k):
-    orig(self, *a, **k)
-    os._exit(9)
-tensordict.TensorDict.memmap = dying
-collect_dataset(2, seed=0, out={str(WORK / 'ds_k')!r}, num_workers=1, progress=False)
-'''
+        code = "\\n".join([
+            "import os, sys", f"sys.path.insert(0, {str(ROOT)!r})", "import tensordict",
+            "from curio.envs import collect_dataset", "orig = tensordict.TensorDict.memmap",
+            "def dying(self, *a, **k):", "    orig(self, *a, **k)", "    os._exit(9)",
+            "tensordict.TensorDict.memmap = dying",
+            f"collect_dataset(2, seed=0, out={str(WORK / 'ds_k')!r}, num_workers=1, progress=False)"])
         subprocess.run([PY, '-c', code], timeout=120)
         collect_dataset(2, seed=1, out=WORK / 'ds_k', num_workers=1, progress=False)
         left = [p.name for p in WORK.iterdir() if p.name.startswith('.ds_k')]
@@ -300,22 +295,14 @@ collect_dataset(2, seed=0, out={str(WORK / 'ds_k')!r}, num_workers=1, progress=F
     C("ds.kill_between_overwrite_renames", """
         from curio.envs import load_dataset
         shutil.copytree(FIX / 'ds', WORK / 'ds_o')
-        code = f'''
-import os, sys
-sys.path.insert(0, {str(ROOT)!r})
-from curio.envs import collect_dataset
-n = [0]
-real_replace, real_rename = os.replace, os.rename
-def counted(real):
-    def f(a, b, *x, **k):
-        if os.path.basename(str(b)) == 'ds_o' and os.path.exists(str(b)) is False and n[0] >= 1:
-            os._exit(9)
-        n[0] += 1
-        return real(a, b, *x, **k)
-    return f
-os.replace, os.rename = counted(real_replace), counted(real_rename)
-collect_dataset(4, seed=5, out={str(WORK / 'ds_o')!r}, num_workers=1, progress=False, overwrite=True)
-'''
+        code = "\\n".join([
+            "import os, sys", f"sys.path.insert(0, {str(ROOT)!r})", "from curio.envs import collect_dataset",
+            "n = [0]", "real_replace, real_rename = os.replace, os.rename",
+            "def counted(real):", "    def f(a, b, *x, **k):",
+            "        if os.path.basename(str(b)) == 'ds_o' and not os.path.exists(str(b)) and n[0] >= 1:",
+            "            os._exit(9)", "        n[0] += 1", "        return real(a, b, *x, **k)", "    return f",
+            "os.replace, os.rename = counted(real_replace), counted(real_rename)",
+            f"collect_dataset(4, seed=5, out={str(WORK / 'ds_o')!r}, num_workers=1, progress=False, overwrite=True)"])
         subprocess.run([PY, '-c', code], timeout=120)
         d = load_dataset(WORK / 'ds_o')
         assert d.batch_size[0] == 4
@@ -368,6 +355,13 @@ collect_dataset(4, seed=5, out={str(WORK / 'ds_o')!r}, num_workers=1, progress=F
     """, "d0", RUN),
     C("run.pickle_in_result", """
         cp = copy('run'); (cp / 'seed_0' / 'active' / 'result.pt').write_bytes(pickle.dumps({'x': Evil()}))
+        expect_script_error(script('curiosity_collect.py', '--resume', cp, '--no-progress'), 'result.pt')
+    """, "result.pt", RUN),
+    C("run.pickle_in_result_config_out_fixed", """
+        cp = copy('run'); cfgj = json.loads((cp / 'config.json').read_text())
+        if 'out' in cfgj:
+            cfgj['out'] = str(cp); (cp / 'config.json').write_text(json.dumps(cfgj))
+        (cp / 'seed_0' / 'active' / 'result.pt').write_bytes(pickle.dumps({'x': Evil()}))
         expect_script_error(script('curiosity_collect.py', '--resume', cp, '--no-progress'), 'result.pt')
     """, "result.pt", RUN),
     C("run.torch_pickle_in_checkpoint", """
@@ -557,7 +551,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"fixtures built with {root} in {time.perf_counter() - t0:.0f} s")
     (tmp / "prelude.py").write_text(PRELUDE)
     (tmp / "runner.py").write_text(RUNNER)
-    cases = [c for c in CASES if cfg.only is None or cfg.only in c["id"]]
+    cases = [c for c in CASES if cfg.only is None or any(o in c["id"] for o in cfg.only.split(","))]
 
     def one(i: int) -> dict:
         case = cases[i]
@@ -581,6 +575,10 @@ def main(argv: list[str] | None = None) -> None:
 
     with ThreadPoolExecutor(max(1, cfg.jobs)) as pool:
         rows = list(pool.map(one, range(len(cases))))
+    if cfg.merge:
+        new = {r["id"]: r for r in rows}
+        old = json.loads(Path(cfg.merge).read_text())["cases"]
+        rows = [new.pop(r["id"], r) for r in old] + list(new.values())
     kinds = ("clear", "correct", "crash", "silent", "code run")
     print(f"\n{'group':<14}{'cases':>6}" + "".join(f"{k:>10}" for k in kinds))
     for group in [*dict.fromkeys(r["group"] for r in rows), "all"]:
