@@ -16,9 +16,9 @@ import sys
 import time
 from pathlib import Path
 
-from curio._cli import parse_config
+from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json
-from curio.envs import collect_dataset, load_dataset_metadata, render_push
+from curio.envs import check_start_positions, collect_dataset, load_dataset_metadata, render_push
 
 
 @dataclasses.dataclass
@@ -34,7 +34,7 @@ class CollectConfig:
         engine: where the pushes run: this process's rollout threads (default), 'local'
             (curio's process pool) or 'ray' (Ray tasks; needs the curio[ray] extra).
         ray_address: the Ray cluster of --engine ray ('HOST:PORT'; default: start a local Ray).
-        overwrite: replace an existing dataset at OUT.
+        overwrite: replace the dataset at OUT (only a dataset folder that curio wrote).
         render: render the first slide and the first flip into OUT/pictures.
         progress: show a progress bar.
     """
@@ -49,6 +49,14 @@ class CollectConfig:
     overwrite: bool = False
     render: bool = True
     progress: bool = True
+
+    def __post_init__(self) -> None:
+        check_fields(self, {"n": "int>=1", "seed": "int>=0", "out": "str", "workers": "?int>=1", "overwrite": "bool",
+                            "render": "bool", "progress": "bool"})
+        try:
+            check_start_positions(self.start_positions)
+        except ValueError as e:
+            raise ValueError(f"--start-positions: {e}") from None
 
 
 def run(cfg: CollectConfig) -> dict:
@@ -76,10 +84,10 @@ def run(cfg: CollectConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    cfg = parse_config(CollectConfig, argv, description=__doc__.split("\n")[0])
     try:
+        cfg = parse_config(CollectConfig, argv, description=__doc__.split("\n")[0])
         run(cfg)
-    except (FileExistsError, FileNotFoundError, ValueError, ImportError) as e:
+    except (FileExistsError, FileNotFoundError, ValueError, TypeError, ImportError) as e:
         sys.exit(f"collect_dataset.py: error: {e}")
 
 
