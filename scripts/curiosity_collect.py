@@ -23,8 +23,7 @@ import dataclasses
 import sys
 
 from curio._cli import given_fields, parse_config
-from curio.intrinsic import CuriosityConfig, load_config, run_curiosity_experiment
-from curio.intrinsic._experiment import RESUME_FREE
+from curio.experiments import RESUME_FREE, CuriosityConfig, load_config, run_curiosity_experiment
 
 
 @dataclasses.dataclass

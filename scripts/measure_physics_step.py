@@ -16,12 +16,10 @@ Markdown table (``--out-md``) and the numbers as JSON (``--out-json``).
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import sys
 import time
 from collections import Counter
-from pathlib import Path
 
 import torch
 

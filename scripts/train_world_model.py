@@ -25,6 +25,8 @@ import torch
 import curio
 from curio._cli import check_fields, parse_config
 from curio._io import fresh_dir
+from curio.experiments import run_cv_experiment
+from curio.world_models import set_kernel_threads
 
 RUN_FORMAT = "curio.world_model_cv_run"
 
@@ -119,8 +121,6 @@ def _is_run(path: Path) -> bool:
 
 def run(config: TrainWorldModelConfig) -> dict[str, Any]:
     """Runs the experiment of ``config``; returns the summary that is also written to ``cv_summary.json``."""
-    from curio.world_models import run_cv_experiment, set_kernel_threads
-
     fresh_dir(config.out, "run.json", {"format": RUN_FORMAT, "curio_version": curio.__version__,
                                        "config": dataclasses.asdict(config)},
               overwrite=config.overwrite, ours=_is_run, what="world-model run")

@@ -38,7 +38,7 @@ from curio._io import atomic_write_json, clean_leftovers, replace_dir, temp_path
 from curio.envs._commands import THETA_RANGE_DEG, check_start_positions
 from curio.envs._outcome import OUTCOMES, classify_outcomes
 from curio.envs._scene import SceneSpec
-from curio.envs._torchrl import OBSERVATION_KEYS, actions_for
+from curio.envs._torchrl import EPISODE_STEPS, OBSERVATION_KEYS, actions_for
 
 __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "sample_commands", "collect_pushes", "collect_dataset",
            "save_dataset", "load_dataset", "load_dataset_metadata"]

@@ -26,16 +26,6 @@ from curio.intrinsic._curiosity import (
     RegionEnsemble,
     RegionLearner,
 )
-from curio.intrinsic._experiment import (
-    D0_POSITIONS,
-    METHODS,
-    CuriosityConfig,
-    format_table,
-    load_config,
-    restore_learner,
-    run_curiosity_experiment,
-    run_loop,
-)
 from curio.intrinsic._reward import LearningProgressReward, PredictionErrorReward
 from curio.intrinsic._interest import INTEREST_MODELS, RIAC, ErrorMaxInterest, UniformInterest
 from curio.intrinsic._iac import (
@@ -52,14 +42,6 @@ from curio.intrinsic._iac import (
 __all__ = [
     "LearningProgressReward",
     "PredictionErrorReward",
-    "D0_POSITIONS",
-    "METHODS",
-    "CuriosityConfig",
-    "format_table",
-    "load_config",
-    "restore_learner",
-    "run_curiosity_experiment",
-    "run_loop",
     "CuriosityPolicy",
     "LearnerOptions",
     "PushCommandSpace",

@@ -26,7 +26,6 @@ from __future__ import annotations
 from ._backends import available_backends, kernel_threads, set_kernel_threads
 from ._checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from ._crossval import CVResult, cross_validate, kfold_indices
-from ._experiment import load_or_collect_pushes, make_logger, run_cv_experiment
 from ._features import FeatureLayout, PushFeatures, trajectory_tensors
 from ._metrics import (
     baseline_sequence_errors,
@@ -39,7 +38,6 @@ from ._metrics import (
 )
 from ._layer import PeepholeLSTM
 from ._model import LSTMWorldModel
-from ._plots import euler_to_matrix, plot_polyflap_prediction, plot_sse_vs_size, polyflap_corners
 from ._synthetic import make_synthetic_pushes, synthetic_classify_outcomes
 from ._training import (
     PRESETS,
@@ -68,25 +66,18 @@ __all__ = [
     "WorldModelTrainer",
     "baseline_sequence_errors",
     "cross_validate",
-    "euler_to_matrix",
     "evaluate_one_step",
     "evaluate_open_loop",
     "fit",
     "kernel_threads",
     "kfold_indices",
     "load_checkpoint",
-    "load_or_collect_pushes",
-    "make_logger",
     "make_optimizer",
     "make_synthetic_pushes",
     "make_train_config",
     "make_world_model",
     "open_loop_forecast",
-    "plot_polyflap_prediction",
-    "plot_sse_vs_size",
-    "polyflap_corners",
     "pose_errors",
-    "run_cv_experiment",
     "save_checkpoint",
     "set_kernel_threads",
     "sequence_errors",

@@ -10,14 +10,13 @@ import torch
 from torchrl.collectors import Collector
 
 from curio.envs import EPISODE_STEPS, collect_pushes, make_push_env
+from curio.experiments import CuriosityConfig, run_loop
 from curio.intrinsic import (
-    CuriosityConfig,
     CuriosityPolicy,
     LearnerOptions,
     PushCommandSpace,
     RegionEnsemble,
     RegionLearner,
-    run_loop,
 )
 from curio.world_models import LSTMWorldModel, sequence_errors
 

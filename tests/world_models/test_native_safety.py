@@ -274,7 +274,7 @@ def test_an_unbuilt_corrupt_or_stale_kernel_is_visible_and_rebuilt(tmp_path):
     # no compiler inside forward: a cache without the library means the native backend is
     # unavailable (one warning; native raises saying why; auto runs torch); the build command
     # builds it; a corrupt or stale library is refused and rebuilt
-    _run(f"""
+    _run("""
     import logging, io, json
     from pathlib import Path
     stream = io.StringIO()

@@ -10,8 +10,9 @@ import pytest
 import torch
 
 from curio.envs import collect_dataset, collect_pushes
-from curio.intrinsic import CuriosityConfig, run_loop
-from curio.intrinsic._experiment import _dataset, load_config, run_curiosity_experiment
+from curio.experiments import CuriosityConfig, run_loop
+from curio.experiments import load_config, run_curiosity_experiment
+from curio.experiments._curiosity import _dataset
 from curio.world_models import LSTMWorldModel
 
 

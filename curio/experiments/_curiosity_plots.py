@@ -10,6 +10,8 @@ from typing import Any
 import torch
 
 from curio._io import atomic_write
+from curio.envs import classify_outcomes
+from curio.experiments._cv_plots import plot_polyflap_prediction
 
 __all__ = ["sliding_frequency", "plot_start_position_frequency", "plot_region_frequency", "plot_region_progress",
            "plot_partition", "write_figures"]
@@ -116,8 +118,6 @@ def plot_partition(panels: dict[str, tuple[Sequence[dict], Sequence[int]]], path
 
 def write_figures(cfg, out: Path, models: dict, data: dict, results: dict, learners: dict) -> list[Path]:
     """All figures of the experiment, from seed 0."""
-    from curio.envs import classify_outcomes
-    from curio.world_models import plot_polyflap_prediction
 
     paths: list[Path] = []
     seed = 0

@@ -44,6 +44,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.collectors import Collector
 from tqdm.auto import tqdm
 
 import curio
@@ -52,7 +53,8 @@ from curio._parallel import imap_unordered
 from curio._tensorfile import load_tensors, save_tensors
 from curio.envs import EPISODE_STEPS, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
 from curio.envs import load_dataset_metadata
-from curio.intrinsic._curiosity import CuriosityPolicy, LearnerOptions, PushCommandSpace, RegionLearner
+from curio.experiments._curiosity_plots import write_figures
+from curio.intrinsic import CuriosityPolicy, LearnerOptions, PushCommandSpace, RegionLearner
 from curio.world_models import (
     LSTMWorldModel,
     fit,
@@ -395,7 +397,6 @@ def run_loop(
         except (ValueError, TypeError, KeyError, RuntimeError, AttributeError) as e:
             raise ValueError(f"{str(ckpt_path)!r} is corrupt: its learner state does not load ({type(e).__name__}: {e})") from None
         pushes = list(ckpt["pushes"].unbind(0))
-    from torchrl.collectors import Collector
 
     remaining = cfg.iterations - len(pushes)
     if remaining > 0:
@@ -582,7 +583,6 @@ def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, over
     table["per_seed"] = per_seed
     atomic_write_text(out / "table1.json", json.dumps(table, indent=1))
 
-    from curio.intrinsic._plots import write_figures
 
     write_figures(cfg, out, models, data, results, learners)
     print(format_table(table))

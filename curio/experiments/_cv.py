@@ -23,15 +23,21 @@ from typing import Any, Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.record.loggers import CSVLogger, TensorboardLogger
 
-from ._checkpoint import save_checkpoint
-from ._crossval import cross_validate
-from ._metrics import evaluate_one_step, evaluate_open_loop
 from curio._io import atomic_write, atomic_write_text
+from curio.envs import collect_dataset, load_dataset
+from curio.experiments._cv_plots import plot_polyflap_prediction, plot_sse_vs_size
+from curio.world_models import (
+    cross_validate,
+    evaluate_one_step,
+    evaluate_open_loop,
+    make_synthetic_pushes,
+    make_train_config,
+    save_checkpoint,
+    synthetic_classify_outcomes,
+)
 
-from ._plots import plot_polyflap_prediction, plot_sse_vs_size
-from ._synthetic import make_synthetic_pushes, synthetic_classify_outcomes
-from ._training import make_train_config
 
 __all__ = ["load_or_collect_pushes", "make_logger", "run_cv_experiment"]
 
@@ -62,7 +68,6 @@ def load_or_collect_pushes(
     """
     if synthetic:
         return make_synthetic_pushes(n, seed=seed)
-    from curio.envs import collect_dataset, load_dataset
 
     if data is not None and Path(data).exists():
         pushes = load_dataset(data)
@@ -77,12 +82,8 @@ def make_logger(kind: str, out: str | os.PathLike, exp_name: str = "logs"):
     if kind == "none":
         return None
     if kind == "csv":
-        from torchrl.record.loggers import CSVLogger
-
         return CSVLogger(exp_name, log_dir=str(out))
     if kind == "tensorboard":
-        from torchrl.record.loggers import TensorboardLogger
-
         return TensorboardLogger(exp_name, log_dir=str(out))
     raise ValueError(f"make_logger: kind must be 'csv', 'tensorboard' or 'none', got {kind!r}")
 

@@ -1,0 +1,68 @@
+"""The paper's experiments, built on the public API of the other curio packages.
+
+Section 5 (offline learning): :func:`run_cv_experiment` collects or loads pushes,
+cross-validates the world model at several training-set sizes (all folds of a
+size as one stacked model) and writes Fig. 4 and Figs. 8-9
+(``scripts/train_world_model.py``).
+
+Section 7 (active learning): :func:`run_curiosity_experiment` trains the
+offline machine on D_0, runs the active loop (IAC) and its baselines per seed,
+and writes Table 1 and Figs. 5-7 (``scripts/curiosity_collect.py``).
+
+Neither is needed to use curio's parts: :mod:`curio.envs`,
+:mod:`curio.world_models` and :mod:`curio.intrinsic` do not import this package.
+
+Reference: S. Roa and G.-J. Kruijff, "Offline and active gradient-based learning
+strategies in a pushing scenario", DFKI GmbH.
+"""
+
+from __future__ import annotations
+
+from curio.experiments._curiosity import (
+    D0_POSITIONS,
+    METHODS,
+    RESUME_FREE,
+    RUN_FORMAT,
+    CuriosityConfig,
+    format_table,
+    load_config,
+    restore_learner,
+    run_curiosity_experiment,
+    run_loop,
+)
+from curio.experiments._curiosity_plots import (
+    plot_partition,
+    plot_region_frequency,
+    plot_region_progress,
+    plot_start_position_frequency,
+    sliding_frequency,
+    write_figures,
+)
+from curio.experiments._cv import load_or_collect_pushes, make_logger, run_cv_experiment
+from curio.experiments._cv_plots import euler_to_matrix, plot_polyflap_prediction, plot_sse_vs_size, polyflap_corners
+
+__all__ = [
+    "D0_POSITIONS",
+    "METHODS",
+    "RESUME_FREE",
+    "RUN_FORMAT",
+    "CuriosityConfig",
+    "euler_to_matrix",
+    "format_table",
+    "load_config",
+    "load_or_collect_pushes",
+    "make_logger",
+    "plot_partition",
+    "plot_polyflap_prediction",
+    "plot_region_frequency",
+    "plot_region_progress",
+    "plot_sse_vs_size",
+    "plot_start_position_frequency",
+    "polyflap_corners",
+    "restore_learner",
+    "run_curiosity_experiment",
+    "run_cv_experiment",
+    "run_loop",
+    "sliding_frequency",
+    "write_figures",
+]
