@@ -3,7 +3,8 @@
 Layout: the 8 bytes ``CURIOTNS``, the header's length (8 bytes, little-endian),
 the header (UTF-8 JSON), then the tensors' raw bytes, each at an offset that is
 a multiple of 64. The header holds a ``kind`` (what the file is), the tensors'
-dtypes, shapes and offsets, a SHA-256 of the tensor bytes, and the ``tree``:
+dtypes, shapes and offsets, a SHA-256 of the kind, the tree, the tensor
+descriptions and the tensor bytes (so a changed byte anywhere is found), and the ``tree``:
 the saved object as JSON in which tensors are ``{"__tensor__": i}``, tuples
 ``{"__tuple__": [...]}``, dicts ``{"__dict__": [[key, value], ...]}`` (keys
 str, int, float, bool or None) and TensorDicts ``{"__tensordict__": ...}``.
@@ -96,6 +97,7 @@ def save_tensors(path: str | os.PathLike, obj: Any, *, kind: str) -> Path:
     tensors: list[torch.Tensor] = []
     tree = _encode(obj, tensors, "obj")
     specs, offset, digest = [], 0, hashlib.sha256()
+    blob_digest = digest
     chunks: list[bytes | memoryview] = []
     for t in tensors:
         raw = t.reshape(-1).view(torch.uint8).numpy().data if t.numel() else memoryview(b"")
@@ -109,8 +111,8 @@ def save_tensors(path: str | os.PathLike, obj: Any, *, kind: str) -> Path:
         digest.update(raw)
         offset += raw.nbytes
     header = json.dumps({"format": "curio.tensors", "version": _VERSION, "kind": kind, "byteorder": "little",
-                         "tensors": specs, "data_bytes": offset, "sha256": digest.hexdigest(), "tree": tree},
-                        separators=(",", ":"), allow_nan=False).encode()
+                         "tensors": specs, "data_bytes": offset, "sha256": _digest(kind, tree, specs, blob_digest),
+                         "tree": tree}, separators=(",", ":"), allow_nan=False).encode()
 
     def write(tmp: str) -> None:
         with open(tmp, "wb") as f:
@@ -121,6 +123,18 @@ def save_tensors(path: str | os.PathLike, obj: Any, *, kind: str) -> Path:
     if sys.byteorder != "little":
         raise RuntimeError("curio's tensor files are written on little-endian machines only")
     return atomic_write(path, write)
+
+
+_HEADER_KEYS = {"format", "version", "kind", "byteorder", "tensors", "data_bytes", "sha256", "tree"}
+
+
+def _digest(kind: str, tree: Any, specs: list, blob_digest: Any) -> str:
+    """SHA-256 over the kind, the tree and tensor descriptions (canonical JSON) and the tensor bytes."""
+    h = hashlib.sha256()
+    for part in (kind, tree, specs):
+        h.update(json.dumps(part, separators=(",", ":"), allow_nan=False).encode() + b"\0")
+    h.update(blob_digest.digest())
+    return h.hexdigest()
 
 
 def _is_int(v: Any) -> bool:
@@ -197,8 +211,9 @@ def load_tensors(path: str | os.PathLike, *, kind: str, verify: bool = True) -> 
             header = json.loads(f.read(n).decode())
         except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
             raise TensorFileError(f"{str(path)!r} is corrupt: its header does not parse ({type(e).__name__})") from None
-        if not isinstance(header, dict) or header.get("format") != "curio.tensors" or header.get("version") != _VERSION:
-            raise TensorFileError(f"{str(path)!r} is not a curio tensor file of version {_VERSION}")
+        if (not isinstance(header, dict) or header.get("format") != "curio.tensors" or header.get("version") != _VERSION
+                or set(header) != _HEADER_KEYS):
+            raise TensorFileError(f"{str(path)!r} is not a curio tensor file of version {_VERSION} (or its header is corrupt)")
         if header.get("kind") != kind:
             raise TensorFileError(f"{str(path)!r} holds a {header.get('kind')!r}, not a {kind!r}")
         if header.get("byteorder") != "little":
@@ -208,7 +223,7 @@ def load_tensors(path: str | os.PathLike, *, kind: str, verify: bool = True) -> 
             raise TensorFileError(f"{str(path)!r} is truncated or grown: {size - 16 - n} data bytes, "
                                   f"its header says {data_bytes!r}")
         for i, s in enumerate(specs):
-            ok = (isinstance(s, dict) and s.get("dtype") in _DTYPES and isinstance(s.get("shape"), list)
+            ok = (isinstance(s, dict) and isinstance(s.get("dtype"), str) and s["dtype"] in _DTYPES and isinstance(s.get("shape"), list)
                   and all(_is_int(d) and d >= 0 for d in s["shape"]) and _is_int(s.get("offset")) and _is_int(s.get("nbytes")))
             if not ok:
                 raise TensorFileError(f"{str(path)!r} is corrupt: bad description of tensor {i}")
@@ -219,7 +234,11 @@ def load_tensors(path: str | os.PathLike, *, kind: str, verify: bool = True) -> 
         blob = bytearray(data_bytes)
         if f.readinto(blob) != data_bytes:
             raise TensorFileError(f"{str(path)!r} is truncated")
-    if verify and hashlib.sha256(blob).hexdigest() != header.get("sha256"):
+    try:
+        expected = _digest(kind, header["tree"], specs, hashlib.sha256(blob)) if verify else None
+    except (TypeError, ValueError, RecursionError):
+        expected = ""
+    if verify and expected != header.get("sha256"):
         raise TensorFileError(f"{str(path)!r} is corrupt: its checksum does not match its contents")
     tensors = []
     for s in specs:

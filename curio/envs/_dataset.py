@@ -376,7 +376,7 @@ def _check_metadata(meta: dict, where: str) -> dict:
     if meta["command_encoding"] != COMMAND_ENCODING:
         raise _fail(where, "command_encoding", f"the string {COMMAND_ENCODING!r}", meta["command_encoding"])
     obs = meta["observation_keys"]
-    if not isinstance(obs, list) or not set(OBSERVATION_KEYS) <= set(obs) or not all(isinstance(k, str) for k in obs):
+    if not isinstance(obs, list) or not all(isinstance(k, str) for k in obs) or not set(OBSERVATION_KEYS) <= set(obs):
         raise _fail(where, "observation_keys", f"a list of strings holding {list(OBSERVATION_KEYS)}", obs)
     pos, th, oc = meta["positions"], meta["thetas_deg"], meta["outcomes"]
     if not isinstance(pos, list) or len(pos) != n or not all(_is_int(p) and p in allowed for p in pos):
@@ -401,7 +401,7 @@ def _check_metadata(meta: dict, where: str) -> dict:
             raise _fail(where, field, "a key of identifiers joined by '/'", key)
         if not isinstance(spec, dict) or set(spec) != {"dtype", "shape", "sha256"}:
             raise _fail(where, field, "a dict with exactly dtype, shape and sha256", spec)
-        if spec["dtype"] not in _DTYPES:
+        if not isinstance(spec["dtype"], str) or spec["dtype"] not in _DTYPES:
             raise _fail(where, f"{field}.dtype", f"one of {sorted(_DTYPES)}", spec["dtype"])
         shape = spec["shape"]
         if not (isinstance(shape, list) and len(shape) >= 2 and all(_is_int(d) and d >= 0 for d in shape)
