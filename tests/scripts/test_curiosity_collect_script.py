@@ -11,6 +11,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "scripts" / "curiosity_collect.py"
 
@@ -72,9 +74,15 @@ def _copied_runs_resume_in_place(out: Path, tmp_path: Path) -> None:
     assert (moved / "table1.json").exists() and (moved / "seed_0" / "random" / "result.pt").exists()
     assert _tree(out) == original  # the original was not touched
     assert json.loads((moved / "table1.json").read_text())["random"] == json.loads((out / "table1.json").read_text())["random"]
+    sys.path.insert(0, str(REPO / "scripts"))
+    try:
+        import curiosity_collect
+    finally:
+        sys.path.pop(0)
     for flags, name in ((["--iterations", "50"], "--iterations"), (["--kappa", "3"], "--kappa"), (["--overwrite"], "--overwrite")):
-        refused = run("--resume", moved, *flags)
-        assert refused.returncode != 0 and name in refused.stderr and "cannot be given with --resume" in refused.stderr
+        with pytest.raises(SystemExit, match="cannot be given with --resume") as refused:  # in-process: refused before any work
+            curiosity_collect.main(["--resume", str(moved), *flags])
+        assert name in str(refused.value)
     marker = tmp_path / "MARKER"
     (moved / "seed_0" / "active" / "result.pt").write_bytes(pickle.dumps(_Payload(marker)))
     planted = run("--resume", moved, "--no-progress")
@@ -83,5 +91,6 @@ def _copied_runs_resume_in_place(out: Path, tmp_path: Path) -> None:
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "precious").write_text("x")
-    refused = run("--out", foreign, "--overwrite", "--seeds", "1")
-    assert refused.returncode != 0 and "not a curiosity run folder" in refused.stderr and (foreign / "precious").exists()
+    with pytest.raises(SystemExit, match="not a curiosity run folder"):
+        curiosity_collect.main(["--out", str(foreign), "--overwrite", "--seeds", "1"])
+    assert (foreign / "precious").exists()
