@@ -434,7 +434,7 @@ def _check_metadata(meta: dict, where: str) -> dict:
             raise _fail(where, field, "a key of identifiers joined by '/'", key)
         if not isinstance(spec, dict) or set(spec) != {"dtype", "shape", "sha256"}:
             raise _fail(where, field, "a dict with exactly dtype, shape and sha256", spec)
-        if spec["dtype"] not in _DTYPES:
+        if not isinstance(spec["dtype"], str) or spec["dtype"] not in _DTYPES:
             raise _fail(where, f"{field}.dtype", f"one of {sorted(_DTYPES)}", spec["dtype"])
         shape = spec["shape"]
         if not (isinstance(shape, list) and len(shape) >= 2 and all(_is_int(d) and d >= 0 for d in shape)
