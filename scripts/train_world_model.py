@@ -97,7 +97,8 @@ class TrainWorldModelConfig:
             "max_epochs": "?int>=1", "patience": "?int>=1", "batch_size": "?int>=1", "lr": "?num>0",
             "normalization": "?choice:standard|minmax", "hidden_size": "?int>=1", "open_loop_weight": "?num>=0",
             "lr_decay": "?frac", "seed": "int>=0", "logger": "choice:csv|tensorboard|none", "threads": "int>=1",
-            "kernel_threads": "int>=1", "progress": "bool", "figures": "bool", "overwrite": "bool",
+            "kernel_threads": "?int>=1", "progress": "bool", "figures": "bool", "overwrite": "bool",
+            "device": "str", "backend": "choice:auto|torch|native",
         })
         if min(self.sizes) < self.folds:
             raise ValueError(f"--sizes must all be >= --folds ({self.folds}), got {list(self.sizes)}")
