@@ -28,6 +28,7 @@ from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 from ._model import LSTMWorldModel
+from ._threads import single_intraop_thread
 
 __all__ = [
     "TrainConfig",
@@ -226,7 +227,9 @@ def train_on_features(
     errors of :meth:`LSTMWorldModel.sequence_sse_features`, fused into the
     kernel where it runs), averaged over the batch and summed over the models
     of a stack, plus ``weight`` times the same loss of the free-running
-    forecast when ``open_loop = (x_ctrl, p0, weight)`` is given.
+    forecast when ``open_loop = (x_ctrl, p0, weight)`` is given. A small CPU
+    model's step runs on one torch intra-op thread, the caller's count restored
+    after (``curio.world_models._threads``; the numbers are the same).
 
     Args:
         model: a single model or a stack of ``M``.
@@ -248,16 +251,17 @@ def train_on_features(
         >>> bool((model.sequence_sse_features(x, y).mean(-1) < before).all())
         True
     """
-    per_seq = model.sequence_sse_features(x, y)  # [(M,) B], 1/(2L) sum
-    loss = (per_seq * y.shape[-2]).mean(-1).sum()
-    if open_loop is not None:
-        x_ctrl, p0, weight = open_loop
-        loss = loss + weight * (model.free_run_sse_features(x_ctrl, p0, y) * y.shape[-2]).mean(-1).sum()
-    optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    if grad_clip is not None:
-        _clip_per_model(model, grad_clip)
-    optimizer.step()
+    with single_intraop_thread(model.parameters()):
+        per_seq = model.sequence_sse_features(x, y)  # [(M,) B], 1/(2L) sum
+        loss = (per_seq * y.shape[-2]).mean(-1).sum()
+        if open_loop is not None:
+            x_ctrl, p0, weight = open_loop
+            loss = loss + weight * (model.free_run_sse_features(x_ctrl, p0, y) * y.shape[-2]).mean(-1).sum()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if grad_clip is not None:
+            _clip_per_model(model, grad_clip)
+        optimizer.step()
     return per_seq.detach().mean(-1)
 
 
@@ -409,6 +413,9 @@ def fit(
     model's device (``train`` and ``test`` may stay on the CPU: each is moved
     there once). The shuffles and the input noise are drawn on the CPU from
     ``generator`` and moved, so that a seed gives the same run on every device.
+    A small CPU model trains on one torch intra-op thread (the calling
+    thread's count is restored on return; the numbers do not depend on it:
+    ``curio.world_models._threads``).
 
     Args:
         model: a single model, or a stack of ``M`` (trained as one computation).
@@ -445,6 +452,24 @@ def fit(
         except (RuntimeError, TypeError) as err:
             raise ValueError(f"fit: device must be a torch.device or a device string, got {device!r}") from err
         model.to(device)
+    with single_intraop_thread(model.parameters()):
+        return _fit(model, train, test, config, generator=generator, logger=logger, log_prefix=log_prefix,
+                    progress=progress, fit_normalization=fit_normalization)
+
+
+def _fit(
+    model: LSTMWorldModel,
+    train: TensorDictBase,
+    test: TensorDictBase,
+    config: TrainConfig,
+    *,
+    generator: torch.Generator | None,
+    logger: Any | None,
+    log_prefix: str,
+    progress: bool,
+    fit_normalization: bool,
+) -> FitResult:
+    """:func:`fit` after its arguments are checked and the model is on its device."""
     dev = model.device
     M = model.num_models
     lead = 0 if M is None else 1
