@@ -15,7 +15,10 @@ disturbed by other load. The torch backend's rows run ``--torch-measure``
 sequences per epoch (it is several times slower on the CPU), the others
 ``--measure`` (default: all); every row scales to a whole epoch. The compiled
 rows (``--compile``) come last (after torch.compile the whole process runs
-slower). Prints a table with ratios and writes JSON.
+slower). The training steps run as ``fit`` runs them (a small CPU model's
+step on one torch intra-op thread, docs/world_model.md); ``--caller-threads``
+keeps torch's thread count in them, the behaviour before, for A/B runs.
+Prints a table with ratios and writes JSON.
 
 Example:
     python scripts/bench_world_model.py --out runs/bench_world_model.json
@@ -49,6 +52,7 @@ class BenchConfig:
     kernel_threads: int = dataclasses.field(default=0, metadata={"help": "threads of the native kernel over the models of a stack (0: the library's default)"})
     backends: str = dataclasses.field(default="native,torch", metadata={"help": "comma-separated backends to measure (those not available are left out)"})
     compile: bool = dataclasses.field(default=False, metadata={"help": "add the torch.compile rows (a cold compile takes minutes)"})
+    caller_threads: bool = dataclasses.field(default=False, metadata={"help": "train steps on the caller's torch threads instead of the library's one-thread step (the behaviour before it, for A/B runs)"})
     out: str = dataclasses.field(default="runs/bench_world_model.json", metadata={"help": "JSON output"})
 
 
@@ -71,6 +75,10 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
         torch.set_num_threads(cfg.threads)
     if cfg.kernel_threads:
         set_kernel_threads(cfg.kernel_threads)
+    if cfg.caller_threads:
+        from curio.world_models import _threads
+
+        _threads.SMALL_MODEL_ELEMENTS = 0  # no model counts as small: every step keeps torch's thread count
     avail = available_backends()
     backends = [b for b in cfg.backends.split(",") if avail.get(b) == "available"]
     B = TrainConfig().batch_size
@@ -80,7 +88,8 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
     y = torch.randn(F, N, T, O, generator=g)
     results: dict[str, Any] = {
         "config": dataclasses.asdict(cfg), "batch_default": B, "backends": avail, "measured_backends": backends,
-        "torch_threads": torch.get_num_threads(), "kernel_threads": kernel_threads(), "seconds_per_epoch": {},
+        "torch_threads": torch.get_num_threads(), "kernel_threads": kernel_threads(), "caller_threads": cfg.caller_threads,
+        "seconds_per_epoch": {},
     }
     sec = results["seconds_per_epoch"]
     ratios: dict[str, float] = {}
