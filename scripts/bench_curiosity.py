@@ -21,8 +21,8 @@ from torchrl.collectors import Collector
 
 from curio._cli import parse_config
 from curio._io import atomic_write_json
-from curio.envs import EPISODE_STEPS, collect_dataset, make_push_env
-from curio.intrinsic import CuriosityPolicy, LearnerOptions, PushCommandSpace, RegionLearner
+from curio.envs import EPISODE_STEPS, PushCommandSpace, collect_dataset, make_push_env
+from curio.intrinsic import CuriosityPolicy, LearnerOptions, RegionLearner
 from curio.world_models import make_world_model
 
 

@@ -25,6 +25,7 @@ from curio.envs._commands import (  # noqa: E402
     start_position_name,
     start_position_xyz,
 )
+from curio.envs._command_space import MOTOR_KEY, OUTCOME_KEYS, TARGET_KEY, PushCommandSpace  # noqa: E402
 from curio.envs._batch import PushSimulator, rollout_pushes  # noqa: E402
 from curio.envs._dataset import (  # noqa: E402
     collect_dataset,
@@ -75,6 +76,10 @@ __all__ = [
     "push_direction",
     "start_position_name",
     "start_position_xyz",
+    "MOTOR_KEY",
+    "OUTCOME_KEYS",
+    "TARGET_KEY",
+    "PushCommandSpace",
     "PushSimulator",
     "rollout_pushes",
     "collect_dataset",

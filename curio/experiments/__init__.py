@@ -38,6 +38,7 @@ from curio.experiments._curiosity_plots import (
     sliding_frequency,
     write_figures,
 )
+from curio.experiments._push import push_region_learner
 from curio.experiments._cv import load_or_collect_pushes, make_logger, run_cv_experiment
 from curio.experiments._cv_plots import euler_to_matrix, plot_polyflap_prediction, plot_sse_vs_size, polyflap_corners
 
@@ -59,6 +60,7 @@ __all__ = [
     "plot_sse_vs_size",
     "plot_start_position_frequency",
     "polyflap_corners",
+    "push_region_learner",
     "restore_learner",
     "run_curiosity_experiment",
     "run_cv_experiment",

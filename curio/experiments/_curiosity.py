@@ -51,10 +51,10 @@ import curio
 from curio._io import atomic_write_text, clean_leftovers, fresh_dir
 from curio._parallel import imap_unordered
 from curio._tensorfile import load_tensors, save_tensors
-from curio.envs import EPISODE_STEPS, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
+from curio.envs import EPISODE_STEPS, PushCommandSpace, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
 from curio.envs import load_dataset_metadata
 from curio.experiments._curiosity_plots import write_figures
-from curio.intrinsic import CuriosityPolicy, LearnerOptions, PushCommandSpace, RegionLearner
+from curio.intrinsic import CuriosityPolicy, LearnerOptions, RegionLearner
 from curio.world_models import (
     LSTMWorldModel,
     fit,

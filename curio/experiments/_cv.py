@@ -26,7 +26,7 @@ from tensordict import TensorDictBase
 from torchrl.record.loggers import CSVLogger, TensorboardLogger
 
 from curio._io import atomic_write, atomic_write_text
-from curio.envs import collect_dataset, load_dataset
+from curio.envs import classify_outcomes, collect_dataset, load_dataset
 from curio.experiments._cv_plots import plot_polyflap_prediction, plot_sse_vs_size
 from curio.world_models import (
     cross_validate,
@@ -154,7 +154,7 @@ def run_cv_experiment(
     k = best.best_fold
     model = best.model.member(k)
     test = pushes[:n_best][best.test_index[k]]
-    classify: Callable = synthetic_classify_outcomes if synthetic else None  # type: ignore[assignment]
+    classify: Callable = synthetic_classify_outcomes if synthetic else classify_outcomes
     one_step = evaluate_one_step(model, test)
     open_loop = evaluate_open_loop(model, test, classify=classify)
     # every fold's open-loop affordance accuracy on its own held-out fold (all held out)

@@ -9,24 +9,29 @@ where progress differs most, choice in proportion to progress),
 :class:`ErrorMaxInterest` (the region of highest recent error) and
 :class:`UniformInterest` (uniform choice, with or without the partition)
 (:mod:`curio.intrinsic._interest`).
-:class:`RegionLearner` keeps a world model and a replay buffer per region and
-:class:`CuriosityPolicy` drives a TorchRL collector with it
+:class:`RegionLearner` keeps a world model and a replay buffer per region of
+any :class:`CommandSpace` (the push's is :class:`curio.envs.PushCommandSpace`)
+and :class:`CuriosityPolicy` drives a TorchRL collector with it
 (:mod:`curio.intrinsic._curiosity`); :class:`RegionEnsemble` routes sequences
 to their region's model. :class:`PredictionErrorReward` and
 :class:`LearningProgressReward` are TorchRL transforms that write curiosity
 rewards for other experiments (:mod:`curio.intrinsic._reward`).
+
+This package knows no push and loads neither MuJoCo nor dm_control: the
+interest models need torch alone. The names that need torchrl
+(:class:`RegionLearner`, :class:`CuriosityPolicy`, :class:`RegionEnsemble`,
+:class:`LearnerOptions`, :class:`CommandSpace`, the reward transforms) load
+their modules on first use (PEP 562): ``torchrl.data`` and ``torchrl.envs``
+import MuJoCo themselves whenever it is installed (torchrl 0.15 probes
+``importlib.util.find_spec("mujoco.mjx")``, which imports ``mujoco``), and a
+user of :class:`IAC` alone should not pay for that.
 """
 
 from __future__ import annotations
 
-from curio.intrinsic._curiosity import (
-    CuriosityPolicy,
-    LearnerOptions,
-    PushCommandSpace,
-    RegionEnsemble,
-    RegionLearner,
-)
-from curio.intrinsic._reward import LearningProgressReward, PredictionErrorReward
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from curio.intrinsic._interest import INTEREST_MODELS, RIAC, ErrorMaxInterest, UniformInterest
 from curio.intrinsic._iac import (
     EMPTY_REGION_SCORE,
@@ -39,12 +44,42 @@ from curio.intrinsic._iac import (
     windows_from_kappa,
 )
 
+_LAZY = {
+    "BoxCommandSpace": "curio.intrinsic._curiosity",
+    "CommandSpace": "curio.intrinsic._curiosity",
+    "CuriosityPolicy": "curio.intrinsic._curiosity",
+    "LearnerOptions": "curio.intrinsic._curiosity",
+    "RegionEnsemble": "curio.intrinsic._curiosity",
+    "RegionLearner": "curio.intrinsic._curiosity",
+    "LearningProgressReward": "curio.intrinsic._reward",
+    "PredictionErrorReward": "curio.intrinsic._reward",
+}
+
+if TYPE_CHECKING:
+    from curio.intrinsic._curiosity import BoxCommandSpace, CommandSpace, CuriosityPolicy, LearnerOptions, RegionEnsemble, RegionLearner
+    from curio.intrinsic._reward import LearningProgressReward, PredictionErrorReward
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'curio.intrinsic' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
+
 __all__ = [
     "LearningProgressReward",
     "PredictionErrorReward",
+    "BoxCommandSpace",
+    "CommandSpace",
     "CuriosityPolicy",
     "LearnerOptions",
-    "PushCommandSpace",
     "RegionEnsemble",
     "RegionLearner",
     "EMPTY_REGION_SCORE",

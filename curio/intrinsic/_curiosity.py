@@ -1,8 +1,9 @@
-"""The active loop of the paper's section 6: IAC over pushes, region models, replay buffers.
+"""The active loop of the paper's section 6: IAC over commands, region models, replay buffers.
 
 :class:`RegionLearner` owns an :class:`~curio.intrinsic.IAC` interest model
-over the push command space (:class:`PushCommandSpace`), one world model, one
-optimiser and one torchrl replay buffer per leaf region. :class:`CuriosityPolicy`
+over a command space (any :class:`CommandSpace`; the push's is
+:class:`curio.envs.PushCommandSpace`), one world model, one optimiser and one
+torchrl replay buffer per leaf region. :class:`CuriosityPolicy`
 is the TensorDict policy a ``torchrl.collectors.Collector`` runs: at each
 episode start it asks the learner for the next command and holds it. Each
 finished push goes back through :meth:`RegionLearner.observe`, which puts it in
@@ -23,96 +24,119 @@ import copy
 import dataclasses
 import math
 from collections.abc import Callable, Sequence
-from typing import Any, Literal
+from typing import Any, Literal, Protocol, runtime_checkable
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
-from curio.envs import THETA_RANGE_DEG, check_start_positions, command_to_action, start_position_xyz
-from curio.envs._scene import PolyflapSpec
 from curio.intrinsic._iac import IAC, InterestModel, SplitEvent, windows_from_kappa
 from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer, open_loop_forecast, pose_errors
 from curio.world_models import sequence_errors as _sequence_errors
 from curio.world_models import fit, train_on_sequences
 
-__all__ = ["PushCommandSpace", "LearnerOptions", "RegionLearner", "CuriosityPolicy", "RegionEnsemble"]
+__all__ = ["CommandSpace", "BoxCommandSpace", "LearnerOptions", "RegionLearner", "CuriosityPolicy", "RegionEnsemble"]
 
-MOTOR_KEY = ("next", "motor_command")
-_BOX_MARGIN = 0.01  # m (and rad) added around the start points so the box is never flat
+NestedKey = str | tuple[str, ...]
+MOTOR_KEY = ("next", "motor_command")  # the push's keys: the learner's defaults
+OUTCOME_KEYS = (("next", "effector_pose"), ("next", "polyflap_pose"))
+TARGET_KEY = ("next", "polyflap_pose")
 
 
-class PushCommandSpace:
-    """The motor-command space IAC partitions: c = [x_0, y_0, z_0, theta].
+@runtime_checkable
+class CommandSpace(Protocol):
+    """What the active loop needs of a command space: a box, a sampler and two maps.
 
-    The start point of e_0 (m, arm frame) and the direction angle theta (rad):
-    the parts of the paper's motor command m = [e_0, theta] that vary between
-    pushes (the fingertip's start orientation follows from its position).
-    Cuts on x separate front from back, on z heights, on y sides.
-
-    Args:
-        start_positions: the positions the learner may choose (default all 18).
-        polyflap: the polyflap the start points are relative to.
-
-    Examples:
-        >>> space = PushCommandSpace()
-        >>> c = space.encode(17, 90.0)
-        >>> space.decode(c)
-        (17, 90.0)
-        >>> space.sampler(3, torch.Generator().manual_seed(0)).shape
-        torch.Size([3, 4])
+    IAC partitions the box ``[low, high]`` of command vectors ``c`` (``[dim]``,
+    float64). :class:`RegionLearner` draws candidates with :meth:`sampler`,
+    turns the chosen command into the environment's action with :meth:`action`,
+    reads the command a finished episode was made with from what the
+    environment recorded at the learner's ``command_key``
+    (:meth:`from_recorded`), and logs :meth:`describe` in its history. The
+    push's space is :class:`curio.envs.PushCommandSpace`; any object with these
+    members will do (see ``examples/curiosity_other_env.py``).
     """
 
-    def __init__(self, start_positions: Sequence[int] | None = None, polyflap: PolyflapSpec | None = None) -> None:
-        self.start_positions = check_start_positions(start_positions)
-        self.points = torch.from_numpy(np.stack([start_position_xyz(p, polyflap) for p in self.start_positions]))
-        lo, hi = (math.radians(v) for v in THETA_RANGE_DEG)
-        self.low = torch.cat([self.points.min(0).values - _BOX_MARGIN, torch.tensor([lo - 1e-6])])
-        self.high = torch.cat([self.points.max(0).values + _BOX_MARGIN, torch.tensor([hi + 1e-6])])
+    low: Tensor
+    high: Tensor
 
     @property
     def dim(self) -> int:
-        return 4
-
-    def encode(self, position: int, theta_deg: float) -> Tensor:
-        """The command vector [4] of (start position, theta in degrees)."""
-        if isinstance(position, bool) or not isinstance(position, int) or position not in self.start_positions:
-            raise ValueError(f"position must be one of {list(self.start_positions)} (an int), got {position!r}")
-        i = self.start_positions.index(position)
-        theta = command_to_action(position, theta_deg, self.start_positions)  # checks theta_deg
-        del theta
-        return torch.cat([self.points[i], torch.tensor([math.radians(float(theta_deg))], dtype=torch.float64)])
-
-    def decode(self, command: Tensor) -> tuple[int, float]:
-        """(start position, theta in degrees) of a command vector: the nearest start point."""
-        command = torch.as_tensor(command, dtype=torch.float64)
-        if command.shape != (4,) or not torch.isfinite(command).all():
-            raise ValueError(f"command must be 4 finite numbers [x0, y0, z0, theta], got {command.tolist()}")
-        i = int(torch.linalg.vector_norm(self.points - command[:3], dim=-1).argmin())
-        lo, hi = THETA_RANGE_DEG
-        theta = min(hi, max(lo, math.degrees(float(command[3]))))
-        return self.start_positions[i], round(theta, 6)
-
-    def from_motor_command(self, motor_command: Tensor) -> Tensor:
-        """Command vectors [..., 4] from the environment's motor commands m [..., 7]."""
-        m = torch.as_tensor(motor_command, dtype=torch.float64)
-        if m.shape[-1] != 7:
-            raise ValueError(f"motor_command must have last dim 7 ([e_0, theta]), got {tuple(m.shape)}")
-        return torch.cat([m[..., :3], m[..., 6:7]], dim=-1)
+        """Size of a command vector."""
+        ...
 
     def sampler(self, n: int, generator: torch.Generator) -> Tensor:
-        """``n`` random commands: a start position uniformly, theta in whole degrees of [60, 120)."""
-        idx = torch.randint(len(self.start_positions), (n,), generator=generator)
-        lo, hi = THETA_RANGE_DEG
-        theta = torch.randint(int(lo), int(hi), (n,), generator=generator).double().deg2rad()
-        return torch.cat([self.points[idx], theta[:, None]], dim=-1)
+        """``n`` random commands ``[n, dim]`` drawn with ``generator``."""
+        ...
 
     def action(self, command: Tensor) -> Tensor:
-        """The TorchRL action [2] of a command vector (for an env with the same start positions)."""
-        return command_to_action(*self.decode(command), start_positions=self.start_positions)
+        """The environment's action for a command vector (held for the episode)."""
+        ...
+
+    def from_recorded(self, value: Tensor) -> Tensor:
+        """Command vectors ``[..., dim]`` from what the environment records at the command key."""
+        ...
+
+    def describe(self, command: Tensor) -> dict[str, Any]:
+        """A few plain values naming the command, for the learner's history."""
+        ...
+
+
+class BoxCommandSpace:
+    """A :class:`CommandSpace` whose commands are the environment's actions: a box of continuous actions.
+
+    Commands are drawn uniformly in ``[low, high]``; the action of a command is
+    the command itself (as ``dtype``), and an environment records it as it is.
+
+    Args:
+        low: the box's lower corner ``[d]``.
+        high: its upper corner ``[d]`` (above ``low`` in every dimension).
+        dtype: the dtype of the actions (the environment's action spec).
+
+    Examples:
+        >>> space = BoxCommandSpace([-1.0, 0.0], [1.0, 2.0])
+        >>> c = space.sampler(3, torch.Generator().manual_seed(0))
+        >>> c.shape, bool(((c >= space.low) & (c <= space.high)).all())
+        (torch.Size([3, 2]), True)
+        >>> space.action(c[0]).dtype, space.describe(torch.tensor([0.5, 1.0]))
+        (torch.float32, {'command': [0.5, 1.0]})
+    """
+
+    def __init__(self, low: Sequence[float] | Tensor, high: Sequence[float] | Tensor, dtype: torch.dtype = torch.float32) -> None:
+        low = torch.as_tensor(low, dtype=torch.float64)
+        high = torch.as_tensor(high, dtype=torch.float64)
+        if low.ndim != 1 or low.shape != high.shape or not len(low):
+            raise ValueError(f"low and high must be 1-D of the same length, got shapes {tuple(low.shape)} and {tuple(high.shape)}")
+        if not (torch.isfinite(low).all() and torch.isfinite(high).all() and (low < high).all()):
+            raise ValueError(f"low and high must be finite with low < high, got low={low.tolist()}, high={high.tolist()}")
+        if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+            raise ValueError(f"dtype must be a floating-point torch.dtype, got {dtype!r}")
+        self.low, self.high, self.dtype = low, high, dtype
+
+    @property
+    def dim(self) -> int:
+        return len(self.low)
+
+    def sampler(self, n: int, generator: torch.Generator) -> Tensor:
+        """``n`` commands drawn uniformly in the box."""
+        return self.low + (self.high - self.low) * torch.rand(n, self.dim, generator=generator, dtype=torch.float64)
+
+    def action(self, command: Tensor) -> Tensor:
+        """The command as the environment's action."""
+        return torch.as_tensor(command).to(self.dtype)
+
+    def from_recorded(self, value: Tensor) -> Tensor:
+        """The command vectors of recorded actions ``[..., d]``."""
+        value = torch.as_tensor(value, dtype=torch.float64)
+        if value.shape[-1:] != (self.dim,):
+            raise ValueError(f"recorded command must have last dim {self.dim}, got shape {tuple(value.shape)}")
+        return value
+
+    def describe(self, command: Tensor) -> dict[str, Any]:
+        """``{"command": [floats]}``."""
+        return {"command": [round(float(v), 6) for v in command]}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,7 +237,11 @@ class RegionLearner:
 
     Args:
         model: the initial machine M_0 (e.g. the offline model); copied, not modified.
-        space: the command space (its start positions are the ones the learner may choose).
+            Its keys must match the environment's (``command_key``, the
+            outcome and target keys).
+        space: the command space (a :class:`CommandSpace`; for the push
+            :class:`curio.envs.PushCommandSpace`, whose start positions are the
+            ones the learner may choose).
         options: how it learns.
         train_config: the optimiser of the region models (lr, Adam/SGD, grad clip).
         prior: pushes known before the loop (D_0, [P, T]); with
@@ -232,13 +260,22 @@ class RegionLearner:
             subclass over ``space``'s box, with no sample yet) is used as it
             is: ``options``' kappa, windows, epsilon and n_candidates are then
             its own business. Either way it is :attr:`iac`.
+        command_key: where an episode records the command it was made with
+            (its first step is read; default the push's motor command).
+        outcome_keys: the sensory outcome IAC splits regions by: these
+            entries at steps 1..T-1 of an episode, concatenated (default the
+            push's effector and polyflap poses).
+        target_key: what the world model predicts (for :meth:`RegionEnsemble.evaluate`;
+            default the push's polyflap pose).
+        episode_steps: the length T of an episode (None: not checked); an
+            observed episode of another length raises ``ValueError``.
 
     Examples:
-        >>> from curio.world_models import LSTMWorldModel
-        >>> from curio.envs import make_push_env
+        >>> from curio.envs import EPISODE_STEPS, make_push_env
+        >>> from curio.experiments import push_region_learner
         >>> env = make_push_env()
-        >>> learner = RegionLearner.for_env(env, seed=0)
-        >>> push = env.rollout(91, CuriosityPolicy(learner))
+        >>> learner = push_region_learner(env, seed=0)  # RegionLearner with the push's space and keys
+        >>> push = env.rollout(EPISODE_STEPS, CuriosityPolicy(learner))
         >>> learner.observe(push)["region"]
         0
     """
@@ -246,20 +283,37 @@ class RegionLearner:
     def __init__(
         self,
         model: LSTMWorldModel,
-        space: PushCommandSpace,
+        space: CommandSpace,
         options: LearnerOptions | None = None,
         train_config: TrainConfig | None = None,
         *,
         prior: TensorDictBase | None = None,
         seed: int = 0,
         interest: IAC | Callable[..., IAC] | None = None,
+        command_key: NestedKey = MOTOR_KEY,
+        outcome_keys: Sequence[NestedKey] = OUTCOME_KEYS,
+        target_key: NestedKey = TARGET_KEY,
+        episode_steps: int | None = None,
     ) -> None:
         model.features.check_fitted()
+        if not isinstance(space, CommandSpace):
+            raise ValueError(
+                "space must be a CommandSpace (dim, low, high, sampler, action, from_recorded, describe), "
+                f"got {type(space).__name__}"
+            )
+        if episode_steps is not None and (isinstance(episode_steps, bool) or not isinstance(episode_steps, int)
+                                          or episode_steps < 2):
+            raise ValueError(f"episode_steps must be None or an int >= 2, got {episode_steps!r}")
+        outcome_keys = (outcome_keys,) if isinstance(outcome_keys, str) else tuple(outcome_keys)
+        if not outcome_keys:
+            raise ValueError("outcome_keys must name at least one entry")
+        self.command_key, self.outcome_keys, self.target_key = command_key, outcome_keys, target_key
+        self.episode_steps = episode_steps
         if prior is not None and prior.batch_dims != 2:
             raise ValueError(f"prior must be pushes [P, T], got batch size {tuple(prior.batch_size)}")
         self.prior = prior if (prior is not None and (options is None or options.replay_prior)) else None
         self._prior_commands = (
-            space.from_motor_command(self.prior.get(MOTOR_KEY)[:, 0]) if self.prior is not None else None
+            space.from_recorded(self.prior.get(command_key)[:, 0]) if self.prior is not None else None
         )
         self.space = space
         self.options = options or LearnerOptions()
@@ -275,7 +329,7 @@ class RegionLearner:
         self.pending_random: bool | None = None
         self.history: list[dict[str, Any]] = []
 
-    def _make_interest(self, interest: IAC | Callable[..., IAC] | None, space: PushCommandSpace) -> IAC:
+    def _make_interest(self, interest: IAC | Callable[..., IAC] | None, space: CommandSpace) -> IAC:
         """The interest model: IAC by default, a factory's product, or a fresh instance (checked)."""
         if interest is None or (callable(interest) and not isinstance(interest, InterestModel)):
             tau, theta = self.options.windows()
@@ -298,18 +352,6 @@ class RegionLearner:
                 and torch.equal(interest.high, space.high.to(interest.high.dtype))):
             raise ValueError("interest must be over the command space's box [space.low, space.high]")
         return interest
-
-    @classmethod
-    def for_env(cls, env, model: LSTMWorldModel | None = None, *, seed: int = 0, **kwargs) -> RegionLearner:
-        """A learner for a push environment; without a model, an untrained one fitted to one push."""
-        from curio.envs import HoldCommand, push_task_of
-
-        space = PushCommandSpace(push_task_of(env).start_positions)
-        if model is None:
-            model = LSTMWorldModel(generator=torch.Generator().manual_seed(seed))
-            probe = env.rollout(91, HoldCommand(space.action(space.encode(space.start_positions[0], 90.0))))
-            model.fit_normalization(probe.unsqueeze(0))
-        return cls(model, space, seed=seed, **kwargs)
 
     # ------------------------------------------------------------------ choice
     def next_command(self) -> Tensor:
@@ -354,7 +396,9 @@ class RegionLearner:
         push = push.reshape(-1) if push.batch_dims == 2 and push.batch_size[0] == 1 else push
         if push.batch_dims != 1:
             raise ValueError(f"push must be one trajectory [T] (or [1, T]), got batch size {tuple(push.batch_size)}")
-        command = self.space.from_motor_command(push.get(MOTOR_KEY)[0])
+        if self.episode_steps is not None and push.batch_size[0] != self.episode_steps:
+            raise ValueError(f"push must have {self.episode_steps} steps (episode_steps), got {push.batch_size[0]}")
+        command = self.space.from_recorded(push.get(self.command_key)[0])
         if self.pending is not None and not torch.allclose(command, self.pending, atol=1e-4):
             raise ValueError(
                 f"push was made with command {command.tolist()}, not the learner's pending command {self.pending.tolist()}"
@@ -364,16 +408,14 @@ class RegionLearner:
         if self.options.error_timing == "after":
             self._train(region)
         error = self._error(region, push)
-        e, p = push.get(("next", "effector_pose")), push.get(("next", "polyflap_pose"))
-        outcome = torch.cat([e[1:], p[1:]], dim=-1)
+        outcome = torch.cat([push.get(k)[1:] for k in self.outcome_keys], dim=-1)
         n_events = len(self.iac.events)
         leaf = self.iac.update(command, outcome, error)
         if self.options.error_timing == "before":
             self._train(leaf)
         split = self.iac.events[-1] if len(self.iac.events) > n_events else None
-        position, theta = self.space.decode(command)
         record = {
-            "iteration": len(self.history), "position": position, "theta_deg": theta, "region": leaf,
+            "iteration": len(self.history), **self.space.describe(command), "region": leaf,
             "error": error, "random": self.pending_random, "split": split is not None,
             "n_regions": len(self.models), "learning_progress": self.iac.node(leaf).learning_progress,
         }
@@ -480,9 +522,9 @@ class RegionLearner:
         space = self.space
 
         def route(motor_command: Tensor) -> Tensor:
-            return iac.regions_of(space.from_motor_command(motor_command).to(iac.low.dtype))
+            return iac.regions_of(space.from_recorded(motor_command).to(iac.low.dtype))
 
-        return RegionEnsemble({k: m.clone() for k, m in self.models.items()}, route)
+        return RegionEnsemble({k: m.clone() for k, m in self.models.items()}, route, self.command_key, self.target_key)
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
@@ -574,7 +616,8 @@ class CuriosityPolicy(TensorDictModuleBase):
     costs no draw.
 
     Args:
-        learner: the :class:`RegionLearner` (or anything with ``next_action()``).
+        learner: the :class:`RegionLearner` (or anything with ``next_action()``); the
+            action has the shape ``learner.next_action()`` gives.
         action_key: where to write the action.
         is_init_key: the episode-start flag (written by the push environment, or ``InitTracker``).
     """
@@ -592,7 +635,7 @@ class CuriosityPolicy(TensorDictModuleBase):
             raise ValueError(f"CuriosityPolicy drives one environment, got a tensordict of batch size {tuple(tensordict.batch_size)}")
         if self._held is None or is_init is None or bool(is_init.any()):
             self._held = self.learner.next_action()
-        tensordict.set(self.action_key, self._held.expand(*tensordict.batch_size, 2).clone())
+        tensordict.set(self.action_key, self._held.expand(*tensordict.batch_size, *self._held.shape).clone())
         return tensordict
 
 
@@ -609,17 +652,19 @@ class RegionEnsemble(TensorDictModuleBase):
 
     Args:
         models: region id -> world model.
-        route: motor commands [N, 7] -> region ids [N].
-        motor_key: where a trajectory holds its motor command.
+        route: recorded commands [N, ...] (a trajectory's first step at ``motor_key``) -> region ids [N].
+        motor_key: where a trajectory holds its command.
+        target_key: what the models predict (the truth :meth:`evaluate` scores against).
     """
 
-    def __init__(self, models: dict[int, LSTMWorldModel], route: Callable[[Tensor], Tensor], motor_key=MOTOR_KEY) -> None:
+    def __init__(self, models: dict[int, LSTMWorldModel], route: Callable[[Tensor], Tensor], motor_key: NestedKey = MOTOR_KEY,
+                 target_key: NestedKey = TARGET_KEY) -> None:
         super().__init__()
         if not models:
             raise ValueError("models must hold at least one region model")
         self.members = torch.nn.ModuleDict({str(k): m for k, m in models.items()})
         self.route = route
-        self.motor_key = motor_key
+        self.motor_key, self.target_key = motor_key, target_key
         first = next(iter(models.values()))
         self.in_keys, self.out_keys = first.in_keys, first.out_keys
 
@@ -693,15 +738,24 @@ class RegionEnsemble(TensorDictModuleBase):
         return tensordict
 
     def evaluate(self, batch: TensorDictBase) -> dict[str, float]:
-        """``avg_sse``, ``std_sse`` and the physical one-step errors (mm, degrees) on ``batch``."""
+        """``avg_sse``, ``std_sse``, ``n_regions`` and the one-step errors on ``batch``.
+
+        The one-step errors are physical where the target is a 6-d pose
+        (position and Euler angles, as the push's polyflap pose):
+        ``position_mm`` and ``angle_deg``; for any other target, ``rmse`` (in
+        the target's own units).
+        """
         errs = self.sequence_errors(batch)
         pred = self.predict(batch)[:, :-1]
-        true = batch.get(("next", "polyflap_pose"))[:, 1:]
-        pe = pose_errors(pred, true)
-        return {
+        true = batch.get(self.target_key)[:, 1:]
+        out: dict[str, float] = {
             "avg_sse": float(errs.mean()),
             "std_sse": float(errs.std()) if len(errs) > 1 else 0.0,
-            "position_mm": float(pe["position_mm"].mean()),
-            "angle_deg": float(pe["angle_deg"].mean()),
-            "n_regions": len(self.members),
         }
+        if true.shape[-1] == 6:
+            pe = pose_errors(pred, true)
+            out.update(position_mm=float(pe["position_mm"].mean()), angle_deg=float(pe["angle_deg"].mean()))
+        else:
+            out["rmse"] = float((pred - true).pow(2).mean().sqrt())
+        out["n_regions"] = len(self.members)
+        return out

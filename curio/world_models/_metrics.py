@@ -177,17 +177,11 @@ def open_loop_forecast(
         return torch.cat([p0.unsqueeze(-2), feats.denormalize("polyflap", pred)], -2)
 
 
-def _default_classifier() -> Callable[[torch.Tensor], Sequence[str]]:
-    from curio.envs import classify_outcomes  # lazy: the environment package is optional here
-
-    return classify_outcomes
-
-
 def evaluate_open_loop(
     model: LSTMWorldModel,
     batch: TensorDictBase,
     *,
-    classify: Callable[[torch.Tensor], Sequence[str]] | None = None,
+    classify: Callable[[torch.Tensor], Sequence[str]],
     effector_key: NestedKey = ("next", "effector_target"),
 ) -> dict[str, object]:
     """Scores open-loop forecasts of a single model on test trajectories ``[N, T]``.
@@ -195,8 +189,10 @@ def evaluate_open_loop(
     Args:
         model: a fitted single model.
         batch: test trajectories.
-        classify: maps poses ``[N, T, 6]`` to labels ``"slide" | "flip" | "none"``;
-            default :func:`curio.envs.classify_outcomes`.
+        classify: maps poses ``[N, T, 6]`` to labels such as ``"slide" | "flip" | "none"``:
+            for the push :func:`curio.envs.classify_outcomes`, for synthetic
+            pushes :func:`~curio.world_models.synthetic_classify_outcomes` (an
+            argument, so that this package needs no physics engine).
         effector_key: the commanded effector pose.
 
     Returns:
@@ -206,7 +202,8 @@ def evaluate_open_loop(
     """
     if model.num_models is not None:
         raise ValueError("evaluate_open_loop: pass a single model (use model.member(k) for a stack)")
-    classify = classify or _default_classifier()
+    if not callable(classify):
+        raise ValueError(f"classify must be a callable (poses [N, T, 6] -> labels), got {type(classify).__name__}")
     forecast = open_loop_forecast(model, batch, effector_key=effector_key)
     _, _, poses = model.trajectory_tensors(batch)
     err = pose_errors(forecast[:, -1], poses[:, -1])

@@ -9,12 +9,11 @@ import pytest
 import torch
 from torchrl.collectors import Collector
 
-from curio.envs import EPISODE_STEPS, collect_pushes, make_push_env
+from curio.envs import EPISODE_STEPS, PushCommandSpace, collect_pushes, make_push_env
 from curio.experiments import CuriosityConfig, run_loop
 from curio.intrinsic import (
     CuriosityPolicy,
     LearnerOptions,
-    PushCommandSpace,
     RegionEnsemble,
     RegionLearner,
 )
