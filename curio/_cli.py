@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
+import os
 import re
 import types
 import typing
@@ -84,7 +86,29 @@ def _parser(cls: type, description: str | None, suppress: bool) -> argparse.Argu
             parser.add_argument(flag, nargs="+", type=_strict(elem), help=help_text, **kw)
         else:
             parser.add_argument(flag, type=_strict(_inner(tp)), help=help_text, **kw)
+    parser.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS if suppress else False,
+                        help="show the libraries' INFO lines (torchrl's, curio's); quiet by default")
     return parser
+
+
+def set_verbosity(verbose: bool) -> None:
+    """Scripts only: quiet by default (progress bars and results), the libraries' INFO lines with ``-v``.
+
+    Sets the ``torchrl`` logger's level (WARNING, or INFO with ``verbose``) and
+    ``RL_LOGGING_LEVEL`` for the worker processes the script starts (they
+    import torchrl afresh); with ``verbose`` curio's own logger (a
+    ``NullHandler`` otherwise) also prints its INFO lines to stderr.
+    """
+    level = logging.INFO if verbose else logging.WARNING
+    logging.getLogger("torchrl").setLevel(level)
+    os.environ["RL_LOGGING_LEVEL"] = logging.getLevelName(level)
+    log = logging.getLogger("curio")
+    if verbose and not any(getattr(h, "_curio_cli", False) for h in log.handlers):
+        handler = logging.StreamHandler()
+        handler._curio_cli = True  # type: ignore[attr-defined]
+        handler.setFormatter(logging.Formatter("%(name)s: %(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
 
 
 def _strict(tp):
@@ -112,13 +136,15 @@ def given_fields(cls: type, argv: Sequence[str] | None) -> set[str]:
         >>> given_fields(C, ["--m", "2"])
         {'m'}
     """
-    return set(vars(_parser(cls, None, suppress=True).parse_args(argv)))
+    names = {f.name for f in dataclasses.fields(cls)}
+    return set(vars(_parser(cls, None, suppress=True).parse_args(argv))) & names
 
 
 def parse_config(cls: type, argv: Sequence[str] | None = None, description: str | None = None):
-    """Build an instance of the dataclass ``cls`` from command-line arguments."""
+    """Build an instance of the dataclass ``cls`` from command-line arguments (and apply ``-v``: :func:`set_verbosity`)."""
     hints = typing.get_type_hints(cls)
     ns = _parser(cls, description, suppress=False).parse_args(argv)
+    set_verbosity(ns.verbose)
     values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(cls)}
     for f in dataclasses.fields(cls):
         if typing.get_origin(_inner(hints[f.name])) is tuple and values[f.name] is not None:

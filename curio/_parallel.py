@@ -106,15 +106,17 @@ def imap_unordered(
 ) -> Iterator[tuple[int, Any]]:
     """Yield ``(index, fn(items[index]))`` as the worker processes finish them.
 
+    ``initializer(*initargs)`` runs first thing in each worker process. With
+    ``workers <= 1`` the items run in this process, and the initializer is not
+    run: it sets up a worker (e.g. its thread count), not the caller.
+
     Examples:
         >>> sorted(imap_unordered(abs, [-1, -2], workers=1))
         [(0, 1), (1, 2)]
     """
     if isinstance(workers, bool) or not isinstance(workers, int):
         raise TypeError(f"workers must be an int, got {workers!r}")
-    if workers <= 1:
-        if initializer is not None:
-            initializer(*initargs)
+    if workers <= 1:  # in this process: the initializer sets up a worker process, so it is not run here
         for i, item in enumerate(items):
             yield i, fn(item)
         return

@@ -12,13 +12,17 @@ the first flip of the dataset, rendered offscreen.
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
 
-from curio._cli import check_fields, parse_config
-from curio._io import atomic_write_json
-from curio.envs import check_start_positions, collect_dataset, load_dataset_metadata, render_push
+if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    os.environ["MUJOCO_GL"] = "egl"  # --render draws offscreen: EGL where there is no display (before dm_control loads)
+
+from curio._cli import check_fields, parse_config  # noqa: E402
+from curio._io import atomic_write_json  # noqa: E402
+from curio.envs import check_start_positions, collect_dataset, load_dataset_metadata, render_push  # noqa: E402
 
 
 @dataclasses.dataclass

@@ -6,16 +6,16 @@ Examples:
     >>> push = env.rollout(91, HoldCommand(command_to_action(17, 90.0)))  # back-up-middle
     >>> classify_outcome(push)
     'flip'
+
+Importing this package sets no environment variable. Offscreen rendering
+(:func:`render_push`) on a machine without a display needs ``MUJOCO_GL=egl``
+(or ``osmesa``) set before the import, as the scripts, the tests and CI do;
+dm_control otherwise picks GLFW, which needs a display.
 """
 
 from __future__ import annotations
 
-import os
-
-# Headless by default: dm_control otherwise tries GLFW, which needs a display.
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-from curio.envs._commands import (  # noqa: E402
+from curio.envs._commands import (
     ALL_START_POSITIONS,
     THETA_RANGE_DEG,
     action_to_command,
@@ -25,9 +25,9 @@ from curio.envs._commands import (  # noqa: E402
     start_position_name,
     start_position_xyz,
 )
-from curio.envs._command_space import MOTOR_KEY, OUTCOME_KEYS, TARGET_KEY, PushCommandSpace  # noqa: E402
-from curio.envs._batch import PushSimulator, rollout_pushes  # noqa: E402
-from curio.envs._dataset import (  # noqa: E402
+from curio.envs._command_space import MOTOR_KEY, OUTCOME_KEYS, TARGET_KEY, PushCommandSpace
+from curio.envs._batch import PushSimulator, rollout_pushes
+from curio.envs._dataset import (
     collect_dataset,
     collect_pushes,
     load_dataset,
@@ -35,11 +35,11 @@ from curio.envs._dataset import (  # noqa: E402
     sample_commands,
     save_dataset,
 )
-from curio.envs._outcome import OUTCOMES, classify_outcome, classify_outcomes  # noqa: E402
-from curio.envs._render import render_push, save_frames  # noqa: E402
-from curio.envs._scenario import SCENARIOS, SECTORS, PushPerturbation, Scenario, Sector, check_scenario  # noqa: E402
-from curio.envs._scene import ArmSpec, PolyflapSpec, SceneSpec, build_mjcf  # noqa: E402
-from curio.envs._torchrl import (  # noqa: E402
+from curio.envs._outcome import OUTCOMES, classify_outcome, classify_outcomes
+from curio.envs._render import render_push, save_frames
+from curio.envs._scenario import SCENARIOS, SECTORS, PushPerturbation, Scenario, Sector, check_scenario
+from curio.envs._scene import ArmSpec, PolyflapSpec, SceneSpec, build_mjcf
+from curio.envs._torchrl import (
     EPISODE_STEPS,
     OBSERVATION_KEYS,
     CommandSchedule,
@@ -48,7 +48,7 @@ from curio.envs._torchrl import (  # noqa: E402
     make_push_env,
     push_task_of,
 )
-from curio.envs.push import CONTROL_TIMESTEP, PUSH_LENGTH, PUSH_STEPS  # noqa: E402
+from curio.envs.push import CONTROL_TIMESTEP, PUSH_LENGTH, PUSH_STEPS
 
 __all__ = [
     "ALL_START_POSITIONS",

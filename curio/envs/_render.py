@@ -1,7 +1,10 @@
 """Offscreen pictures of a push: a PNG strip of frames or an animated GIF.
 
-Rendering uses MuJoCo's offscreen context; on a machine without a display set
-``MUJOCO_GL=egl`` (``curio.envs`` sets it when it is unset).
+Rendering uses MuJoCo's offscreen context through dm_control, whose backend is
+chosen from ``MUJOCO_GL`` when dm_control is first imported: on a machine
+without a display set ``MUJOCO_GL=egl`` (or ``osmesa``) before importing
+``curio.envs`` (the scripts that render do so when it is unset and there is no
+display). curio itself changes no environment variable.
 """
 
 from __future__ import annotations
@@ -66,7 +69,13 @@ def render_push(
     for k in range(EPISODE_STEPS):
         env.step(action)
         if k in wanted:
-            images.append(env.physics.render(height=height, width=width, camera_id=camera))
+            try:
+                images.append(env.physics.render(height=height, width=width, camera_id=camera))
+            except Exception as e:  # noqa: BLE001  (GLFW/EGL/OSMesa each raise their own errors)
+                raise RuntimeError(
+                    f"offscreen rendering failed ({type(e).__name__}: {e}); on a machine without a display set "
+                    "MUJOCO_GL=egl (or osmesa) before importing curio.envs"
+                ) from e
     stack = np.stack(images)
     if out is not None:
         save_frames(stack, out)

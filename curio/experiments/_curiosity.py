@@ -51,6 +51,7 @@ import curio
 from curio._io import atomic_write_text, clean_leftovers, fresh_dir
 from curio._parallel import imap_unordered
 from curio._tensorfile import load_tensors, save_tensors
+from curio._threads import torch_threads
 from curio.envs import EPISODE_STEPS, PushCommandSpace, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
 from curio.envs import load_dataset_metadata
 from curio.experiments._curiosity_plots import write_figures
@@ -334,6 +335,7 @@ def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Pa
 
 
 # ---------------------------------------------------------------------------- one loop
+@torch_threads(1)  # one thread per loop (the loops run side by side), the caller's count restored after
 def run_loop(
     model: LSTMWorldModel,
     cfg: CuriosityConfig,
@@ -384,7 +386,6 @@ def run_loop(
     owner = {"run": cfg.digest(), "method": method, "seed": seed, "model": _model_digest(model)}
     if result_path.exists():
         return _read_loop_file(result_path, _RESULT_KIND, owner, cfg)
-    torch.set_num_threads(1)
     space = PushCommandSpace()
     model = model.to(cfg.device)
     learner = RegionLearner(model, space, cfg.learner_options(method), make_train_config("default", lr=cfg.lr),

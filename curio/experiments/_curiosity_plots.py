@@ -7,7 +7,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 import torch
+from matplotlib.figure import Figure
 
 from curio._io import atomic_write
 from curio.envs import classify_outcomes
@@ -20,19 +22,9 @@ _GROUPS = {f"{side}-{level}": [o + 3 * i + j for j in range(3)]
            for o, side in ((1, "front"), (10, "back")) for i, level in enumerate(("down", "centre", "up"))}
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: str | os.PathLike) -> Path:
-    out = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"))
-    _pyplot().close(fig)
-    return out
+def _save(fig: Figure, path: str | os.PathLike) -> Path:
+    """Write a PNG atomically (a plain :class:`~matplotlib.figure.Figure`: no pyplot, no backend chosen)."""
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"))
 
 
 def sliding_frequency(flags: Sequence[bool], window: int = 20) -> torch.Tensor:
@@ -51,68 +43,77 @@ def sliding_frequency(flags: Sequence[bool], window: int = 20) -> torch.Tensor:
 
 def plot_start_position_frequency(history: Sequence[dict], d0_positions: Sequence[int], path, *, window: int = 20) -> Path:
     """Fig. 5: how often each set of start positions is chosen, over a sliding window."""
-    plt = _pyplot()
     positions = [h["position"] for h in history]
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig = Figure(figsize=(8, 6))
+    top, bottom = fig.subplots(2, 1, sharex=True)
     old = set(d0_positions)
     top.plot(sliding_frequency([p in old for p in positions], window), label=f"D_0 positions {sorted(old)}")
     top.plot(sliding_frequency([p not in old for p in positions], window), label="new positions")
-    top.set_ylabel(f"frequency (window {window})")
+    top.set_ylabel(f"share of the last {window} pushes")
     top.legend(fontsize=8)
     top.set_title("Fig. 5: frequency of start-position sets in the active loop")
     for name, group in _GROUPS.items():
         bottom.plot(sliding_frequency([p in group for p in positions], window), label=f"{name} {group}")
-    bottom.set_xlabel("iteration")
-    bottom.set_ylabel(f"frequency (window {window})")
+    bottom.set_xlabel("iteration (pushes)")
+    bottom.set_ylabel(f"share of the last {window} pushes")
     bottom.legend(fontsize=7, ncol=3)
     return _save(fig, path)
 
 
 def plot_region_frequency(history: Sequence[dict], in_region: Sequence[bool], region: int, path, *, window: int = 20) -> Path:
     """Fig. 6: how often the pushes fall in one (final) region, over a sliding window."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 3.2))
+    fig = Figure(figsize=(8, 3.2))
+    ax = fig.subplots()
     ax.plot(sliding_frequency(in_region, window), color="C3")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel(f"frequency (window {window})")
+    ax.set_xlabel("iteration (pushes)")
+    ax.set_ylabel(f"share of the last {window} pushes")
     ax.set_title(f"Fig. 6: frequency of actions in region {region}")
     return _save(fig, path)
 
 
 def plot_region_progress(errors: Sequence[float], progress: Sequence[float], region: int, path) -> Path:
     """Fig. 7: a region's error and learning progress over its samples (inherited history included)."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 3.6))
+    fig = Figure(figsize=(8, 3.6))
+    ax = fig.subplots()
     ax.plot(errors, color="C0", label="error E (normalised)")
     ax.set_yscale("log")
-    ax.set_xlabel("sample of the region (ancestors' first)")
-    ax.set_ylabel("error", color="C0")
+    ax.set_xlabel("sample of the region (pushes, its ancestors' first)")
+    ax.set_ylabel("error E (normalised units)", color="C0")
     ax2 = ax.twinx()
     ax2.plot(progress, color="C1", label="learning progress L")
-    ax2.set_ylabel("learning progress", color="C1")
+    ax2.set_ylabel("learning progress L (error units)", color="C1")
     ax2.set_yscale("symlog", linthresh=1e-3)
     ax.set_title(f"Fig. 7: error and learning progress of region {region}")
     return _save(fig, path)
 
 
 def plot_partition(panels: dict[str, tuple[Sequence[dict], Sequence[int]]], path) -> Path:
-    """The command space as the loops partitioned it: each push by start position and theta, coloured by region."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.4), squeeze=False)
+    """The command space as the loops partitioned it: each push by start position and theta, coloured by region.
+
+    Regions are told apart by colour and marker together (20 colours times 4
+    markers) and by their id, written at the middle of each region's pushes.
+    """
+    fig = Figure(figsize=(6 * len(panels), 4.6))
+    axes = fig.subplots(1, len(panels), squeeze=False)
+    cmap, markers = matplotlib.colormaps["tab20"], "o^sD"
     for ax, (name, (history, regions)) in zip(axes[0], panels.items()):
         pos = torch.tensor([h["position"] for h in history], dtype=torch.float64)
         theta = torch.tensor([h["theta_deg"] for h in history])
         jitter = (torch.arange(len(pos)) % 7 - 3) * 0.06
         ids = sorted(set(regions))
-        colour = {r: i for i, r in enumerate(ids)}
-        sc = ax.scatter(pos + jitter, theta, c=[colour[r] for r in regions], cmap="tab20", s=12)
+        reg = torch.tensor(list(regions))
+        x = pos + jitter
+        for i, r in enumerate(ids):
+            mask = reg == r
+            ax.scatter(x[mask], theta[mask], color=cmap(i % 20), marker=markers[(i // 20) % 4], s=12)
+            ax.annotate(str(r), (float(x[mask].median()), float(theta[mask].median())), fontsize=7, ha="center",
+                        va="center", bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": cmap(i % 20), "alpha": 0.8})
         ax.set_xticks(range(1, 19))
-        ax.set_xlabel("start position")
+        ax.set_xlabel("start position (1-9 front, 10-18 back)")
         ax.set_ylabel("theta (degrees)")
-        ax.set_title(f"{name}: {len(ids)} regions")
+        ax.set_title(f"{name}: {len(ids)} regions (label: region id)")
         ax.axvline(9.5, color="grey", lw=0.8)
-        del sc
-    fig.suptitle("Partition of the command space (colour: final region)")
+    fig.suptitle("Partition of the command space (colour and marker: final region)")
     return _save(fig, path)
 
 

@@ -7,23 +7,19 @@ import os
 from pathlib import Path
 from typing import Any, Mapping
 
+import matplotlib
+import numpy as np
 import torch
+from matplotlib.figure import Figure
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from curio._io import atomic_write
 
 __all__ = ["plot_sse_vs_size", "polyflap_corners", "plot_polyflap_prediction", "euler_to_matrix"]
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, path: str | os.PathLike) -> Path:
+def _save(fig: Figure, path: str | os.PathLike) -> Path:
+    """Write a PNG atomically (a plain :class:`~matplotlib.figure.Figure`: no pyplot, no backend chosen)."""
     return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png"))
 
 
@@ -49,21 +45,19 @@ def plot_sse_vs_size(summary: Mapping[str, Any], path: str | os.PathLike, *, tit
     n = [int(k) for k in keys]
     mean = [sizes[k]["mean_sse"] for k in keys]
     std = [sizes[k]["std_sse"] for k in keys]
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5, 3.6))
+    fig = Figure(figsize=(5, 3.6))
+    ax = fig.subplots()
     ax.errorbar(n, mean, yerr=std, marker="o", capsize=4, label="mean over folds (± std)")
     for x, k in zip(n, keys):
         folds = sizes[k].get("folds", [])
         ax.scatter([x] * len(folds), folds, s=8, color="grey", alpha=0.6)
-    ax.set_xlabel("sequences in the dataset")
-    ax.set_ylabel("Avg SSE on the test fold")
+    ax.set_xlabel("sequences in the dataset (pushes)")
+    ax.set_ylabel("Avg SSE on the test fold (normalised units)")
     ax.set_xticks(n)
     ax.set_title(title or "Test error against dataset size (Fig. 4)")
     ax.grid(alpha=0.3)
     ax.legend()
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return _save(fig, path)
 
 
 def euler_to_matrix(angles: torch.Tensor, convention: str = "zxy") -> torch.Tensor:
@@ -138,11 +132,8 @@ def plot_polyflap_prediction(
         raise ValueError(f"plot_polyflap_prediction: true_poses must be [T, 6], got {tuple(true_poses.shape)}")
     if not predicted:
         raise ValueError("plot_polyflap_prediction: predicted must name at least one prediction")
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    plt = _pyplot()
-    fig = plt.figure(figsize=(5 * len(predicted), 4.6))
-    cmap = plt.get_cmap("coolwarm")
+    fig = Figure(figsize=(5 * len(predicted), 5.2))
+    cmap = matplotlib.colormaps["coolwarm"]
 
     def steps(n: int) -> list[int]:
         return sorted(set(list(range(0, n, max(every, 1))) + [n - 1]))
@@ -166,8 +157,6 @@ def plot_polyflap_prediction(
             e = effector[:, :3].double().numpy()
             ax.plot(e[:, 0], e[:, 1], e[:, 2], color="k", lw=1, label="effector")
             pts.append(e)
-        import numpy as np
-
         allp = np.concatenate(pts)
         lo, hi = allp.min(0), allp.max(0)
         mid, half = (lo + hi) / 2, max((hi - lo).max() / 2, 0.05)
@@ -177,8 +166,8 @@ def plot_polyflap_prediction(
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.set_zlabel("z (m)")
-        ax.set_title(name)
-    fig.suptitle(f"{title}\ngrey: true poses; predicted: blue (first) to red (last)" if title else "grey: true poses; predicted: blue (first) to red (last)")
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+        ax.set_title(name, pad=2)
+    fig.suptitle(f"{title}\ngrey: true poses; predicted: blue (first) to red (last)" if title
+                 else "grey: true poses; predicted: blue (first) to red (last)", y=0.99)
+    fig.subplots_adjust(top=0.80, wspace=0.05)  # the panels' titles sit below the figure's title
+    return _save(fig, path)
