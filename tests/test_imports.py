@@ -45,9 +45,11 @@ def test_region_learner_and_world_models_load_no_push_code():
 
 
 def test_importing_curio_changes_no_environment_variable():
+    # MUJOCO_GL unset (as _run arranges): curio.envs used to set it to egl for the whole process
     got = _run(
         "import os, json\n"
-        "before = dict(os.environ)\n"
+        "import torch, tensordict, torchrl.envs, torchrl.collectors, torchrl.data, dm_control.suite, matplotlib.figure\n"
+        "before = dict(os.environ)  # after the dependencies, which set a few of their own (LAZY_LEGACY_OP, ...)\n"
         "import curio, curio.envs, curio.world_models, curio.intrinsic, curio.experiments\n"
         "after = dict(os.environ)\n"
         "print(json.dumps({'changed': sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))}))"
