@@ -409,7 +409,7 @@ def _check_metadata(meta: dict, where: str) -> dict:
     if meta["command_encoding"] != COMMAND_ENCODING:
         raise _fail(where, "command_encoding", f"the string {COMMAND_ENCODING!r}", meta["command_encoding"])
     obs = meta["observation_keys"]
-    if not isinstance(obs, list) or not set(OBSERVATION_KEYS) <= set(obs) or not all(isinstance(k, str) for k in obs):
+    if not isinstance(obs, list) or not all(isinstance(k, str) for k in obs) or not set(OBSERVATION_KEYS) <= set(obs):
         raise _fail(where, "observation_keys", f"a list of strings holding {list(OBSERVATION_KEYS)}", obs)
     pos, th, oc = meta["positions"], meta["thetas_deg"], meta["outcomes"]
     if not isinstance(pos, list) or len(pos) != n or not all(_is_int(p) and p in allowed for p in pos):
