@@ -11,6 +11,11 @@ updates) and, within it, the model updates alone. Ratios are to the push.
 
 from __future__ import annotations
 
+import os
+
+if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    os.environ["MUJOCO_GL"] = "egl"  # headless: dm_control would otherwise try GLFW (set before curio.envs loads it)
+
 import dataclasses
 import os
 import sys
@@ -21,8 +26,8 @@ from torchrl.collectors import Collector
 
 from curio._cli import parse_config
 from curio._io import atomic_write_json
-from curio.envs import EPISODE_STEPS, collect_dataset, make_push_env
-from curio.intrinsic import CuriosityPolicy, LearnerOptions, PushCommandSpace, RegionLearner
+from curio.envs import EPISODE_STEPS, PushCommandSpace, collect_dataset, make_push_env
+from curio.intrinsic import CuriosityPolicy, LearnerOptions, RegionLearner
 from curio.world_models import make_world_model
 
 
