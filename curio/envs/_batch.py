@@ -19,11 +19,21 @@ in Python while the rollout of the current chunk runs in C without the GIL.
 The TorchRL environment stays the per-step interface (and the one the active
 loop's collector drives); this path is for pushes whose commands are known in
 advance: datasets, held-out sets, random baselines.
+
+A scenario other than the paper's (:class:`curio.envs.Scenario`) perturbs
+pushes: :meth:`PushSimulator.perturbations` draws each push's
+:class:`~curio.envs.PushPerturbation` in push order from a
+``np.random.RandomState(seed)``, as ``make_push_env(seed=seed,
+scenario=...)`` draws them at the first step of each push, and the rollout
+starts each push from its perturbed polyflap state in a model copy with its
+friction (``mujoco.rollout`` takes one model per push). The same seed and
+commands then give the environment's pushes, bit for bit.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import copy
 import functools
 import math
 from collections.abc import Sequence
@@ -38,6 +48,7 @@ from tqdm.auto import tqdm
 from curio.envs import push as push_task
 from curio.envs._commands import action_to_command, check_start_positions
 from curio.envs._kinematics import unwrap_angles
+from curio.envs._scenario import PushPerturbation, Scenario, check_scenario
 from curio.envs._scene import SceneSpec
 
 __all__ = ["PushSimulator", "rollout_pushes", "clear_simulators"]
@@ -155,28 +166,84 @@ class PushSimulator:
         commands = [action_to_command(a, self.start_positions) for a in actions.numpy()]
         return self._task.planner.plan_many(commands)
 
-    def initial_states(self, plans: Sequence[push_task.PushPlan]) -> np.ndarray:
-        """The full physics state the environment's first step sets up for each plan [n, nstate]."""
+    def initial_states(
+        self, plans: Sequence[push_task.PushPlan], perturbations: Sequence[PushPerturbation] | None = None
+    ) -> np.ndarray:
+        """The full physics state the environment's first step sets up for each plan [n, nstate].
+
+        With ``perturbations`` (one per plan) the polyflap starts from each one's state.
+        """
         physics, m = self._physics, self._model
         out = np.empty((len(plans), self._nstate))
         for i, plan in enumerate(plans):
             physics.set_arm(plan.start_q)
             physics.set_polyflap_state(*self._rest)
+            if perturbations is not None:
+                physics.set_polyflap_state(perturbations[i].polyflap_qpos, np.zeros(6))
             mujoco.mj_getState(m, physics.data.ptr, out[i], _FULL)
         return out
+
+    def perturbations(
+        self, actions, scenario: Scenario | str | None, seed: int | np.random.RandomState
+    ) -> list[PushPerturbation] | None:
+        """Each push's perturbation by ``scenario``, drawn in push order (None in the paper's scenario).
+
+        Args:
+            actions: the pushes' actions [N, 2].
+            scenario: a :class:`~curio.envs.Scenario` or its name.
+            seed: the seed of ``make_push_env(seed=...)`` whose draws to
+                reproduce, or the ``np.random.RandomState`` to draw from (advanced).
+
+        Raises:
+            ValueError: On a bad scenario or seed.
+        """
+        scenario = check_scenario(scenario)
+        if scenario.is_paper:
+            return None
+        if isinstance(seed, np.random.RandomState):
+            rng = seed
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and 0 <= seed < 2**32:
+            rng = np.random.RandomState(int(seed))
+        else:
+            raise ValueError(f"seed must be an int in [0, 2**32) or a np.random.RandomState, got {seed!r}")
+        actions = _check_actions(actions)
+        rest = self._rest[0]
+        return [scenario.perturb(action_to_command(a, self.start_positions)[0], self.scene, rest, rng)
+                for a in actions.numpy()]
+
+    def _models(self, perturbations: Sequence[PushPerturbation] | None) -> mujoco.MjModel | list[mujoco.MjModel]:
+        """The model of each push: the scene's, or a copy with the push's friction where it differs."""
+        if perturbations is None:
+            return self._model
+        nominal = float(self.scene.polyflap.friction)
+        models = []
+        for p in perturbations:
+            if p.friction == nominal:
+                models.append(self._model)
+            else:
+                m = copy.copy(self._model)
+                p.apply(m)
+                models.append(m)
+        return models
 
     def controls(self, plans: Sequence[push_task.PushPlan]) -> np.ndarray:
         """Each plan's servo targets, held for every physics substep of their control step [n, 91 * substeps, 6]."""
         targets = np.stack([p.joint_targets for p in plans])  # [n, 91, 6]: step k holds joint_targets[k]
         return np.repeat(targets, self.substeps, axis=1)
 
-    def simulate(self, state0: np.ndarray, control: np.ndarray, state: np.ndarray | None = None) -> np.ndarray:
-        """The physics alone: ``mujoco.rollout`` of these initial states and controls; the states after every substep."""
+    def simulate(
+        self, state0: np.ndarray, control: np.ndarray, state: np.ndarray | None = None,
+        models: mujoco.MjModel | Sequence[mujoco.MjModel] | None = None,
+    ) -> np.ndarray:
+        """The physics alone: ``mujoco.rollout`` of these initial states and controls; the states after every substep.
+
+        ``models``: the scene's model (default) or one model per push.
+        """
         n, nstep = control.shape[:2]
         if state is None or state.shape[0] < n:
             state = np.empty((n, nstep, self._nstate))
         out = state[:n]
-        self._pool.rollout(self._model, self._datas, state0, control, state=out)
+        self._pool.rollout(self._model if models is None else models, self._datas, state0, control, state=out)
         return out
 
     def read(self, plans: Sequence[push_task.PushPlan], states: np.ndarray) -> dict[str, np.ndarray]:
@@ -241,20 +308,40 @@ class PushSimulator:
         return TensorDict(root, batch_size=[n, steps], device="cpu")
 
     # ------------------------------------------------------------------ all of it
-    def rollout(self, actions, *, progress: bool = False) -> TensorDict:
+    def rollout(
+        self, actions, *, progress: bool = False, perturbations: Sequence[PushPerturbation] | None = None
+    ) -> TensorDict:
         """Simulate pushes: ``actions`` [N, 2] (:func:`curio.envs.actions_for`) to trajectories [N, 91].
 
         Planning the next chunk and reading the previous one overlap the
         current chunk's rollout (which releases the GIL).
 
+        Args:
+            actions: the pushes' actions [N, 2].
+            progress: show a progress bar.
+            perturbations: a scenario's perturbation of each push
+                (:meth:`perturbations`), or None (the paper's pushes).
+
         Raises:
-            ValueError: actions of the wrong shape, non-finite or outside [-1, 1].
+            ValueError: actions of the wrong shape, non-finite or outside [-1, 1],
+                or perturbations that are not one per push.
             RuntimeError: the simulator is closed, or MuJoCo warned during a push.
         """
         if self._closed:
             raise RuntimeError("this PushSimulator is closed")
         actions = _check_actions(actions)
+        if perturbations is not None:
+            perturbations = list(perturbations)
+            if len(perturbations) != len(actions) or not all(isinstance(p, PushPerturbation) for p in perturbations):
+                raise ValueError(f"perturbations must be one PushPerturbation per push ({len(actions)}), "
+                                 f"got {len(perturbations)} items")
+            for p, a in zip(perturbations, actions.numpy()):
+                if p.position != action_to_command(a, self.start_positions)[0]:
+                    raise ValueError(f"perturbations must match the pushes' start positions: one for position "
+                                     f"{p.position} is given for a push from {action_to_command(a, self.start_positions)[0]}")
         chunks = list(torch.split(actions, self.chunk_size))
+        pchunks = ([perturbations[i: i + self.chunk_size] for i in range(0, len(actions), self.chunk_size)]
+                   if perturbations is not None else [None] * len(chunks))
         nstep = push_task.EPISODE_STEPS * self.substeps
         buffers = [np.empty((min(self.chunk_size, len(actions)), nstep, self._nstate)) for _ in range(min(2, len(chunks)))]
         results: list[dict[str, np.ndarray]] = []
@@ -262,18 +349,18 @@ class PushSimulator:
 
         def prepare(k: int):
             plans = self.plans(chunks[k])
-            return plans, self.initial_states(plans), self.controls(plans)
+            return plans, self.initial_states(plans, pchunks[k]), self.controls(plans), self._models(pchunks[k])
 
         try:
-            plans, state0, ctrl = prepare(0)
-            running = self._executor.submit(self.simulate, state0, ctrl, buffers[0])
+            plans, state0, ctrl, models = prepare(0)
+            running = self._executor.submit(self.simulate, state0, ctrl, buffers[0], models)
             for k in range(1, len(chunks) + 1):
                 nxt = prepare(k) if k < len(chunks) else None  # overlaps rollout k - 1
                 states = running.result()
                 done_plans = plans
                 if nxt is not None:
-                    plans, state0, ctrl = nxt
-                    running = self._executor.submit(self.simulate, state0, ctrl, buffers[k % 2])
+                    plans, state0, ctrl, models = nxt
+                    running = self._executor.submit(self.simulate, state0, ctrl, buffers[k % 2], models)
                 results.append(self.read(done_plans, states))  # overlaps rollout k
                 bar.update(len(done_plans))
         finally:
@@ -309,8 +396,16 @@ def rollout_pushes(
     nthread: int = 1,
     chunk_size: int = 16,
     progress: bool = False,
+    scenario: Scenario | str | None = None,
+    seed: int | None = None,
+    perturbations: Sequence[PushPerturbation] | None = None,
 ) -> TensorDict:
     """Simulate pushes with a :class:`PushSimulator` kept for the scene (its plans stay cached).
+
+    In a scenario other than the paper's, the pushes are perturbed as
+    ``make_push_env(seed=seed, scenario=scenario)`` perturbs the same pushes
+    made one after another (``seed`` is then required), or by the given
+    ``perturbations`` (one per push, :meth:`PushSimulator.perturbations`).
 
     The simulator of each (scene, start positions, threads, chunk size) is
     built once per process and reused (a few are kept), so that repeated
@@ -330,4 +425,10 @@ def rollout_pushes(
         raise TypeError(f"scene must be a SceneSpec, got {type(scene).__name__}")
     sim = _cached_simulator(scene, check_start_positions(start_positions),
                             _positive_int(nthread, "nthread"), _positive_int(chunk_size, "chunk_size"))
-    return sim.rollout(actions, progress=progress)
+    if not check_scenario(scenario).is_paper:
+        if perturbations is not None:
+            raise ValueError("give a scenario (with its seed) or perturbations, not both")
+        if seed is None:
+            raise ValueError("seed is required with a scenario other than the paper's (its draws reproduce make_push_env(seed=seed))")
+        perturbations = sim.perturbations(actions, scenario, seed)
+    return sim.rollout(actions, progress=progress, perturbations=perturbations)

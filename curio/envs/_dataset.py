@@ -33,7 +33,8 @@ from tqdm.auto import tqdm
 
 import curio
 from curio._engine import Engine, make_engine
-from curio.envs._batch import rollout_pushes
+from curio.envs._batch import _cached_simulator, rollout_pushes
+from curio.envs._scenario import Scenario, check_scenario
 from curio._io import atomic_write_json, clean_leftovers, replace_dir, temp_path
 from curio.envs._commands import THETA_RANGE_DEG, check_start_positions
 from curio.envs._outcome import OUTCOMES, classify_outcomes
@@ -85,10 +86,11 @@ def _worker_init() -> None:
     torch.set_num_threads(1)
 
 
-def _run_pushes(job: tuple[torch.Tensor, tuple[int, ...], SceneSpec, int]) -> TensorDict:
+def _run_pushes(job: tuple) -> TensorDict:
     """One job of an engine: a chunk of pushes on the batch path, in one rollout thread."""
-    actions, allowed, scene, chunk_size = job
-    return rollout_pushes(actions, start_positions=allowed, scene=scene, nthread=1, chunk_size=chunk_size)
+    actions, allowed, scene, chunk_size, perturbations = job
+    return rollout_pushes(actions, start_positions=allowed, scene=scene, nthread=1, chunk_size=chunk_size,
+                          perturbations=perturbations)
 
 
 def collect_pushes(
@@ -102,6 +104,8 @@ def collect_pushes(
     progress: bool = True,
     engine: str | Engine | None = None,
     ray_address: str | None = None,
+    scenario: Scenario | str | None = None,
+    scenario_seed: int | None = None,
 ) -> TensorDict:
     """Run the given pushes on the batch path and stack them [N, T].
 
@@ -125,6 +129,10 @@ def collect_pushes(
             (one Ray task per chunk, on the cluster at ``ray_address``, or a
             local Ray instance without one) or an :class:`curio.Engine`.
         ray_address: the Ray cluster of ``engine="ray"``.
+        scenario: the scenario (default: the paper's); another one perturbs
+            the pushes as ``make_push_env(seed=scenario_seed, scenario=scenario)``
+            does when it makes them one after another, draw for draw.
+        scenario_seed: the seed of those draws (required with a scenario other than the paper's).
     """
     if num_workers is not None and (not _is_int(num_workers) or num_workers < 1):
         raise ValueError(f"num_workers must be None (all cores) or an int >= 1, got {num_workers!r}")
@@ -145,16 +153,25 @@ def collect_pushes(
     if ray_address is not None and engine != "ray":
         raise ValueError(f"ray_address is only for engine='ray', got engine={engine!r}")
     workers = num_workers or os.cpu_count() or 1
+    scenario = check_scenario(scenario)
+    perturbations = None
+    if not scenario.is_paper:
+        if not _is_int(scenario_seed) or not 0 <= scenario_seed < 2**32:
+            raise ValueError(f"scenario_seed must be an int in [0, 2**32) with scenario {scenario.name!r}, got {scenario_seed!r}")
+        # Drawn here, in push order, so that the pushes do not depend on how they are split into jobs.
+        perturbations = _cached_simulator(scene, allowed, 1, chunk_size).perturbations(actions, scenario, scenario_seed)
     if engine is None:
         return rollout_pushes(actions, start_positions=allowed, scene=scene, nthread=workers, chunk_size=chunk_size,
-                              progress=progress)
+                              progress=progress, perturbations=perturbations)
     own = not isinstance(engine, Engine)
     runner = make_engine(engine, address=ray_address, workers=num_workers if engine == "local" else None)
     chunks = list(torch.split(actions, chunk_size))
     results: list[TensorDict | None] = [None] * len(chunks)
     bar = tqdm(total=len(actions), desc="pushes", unit="push", disable=not progress)
     try:
-        jobs = [(chunk, allowed, scene, chunk_size) for chunk in chunks]
+        starts = range(0, len(actions), chunk_size)
+        jobs = [(chunk, allowed, scene, chunk_size, None if perturbations is None else perturbations[i: i + chunk_size])
+                for chunk, i in zip(chunks, starts)]
         init = _worker_init if runner.kind == "local" else None
         for i, result in runner.map_unordered(_run_pushes, jobs, initializer=init):
             if results[i] is not None or not torch.equal(result["action"][:, 0], chunks[i]):
@@ -171,10 +188,13 @@ def collect_pushes(
     return torch.cat(results, 0)
 
 
-def _metadata(data: TensorDict, positions, thetas, allowed, scene: SceneSpec, seed: int | None) -> dict:
+def _metadata(data: TensorDict, positions, thetas, allowed, scene: SceneSpec, seed: int | None,
+              scenario: Scenario | None = None) -> dict:
     outcomes = classify_outcomes(data)
     counts = Counter(outcomes)
+    extra = {} if scenario is None or scenario.is_paper else {"scenario": scenario.to_dict()}
     return {
+        **extra,
         "format": DATASET_FORMAT,
         "format_version": DATASET_VERSION,
         "curio_version": curio.__version__,
@@ -317,6 +337,7 @@ def collect_dataset(
     engine: str | Engine | None = None,
     ray_address: str | None = None,
     chunk_size: int = 16,
+    scenario: Scenario | str | None = None,
 ) -> TensorDict:
     """Collect ``n`` pushes with uniformly random commands (and save them to ``out``).
 
@@ -333,6 +354,10 @@ def collect_dataset(
             :class:`curio.Engine` (see :func:`collect_pushes`).
         ray_address: the Ray cluster of ``engine="ray"`` (``None``: a local Ray instance).
         chunk_size: pushes per rollout call and per job of an engine.
+        scenario: the scenario (default: the paper's). Another one perturbs
+            the pushes with draws seeded by ``seed`` (as ``make_push_env(seed=seed,
+            scenario=scenario)`` would, see :func:`collect_pushes`) and is
+            recorded in the metadata (field ``scenario``, absent for the paper's).
 
     Returns:
         The pushes, a TensorDict [n, 91].
@@ -352,11 +377,13 @@ def collect_dataset(
         if not isinstance(out, (str, os.PathLike)):
             raise TypeError(f"out must be a str, os.PathLike or None, got {type(out).__name__}")
         check_replaceable(out, overwrite)
+    scenario = check_scenario(scenario)
     positions, thetas = sample_commands(n, seed=seed, start_positions=allowed)
     data = collect_pushes(positions, thetas, start_positions=allowed, scene=scene, num_workers=num_workers, progress=progress,
-                          engine=engine, ray_address=ray_address, chunk_size=chunk_size)
+                          engine=engine, ray_address=ray_address, chunk_size=chunk_size, scenario=scenario,
+                          scenario_seed=None if scenario.is_paper else seed % 2**32)
     if out is not None:
-        save_dataset(data, _metadata(data, positions, thetas, allowed, scene, seed), out, overwrite=overwrite)
+        save_dataset(data, _metadata(data, positions, thetas, allowed, scene, seed, scenario), out, overwrite=overwrite)
     return data
 
 
@@ -383,7 +410,7 @@ def _check_metadata(meta: dict, where: str) -> dict:
     missing = [k for k in _FIELDS if k not in meta]
     if missing:
         raise ValueError(f"dataset at {where!r} is corrupt: metadata lacks the fields {missing}")
-    unknown = sorted(set(meta) - set(_FIELDS))
+    unknown = sorted(set(meta) - set(_FIELDS) - {"scenario"})
     if unknown:
         raise ValueError(f"dataset at {where!r} is corrupt: metadata has unknown fields {unknown}")
     if not isinstance(meta["curio_version"], str):
@@ -399,6 +426,14 @@ def _check_metadata(meta: dict, where: str) -> dict:
         SceneSpec.from_dict(meta["scene"])
     except (TypeError, ValueError, KeyError) as e:
         raise _fail(where, "scene", str(e), "") from None
+    if "scenario" in meta:
+        try:
+            sc = meta["scenario"]
+            if not isinstance(sc, dict):
+                raise TypeError("not a dict")
+            Scenario(**{k: tuple(v) if isinstance(v, list) else v for k, v in sc.items()})
+        except (TypeError, ValueError) as e:
+            raise _fail(where, "scenario", f"a Scenario's fields ({e})", meta["scenario"]) from None
     sp = meta["start_positions"]
     try:
         allowed = check_start_positions(sp)

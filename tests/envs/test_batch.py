@@ -128,3 +128,46 @@ def test_planning_many_pushes_at_once_equals_planning_each_alone():
     ik = alone.ik
     tip = np.stack([ik.site_pose(q[:5])[0] for q in together[0].joint_targets[1:]])
     assert np.abs(tip - together[0].path[1:]).max() < 2e-3
+
+
+def test_distractor_pushes_on_the_batch_path_equal_the_environments_draw_for_draw():
+    """Every sector, unlearnable pushes among them: the per-push draws (friction, start pose) of
+    make_push_env(seed=s, scenario="distractor") in push order are reproduced by the batch path."""
+    from curio.envs import Scenario, collect_pushes
+
+    positions = [1, 2, 3, 4, 16, 5, 10, 18]
+    thetas = [90.0, 80.0, 100.0, 70.0, 110.0, 95.0, 85.0, 75.0]
+    actions = actions_for(positions, thetas)
+    ref = _env_pushes(actions, seed=7, scenario="distractor")
+    with PushSimulator(nthread=2, chunk_size=3) as sim:
+        perturbations = sim.perturbations(actions, "distractor", 7)
+        out = sim.rollout(actions, perturbations=perturbations)
+    _assert_identical(ref, out)
+    _assert_identical(ref, collect_pushes(positions, thetas, num_workers=1, progress=False, scenario="distractor",
+                                          scenario_seed=7, chunk_size=5))
+    # The unlearnable pushes were perturbed (another seed, other poses), the learnable ones not.
+    other = rollout_pushes(actions, scenario=Scenario.distractor(), seed=8)
+    unl = [i for i, p in enumerate(positions) if p in (1, 4, 16, 10)]
+    learn = [i for i, p in enumerate(positions) if p in (2, 5)]
+    assert not torch.equal(other["next", "polyflap_pose"][unl], out["next", "polyflap_pose"][unl])
+    assert torch.equal(other["next", "polyflap_pose"][learn], out["next", "polyflap_pose"][learn])
+    assert {p.sector for p in perturbations} == {"learnable", "unlearnable", "trivial"}
+    with pytest.raises(ValueError, match="seed is required"):
+        rollout_pushes(actions, scenario="distractor")
+    with pytest.raises(ValueError, match="scenario_seed"):
+        collect_pushes(positions, thetas, num_workers=1, progress=False, scenario="distractor")
+    with pytest.raises(ValueError, match="perturbations must match"):
+        rollout_pushes(actions[1:], perturbations=perturbations[:-1])
+
+
+def test_a_distractor_dataset_records_its_scenario(tmp_path):
+    from curio.envs import collect_dataset, load_dataset_metadata
+
+    data = collect_dataset(6, seed=3, out=tmp_path / "d", num_workers=1, progress=False, scenario="distractor")
+    meta = load_dataset_metadata(tmp_path / "d")
+    assert meta["scenario"]["name"] == "distractor" and meta["scenario"]["unlearnable_positions"] == [1, 4, 7, 10, 13, 16]
+    collect_dataset(2, seed=3, out=tmp_path / "p", num_workers=1, progress=False)
+    assert "scenario" not in load_dataset_metadata(tmp_path / "p")
+    env = make_push_env(seed=3, scenario="distractor")
+    ref = torch.stack([env.rollout(EPISODE_STEPS, HoldCommand(a)) for a in data["action"][:, 0]])
+    assert torch.equal(ref["next", "polyflap_pose"], data["next", "polyflap_pose"])
