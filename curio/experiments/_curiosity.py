@@ -1,11 +1,23 @@
 """The paper's section 7 end to end: offline machine on D_0, active IAC loop, Table 1.
 
 For each seed: D_0 (pushes from a subset of start positions), the offline
-model trained on it, then the 300-push loops over all 18 positions:
+model trained on it, then the 300-push loops over all 18 positions, one per
+method (:data:`ALL_METHODS`, each an interest model of
+:class:`~curio.intrinsic.RegionLearner`):
 
 - ``active``: IAC (epsilon 0.3, greedy by learning progress) with region models;
 - ``random``: uniformly random commands, one model (no partition);
 - ``random_regions``: uniformly random commands with the region partition;
+- ``riac``: R-IAC-style (:class:`~curio.intrinsic.RIAC`: split where the
+  children's progress differs most, regions chosen in proportion to progress);
+- ``error_max``: error maximisation (:class:`~curio.intrinsic.ErrorMaxInterest`);
+
+in the scenario ``cfg.scenario`` (the paper's, or ``"distractor"`` with
+unlearnable and trivial sectors, :class:`curio.envs.Scenario`). Every
+``cfg.curve_every`` pushes each loop scores its machine on the held-out
+pushes (the learning curves, :mod:`curio.experiments._curves`), and the
+paired statistics of active against each rival at several budgets are
+written by :mod:`curio.experiments._stats`.
 
 every loop starting from the offline model and run by a torchrl ``Collector``
 driving a :class:`~curio.intrinsic.CuriosityPolicy`, and ending (beyond the
@@ -33,6 +45,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -42,6 +55,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
@@ -52,9 +66,12 @@ from curio._io import atomic_write_text, clean_leftovers, fresh_dir
 from curio._parallel import imap_unordered
 from curio._tensorfile import load_tensors, save_tensors
 from curio.envs import EPISODE_STEPS, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
-from curio.envs import load_dataset_metadata
+from curio.envs import SCENARIOS, action_to_command, check_scenario, load_dataset_metadata, push_task_of
 from curio.experiments._curiosity_plots import write_figures
-from curio.intrinsic import CuriosityPolicy, LearnerOptions, PushCommandSpace, RegionLearner
+from curio.experiments._curves import learning_curves, write_curves
+from curio.experiments._stats import format_statistics, paired_statistics, write_statistics
+from curio.intrinsic import RIAC, CuriosityPolicy, ErrorMaxInterest, LearnerOptions, PushCommandSpace, RegionLearner
+from curio.intrinsic import UniformInterest
 from curio.world_models import (
     LSTMWorldModel,
     fit,
@@ -65,8 +82,8 @@ from curio.world_models import (
     sequence_errors,
 )
 
-__all__ = ["METHODS", "D0_POSITIONS", "RESUME_FREE", "RUN_FORMAT", "CuriosityConfig", "run_loop", "run_curiosity_experiment",
-           "load_config", "restore_learner", "format_table"]
+__all__ = ["METHODS", "ALL_METHODS", "D0_POSITIONS", "RESUME_FREE", "RUN_FORMAT", "CuriosityConfig", "run_loop", "run_curiosity_experiment",
+           "load_config", "restore_learner", "format_table", "interest_factory", "push_positions"]
 
 RUN_FORMAT = "curio.curiosity_run"
 _RUN_VERSION = 1
@@ -74,7 +91,10 @@ _RUN_VERSION = 1
 RESUME_FREE: tuple[str, ...] = ("out", "progress", "workers", "device")
 _CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_loop_result"
 
+# The default methods (the paper's Table 1 and its baselines) and every method a run may hold; a
+# method's index in ALL_METHODS seeds its learner (the first three keep the seeds they always had).
 METHODS: tuple[str, ...] = ("active", "random", "random_regions")
+ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max")
 # D_0's start positions: the front ones and the back-up ones, so that the
 # offline machine sees both slides and flips; the back-down and back-centre
 # positions (10-15: slides away from the arm and tips) are new in D_1.
@@ -87,12 +107,28 @@ class CuriosityConfig:
 
     Attributes:
         out: folder for everything the experiment writes.
-        seeds: number of seeds (0, 1, ...); each has its own D_0, offline model and loops.
+        seeds: number of seeds (``seed_offset``, ``seed_offset + 1``, ...); each has its own D_0,
+            offline model and loops.
+        seed_offset: the first seed. Settings tuned on some seeds are reported on others:
+            e.g. tune with ``seed_offset=100`` and report with the default 0. It also picks
+            the held-out set (seed ``999 + seed_offset``), so tuning never sees the reported one.
+        scenario: the push scenario (``"paper"``: the paper's; ``"distractor"``: unlearnable,
+            learnable and trivial sectors, :meth:`curio.envs.Scenario.distractor`). D_0, the
+            held-out set and every loop's pushes come from it.
         d0_size: pushes in D_0.
         d0_positions: start positions of D_0 (the offline machine's subset).
         iterations: active iterations I (pushes in D_1).
         test_size: held-out uniformly random pushes over all positions (one set for all seeds).
-        methods: loops to run: active, random, random_regions.
+        methods: loops to run, any subset of ``active`` (IAC, the paper's), ``riac``
+            (R-IAC-style), ``error_max`` (error maximisation), ``random_regions`` (uniform
+            random commands with IAC's partition) and ``random`` (uniform, one model); all on
+            the same seeds, D_0s and held-out set.
+        curve_every: every this many pushes (and at the last one) each loop scores its
+            machine on the held-out pushes: the learning curves.
+        budgets: the push counts at which the paired statistics compare the methods (those
+            that are points of the curves, i.e. multiples of ``curve_every`` up to
+            ``iterations``; the last push is always one).
+        bootstrap_resamples: resamples of the bootstrap confidence intervals (seeded).
         kappa: split threshold (the original: pushes / 18, at least 4).
         epsilon: probability of a random command in the active loop.
         n_candidates: random candidates ranked by learning progress.
@@ -121,11 +157,16 @@ class CuriosityConfig:
 
     out: str = "runs/curiosity"
     seeds: int = 3
+    seed_offset: int = 0
+    scenario: str = "paper"
     d0_size: int = 500
     d0_positions: tuple[int, ...] = D0_POSITIONS
     iterations: int = 300
     test_size: int = 200
     methods: tuple[str, ...] = METHODS
+    curve_every: int = 25
+    budgets: tuple[int, ...] = (100, 200, 300)
+    bootstrap_resamples: int = 10_000
     kappa: int = 17
     epsilon: float = 0.3
     n_candidates: int = 1000
@@ -158,12 +199,21 @@ class CuriosityConfig:
         if not isinstance(self.out, (str, os.PathLike)) or not str(self.out):
             raise fail("out", "a folder path")
         if isinstance(self.methods, str) or not isinstance(self.methods, (tuple, list)):
-            raise fail("methods", f"a non-empty subset of {list(METHODS)}")
-        bad = [m for m in self.methods if m not in METHODS]
+            raise fail("methods", f"a non-empty subset of {list(ALL_METHODS)}")
+        bad = [m for m in self.methods if m not in ALL_METHODS]
         if bad or not self.methods or len(set(self.methods)) != len(self.methods):
-            raise ValueError(f"methods must be a non-empty subset of {list(METHODS)}, got {list(self.methods)}")
+            raise ValueError(f"CuriosityConfig.methods must be a non-empty subset of {list(ALL_METHODS)} without "
+                             f"repeats, got {list(self.methods)}")
+        if not isinstance(self.scenario, str) or self.scenario not in SCENARIOS:
+            raise fail("scenario", f"one of {list(SCENARIOS)}")
+        if not is_int(self.seed_offset) or not 0 <= self.seed_offset <= 10**6:
+            raise fail("seed_offset", "an int in [0, 1000000]")
+        if (isinstance(self.budgets, str) or not isinstance(self.budgets, (tuple, list)) or not self.budgets
+                or not all(is_int(b) and b >= 1 for b in self.budgets) or len(set(self.budgets)) != len(self.budgets)):
+            raise fail("budgets", "a non-empty list of distinct ints >= 1")
+        self.budgets = tuple(sorted(self.budgets))
         for name in ("seeds", "d0_size", "iterations", "test_size", "checkpoint_every", "kappa", "n_candidates",
-                     "updates_per_push", "batch_size", "offline_max_epochs"):
+                     "updates_per_push", "batch_size", "offline_max_epochs", "curve_every", "bootstrap_resamples"):
             v = getattr(self, name)
             if not is_int(v) or v < 1:
                 raise ValueError(f"CuriosityConfig.{name} must be a positive int, got {v!r}")
@@ -212,16 +262,48 @@ class CuriosityConfig:
         """SHA-256 of :meth:`stored`, recorded in every file the run writes."""
         return hashlib.sha256(json.dumps(self.stored(), sort_keys=True).encode()).hexdigest()
 
+    @property
+    def seed_list(self) -> list[int]:
+        """The seeds of the run: ``seed_offset, ..., seed_offset + seeds - 1``."""
+        return list(range(self.seed_offset, self.seed_offset + self.seeds))
+
+    def curve_points(self) -> list[int]:
+        """The push counts at which a loop scores its machine on the held-out set (0 and the last included)."""
+        return sorted({0, *range(self.curve_every, self.iterations + 1, self.curve_every), self.iterations})
+
+    def stat_budgets(self) -> list[int]:
+        """The budgets of the paired statistics: those of ``budgets`` that are curve points, and the last push."""
+        points = set(self.curve_points())
+        return sorted({b for b in self.budgets if b in points} | {self.iterations})
+
     def learner_options(self, method: str) -> LearnerOptions:
-        """The learner of a loop: the active one, or a random baseline."""
+        """The learner of a loop: an interest-driven one, or a random baseline."""
+        greedy = method in ("active", "riac", "error_max")
         return LearnerOptions(
-            kappa=self.kappa, epsilon=self.epsilon if method == "active" else 1.0, n_candidates=self.n_candidates,
+            kappa=self.kappa, epsilon=self.epsilon if greedy else 1.0, n_candidates=self.n_candidates,
             split=method != "random", updates_per_push=self.updates_per_push, batch_size=self.batch_size,
             error_timing=self.error_timing,  # type: ignore[arg-type]
             replay_prior=self.replay_d0, consolidate_epochs=self.consolidate_epochs,
             consolidate_lr=self.consolidate_lr, consolidate_lr_decay=self.consolidate_lr_decay,
             consolidate_holdout=self.consolidate_holdout,
         )
+
+
+def interest_factory(method: str) -> Any:
+    """The :class:`~curio.intrinsic.RegionLearner` ``interest`` of a method (None: IAC, the paper's).
+
+    Raises:
+        ValueError: ``method`` is not one of :data:`ALL_METHODS`.
+
+    Examples:
+        >>> interest_factory("active") is None, interest_factory("riac").__name__
+        (True, 'RIAC')
+    """
+    if method not in ALL_METHODS:
+        raise ValueError(f"method must be one of {list(ALL_METHODS)}, got {method!r}")
+    return {"active": None, "riac": RIAC, "error_max": ErrorMaxInterest,
+            "random_regions": functools.partial(UniformInterest, partition=True),
+            "random": functools.partial(UniformInterest, partition=False)}[method]
 
 
 def _read_run(out: Path) -> dict[str, Any] | None:
@@ -267,13 +349,17 @@ def load_config(out: str | os.PathLike) -> CuriosityConfig:
 
 
 # ---------------------------------------------------------------------------- data and offline machine
-def _dataset(path: Path, n: int, seed: int, positions: Sequence[int] | None, progress: bool, workers: int | None) -> TensorDictBase:
+def _dataset(path: Path, n: int, seed: int, positions: Sequence[int] | None, progress: bool, workers: int | None,
+             scenario: Any = None) -> TensorDictBase:
     """The run's dataset at ``path``: collected, or loaded if it is there and is the one this run collects."""
+    scenario = check_scenario(scenario)
     if not os.path.lexists(path):
-        return collect_dataset(n, seed=seed, out=path, start_positions=positions, progress=progress, num_workers=workers)
+        return collect_dataset(n, seed=seed, out=path, start_positions=positions, progress=progress, num_workers=workers,
+                               scenario=scenario)
     meta = load_dataset_metadata(path)
-    want = {"n": n, "seed": seed, "start_positions": list(check_start_positions(positions))}
-    got = {k: meta[k] for k in want}
+    want = {"n": n, "seed": seed, "start_positions": list(check_start_positions(positions)),
+            "scenario": None if scenario.is_paper else json.loads(json.dumps(scenario.to_dict()))}
+    got = {k: meta.get(k) for k in want}
     if got != want or SceneSpec.from_dict(meta["scene"]) != SceneSpec():
         raise ValueError(f"{str(path)!r} is not this run's dataset: it holds {got} (or another scene), this run needs "
                          f"{want}; it was not written by this run, so it is not reused (remove it, or start the run "
@@ -296,16 +382,18 @@ def _model_digest(model: LSTMWorldModel) -> str:
     return h.hexdigest()
 
 
-def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Path) -> list[LSTMWorldModel]:
+def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Path,
+                    seeds: Sequence[int] | None = None) -> list[LSTMWorldModel]:
     """The offline machine of every seed, trained on its D_0 as one batched (stacked) computation.
 
     A tenth of each D_0 is held out for Algorithm 1's early stopping. Models
     already saved (``seed_k/offline.pt``) are loaded instead; ``cfg.offline``
     replaces the training by a given checkpoint.
     """
-    paths = [out / f"seed_{s}" / "offline.pt" for s in range(len(d0s))]
-    owners = [{"seed": s, "d0_size": int(d0s[s].batch_size[0]), "run": cfg.digest(),
-               "d0": _dataset_digest(out / f"seed_{s}" / "d0")} for s in range(len(d0s))]
+    seeds = list(range(len(d0s))) if seeds is None else list(seeds)
+    paths = [out / f"seed_{s}" / "offline.pt" for s in seeds]
+    owners = [{"seed": s, "d0_size": int(d.batch_size[0]), "run": cfg.digest(),
+               "d0": _dataset_digest(out / f"seed_{s}" / "d0")} for s, d in zip(seeds, d0s)]
     if all(p.exists() for p in paths):
         models = []
         for p, owner in zip(paths, owners):
@@ -334,6 +422,41 @@ def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Pa
 
 
 # ---------------------------------------------------------------------------- one loop
+def _rng_state(rng: np.random.RandomState) -> dict[str, Any]:
+    """A ``RandomState``'s state as tensors and numbers (for a checkpoint: no pickle)."""
+    name, key, pos, has_gauss, cached = rng.get_state()
+    return {"name": name, "key": torch.from_numpy(key.astype(np.int64)), "pos": int(pos), "has_gauss": int(has_gauss),
+            "cached_gaussian": float(cached)}
+
+
+def _set_rng_state(rng: np.random.RandomState, state: Any, path: Path) -> None:
+    try:
+        key = state["key"]
+        if not isinstance(key, torch.Tensor) or key.shape != (624,) or state["name"] != "MT19937":
+            raise ValueError("not an MT19937 key of 624 words")
+        rng.set_state((state["name"], key.numpy().astype(np.uint32), int(state["pos"]), int(state["has_gauss"]),
+                       float(state["cached_gaussian"])))
+    except (ValueError, TypeError, KeyError) as e:
+        raise ValueError(f"{str(path)!r} is corrupt: its environment generator state does not load ({e})") from None
+
+
+def push_positions(pushes: TensorDictBase) -> list[int]:
+    """The start position of each push [N, T] (decoded from its first action; all 18 positions allowed)."""
+    return [int(action_to_command(a, None)[0]) for a in pushes["action"][:, 0].numpy()]
+
+
+def _score(learner: RegionLearner, test: TensorDictBase | None) -> torch.Tensor:
+    """The learner's ensemble's error on each held-out push [N_test] (empty without a held-out set)."""
+    if test is None:
+        return torch.zeros(0)
+    return learner.ensemble().sequence_errors(test).detach().to("cpu", torch.float64)
+
+
+def _loop_env_seed(cfg: CuriosityConfig, method: str, seed: int) -> int | None:
+    """The seed of a loop's environment: its scenario's draws (None in the paper's scenario, which draws nothing)."""
+    return None if cfg.scenario == "paper" else 7_000_000 + 1000 * seed + ALL_METHODS.index(method)
+
+
 def run_loop(
     model: LSTMWorldModel,
     cfg: CuriosityConfig,
@@ -342,35 +465,42 @@ def run_loop(
     folder: str | os.PathLike,
     *,
     d0: TensorDictBase | None = None,
+    test: TensorDictBase | None = None,
     stop_after: int | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) one active/random loop of ``cfg.iterations`` pushes.
+    """Run (or resume) one loop of ``cfg.iterations`` pushes of a method.
 
-    The learner's state and the pushes so far are checkpointed to
-    ``folder/checkpoint.pt`` every ``cfg.checkpoint_every`` pushes; a call on a
-    folder with a checkpoint continues from it. After the last push,
-    :meth:`RegionLearner.consolidate` trains each region model on its region's
-    pushes for ``cfg.consolidate_epochs`` epochs (a kill during it resumes from
-    the last checkpoint, to the same result). The finished loop is saved to
-    ``folder/result.pt`` (and returned from there on later calls).
+    The learner's state, the environment's generator (the scenario's draws)
+    and the pushes so far are checkpointed to ``folder/checkpoint.pt`` every
+    ``cfg.checkpoint_every`` pushes; a call on a folder with a checkpoint
+    continues from it. At every point of :meth:`CuriosityConfig.curve_points`
+    the machine (the learner's ensemble) is scored on ``test``: the learning
+    curve. After the last push, :meth:`RegionLearner.consolidate` trains each
+    region model on its region's pushes for ``cfg.consolidate_epochs`` epochs
+    (a kill during it resumes from the last checkpoint, to the same result).
+    The finished loop is saved to ``folder/result.pt`` (and returned from
+    there on later calls).
 
     Args:
         model: the offline machine M_0.
         cfg: the experiment settings.
-        method: ``"active"``, ``"random"`` or ``"random_regions"``.
+        method: one of :data:`ALL_METHODS`.
         seed: the loop's seed.
         folder: where its checkpoint and result go.
         d0: the offline data, replayed by the region models if ``cfg.replay_d0``.
+        test: the held-out pushes of the learning curve (None: no curve).
         stop_after: stop (raise ``KeyboardInterrupt``) once this many pushes
             are done, as a kill would, without a final checkpoint (for tests).
 
     Returns:
         ``{"pushes": TensorDict [I, T], "learner": state_dict, "history": [...],
         "models_before_consolidation": {region: state_dict},
-        "consolidation": {region: {"n", "before", "after", "best_epoch"}}, "consolidation_seconds": float}``.
+        "consolidation": {region: {"n", "before", "after", "best_epoch"}}, "consolidation_seconds": float,
+        "curve": {"pushes": int64 [K], "heldout_sse": float64 [K, N_test]}}`` (the curve's
+        errors before the consolidation; the consolidated machine's are the experiment's).
     """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+    if method not in ALL_METHODS:
+        raise ValueError(f"method must be one of {list(ALL_METHODS)}, got {method!r}")
     if not isinstance(model, LSTMWorldModel):
         raise TypeError(f"model must be an LSTMWorldModel, got {type(model).__name__}")
     if not isinstance(cfg, CuriosityConfig):
@@ -379,17 +509,26 @@ def run_loop(
         raise ValueError(f"seed must be an int >= 0, got {seed!r}")
     if stop_after is not None and (isinstance(stop_after, bool) or not isinstance(stop_after, int) or stop_after < 1):
         raise ValueError(f"stop_after must be None or an int >= 1, got {stop_after!r}")
+    if test is not None and (not isinstance(test, TensorDictBase) or test.batch_dims != 2):
+        raise ValueError(f"test must be None or held-out pushes [N, T], got {type(test).__name__}")
     folder = Path(folder)
     result_path, ckpt_path = folder / "result.pt", folder / "checkpoint.pt"
-    owner = {"run": cfg.digest(), "method": method, "seed": seed, "model": _model_digest(model)}
+    owner = {"run": cfg.digest(), "method": method, "seed": seed, "model": _model_digest(model),
+             "test": None if test is None else int(test.batch_size[0])}
     if result_path.exists():
         return _read_loop_file(result_path, _RESULT_KIND, owner, cfg)
     torch.set_num_threads(1)
     space = PushCommandSpace()
     model = model.to(cfg.device)
     learner = RegionLearner(model, space, cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
-                            prior=d0, seed=1000 * seed + METHODS.index(method))
+                            prior=d0, seed=1000 * seed + ALL_METHODS.index(method), interest=interest_factory(method))
     pushes: list[TensorDictBase] = []
+    env_seed = _loop_env_seed(cfg, method, seed)
+    env = make_push_env() if env_seed is None else make_push_env(scenario=cfg.scenario, seed=env_seed)
+    rng = push_task_of(env).random
+    points = cfg.curve_points()
+    curve_at: list[int] = []
+    curve: list[torch.Tensor] = []
     if ckpt_path.exists():
         ckpt = _read_loop_file(ckpt_path, _CKPT_KIND, owner, cfg)
         try:
@@ -397,10 +536,21 @@ def run_loop(
         except (ValueError, TypeError, KeyError, RuntimeError, AttributeError) as e:
             raise ValueError(f"{str(ckpt_path)!r} is corrupt: its learner state does not load ({type(e).__name__}: {e})") from None
         pushes = list(ckpt["pushes"].unbind(0))
+        _set_rng_state(rng, ckpt["env_rng"], ckpt_path)
+        curve_at, curve = ckpt["curve"]["pushes"].tolist(), list(ckpt["curve"]["heldout_sse"].unbind(0))
+        if curve_at != [p for p in points if p <= len(pushes)]:
+            raise ValueError(f"{str(ckpt_path)!r} is corrupt: its curve points {curve_at} do not fit its {len(pushes)} pushes")
+    elif test is not None:
+        curve_at, curve = [0], [_score(learner, test)]
+
+    def curve_state() -> dict[str, torch.Tensor]:
+        n_test = 0 if test is None else int(test.batch_size[0])
+        return {"pushes": torch.tensor(curve_at, dtype=torch.int64),
+                "heldout_sse": torch.stack(curve) if curve else torch.zeros(0, n_test, dtype=torch.float64)}
 
     remaining = cfg.iterations - len(pushes)
     if remaining > 0:
-        collector = Collector(make_push_env(), CuriosityPolicy(learner), frames_per_batch=EPISODE_STEPS,
+        collector = Collector(env, CuriosityPolicy(learner), frames_per_batch=EPISODE_STEPS,
                               total_frames=EPISODE_STEPS * remaining)
         bar = tqdm(total=cfg.iterations, initial=len(pushes), desc=f"{method} seed {seed}", unit="push",
                    disable=not cfg.progress, leave=False)
@@ -411,9 +561,12 @@ def run_loop(
                 pushes.append(push.clone())
                 bar.update(1)
                 done = len(pushes)
+                if test is not None and done in points:
+                    curve_at.append(done)
+                    curve.append(_score(learner, test))
                 if done % cfg.checkpoint_every == 0 and done < cfg.iterations:
-                    save_tensors(ckpt_path, {"owner": owner, "learner": learner.state_dict(), "pushes": torch.stack(pushes)},
-                                 kind=_CKPT_KIND)
+                    save_tensors(ckpt_path, {"owner": owner, "learner": learner.state_dict(), "pushes": torch.stack(pushes),
+                                             "env_rng": _rng_state(rng), "curve": curve_state()}, kind=_CKPT_KIND)
                 if stop_after is not None and done >= stop_after:
                     raise KeyboardInterrupt(f"stopped after {done} pushes")
         finally:
@@ -424,7 +577,7 @@ def run_loop(
     consolidation = learner.consolidate()
     result = {"pushes": torch.stack(pushes), "learner": learner.state_dict(), "history": learner.history,
               "models_before_consolidation": before, "consolidation": consolidation,
-              "consolidation_seconds": time.perf_counter() - start}
+              "consolidation_seconds": time.perf_counter() - start, "curve": curve_state()}
     save_tensors(result_path, {"owner": owner, **result}, kind=_RESULT_KIND)
     ckpt_path.unlink(missing_ok=True)
     return result
@@ -436,8 +589,8 @@ def _read_loop_file(path: Path, kind: str, owner: dict[str, Any], cfg: Curiosity
         state = load_tensors(path, kind=kind)
     except ValueError as e:
         raise ValueError(f"cannot resume from {str(path)!r}: {e}") from None
-    keys = {"owner", "learner", "pushes"} | ({"history", "models_before_consolidation", "consolidation",
-                                              "consolidation_seconds"} if kind == _RESULT_KIND else set())
+    keys = {"owner", "learner", "pushes", "curve"} | ({"history", "models_before_consolidation", "consolidation",
+                                                       "consolidation_seconds"} if kind == _RESULT_KIND else {"env_rng"})
     if not isinstance(state, dict) or set(state) != keys:
         raise ValueError(f"{str(path)!r} is corrupt: it holds {sorted(map(str, state)) if isinstance(state, dict) else type(state).__name__}")
     if state["owner"] != owner:
@@ -451,22 +604,33 @@ def _read_loop_file(path: Path, kind: str, owner: dict[str, Any], cfg: Curiosity
         raise ValueError(f"{str(path)!r} is corrupt: a finished loop holds {cfg.iterations} pushes, not {pushes.batch_size[0]}")
     if not isinstance(state["learner"], dict):
         raise ValueError(f"{str(path)!r} is corrupt: its learner state is not a dict")
+    curve = state["curve"]
+    n_test = owner["test"] or 0
+    if (not isinstance(curve, dict) or set(curve) != {"pushes", "heldout_sse"}
+            or not all(isinstance(v, torch.Tensor) for v in curve.values())
+            or curve["pushes"].dtype != torch.int64 or curve["pushes"].ndim != 1
+            or tuple(curve["heldout_sse"].shape) != (len(curve["pushes"]), n_test)
+            or not bool(torch.isfinite(curve["heldout_sse"]).all())):
+        raise ValueError(f"{str(path)!r} is corrupt: its curve is not {{pushes [K], heldout_sse [K, {n_test}]}} of finite errors")
+    if kind == _RESULT_KIND and owner["test"] is not None and curve["pushes"].tolist() != cfg.curve_points():
+        raise ValueError(f"{str(path)!r} is corrupt: its curve points are not {cfg.curve_points()}")
     del state["owner"]
     return state
 
 
 def _loop_job(args: tuple) -> tuple[str, int]:
-    model_path, d0_path, cfg_dict, method, seed, folder = args
+    model_path, d0_path, test_path, cfg_dict, method, seed, folder = args
     torch.set_num_threads(1)
     cfg = CuriosityConfig(**cfg_dict)
     cfg.progress = False
-    run_loop(load_checkpoint(model_path), cfg, method, seed, folder, d0=load_dataset(d0_path))
+    run_loop(load_checkpoint(model_path), cfg, method, seed, folder, d0=load_dataset(d0_path), test=load_dataset(test_path))
     return method, seed
 
 
 def restore_learner(model: LSTMWorldModel, cfg: CuriosityConfig, method: str, state: dict) -> RegionLearner:
-    """A :class:`RegionLearner` holding a loop's saved state."""
-    learner = RegionLearner(model.to(cfg.device), PushCommandSpace(), cfg.learner_options(method), make_train_config("default", lr=cfg.lr))
+    """A :class:`RegionLearner` holding a loop's saved state (with the method's interest model)."""
+    learner = RegionLearner(model.to(cfg.device), PushCommandSpace(), cfg.learner_options(method),
+                            make_train_config("default", lr=cfg.lr), interest=interest_factory(method))
     try:
         learner.load_state_dict(state)
     except (ValueError, TypeError, KeyError, RuntimeError, AttributeError) as e:
@@ -519,32 +683,37 @@ def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, over
         raise ValueError("resume and overwrite exclude each other")
     out = _start_run_folder(cfg, resume, overwrite)
 
+    scenario = check_scenario(cfg.scenario)
+    seeds = cfg.seed_list
     data: dict[int, dict[str, TensorDictBase]] = {}
-    # One held-out set for every seed and machine: uniformly random pushes over all 18 positions.
-    test = _dataset(out / "heldout", cfg.test_size, 999, None, cfg.progress, cfg.workers)
-    for seed in range(cfg.seeds):
-        d0 = _dataset(out / f"seed_{seed}" / "d0", cfg.d0_size, 100 + seed, cfg.d0_positions, cfg.progress, cfg.workers)
+    # One held-out set for every seed and machine: uniformly random pushes over all 18 positions, from the scenario.
+    test = _dataset(out / "heldout", cfg.test_size, 999 + cfg.seed_offset, None, cfg.progress, cfg.workers, scenario)
+    for seed in seeds:
+        d0 = _dataset(out / f"seed_{seed}" / "d0", cfg.d0_size, 100 + seed, cfg.d0_positions, cfg.progress, cfg.workers,
+                      scenario)
         data[seed] = {"d0": d0, "test": test}
-    models = dict(enumerate(_offline_models(cfg, [data[s]["d0"] for s in range(cfg.seeds)], out)))
-    jobs = [(str(out / f"seed_{seed}" / "offline.pt"), str(out / f"seed_{seed}" / "d0"), dataclasses.asdict(cfg), method, seed,
-             str(out / f"seed_{seed}" / method))
-            for seed in range(cfg.seeds) for method in cfg.methods]
+    models = dict(zip(seeds, _offline_models(cfg, [data[s]["d0"] for s in seeds], out, seeds)))
+    jobs = [(str(out / f"seed_{seed}" / "offline.pt"), str(out / f"seed_{seed}" / "d0"), str(out / "heldout"),
+             dataclasses.asdict(cfg), method, seed, str(out / f"seed_{seed}" / method))
+            for seed in seeds for method in cfg.methods]
 
     workers = min(cfg.workers or os.cpu_count() or 1, len(jobs)) if torch.device(cfg.device).type == "cpu" else 1
     bar = tqdm(total=len(jobs), desc="loops", unit="loop", disable=not cfg.progress)
+    start = time.perf_counter()
     for _ in imap_unordered(_loop_job, jobs, workers):
         bar.update(1)
     bar.close()
+    loops_seconds = time.perf_counter() - start
 
     per_seed: list[dict[str, Any]] = []
     learners: dict[tuple[str, int], RegionLearner] = {}
     results: dict[tuple[str, int], dict] = {}
-    for seed in range(cfg.seeds):
+    for seed in seeds:
         folder = out / f"seed_{seed}"
         d0, test = data[seed]["d0"], data[seed]["test"]
         row: dict[str, Any] = {"seed": seed}
         for method in cfg.methods:
-            res = run_loop(models[seed], cfg, method, seed, folder / method, d0=d0)
+            res = run_loop(models[seed], cfg, method, seed, folder / method, d0=d0, test=test)
             results[(method, seed)] = res
             learners[(method, seed)] = restore_learner(models[seed], cfg, method, res["learner"])
         d1 = results[("active", seed)]["pushes"] if "active" in cfg.methods else results[(cfg.methods[0], seed)]["pushes"]
@@ -554,10 +723,12 @@ def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, over
         for method in cfg.methods:
             ens = learners[(method, seed)].ensemble()
             own = torch.cat([d0, results[(method, seed)]["pushes"]], 0)
+            held = ens.sequence_errors(test).detach().double()
             row[method] = {"avg_sse": float(ens.sequence_errors(union).mean()),
                            "own_d0_d1_avg_sse": float(ens.sequence_errors(own).mean()),
-                           "heldout_avg_sse": float(ens.sequence_errors(test).mean()),
+                           "heldout_avg_sse": float(held.mean()),
                            "n_regions": len(ens.members)}
+            results[(method, seed)]["heldout_final"] = held
             before = results[(method, seed)].get("models_before_consolidation")
             if cfg.consolidate_epochs and before is not None:
                 for k, sd in before.items():
@@ -578,11 +749,19 @@ def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, over
             b = [r[name]["before_consolidation"] for r in per_seed]
             (bm, bs), (bhm, bhs) = _mean_std([x["avg_sse"] for x in b]), _mean_std([x["heldout_avg_sse"] for x in b])
             table[name]["before_consolidation"] = {"avg_sse": bm, "std": bs, "heldout_avg_sse": bhm, "heldout_std": bhs}
-    table["config"] = {**cfg.stored(), "curio_version": curio.__version__,
-                       "test_set": "D_0 u D_1 of the active run (Table 1); heldout: uniform pushes over all 18 positions"}
+    table["config"] = {**cfg.stored(), "curio_version": curio.__version__, "seed_list": seeds,
+                       "test_set": "D_0 u D_1 of the active run (Table 1); heldout: uniform pushes over all 18 positions",
+                       "loops_seconds": loops_seconds}
     table["per_seed"] = per_seed
     atomic_write_text(out / "table1.json", json.dumps(table, indent=1))
 
+    # Learning curves, sector shares and the paired statistics (curio.experiments._curves / _stats).
+    test_sectors = [scenario.sector(p) for p in push_positions(test)]
+    curves = learning_curves(cfg, {k: v for k, v in results.items()}, test_sectors, scenario)
+    write_curves(curves, out)
+    stats = paired_statistics(curves, cfg, table)
+    write_statistics(stats, out)
+    print(format_statistics(stats))
 
     write_figures(cfg, out, models, data, results, learners)
     print(format_table(table))

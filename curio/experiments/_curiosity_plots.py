@@ -117,10 +117,10 @@ def plot_partition(panels: dict[str, tuple[Sequence[dict], Sequence[int]]], path
 
 
 def write_figures(cfg, out: Path, models: dict, data: dict, results: dict, learners: dict) -> list[Path]:
-    """All figures of the experiment, from seed 0."""
+    """All figures of the experiment, from its first seed."""
 
     paths: list[Path] = []
-    seed = 0
+    seed = min(s for _, s in results)
     method = "active" if "active" in cfg.methods else cfg.methods[0]
     history = results[(method, seed)]["history"]
     learner = learners[(method, seed)]

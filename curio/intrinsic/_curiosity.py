@@ -529,7 +529,8 @@ class RegionLearner:
             raise ValueError(f"state's pending command must be None or a finite tensor [{self.space.dim}]")
         if state["pending_random"] not in (None, True, False) or not isinstance(state["history"], list):
             raise ValueError("state's pending_random must be None or a bool and its history a list")
-        iac = IAC(self.space.low, self.space.high, kappa=self.iac.options.kappa, tau=self.iac.options.tau,
+        # A scratch model of the learner's own interest class (IAC or a rival) checks the state first.
+        iac = type(self.iac)(self.space.low, self.space.high, kappa=self.iac.options.kappa, tau=self.iac.options.tau,
                   theta=self.iac.options.theta, epsilon=self.iac.options.epsilon,
                   n_candidates=self.iac.options.n_candidates, seed=0, candidate_sampler=self.space.sampler)
         iac.load_state_dict(state["iac"])

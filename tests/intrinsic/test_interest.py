@@ -259,3 +259,24 @@ def test_bad_updates_raise_naming_the_argument(name: str) -> None:
         model.update(c, torch.zeros(3, 2), float("inf"))
     with pytest.raises(ValueError, match="state"):
         model.load_state_dict({"kind": model.state_dict()["kind"], "version": 1})
+
+
+def test_a_region_learner_restores_its_rival_interest_models_state_and_refuses_anothers():
+    """RegionLearner.load_state_dict checks the state with a model of its own interest class (not always IAC)."""
+    from curio.envs import collect_pushes
+    from curio.intrinsic import LearnerOptions, PushCommandSpace, RegionLearner
+    from curio.world_models import LSTMWorldModel
+
+    pushes = collect_pushes([2, 17, 5], [90.0, 70.0, 80.0], num_workers=1, progress=False)
+    model = LSTMWorldModel(generator=torch.Generator().manual_seed(0))
+    model.fit_normalization(pushes)
+    opts = LearnerOptions(kappa=3, updates_per_push=1, batch_size=2, n_candidates=10)
+    for factory in (RIAC, ErrorMaxInterest, functools.partial(UniformInterest, partition=False)):
+        learner = RegionLearner(model, PushCommandSpace(), opts, seed=1, interest=factory)
+        state = learner.state_dict()
+        again = RegionLearner(model, PushCommandSpace(), opts, seed=1, interest=factory)
+        again.load_state_dict(state)
+        assert type(again.iac) is type(learner.iac)
+        assert torch.equal(again.iac.sample(), learner.iac.sample())
+        with pytest.raises(ValueError, match="state dict of IAC"):
+            RegionLearner(model, PushCommandSpace(), opts, seed=1).load_state_dict(state)

@@ -1,0 +1,227 @@
+"""Paired statistics of the curiosity experiment: does one method beat another, and how sure are we?
+
+Every method of a run shares each seed's D_0, offline model and the held-out
+set, so a comparison is paired by seed. :func:`paired` gives, for the
+errors of a reference method and a rival on the same seeds, the mean of the
+paired difference (rival - reference: positive when the reference predicts
+better), its 95% percentile-bootstrap interval
+(:func:`torchrl.collectors.paired_comparison`, seeded) and the seeds where
+the reference wins. :func:`paired_statistics` applies it to the learning
+curves (:mod:`curio.experiments._curves`) at the run's budgets, per sector of
+the held-out set, compares the sector shares of the pushes, and checks the
+issue's targets; :func:`write_statistics` writes ``statistics.json`` and
+``statistics.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from torchrl.collectors import paired_comparison
+
+from curio._io import atomic_write_text
+
+__all__ = ["paired", "paired_statistics", "write_statistics", "format_statistics"]
+
+_STATS_SEED = 31_337
+
+
+def paired(reference: Sequence[float], rival: Sequence[float], *, resamples: int = 10_000, seed: int = _STATS_SEED,
+           lower_is_better: bool = True) -> dict[str, Any]:
+    """Paired comparison of two methods' values on the same seeds.
+
+    Args:
+        reference: the reference method's value per seed (e.g. IAC's held-out error).
+        rival: the rival's value on the same seeds, in the same order.
+        resamples: bootstrap resamples of the interval.
+        seed: seed of the resampling.
+        lower_is_better: whether a lower value wins (errors; False for, e.g., scores).
+
+    Returns:
+        ``{"n": seeds, "reference_mean", "rival_mean", "ratio" (reference / rival means),
+        "mean_difference" (rival - reference), "ci_low", "ci_high", "ci_excludes_zero",
+        "reference_wins" (seeds where the reference is better), "ties"}``.
+
+    Raises:
+        ValueError: on sequences of different lengths, empty, or with non-finite values.
+
+    Examples:
+        >>> r = paired([1.0, 2.0, 3.0, 4.0], [2.0, 3.0, 4.0, 5.5], resamples=500)
+        >>> r["mean_difference"], r["reference_wins"], r["ci_excludes_zero"]
+        (1.125, 4, True)
+    """
+    a = torch.as_tensor(list(reference), dtype=torch.float64)
+    b = torch.as_tensor(list(rival), dtype=torch.float64)
+    if a.ndim != 1 or a.shape != b.shape or len(a) == 0:
+        raise ValueError(f"reference and rival must be equally long non-empty sequences, got {tuple(a.shape)} and {tuple(b.shape)}")
+    if not (torch.isfinite(a).all() and torch.isfinite(b).all()):
+        raise ValueError("reference and rival must be finite numbers")
+    if not isinstance(resamples, int) or isinstance(resamples, bool) or resamples < 1:
+        raise ValueError(f"resamples must be an int >= 1, got {resamples!r}")
+    sign = 1.0 if lower_is_better else -1.0
+    g = torch.Generator().manual_seed(seed)
+    res = paired_comparison(sign * b, sign * a, statistic="mean", confidence=0.95, num_resamples=resamples, generator=g)
+    diff = float(((b - a) * sign).mean())
+    wins = int(((a < b) if lower_is_better else (a > b)).sum())
+    ties = int((a == b).sum())
+    lo, hi = float(res["ci_low"]), float(res["ci_high"])
+    ratio = float(a.mean() / b.mean()) if float(b.mean()) != 0 else math.nan
+    return {"n": len(a), "reference_mean": float(a.mean()), "rival_mean": float(b.mean()), "ratio": ratio,
+            "mean_difference": diff, "ci_low": lo, "ci_high": hi, "ci_excludes_zero": bool(lo > 0 or hi < 0),
+            "reference_wins": wins, "ties": ties}
+
+
+def _reference(methods: Sequence[str]) -> str:
+    return "active" if "active" in methods else methods[0]
+
+
+def paired_statistics(curves: Mapping[str, Any], cfg: Any, table: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Paired comparisons of the reference method (``active`` if run) against each rival.
+
+    Args:
+        curves: :func:`curio.experiments._curves.learning_curves`' output.
+        cfg: the experiment's config (its :meth:`stat_budgets`, ``bootstrap_resamples``).
+        table: the run's Table 1 (``table1.json``'s dict) for the paper's ratio and the
+            consolidation's effect; None leaves those out.
+
+    Returns:
+        A JSON-ready dict: ``heldout`` (per budget, sector and rival: :func:`paired` of the
+        curve's errors), ``final`` (the consolidated machines at the last push), ``shares``
+        (per budget and sector of the command space: the cumulative share of the reference
+        and of each rival, paired), ``consolidation`` and ``targets``.
+    """
+    methods = list(curves["methods"])
+    ref = _reference(methods)
+    rivals = [m for m in methods if m != ref]
+    points = list(curves["points"])
+    budgets = [b for b in cfg.stat_budgets() if b in points]
+    n_res = int(cfg.bootstrap_resamples)
+    out: dict[str, Any] = {"reference": ref, "rivals": rivals, "budgets": budgets, "seeds": list(curves["seeds"]),
+                           "scenario": curves["scenario"], "heldout": {}, "final": {}, "shares": {},
+                           "note": "mean_difference = rival - reference (positive: the reference is better); "
+                                   "95% percentile bootstrap CI over seeds (paired); reference_wins: seeds where "
+                                   "the reference's error is lower (share: higher for learnable, lower otherwise)"}
+    for b in budgets:
+        k = points.index(b)
+        out["heldout"][str(b)] = {
+            s: {r: paired([v[k] for v in curves["heldout"][ref][s]["per_seed"]],
+                          [v[k] for v in curves["heldout"][r][s]["per_seed"]], resamples=n_res) for r in rivals}
+            for s in curves["sectors"]}
+        out["shares"][str(b)] = {
+            s: {r: paired([v[k] for v in curves["shares"][ref][s]["cumulative"]["per_seed"]],
+                          [v[k] for v in curves["shares"][r][s]["cumulative"]["per_seed"]], resamples=n_res,
+                          lower_is_better=s != "learnable") for r in rivals}
+            for s in curves["space_sectors"]}
+    if curves.get("final") and all(curves["final"].get(m) for m in methods):
+        out["final"] = {s: {r: paired(curves["final"][ref][s], curves["final"][r][s], resamples=n_res) for r in rivals}
+                        for s in curves["sectors"]}
+    if table is not None:
+        out["consolidation"] = _consolidation(table, methods, n_res)
+    out["targets"] = _targets(out, curves, table, cfg)
+    return out
+
+
+def _consolidation(table: Mapping[str, Any], methods: Sequence[str], n_res: int) -> dict[str, Any]:
+    """Held-out error of each machine consolidated against the same machine not consolidated (paired by seed)."""
+    res = {}
+    for m in methods:
+        rows = [r[m] for r in table["per_seed"]]
+        if not all("before_consolidation" in r for r in rows):
+            continue
+        res[m] = paired([r["heldout_avg_sse"] for r in rows], [r["before_consolidation"]["heldout_avg_sse"] for r in rows],
+                        resamples=n_res)
+        res[m]["note"] = "reference: consolidated; rival: not consolidated (positive difference: consolidation helps)"
+    return res
+
+
+def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping[str, Any] | None, cfg: Any) -> dict[str, Any]:
+    """The issue's targets, measured (None where the run lacks what one needs)."""
+    t: dict[str, Any] = {}
+    ref, points = stats["reference"], list(curves["points"])
+    uniform = next((m for m in ("random_regions", "random") if m in curves["methods"]), None)
+    if curves["scenario"] != "paper" and ref == "active" and uniform is not None:
+        if 100 in points:
+            k = points.index(100)
+            a = curves["shares"]["active"]["unlearnable"]["cumulative"]["mean"][k]
+            u = curves["shares"][uniform]["unlearnable"]["cumulative"]["mean"][k]
+            t["unlearnable_share_at_100"] = {"active": a, uniform: u, "ratio": a / u if u else math.nan,
+                                             "target": "ratio <= 0.5", "met": bool(u and a / u <= 0.5)}
+        if 300 in points and "learnable" in curves["sectors"] and "random_regions" in curves["methods"]:
+            p = stats["heldout"].get("300", {}).get("learnable", {}).get("random_regions")
+            if p is not None:
+                t["learnable_error_at_300"] = {**p, "target": "ratio <= 0.85 and CI of the difference excludes 0",
+                                               "met": bool(p["ratio"] <= 0.85 and p["ci_excludes_zero"])}
+    if curves["scenario"] == "paper" and table is not None and "active" in table and "offline" in table:
+        ratio = table["active"]["avg_sse"] / table["offline"]["avg_sse"]
+        held = table["active"]["heldout_avg_sse"]
+        before = table["active"].get("before_consolidation", {}).get("heldout_avg_sse")
+        t["paper_active_over_offline"] = {"ratio": ratio, "target": "<= 0.45", "met": bool(ratio <= 0.45)}
+        if before is not None:
+            t["paper_heldout_no_worse_than_unconsolidated"] = {"consolidated": held, "unconsolidated": before,
+                                                               "met": bool(held <= before)}
+    return t
+
+
+def _fmt(p: Mapping[str, Any]) -> str:
+    return (f"{p['reference_mean']:.5f} vs {p['rival_mean']:.5f} (ratio {p['ratio']:.3f}); diff {p['mean_difference']:+.5f} "
+            f"[{p['ci_low']:+.5f}, {p['ci_high']:+.5f}]{' *' if p['ci_excludes_zero'] else ''}; wins {p['reference_wins']}/{p['n']}")
+
+
+def format_statistics(stats: Mapping[str, Any]) -> str:
+    """The paired statistics as a markdown table (``*``: the 95% CI of the difference excludes 0)."""
+    ref = stats["reference"]
+    lines = [f"### Paired comparisons: {ref} against each rival ({stats['scenario']} scenario, seeds {stats['seeds']})", "",
+             "Held-out Avg SSE of the machine before consolidation, reference vs rival; diff = rival - reference "
+             "(positive: the reference is better), 95% bootstrap CI; `*`: the CI excludes 0.", "",
+             "| pushes | held-out part | rival | reference vs rival (ratio); diff [95% CI]; wins |", "| --- | --- | --- | --- |"]
+    for b, by_sector in stats["heldout"].items():
+        for s, by_rival in by_sector.items():
+            for r, p in by_rival.items():
+                lines.append(f"| {b} | {s} | {r} | {_fmt(p)} |")
+    if stats.get("final"):
+        for s, by_rival in stats["final"].items():
+            for r, p in by_rival.items():
+                lines.append(f"| last, consolidated | {s} | {r} | {_fmt(p)} |")
+    if stats.get("shares") and stats["scenario"] != "paper":
+        lines += ["", "Share of the pushes so far in each sector of the command space (reference vs rival; diff "
+                  "and wins: lower share is better, but higher for the learnable sector).", "",
+                  "| pushes | sector | rival | reference vs rival; diff [95% CI]; wins |", "| --- | --- | --- | --- |"]
+        for b, by_sector in stats["shares"].items():
+            for s, by_rival in by_sector.items():
+                for r, p in by_rival.items():
+                    lines.append(f"| {b} | {s} | {r} | {_fmt(p)} |")
+    if stats.get("consolidation"):
+        lines += ["", "Consolidation on the held-out pushes (consolidated vs not; positive diff: it helps).", "",
+                  "| machine | consolidated vs not; diff [95% CI]; wins |", "| --- | --- |"]
+        for m, p in stats["consolidation"].items():
+            lines.append(f"| {m} | {_fmt(p)} |")
+    if stats.get("targets"):
+        lines += ["", "Targets:", ""]
+        for name, t in stats["targets"].items():
+            body = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in t.items()
+                             if k in ("ratio", "active", "random_regions", "random", "consolidated", "unconsolidated",
+                                      "ci_excludes_zero", "target"))
+            lines.append(f"- {name}: {'MET' if t['met'] else 'NOT met'} ({body})")
+    return "\n".join(lines)
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def write_statistics(stats: Mapping[str, Any], out: str | Path) -> list[Path]:
+    """Write ``statistics.json`` and ``statistics.md`` (the table of :func:`format_statistics`) to ``out``."""
+    out = Path(out)
+    return [atomic_write_text(out / "statistics.json", json.dumps(_json_safe(dict(stats)), indent=1)),
+            atomic_write_text(out / "statistics.md", format_statistics(stats) + "\n")]
