@@ -19,13 +19,16 @@ strategies in a pushing scenario", DFKI GmbH.
 from __future__ import annotations
 
 from curio.experiments._curiosity import (
+    ALL_METHODS,
     D0_POSITIONS,
     METHODS,
     RESUME_FREE,
     RUN_FORMAT,
     CuriosityConfig,
     format_table,
+    interest_factory,
     load_config,
+    push_positions,
     restore_learner,
     run_curiosity_experiment,
     run_loop,
@@ -38,10 +41,13 @@ from curio.experiments._curiosity_plots import (
     sliding_frequency,
     write_figures,
 )
+from curio.experiments._curves import learning_curves, write_curves
+from curio.experiments._stats import paired, paired_statistics, write_statistics
 from curio.experiments._cv import load_or_collect_pushes, make_logger, run_cv_experiment
 from curio.experiments._cv_plots import euler_to_matrix, plot_polyflap_prediction, plot_sse_vs_size, polyflap_corners
 
 __all__ = [
+    "ALL_METHODS",
     "D0_POSITIONS",
     "METHODS",
     "RESUME_FREE",
@@ -49,6 +55,11 @@ __all__ = [
     "CuriosityConfig",
     "euler_to_matrix",
     "format_table",
+    "interest_factory",
+    "learning_curves",
+    "paired",
+    "paired_statistics",
+    "push_positions",
     "load_config",
     "load_or_collect_pushes",
     "make_logger",
@@ -64,5 +75,7 @@ __all__ = [
     "run_cv_experiment",
     "run_loop",
     "sliding_frequency",
+    "write_curves",
     "write_figures",
+    "write_statistics",
 ]

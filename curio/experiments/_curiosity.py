@@ -538,7 +538,7 @@ def run_loop(
         pushes = list(ckpt["pushes"].unbind(0))
         _set_rng_state(rng, ckpt["env_rng"], ckpt_path)
         curve_at, curve = ckpt["curve"]["pushes"].tolist(), list(ckpt["curve"]["heldout_sse"].unbind(0))
-        if curve_at != [p for p in points if p <= len(pushes)]:
+        if test is not None and curve_at != [p for p in points if p <= len(pushes)]:
             raise ValueError(f"{str(ckpt_path)!r} is corrupt: its curve points {curve_at} do not fit its {len(pushes)} pushes")
     elif test is not None:
         curve_at, curve = [0], [_score(learner, test)]

@@ -85,3 +85,30 @@ def _copied_runs_resume_in_place(out: Path, tmp_path: Path) -> None:
     (foreign / "precious").write_text("x")
     refused = run("--out", foreign, "--overwrite", "--seeds", "1")
     assert refused.returncode != 0 and "not a curiosity run folder" in refused.stderr and (foreign / "precious").exists()
+
+
+def test_curiosity_collect_script_runs_the_distractor_scenario_with_rival_methods(tmp_path):
+    out = tmp_path / "dis"
+    tiny = ["--seeds", "1", "--seed-offset", "3", "--d0-size", "8", "--iterations", "4", "--test-size", "9",
+            "--offline-max-epochs", "2", "--kappa", "3", "--n-candidates", "20", "--updates-per-push", "2",
+            "--batch-size", "2", "--checkpoint-every", "2", "--consolidate-epochs", "2", "--workers", "1",
+            "--curve-every", "2", "--budgets", "2", "4", "--bootstrap-resamples", "100", "--no-progress",
+            "--scenario", "distractor", "--methods", "active", "riac", "error_max", "random_regions"]
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--out", str(out), *tiny], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    table = json.loads((out / "table1.json").read_text())
+    assert table["config"]["scenario"] == "distractor" and table["config"]["seed_list"] == [3]
+    assert set(table) >= {"offline", "active", "riac", "error_max", "random_regions"} and "random" not in table
+    meta = json.loads((out / "heldout" / "metadata.json").read_text())
+    assert meta["scenario"]["name"] == "distractor" and meta["seed"] == 999 + 3
+    curves = json.loads((out / "curves.json").read_text())
+    assert curves["points"] == [0, 2, 4] and curves["sectors"][0] == "all" and curves["seeds"] == [3]
+    stats = json.loads((out / "statistics.json").read_text())
+    assert stats["reference"] == "active" and stats["rivals"] == ["riac", "error_max", "random_regions"]
+    assert set(stats["heldout"]) == {"2", "4"} and "unlearnable_share_at_100" not in stats["targets"]
+    assert "| 4 | all | riac |" in proc.stdout and (out / "statistics.md").read_text().startswith("### Paired")
+    for name in ("curves.csv", "sector_shares.csv", "learning_curves.png", "sector_shares.png"):
+        assert (out / name).stat().st_size > 100, name
+    refused = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path / "bad"), "--scenario", "maze"],
+                             capture_output=True, text=True, timeout=600)
+    assert refused.returncode != 0 and "scenario" in refused.stderr and "Traceback" not in refused.stderr

@@ -1,0 +1,154 @@
+"""Issue 13 phase 2: the experiment's scenarios, methods, learning curves and paired statistics."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+
+import pytest
+import torch
+
+from curio.envs import Scenario, collect_dataset, collect_pushes
+from curio.experiments import ALL_METHODS, CuriosityConfig, interest_factory, run_loop
+from curio.experiments._curves import band, learning_curves, write_curves
+from curio.experiments._stats import format_statistics, paired, paired_statistics, write_statistics
+from curio.intrinsic import IAC, RIAC, ErrorMaxInterest, UniformInterest
+from curio.world_models import LSTMWorldModel
+
+
+@pytest.fixture(scope="module")
+def model():
+    pushes = collect_pushes([2, 17, 1], [90.0, 70.0, 80.0], num_workers=1, progress=False)
+    m = LSTMWorldModel(generator=torch.Generator().manual_seed(0))
+    m.fit_normalization(pushes)
+    return m
+
+
+def _cfg(tmp_path, **kw) -> CuriosityConfig:
+    base = dict(out=str(tmp_path), iterations=5, checkpoint_every=1, kappa=3, updates_per_push=1, batch_size=2,
+                n_candidates=20, consolidate_epochs=0, progress=False, curve_every=2, bootstrap_resamples=200)
+    return CuriosityConfig(**{**base, **kw})
+
+
+def test_the_new_settings_and_their_defaults(tmp_path):
+    cfg = CuriosityConfig(out=str(tmp_path))
+    assert (cfg.scenario, cfg.methods, cfg.seed_offset) == ("paper", ("active", "random", "random_regions"), 0)
+    assert cfg.seed_list == [0, 1, 2] and cfg.curve_points() == list(range(0, 301, 25))
+    assert cfg.stat_budgets() == [100, 200, 300]
+    tuned = _cfg(tmp_path, seeds=2, seed_offset=100, budgets=(4, 3, 1), scenario="distractor", methods=list(ALL_METHODS))
+    assert tuned.seed_list == [100, 101] and tuned.curve_points() == [0, 2, 4, 5]
+    assert tuned.stat_budgets() == [4, 5] and tuned.budgets == (1, 3, 4)  # 1 and 3 are no curve points
+    assert interest_factory("active") is None and interest_factory("riac") is RIAC
+    assert interest_factory("error_max") is ErrorMaxInterest
+    for method, partition in (("random_regions", True), ("random", False)):
+        f = interest_factory(method)
+        assert f.func is UniformInterest and f.keywords == {"partition": partition}
+    assert issubclass(RIAC, IAC)
+
+
+@pytest.mark.parametrize("field, value", [("scenario", "maze"), ("scenario", None), ("seed_offset", -1), ("seed_offset", 1.5),
+                                          ("curve_every", 0), ("budgets", ()), ("budgets", (0,)), ("budgets", (5, 5)),
+                                          ("budgets", "100"), ("methods", ("riac", "riac")), ("methods", ("iac",)),
+                                          ("bootstrap_resamples", 0)])
+def test_bad_new_settings_are_refused_by_name(tmp_path, field, value):
+    with pytest.raises(ValueError, match=field):
+        _cfg(tmp_path, **{field: value})
+    with pytest.raises(ValueError, match="method must be one of"):
+        interest_factory("greedy")
+
+
+def test_curves_are_recorded_at_their_points_and_a_killed_distractor_loop_resumes_to_the_same_result(model, tmp_path):
+    test = collect_dataset(6, seed=5, num_workers=1, progress=False, scenario="distractor")
+    cfg = _cfg(tmp_path, scenario="distractor", iterations=5)
+    for method in ("riac", "random_regions"):
+        whole = run_loop(model, cfg, method, 0, tmp_path / f"{method}_whole", test=test)
+        curve = whole["curve"]
+        assert curve["pushes"].tolist() == [0, 2, 4, 5] and curve["heldout_sse"].shape == (4, 6)
+        assert bool((curve["heldout_sse"] > 0).all()) and not torch.equal(curve["heldout_sse"][0], curve["heldout_sse"][-1])
+        with pytest.raises(KeyboardInterrupt):
+            run_loop(model, cfg, method, 0, tmp_path / f"{method}_killed", test=test, stop_after=3)
+        resumed = run_loop(model, cfg, method, 0, tmp_path / f"{method}_killed", test=test)
+        assert torch.equal(resumed["pushes"]["next", "polyflap_pose"], whole["pushes"]["next", "polyflap_pose"])
+        assert torch.equal(resumed["curve"]["heldout_sse"], curve["heldout_sse"])
+        assert [h["position"] for h in resumed["history"]] == [h["position"] for h in whole["history"]]
+        again = run_loop(model, cfg, method, 0, tmp_path / f"{method}_whole", test=test)  # read back from result.pt
+        assert torch.equal(again["curve"]["heldout_sse"], curve["heldout_sse"])
+    # The loop's environment is the scenario's: its unlearnable pushes are perturbed (start pose moved or turned).
+    res = run_loop(model, dataclasses.replace(cfg, iterations=4, curve_every=4), "random_regions", 1, tmp_path / "x", test=test)
+    first = res["pushes"]["polyflap_pose"][:, 0]
+    sectors = [Scenario.distractor().sector(h["position"]) for h in res["history"]]
+    assert sectors  # four pushes, from any sector
+    rest = collect_pushes([2], [90.0], num_workers=1, progress=False)["polyflap_pose"][0, 0]
+    for s, pose in zip(sectors, first):
+        moved = float((pose[:2] - rest[:2]).norm())
+        assert (moved > 0.3) if s == "trivial" else (moved < 0.02)
+
+
+def test_paired_statistics_on_a_known_input():
+    p = paired([1.0, 2.0, 3.0, 4.0], [2.0, 3.0, 4.0, 5.5], resamples=2000)
+    assert p["mean_difference"] == pytest.approx(1.125) and p["reference_wins"] == 4 and p["ties"] == 0
+    assert 1.0 <= p["ci_low"] <= 1.125 <= p["ci_high"] <= 1.5 and p["ci_excludes_zero"]
+    assert p["ratio"] == pytest.approx(2.5 / 3.625)
+    q = paired([1.0, 3.0, 2.0], [2.0, 2.0, 2.0], resamples=2000)
+    assert q["reference_wins"] == 1 and q["ties"] == 1 and not q["ci_excludes_zero"] and q["mean_difference"] == 0
+    assert paired([1.0, 2.0], [1.5, 1.0], resamples=50) == paired([1.0, 2.0], [1.5, 1.0], resamples=50)  # seeded
+    hi = paired([3.0, 4.0], [1.0, 2.0], lower_is_better=False, resamples=100)
+    assert hi["mean_difference"] == 2.0 and hi["reference_wins"] == 2
+    with pytest.raises(ValueError, match="equally long"):
+        paired([1.0], [1.0, 2.0])
+    with pytest.raises(ValueError, match="finite"):
+        paired([math.nan], [1.0])
+    b = band(torch.tensor([[1.0, 5.0], [1.0, 7.0], [1.0, 6.0]]), resamples=500)
+    assert b["mean"] == [1.0, 6.0] and b["ci_low"][0] == b["ci_high"][0] == 1.0 and 5.0 <= b["ci_low"][1] < 6.0 < b["ci_high"][1] <= 7.0
+
+
+def _fake_results(cfg, methods, seeds):
+    """Loop results whose curves and positions are known: active beats random_regions by 0.1 on the learnable part."""
+    points = cfg.curve_points()
+    test_sectors = ["learnable", "unlearnable", "learnable", "trivial"]
+    out = {}
+    for m in methods:
+        for s in seeds:
+            base = torch.tensor([1.0, 5.0, 1.0, 0.0], dtype=torch.float64)
+            sse = torch.stack([base * (1 - 0.1 * k) - (0.1 * s if m == "active" else 0.0) * (base == 1.0) for k in range(len(points))])
+            positions = [2 if m == "active" else 1] * cfg.iterations  # active: learnable only; rival: unlearnable only
+            out[(m, s)] = {"curve": {"pushes": torch.tensor(points), "heldout_sse": sse},
+                           "history": [{"position": p} for p in positions], "heldout_final": sse[-1]}
+    return out, test_sectors
+
+
+def test_learning_curves_statistics_and_their_files(tmp_path):
+    cfg = _cfg(tmp_path, scenario="distractor", methods=("active", "random_regions"), seeds=3, seed_offset=1,
+               iterations=4, budgets=(2, 4))
+    results, test_sectors = _fake_results(cfg, cfg.methods, cfg.seed_list)
+    curves = learning_curves(cfg, results, test_sectors, Scenario.distractor())
+    assert curves["points"] == [0, 2, 4] and curves["sectors"] == ["all", "learnable", "unlearnable", "trivial"]
+    act = curves["heldout"]["active"]["learnable"]
+    assert act["per_seed"][2] == pytest.approx([0.7, 0.6, 0.5])  # seed 3: 1 - 0.1 * k - 0.1 * 3 at point k
+    assert curves["heldout"]["random_regions"]["unlearnable"]["mean"] == pytest.approx([5.0, 4.5, 4.0])
+    assert curves["shares"]["active"]["learnable"]["cumulative"]["mean"][1:] == [1.0, 1.0]
+    assert curves["shares"]["random_regions"]["unlearnable"]["window"]["mean"][1:] == [1.0, 1.0]
+    stats = paired_statistics(curves, cfg)
+    p = stats["heldout"]["4"]["learnable"]["random_regions"]
+    assert p["mean_difference"] == pytest.approx(0.2) and p["reference_wins"] == 3 and p["ci_excludes_zero"]
+    assert stats["heldout"]["2"]["trivial"]["random_regions"]["ties"] == 3
+    assert stats["shares"]["2"]["unlearnable"]["random_regions"]["mean_difference"] == pytest.approx(1.0)
+    assert stats["final"]["learnable"]["random_regions"]["reference_wins"] == 3
+    written = write_curves(curves, tmp_path) + write_statistics(stats, tmp_path)
+    assert all(p.stat().st_size > 0 for p in written)
+    rows = list(csv.DictReader((tmp_path / "curves.csv").open()))
+    assert len(rows) == 2 * 4 * 3 and set(rows[0]) >= {"method", "sector", "pushes", "mean", "ci_low", "ci_high", "seed_1"}
+    r = next(x for x in rows if x["method"] == "active" and x["sector"] == "learnable" and x["pushes"] == "0")
+    assert float(r["seed_3"]) == pytest.approx(0.7) and float(r["mean"]) == pytest.approx(0.8)
+    shares = list(csv.DictReader((tmp_path / "sector_shares.csv").open()))
+    assert len(shares) == 2 * 3 * 2 * 2
+    assert json.loads((tmp_path / "statistics.json").read_text())["heldout"]["4"]["learnable"]["random_regions"]["reference_wins"] == 3
+    assert json.loads((tmp_path / "curves.json").read_text())["shares"]["active"]["learnable"]["cumulative"]["mean"][0] is None
+    md = (tmp_path / "statistics.md").read_text()
+    assert "| 4 | learnable | random_regions |" in md and "wins 3/3" in md and md == format_statistics(stats) + "\n"
+    for fig in ("learning_curves.png", "sector_shares.png"):
+        assert (tmp_path / fig).read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(ValueError, match="curve points"):
+        learning_curves(dataclasses.replace(cfg, curve_every=1), results, test_sectors, Scenario.distractor())
