@@ -723,12 +723,12 @@ def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, over
         for method in cfg.methods:
             ens = learners[(method, seed)].ensemble()
             own = torch.cat([d0, results[(method, seed)]["pushes"]], 0)
-            held = ens.sequence_errors(test).detach().double()
+            held = ens.sequence_errors(test).detach()  # its float32 mean is Table 1's number, as it always was
             row[method] = {"avg_sse": float(ens.sequence_errors(union).mean()),
                            "own_d0_d1_avg_sse": float(ens.sequence_errors(own).mean()),
                            "heldout_avg_sse": float(held.mean()),
                            "n_regions": len(ens.members)}
-            results[(method, seed)]["heldout_final"] = held
+            results[(method, seed)]["heldout_final"] = held.double()
             before = results[(method, seed)].get("models_before_consolidation")
             if cfg.consolidate_epochs and before is not None:
                 for k, sd in before.items():
