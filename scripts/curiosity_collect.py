@@ -4,9 +4,13 @@ Writes to OUT: table1.json (Table 1: Avg SSE of the offline machine, the
 active ensemble and the random baselines on D_0 u D_1 and on held-out
 pushes, mean and std over seeds), fig5_start_position_frequency.png,
 fig6_region_frequency.png, fig7_region_progress.png, partition.png,
-fig8_flip_ensemble.png, fig9_slide_ensemble.png, the held-out pushes
-(heldout/), and per seed D_0 (seed_k/d0), the offline model and each loop's
-pushes and final state. A killed run goes
+fig8_flip_ensemble.png, fig9_slide_ensemble.png, the learning curves
+(curves.json, curves.csv, sector_shares.csv, learning_curves.png,
+sector_shares.png), the paired statistics of active against each rival
+(statistics.json, statistics.md), the held-out pushes (heldout/), and per
+seed D_0 (seed_k/d0), the offline model and each loop's pushes and final
+state. --scenario distractor adds unlearnable and trivial sectors;
+--methods picks any of active, riac, error_max, random_regions, random. A killed run goes
 on where it stopped with --resume OUT, wherever OUT was moved or copied; with
 --resume only --progress/--no-progress and --workers may be given (the other
 settings are the run's own, in OUT/config.json). A folder that holds a run is
@@ -15,6 +19,8 @@ that curio wrote.
 
     python scripts/curiosity_collect.py --out runs/curiosity
     python scripts/curiosity_collect.py --resume runs/curiosity
+    python scripts/curiosity_collect.py --out runs/distractor --scenario distractor \
+        --methods active riac error_max random_regions --seeds 10
 """
 
 from __future__ import annotations
