@@ -79,6 +79,9 @@ def _parser(cls: type, description: str | None, suppress: bool) -> argparse.Argu
         kw = {} if suppress else {"default": default}
         if tp is bool:
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, help=help_text, **kw)
+        elif "const" in f.metadata:  # a flag whose value is optional: ``--flag`` alone means ``const``
+            parser.add_argument(flag, nargs="?", const=f.metadata["const"], type=_strict(_inner(tp)),
+                                metavar=f.metadata.get("metavar"), help=help_text, **kw)
         elif origin in (list, tuple, Sequence):
             elem = typing.get_args(_inner(tp))[0]
             parser.add_argument(flag, nargs="+", type=_strict(elem), help=help_text, **kw)
@@ -130,7 +133,8 @@ def check_fields(config: object, rules: dict[str, str]) -> None:
     """Check fields of a script config by short rules; the error names the flag and what it accepts.
 
     Rules: ``"int>=N"``, ``"num>0"``, ``"num>=0"``, ``"frac"`` (in (0, 1]), ``"bool"``, ``"str"``,
-    ``"choice:a|b"``; a leading ``"?"`` also accepts None.
+    ``"choice:a|b"``, ``"ray"`` (a Ray address: ``local``, ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``);
+    a leading ``"?"`` also accepts None.
 
     Examples:
         >>> @dataclasses.dataclass
@@ -164,6 +168,10 @@ def check_fields(config: object, rules: dict[str, str]) -> None:
             ok, what = isinstance(value, bool), "a bool"
         elif rule == "str":
             ok, what = isinstance(value, str) and bool(value), "a non-empty string"
+        elif rule == "ray":
+            ok = isinstance(value, str) and (value in ("local", "auto")
+                                             or re.fullmatch(r"(ray://)?[\w.\-\[\]:]+:\d{1,5}", value) is not None)
+            what = "'local' (start a local Ray), 'auto', 'HOST:PORT' or 'ray://HOST:PORT'"
         elif rule.startswith("choice:"):
             choices = rule[7:].split("|")
             ok, what = value in choices, f"one of {choices}"

@@ -8,13 +8,20 @@ fig8_flip_ensemble.png, fig9_slide_ensemble.png, the held-out pushes
 (heldout/), and per seed D_0 (seed_k/d0), the offline model and each loop's
 pushes and final state. A killed run goes
 on where it stopped with --resume OUT, wherever OUT was moved or copied; with
---resume only --progress/--no-progress and --workers may be given (the other
-settings are the run's own, in OUT/config.json). A folder that holds a run is
-never replaced without --overwrite, and --overwrite replaces only a run folder
-that curio wrote.
+--resume only --progress/--no-progress, --workers, --device and --ray may be
+given (the other settings are the run's own, in OUT/config.json). A folder that
+holds a run is never replaced without --overwrite, and --overwrite replaces
+only a run folder that curio wrote.
+
+With --ray each (seed, method) loop is a Ray task (and D_0 is collected in Ray
+tasks): --ray alone starts a local Ray instance, --ray HOST:PORT joins a
+cluster started by ``ray start``. A task whose worker or node dies is rerun
+and resumes from the loop's last checkpoint in OUT, so every node must see OUT
+at the same path (a shared filesystem).
 
     python scripts/curiosity_collect.py --out runs/curiosity
-    python scripts/curiosity_collect.py --resume runs/curiosity
+    python scripts/curiosity_collect.py --out runs/curiosity --ray
+    python scripts/curiosity_collect.py --resume runs/curiosity --ray 10.0.0.1:6379
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-from curio._cli import given_fields, parse_config
+from curio._cli import check_fields, given_fields, parse_config
 from curio.experiments import RESUME_FREE, CuriosityConfig, load_config, run_curiosity_experiment
 
 
@@ -32,12 +39,26 @@ class CuriosityCollectConfig(CuriosityConfig):
 
     Attributes:
         resume: continue the experiment in this folder with its saved settings
-            (only --progress/--no-progress and --workers may be given with it).
+            (only --progress/--no-progress, --workers, --device and --ray may be given with it).
         overwrite: replace the curiosity run in OUT (only a run folder that curio wrote).
+        ray: run the loops as Ray tasks: --ray alone starts a local Ray instance, --ray HOST:PORT
+            joins that cluster (its nodes must see OUT at the same path); unset: the local process pool.
     """
 
     resume: str | None = None
     overwrite: bool = False
+    ray: str | None = dataclasses.field(default=None, metadata={"const": "local", "metavar": "ADDRESS"})
+
+
+# Script flags that cannot change a run's results either (beside RESUME_FREE).
+SCRIPT_RESUME_FREE: tuple[str, ...] = ("ray",)
+
+
+def engine_of(ray: str | None) -> dict:
+    """``run_curiosity_experiment``'s engine arguments for the value of ``--ray``."""
+    if ray is None:
+        return {}
+    return {"engine": "ray", "ray_address": None if ray == "local" else ray}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -49,22 +70,23 @@ def main(argv: list[str] | None = None) -> None:
     fields = {f.name for f in dataclasses.fields(CuriosityConfig)}
     free = {name for name in RESUME_FREE if name in fields and name != "out"}
     try:
+        check_fields(cli, {"ray": "?ray"})
         if cli.resume is not None:
-            refused = sorted(given_fields(CuriosityCollectConfig, argv) - free - {"resume"})
+            refused = sorted(given_fields(CuriosityCollectConfig, argv) - free - set(SCRIPT_RESUME_FREE) - {"resume"})
             if refused:
                 flags = ", ".join("--" + name.replace("_", "-") for name in refused)
-                allowed = ", ".join("--" + name.replace("_", "-") for name in sorted(free))
+                allowed = ", ".join("--" + name.replace("_", "-") for name in sorted(free | set(SCRIPT_RESUME_FREE)))
                 raise ValueError(f"{flags} cannot be given with --resume: a run keeps the settings in its config.json "
                                  f"(only {allowed} may differ on resume)")
             cfg = load_config(cli.resume)
             for name in free:
                 setattr(cfg, name, getattr(cli, name))
             cfg.__post_init__()
-            run_curiosity_experiment(cfg, resume=True)
+            run_curiosity_experiment(cfg, resume=True, **engine_of(cli.ray))
         else:
             cfg = CuriosityConfig(**{k: v for k, v in dataclasses.asdict(cli).items() if k in fields})
-            run_curiosity_experiment(cfg, overwrite=cli.overwrite)
-    except (FileNotFoundError, FileExistsError, ValueError, TypeError) as e:
+            run_curiosity_experiment(cfg, overwrite=cli.overwrite, **engine_of(cli.ray))
+    except (FileNotFoundError, FileExistsError, ValueError, TypeError, ImportError) as e:
         sys.exit(f"curiosity_collect.py: error: {e}")
 
 

@@ -31,3 +31,11 @@ def push_env():
     from curio.envs import make_push_env
 
     return make_push_env()
+
+
+@pytest.fixture(scope="session")
+def ray_cluster():
+    """A real two-node Ray cluster on 127.0.0.1 for the whole session (tests/_ray_cluster.py); skips without Ray."""
+    from _ray_cluster import start_cluster
+
+    yield from start_cluster()

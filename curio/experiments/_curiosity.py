@@ -49,7 +49,7 @@ from tqdm.auto import tqdm
 
 import curio
 from curio._io import atomic_write_text, clean_leftovers, fresh_dir
-from curio._parallel import imap_unordered
+from curio._engine import Engine, make_engine
 from curio._tensorfile import load_tensors, save_tensors
 from curio.envs import EPISODE_STEPS, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
 from curio.envs import load_dataset_metadata
@@ -267,10 +267,13 @@ def load_config(out: str | os.PathLike) -> CuriosityConfig:
 
 
 # ---------------------------------------------------------------------------- data and offline machine
-def _dataset(path: Path, n: int, seed: int, positions: Sequence[int] | None, progress: bool, workers: int | None) -> TensorDictBase:
-    """The run's dataset at ``path``: collected, or loaded if it is there and is the one this run collects."""
+def _dataset(path: Path, n: int, seed: int, positions: Sequence[int] | None, progress: bool, workers: int | None,
+             engine: Engine | None = None) -> TensorDictBase:
+    """The run's dataset at ``path``: collected (on ``engine``, default this process), or loaded if it is there and is
+    the one this run collects."""
     if not os.path.lexists(path):
-        return collect_dataset(n, seed=seed, out=path, start_positions=positions, progress=progress, num_workers=workers)
+        return collect_dataset(n, seed=seed, out=path, start_positions=positions, progress=progress, num_workers=workers,
+                               engine=engine)
     meta = load_dataset_metadata(path)
     want = {"n": n, "seed": seed, "start_positions": list(check_start_positions(positions))}
     got = {k: meta[k] for k in want}
@@ -498,13 +501,54 @@ def _start_run_folder(cfg: CuriosityConfig, resume: bool, overwrite: bool) -> Pa
                      hint=f"it is {state}: continue it with --resume {str(out)!r}, or replace it with --overwrite")
 
 
-def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, overwrite: bool = False) -> dict[str, Any]:
+def _prepare_data(cfg: CuriosityConfig, out: Path, engine: Engine | None = None
+                  ) -> tuple[dict[int, dict[str, TensorDictBase]], dict[int, LSTMWorldModel]]:
+    """The held-out set, every seed's D_0 (collected on ``engine``) and offline model (trained here, stacked), in ``out``."""
+    data: dict[int, dict[str, TensorDictBase]] = {}
+    # One held-out set for every seed and machine: uniformly random pushes over all 18 positions.
+    test = _dataset(out / "heldout", cfg.test_size, 999, None, cfg.progress, cfg.workers, engine)
+    for seed in range(cfg.seeds):
+        d0 = _dataset(out / f"seed_{seed}" / "d0", cfg.d0_size, 100 + seed, cfg.d0_positions, cfg.progress, cfg.workers,
+                      engine)
+        data[seed] = {"d0": d0, "test": test}
+    models = dict(enumerate(_offline_models(cfg, [data[s]["d0"] for s in range(cfg.seeds)], out)))
+    return data, models
+
+
+def _loop_engine(cfg: CuriosityConfig, jobs: int, engine: str | Engine | None = None, ray_address: str | None = None) -> Engine:
+    """The engine that runs ``jobs`` loops: ``engine`` if it is one, Ray (``"ray"``, at ``ray_address``), else the
+    local pool of ``cfg.workers`` processes (one process off the CPU)."""
+    if isinstance(engine, Engine):
+        return engine
+    if engine not in (None, "local", "ray"):
+        raise ValueError(f"engine must be None, 'local', 'ray' or a curio.Engine, got {engine!r}")
+    if engine != "ray" and ray_address is not None:
+        raise ValueError("ray_address is only for engine='ray'")
+    if engine == "ray":
+        return make_engine("ray", address=ray_address, workers=cfg.workers)
+    on_cpu = torch.device(cfg.device).type == "cpu"
+    return make_engine("local", workers=max(1, min(cfg.workers or os.cpu_count() or 1, jobs)) if on_cpu else 1)
+
+
+def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, overwrite: bool = False,
+                             engine: str | Engine | None = None, ray_address: str | None = None) -> dict[str, Any]:
     """Run (or resume) the whole experiment; writes ``table1.json`` and the figures to ``cfg.out``.
+
+    Each (seed, method) loop is one job of the engine: the local process pool
+    (default), or a Ray task (``engine="ray"``) that checkpoints to the run
+    folder every ``cfg.checkpoint_every`` pushes and, when Ray reruns it after
+    its worker or node died, resumes from there. On several nodes the run
+    folder must be on a filesystem every node sees (the same path). D_0 and
+    the held-out set are collected on the same engine; the offline models are
+    trained here. The table does not depend on the engine.
 
     Args:
         cfg: the settings; ``cfg.out`` is the run folder.
         resume: continue the run in ``cfg.out`` (its config must equal ``cfg``'s, see :func:`load_config`).
         overwrite: replace a curio run already in ``cfg.out`` (never a folder curio did not write).
+        engine: where the loops run: ``None``/``"local"`` (the process pool), ``"ray"`` or a
+            :class:`curio.Engine` (used as it is and left open).
+        ray_address: the cluster of ``engine="ray"`` (``None``: start a local Ray instance for this run).
 
     Raises:
         FileExistsError: ``cfg.out`` holds a run (without ``resume`` or ``overwrite``) or a foreign folder.
@@ -517,24 +561,25 @@ def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, over
         raise TypeError(f"resume and overwrite must be bools, got {resume!r} and {overwrite!r}")
     if resume and overwrite:
         raise ValueError("resume and overwrite exclude each other")
+    if not (engine is None or isinstance(engine, Engine) or engine in ("local", "ray")):
+        raise ValueError(f"engine must be None, 'local', 'ray' or a curio.Engine, got {engine!r}")
+    if ray_address is not None and (engine != "ray" or not isinstance(ray_address, str) or not ray_address):
+        raise ValueError(f"ray_address must be a non-empty 'HOST:PORT' with engine='ray', got {ray_address!r} "
+                         f"with engine={engine!r}")
     out = _start_run_folder(cfg, resume, overwrite)
-
-    data: dict[int, dict[str, TensorDictBase]] = {}
-    # One held-out set for every seed and machine: uniformly random pushes over all 18 positions.
-    test = _dataset(out / "heldout", cfg.test_size, 999, None, cfg.progress, cfg.workers)
-    for seed in range(cfg.seeds):
-        d0 = _dataset(out / f"seed_{seed}" / "d0", cfg.d0_size, 100 + seed, cfg.d0_positions, cfg.progress, cfg.workers)
-        data[seed] = {"d0": d0, "test": test}
-    models = dict(enumerate(_offline_models(cfg, [data[s]["d0"] for s in range(cfg.seeds)], out)))
     jobs = [(str(out / f"seed_{seed}" / "offline.pt"), str(out / f"seed_{seed}" / "d0"), dataclasses.asdict(cfg), method, seed,
              str(out / f"seed_{seed}" / method))
             for seed in range(cfg.seeds) for method in cfg.methods]
-
-    workers = min(cfg.workers or os.cpu_count() or 1, len(jobs)) if torch.device(cfg.device).type == "cpu" else 1
-    bar = tqdm(total=len(jobs), desc="loops", unit="loop", disable=not cfg.progress)
-    for _ in imap_unordered(_loop_job, jobs, workers):
-        bar.update(1)
-    bar.close()
+    runner = _loop_engine(cfg, len(jobs), engine, ray_address)
+    try:
+        data, models = _prepare_data(cfg, out, runner if runner.kind == "ray" else None)
+        bar = tqdm(total=len(jobs), desc="loops", unit="loop", disable=not cfg.progress)
+        for _ in runner.map_unordered(_loop_job, jobs):
+            bar.update(1)
+        bar.close()
+    finally:
+        if runner is not engine:
+            runner.close()
 
     per_seed: list[dict[str, Any]] = []
     learners: dict[tuple[str, int], RegionLearner] = {}
