@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import os
 import secrets
+import shutil
 import subprocess
 import sys
+import tempfile
 
 import pytest
 import torch
@@ -91,8 +93,12 @@ def test_ray_engine_without_an_address_starts_and_stops_a_local_instance(tmp_pat
         "assert all(torch.equal(ref.get(k), data.get(k)) for k in ref.keys(True, True))\n"
         "print('same')\n"
     )
-    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0",
+    ray_tmp = tempfile.mkdtemp(prefix="curio-ray-", dir="/tmp")  # Ray's files, not /tmp/ray (short: sockets < 108 bytes)
+    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0", "RAY_TMPDIR": ray_tmp,
            "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env,
-                          cwd=tmp_path)
+    try:
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env,
+                              cwd=tmp_path)
+    finally:
+        shutil.rmtree(ray_tmp, ignore_errors=True)
     assert proc.returncode == 0 and "same" in proc.stdout, proc.stderr[-3000:]
