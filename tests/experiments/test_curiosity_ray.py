@@ -2,7 +2,7 @@
 
 The session's cluster (tests/_ray_cluster.py: a head and a second node on
 127.0.0.1, one CPU each). While the loops run, node 2's worker is SIGKILLed
-once the running loops have checkpointed; Ray reruns its task, which resumes
+once a loop has checkpointed; Ray reruns its task, which resumes
 from the checkpoint in the run folder. The table (and every loop's pushes)
 must equal a local run's with the same seeds. Skipped where Ray is missing.
 """
@@ -24,7 +24,7 @@ from curio._tensorfile import load_tensors  # noqa: E402
 from curio.experiments import CuriosityConfig, run_curiosity_experiment  # noqa: E402
 from curio.experiments._sweep import run_sweep  # noqa: E402
 
-TINY = dict(seeds=1, d0_size=12, iterations=8, test_size=6, offline_max_epochs=3, kappa=3, n_candidates=50,
+TINY = dict(seeds=1, d0_size=12, iterations=12, test_size=6, offline_max_epochs=3, kappa=3, n_candidates=50,
             checkpoint_every=2, consolidate_epochs=2, updates_per_push=2, workers=1, progress=False)
 
 
@@ -55,8 +55,9 @@ def _same_pushes(a: Path, b: Path) -> None:
 
 
 def _run_killing_node2(cluster, out: Path, run) -> object:
-    """``run()`` with node 2's loop worker killed once both running loops have checkpointed."""
-    thread, stop, killed = kill_worker_when(cluster["node2_session"], lambda: _checkpoints(out) >= 2)
+    """``run()`` with node 2's loop worker killed mid-loop: once a loop has checkpointed, the first time node 2
+    runs a loop (the killed loop resumes from its checkpoint, or starts again if it had none yet)."""
+    thread, stop, killed = kill_worker_when(cluster["node2_session"], lambda: _checkpoints(out) >= 1)
     try:
         result = run()
     finally:
