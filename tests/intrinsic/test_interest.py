@@ -264,7 +264,8 @@ def test_bad_updates_raise_naming_the_argument(name: str) -> None:
 def test_a_region_learner_restores_its_rival_interest_models_state_and_refuses_anothers():
     """RegionLearner.load_state_dict checks the state with a model of its own interest class (not always IAC)."""
     from curio.envs import collect_pushes
-    from curio.intrinsic import LearnerOptions, PushCommandSpace, RegionLearner
+    from curio.envs import PushCommandSpace
+    from curio.intrinsic import LearnerOptions, RegionLearner
     from curio.world_models import LSTMWorldModel
 
     pushes = collect_pushes([2, 17, 5], [90.0, 70.0, 80.0], num_workers=1, progress=False)
