@@ -30,7 +30,7 @@ TINY = dict(seeds=1, d0_size=12, iterations=12, test_size=6, offline_max_epochs=
 
 def _without_timings(x):
     if isinstance(x, dict):
-        return {k: _without_timings(v) for k, v in x.items() if k != "consolidation_seconds"}
+        return {k: _without_timings(v) for k, v in x.items() if not k.endswith("_seconds")}
     if isinstance(x, list):
         return [_without_timings(v) for v in x]
     return x
