@@ -25,6 +25,7 @@ from torch import nn
 from ._backends import Backend, check_backend
 from ._layer import PeepholeLSTM, lstm_rollout, sequence_sse
 from ._features import FeatureLayout, NormalizationKind, PushFeatures, trajectory_tensors
+from ._sse import sse_per_sequence
 
 __all__ = ["LSTMWorldModel", "NestedKey"]
 
@@ -58,8 +59,6 @@ class _StackedLinear(nn.Module):
 
 
 def _sse(prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    from ._metrics import sse_per_sequence  # _metrics imports this module
-
     return sse_per_sequence(prediction, target)
 
 

@@ -27,6 +27,7 @@ import torch
 from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
+from ._metrics import sequence_errors
 from ._model import LSTMWorldModel
 from ._threads import single_intraop_thread
 
@@ -340,8 +341,6 @@ class WorldModelTrainer:
 
     def errors(self, batch: TensorDictBase) -> torch.Tensor:
         """Per-sequence errors ``E_i`` of ``batch`` (``[N]`` or ``[M, N]``), no update."""
-        from ._metrics import sequence_errors
-
         return sequence_errors(self.model, batch)
 
 
