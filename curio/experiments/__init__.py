@@ -41,6 +41,7 @@ from curio.experiments._curiosity_plots import (
     sliding_frequency,
     write_figures,
 )
+from curio.experiments._consolidation import ConsolidationSetting, reconsolidate, tune_consolidation
 from curio.experiments._curves import learning_curves, write_curves
 from curio.experiments._stats import paired, paired_statistics, write_statistics
 from curio.experiments._push import push_region_learner
@@ -53,6 +54,7 @@ __all__ = [
     "METHODS",
     "RESUME_FREE",
     "RUN_FORMAT",
+    "ConsolidationSetting",
     "CuriosityConfig",
     "euler_to_matrix",
     "format_table",
@@ -72,11 +74,13 @@ __all__ = [
     "plot_start_position_frequency",
     "polyflap_corners",
     "push_region_learner",
+    "reconsolidate",
     "restore_learner",
     "run_curiosity_experiment",
     "run_cv_experiment",
     "run_loop",
     "sliding_frequency",
+    "tune_consolidation",
     "write_curves",
     "write_figures",
     "write_statistics",

@@ -51,7 +51,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -66,7 +66,7 @@ from curio._io import atomic_write_text, clean_leftovers, fresh_dir
 from curio._engine import Engine, make_engine
 from curio._tensorfile import load_tensors, save_tensors
 from curio._threads import torch_threads
-from curio.envs import EPISODE_STEPS, PushCommandSpace, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
+from curio.envs import EPISODE_STEPS, PushCommandSpace, PushSimulator, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
 from curio.envs import SCENARIOS, action_to_command, check_scenario, load_dataset_metadata, push_task_of
 from curio.experiments._curiosity_plots import write_figures
 from curio.experiments._curves import learning_curves, write_curves
@@ -141,7 +141,10 @@ class CuriosityConfig:
         consolidate_epochs: after the loop, train each region model this many
             epochs on all the pushes of its region, D_0's included with
             ``replay_d0`` (beyond the paper; the same pass for every method:
-            the one-model baseline trains on D_0 plus its D_1; 0: none).
+            the one-model baseline trains on D_0 plus its D_1). 0 (the default):
+            none. Tuned on seeds 100-102 (``scripts/tune_consolidation.py``), the
+            pass (150 epochs, lr 0.03, decay 0.99) lowers the active machine's
+            error on D_0 u D_1 but not on held-out pushes, so it is off.
         consolidate_lr: learning rate of that pass (None: ``lr``).
         consolidate_lr_decay: factor on that pass's learning rate after each
             epoch (None: the region models' 0.98).
@@ -176,7 +179,7 @@ class CuriosityConfig:
     error_timing: str = "before"
     lr: float = 1e-2
     replay_d0: bool = True
-    consolidate_epochs: int = 150
+    consolidate_epochs: int = 0
     consolidate_lr: float | None = 0.03
     consolidate_lr_decay: float | None = 0.99
     consolidate_holdout: float = 0.0
@@ -459,6 +462,26 @@ def _loop_env_seed(cfg: CuriosityConfig, method: str, seed: int) -> int | None:
     return None if cfg.scenario == "paper" else 7_000_000 + 1000 * seed + ALL_METHODS.index(method)
 
 
+def _uniform_pushes(learner: RegionLearner, scenario: Any, rng: np.random.RandomState, done: int, total: int,
+                    chunk: int) -> Iterator[TensorDictBase]:
+    """The pushes ``done + 1 .. total`` of a loop whose commands do not depend on its pushes (uniform choice).
+
+    Each run of pushes up to the next multiple of ``chunk`` (the checkpoints)
+    is drawn ahead (:meth:`RegionLearner.next_commands`), perturbed by the
+    scenario from ``rng`` in push order and simulated at once on the batch
+    path, which gives the TorchRL environment's trajectories bit for bit: the
+    same pushes as a ``Collector`` would make, without its per-step cost.
+    """
+    with PushSimulator() as sim:
+        while done < total:
+            n = min(chunk - done % chunk, total - done)
+            actions = torch.stack([learner.space.action(c) for c in learner.next_commands(n)])
+            batch = sim.rollout(actions, perturbations=sim.perturbations(actions, scenario, rng))
+            for push in batch.unbind(0):
+                yield push
+            done += n
+
+
 @torch_threads(1)  # one thread per loop (the loops run side by side), the caller's count restored after
 def run_loop(
     model: LSTMWorldModel,
@@ -526,8 +549,15 @@ def run_loop(
                             prior=d0, seed=1000 * seed + ALL_METHODS.index(method), interest=interest_factory(method))
     pushes: list[TensorDictBase] = []
     env_seed = _loop_env_seed(cfg, method, seed)
-    env = make_push_env() if env_seed is None else make_push_env(scenario=cfg.scenario, seed=env_seed)
-    rng = push_task_of(env).random
+    # Uniform choice (the random baselines) draws its commands ahead and runs them on the batch path; the
+    # interest-driven loops choose each push after the last, through a Collector driving the TorchRL env.
+    batched = learner.iac.stateless_choice
+    env = None
+    if batched:
+        rng = np.random.RandomState(0 if env_seed is None else env_seed)  # the env task's generator, as make_push_env seeds it
+    else:
+        env = make_push_env() if env_seed is None else make_push_env(scenario=cfg.scenario, seed=env_seed)
+        rng = push_task_of(env).random
     points = cfg.curve_points()
     curve_at: list[int] = []
     curve: list[torch.Tensor] = []
@@ -552,13 +582,18 @@ def run_loop(
 
     remaining = cfg.iterations - len(pushes)
     if remaining > 0:
-        collector = Collector(env, CuriosityPolicy(learner), frames_per_batch=EPISODE_STEPS,
-                              total_frames=EPISODE_STEPS * remaining)
+        collector = None
+        if batched:
+            stream = _uniform_pushes(learner, check_scenario(cfg.scenario), rng, len(pushes), cfg.iterations,
+                                     cfg.checkpoint_every)
+        else:
+            collector = Collector(env, CuriosityPolicy(learner), frames_per_batch=EPISODE_STEPS,
+                                  total_frames=EPISODE_STEPS * remaining)
+            stream = (batch.reshape(-1).exclude("collector") for batch in collector)
         bar = tqdm(total=cfg.iterations, initial=len(pushes), desc=f"{method} seed {seed}", unit="push",
                    disable=not cfg.progress, leave=False)
         try:
-            for batch in collector:
-                push = batch.reshape(-1).exclude("collector")
+            for push in stream:
                 learner.observe(push)
                 pushes.append(push.clone())
                 bar.update(1)
@@ -573,7 +608,10 @@ def run_loop(
                     raise KeyboardInterrupt(f"stopped after {done} pushes")
         finally:
             bar.close()
-            collector.shutdown()
+            if collector is not None:
+                collector.shutdown()
+            else:
+                stream.close()
     before = {k: copy.deepcopy(m.state_dict()) for k, m in learner.models.items()}
     start = time.perf_counter()
     consolidation = learner.consolidate()

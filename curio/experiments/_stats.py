@@ -164,6 +164,9 @@ def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping
         if before is not None:
             t["paper_heldout_no_worse_than_unconsolidated"] = {"consolidated": held, "unconsolidated": before,
                                                                "met": bool(held <= before)}
+        elif not getattr(cfg, "consolidate_epochs", 0):
+            t["paper_heldout_no_worse_than_unconsolidated"] = {"consolidated": None, "unconsolidated": held, "met": True,
+                                                               "note": "no consolidation pass (consolidate_epochs 0)"}
     return t
 
 

@@ -327,6 +327,7 @@ class RegionLearner:
         self.buffers: dict[int, ReplayBuffer] = {0: _make_buffer(self.options.buffer_capacity)}
         self.pending: Tensor | None = None
         self.pending_random: bool | None = None
+        self._queued: list[Tensor] = []  # commands drawn ahead by next_commands, after pending
         self.history: list[dict[str, Any]] = []
 
     def _make_interest(self, interest: IAC | Callable[..., IAC] | None, space: CommandSpace) -> IAC:
@@ -357,9 +358,34 @@ class RegionLearner:
     def next_command(self) -> Tensor:
         """The command of the next push (drawn once, then held until it is observed)."""
         if self.pending is None:
-            self.pending = self.iac.sample()
-            self.pending_random = self.iac.last_sample_random
+            if self._queued:
+                self.pending, self.pending_random = self._queued.pop(0), True
+            else:
+                self.pending = self.iac.sample()
+                self.pending_random = self.iac.last_sample_random
         return self.pending
+
+    def next_commands(self, n: int) -> Tensor:
+        """The commands of the next ``n`` pushes ``[n, d]``, drawn now (the first is :meth:`next_command`).
+
+        Only for an interest model whose choice does not depend on what it has
+        seen (``interest.stateless_choice``, e.g. :class:`~curio.intrinsic.UniformInterest`):
+        the commands are those that drawing one per push would give, so whole
+        batches of pushes can be simulated at once (:class:`curio.envs.PushSimulator`)
+        and then observed in this order.
+
+        Raises:
+            ValueError: ``n`` is not an int >= 1, or the interest model's choice depends on its samples.
+        """
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n must be an int >= 1, got {n!r}")
+        if not self.iac.stateless_choice:
+            raise ValueError(f"next_commands needs an interest model whose choice does not depend on its samples "
+                             f"(stateless_choice); {type(self.iac).__name__}'s does: draw one command per push")
+        self.next_command()
+        while len(self._queued) < n - 1:
+            self._queued.append(self.iac.sample())
+        return torch.stack([self.pending, *self._queued[: n - 1]])
 
     def next_action(self) -> Tensor:
         """The TorchRL action of :meth:`next_command`."""
@@ -399,6 +425,8 @@ class RegionLearner:
         if self.episode_steps is not None and push.batch_size[0] != self.episode_steps:
             raise ValueError(f"push must have {self.episode_steps} steps (episode_steps), got {push.batch_size[0]}")
         command = self.space.from_recorded(push.get(self.command_key)[0])
+        if self.pending is None and self._queued:  # pushes of commands drawn ahead come in their order
+            self.next_command()
         if self.pending is not None and not torch.allclose(command, self.pending, atol=1e-4):
             raise ValueError(
                 f"push was made with command {command.tolist()}, not the learner's pending command {self.pending.tolist()}"
@@ -542,6 +570,7 @@ class RegionLearner:
             "buffers": {k: _buffer_contents(b) for k, b in self.buffers.items()},
             "pending": self.pending,
             "pending_random": self.pending_random,
+            "queued": torch.stack(self._queued) if self._queued else None,
             "history": self.history,
         })
 
@@ -571,6 +600,10 @@ class RegionLearner:
             raise ValueError(f"state's pending command must be None or a finite tensor [{self.space.dim}]")
         if state["pending_random"] not in (None, True, False) or not isinstance(state["history"], list):
             raise ValueError("state's pending_random must be None or a bool and its history a list")
+        queued = state.get("queued")  # absent in states saved before next_commands existed
+        if queued is not None and (not isinstance(queued, Tensor) or queued.ndim != 2 or queued.shape[1] != self.space.dim
+                                   or not torch.isfinite(queued).all()):
+            raise ValueError(f"state's queued commands must be None or a finite tensor [k, {self.space.dim}]")
         # A scratch model of the learner's own interest class (IAC or a rival) checks the state first.
         iac = type(self.iac)(self.space.low, self.space.high, kappa=self.iac.options.kappa, tau=self.iac.options.tau,
                   theta=self.iac.options.theta, epsilon=self.iac.options.epsilon,
@@ -606,6 +639,7 @@ class RegionLearner:
         self.generator.set_state(state["generator"])
         self.models, self.optimizers, self.buffers = new_models, new_opts, new_bufs
         self.pending, self.pending_random = pending, state["pending_random"]
+        self._queued = [] if queued is None else [c.clone() for c in queued.unbind(0)]
         self.history = copy.deepcopy(state["history"])
 
 

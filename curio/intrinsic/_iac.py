@@ -341,7 +341,16 @@ class InterestModel(abc.ABC):
 
     An interest model proposes the next motor command with :meth:`sample` and
     is told what happened with :meth:`update`.
+
+    Attributes:
+        stateless_choice: True when :meth:`sample`'s draws do not depend on
+            what :meth:`update` was told (uniform random choice), so that
+            many commands can be drawn ahead, before their pushes are made,
+            with the same results as drawn one at a time (see
+            :meth:`curio.intrinsic.RegionLearner.next_commands`).
     """
+
+    stateless_choice: bool = False
 
     @abc.abstractmethod
     def sample(self) -> Tensor:

@@ -452,6 +452,9 @@ class UniformInterest(_Tagged):
         )
         self._set_split_threshold()
 
+    # Every sample is one uniform draw from the generator, whatever update was told.
+    stateless_choice = True
+
     def _set_split_threshold(self) -> None:
         # epsilon 1: IAC.sample's one uniform draw then the random command, as an IAC(epsilon=1).
         kappa = self._options.kappa if self._partition else _NO_SPLIT_KAPPA

@@ -36,6 +36,7 @@ def test_the_new_settings_and_their_defaults(tmp_path):
     cfg = CuriosityConfig(out=str(tmp_path))
     assert (cfg.scenario, cfg.methods, cfg.seed_offset) == ("paper", ("active", "random", "random_regions"), 0)
     assert cfg.seed_list == [0, 1, 2] and cfg.curve_points() == list(range(0, 301, 25))
+    assert cfg.consolidate_epochs == 0  # off: on the tuning seeds it did not help on held-out pushes
     assert cfg.stat_budgets() == [100, 200, 300]
     tuned = _cfg(tmp_path, seeds=2, seed_offset=100, budgets=(4, 3, 1), scenario="distractor", methods=list(ALL_METHODS))
     assert tuned.seed_list == [100, 101] and tuned.curve_points() == [0, 2, 4, 5]
@@ -152,3 +153,37 @@ def test_learning_curves_statistics_and_their_files(tmp_path):
         assert (tmp_path / fig).read_bytes()[:4] == b"\x89PNG"
     with pytest.raises(ValueError, match="curve points"):
         learning_curves(dataclasses.replace(cfg, curve_every=1), results, test_sectors, Scenario.distractor())
+
+
+def test_uniform_loops_on_the_batch_path_equal_a_collector_driving_the_env(model, tmp_path):
+    """The random baselines draw their commands ahead and simulate them at once (no Collector); the pushes, the
+    errors and the learned models are those a Collector driving the TorchRL env with CuriosityPolicy gives."""
+    from torchrl.collectors import Collector
+
+    from curio.envs import EPISODE_STEPS, PushCommandSpace, make_push_env
+    from curio.experiments._curiosity import _loop_env_seed
+    from curio.intrinsic import CuriosityPolicy, RegionLearner
+    from curio.world_models import make_train_config
+
+    cfg = _cfg(tmp_path, scenario="distractor", iterations=5, checkpoint_every=2, updates_per_push=2)
+    method, seed = "random_regions", 0
+    res = run_loop(model, cfg, method, seed, tmp_path / "batched")
+    learner = RegionLearner(model, PushCommandSpace(), cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
+                            seed=1000 * seed + ALL_METHODS.index(method), interest=interest_factory(method))
+    env = make_push_env(scenario="distractor", seed=_loop_env_seed(cfg, method, seed))
+    collector = Collector(env, CuriosityPolicy(learner), frames_per_batch=EPISODE_STEPS, total_frames=EPISODE_STEPS * 5)
+    pushes = []
+    for batch in collector:
+        push = batch.reshape(-1).exclude("collector")
+        learner.observe(push)
+        pushes.append(push)
+    collector.shutdown()
+    pushes = torch.stack(pushes)
+    assert set(res["pushes"].keys(True, True)) == set(pushes.keys(True, True))
+    for key in pushes.keys(True, True):
+        assert torch.equal(res["pushes"][key], pushes[key]), key
+    assert [(h["position"], h["region"], h["error"]) for h in res["history"]] == [
+        (h["position"], h["region"], h["error"]) for h in learner.history]
+    for region, state in learner.state_dict()["models"].items():
+        for name, value in state.items():
+            assert torch.equal(res["learner"]["models"][region][name], value), (region, name)

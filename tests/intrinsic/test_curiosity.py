@@ -158,7 +158,7 @@ def test_learner_state_dict_round_trip_continues_identically(model):
 
 def test_resume_after_an_interruption_equals_the_uninterrupted_run(model, tmp_path):
     cfg = CuriosityConfig(out=str(tmp_path), iterations=7, checkpoint_every=3, kappa=3, updates_per_push=1, batch_size=2,
-                          n_candidates=50, progress=False)
+                          n_candidates=50, consolidate_epochs=5, progress=False)
     whole = run_loop(model, cfg, "active", 0, tmp_path / "whole")
     with pytest.raises(KeyboardInterrupt):
         run_loop(model, cfg, "active", 0, tmp_path / "killed", stop_after=5)
@@ -312,3 +312,37 @@ def _observe_pushes(learner: RegionLearner, n: int) -> list:
 
     env = make_push_env()
     return [learner.observe(env.rollout(EPISODE_STEPS, HoldCommand(learner.next_action()))) for _ in range(n)]
+
+
+def test_commands_drawn_ahead_are_those_drawn_one_per_push_and_survive_a_state_round_trip(model):
+    from curio.intrinsic import IAC, UniformInterest
+    from curio.envs import rollout_pushes
+
+    opts = LearnerOptions(kappa=3, epsilon=1.0, updates_per_push=1, batch_size=2)
+    one = RegionLearner(model, PushCommandSpace(), opts, seed=4, interest=UniformInterest)
+    ahead = RegionLearner(model, PushCommandSpace(), opts, seed=4, interest=UniformInterest)
+    drawn = ahead.next_commands(5)
+    assert drawn.shape == (5, ahead.space.dim) and torch.equal(ahead.next_command(), drawn[0])
+    assert torch.equal(ahead.next_commands(3), drawn[:3])  # asking again draws nothing new
+    pushes = rollout_pushes(torch.stack([ahead.space.action(c) for c in drawn]))
+    restored = None
+    for i in range(5):
+        assert torch.equal(one.next_command(), drawn[i])
+        one.observe(rollout_pushes(one.next_action()[None])[0])
+        ahead.observe(pushes[i])
+        if i == 1:  # a state saved with three commands still queued continues with them
+            restored = RegionLearner(model, PushCommandSpace(), opts, seed=99, interest=UniformInterest)
+            restored.load_state_dict(ahead.state_dict())
+            assert torch.equal(restored.next_commands(3), drawn[2:])
+    assert one.history == ahead.history
+    assert all(torch.equal(one.models[k].state_dict()[n], v) for k in one.models for n, v in ahead.models[k].state_dict().items())
+    assert ahead.state_dict()["queued"] is None
+    with pytest.raises(ValueError, match="stateless_choice"):
+        RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3), seed=0, interest=IAC).next_commands(2)
+    for bad in (0, 2.0, True):
+        with pytest.raises(ValueError, match="n must be an int >= 1"):
+            ahead.next_commands(bad)
+    bad_state = ahead.state_dict()
+    bad_state["queued"] = torch.zeros(2, ahead.space.dim + 1)
+    with pytest.raises(ValueError, match="queued"):
+        restored.load_state_dict(bad_state)

@@ -34,6 +34,23 @@ def test_curiosity_collect_script_runs_and_resumes(tmp_path):
     for fig in ("fig5_start_position_frequency.png", "fig6_region_frequency.png", "fig7_region_progress.png", "partition.png"):
         assert (out / fig).stat().st_size > 1000, fig
     assert "active" in proc.stdout and "offline" in proc.stdout
+    # The consolidation tuning on the finished run: "none" gives the run's numbers before its pass, exactly.
+    tune = subprocess.run([sys.executable, str(REPO / "scripts" / "tune_consolidation.py"), "--run", str(out),
+                           "--settings", "3:0.03:0.99:0", "4:0.01:0.98:0.5", "--workers", "1", "--no-progress"],
+                          capture_output=True, text=True, timeout=600)
+    assert tune.returncode == 0, tune.stderr[-3000:]
+    tuned = json.loads((out / "consolidation_tuning.json").read_text())
+    assert len(tuned["rows"]) == 3 * 3 and tuned["seeds"] == [0]
+    for name in ("active", "random", "random_regions"):
+        none = next(r for r in tuned["rows"] if r["method"] == name and r["setting"] == "none")
+        assert none["heldout_avg_sse"] == pytest.approx(table[name]["before_consolidation"]["heldout_avg_sse"], rel=1e-6)
+        assert none["avg_sse"] == pytest.approx(table[name]["before_consolidation"]["avg_sse"], rel=1e-6)
+        other = next(r for r in tuned["rows"] if r["method"] == name and r["setting"] == "3:0.03:0.99:0")
+        assert other["avg_sse"] != none["avg_sse"]
+    assert (out / "consolidation_tuning.csv").read_text().count("\n") == 1 + 9
+    bad = subprocess.run([sys.executable, str(REPO / "scripts" / "tune_consolidation.py"), "--run", str(out),
+                          "--settings", "3:0.03:1.5:0", "--no-progress"], capture_output=True, text=True, timeout=600)
+    assert bad.returncode != 0 and "lr_decay" in bad.stderr
     again = subprocess.run([sys.executable, str(SCRIPT), "--resume", str(out), "--no-progress"], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
     assert json.loads((out / "table1.json").read_text())["active"] == table["active"]

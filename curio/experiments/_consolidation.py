@@ -1,0 +1,224 @@
+"""Tuning the consolidation pass on a finished run's loops, without running the loops again.
+
+Every loop of a finished curiosity run keeps its region models as the loop
+left them (``models_before_consolidation``). :func:`reconsolidate` trains
+those models again with another :class:`ConsolidationSetting` (the same
+:meth:`~curio.intrinsic.RegionLearner.consolidate` pass the experiment runs)
+and scores the machine on the run's held-out pushes and on D_0 u D_1 of the
+seed's active loop (Table 1's test set). :func:`tune_consolidation` does it
+for every loop and setting on an engine and compares each setting with no
+consolidation, paired by seed. Run it on a run made with seeds that the
+reported table does not use (``--seed-offset 100``), so that the setting
+chosen is not chosen on the reported seeds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from curio._engine import Engine, make_engine
+from curio._threads import torch_threads
+from curio.envs import PushCommandSpace, load_dataset
+from curio.experiments._curiosity import ALL_METHODS, interest_factory, load_config, run_loop
+from curio.experiments._stats import paired
+from curio.intrinsic import RegionLearner
+from curio.world_models import load_checkpoint, make_train_config
+
+__all__ = ["ConsolidationSetting", "reconsolidate", "tune_consolidation"]
+
+_SETTING = re.compile(r"^(\d+):([0-9.eE+-]+):([0-9.eE+-]+):([0-9.eE+-]+)$")
+
+
+@dataclasses.dataclass(frozen=True)
+class ConsolidationSetting:
+    """One setting of the consolidation pass (:meth:`~curio.intrinsic.RegionLearner.consolidate`).
+
+    Attributes:
+        epochs: epochs per region model (0: no consolidation).
+        lr: learning rate of the pass.
+        lr_decay: factor on the learning rate after each epoch.
+        holdout: share of a region's pushes held out to pick the best epoch (0: all of them pick it).
+
+    Examples:
+        >>> ConsolidationSetting.parse("150:0.03:0.99:0.2")
+        ConsolidationSetting(epochs=150, lr=0.03, lr_decay=0.99, holdout=0.2)
+        >>> ConsolidationSetting.parse("none").name
+        'none'
+    """
+
+    epochs: int
+    lr: float = 0.03
+    lr_decay: float = 0.99
+    holdout: float = 0.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.epochs, bool) or not isinstance(self.epochs, int) or self.epochs < 0:
+            raise ValueError(f"ConsolidationSetting.epochs must be an int >= 0, got {self.epochs!r}")
+        for name, low, high in (("lr", 0.0, math.inf), ("lr_decay", 0.0, 1.0), ("holdout", 0.0, 1.0)):
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not ok or not (low < v <= high if name != "holdout" else low <= v < high):
+                what = "in [0, 1)" if name == "holdout" else ("in (0, 1]" if name == "lr_decay" else "> 0")
+                raise ValueError(f"ConsolidationSetting.{name} must be a finite number {what}, got {v!r}")
+
+    @classmethod
+    def parse(cls, text: str) -> ConsolidationSetting:
+        """``"none"`` (no pass) or ``"EPOCHS:LR:LR_DECAY:HOLDOUT"``, e.g. ``"150:0.03:0.99:0"``."""
+        if not isinstance(text, str):
+            raise ValueError(f"a consolidation setting must be a string, got {type(text).__name__}")
+        if text == "none":
+            return cls(0)
+        m = _SETTING.match(text)
+        if m is None:
+            raise ValueError(f"a consolidation setting must be 'none' or EPOCHS:LR:LR_DECAY:HOLDOUT "
+                             f"(e.g. 150:0.03:0.99:0.2), got {text!r}")
+        try:
+            return cls(int(m.group(1)), float(m.group(2)), float(m.group(3)), float(m.group(4)))
+        except ValueError as e:
+            raise ValueError(f"bad consolidation setting {text!r}: {e}") from None
+
+    @property
+    def name(self) -> str:
+        """``"none"`` or ``"EPOCHS:LR:LR_DECAY:HOLDOUT"``."""
+        return "none" if self.epochs == 0 else f"{self.epochs}:{self.lr:g}:{self.lr_decay:g}:{self.holdout:g}"
+
+
+def _loop_result(out: Path, cfg: Any, method: str, seed: int) -> tuple[Any, Any, Any, dict[str, Any]]:
+    """(offline model, D_0, held-out set, the finished loop's result) of one loop of a finished run."""
+    folder = out / f"seed_{seed}" / method
+    if not (folder / "result.pt").is_file():
+        raise FileNotFoundError(f"{str(folder)!r} holds no finished loop (result.pt): finish the run first "
+                                f"(curiosity_collect.py --resume {str(out)!r})")
+    model = load_checkpoint(out / f"seed_{seed}" / "offline.pt")
+    d0, test = load_dataset(out / f"seed_{seed}" / "d0"), load_dataset(out / "heldout")
+    return model, d0, test, run_loop(model, cfg, method, seed, folder, d0=d0, test=test)
+
+
+@torch_threads(1)
+def reconsolidate(out: str | Path, method: str, seed: int, setting: ConsolidationSetting) -> dict[str, Any]:
+    """Consolidate a finished loop's machine again with ``setting`` and score it.
+
+    The region models are those the loop left before its own consolidation;
+    the pass's generator is seeded from (seed, method), so every setting starts
+    from the same state and a result does not depend on the order of jobs.
+
+    Args:
+        out: a finished run folder of :func:`~curio.experiments.run_curiosity_experiment`.
+        method: one of the run's methods.
+        seed: one of the run's seeds.
+        setting: the consolidation to apply.
+
+    Returns:
+        ``{"method", "seed", "setting", "heldout_avg_sse", "avg_sse"}`` (``avg_sse``: on D_0 u D_1 of
+        the seed's active loop, or of this loop's when the run has no active loop).
+
+    Raises:
+        ValueError: ``method`` or ``seed`` is not the run's, or ``setting`` is not a ConsolidationSetting.
+        FileNotFoundError: the loop has not finished.
+    """
+    out = Path(out)
+    cfg = load_config(out)
+    if method not in cfg.methods:
+        raise ValueError(f"method must be one of the run's methods {list(cfg.methods)}, got {method!r}")
+    if seed not in cfg.seed_list:
+        raise ValueError(f"seed must be one of the run's seeds {cfg.seed_list}, got {seed!r}")
+    if not isinstance(setting, ConsolidationSetting):
+        raise ValueError(f"setting must be a ConsolidationSetting, got {type(setting).__name__}")
+    model, d0, test, res = _loop_result(out, cfg, method, seed)
+    d1 = res["pushes"] if "active" not in cfg.methods or method == "active" else _loop_result(out, cfg, "active", seed)[3]["pushes"]
+    learner = RegionLearner(model, PushCommandSpace(), cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
+                            prior=d0, seed=1000 * seed + ALL_METHODS.index(method), interest=interest_factory(method))
+    learner.load_state_dict(res["learner"])
+    before = res["models_before_consolidation"]
+    if sorted(before) != sorted(learner.models):
+        raise ValueError(f"{str(out)!r}: the loop's models before consolidation {sorted(before)} are not its regions")
+    for k, sd in before.items():
+        learner.models[k].load_state_dict(sd)
+    learner.generator.manual_seed(31_000 + 1000 * seed + ALL_METHODS.index(method))
+    learner.consolidate(setting.epochs, lr=setting.lr, lr_decay=setting.lr_decay, holdout=setting.holdout)
+    ens = learner.ensemble()
+    union = torch.cat([d0, d1], 0)
+    return {"method": method, "seed": seed, "setting": setting.name,
+            "heldout_avg_sse": float(ens.sequence_errors(test).mean()),
+            "avg_sse": float(ens.sequence_errors(union).mean())}
+
+
+def _job(args: tuple) -> dict[str, Any]:
+    out, method, seed, setting = args
+    return reconsolidate(out, method, seed, setting)
+
+
+def tune_consolidation(
+    out: str | Path,
+    settings: list[ConsolidationSetting],
+    *,
+    methods: list[str] | None = None,
+    engine: Engine | None = None,
+    workers: int | None = None,
+    resamples: int = 10_000,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Every setting on every loop of a finished run, compared with no consolidation, paired by seed.
+
+    Args:
+        out: the finished run folder.
+        settings: the settings to try (no consolidation is always added as the reference).
+        methods: the run's methods to tune on (default all of them).
+        engine: where the jobs run (default: the local pool of ``workers`` processes).
+        workers: processes of the default pool (default: all cores).
+        resamples: bootstrap resamples of the paired intervals.
+        progress: show a progress bar.
+
+    Returns:
+        ``{"run", "seeds", "rows": [per loop and setting], "summary": {method: {setting: {"heldout_avg_sse",
+        "avg_sse", "heldout_vs_none", "d0_d1_vs_none"}}}}``; the ``*_vs_none`` entries are
+        :func:`~curio.experiments.paired` with no consolidation as the rival (a positive
+        ``mean_difference``: the setting is better).
+    """
+    from tqdm.auto import tqdm
+
+    out = Path(out)
+    cfg = load_config(out)
+    methods = list(cfg.methods) if methods is None else list(methods)
+    bad = [m for m in methods if m not in cfg.methods]
+    if bad or not methods:
+        raise ValueError(f"methods must be some of the run's methods {list(cfg.methods)}, got {methods!r}")
+    if not settings or not all(isinstance(s, ConsolidationSetting) for s in settings):
+        raise ValueError("settings must be a non-empty list of ConsolidationSetting")
+    all_settings = [ConsolidationSetting(0), *[s for s in dict.fromkeys(settings) if s.epochs > 0]]
+    jobs = [(str(out), m, s, st) for m in methods for s in cfg.seed_list for st in all_settings]
+    for m in methods:  # fail before any work on an unfinished loop
+        for s in cfg.seed_list:
+            if not (out / f"seed_{s}" / m / "result.pt").is_file():
+                raise FileNotFoundError(f"{str(out / f'seed_{s}' / m)!r} holds no finished loop: finish the run first")
+    runner = engine or make_engine("local", workers=workers)
+    rows: list[dict[str, Any]] = [{}] * len(jobs)
+    bar = tqdm(total=len(jobs), desc="consolidations", unit="loop", disable=not progress)
+    try:
+        for i, row in runner.map_unordered(_job, jobs):
+            rows[i] = row
+            bar.update(1)
+    finally:
+        bar.close()
+        if engine is None:
+            runner.close()
+    summary: dict[str, Any] = {}
+    for m in methods:
+        per = {st.name: [r for r in rows if r["method"] == m and r["setting"] == st.name] for st in all_settings}
+        none = per["none"]
+        summary[m] = {}
+        for name, rs in per.items():
+            entry: dict[str, Any] = {"heldout_avg_sse": sum(r["heldout_avg_sse"] for r in rs) / len(rs),
+                                     "avg_sse": sum(r["avg_sse"] for r in rs) / len(rs)}
+            if name != "none" and len(rs) >= 2:
+                for key, label in (("heldout_avg_sse", "heldout_vs_none"), ("avg_sse", "d0_d1_vs_none")):
+                    entry[label] = paired(
+                        [r[key] for r in rs], [r[key] for r in none], resamples=resamples)
+            summary[m][name] = entry
+    return {"run": str(out), "scenario": cfg.scenario, "seeds": cfg.seed_list, "rows": rows, "summary": summary}
