@@ -19,10 +19,14 @@ pushes (the learning curves, :mod:`curio.experiments._curves`), and the
 paired statistics of active against each rival at several budgets are
 written by :mod:`curio.experiments._stats`.
 
-every loop starting from the offline model and run by a torchrl ``Collector``
-driving a :class:`~curio.intrinsic.CuriosityPolicy`, and ending (beyond the
-paper) with the same consolidation pass for every method: each region model
-trained on all the pushes of its region, D_0's included
+every loop starting from the offline model. The interest-driven loops are run
+by a torchrl ``Collector`` driving a :class:`~curio.intrinsic.CuriosityPolicy`
+(each push is chosen after the last); the uniform ones, whose commands do not
+depend on their pushes, draw them ahead and simulate them on the batch path
+(:class:`~curio.envs.PushSimulator`, bit-identical to the environment). A
+consolidation pass after the loop (beyond the paper; off by default, since on
+tuning seeds it did not help on held-out pushes) trains each region model on
+all the pushes of its region, D_0's included
 (:meth:`~curio.intrinsic.RegionLearner.consolidate`). Each machine is tested on
 D_0 u D_1 of the active run (the paper's Table 1 protocol; D_1 is the data the
 active loop made) and on a common held-out set of uniformly random pushes
