@@ -11,9 +11,9 @@ which order its jobs ran. Two engines:
   task per item. With an address it connects to that cluster; without one it
   starts a local Ray instance for the engine's lifetime (and stops it on
   :meth:`Engine.close`). A task whose worker process or node dies is retried
-  by Ray (``max_retries``), so a job must be a pure function of its item or
-  resume from its own checkpoints (as a curiosity loop does from its run
-  folder).
+  by Ray (``max_retries``) on any node still alive (tasks are never pinned
+  to a node), so a job must be a pure function of its item or resume from
+  its own checkpoints (as a curiosity loop does from its run folder).
 
 The jobs of dataset collection are chunks of pushes (``collect_pushes(...,
 engine=...)``); the curiosity loops of a sweep are (seed, method) jobs.
@@ -133,7 +133,8 @@ class RayEngine(Engine):
         num_cpus: CPUs of the local instance (``None``: all cores); ignored
             with an address.
         cpus_per_job: CPUs each task reserves.
-        max_retries: how many times Ray reruns a task whose worker or node died.
+        max_retries: how many times Ray reruns a task whose worker or node died
+            (an exception the job raises is never retried: it reaches the caller).
         runtime_env: Ray's ``runtime_env`` for the connection (e.g. to ship
             code to a cluster that lacks it).
 
@@ -144,6 +145,21 @@ class RayEngine(Engine):
     logs under ``/tmp/ray``. Worker processes import curio from their own
     environment: start the nodes with the same curio installed (or pass
     ``runtime_env``).
+
+    A node that dies (its raylet and workers killed, its machine gone) takes
+    its running tasks with it. The driver resubmits each of them as soon as it
+    learns the task's worker is gone: at once when the connection to the
+    worker breaks (its processes killed, as the tests do), else when the
+    head's health checks give the node up (with Ray's defaults 5 missed checks
+    3 s apart, each allowed 10 s). The tasks carry no node affinity (the
+    ``"DEFAULT"`` scheduling strategy), so a retry runs wherever a CPU is
+    free, the head included, and never waits for a node that is gone; a
+    result that lived only in the dead node's object store is rebuilt by
+    rerunning its task (Ray's lineage reconstruction, within the same
+    ``max_retries``). A local instance (no address) starts Ray's head
+    processes without the dashboard UI (``include_dashboard=False``; Ray still
+    runs its small API server, monitor, log monitor and node agents) and, as
+    every Ray node does, one idle worker per CPU.
 
     Raises:
         ImportError: Ray is not installed (``pip install 'curio[ray]'``).
@@ -187,7 +203,10 @@ class RayEngine(Engine):
             ray.init(address=address, **kwargs)
             self._owns = True
             log.info("connected to Ray at %s", address or "a new local instance")
-        self._remote = ray.remote(_ray_job).options(num_cpus=self.cpus_per_job, max_retries=self.max_retries)
+        # No node affinity ("DEFAULT": the local node first, else any node with free CPUs), so a retry after a node
+        # died runs on a live one; retry_exceptions=False: only lost workers/nodes are retried, never a job's error.
+        self._remote = ray.remote(_ray_job).options(num_cpus=self.cpus_per_job, max_retries=self.max_retries,
+                                                     retry_exceptions=False, scheduling_strategy="DEFAULT")
         self._closed = False
 
     @property

@@ -3,9 +3,13 @@
 A head (``ray start --head`` on 127.0.0.1) and a second node (``ray start
 --address``) run as subprocesses in sessions of their own, each with one CPU,
 sharing a token of this test session's own (Ray 2.5x enables token
-authentication by default); their workers import this checkout's curio. Every
-process the cluster started is killed at the end, by its session, pass or
-fail, and its temporary folder (logs, sockets, the token) removed.
+authentication by default); their workers import this checkout's curio and
+log curio's INFO records to their ``worker-*.err`` files (:func:`worker_logging`,
+read back by :func:`worker_log_lines`). A test may kill the whole second node
+(:func:`kill_sessions` of ``node2_session``) and start a new one
+(``add_node()``). Every process the cluster started is killed at the end, by
+its session, pass or fail; the teardown then checks that none is left, and
+removes the cluster's temporary folder (logs, sockets, the token).
 """
 
 from __future__ import annotations
@@ -36,7 +40,8 @@ def free_port() -> int:
 
 
 def processes() -> dict[int, tuple[int, int, str]]:
-    """pid -> (parent pid, session id, command line) of every process (from /proc)."""
+    """pid -> (parent pid, session id, command line) of every process (from /proc), zombies (dead, not yet
+    reaped by their parent) left out."""
     out = {}
     for name in os.listdir("/proc"):
         if not name.isdigit():
@@ -47,27 +52,64 @@ def processes() -> dict[int, tuple[int, int, str]]:
         except OSError:
             continue
         fields = stat[stat.rindex(")") + 2 :].split()
+        if fields[0] == "Z":
+            continue
         out[int(name)] = (int(fields[1]), int(fields[3]), cmd)
     return out
 
 
-def kill_sessions(sessions: set[int]) -> None:
-    """SIGKILL every process of these sessions (the ray start processes and all they spawned)."""
-    for _ in range(10):
-        victims = [pid for pid, (_, sid, _) in processes().items() if sid in sessions]
+def kill_sessions(sessions: set[int]) -> list[tuple[int, str]]:
+    """SIGKILL every process of these sessions (the ray start processes and all they spawned).
+
+    Returns the ``(pid, command line)`` of every process killed; raises if one of them outlives 50 rounds.
+    """
+    killed: dict[int, str] = {}
+    for _ in range(50):
+        victims = {pid: cmd for pid, (_, sid, cmd) in processes().items() if sid in sessions}
         if not victims:
-            return
+            return sorted(killed.items())
         for pid in victims:
             try:
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
-        time.sleep(0.2)
+        killed.update(victims)
+        time.sleep(0.1)
+    raise RuntimeError(f"processes of sessions {sorted(sessions)} outlived SIGKILL: {victims}")
+
+
+def worker_logging() -> None:
+    """The workers' setup hook: curio's INFO records to the worker's stderr (its ``worker-*.err`` log file)."""
+    import logging
+
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("curio-log pid=%(process)d %(message)s"))
+    logger = logging.getLogger("curio")
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+
+
+def worker_log_lines(temp_dir: str | os.PathLike) -> list[str]:
+    """Every line :func:`worker_logging` wrote in the workers' log files of the cluster at ``temp_dir``."""
+    lines = []
+    for path in sorted({p.resolve() for p in Path(temp_dir).glob("session_*/logs/worker-*.err")}):  # not session_latest
+        lines += [line for line in path.read_text(errors="replace").splitlines() if line.startswith("curio-log ")]
+    return lines
+
+
+def leftovers(temp_dir: str | os.PathLike, sessions: set[int]) -> dict[int, str]:
+    """The processes still running of these sessions or with ``temp_dir`` in their command line."""
+    return {pid: cmd for pid, (_, sid, cmd) in processes().items() if sid in sessions or str(temp_dir) in cmd}
 
 
 def start_cluster():
-    """Start the cluster, yield ``{"engine": RayEngine connected to it, "address", "node2_session", "head_session"}``
-    and stop it (a generator for a fixture); skip where Ray is not installed."""
+    """Start the cluster, yield a dict and stop it (a generator for a fixture); skip where Ray is not installed.
+
+    The dict: ``engine`` (a RayEngine connected to the cluster), ``address``, ``temp_dir``, ``head_session``,
+    ``node2_session`` (the session of the second node's ``ray start``: every process of that node) and
+    ``add_node`` (starts a new second node, waits until two nodes are alive and returns the new node's session;
+    it also updates ``node2_session``).
+    """
     ray = pytest.importorskip("ray")
     from curio import RayEngine
 
@@ -79,8 +121,8 @@ def start_cluster():
     token.chmod(0o600)
     port = free_port()
     address = f"127.0.0.1:{port}"
-    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0",
-           "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}  # workers import this curio
+    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0",  # workers import this
+           "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests"), os.environ.get("PYTHONPATH", "")])}  # curio
     common = ["--node-ip-address=127.0.0.1", "--num-cpus=1", "--disable-usage-stats", f"--temp-dir={tmp}",
               "--object-store-memory=100000000", "--block"]
     log = open(tmp / "nodes.log", "ab")
@@ -96,14 +138,25 @@ def start_cluster():
             if time.monotonic() > deadline or procs[0].poll() is not None:
                 pytest.fail(f"the Ray head did not start: {(tmp / 'nodes.log').read_text()[-2000:]}")
             time.sleep(0.5)
-        procs.append(subprocess.Popen([str(RAY_CLI), "start", f"--address={address}", *common], env=env, stdout=log,
-                                      stderr=log, start_new_session=True))
-        engine = RayEngine(address, max_retries=3)
-        while len([n for n in ray.nodes() if n["Alive"]]) < 2:
-            if time.monotonic() > deadline or procs[1].poll() is not None:
-                pytest.fail(f"the second Ray node did not join: {(tmp / 'nodes.log').read_text()[-2000:]}")
-            time.sleep(0.5)
-        yield {"engine": engine, "address": address, "node2_session": procs[1].pid, "head_session": procs[0].pid}
+        engine = RayEngine(address, max_retries=3, runtime_env={"worker_process_setup_hook": worker_logging})
+        info = {"engine": engine, "address": address, "temp_dir": str(tmp), "head_session": procs[0].pid}
+
+        def add_node() -> int:
+            """Start a (new) second node; return its session once it and the head are the cluster's live nodes."""
+            known = {n["NodeID"] for n in ray.nodes()}
+            procs.append(subprocess.Popen([str(RAY_CLI), "start", f"--address={address}", *common], env=env,
+                                          stdout=log, stderr=log, start_new_session=True))
+            deadline = time.monotonic() + 120
+            while not ((alive := {n["NodeID"] for n in ray.nodes() if n["Alive"]}) - known and len(alive) == 2):
+                if time.monotonic() > deadline or procs[-1].poll() is not None:
+                    pytest.fail(f"the second Ray node did not join: {(tmp / 'nodes.log').read_text()[-2000:]}")
+                time.sleep(0.5)
+            info["node2_session"] = procs[-1].pid
+            return procs[-1].pid
+
+        info["add_node"] = add_node
+        add_node()
+        yield info
         engine.close()
     finally:
         if ray.is_initialized():
@@ -113,7 +166,9 @@ def start_cluster():
         for p in procs:
             p.wait(timeout=30)
         log.close()
+        left = leftovers(tmp, {p.pid for p in procs})
         shutil.rmtree(tmp, ignore_errors=True)
+        assert not left, f"Ray processes outlived the cluster: {left}"
 
 
 def kill_worker_when(session: int, ready: Callable[[], bool]) -> tuple[threading.Thread, threading.Event, list[int]]:

@@ -48,6 +48,7 @@ import dataclasses
 import functools
 import hashlib
 import json
+import logging
 import math
 import os
 import time
@@ -85,6 +86,8 @@ from curio.world_models import (
 
 __all__ = ["METHODS", "ALL_METHODS", "D0_POSITIONS", "RESUME_FREE", "RUN_FORMAT", "CuriosityConfig", "run_loop", "run_curiosity_experiment",
            "load_config", "restore_learner", "format_table", "interest_factory", "push_positions"]
+
+log = logging.getLogger("curio")
 
 RUN_FORMAT = "curio.curiosity_run"
 _RUN_VERSION = 1
@@ -499,7 +502,7 @@ def run_loop(
     The learner's state, the environment's generator (the scenario's draws)
     and the pushes so far are checkpointed to ``folder/checkpoint.pt`` every
     ``cfg.checkpoint_every`` pushes; a call on a folder with a checkpoint
-    continues from it. At every point of :meth:`CuriosityConfig.curve_points`
+    continues from it (and logs so, at INFO, on the ``curio`` logger). At every point of :meth:`CuriosityConfig.curve_points`
     the machine (the learner's ensemble) is scored on ``test``: the learning
     curve. After the last push, :meth:`RegionLearner.consolidate` trains each
     region model on its region's pushes for ``cfg.consolidate_epochs`` epochs
@@ -572,6 +575,8 @@ def run_loop(
         curve_at, curve = ckpt["curve"]["pushes"].tolist(), list(ckpt["curve"]["heldout_sse"].unbind(0))
         if test is not None and curve_at != [p for p in points if p <= len(pushes)]:
             raise ValueError(f"{str(ckpt_path)!r} is corrupt: its curve points {curve_at} do not fit its {len(pushes)} pushes")
+        log.info("%s seed %d resumes from checkpoint %s at %d of %d pushes", method, seed, ckpt_path, len(pushes),
+                 cfg.iterations)
     elif test is not None:
         curve_at, curve = [0], [_score(learner, test)]
 

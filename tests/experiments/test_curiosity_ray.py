@@ -1,24 +1,31 @@
-"""The curiosity experiment and a sweep on a real two-node Ray cluster, a worker killed mid-loop.
+"""The curiosity experiment and a sweep on a real two-node Ray cluster, a worker or the whole node 2 killed mid-loop.
 
 The session's cluster (tests/_ray_cluster.py: a head and a second node on
 127.0.0.1, one CPU each). While the loops run, node 2's worker is SIGKILLed
 once a loop has checkpointed; Ray reruns its task, which resumes
 from the checkpoint in the run folder. The table (and every loop's pushes)
-must equal a local run's with the same seeds. Skipped where Ray is missing.
+must equal a local run's with the same seeds. One test kills all of node 2
+(its raylet, its workers, every process of its ``ray start``) while it runs a
+checkpointed loop: the experiment finishes on the head, the same, and the
+killed loop is seen (in the workers' logs) to resume from the very checkpoint
+it had left. Skipped where Ray is missing.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import re
+import threading
+import time
 from pathlib import Path
 
 import pytest
 import torch
 
-pytest.importorskip("ray")
+ray = pytest.importorskip("ray")
 
-from _ray_cluster import kill_worker_when, processes  # noqa: E402
+from _ray_cluster import kill_sessions, kill_worker_when, processes, worker_log_lines  # noqa: E402
 
 from curio._tensorfile import load_tensors  # noqa: E402
 from curio.experiments import CuriosityConfig, run_curiosity_experiment  # noqa: E402
@@ -91,3 +98,82 @@ def test_a_sweep_on_two_nodes_with_a_killed_worker_equals_the_local_sweep(ray_cl
         engine=ray_cluster["engine"]))
     assert table["rows"] == local["rows"]
     _same_pushes(tmp_path / "local" / "runs", tmp_path / "ray" / "runs")
+
+
+_RESUMED = re.compile(r"^curio-log pid=(?P<pid>\d+) (?P<method>\w+) seed (?P<seed>\d+) resumes from checkpoint "
+                      r"(?P<path>\S+) at (?P<k>\d+) of (?P<n>\d+) pushes$")
+
+
+def _checkpointed_pushes(out: Path) -> dict[Path, int]:
+    """Loop folder -> the pushes its checkpoint holds, for every checkpoint under ``out``."""
+    return {p.parent: int(load_tensors(p, kind="curio.curiosity_loop_checkpoint")["pushes"].batch_size[0])
+            for p in out.glob("**/checkpoint.pt")}
+
+
+def test_the_experiment_finishes_on_the_head_after_node_2_is_killed(ray_cluster, tmp_path):
+    """Kill every process of node 2 while it runs a checkpointed loop: the run finishes on the head, equal to the
+    local run, every loop with all its pushes once, the killed loop resumed from its checkpoint."""
+    cfg = CuriosityConfig(out=str(tmp_path / "local"), **TINY)
+    local = run_curiosity_experiment(cfg)
+    out = tmp_path / "ray"
+    on_ray = dataclasses.replace(cfg, out=str(out))
+    session, head = ray_cluster["node2_session"], ray_cluster["head_session"]
+    node2_id = {n["NodeID"] for n in ray.nodes() if n["Alive"]} - {ray.get_runtime_context().get_node_id()}
+    killed: list[tuple[int, str]] = []
+    at_kill: dict[Path, int] = {}
+    stop = threading.Event()
+
+    def node2_runs_a_checkpointed_loop() -> bool:
+        # Every running loop (a worker titled ray::_ray_job, on either node) has a checkpoint, and node 2 runs one:
+        # so node 2's loop has a checkpoint (finished loops have removed theirs).
+        jobs = [sid for _, sid, cmd in processes().values() if sid in (session, head) and cmd.startswith("ray::_ray_job")]
+        return session in jobs and _checkpoints(out) >= len(jobs)
+
+    def killer() -> None:
+        while not stop.is_set():
+            if node2_runs_a_checkpointed_loop():
+                killed.extend(kill_sessions({session}))  # the raylet, its workers, agents: all of node 2, SIGKILL
+                at_kill.update(_checkpointed_pushes(out))  # node 2 is gone: nobody writes its loop's folder now
+                return
+            time.sleep(0.005)
+
+    thread = threading.Thread(target=killer, daemon=True)
+    thread.start()
+    try:
+        table = run_curiosity_experiment(on_ray, engine=ray_cluster["engine"])
+    finally:
+        stop.set()
+        thread.join(10)
+        try:
+            assert not [pid for pid, (_, sid, _) in processes().items() if sid == session], "node 2 outlived its kill"
+            deadline = time.monotonic() + 120  # the head's health checks give the node up (~15 s by Ray's defaults)
+            while any(n["Alive"] for n in ray.nodes() if n["NodeID"] in node2_id) and time.monotonic() < deadline:
+                time.sleep(0.5)
+        finally:
+            ray_cluster["add_node"]()  # the session's other tests get their second node back
+    # The whole node was killed (its raylet and the worker running the loop), and Ray saw it die.
+    assert killed, "node 2 never ran a loop once every running loop had checkpointed (nothing was killed)"
+    commands = [cmd for _, cmd in killed]
+    assert any("/raylet/raylet " in cmd for cmd in commands) and any(c.startswith("ray::_ray_job") for c in commands)
+    assert all(not n["Alive"] for n in ray.nodes() if n["NodeID"] in node2_id) and len(node2_id) == 1
+    # (d) The killed loop resumed, on the head, from the checkpoint it had at the kill, and no other loop resumed.
+    resumed = [m for m in map(_RESUMED.match, worker_log_lines(ray_cluster["temp_dir"])) if m and str(out) in m["path"]]
+    assert len(resumed) == 1, [m.group(0) for m in resumed]
+    folder, k = Path(resumed[0]["path"]).parent, int(resumed[0]["k"])
+    assert folder in at_kill and k == at_kill[folder] and cfg.checkpoint_every <= k < cfg.iterations, (at_kill, k)
+    assert int(resumed[0]["n"]) == cfg.iterations and int(resumed[0]["pid"]) not in {pid for pid, _ in killed}
+    assert folder == out / f"seed_{resumed[0]['seed']}" / resumed[0]["method"]
+    # (a, b) It finished with the local run's table, statistics and curves (timings aside).
+    assert _without_timings(table) == _without_timings(local)
+    for name in ("table1.json", "statistics.json", "curves.json"):
+        a, b = (json.loads((tmp_path / run / name).read_text()) for run in ("local", "ray"))
+        assert _without_timings(a) == _without_timings(b), name
+    for name in ("statistics.md", "curves.csv", "sector_shares.csv"):
+        assert (tmp_path / "local" / name).read_text() == (out / name).read_text(), name
+    # (c) Every loop holds exactly its cfg.iterations pushes, those of the local loop, in order.
+    _same_pushes(tmp_path / "local", out)
+    loops = sorted(out.glob("**/result.pt"))
+    assert len(loops) == len(cfg.methods) * cfg.seeds
+    assert all(_pushes(p.parent).batch_size[0] == cfg.iterations for p in loops)
+    # Nothing half-written left behind (the killed node's temporaries were cleaned by the resumed loop's writes).
+    assert _checkpoints(out) == 0 and not list(out.glob("**/.*.tmp-*"))
