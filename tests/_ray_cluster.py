@@ -78,6 +78,10 @@ def kill_sessions(sessions: set[int]) -> list[tuple[int, str]]:
     raise RuntimeError(f"processes of sessions {sorted(sessions)} outlived SIGKILL: {victims}")
 
 
+def _pid() -> int:
+    return os.getpid()
+
+
 def worker_logging() -> None:
     """The workers' setup hook: curio's INFO records to the worker's stderr (its ``worker-*.err`` log file)."""
     import logging
@@ -111,6 +115,8 @@ def start_cluster():
     it also updates ``node2_session``).
     """
     ray = pytest.importorskip("ray")
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
     from curio import RayEngine
 
     if not RAY_CLI.exists():
@@ -151,6 +157,12 @@ def start_cluster():
                 if time.monotonic() > deadline or procs[-1].poll() is not None:
                     pytest.fail(f"the second Ray node did not join: {(tmp / 'nodes.log').read_text()[-2000:]}")
                 time.sleep(0.5)
+            # A worker of this driver's job on the new node, as a node that joined before the driver connected has:
+            # without it the node's first task waits for a worker to start, and short jobs all run on the head.
+            (node,) = alive - known
+            pid = ray.get(ray.remote(_pid).options(
+                scheduling_strategy=NodeAffinitySchedulingStrategy(node, soft=False)).remote(), timeout=120)
+            assert processes()[pid][1] == procs[-1].pid, "the warm-up task did not run on the new node"
             info["node2_session"] = procs[-1].pid
             return procs[-1].pid
 
