@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import logging
 import math
 
 import pytest
@@ -60,7 +61,8 @@ def test_bad_new_settings_are_refused_by_name(tmp_path, field, value):
         interest_factory("greedy")
 
 
-def test_curves_are_recorded_at_their_points_and_a_killed_distractor_loop_resumes_to_the_same_result(model, tmp_path):
+def test_curves_are_recorded_at_their_points_and_a_killed_distractor_loop_resumes_to_the_same_result(model, tmp_path,
+                                                                                                    caplog):
     test = collect_dataset(6, seed=5, num_workers=1, progress=False, scenario="distractor")
     cfg = _cfg(tmp_path, scenario="distractor", iterations=5)
     for method in ("riac", "random_regions"):
@@ -70,7 +72,12 @@ def test_curves_are_recorded_at_their_points_and_a_killed_distractor_loop_resume
         assert bool((curve["heldout_sse"] > 0).all()) and not torch.equal(curve["heldout_sse"][0], curve["heldout_sse"][-1])
         with pytest.raises(KeyboardInterrupt):
             run_loop(model, cfg, method, 0, tmp_path / f"{method}_killed", test=test, stop_after=3)
-        resumed = run_loop(model, cfg, method, 0, tmp_path / f"{method}_killed", test=test)
+        with caplog.at_level(logging.INFO, logger="curio"):
+            resumed = run_loop(model, cfg, method, 0, tmp_path / f"{method}_killed", test=test)
+        ckpt = tmp_path / f"{method}_killed" / "checkpoint.pt"
+        assert f"{method} seed 0 resumes from checkpoint {ckpt} at 3 of 5 pushes" in caplog.messages  # said so, once
+        assert sum("resumes from checkpoint" in m for m in caplog.messages) == 1
+        caplog.clear()
         assert torch.equal(resumed["pushes"]["next", "polyflap_pose"], whole["pushes"]["next", "polyflap_pose"])
         assert torch.equal(resumed["curve"]["heldout_sse"], curve["heldout_sse"])
         assert [h["position"] for h in resumed["history"]] == [h["position"] for h in whole["history"]]
