@@ -174,12 +174,14 @@ def start_cluster():
         if ray.is_initialized():
             ray.shutdown()
         mp.undo()
-        kill_sessions({p.pid for p in procs})
-        for p in procs:
-            p.wait(timeout=30)
-        log.close()
-        left = leftovers(tmp, {p.pid for p in procs})
-        shutil.rmtree(tmp, ignore_errors=True)
+        try:
+            kill_sessions({p.pid for p in procs})
+            for p in procs:
+                p.wait(timeout=30)
+        finally:
+            log.close()
+            left = leftovers(tmp, {p.pid for p in procs})
+            shutil.rmtree(tmp, ignore_errors=True)
         assert not left, f"Ray processes outlived the cluster: {left}"
 
 
