@@ -502,8 +502,8 @@ def run_loop(
     The learner's state, the environment's generator (the scenario's draws)
     and the pushes so far are checkpointed to ``folder/checkpoint.pt`` every
     ``cfg.checkpoint_every`` pushes; a call on a folder with a checkpoint
-    continues from it (and logs so, at INFO, on the ``curio`` logger). At every point of :meth:`CuriosityConfig.curve_points`
-    the machine (the learner's ensemble) is scored on ``test``: the learning
+    continues from it (and logs so, at INFO, on the ``curio`` logger). At
+    every point of :meth:`CuriosityConfig.curve_points` the machine (the learner's ensemble) is scored on ``test``: the learning
     curve. After the last push, :meth:`RegionLearner.consolidate` trains each
     region model on its region's pushes for ``cfg.consolidate_epochs`` epochs
     (a kill during it resumes from the last checkpoint, to the same result).
