@@ -121,9 +121,13 @@ def run_batch(cfg: BenchConfig) -> dict:
         with PushSimulator(nthread=threads) as sim:
             plans = sim.plans(fresh_actions(-2))
             state0, control = sim.initial_states(plans), sim.controls(plans)
-            buffer = sim.simulate(state0, control)
-            record(f"physics_ceiling_{threads}", _best(lambda: sim.simulate(state0, control, buffer), cfg.repeats))
-            del buffer
+            out = sim.simulate(state0, control)  # the states array the timed calls write into again
+
+            def ceiling(out=out):
+                return sim.simulate(state0, control, out)
+
+            record(f"physics_ceiling_{threads}", _best(ceiling, cfg.repeats))
+            del out
             record(f"batch_{threads}", _best_fresh(sim.rollout, fresh_actions, cfg.repeats))
     clear_simulators()
 

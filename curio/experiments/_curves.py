@@ -166,7 +166,8 @@ def plot_learning_curves(curves: Mapping[str, Any], path: str | Path) -> Path:
         ax.set_title(f"held-out pushes: {s}")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"Learning curves ({curves['scenario']} scenario; mean of {n} seeds, 95% bootstrap band)")
+    fig.suptitle(f"Learning curves ({curves['scenario']} scenario;\nmean of {n} seeds, 95% bootstrap band)"
+                 if len(sectors) == 1 else f"Learning curves ({curves['scenario']} scenario; mean of {n} seeds, 95% bootstrap band)")
     return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
 
 
@@ -187,7 +188,8 @@ def plot_sector_shares(curves: Mapping[str, Any], path: str | Path) -> Path:
         ax.set_title(f"sector: {s}")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"Where the pushes go ({curves['scenario']} scenario; mean over seeds, 95% bootstrap band)")
+    fig.suptitle(f"Where the pushes go ({curves['scenario']} scenario;\nmean over seeds, 95% bootstrap band)"
+                 if len(sectors) == 1 else f"Where the pushes go ({curves['scenario']} scenario; mean over seeds, 95% bootstrap band)")
     return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
 
 

@@ -117,7 +117,8 @@ def paired_statistics(curves: Mapping[str, Any], cfg: Any, table: Mapping[str, A
                           [v[k] for v in curves["shares"][r][s]["cumulative"]["per_seed"]], resamples=n_res,
                           lower_is_better=s != "learnable") for r in rivals}
             for s in curves["space_sectors"]}
-    if curves.get("final") and all(curves["final"].get(m) for m in methods):
+    if getattr(cfg, "consolidate_epochs", 0) and curves.get("final") and all(curves["final"].get(m) for m in methods):
+        # the consolidated machines (without a pass they are the last curve point's, already compared above)
         out["final"] = {s: {r: paired(curves["final"][ref][s], curves["final"][r][s], resamples=n_res) for r in rivals}
                         for s in curves["sectors"]}
     if table is not None:

@@ -143,7 +143,9 @@ def test_learning_curves_statistics_and_their_files(tmp_path):
     assert p["mean_difference"] == pytest.approx(0.2) and p["reference_wins"] == 3 and p["ci_excludes_zero"]
     assert stats["heldout"]["2"]["trivial"]["random_regions"]["ties"] == 3
     assert stats["shares"]["2"]["unlearnable"]["random_regions"]["mean_difference"] == pytest.approx(1.0)
-    assert stats["final"]["learnable"]["random_regions"]["reference_wins"] == 3
+    assert stats["final"] == {}  # no consolidation pass: the last machines are the last curve point's
+    consolidated = paired_statistics(curves, dataclasses.replace(cfg, consolidate_epochs=2))
+    assert consolidated["final"]["learnable"]["random_regions"]["reference_wins"] == 3
     written = write_curves(curves, tmp_path) + write_statistics(stats, tmp_path)
     assert all(p.stat().st_size > 0 for p in written)
     rows = list(csv.DictReader((tmp_path / "curves.csv").open()))
