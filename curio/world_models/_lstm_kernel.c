@@ -178,6 +178,14 @@ static inline void matvec_t(long n, long m, const float* W, long ld, const vf* d
    outgrow the L2 cache, and the smaller they are the less of them does). */
 #define BLOCK(I, H) ((I) + (H) + 5 * (H))
 
+/* Asks for the cache lines l0 <= l < l1 of the block at p ahead of their use. The backward
+   pass reads `work` block by block down from its end; a stack's `work` outgrows the L2 cache
+   (4.5 MB for 10 models of a batch of 16), and without this it waits on each block's loads.
+   Only a hint: no result depends on it. */
+static inline void prefetch_lines(const char* p, long l0, long l1) {
+    for (long l = l0; l < l1; ++l) __builtin_prefetch(p + 64 * l, 0, 3);
+}
+
 /* Rows r = t * ST + s * SS of sequence s = m * B + b (keep, hs, cs, ys and their gradients);
    x row (m, b, t) at x + m * sxm + b * sxb + t * sxt (features contiguous).
    hs, cs [rows, H] are written where not NULL; with a readout (wo [M, P, H], bo [M, P]) the
@@ -234,7 +242,10 @@ static int lane_fwd(long T, long B, long I, long H, long P, long feedback, long 
                 for (long j = 0; j < G; ++j) a[j] = vsplat(bm[j]);
                 matvec(G, I, Wi, I, in, a);
                 matvec(G, H, Wh, H, hp, a);
+                vf* wahead = (m * C + c) * T + t + 2 < m1 * C * T ? in + 2 * NB : NULL;
+                long w_lines = (long)(NB * sizeof(vf) / 64), w_per = (w_lines + H - 1) / H;
                 for (long j = 0; j < H; ++j) {
+                    if (wahead) for (long l = j * w_per; l < (j + 1) * w_per && l < w_lines; ++l) __builtin_prefetch((char*)wahead + 64 * l, 1, 3);
                     vf ai = a[j], af = a[H + j], ao = a[3 * H + j];
                     if (Pw) { ai += Pw[j] * cp[j]; af += Pw[H + j] * cp[j]; }
                     vf i = vsig(ai), f = vsig(af), g = vtanh(a[2 * H + j]);
@@ -363,6 +374,15 @@ static int lane_bwd(long T, long B, long I, long H, long P, long feedback, long 
             for (long t = T - 1; t >= 0; --t) {
                 const vf* in = grp + t * NB;
                 const vf* a = in + K; const vf* cn = a + G;
+                /* the block read two steps on, its lines asked for a few at a time across the gate loop
+                   (a burst of them would stall on the core's few outstanding misses) */
+                const char* ahead = (m * C + c) * T + t - 2 >= m0 * C * T ? (const char*)(in - 2 * NB) : NULL;
+                long ahead_lines = (long)(NB * sizeof(vf) / 64), ahead_per = (ahead_lines + H - 1) / H;
+                /* likewise the rows of the readout's gradient (or differences) four steps on, one line
+                   or two of each lane's row (the gathers below would wait on them) */
+                const float* yrows = derr ? ydiff : dys;
+                const float* yahead = Wo && yrows && t >= 4 ? yrows + ((t - 4) * ST + s0 * SS) * P : NULL;
+                long y_per = (nb + H - 1) / H;
                 for (long q = 0; q < H; ++q) tc[q] = vtanh(cn[q]);
                 if (Wo) for (long q = 0; q < H; ++q) Hs[t * H + q] = a[3 * H + q] * tc[q];
                 vf* D = dbuf + t * G;
@@ -389,6 +409,12 @@ static int lane_bwd(long T, long B, long I, long H, long P, long feedback, long 
                     for (long q = 0; q < H; ++q) dh[q] += nx[q];
                 }
                 for (long j = 0; j < H; ++j) {
+                    if (ahead) prefetch_lines(ahead, j * ahead_per, (j + 1) * ahead_per < ahead_lines ? (j + 1) * ahead_per : ahead_lines);
+                    if (yahead)
+                        for (long l = j * y_per; l < (j + 1) * y_per && l < nb; ++l) {
+                            __builtin_prefetch(yahead + l * SS * P, 0, 3);
+                            __builtin_prefetch(yahead + l * SS * P + P - 1, 0, 3);
+                        }
                     vf i = a[j], f = a[H + j], g = a[2 * H + j], o = a[3 * H + j], tcj = tc[j], dhj = dh[j];
                     vf dao = dhj * tcj * o * (1.0f - o);
                     vf dcj = dc[j] + dhj * o * (1.0f - tcj * tcj);
