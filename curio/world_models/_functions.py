@@ -11,6 +11,10 @@ layer uses the "torch" backend.
   the kernel's threads.
 - :class:`SeqScan`: the recurrence on a precomputed input projection, one
   sequence at a time (float64, and float32 batches too small to fill lanes).
+- :class:`SeqReadout`: :class:`SeqScan` with the input projection before it
+  and the readout after it in one autograd node (a batch of one pays for
+  every node of a graph): the same ATen calls as the composite, so the same
+  numbers.
 - :class:`SeqRollout`: the free-running loop, one sequence at a time.
 """
 
@@ -23,7 +27,7 @@ import torch
 from . import _native
 from ._scratch import SCRATCH
 
-__all__ = ["LaneLayer", "SeqRollout", "SeqScan", "apply"]
+__all__ = ["LaneLayer", "SeqReadout", "SeqRollout", "SeqScan", "apply"]
 
 
 def apply(fn: type[torch.autograd.Function], *args: Any):
@@ -152,6 +156,101 @@ class SeqScan(torch.autograd.Function):
         d_peep = torch.zeros_like(w_p) if w_p is not None else None
         _native.scan_backward_call((T, M, B, H), gates, cs, tcs, w_hh, w_p, c0, keep, d_hs, d_cs, hs, h0, da, dh, dc, d_w_hh, d_peep)
         return da, d_w_hh, d_peep, dh, dc, None
+
+
+def _sum_to(t: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
+    """``at::sum_to`` (what autograd does to the gradient of a broadcast input): the sum over the dims where ``shape`` is 1 and ``t`` is not."""
+    dims = [i for i, (n, k) in enumerate(zip(t.shape, shape)) if k == 1 and n != 1]
+    return t.sum(dims, keepdim=True) if dims else t
+
+
+class SeqReadout(torch.autograd.Function):
+    """``lstm_layer``'s per-sequence path with a readout, as one autograd node.
+
+    ``forward(x [M, B, T, I], weight_ih, weight_hh, bias, weight_peephole, h0, c0,
+    keep [M, B, T, 1] | None, w_o, b_o)`` returns ``(ys [M, B, T, P], hN, cN, hs, cs,
+    gates, tcs)`` (the last four are saved state); the weights either carry the
+    leading ``[M]`` or, for a single model (``M = 1``), not (they are then
+    unsqueezed here, outside the graph, and their gradients come back without it).
+
+    The forward pass makes the calls the composite makes (``baddbmm`` for the
+    input projection, the C scan, the 4-D ``matmul`` of the readout plus its
+    bias) and the backward pass those autograd would (the ``bmm`` of each
+    ``BmmBackward``/``BaddbmmBackward`` on the same operands, ``sum_to`` for the
+    broadcast biases), so every number is that of the composite; what goes is
+    the twenty-odd graph nodes around them, the overhead that dominates a batch
+    of one.
+    """
+
+    @staticmethod
+    def forward(x, weight_ih, weight_hh, bias, weight_peephole, h0, c0, keep, w_o, b_o):  # type: ignore[override]
+        single = weight_ih.dim() == 2
+        if single:
+            weight_ih, weight_hh, bias, w_o, b_o = (t.unsqueeze(0) for t in (weight_ih, weight_hh, bias, w_o, b_o))
+            weight_peephole = weight_peephole.unsqueeze(0) if weight_peephole is not None else None
+        w_ih, w_hh, b = weight_ih.contiguous(), weight_hh.contiguous(), bias.contiguous()
+        w_p = weight_peephole.contiguous() if weight_peephole is not None else None
+        M, B, T, I = x.shape
+        H = w_hh.shape[-1]
+        xp = torch.baddbmm(b.unsqueeze(1), x.reshape(M, B * T, I), w_ih.transpose(1, 2)).view(M, B, T, -1)
+        hs, cs, tcs = (xp.new_empty(M, B, T, H) for _ in range(3))
+        gates = torch.empty_like(xp)
+        _native.scan_forward_call((T, M, B, H), xp, w_hh, w_p, h0, c0, keep, gates, hs, cs, tcs)
+        ys = torch.matmul(hs, w_o.transpose(1, 2).unsqueeze(1)) + b_o[:, None, None, :]
+        return ys, hs[:, :, -1].clone(), cs[:, :, -1].clone(), hs, cs, gates, tcs
+
+    @staticmethod
+    def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
+        x, w_ih, w_hh, _, w_p, h0, c0, keep, w_o, _ = inputs
+        _, _, _, hs, cs, gates, tcs = output
+        ctx.single = w_ih.dim() == 2
+        ctx.mark_non_differentiable(hs, cs, gates, tcs)
+        ctx.save_for_backward(x, w_ih, w_hh, w_p, h0, c0, keep, w_o, hs, cs, gates, tcs)
+        ctx.set_materialize_grads(False)
+
+    @staticmethod
+    def backward(ctx: Any, d_ys, d_hN, d_cN, *_):  # type: ignore[override]
+        x, w_ih, w_hh, w_p, h0, c0, keep, w_o, hs, cs, gates, tcs = ctx.saved_tensors
+        need = ctx.needs_input_grad
+        if ctx.single:
+            w_ih, w_hh, w_o = w_ih.unsqueeze(0), w_hh.unsqueeze(0), w_o.unsqueeze(0)
+            w_p = w_p.unsqueeze(0) if w_p is not None else None
+        w_ih, w_hh = w_ih.contiguous(), w_hh.contiguous()
+        w_p = w_p.contiguous() if w_p is not None else None
+        M, B, T, I = x.shape
+        H, P = w_hh.shape[-1], w_o.shape[1]
+        d_w_o = d_b_o = d_hs = d_cs = None
+        if d_ys is not None:
+            # y = matmul(hs, t2) + b_o[:, None, None, :], t2 = w_o^T [M, 1, H, P]: matmul's bmm on
+            # hs [M * B, T, H] and t2 expanded to [M * B, H, P]
+            g = d_ys.reshape(M * B, T, P)  # what UnsafeViewBackward passes on
+            d_b_o = _sum_to(d_ys, (M, 1, 1, P)).reshape(M, P)
+            t2e = w_o.transpose(1, 2).unsqueeze(1).expand(M, B, H, P).reshape(M * B, H, P)
+            d_hs = g.bmm(t2e.transpose(1, 2)).view(M, B, T, H)
+            d_t2 = _sum_to(hs.view(M * B, T, H).transpose(1, 2).bmm(g).view(M, B, H, P), (M, 1, H, P))
+            d_w_o = d_t2.squeeze(1).transpose(1, 2)
+        if d_hN is not None:  # hN = hs[:, :, -1]
+            d_hs = hs.new_zeros(M, B, T, H) if d_hs is None else d_hs.clone()
+            d_hs[:, :, -1] += d_hN
+        if d_cN is not None:
+            d_cs = cs.new_zeros(M, B, T, H)
+            d_cs[:, :, -1] = d_cN
+        d_hs = d_hs.contiguous() if d_hs is not None else None
+        da = torch.empty_like(gates)
+        dh, dc = gates.new_zeros(M, B, H), gates.new_zeros(M, B, H)
+        d_w_hh = torch.zeros_like(w_hh)
+        d_peep = torch.zeros_like(w_p) if w_p is not None else None
+        _native.scan_backward_call((T, M, B, H), gates, cs, tcs, w_hh, w_p, c0, keep, d_hs, d_cs, hs, h0, da, dh, dc, d_w_hh, d_peep)
+        # xp = baddbmm(b [M, 1, 4H], x [M, B * T, I], w_ih^T)
+        g = da.view(M, B * T, 4 * H)
+        d_x = g.bmm(w_ih).view(M, B, T, I) if need[0] else None
+        d_w_ih = x.reshape(M, B * T, I).transpose(1, 2).bmm(g).transpose(1, 2) if need[1] else None
+        d_bias = _sum_to(g, (M, 1, 4 * H)).squeeze(1) if need[3] else None
+        if ctx.single:
+            d_w_ih, d_w_hh, d_bias, d_w_o, d_b_o = (t.squeeze(0) if t is not None else None for t in (d_w_ih, d_w_hh, d_bias, d_w_o, d_b_o))
+            d_peep = d_peep.squeeze(0) if d_peep is not None else None
+        return (d_x, d_w_ih, d_w_hh if need[2] else None, d_bias, d_peep if need[4] else None, dh if need[5] else None, dc if need[6] else None,
+                None, d_w_o if need[8] else None, d_b_o if need[9] else None)
 
 
 class SeqRollout(torch.autograd.Function):

@@ -31,7 +31,7 @@ from torch import nn
 
 from . import _native
 from ._backends import Backend, check_backend, kernel_threads, resolve_backend
-from ._functions import LaneLayer, SeqRollout, SeqScan, apply
+from ._functions import LaneLayer, SeqReadout, SeqRollout, SeqScan, apply
 from ._reference import lstm_rollout_reference, lstm_scan, torch_lstm
 
 __all__ = ["PeepholeLSTM", "lstm_layer", "lstm_rollout", "sequence_sse"]
@@ -431,6 +431,7 @@ class PeepholeLSTM(nn.Module):
                     raise ValueError(f"PeepholeLSTM: state {name} must have x's dtype and device, got {s.dtype} on {s.device}")
             if squeeze:
                 h, c = h.unsqueeze(0), c.unsqueeze(0)
+        raw_readout = readout
         if readout is not None:
             if return_cells:
                 raise ValueError("PeepholeLSTM: return_cells and readout exclude each other")
@@ -462,6 +463,12 @@ class PeepholeLSTM(nn.Module):
             else:
                 k0 = (~is_init[..., 0]).unsqueeze(-1).to(x.dtype)
                 h, c = h * k0, c * k0
+        if backend == "native" and readout is not None and not _lanes(x) and not (squeeze and self.weight_peephole is None and keep is None):
+            # lstm_layer's per-sequence path with its readout in one graph node, on the parameters as
+            # they are (no unsqueeze nodes for a single model); the same numbers
+            p = (self.weight_ih, self.weight_hh, self.bias, self.weight_peephole)
+            y, hn, cn = apply(SeqReadout, x, *p, h.contiguous(), c.contiguous(), _c(keep), *raw_readout)[:3]  # type: ignore[misc]
+            return (y[0], (hn[0], cn[0])) if squeeze else (y, (hn, cn))
         w_ih, w_hh, b, w_p = self.stacked_parameters()
         if squeeze and w_p is None and keep is None and not return_cells:
             out, hn, cn = torch_lstm(x[0], w_ih[0], w_hh[0], b[0], h[0], c[0], self.training)

@@ -398,6 +398,61 @@ def test_fused_readout_equals_the_layer_then_a_linear_map(monkeypatch, M, B):
         torch.testing.assert_close(a, r, atol=2e-5, rtol=1e-4)
 
 
+@needs_kernel
+@pytest.mark.parametrize("M", [None, 3])
+@pytest.mark.parametrize("B", [1, 3])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("with_keep", [False, True])
+def test_per_sequence_readout_node_equals_the_composite_bit_for_bit(M, B, dtype, with_keep):
+    # batches too small for the lanes run SeqReadout (projection, scan and readout in one graph
+    # node); its values and every gradient must be those of the composite it replaces
+    # (lstm_layer: baddbmm, the C scan, the 4-D matmul of the readout), bit for bit
+    from curio.world_models import PeepholeLSTM, _layer
+    from curio.world_models._functions import SeqReadout
+
+    g = _g(11)
+    lead = () if M is None else (M,)
+    layer = PeepholeLSTM(5, 6, num_models=M, init_range=0.4, generator=g, dtype=dtype, backend="native")
+    x = torch.randn(*lead, B, 7, 5, generator=g, dtype=dtype, requires_grad=True)
+    w = (0.4 * torch.randn(*lead, 3, 6, generator=g, dtype=dtype)).requires_grad_(True)
+    b = (0.4 * torch.randn(*lead, 3, generator=g, dtype=dtype)).requires_grad_(True)
+    h0 = torch.randn(*lead, B, 6, generator=g, dtype=dtype, requires_grad=True)
+    c0 = torch.randn(*lead, B, 6, generator=g, dtype=dtype, requires_grad=True)
+    is_init = (torch.rand(*lead, B, 7, generator=g) < 0.3) if with_keep else None
+    calls = []
+
+    def run():
+        y, (hn, cn) = layer(x, (h0, c0), is_init, readout=(w, b))
+        loss = (y * torch.linspace(-1, 1, y.numel(), dtype=dtype).view(y.shape)).sum() + (hn * 0.3).sum() + cn.sin().sum()
+        return (y, hn, cn, *torch.autograd.grad(loss, [x, w, b, h0, c0, *layer.parameters()]))
+
+    real_apply = _layer.apply
+
+    def composite(fn, *args):
+        if fn is SeqReadout:  # what ran before: lstm_layer on the parameters with a leading [M]
+            calls.append(1)
+            xx, w_ih, w_hh, bias, w_p, h, c, keep, w_o, b_o = args
+            if w_ih.dim() == 2:
+                w_ih, w_hh, bias, w_p, w_o, b_o = (t.unsqueeze(0) for t in (w_ih, w_hh, bias, w_p, w_o, b_o))
+            return _layer.lstm_layer(xx, w_ih, w_hh, bias, w_p, h, c, keep, (w_o, b_o), backend="native")
+        return real_apply(fn, *args)
+
+    fused = run()
+    _layer.apply = composite
+    try:
+        ref = run()
+    finally:
+        _layer.apply = real_apply
+    assert calls, "the per-sequence readout path did not run"
+    for a, r in zip(fused, ref):
+        assert torch.equal(a, r)
+    if dtype == torch.float64:  # and the node's own backward is the derivative of its forward
+        def f(x_, w_, b_, h_, c_):
+            y, (hn, cn) = layer(x_, (h_, c_), is_init, readout=(w_, b_))
+            return y, hn, cn
+        assert torch.autograd.gradcheck(f, (x, w, b, h0, c0))
+
+
 def test_readout_arguments_are_checked():
     from curio.world_models import PeepholeLSTM
 
