@@ -59,8 +59,9 @@ class BenchSweepConfig:
 
 
 def _jobs(cfg: CuriosityConfig, data: Path, loops: Path) -> list[tuple]:
-    return [(str(data / f"seed_{s}" / "offline.pt"), str(data / f"seed_{s}" / "d0"), dataclasses.asdict(cfg), m, s,
-             str(loops / f"seed_{s}" / m)) for s in range(cfg.seeds) for m in METHODS]
+    # The experiment's own loop jobs: offline model, D_0, the held-out set (the learning curves), config, method, seed, folder.
+    return [(str(data / f"seed_{s}" / "offline.pt"), str(data / f"seed_{s}" / "d0"), str(data / "heldout"),
+             dataclasses.asdict(cfg), m, s, str(loops / f"seed_{s}" / m)) for s in cfg.seed_list for m in METHODS]
 
 
 def _time(kind: str, cfg: CuriosityConfig, jobs: list[tuple], workers: int) -> dict[str, float]:
@@ -94,7 +95,7 @@ def run(b: BenchSweepConfig) -> dict:
                         ["pushes"]["action"],
                         load_tensors(root / "ray" / f"seed_{s}" / m / "result.pt", kind="curio.curiosity_loop_result")
                         ["pushes"]["action"])
-            for s in range(b.seeds) for m in METHODS)
+            for s in cfg.seed_list for m in METHODS)
     finally:
         if not b.folder:
             shutil.rmtree(root, ignore_errors=True)
