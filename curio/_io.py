@@ -18,6 +18,7 @@ from __future__ import annotations
 import ctypes
 import errno
 import json
+import math
 import os
 import re
 import secrets
@@ -31,6 +32,8 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_write_json",
+    "json_safe",
+    "read_json_marker",
     "temp_path",
     "replace_dir",
     "clean_leftovers",
@@ -146,6 +149,34 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
     """Write ``obj`` as indented JSON to ``path`` atomically."""
     return atomic_write_text(path, json.dumps(obj, indent=1))
+
+
+def json_safe(x: Any) -> Any:
+    """``x`` with every non-finite float (in nested dicts, lists and tuples) replaced by None, for strict JSON."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    return x
+
+
+def read_json_marker(path: str | os.PathLike, fmt: str, *, max_bytes: int | None = 2**20) -> dict[str, Any] | None:
+    """The JSON object in ``path`` if it is one whose ``"format"`` is ``fmt``, else None (never raises on bad files).
+
+    A file that is missing, not a regular file, larger than ``max_bytes``
+    (None: any size), unreadable or not JSON gives None: this says whether
+    curio wrote a folder, it does not validate the rest of it.
+    """
+    path = Path(path)
+    try:
+        if not path.is_file() or (max_bytes is not None and path.stat().st_size > max_bytes):
+            return None
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return d if isinstance(d, dict) and d.get("format") == fmt else None
 
 
 _RENAME_EXCHANGE = 2

@@ -29,7 +29,7 @@ import torch
 
 import curio
 from curio._cli import check_fields, parse_config
-from curio._io import fresh_dir
+from curio._io import fresh_dir, read_json_marker
 from curio.experiments import run_cv_experiment
 from curio.world_models import set_kernel_threads
 
@@ -113,11 +113,8 @@ class TrainWorldModelConfig:
 
 def _is_run(path: Path) -> bool:
     """Whether ``path`` is a run folder this script wrote (run.json, or the cv_summary.json of an older curio)."""
-    try:
-        marker = json.loads((path / "run.json").read_text())
-        return isinstance(marker, dict) and marker.get("format") == RUN_FORMAT
-    except (OSError, ValueError):
-        pass
+    if read_json_marker(path / "run.json", RUN_FORMAT, max_bytes=None) is not None:
+        return True
     try:
         summary = json.loads((path / "cv_summary.json").read_text())
     except (OSError, ValueError):

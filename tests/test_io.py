@@ -113,3 +113,28 @@ def test_fresh_dir_replaces_only_its_own_folders(tmp_path):
         fresh_dir(run, "run.json", {"a": 2}, overwrite=False, ours=ours, what="run")
     fresh_dir(run, "run.json", {"a": 2}, overwrite=True, ours=ours, what="run")
     assert sorted(p.name for p in run.iterdir()) == ["run.json"] and json.loads((run / "run.json").read_text()) == {"a": 2}
+
+
+def test_json_markers_are_read_only_when_they_are_curio_files(tmp_path):
+    import math
+
+    from curio._io import json_safe, read_json_marker
+
+    good = tmp_path / "config.json"
+    good.write_text(json.dumps({"format": "curio.x", "n": 1}))
+    assert read_json_marker(good, "curio.x") == {"format": "curio.x", "n": 1}
+    assert read_json_marker(good, "curio.y") is None  # another format
+    assert read_json_marker(tmp_path / "missing.json", "curio.x") is None
+    (tmp_path / "bad.json").write_text("{not json")
+    assert read_json_marker(tmp_path / "bad.json", "curio.x") is None
+    (tmp_path / "list.json").write_text("[1, 2]")
+    assert read_json_marker(tmp_path / "list.json", "curio.x") is None
+    (tmp_path / "dir.json").mkdir()
+    assert read_json_marker(tmp_path / "dir.json", "curio.x") is None
+    big = tmp_path / "big.json"
+    big.write_text(json.dumps({"format": "curio.x", "pad": "x" * 2000}))
+    assert read_json_marker(big, "curio.x", max_bytes=1000) is None
+    assert read_json_marker(big, "curio.x", max_bytes=None)["format"] == "curio.x"
+    os.mkfifo(tmp_path / "fifo.json")  # never opened: it would block a reader
+    assert read_json_marker(tmp_path / "fifo.json", "curio.x") is None
+    assert json_safe({"a": [1.0, math.nan, (math.inf, 2)], "b": -math.inf, "c": "x"}) == {"a": [1.0, None, [None, 2]], "b": None, "c": "x"}

@@ -35,7 +35,7 @@ import curio
 from curio._engine import Engine, make_engine
 from curio.envs._batch import _cached_simulator, rollout_pushes
 from curio.envs._scenario import Scenario, check_scenario
-from curio._io import atomic_write_json, clean_leftovers, replace_dir, temp_path
+from curio._io import atomic_write_json, clean_leftovers, read_json_marker, replace_dir, temp_path
 from curio.envs._commands import THETA_RANGE_DEG, check_start_positions
 from curio.envs._outcome import OUTCOMES, classify_outcomes
 from curio.envs._scene import SceneSpec
@@ -257,11 +257,8 @@ def _sha256_file(path: Path) -> str:
 
 def _is_curio_dataset(path: Path) -> bool:
     """Whether ``path`` is a folder whose metadata.json says curio wrote it (it may be corrupt otherwise)."""
-    try:
-        meta = json.loads((path / "metadata.json").read_text())
-    except (OSError, ValueError):
-        return False
-    return path.is_dir() and not path.is_symlink() and isinstance(meta, dict) and meta.get("format") == DATASET_FORMAT
+    return (path.is_dir() and not path.is_symlink()
+            and read_json_marker(path / "metadata.json", DATASET_FORMAT, max_bytes=None) is not None)
 
 
 def check_replaceable(out: str | os.PathLike, overwrite: bool) -> None:

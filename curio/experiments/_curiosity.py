@@ -67,7 +67,7 @@ from torchrl.collectors import Collector
 from tqdm.auto import tqdm
 
 import curio
-from curio._io import atomic_write_text, clean_leftovers, fresh_dir
+from curio._io import atomic_write_text, clean_leftovers, fresh_dir, read_json_marker
 from curio._engine import Engine, make_engine
 from curio._tensorfile import load_tensors, save_tensors
 from curio._threads import torch_threads
@@ -319,16 +319,7 @@ def interest_factory(method: str) -> Any:
 
 def _read_run(out: Path) -> dict[str, Any] | None:
     """The run description in ``out/config.json`` if curio wrote it, else None."""
-    path = out / "config.json"
-    try:
-        if not path.is_file() or path.stat().st_size > 2**20:
-            return None
-        d = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(d, dict) or d.get("format") != RUN_FORMAT:
-        return None
-    return d
+    return read_json_marker(out / "config.json", RUN_FORMAT)
 
 
 def load_config(out: str | os.PathLike) -> CuriosityConfig:

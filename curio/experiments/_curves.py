@@ -28,7 +28,7 @@ import torch
 from matplotlib.figure import Figure
 from torchrl.collectors import bootstrap_estimate
 
-from curio._io import atomic_write, atomic_write_text
+from curio._io import atomic_write, atomic_write_text, json_safe
 from curio.envs import SECTORS, Scenario
 
 __all__ = ["learning_curves", "write_curves", "band", "plot_learning_curves", "plot_sector_shares"]
@@ -133,15 +133,6 @@ def learning_curves(
                     "point (window); bands: 95% percentile bootstrap over seeds"}
 
 
-def _json_safe(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    return x
-
 
 def _csv(rows: list[list[Any]]) -> str:
     buf = io.StringIO()
@@ -196,7 +187,7 @@ def plot_sector_shares(curves: Mapping[str, Any], path: str | Path) -> Path:
 def write_curves(curves: Mapping[str, Any], out: str | Path) -> list[Path]:
     """Write ``curves.json``, ``curves.csv``, ``sector_shares.csv`` and the two figures to ``out`` (atomically)."""
     out = Path(out)
-    atomic_write_text(out / "curves.json", json.dumps(_json_safe(dict(curves)), indent=1))
+    atomic_write_text(out / "curves.json", json.dumps(json_safe(dict(curves)), indent=1))
     rows: list[list[Any]] = [["method", "sector", "pushes", "mean", "ci_low", "ci_high",
                               *[f"seed_{s}" for s in curves["seeds"]]]]
     for method in curves["methods"]:

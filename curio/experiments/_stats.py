@@ -24,7 +24,7 @@ from typing import Any
 import torch
 from torchrl.collectors import paired_comparison
 
-from curio._io import atomic_write_text
+from curio._io import atomic_write_text, json_safe
 
 __all__ = ["paired", "paired_statistics", "write_statistics", "format_statistics"]
 
@@ -214,18 +214,9 @@ def format_statistics(stats: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _json_safe(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    return x
-
 
 def write_statistics(stats: Mapping[str, Any], out: str | Path) -> list[Path]:
     """Write ``statistics.json`` and ``statistics.md`` (the table of :func:`format_statistics`) to ``out``."""
     out = Path(out)
-    return [atomic_write_text(out / "statistics.json", json.dumps(_json_safe(dict(stats)), indent=1)),
+    return [atomic_write_text(out / "statistics.json", json.dumps(json_safe(dict(stats)), indent=1)),
             atomic_write_text(out / "statistics.md", format_statistics(stats) + "\n")]

@@ -53,7 +53,7 @@ from tqdm.auto import tqdm
 
 import curio
 from curio._engine import Engine
-from curio._io import atomic_write_json, atomic_write_text, clean_leftovers, fresh_dir
+from curio._io import atomic_write_json, atomic_write_text, clean_leftovers, fresh_dir, read_json_marker
 from curio.envs import load_dataset
 from curio.experiments._curiosity import (
     METHODS,
@@ -207,14 +207,7 @@ def _description(base: CuriosityConfig, grid: Mapping[str, Sequence[Any]], basel
 
 
 def _read_sweep(out: Path) -> dict[str, Any] | None:
-    path = out / "sweep.json"
-    try:
-        if not path.is_file() or path.stat().st_size > 2**20:
-            return None
-        d = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return d if isinstance(d, dict) and d.get("format") == SWEEP_FORMAT else None
+    return read_json_marker(out / "sweep.json", SWEEP_FORMAT)
 
 
 def load_sweep(out: str | os.PathLike) -> dict[str, Any]:
@@ -271,14 +264,8 @@ def _sweep_run(model_path, d0_path, heldout_path, cfg_dict, method, seed, folder
 
 def _finished(folder: Path, owner: dict[str, Any], iterations: int) -> dict[str, Any] | None:
     """The metrics of a finished run in ``folder`` if they are this run's, else None (the run is (re)done)."""
-    path = folder / "metrics.json"
-    try:
-        if not path.is_file() or path.stat().st_size > 2**20:
-            return None
-        d = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(d, dict) or d.get("format") != _RUN_RESULT or d.get("owner") != owner:
+    d = read_json_marker(folder / "metrics.json", _RUN_RESULT)
+    if d is None or d.get("owner") != owner:
         return None
     m = d.get("metrics")
     ok = (isinstance(m, dict) and all(isinstance(m.get(k), float) and math.isfinite(m[k]) for k in METRICS)
