@@ -140,48 +140,48 @@ def _csv(rows: list[list[Any]]) -> str:
     return buf.getvalue()
 
 
-def plot_learning_curves(curves: Mapping[str, Any], path: str | Path) -> Path:
-    """Held-out error against pushes, one panel per sector, one curve per method (mean over seeds, 95% band)."""
-    sectors = curves["sectors"]
-    fig = Figure(figsize=(4.2 * len(sectors), 3.6), constrained_layout=True)
-    axes = fig.subplots(1, len(sectors), squeeze=False)[0]
-    x = curves["points"]
-    n = len(curves["seeds"])
-    for ax, s in zip(axes, sectors):
+def _banded_panels(path: str | Path, curves: Mapping[str, Any], panels: Sequence[str], x: Sequence[int], band_of: Any,
+                   *, xlabel: str, ylabel: str, panel_title: str, title: str, ylim: tuple[float, float] | None = None) -> Path:
+    """One panel per entry of ``panels``, one curve per method with its 95% band (``band_of(method, panel)``:
+    ``{"mean", "ci_low", "ci_high"}`` over ``x``); the title's details go to a second line over a single panel."""
+    fig = Figure(figsize=(4.2 * len(panels), 3.6), constrained_layout=True)
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    for ax, s in zip(axes, panels):
         for method in curves["methods"]:
-            c = curves["heldout"][method][s]
+            c = band_of(method, s)
             (line,) = ax.plot(x, c["mean"], label=method, marker="o", ms=2.5)
             ax.fill_between(x, c["ci_low"], c["ci_high"], color=line.get_color(), alpha=0.2, lw=0)
-        ax.set_xlabel("pushes in the loop (count)")
-        ax.set_ylabel("held-out Avg SSE (normalised units)")
-        ax.set_title(f"held-out pushes: {s}")
+        if ylim is not None:
+            ax.set_ylim(*ylim)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"{panel_title}: {s}")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"Learning curves ({curves['scenario']} scenario;\nmean of {n} seeds, 95% bootstrap band)"
-                 if len(sectors) == 1 else f"Learning curves ({curves['scenario']} scenario; mean of {n} seeds, 95% bootstrap band)")
+    head, details = title.split("; ", 1)
+    fig.suptitle(f"{head};{chr(10) if len(panels) == 1 else ' '}{details}")
     return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+
+
+def plot_learning_curves(curves: Mapping[str, Any], path: str | Path) -> Path:
+    """Held-out error against pushes, one panel per sector, one curve per method (mean over seeds, 95% band)."""
+    return _banded_panels(path, curves, curves["sectors"], curves["points"], lambda m, s: curves["heldout"][m][s],
+                          xlabel="pushes in the loop (count)", ylabel="held-out Avg SSE (normalised units)",
+                          panel_title="held-out pushes",
+                          title=f"Learning curves ({curves['scenario']} scenario; mean of {len(curves['seeds'])} seeds, "
+                                "95% bootstrap band)")
 
 
 def plot_sector_shares(curves: Mapping[str, Any], path: str | Path) -> Path:
     """Share of each method's pushes in each sector of the command space, per window between curve points."""
-    sectors = curves["space_sectors"]
-    fig = Figure(figsize=(4.2 * len(sectors), 3.6), constrained_layout=True)
-    axes = fig.subplots(1, len(sectors), squeeze=False)[0]
-    x = curves["points"][1:]
-    for ax, s in zip(axes, sectors):
-        for method in curves["methods"]:
-            c = curves["shares"][method][s]["window"]
-            (line,) = ax.plot(x, c["mean"][1:], label=method, marker="o", ms=2.5)
-            ax.fill_between(x, c["ci_low"][1:], c["ci_high"][1:], color=line.get_color(), alpha=0.2, lw=0)
-        ax.set_ylim(0, 1)
-        ax.set_xlabel("pushes in the loop (count, end of window)")
-        ax.set_ylabel("share of the window's pushes (fraction)")
-        ax.set_title(f"sector: {s}")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle(f"Where the pushes go ({curves['scenario']} scenario;\nmean over seeds, 95% bootstrap band)"
-                 if len(sectors) == 1 else f"Where the pushes go ({curves['scenario']} scenario; mean over seeds, 95% bootstrap band)")
-    return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    def window(method: str, s: str) -> dict[str, list[float]]:  # the first point (0 pushes) has no window
+        c = curves["shares"][method][s]["window"]
+        return {k: c[k][1:] for k in ("mean", "ci_low", "ci_high")}
+
+    return _banded_panels(path, curves, curves["space_sectors"], curves["points"][1:], window,
+                          xlabel="pushes in the loop (count, end of window)",
+                          ylabel="share of the window's pushes (fraction)", panel_title="sector", ylim=(0, 1),
+                          title=f"Where the pushes go ({curves['scenario']} scenario; mean over seeds, 95% bootstrap band)")
 
 
 def write_curves(curves: Mapping[str, Any], out: str | Path) -> list[Path]:
