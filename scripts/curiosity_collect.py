@@ -9,8 +9,10 @@ fig8_flip_ensemble.png, fig9_slide_ensemble.png, the learning curves
 sector_shares.png), the paired statistics of active against each rival
 (statistics.json, statistics.md), the held-out pushes (heldout/), and per
 seed D_0 (seed_k/d0), the offline model and each loop's pushes and final
-state. --scenario distractor adds unlearnable and trivial sectors;
---methods picks any of active, riac, error_max, random_regions, random. A killed run goes
+state. --scenario distractor adds unlearnable and trivial sectors
+(--observation-noise POS YAW sets its unlearnable pushes' observation noise);
+--methods picks any of active, riac, error_max, random_regions, random,
+active_own. A killed run goes
 on where it stopped with --resume OUT, wherever OUT was moved or copied; with
 --resume only --progress/--no-progress, --workers, --device and --ray may be
 given (the other settings are the run's own, in OUT/config.json). A folder that

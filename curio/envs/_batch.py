@@ -366,6 +366,9 @@ class PushSimulator:
         finally:
             bar.close()
         obs = {key: np.concatenate([r[key] for r in results]) for key in _OBS_KEYS}
+        for i, p in enumerate(perturbations or ()):
+            if p.pose_noise is not None:  # as the task observes them: float32 pose + float32 noise
+                obs["polyflap_pose"][i] += p.pose_noise
         return self._trajectories(actions, obs)
 
 

@@ -12,7 +12,12 @@ Oudeyer et al. 2007 and Baranes & Oudeyer 2009:
   observations), and the polyflap's start pose is turned about the vertical
   by an angle uniform in ``±yaw_range_deg`` and moved by an offset uniform in
   ``±offset_range`` metres along x and y (visible in its first observed pose).
-  The same command then gives different outcomes from push to push;
+  The same command then gives different outcomes from push to push. On
+  top of that, every observed polyflap pose of such a push carries Gaussian
+  noise on its x, y and yaw (``observation_noise``: a planar tracker's error,
+  drawn anew at each of the push's 91 observations), so that even a model that
+  infers the friction and start pose from the first steps cannot predict the
+  next observation better than the noise;
 * **trivial** (default: the right column, 3, 6, 9, 12, 15, 18): the polyflap
   starts ``trivial_shift`` metres away (x, y), out of the fingertip's reach:
   the push moves nothing;
@@ -50,6 +55,9 @@ SCENARIOS: tuple[str, ...] = ("paper", "distractor")
 # Geoms whose sliding friction a perturbation sets (contacts take the larger of two coefficients).
 _FRICTION_GEOMS: tuple[str, ...] = ("table", "lying_flap", "standing_flap")
 
+# Observations of a push after the reset (curio.envs.push.EPISODE_STEPS; not imported: push imports this module).
+_OBSERVATIONS = 91
+
 
 @dataclasses.dataclass(frozen=True)
 class PushPerturbation:
@@ -63,12 +71,25 @@ class PushPerturbation:
         friction: the sliding friction of the table and of both flaps (so
             that the polyflap–table contact has exactly this coefficient; the
             fingertip's own, larger, coefficient still rules its contacts).
+        pose_noise: what is added to the observed polyflap pose at each of the
+            push's observations, float32 ``[91, 6]`` (zero but for x, y and
+            yaw), or None (the observations are the physics' poses).
     """
 
     position: int
     sector: Sector
     polyflap_qpos: np.ndarray
     friction: float
+    pose_noise: np.ndarray | None = None
+
+    def observe(self, step: int, pose: np.ndarray) -> np.ndarray:
+        """The observed polyflap pose (float32 [6]) of the push's observation ``step`` (0-90) of ``pose``.
+
+        The pose is cast to float32 first and the noise added in float32, the
+        same operation on every path (the TorchRL environment, the batch path).
+        """
+        pose = np.asarray(pose).astype(np.float32)
+        return pose if self.pose_noise is None else pose + self.pose_noise[step]
 
     def apply(self, model: mujoco.MjModel, data: mujoco.MjData | None = None) -> None:
         """Write the friction into ``model`` and (with ``data``) the polyflap's state into ``data``.
@@ -122,6 +143,10 @@ class Scenario:
         trivial_shift: (x, y) by which the polyflap starts moved for a
             trivial push (m; its length must be at least 0.3, beyond the
             fingertip's reach).
+        observation_noise: (position SD in m, in [0, 0.02]; yaw SD in rad,
+            in [0, 0.2]) of the Gaussian noise on the observed x, y and yaw of
+            every pose of an unlearnable push (z, roll and pitch stay exact);
+            (0, 0) observes the physics' poses.
 
     Examples:
         >>> import numpy as np
@@ -144,6 +169,7 @@ class Scenario:
     yaw_range_deg: float = 25.0
     offset_range: float = 0.008
     trivial_shift: tuple[float, float] = (0.0, 0.35)
+    observation_noise: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -167,6 +193,13 @@ class Scenario:
         if math.hypot(*shift) < 0.3:
             raise ValueError(f"Scenario.trivial_shift must be at least 0.3 m long (out of reach), got {shift!r}")
         object.__setattr__(self, "trivial_shift", (float(shift[0]), float(shift[1])))
+        noise = self.observation_noise
+        if not (isinstance(noise, Sequence) and len(noise) == 2
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in noise)
+                and all(math.isfinite(v) for v in noise) and 0.0 <= noise[0] <= 0.02 and 0.0 <= noise[1] <= 0.2):
+            raise ValueError("Scenario.observation_noise must be (position SD in [0, 0.02] m, yaw SD in [0, 0.2] rad), "
+                             f"got {noise!r}")
+        object.__setattr__(self, "observation_noise", (float(noise[0]), float(noise[1])))
 
     @classmethod
     def paper(cls) -> Scenario:
@@ -175,9 +208,14 @@ class Scenario:
 
     @classmethod
     def distractor(cls, **overrides: object) -> Scenario:
-        """Left column unlearnable, right column trivial, middle column learnable (see the module)."""
+        """Left column unlearnable, right column trivial, middle column learnable (see the module).
+
+        The unlearnable pushes' observations carry 3 mm of noise on x and y and
+        0.03 rad (1.7 degrees) on yaw (``observation_noise``); pass
+        ``observation_noise=(0, 0)`` for the variant without it.
+        """
         fields = {"name": "distractor", "unlearnable_positions": (1, 4, 7, 10, 13, 16),
-                  "trivial_positions": (3, 6, 9, 12, 15, 18), **overrides}
+                  "trivial_positions": (3, 6, 9, 12, 15, 18), "observation_noise": (0.003, 0.03), **overrides}
         return cls(**fields)  # type: ignore[arg-type]
 
     @property
@@ -214,8 +252,10 @@ class Scenario:
     ) -> PushPerturbation:
         """The perturbation of one push from ``position``.
 
-        Draws from ``rng`` only for an unlearnable push, four numbers in this
-        order: the friction, the yaw, the x and the y offsets (all uniform).
+        Draws from ``rng`` only for an unlearnable push: four numbers in this
+        order, the friction, the yaw, the x and the y offsets (all uniform),
+        then, with ``observation_noise`` other than (0, 0), ``[91, 3]``
+        standard normals (the x, y and yaw noise of each observation).
 
         Args:
             position: the push's start position.
@@ -254,7 +294,13 @@ class Scenario:
             qpos[3:] = quat / np.linalg.norm(quat)
             qpos[0] += dx
             qpos[1] += dy
-            return PushPerturbation(position, sector, qpos, friction)
+            noise = None
+            if self.observation_noise != (0.0, 0.0):
+                z = rng.standard_normal((_OBSERVATIONS, 3))
+                noise = np.zeros((_OBSERVATIONS, 6), np.float32)
+                noise[:, 0:2] = (z[:, 0:2] * self.observation_noise[0]).astype(np.float32)
+                noise[:, 5] = (z[:, 2] * self.observation_noise[1]).astype(np.float32)
+            return PushPerturbation(position, sector, qpos, friction, noise)
         if sector == "trivial":
             qpos[0] += self.trivial_shift[0]
             qpos[1] += self.trivial_shift[1]

@@ -241,7 +241,8 @@ class Push(base.Task):
             ``"distractor"``) or None (the paper's). Outside the paper's
             scenario, at the first step of every push the task applies
             ``scenario.perturb(position, scene, rest_qpos, self.random)``
-            (:attr:`perturbation`) to the physics.
+            (:attr:`perturbation`) to the physics, and its observation noise
+            (if any) to the observed polyflap poses.
     """
 
     def __init__(
@@ -329,7 +330,8 @@ class Push(base.Task):
         self._prev_effector, self._prev_polyflap = eff[3:], flap[3:]
         obs = collections.OrderedDict()
         obs["effector_pose"] = eff.astype(np.float32)
-        obs["polyflap_pose"] = flap.astype(np.float32)
+        obs["polyflap_pose"] = (flap.astype(np.float32) if self._perturbation is None
+                                else self._perturbation.observe(self._step - 1, flap))
         obs["joint_angles"] = physics.joint_angles().astype(np.float32)
         if self._plan is None:
             obs["motor_command"] = np.zeros(7, np.float32)

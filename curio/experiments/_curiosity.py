@@ -11,6 +11,8 @@ method (:data:`ALL_METHODS`, each an interest model of
 - ``riac``: R-IAC-style (:class:`~curio.intrinsic.RIAC`: split where the
   children's progress differs most, regions chosen in proportion to progress);
 - ``error_max``: error maximisation (:class:`~curio.intrinsic.ErrorMaxInterest`);
+- ``active_own``: IAC whose new regions keep their own samples' errors
+  (``IAC(histories="own")``) instead of copies of the parent's;
 
 in the scenario ``cfg.scenario`` (the paper's, or ``"distractor"`` with
 unlearnable and trivial sectors, :class:`curio.envs.Scenario`). Every
@@ -72,12 +74,12 @@ from curio._engine import Engine, make_engine
 from curio._tensorfile import load_tensors, save_tensors
 from curio._threads import torch_threads
 from curio.envs import EPISODE_STEPS, PushCommandSpace, PushSimulator, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
-from curio.envs import SCENARIOS, action_to_command, check_scenario, load_dataset_metadata, push_task_of
+from curio.envs import SCENARIOS, Scenario, action_to_command, check_scenario, load_dataset_metadata, push_task_of
 from curio.experiments._curiosity_plots import write_figures
 from curio.experiments._curves import learning_curves, write_curves
 from curio.experiments._stats import format_statistics, paired_statistics, write_statistics
 from curio.intrinsic import RIAC, CuriosityPolicy, ErrorMaxInterest, LearnerOptions, RegionLearner
-from curio.intrinsic import UniformInterest
+from curio.intrinsic import IAC, UniformInterest
 from curio.world_models import (
     LSTMWorldModel,
     fit,
@@ -102,7 +104,7 @@ _CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_l
 # The default methods (the paper's Table 1 and its baselines) and every method a run may hold; a
 # method's index in ALL_METHODS seeds its learner (the first three keep the seeds they always had).
 METHODS: tuple[str, ...] = ("active", "random", "random_regions")
-ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max")
+ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max", "active_own")
 # D_0's start positions: the front ones and the back-up ones, so that the
 # offline machine sees both slides and flips; the back-down and back-centre
 # positions (10-15: slides away from the arm and tips) are new in D_1.
@@ -123,14 +125,19 @@ class CuriosityConfig:
         scenario: the push scenario (``"paper"``: the paper's; ``"distractor"``: unlearnable,
             learnable and trivial sectors, :meth:`curio.envs.Scenario.distractor`). D_0, the
             held-out set and every loop's pushes come from it.
+        observation_noise: the unlearnable sector's observation noise (position SD in m,
+            yaw SD in rad; :attr:`curio.envs.Scenario.observation_noise`) instead of the
+            scenario's own; None: the scenario's. Only outside the paper's scenario.
         d0_size: pushes in D_0.
         d0_positions: start positions of D_0 (the offline machine's subset).
         iterations: active iterations I (pushes in D_1).
         test_size: held-out uniformly random pushes over all positions (one set for all seeds).
         methods: loops to run, any subset of ``active`` (IAC, the paper's), ``riac``
             (R-IAC-style), ``error_max`` (error maximisation), ``random_regions`` (uniform
-            random commands with IAC's partition) and ``random`` (uniform, one model); all on
-            the same seeds, D_0s and held-out set.
+            random commands with IAC's partition), ``random`` (uniform, one model) and
+            ``active_own`` (IAC whose new regions start from their own samples' errors,
+            ``IAC(histories="own")``, instead of copies of the parent's); all on the same
+            seeds, D_0s and held-out set.
         curve_every: every this many pushes (and at the last one) each loop scores its
             machine on the held-out pushes: the learning curves.
         budgets: the push counts at which the paired statistics compare the methods (those
@@ -170,6 +177,7 @@ class CuriosityConfig:
     seeds: int = 3
     seed_offset: int = 0
     scenario: str = "paper"
+    observation_noise: tuple[float, ...] | None = None
     d0_size: int = 500
     d0_positions: tuple[int, ...] = D0_POSITIONS
     iterations: int = 300
@@ -217,6 +225,13 @@ class CuriosityConfig:
                              f"repeats, got {list(self.methods)}")
         if not isinstance(self.scenario, str) or self.scenario not in SCENARIOS:
             raise fail("scenario", f"one of {list(SCENARIOS)}")
+        if self.observation_noise is not None:
+            if self.scenario == "paper":
+                raise fail("observation_noise", "None in the paper's scenario (it has no unlearnable sector)")
+            try:
+                self.observation_noise = Scenario.distractor(observation_noise=tuple(self.observation_noise)).observation_noise
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"CuriosityConfig.observation_noise: {e}") from None
         if not is_int(self.seed_offset) or not 0 <= self.seed_offset <= 10**6:
             raise fail("seed_offset", "an int in [0, 1000000]")
         if (isinstance(self.budgets, str) or not isinstance(self.budgets, (tuple, list)) or not self.budgets
@@ -266,8 +281,20 @@ class CuriosityConfig:
         self.methods = tuple(self.methods)
 
     def stored(self) -> dict[str, Any]:
-        """The settings that shape the results (what ``config.json`` holds): all but :data:`RESUME_FREE`."""
-        return {k: v for k, v in dataclasses.asdict(self).items() if k not in RESUME_FREE}
+        """The settings that shape the results (what ``config.json`` holds): all but :data:`RESUME_FREE`.
+
+        ``observation_noise`` is left out while it is None (the runs written
+        before it existed keep their digest).
+        """
+        return {k: v for k, v in dataclasses.asdict(self).items()
+                if k not in RESUME_FREE and not (k == "observation_noise" and v is None)}
+
+    def scenario_spec(self) -> Scenario:
+        """The run's :class:`curio.envs.Scenario`: ``scenario`` with ``observation_noise`` if given."""
+        spec = check_scenario(self.scenario)
+        if self.observation_noise is not None:
+            spec = dataclasses.replace(spec, observation_noise=tuple(self.observation_noise))
+        return spec
 
     def digest(self) -> str:
         """SHA-256 of :meth:`stored`, recorded in every file the run writes."""
@@ -289,7 +316,7 @@ class CuriosityConfig:
 
     def learner_options(self, method: str) -> LearnerOptions:
         """The learner of a loop: an interest-driven one, or a random baseline."""
-        greedy = method in ("active", "riac", "error_max")
+        greedy = method in ("active", "riac", "error_max", "active_own")
         return LearnerOptions(
             kappa=self.kappa, epsilon=self.epsilon if greedy else 1.0, n_candidates=self.n_candidates,
             split=method != "random", updates_per_push=self.updates_per_push, batch_size=self.batch_size,
@@ -313,6 +340,7 @@ def interest_factory(method: str) -> Any:
     if method not in ALL_METHODS:
         raise ValueError(f"method must be one of {list(ALL_METHODS)}, got {method!r}")
     return {"active": None, "riac": RIAC, "error_max": ErrorMaxInterest,
+            "active_own": functools.partial(IAC, histories="own"),
             "random_regions": functools.partial(UniformInterest, partition=True),
             "random": functools.partial(UniformInterest, partition=False)}[method]
 
@@ -554,7 +582,7 @@ def run_loop(
     if batched:
         rng = np.random.RandomState(0 if env_seed is None else env_seed)  # the env task's generator, as make_push_env seeds it
     else:
-        env = make_push_env() if env_seed is None else make_push_env(scenario=cfg.scenario, seed=env_seed)
+        env = make_push_env() if env_seed is None else make_push_env(scenario=cfg.scenario_spec(), seed=env_seed)
         rng = push_task_of(env).random
     points = cfg.curve_points()
     curve_at: list[int] = []
@@ -584,7 +612,7 @@ def run_loop(
     if remaining > 0:
         collector = None
         if batched:
-            stream = _uniform_pushes(learner, check_scenario(cfg.scenario), rng, len(pushes), cfg.iterations,
+            stream = _uniform_pushes(learner, cfg.scenario_spec(), rng, len(pushes), cfg.iterations,
                                      cfg.checkpoint_every)
         else:
             collector = Collector(env, CuriosityPolicy(learner), frames_per_batch=EPISODE_STEPS,
@@ -706,7 +734,7 @@ def _prepare_data(cfg: CuriosityConfig, out: Path, engine: Engine | None = None
                   ) -> tuple[dict[int, dict[str, TensorDictBase]], dict[int, LSTMWorldModel]]:
     """The held-out set, every seed's D_0 (collected on ``engine``, from the run's scenario) and offline model
     (trained here, stacked), in ``out``."""
-    scenario = check_scenario(cfg.scenario)
+    scenario = cfg.scenario_spec()
     seeds = cfg.seed_list
     data: dict[int, dict[str, TensorDictBase]] = {}
     # One held-out set for every seed and machine: uniformly random pushes over all 18 positions, from the scenario.
@@ -841,7 +869,7 @@ def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, over
     atomic_write_text(out / "table1.json", json.dumps(table, indent=1))
 
     # Learning curves, sector shares and the paired statistics (curio.experiments._curves / _stats).
-    scenario = check_scenario(cfg.scenario)
+    scenario = cfg.scenario_spec()
     test = data[seeds[0]]["test"]
     test_sectors = [scenario.sector(p) for p in push_positions(test)]
     curves = learning_curves(cfg, {k: v for k, v in results.items()}, test_sectors, scenario)

@@ -30,7 +30,7 @@ import math
 import numbers
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Literal
 
 import torch
 from torch import Tensor
@@ -177,6 +177,11 @@ class IACOptions:
             in ``[0, 1]`` (0.3 in the paper and the original code).
         n_candidates: Number of candidate commands ranked by learning progress
             at each greedy choice (an int >= 1; 1000 in the original code).
+        histories: What the children of a split start from: ``"inherit"``
+            (the paper's and the original code's: copies of the parent's error
+            and learning-progress histories) or ``"own"`` (the errors of the
+            samples that fall in the child, in time order, and the learning
+            progress recomputed along them, as R-IAC does).
 
     Examples:
         >>> IACOptions(kappa=11, tau=4, theta=7).epsilon
@@ -192,6 +197,7 @@ class IACOptions:
     theta: int
     epsilon: float = 0.3
     n_candidates: int = 1000
+    histories: Literal["inherit", "own"] = "inherit"
 
     def __post_init__(self) -> None:
         if not _is_int(self.kappa) or self.kappa < 2:
@@ -211,6 +217,8 @@ class IACOptions:
         object.__setattr__(self, "epsilon", float(eps))
         if not _is_int(self.n_candidates) or self.n_candidates < 1:
             raise ValueError(f"n_candidates must be an int >= 1, got {self.n_candidates!r}")
+        if self.histories not in ("inherit", "own"):
+            raise ValueError(f"histories must be 'inherit' or 'own', got {self.histories!r}")
 
 
 @dataclass(frozen=True)
@@ -383,7 +391,8 @@ class IAC(InterestModel):
 
     Each split creates two children (the next two ids) that hold the parent's
     samples divided by the cut (``< v`` left, ``>= v`` right) and inherit
-    copies of its error and learning-progress histories. The error of the
+    copies of its error and learning-progress histories (with
+    ``histories="own"``: the histories of their own samples). The error of the
     sample being recorded is then appended to the leaf that holds it, after
     the split (the paper's Algorithm 2 splits before computing the error),
     and that leaf's learning progress is recomputed with
@@ -422,6 +431,8 @@ class IAC(InterestModel):
             candidates and the random command. It must draw its randomness
             from the generator it is given to keep runs reproducible.
         generator: A CPU ``torch.Generator`` to use instead of ``seed``.
+        histories: ``"inherit"`` (the paper's) or ``"own"``: see
+            :attr:`IACOptions.histories`.
 
     Raises:
         ValueError: On a malformed box, option or sampler; the message names
@@ -455,10 +466,11 @@ class IAC(InterestModel):
         seed: int | None = None,
         candidate_sampler: CandidateSampler | None = None,
         generator: torch.Generator | None = None,
+        histories: Literal["inherit", "own"] = "inherit",
     ) -> None:
         self._low, self._high = self._check_box(low, high)
         self._options = IACOptions(
-            kappa=kappa, tau=tau, theta=theta, epsilon=epsilon, n_candidates=n_candidates
+            kappa=kappa, tau=tau, theta=theta, epsilon=epsilon, n_candidates=n_candidates, histories=histories
         )
         if candidate_sampler is not None and not callable(candidate_sampler):
             raise ValueError(
@@ -940,7 +952,22 @@ class IAC(InterestModel):
         right.samples = [node.samples[i] for i in right_idx]
         node.split = (dim, value, lid, rid)
         self._nodes.extend([left, right])
+        if self._options.histories == "own":
+            self._own_histories(lid, rid)
         return SplitEvent(nid, lid, rid, dim, value, left_idx, right_idx)
+
+    def _own_histories(self, *ids: int) -> None:
+        """Rebuild the error and learning-progress histories of regions ``ids`` from their own samples.
+
+        :meth:`update` records the triggering sample's error after the split,
+        so it is left out here.
+        """
+        current = len(self._errors) - 1
+        tau, theta = self._options.tau, self._options.theta
+        for cid in ids:
+            node = self._nodes[cid]
+            node.errors = [self._errors[i] for i in node.samples if i != current]
+            node.lp = [learning_progress(node.errors[: k + 1], tau, theta) for k in range(len(node.errors))]
 
     # ------------------------------------------------------------ persistence
 

@@ -259,14 +259,8 @@ class RIAC(_Tagged):
 
     def _split(self, nid: int) -> Any:
         event = super()._split(nid)
-        if event is not None:
-            # IAC.update records the triggering sample's error after the split: leave it out here.
-            current = len(self._errors) - 1
-            tau, theta = self._options.tau, self._options.theta
-            for cid in (event.left, event.right):
-                node = self._nodes[cid]
-                node.errors = [self._errors[i] for i in node.samples if i != current]
-                node.lp = [learning_progress(node.errors[: k + 1], tau, theta) for k in range(len(node.errors))]
+        if event is not None and self._options.histories != "own":
+            self._own_histories(event.left, event.right)
         return event
 
     def sample(self) -> Tensor:

@@ -152,6 +152,13 @@ def test_distractor_pushes_on_the_batch_path_equal_the_environments_draw_for_dra
     assert not torch.equal(other["next", "polyflap_pose"][unl], out["next", "polyflap_pose"][unl])
     assert torch.equal(other["next", "polyflap_pose"][learn], out["next", "polyflap_pose"][learn])
     assert {p.sector for p in perturbations} == {"learnable", "unlearnable", "trivial"}
+    # The unlearnable observations carry their noise on both paths (and only theirs do).
+    assert all((p.pose_noise is not None) == (p.sector == "unlearnable") for p in perturbations)
+    clean = rollout_pushes(actions, scenario=Scenario.distractor(observation_noise=(0.0, 0.0)), seed=7)
+    for i, p in enumerate(perturbations[:3]):  # up to the second unlearnable push (the noise draws shift the rest)
+        diff = out["next", "polyflap_pose"][i] - clean["next", "polyflap_pose"][i]
+        assert torch.allclose(diff, torch.as_tensor(p.pose_noise) if p.pose_noise is not None else torch.zeros(()),
+                              atol=1e-6, rtol=0), i
     with pytest.raises(ValueError, match="seed is required"):
         rollout_pushes(actions, scenario="distractor")
     with pytest.raises(ValueError, match="scenario_seed"):

@@ -79,8 +79,8 @@ def test_unlearnable_start_pose_is_turned_and_observed(envs):
     td = _push(distractor, 1, 90.0)
     pert = push_task_of(distractor).perturbation
     assert pert.sector == "unlearnable" and pert.position == 1
-    first = _flap(td)[0]
-    # The first observed pose is the perturbed start pose (turned by at most 25 degrees, moved <= 8 mm per axis).
+    first = _flap(td)[0] - torch.as_tensor(pert.pose_noise[0]).double()
+    # The first observed pose, less its noise, is the perturbed start pose (turned <= 25 degrees, moved <= 8 mm per axis).
     assert torch.allclose(first[:2], torch.as_tensor(pert.polyflap_qpos[:2]), atol=2e-3)
     assert abs(float(first[5])) <= np.radians(25.0) + 1e-3
     assert abs(np.linalg.norm(pert.polyflap_qpos[3:]) - 1.0) < 1e-12
@@ -134,6 +134,43 @@ def test_perturb_draws_only_for_unlearnable_and_apply_sets_model():
         p.apply("not a model")
 
 
+def test_observation_noise_is_drawn_for_unlearnable_pushes_only_on_x_y_and_yaw():
+    rest = np.array([0.2, 0.2, 0.0, 1.0, 0.0, 0.0, 0.0])
+    noisy, clean = Scenario.distractor(), Scenario.distractor(observation_noise=(0.0, 0.0))
+    assert noisy.observation_noise == (0.003, 0.03)
+    rng_n, rng_c = np.random.RandomState(1), np.random.RandomState(1)
+    pn, pc = noisy.perturb(4, SceneSpec(), rest, rng_n), clean.perturb(4, SceneSpec(), rest, rng_c)
+    # The same four physical draws first; the noise after them, [91, 3] standard normals.
+    assert pn.friction == pc.friction and np.array_equal(pn.polyflap_qpos, pc.polyflap_qpos)
+    assert pc.pose_noise is None
+    z = np.random.RandomState(1)
+    z.uniform(size=4)
+    expect = z.standard_normal((EPISODE_STEPS, 3))
+    assert pn.pose_noise.shape == (EPISODE_STEPS, 6) and pn.pose_noise.dtype == np.float32
+    assert np.array_equal(pn.pose_noise[:, :2], (expect[:, :2] * 0.003).astype(np.float32))
+    assert np.array_equal(pn.pose_noise[:, 5], (expect[:, 2] * 0.03).astype(np.float32))
+    assert not pn.pose_noise[:, 2:5].any()
+    assert np.array_equal(rng_n.get_state()[1], z.get_state()[1])
+    for position in (2, 3):  # learnable and trivial pushes observe the physics' poses
+        assert noisy.perturb(position, SceneSpec(), rest, rng_n).pose_noise is None
+
+
+def test_observation_noise_changes_the_observations_not_the_physics():
+    noisy = make_push_env(scenario="distractor", seed=11)
+    clean = make_push_env(scenario=Scenario.distractor(observation_noise=(0.0, 0.0)), seed=11)
+    a, b = _flap(_push(noisy, 7, 100.0)), _flap(_push(clean, 7, 100.0))
+    noise = torch.as_tensor(push_task_of(noisy).perturbation.pose_noise).double()
+    # The physics is the same push: observed minus noise is the clean observation (float32 rounding apart).
+    assert torch.allclose(a - noise, b, atol=1e-6, rtol=0)
+    assert torch.equal(a[:, 2:5], b[:, 2:5])  # z, roll and pitch exact
+    assert float((a - b)[:, [0, 1]].std()) > 0.002 and float((a - b)[:, 5].std()) > 0.02
+    # The simulated state itself is untouched by the noise: the same final state, bit for bit.
+    (pn, pc) = (e.base_env._env.physics if hasattr(e, "base_env") else e._env.physics for e in (noisy, clean))
+    assert np.array_equal(pn.data.qpos, pc.data.qpos) and np.array_equal(pn.data.qvel, pc.data.qvel)
+    # A learnable push right after is noise-free on both.
+    _assert_same(_push(noisy, 8, 90.0), _push(clean, 8, 90.0))
+
+
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
@@ -145,6 +182,10 @@ def test_perturb_draws_only_for_unlearnable_and_apply_sets_model():
         ({"offset_range": float("nan")}, "offset_range"),
         ({"trivial_shift": (0.0, 0.1)}, "trivial_shift"),
         ({"name": ""}, "name"),
+        ({"observation_noise": (0.05, 0.0)}, "observation_noise"),
+        ({"observation_noise": (0.0, float("inf"))}, "observation_noise"),
+        ({"observation_noise": (0.001,)}, "observation_noise"),
+        ({"observation_noise": (True, 0.0)}, "observation_noise"),
     ],
 )
 def test_bad_scenarios_raise_naming_the_field(kwargs, match):

@@ -48,12 +48,30 @@ def test_the_new_settings_and_their_defaults(tmp_path):
         f = interest_factory(method)
         assert f.func is UniformInterest and f.keywords == {"partition": partition}
     assert issubclass(RIAC, IAC)
+    own = interest_factory("active_own")
+    assert own.func is IAC and own.keywords == {"histories": "own"}
+    assert ALL_METHODS[:5] == ("active", "random", "random_regions", "riac", "error_max")  # the seeds they had
+
+
+def test_observation_noise_overrides_the_scenarios_and_keeps_old_digests(tmp_path):
+    from curio.envs import Scenario
+
+    default = _cfg(tmp_path, scenario="distractor")
+    assert default.scenario_spec() == Scenario.distractor()
+    assert "observation_noise" not in default.stored()  # runs from before the setting keep their digest
+    quiet = _cfg(tmp_path, scenario="distractor", observation_noise=[0.0, 0.0])
+    assert quiet.observation_noise == (0.0, 0.0) and quiet.scenario_spec().observation_noise == (0.0, 0.0)
+    assert quiet.scenario_spec().friction_range == Scenario.distractor().friction_range
+    assert quiet.stored()["observation_noise"] == (0.0, 0.0) and quiet.digest() != default.digest()
+    with pytest.raises(ValueError, match="observation_noise.*paper"):
+        _cfg(tmp_path, scenario="paper", observation_noise=(0.001, 0.01))
 
 
 @pytest.mark.parametrize("field, value", [("scenario", "maze"), ("scenario", None), ("seed_offset", -1), ("seed_offset", 1.5),
                                           ("curve_every", 0), ("budgets", ()), ("budgets", (0,)), ("budgets", (5, 5)),
                                           ("budgets", "100"), ("methods", ("riac", "riac")), ("methods", ("iac",)),
-                                          ("bootstrap_resamples", 0)])
+                                          ("bootstrap_resamples", 0), ("observation_noise", (0.003,)),
+                                          ("observation_noise", (0.5, 0.0)), ("observation_noise", "0.003")])
 def test_bad_new_settings_are_refused_by_name(tmp_path, field, value):
     with pytest.raises(ValueError, match=field):
         _cfg(tmp_path, **{field: value})

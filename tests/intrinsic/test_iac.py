@@ -200,6 +200,43 @@ def test_children_inherit_histories_and_divide_samples() -> None:
     assert (left.parent, right.parent) == (0, 0)
 
 
+def test_children_with_own_histories_keep_their_samples_errors_only() -> None:
+    """``histories="own"``: a new region's errors are its own samples', so a region split off a
+    mixed parent does not show the parent's errors falling away as learning progress."""
+    iac = IAC(*_box(2), kappa=5, tau=1, theta=2, seed=0, histories="own")
+    xs = [0.1, 0.8, 0.2, 0.9, 0.15, 0.85]
+    errs = [0.9, 0.01, 0.8, 0.02, 0.7, 0.03]  # left: hard and improving; right: easy
+    for x, e in zip(xs, errs):
+        out = torch.full((3, 2), 0.0 if x < 0.5 else 10.0, dtype=torch.float64)
+        iac.update(torch.tensor([x, 0.5], dtype=torch.float64), out, e)
+    left, right = iac.node(1), iac.node(2)
+    assert left.errors == (0.9, 0.8, 0.7) and right.errors == (0.01, 0.02, 0.03)
+    assert right.lp_history == tuple(pytest.approx(learning_progress(right.errors[: k + 1], tau=1, theta=2))
+                                     for k in range(3))
+    # The paper's inheritance gives the easy region a large false "progress" (the parent's 0.7 falling to 0.02).
+    paper = IAC(*_box(2), kappa=5, tau=1, theta=2, seed=0)
+    for model in (iac, paper):
+        if model is paper:
+            for x, e in zip(xs, errs):
+                out = torch.full((3, 2), 0.0 if x < 0.5 else 10.0, dtype=torch.float64)
+                paper.update(torch.tensor([x, 0.5], dtype=torch.float64), out, e)
+        model.update(torch.tensor([0.95, 0.5], dtype=torch.float64), torch.full((3, 2), 10.0, dtype=torch.float64), 0.02)
+    assert iac.node(2).errors == (0.01, 0.02, 0.03, 0.02) and iac.node(2).learning_progress == pytest.approx(0.0)
+    assert paper.node(2).errors == (*errs[:5], 0.03, 0.02)
+    assert paper.node(2).learning_progress == pytest.approx((0.7 + 0.03) / 2 - (0.03 + 0.02) / 2)
+    # The option is part of the state and survives a round trip; older states (without it) inherit.
+    state = iac.state_dict()
+    assert state["options"]["histories"] == "own"
+    again = IAC(*_box(2), kappa=5, tau=1, theta=2, seed=1)
+    again.load_state_dict(state)
+    assert again.options.histories == "own"
+    del state["options"]["histories"]
+    again.load_state_dict(state)
+    assert again.options.histories == "inherit"
+    with pytest.raises(ValueError, match="histories"):
+        IAC(*_box(2), kappa=5, tau=1, theta=2, histories="copy")
+
+
 def test_boundary_rule_and_region_of() -> None:
     iac = IAC(torch.tensor([0.0]), torch.tensor([4.0]), kappa=2, tau=1, theta=1, seed=0)
     for x in (1.0, 3.0, 1.0):
