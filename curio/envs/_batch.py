@@ -6,8 +6,11 @@ A push's servo targets are planned before it starts
 persistent thread pool (``mujoco.rollout.Rollout(nthread=...)``), each from
 the full physics state the environment's first step sets up (the arm at the
 command's start pose, the polyflap at rest) with each step's targets held for
-the control step's physics substeps, and reads the poses at 30 Hz from the
-states it returns. The result is the TensorDict [N, 91] that
+the control step's physics substeps, and reads the poses at 30 Hz from what
+it returns: the states, and the readings of frame sensors added to the
+rollout's copy of the scene (the fingertip site's and the polyflap's position
+and rotation-matrix columns, copies of ``site_xpos``/``site_xmat`` and
+``xpos``/``xmat``), so that no Python runs per control step. The result is the TensorDict [N, 91] that
 ``make_push_env().rollout(91, HoldCommand(action))`` gives push by push: the
 same keys, dtypes and shapes and the same numbers, bit for bit (the same
 plans, the same ``mj_step`` sequence, the same kinematics and the same angle
@@ -55,6 +58,33 @@ __all__ = ["PushSimulator", "rollout_pushes", "clear_simulators"]
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
 _OBS_KEYS = ("effector_pose", "polyflap_pose", "joint_angles", "motor_command", "effector_target")
+
+
+# The batch path's rollout model is the scene's with these sensors added: they copy the fingertip
+# site's and the polyflap body's position and rotation-matrix columns (``site_xpos``/``site_xmat``,
+# ``xpos``/``xmat``: objtype "xbody" is the body frame, "body" would be its inertial frame) into
+# ``sensordata``, so that ``mujoco.rollout`` returns the poses with the states. Position sensors
+# only read the kinematics ``mj_forward`` computes anyway: the physics is the same, bit for bit
+# (``tests/envs/test_batch.py`` checks the states with and without them).
+_POSE_SENSORS = (("site", "fingertip_site"), ("xbody", "polyflap"))
+_POSE_WIDTH = 12  # per frame: position (3), then the rotation matrix's x, y and z columns (3 each)
+
+
+def _with_pose_sensors(xml: str) -> str:
+    """The scene's MJCF with the pose sensors of :data:`_POSE_SENSORS` appended (the scene has none of its own)."""
+    if "<sensor" in xml or xml.count("</mujoco>") != 1:
+        raise ValueError("the scene's MJCF must have no <sensor> section and one </mujoco> (curio.envs._scene.build_mjcf's)")
+    lines = []
+    for objtype, name in _POSE_SENSORS:
+        for kind in ("framepos", "framexaxis", "frameyaxis", "framezaxis"):
+            lines.append(f'    <{kind} name="curio_{name}_{kind}" objtype="{objtype}" objname="{name}"/>')
+    return xml.replace("</mujoco>", "  <sensor>\n" + "\n".join(lines) + "\n  </sensor>\n</mujoco>")
+
+
+def _frame_rows(block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions [..., 3] and flat rotation matrices [..., 9] (MuJoCo's row-major ``xmat``) of pose blocks [..., 12]."""
+    cols = block[..., 3:12].reshape(*block.shape[:-1], 3, 3)  # [..., column, row]
+    return block[..., :3], np.swapaxes(cols, -1, -2).reshape(*block.shape[:-1], 9)
 
 
 def _euler_rows(mats: np.ndarray) -> np.ndarray:
@@ -129,8 +159,14 @@ class PushSimulator:
         m = self._model
         self.substeps = round(push_task.CONTROL_TIMESTEP / m.opt.timestep)
         self._nstate = mujoco.mj_stateSize(m, _FULL)
+        self._qpos_at = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)  # a full state is time, qpos, ...
+        # The batch path's model: the scene's with the pose sensors (the same physics, the poses recorded).
+        self._sensed = mujoco.MjModel.from_xml_string(_with_pose_sensors(push_task.get_model_and_assets(self.scene)[0]))
+        if (mujoco.mj_stateSize(self._sensed, _FULL), self._sensed.nsensordata) != (self._nstate, 2 * _POSE_WIDTH):
+            raise RuntimeError("the scene with pose sensors compiled to another state size")
         self._pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
         self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
+        self._sensed_datas = [mujoco.MjData(self._sensed) for _ in range(self.nthread)]
         self._scratch = mujoco.MjData(m)
         self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="curio-rollout")
         ids = self._physics._lookup()
@@ -211,17 +247,20 @@ class PushSimulator:
         return [scenario.perturb(action_to_command(a, self.start_positions)[0], self.scene, rest, rng)
                 for a in actions.numpy()]
 
-    def _models(self, perturbations: Sequence[PushPerturbation] | None) -> mujoco.MjModel | list[mujoco.MjModel]:
-        """The model of each push: the scene's, or a copy with the push's friction where it differs."""
+    def _models(
+        self, perturbations: Sequence[PushPerturbation] | None, sensed: bool = False
+    ) -> mujoco.MjModel | list[mujoco.MjModel]:
+        """The model of each push: the scene's (with the pose sensors if ``sensed``), or a copy with the push's friction where it differs."""
+        base = self._sensed if sensed else self._model
         if perturbations is None:
-            return self._model
+            return base
         nominal = float(self.scene.polyflap.friction)
         models = []
         for p in perturbations:
             if p.friction == nominal:
-                models.append(self._model)
+                models.append(base)
             else:
-                m = copy.copy(self._model)
+                m = copy.copy(base)
                 p.apply(m)
                 models.append(m)
         return models
@@ -246,8 +285,42 @@ class PushSimulator:
         self._pool.rollout(self._model if models is None else models, self._datas, state0, control, state=out)
         return out
 
-    def read(self, plans: Sequence[push_task.PushPlan], states: np.ndarray) -> dict[str, np.ndarray]:
-        """The 30 Hz observations of simulated pushes, as the task emits them ([n, 91, ...] float32)."""
+    def _simulate_sensed(
+        self, state0: np.ndarray, control: np.ndarray, buffers: tuple[np.ndarray, np.ndarray],
+        models: mujoco.MjModel | Sequence[mujoco.MjModel],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`simulate` on the model with the pose sensors (``models`` from ``_models(..., sensed=True)``):
+        the states and the sensors' readings after every substep, into ``buffers`` (states, sensordata)."""
+        n = control.shape[0]
+        state, sensordata = buffers[0][:n], buffers[1][:n]
+        self._pool.rollout(models, self._sensed_datas, state0, control, state=state, sensordata=sensordata)
+        return state, sensordata
+
+    def _poses_of_states(self, states: np.ndarray) -> np.ndarray:
+        """The pose sensors' readings [M, 24] of full physics states [M, nstate], by ``mj_kinematics``."""
+        m, d = self._model, self._scratch
+        out = np.empty((len(states), 2 * _POSE_WIDTH))
+        s, b = self._site, self._body
+        for j in range(len(states)):
+            mujoco.mj_setState(m, d, states[j], _FULL)
+            mujoco.mj_kinematics(m, d)
+            for at, pos, mat in ((0, d.site_xpos[s], d.site_xmat[s]), (_POSE_WIDTH, d.xpos[b], d.xmat[b])):
+                out[j, at: at + 3] = pos
+                out[j, at + 3: at + _POSE_WIDTH] = mat.reshape(3, 3).T.ravel()  # the columns, as the axis sensors
+        return out
+
+    def read(
+        self, plans: Sequence[push_task.PushPlan], states: np.ndarray, sensordata: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        """The 30 Hz observations of simulated pushes, as the task emits them ([n, 91, ...] float32).
+
+        Args:
+            plans: the pushes' plans.
+            states: the states after every substep [n, 91 * substeps, nstate] (:meth:`simulate`).
+            sensordata: the pose sensors' readings after every substep (the batch path's
+                rollout records them), or None: the poses are then computed from the
+                states by ``mj_kinematics`` (the same numbers, one Python call per control step).
+        """
         n, steps = len(plans), push_task.EPISODE_STEPS
         sub = self.substeps
         picked = states[:n, sub - 1 :: sub]  # the state after each control step [n, 91, nstate]
@@ -258,18 +331,18 @@ class PushSimulator:
         if len(stalled):
             raise RuntimeError(f"MuJoCo raised a warning during pushes {stalled.tolist()} of this batch; "
                                "their physics diverged (the TorchRL environment would raise PhysicsError)")
-        m, d = self._model, self._scratch
-        flat = picked.reshape(n * steps, self._nstate)
-        site_pos, site_mat = np.empty((n * steps, 3)), np.empty((n * steps, 9))
-        body_pos, body_mat = np.empty((n * steps, 3)), np.empty((n * steps, 9))
-        qpos = np.empty((n * steps, self._model.nq))
-        s, b = self._site, self._body
-        for j in range(n * steps):
-            mujoco.mj_setState(m, d, flat[j], _FULL)
-            mujoco.mj_kinematics(m, d)
-            site_pos[j], site_mat[j] = d.site_xpos[s], d.site_xmat[s]
-            body_pos[j], body_mat[j] = d.xpos[b], d.xmat[b]
-            qpos[j] = d.qpos
+        if sensordata is None:
+            poses = self._poses_of_states(picked.reshape(n * steps, self._nstate)).reshape(n, steps, -1)
+        else:
+            # mj_step computes the sensors in mj_forward, before it integrates: the readings of
+            # substep t are those of the state after substep t - 1. The state after control step k
+            # (substep (k + 1) * sub - 1) is read at substep (k + 1) * sub; the last one has no
+            # next substep and is computed from its state.
+            last = self._poses_of_states(picked[:, -1])
+            poses = np.concatenate([sensordata[:n, sub::sub], last[:, None]], axis=1)
+        site_pos, site_mat = _frame_rows(poses[..., :_POSE_WIDTH].reshape(n * steps, _POSE_WIDTH))
+        body_pos, body_mat = _frame_rows(poses[..., _POSE_WIDTH:].reshape(n * steps, _POSE_WIDTH))
+        qpos = picked[..., self._qpos_at: self._qpos_at + self._model.nq].reshape(n * steps, self._model.nq)
         eff_ang = _euler_rows(site_mat).reshape(n, steps, 3)
         flap_ang = _euler_rows(body_mat).reshape(n, steps, 3)
         prev_e = np.broadcast_to(self._reset_angles[0], (n, 3))
@@ -343,25 +416,28 @@ class PushSimulator:
         pchunks = ([perturbations[i: i + self.chunk_size] for i in range(0, len(actions), self.chunk_size)]
                    if perturbations is not None else [None] * len(chunks))
         nstep = push_task.EPISODE_STEPS * self.substeps
-        buffers = [np.empty((min(self.chunk_size, len(actions)), nstep, self._nstate)) for _ in range(min(2, len(chunks)))]
+        rows = min(self.chunk_size, len(actions))
+        buffers = [(np.empty((rows, nstep, self._nstate)), np.empty((rows, nstep, self._sensed.nsensordata)))
+                   for _ in range(min(2, len(chunks)))]
         results: list[dict[str, np.ndarray]] = []
         bar = tqdm(total=len(actions), desc="pushes", unit="push", disable=not progress)
 
         def prepare(k: int):
             plans = self.plans(chunks[k])
-            return plans, self.initial_states(plans, pchunks[k]), self.controls(plans), self._models(pchunks[k])
+            return (plans, self.initial_states(plans, pchunks[k]), self.controls(plans),
+                    self._models(pchunks[k], sensed=True))
 
         try:
             plans, state0, ctrl, models = prepare(0)
-            running = self._executor.submit(self.simulate, state0, ctrl, buffers[0], models)
+            running = self._executor.submit(self._simulate_sensed, state0, ctrl, buffers[0], models)
             for k in range(1, len(chunks) + 1):
                 nxt = prepare(k) if k < len(chunks) else None  # overlaps rollout k - 1
-                states = running.result()
+                states, sensordata = running.result()
                 done_plans = plans
                 if nxt is not None:
                     plans, state0, ctrl, models = nxt
-                    running = self._executor.submit(self.simulate, state0, ctrl, buffers[k % 2], models)
-                results.append(self.read(done_plans, states))  # overlaps rollout k
+                    running = self._executor.submit(self._simulate_sensed, state0, ctrl, buffers[k % 2], models)
+                results.append(self.read(done_plans, states, sensordata))  # overlaps rollout k
                 bar.update(len(done_plans))
         finally:
             bar.close()

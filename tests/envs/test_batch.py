@@ -171,3 +171,37 @@ def test_a_distractor_dataset_records_its_scenario(tmp_path):
     env = make_push_env(seed=3, scenario="distractor")
     ref = torch.stack([env.rollout(EPISODE_STEPS, HoldCommand(a)) for a in data["action"][:, 0]])
     assert torch.equal(ref["next", "polyflap_pose"], data["next", "polyflap_pose"])
+
+
+def test_pose_sensors_change_no_state_and_read_the_kinematics_poses():
+    """The batch path reads the poses from sensors added to its rollout model: the states are those of
+    the scene without them, bit for bit, and the poses those mj_kinematics gives from the states."""
+    import mujoco
+
+    from curio.envs._batch import _with_pose_sensors
+    from curio.envs._scene import build_mjcf
+
+    actions = actions_for([17, 5, 9], [90.0, 90.0, 63.5])  # a flip, a slide and another push
+    with PushSimulator(nthread=2) as sim:
+        plans = sim.plans(actions)
+        state0, control = sim.initial_states(plans), sim.controls(plans)
+        plain = sim.simulate(state0, control)
+        nstep = control.shape[1]
+        buffers = (np.empty((3, nstep, plain.shape[-1])), np.empty((3, nstep, 24)))
+        states, sensordata = sim._simulate_sensed(state0, control, buffers, sim._models(None, sensed=True))
+        assert np.array_equal(states, plain)
+        # sensordata of substep t describes the state after substep t - 1 (sensors come before integration)
+        for t in (1, 2, sim.substeps, nstep - 1):
+            expected = sim._poses_of_states(states[:, t - 1])
+            assert np.array_equal(sensordata[:, t], expected), t
+        by_sensors = sim.read(plans, states, sensordata)
+        by_kinematics = sim.read(plans, states)
+    assert by_sensors.keys() == by_kinematics.keys()
+    for key in by_sensors:
+        assert np.array_equal(by_sensors[key], by_kinematics[key]), key
+    # the sensors see the rotation: the polyflap of the flip turns over its fold
+    assert abs(by_sensors["polyflap_pose"][0, -1, 4] - by_sensors["polyflap_pose"][0, 0, 4]) > 1.0
+    xml = build_mjcf()
+    assert mujoco.MjModel.from_xml_string(_with_pose_sensors(xml)).nsensordata == 24
+    with pytest.raises(ValueError, match="no <sensor> section"):
+        _with_pose_sensors(_with_pose_sensors(xml))
