@@ -57,6 +57,9 @@ from curio.envs._scene import SceneSpec
 __all__ = ["PushSimulator", "rollout_pushes", "clear_simulators"]
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
+# New pushes planned together: the planner's batched IK costs numpy calls per step whatever the
+# number of rows, so planning several chunks at once (ahead of their rollouts) costs less per push.
+_PLAN_AHEAD = 64
 _OBS_KEYS = ("effector_pose", "polyflap_pose", "joint_angles", "motor_command", "effector_target")
 
 
@@ -89,11 +92,12 @@ def _frame_rows(block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _euler_rows(mats: np.ndarray) -> np.ndarray:
     """:func:`curio.envs._kinematics.euler_from_matrix` of each row of ``mats`` [M, 9], the same float operations."""
-    m21, m20, m22, m01, m11 = (mats[:, i].tolist() for i in (7, 6, 8, 1, 4))
+    # math's asin/atan2 (the C library's, as the task's), not numpy's (SIMD kernels that may round otherwise);
+    # the clip and the negation are exact in numpy.
     out = np.empty((len(mats), 3))
-    out[:, 0] = [math.asin(max(-1.0, min(1.0, v))) for v in m21]
-    out[:, 1] = [math.atan2(-a, b) for a, b in zip(m20, m22)]
-    out[:, 2] = [math.atan2(-a, b) for a, b in zip(m01, m11)]
+    out[:, 0] = list(map(math.asin, np.clip(mats[:, 7], -1.0, 1.0).tolist()))
+    out[:, 1] = list(map(math.atan2, (-mats[:, 6]).tolist(), mats[:, 8].tolist()))
+    out[:, 2] = list(map(math.atan2, (-mats[:, 1]).tolist(), mats[:, 4].tolist()))
     return out
 
 
@@ -343,13 +347,11 @@ class PushSimulator:
         site_pos, site_mat = _frame_rows(poses[..., :_POSE_WIDTH].reshape(n * steps, _POSE_WIDTH))
         body_pos, body_mat = _frame_rows(poses[..., _POSE_WIDTH:].reshape(n * steps, _POSE_WIDTH))
         qpos = picked[..., self._qpos_at: self._qpos_at + self._model.nq].reshape(n * steps, self._model.nq)
-        eff_ang = _euler_rows(site_mat).reshape(n, steps, 3)
-        flap_ang = _euler_rows(body_mat).reshape(n, steps, 3)
-        prev_e = np.broadcast_to(self._reset_angles[0], (n, 3))
-        prev_f = np.broadcast_to(self._reset_angles[1], (n, 3))
-        for k in range(steps):  # in time, as the task unwraps them
-            eff_ang[:, k] = prev_e = unwrap_angles(eff_ang[:, k], prev_e)
-            flap_ang[:, k] = prev_f = unwrap_angles(flap_ang[:, k], prev_f)
+        angles = np.concatenate([_euler_rows(site_mat), _euler_rows(body_mat)], -1).reshape(n, steps, 6)
+        prev = np.broadcast_to(np.concatenate(self._reset_angles), (n, 6))
+        for k in range(steps):  # in time, as the task unwraps them (elementwise: both frames at once)
+            angles[:, k] = prev = unwrap_angles(angles[:, k], prev)
+        eff_ang, flap_ang = angles[..., :3], angles[..., 3:]
         obs = {
             "effector_pose": np.concatenate([site_pos.reshape(n, steps, 3), eff_ang], -1).astype(np.float32),
             "polyflap_pose": np.concatenate([body_pos.reshape(n, steps, 3), flap_ang], -1).astype(np.float32),
@@ -386,8 +388,9 @@ class PushSimulator:
     ) -> TensorDict:
         """Simulate pushes: ``actions`` [N, 2] (:func:`curio.envs.actions_for`) to trajectories [N, 91].
 
-        Planning the next chunk and reading the previous one overlap the
-        current chunk's rollout (which releases the GIL).
+        Planning the next chunks and reading the previous one overlap the
+        current chunk's rollout (which releases the GIL). New pushes are
+        planned about 64 at a time (the first chunk alone), ahead of their rollouts.
 
         Args:
             actions: the pushes' actions [N, 2].
@@ -413,6 +416,8 @@ class PushSimulator:
                     raise ValueError(f"perturbations must match the pushes' start positions: one for position "
                                      f"{p.position} is given for a push from {action_to_command(a, self.start_positions)[0]}")
         chunks = list(torch.split(actions, self.chunk_size))
+        commands = [action_to_command(a, self.start_positions) for a in actions.numpy()]
+        size, ahead = self.chunk_size, max(1, _PLAN_AHEAD // self.chunk_size)
         pchunks = ([perturbations[i: i + self.chunk_size] for i in range(0, len(actions), self.chunk_size)]
                    if perturbations is not None else [None] * len(chunks))
         nstep = push_task.EPISODE_STEPS * self.substeps
@@ -423,7 +428,10 @@ class PushSimulator:
         bar = tqdm(total=len(actions), desc="pushes", unit="push", disable=not progress)
 
         def prepare(k: int):
-            plans = self.plans(chunks[k])
+            planner = self._task.planner
+            if k == 0 or (k - 1) % ahead == 0:  # chunk 0 alone (the rollout starts sooner), then `ahead` chunks at a time
+                planner.plan_many(commands[k * size: (k + 1 if k == 0 else k + ahead) * size])
+            plans = planner.plan_many(commands[k * size: (k + 1) * size])  # from the planner's cache
             return (plans, self.initial_states(plans, pchunks[k]), self.controls(plans),
                     self._models(pchunks[k], sensed=True))
 

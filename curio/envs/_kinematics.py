@@ -94,6 +94,8 @@ class DifferentialIK:
         self._site_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, self.site)
         jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.joints]
         self._qadr = np.array([m.jnt_qposadr[j] for j in jids])
+        contiguous = (np.diff(self._qadr) == 1).all()
+        self._qsel = slice(int(self._qadr[0]), int(self._qadr[-1]) + 1) if contiguous else self._qadr
         self._dadr = np.array([m.jnt_dofadr[j] for j in jids])
         self._low = m.jnt_range[jids, 0].copy()
         self._high = m.jnt_range[jids, 1].copy()
@@ -192,17 +194,26 @@ class DifferentialIK:
         pos = np.empty((n, 3))
         jacs = np.zeros((n, 3, m.nv))
         active = np.arange(n)
-        sid, qadr, dadr = self._site_id, self._qadr, self._dadr
+        sid = self._site_id
+        # Per-row views made once (MuJoCo's arrays are fixed buffers): the loop below then costs one
+        # copy in, three MuJoCo calls and one copy out per row, with no indexing by arrays.
+        contiguous = isinstance(self._qsel, slice)
+        qpos, qadr, site_xpos = d.qpos[self._qsel] if contiguous else None, self._qadr, d.site_xpos[sid]
+        q_rows, pos_rows, jac_rows = list(q), list(pos), list(jacs)
+        kinematics, com_pos, jac_site = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_jacSite
         for _ in range(iterations):
             if not len(active):
                 break
-            for i in active:
-                d.qpos[qadr] = q[i]
-                mujoco.mj_kinematics(m, d)
-                pos[i] = d.site_xpos[sid]
-                mujoco.mj_comPos(m, d)
-                mujoco.mj_jacSite(m, d, jacs[i], None, sid)
-            jac = jacs[active][:, :, dadr]  # [k, 3, 5]
+            for i in active.tolist():
+                if contiguous:
+                    qpos[:] = q_rows[i]
+                else:
+                    d.qpos[qadr] = q_rows[i]
+                kinematics(m, d)
+                pos_rows[i][:] = site_xpos
+                com_pos(m, d)
+                jac_site(m, d, jac_rows[i], None, sid)
+            jac = jacs[active][:, :, self._dadr]  # [k, 3, 5]
             err = targets[active] - pos[active]  # [k, 3]
             q_old = q[active]
             if len(active) >= _BATCH_ALGEBRA_ROWS:
