@@ -205,3 +205,84 @@ def test_pose_sensors_change_no_state_and_read_the_kinematics_poses():
     assert mujoco.MjModel.from_xml_string(_with_pose_sensors(xml)).nsensordata == 24
     with pytest.raises(ValueError, match="no <sensor> section"):
         _with_pose_sensors(_with_pose_sensors(xml))
+
+
+def _reference_solve_many(ik, targets: np.ndarray, q_init: np.ndarray, iterations: int) -> np.ndarray:
+    """DifferentialIK.solve_many as first written (indexing MuJoCo's arrays row by row), the reference of its bits."""
+    import mujoco
+
+    m, d = ik.model, mujoco.MjData(ik.model)
+    q = np.array(q_init, dtype=np.float64)
+    pos, jacs, active = np.empty((len(q), 3)), np.zeros((len(q), 3, m.nv)), np.arange(len(q))
+    for _ in range(iterations):
+        if not len(active):
+            break
+        for i in active:
+            d.qpos[ik._qadr] = q[i]
+            mujoco.mj_kinematics(m, d)
+            pos[i] = d.site_xpos[ik._site_id]
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_jacSite(m, d, jacs[i], None, ik._site_id)
+        jac, err, q_old = jacs[active][:, :, ik._dadr], targets[active] - pos[active], q[active]
+        if len(active) >= 6:
+            q_new = ik._dls_steps(jac, err, q_old)
+        else:
+            q_new = np.array([ik._dls_step(jac[r].tolist(), err[r].tolist(), q_old[r].tolist()) for r in range(len(active))])
+        q[active] = q_new
+        active = active[~(np.abs(q_new - q_old).max(axis=1) < 1e-7)]
+    return q
+
+
+def test_plans_equal_the_reference_ik_on_a_grid_of_commands():
+    """Every start position, whole and fractional degrees, in groups of several sizes: the planner's
+    servo targets are those of the reference IK loop, bit for bit."""
+    from curio.envs.push import PUSH_LENGTH, PUSH_STEPS, PushPlanner, load
+    from curio.envs._commands import push_direction
+
+    env = load()
+    commands = [(p, t) for p in range(1, 19) for t in (60.0, 77.0, 90.0, 119.5)]
+    planner = PushPlanner(env.physics.model.ptr, SceneSpec())
+    plans = planner.plan_many(commands[:5]) + planner.plan_many(commands[5:])  # 5 rows: the Python-float algebra
+    ik = planner.ik
+    for group in (slice(0, 5), slice(5, None)):
+        cmds = commands[group]
+        start_q = np.stack([planner.start(p)[0] for p, _ in cmds])
+        start_xyz = np.stack([planner.start(p)[1][:3] for p, _ in cmds])
+        direction = np.stack([push_direction(p, t, planner.scene.polyflap) for p, t in cmds])
+        q = start_q[:, :5]
+        for k in range(1, PUSH_STEPS + 1):
+            q = _reference_solve_many(ik, start_xyz + PUSH_LENGTH * (k / PUSH_STEPS) * direction, q, 4)
+            for plan, row in zip(plans[group], q):
+                assert np.array_equal(plan.joint_targets[k, :5], row), (plan.position, plan.theta_deg, k)
+    assert all(np.array_equal(p.joint_targets[0], planner.start(p.position)[0]) for p in plans)
+
+
+def test_ik_with_joints_out_of_model_order_solves_the_same():
+    """DifferentialIK's joints need not be contiguous in qpos (another path through the row loop)."""
+    from curio.envs._kinematics import DifferentialIK
+    from curio.envs.push import load
+
+    model = load().physics.model.ptr
+    joints = ("j2_shoulder", "j1_base_yaw", "j3_elbow", "j4_wrist_pitch", "j5_wrist_roll")
+    ik = DifferentialIK(model, joints=joints)
+    assert not isinstance(ik._qsel, slice)
+    q0 = np.array([[0.4, 0.7, 1.2, 1.4, 0.0]] * 8) + np.linspace(0, 0.1, 8)[:, None]
+    targets = np.stack([ik.site_pose(q)[0] for q in q0]) + [0.0, 0.01, -0.01]
+    q = ik.solve_many(targets, q0, iterations=4)
+    assert np.array_equal(q, _reference_solve_many(ik, targets, q0, 4))
+    assert np.abs(np.stack([ik.site_pose(r)[0] for r in q]) - targets).max() < 1e-4
+
+
+def test_planning_ahead_in_groups_does_not_change_the_pushes(monkeypatch):
+    """Pushes planned a few chunks ahead (here groups of 4 pushes across chunks of 2) equal those
+    planned chunk by chunk in one rollout call, and every push's plan is its own command's."""
+    from curio.envs import _batch
+
+    actions = actions_for(*sample_commands(9, seed=21, whole_degrees=False))
+    with PushSimulator(nthread=2, chunk_size=9) as sim:
+        one = sim.rollout(actions)
+    monkeypatch.setattr(_batch, "_PLAN_AHEAD", 4)
+    with PushSimulator(nthread=2, chunk_size=2) as sim:
+        grouped = sim.rollout(actions)
+        assert len(sim._task.planner._plans) == 9
+    _assert_identical(one, grouped)
