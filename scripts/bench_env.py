@@ -16,7 +16,11 @@ all the planning a new dataset needs. ``collect_pushes_ray`` runs the pushes
 as Ray tasks on a local Ray instance with as many CPUs as this machine has
 cores (``--ray``; the instance's start is not timed). Optionally
 (``--collect N``) it also times one ``collect_dataset(N)`` (whole-degree
-commands, plans cached by nothing before it).
+commands, plans cached by nothing before it, the simulator built inside the
+timed call) and prints its CPU time per push by phase (planning, setup,
+reading, assembling, the rollout threads' physics): CPU times, unlike wall
+times, barely move when other processes share the cores, so the Python share
+of the work is the figure to compare between busy machines.
 
     python scripts/bench_env.py --pushes 40 --batch-pushes 160 --out runs/bench_env.json
 """
@@ -161,19 +165,35 @@ def run(cfg: BenchConfig) -> dict:
         summary["batch"] = run_batch(cfg)
     if cfg.collect:
         clear_simulators()
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         collect_dataset(cfg.collect, seed=cfg.seed, progress=False)
-        seconds = time.perf_counter() - t
-        summary["collect_dataset"] = {"pushes": cfg.collect, "seconds": seconds, "pushes_per_s": cfg.collect / seconds}
+        seconds, cpu = time.perf_counter() - t, time.process_time() - cpu
+        summary["collect_dataset"] = {"pushes": cfg.collect, "seconds": seconds, "pushes_per_s": cfg.collect / seconds,
+                                      "profile_ms_per_push": _profile(cfg.collect, cpu)}
         line = f"collect_dataset: {cfg.collect} pushes on all cores in {seconds:.1f} s ({cfg.collect / seconds:.1f} pushes/s)"
         if "batch" in summary:
             ceiling = summary["batch"][f"physics_ceiling_{os.cpu_count() or 1}"]["pushes_per_s"]
             summary["collect_dataset"]["ratio_to_ceiling"] = cfg.collect / seconds / ceiling
             line += f", {cfg.collect / seconds / ceiling:.3f} of the physics-only ceiling"
         print(line)
+        prof = summary["collect_dataset"]["profile_ms_per_push"]
+        print("collect_dataset's CPU per push (ms; CPU time, so robust to other processes' load): "
+              + ", ".join(f"{k} {v:.2f}" for k, v in prof.items() if k != "python_share")
+              + f"; Python work / rollout threads' work {prof['python_share']:.3f}")
     if cfg.out:
         atomic_write_json(cfg.out, summary)
     return summary
+
+
+def _profile(n: int, process_cpu: float) -> dict[str, float]:
+    """CPU ms per push of the collect_dataset call just made, by phase (its simulators' counters)."""
+    from curio.envs._batch import _SIMULATORS
+
+    total = {k: sum(sim.cpu_seconds[k] for sim in _SIMULATORS) for k in ("plan", "setup", "read", "assemble", "rollout")}
+    prof = {k: 1000 * v / n for k, v in total.items()}
+    prof["other"] = 1000 * process_cpu / n - sum(prof.values())  # the simulator's construction, sampling, threads' waits
+    prof["python_share"] = (prof["plan"] + prof["setup"] + prof["read"] + prof["assemble"]) / prof["rollout"]
+    return prof
 
 
 def run_per_step(cfg: BenchConfig) -> dict:

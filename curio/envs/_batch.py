@@ -39,6 +39,7 @@ import concurrent.futures
 import copy
 import functools
 import math
+import time
 from collections.abc import Sequence
 
 import mujoco
@@ -99,6 +100,15 @@ def _euler_rows(mats: np.ndarray) -> np.ndarray:
     out[:, 1] = list(map(math.atan2, (-mats[:, 6]).tolist(), mats[:, 8].tolist()))
     out[:, 2] = list(map(math.atan2, (-mats[:, 1]).tolist(), mats[:, 4].tolist()))
     return out
+
+
+class _Diverged(RuntimeError):
+    """MuJoCo warned during some pushes of a rollout (``pushes``: their indices in it)."""
+
+    def __init__(self, pushes: list[int], offset: int = 0) -> None:
+        self.pushes = [offset + i for i in pushes]
+        super().__init__(f"MuJoCo raised a warning during pushes {self.pushes} of this batch; their physics "
+                         "diverged (the TorchRL environment would raise PhysicsError)")
 
 
 def _check_actions(actions) -> torch.Tensor:
@@ -168,11 +178,12 @@ class PushSimulator:
         self._sensed = mujoco.MjModel.from_xml_string(_with_pose_sensors(push_task.get_model_and_assets(self.scene)[0]))
         if (mujoco.mj_stateSize(self._sensed, _FULL), self._sensed.nsensordata) != (self._nstate, 2 * _POSE_WIDTH):
             raise RuntimeError("the scene with pose sensors compiled to another state size")
-        self._pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        self._pool: mujoco.rollout.Rollout | None = None  # simulate()'s pool of nthread threads, made on first use
         self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
-        self._sensed_datas = [mujoco.MjData(self._sensed) for _ in range(self.nthread)]
+        # The batch path's streams: one rollout on each of nthread threads at a time (see rollout()).
+        self._streams = [(mujoco.rollout.Rollout(nthread=0), [mujoco.MjData(self._sensed)]) for _ in range(self.nthread)]
         self._scratch = mujoco.MjData(m)
-        self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="curio-rollout")
+        self._executor = concurrent.futures.ThreadPoolExecutor(self.nthread, thread_name_prefix="curio-rollout")
         ids = self._physics._lookup()
         self._site, self._body, self._arm_qpos = ids["site"], ids["body"], ids["arm_qpos"]
         self._rest = self._task.rest_state
@@ -185,6 +196,10 @@ class PushSimulator:
         flap = np.concatenate([d.xpos[self._body], _euler_rows(d.xmat[self._body][None])[0]])
         self._reset_angles = (eff[3:], flap[3:])
         self._closed = False
+        self.cpu_seconds: dict[str, float] = dict.fromkeys(("plan", "setup", "rollout", "read", "assemble", "pushes"), 0.0)
+        """CPU seconds :meth:`rollout` has spent since construction, by phase (a benchmark's profile, robust to
+        other processes' load): ``plan`` (the planner), ``setup`` (initial states, controls), ``rollout`` (the
+        rollout threads' own CPU time), ``read`` (the poses), ``assemble`` (the TensorDict); ``pushes``: how many."""
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -192,7 +207,10 @@ class PushSimulator:
         if not self._closed:
             self._closed = True
             self._executor.shutdown(wait=True)
-            self._pool.close()
+            for pool, _ in self._streams:
+                pool.close()
+            if self._pool is not None:
+                self._pool.close()
 
     def __enter__(self) -> PushSimulator:
         return self
@@ -286,18 +304,22 @@ class PushSimulator:
         if state is None or state.shape[0] < n:
             state = np.empty((n, nstep, self._nstate))
         out = state[:n]
+        if self._pool is None:
+            self._pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
         self._pool.rollout(self._model if models is None else models, self._datas, state0, control, state=out)
         return out
 
     def _simulate_sensed(
-        self, state0: np.ndarray, control: np.ndarray, buffers: tuple[np.ndarray, np.ndarray],
+        self, stream: int, state0: np.ndarray, control: np.ndarray, buffers: tuple[np.ndarray, np.ndarray],
         models: mujoco.MjModel | Sequence[mujoco.MjModel],
     ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`simulate` on the model with the pose sensors (``models`` from ``_models(..., sensed=True)``):
-        the states and the sensors' readings after every substep, into ``buffers`` (states, sensordata)."""
+        """:meth:`simulate` on the model with the pose sensors (``models`` from ``_models(..., sensed=True)``),
+        on the calling thread with stream ``stream``'s MjData: the states and the sensors' readings after
+        every substep, into ``buffers`` (states, sensordata)."""
         n = control.shape[0]
         state, sensordata = buffers[0][:n], buffers[1][:n]
-        self._pool.rollout(models, self._sensed_datas, state0, control, state=state, sensordata=sensordata)
+        pool, datas = self._streams[stream]
+        pool.rollout(models, datas, state0, control, state=state, sensordata=sensordata)
         return state, sensordata
 
     def _poses_of_states(self, states: np.ndarray) -> np.ndarray:
@@ -333,8 +355,7 @@ class PushSimulator:
         # mujoco.rollout stops a rollout whose warning counters rose and repeats its last state: time stops.
         stalled = np.nonzero(states[:n, -1, 0] <= states[:n, -2, 0])[0]
         if len(stalled):
-            raise RuntimeError(f"MuJoCo raised a warning during pushes {stalled.tolist()} of this batch; "
-                               "their physics diverged (the TorchRL environment would raise PhysicsError)")
+            raise _Diverged(stalled.tolist())
         if sensordata is None:
             poses = self._poses_of_states(picked.reshape(n * steps, self._nstate)).reshape(n, steps, -1)
         else:
@@ -415,42 +436,83 @@ class PushSimulator:
                 if p.position != action_to_command(a, self.start_positions)[0]:
                     raise ValueError(f"perturbations must match the pushes' start positions: one for position "
                                      f"{p.position} is given for a push from {action_to_command(a, self.start_positions)[0]}")
-        chunks = list(torch.split(actions, self.chunk_size))
+        n = len(actions)
         commands = [action_to_command(a, self.start_positions) for a in actions.numpy()]
-        size, ahead = self.chunk_size, max(1, _PLAN_AHEAD // self.chunk_size)
-        pchunks = ([perturbations[i: i + self.chunk_size] for i in range(0, len(actions), self.chunk_size)]
-                   if perturbations is not None else [None] * len(chunks))
+        size = -(-self.chunk_size // self.nthread)  # pushes per rollout call; each thread runs one call at a time
+        units = [(lo, min(lo + size, n)) for lo in range(0, n, size)]
+        ahead = max(1, _PLAN_AHEAD // size)  # units planned together
         nstep = push_task.EPISODE_STEPS * self.substeps
-        rows = min(self.chunk_size, len(actions))
+        rows = min(size, n)
         buffers = [(np.empty((rows, nstep, self._nstate)), np.empty((rows, nstep, self._sensed.nsensordata)))
-                   for _ in range(min(2, len(chunks)))]
-        results: list[dict[str, np.ndarray]] = []
-        bar = tqdm(total=len(actions), desc="pushes", unit="push", disable=not progress)
+                   for _ in range(min(self.nthread + 1, len(units)))]  # one spare: a thread never waits for a read
+        results: list[dict[str, np.ndarray] | None] = [None] * len(units)
+        bar = tqdm(total=n, desc="pushes", unit="push", disable=not progress)
+        planner = self._task.planner
+
+        cpu = self.cpu_seconds
 
         def prepare(k: int):
-            planner = self._task.planner
-            if k == 0 or (k - 1) % ahead == 0:  # chunk 0 alone (the rollout starts sooner), then `ahead` chunks at a time
-                planner.plan_many(commands[k * size: (k + 1 if k == 0 else k + ahead) * size])
-            plans = planner.plan_many(commands[k * size: (k + 1) * size])  # from the planner's cache
-            return (plans, self.initial_states(plans, pchunks[k]), self.controls(plans),
-                    self._models(pchunks[k], sensed=True))
+            lo, hi = units[k]
+            t = time.thread_time()
+            if k == 0 or (k - 1) % ahead == 0:  # unit 0 alone (the rollouts start sooner), then `ahead` units at a time
+                planner.plan_many(commands[lo: units[min(k + (1 if k == 0 else ahead), len(units)) - 1][1]])
+            plans = planner.plan_many(commands[lo:hi])  # from the planner's cache
+            t, cpu["plan"] = time.thread_time(), cpu["plan"] + time.thread_time() - t
+            pert = perturbations[lo:hi] if perturbations is not None else None
+            out = plans, self.initial_states(plans, pert), self.controls(plans), self._models(pert, sensed=True)
+            cpu["setup"] += time.thread_time() - t
+            return out
 
+        def simulate(*args):
+            t = time.thread_time()
+            return self._simulate_sensed(*args), time.thread_time() - t
+
+        running: dict[concurrent.futures.Future, tuple[int, int, int, list]] = {}
+        free_streams, free_buffers = list(range(self.nthread)), list(range(len(buffers)))
+        pipe = {"next": 0, "ready": None}  # the next unit to start, and its prepared inputs
+
+        def launch() -> None:
+            """Start the prepared units on the idle threads, preparing the next one after each (overlapping them)."""
+            while pipe["ready"] is not None and free_streams and free_buffers:
+                k, (plans, state0, ctrl, models) = pipe["next"], pipe["ready"]
+                stream, b = free_streams.pop(), free_buffers.pop()
+                running[self._executor.submit(simulate, stream, state0, ctrl, buffers[b], models)] = (
+                    k, stream, b, plans)
+                pipe["next"] = k + 1
+                pipe["ready"] = prepare(k + 1) if k + 1 < len(units) else None
+
+        # Each of the nthread threads runs one rollout call (size pushes) after another, not one call spread over
+        # all threads: a call ends with its slowest push, and pushes differ 3x in cost (contacts), so a shared call
+        # leaves threads idle at its end; here a thread idles only at the end of the whole batch.
         try:
-            plans, state0, ctrl, models = prepare(0)
-            running = self._executor.submit(self._simulate_sensed, state0, ctrl, buffers[0], models)
-            for k in range(1, len(chunks) + 1):
-                nxt = prepare(k) if k < len(chunks) else None  # overlaps rollout k - 1
-                states, sensordata = running.result()
-                done_plans = plans
-                if nxt is not None:
-                    plans, state0, ctrl, models = nxt
-                    running = self._executor.submit(self._simulate_sensed, state0, ctrl, buffers[k % 2], models)
-                results.append(self.read(done_plans, states, sensordata))  # overlaps rollout k
-                bar.update(len(done_plans))
+            pipe["ready"] = prepare(0)
+            launch()
+            while running:
+                done, _ = concurrent.futures.wait(running, return_when=concurrent.futures.FIRST_COMPLETED)
+                finished = sorted((running.pop(f), f) for f in done)
+                free_streams.extend(info[1] for info, _ in finished)
+                launch()  # the idle threads first (a spare buffer is free), then read
+                for (k, _, b, plans), f in finished:
+                    outputs, seconds = f.result()
+                    cpu["rollout"] += seconds
+                    t = time.thread_time()
+                    try:
+                        results[k] = self.read(plans, *outputs)  # overlaps the running rollouts
+                    except _Diverged as e:
+                        raise _Diverged(e.pushes, offset=units[k][0]) from None
+                    cpu["read"] += time.thread_time() - t
+                    cpu["pushes"] += len(plans)
+                    free_buffers.append(b)
+                    bar.update(len(plans))
+                launch()
         finally:
+            concurrent.futures.wait(running)  # no rollout is left writing into this call's buffers
             bar.close()
+        t = time.thread_time()
         obs = {key: np.concatenate([r[key] for r in results]) for key in _OBS_KEYS}
-        return self._trajectories(actions, obs)
+        out = self._trajectories(actions, obs)
+        cpu["assemble"] += time.thread_time() - t
+        return out
 
 
 _SIMULATORS: list[PushSimulator] = []

@@ -188,7 +188,7 @@ def test_pose_sensors_change_no_state_and_read_the_kinematics_poses():
         plain = sim.simulate(state0, control)
         nstep = control.shape[1]
         buffers = (np.empty((3, nstep, plain.shape[-1])), np.empty((3, nstep, 24)))
-        states, sensordata = sim._simulate_sensed(state0, control, buffers, sim._models(None, sensed=True))
+        states, sensordata = sim._simulate_sensed(0, state0, control, buffers, sim._models(None, sensed=True))
         assert np.array_equal(states, plain)
         # sensordata of substep t describes the state after substep t - 1 (sensors come before integration)
         for t in (1, 2, sim.substeps, nstep - 1):
@@ -286,3 +286,25 @@ def test_planning_ahead_in_groups_does_not_change_the_pushes(monkeypatch):
         grouped = sim.rollout(actions)
         assert len(sim._task.planner._plans) == 9
     _assert_identical(one, grouped)
+
+
+def test_a_push_whose_physics_diverges_is_reported_by_its_index_and_the_simulator_goes_on(monkeypatch):
+    """A push MuJoCo warns about (here: started with an absurd arm velocity) stops the rollout with an
+    error naming it among all the pushes; the other threads' rollouts are waited for, and the simulator
+    then simulates the same pushes as before."""
+    actions = actions_for([17, 5, 9, 12, 3], [90.0, 90.0, 70.0, 100.0, 80.0])
+    with PushSimulator(nthread=2, chunk_size=2) as sim:  # rollout calls of one push each
+        good = sim.rollout(actions)
+        honest = sim.initial_states
+
+        def hostile(plans, perturbations=None):
+            out = honest(plans, perturbations)
+            if any(p.position == 12 for p in plans):
+                out[:, 1 + sim._model.nq] = 1e12  # the first joint's velocity: MuJoCo's bad-qvel warning
+            return out
+
+        monkeypatch.setattr(sim, "initial_states", hostile)
+        with pytest.raises(RuntimeError, match=r"pushes \[3\] of this batch"):
+            sim.rollout(actions)
+        monkeypatch.undo()
+        _assert_identical(good, sim.rollout(actions))

@@ -26,3 +26,9 @@ def test_bench_env_batch_rows(tmp_path):
     assert all(r["pushes_per_s"] > 0 and r["ratio_to_ceiling"] > 0 for r in rows.values())
     assert summary["collect_dataset"]["pushes"] == 2 and summary["collect_dataset"]["ratio_to_ceiling"] > 0
     assert "collect_pushes_local" in proc.stdout and "of the physics-only ceiling" in proc.stdout
+    prof = summary["collect_dataset"]["profile_ms_per_push"]
+    assert {"plan", "setup", "read", "assemble", "rollout", "other", "python_share"} <= set(prof)
+    # 2 new pushes: each planned, each simulated (about 1,800 physics steps: milliseconds of CPU at least)
+    assert prof["plan"] > 0 and prof["read"] > 0 and prof["rollout"] > 1.0
+    assert prof["python_share"] == (prof["plan"] + prof["setup"] + prof["read"] + prof["assemble"]) / prof["rollout"]
+    assert "Python work / rollout threads' work" in proc.stdout
