@@ -411,7 +411,7 @@ class PushSimulator:
 
         Planning the next chunks and reading the previous one overlap the
         current chunk's rollout (which releases the GIL). New pushes are
-        planned about 64 at a time (the first chunk alone), ahead of their rollouts.
+        planned about 64 at a time (each thread's first call alone), ahead of their rollouts.
 
         Args:
             actions: the pushes' actions [N, 2].
@@ -454,8 +454,9 @@ class PushSimulator:
         def prepare(k: int):
             lo, hi = units[k]
             t = time.thread_time()
-            if k == 0 or (k - 1) % ahead == 0:  # unit 0 alone (the rollouts start sooner), then `ahead` units at a time
-                planner.plan_many(commands[lo: units[min(k + (1 if k == 0 else ahead), len(units)) - 1][1]])
+            # The first unit of each thread alone (every thread starts as soon as it can), then `ahead` units at a time.
+            if k < self.nthread or (k - self.nthread) % ahead == 0:
+                planner.plan_many(commands[lo: units[min(k + (1 if k < self.nthread else ahead), len(units)) - 1][1]])
             plans = planner.plan_many(commands[lo:hi])  # from the planner's cache
             t, cpu["plan"] = time.thread_time(), cpu["plan"] + time.thread_time() - t
             pert = perturbations[lo:hi] if perturbations is not None else None
