@@ -17,7 +17,9 @@ as Ray tasks on a local Ray instance with as many CPUs as this machine has
 cores (``--ray``; the instance's start is not timed). Optionally
 (``--collect N``) it also times one ``collect_dataset(N)`` (whole-degree
 commands, plans cached by nothing before it, the simulator built inside the
-timed call) and prints its CPU time per push by phase (planning, setup,
+timed call; run before the Ray row, with the ceiling on all cores timed again
+after it, ``physics_ceiling_N_again``, to show how far the machine's load
+drifted) and prints its CPU time per push by phase (planning, setup,
 reading, assembling, the rollout threads' physics): CPU times, unlike wall
 times, barely move when other processes share the cores, so the Python share
 of the work is the figure to compare between busy machines.
@@ -110,8 +112,25 @@ def _fresh_commands(n: int, seed: int) -> tuple[list[int], list[float]]:
     return sample_commands(n, seed=seed, whole_degrees=False)
 
 
-def run_batch(cfg: BenchConfig) -> dict:
-    """The batch path, collect_pushes (local and Ray) and the physics-only ceiling, on the same cores."""
+def time_collect(cfg: BenchConfig) -> dict:
+    """One cold ``collect_dataset(cfg.collect)``: its simulator built and every plan made inside the timed call."""
+    clear_simulators()
+    t, cpu = time.perf_counter(), time.process_time()
+    collect_dataset(cfg.collect, seed=cfg.seed, progress=False)
+    seconds, cpu = time.perf_counter() - t, time.process_time() - cpu
+    out = {"pushes": cfg.collect, "seconds": seconds, "pushes_per_s": cfg.collect / seconds,
+           "profile_ms_per_push": _profile(cfg.collect, cpu)}
+    clear_simulators()
+    return out
+
+
+def run_batch(cfg: BenchConfig) -> tuple[dict, dict | None]:
+    """The batch path, collect_pushes (local and Ray), collect_dataset and the physics-only ceiling, on the same cores.
+
+    ``collect_dataset`` (``cfg.collect``) runs before the Ray row (no Ray process is about), and the
+    ceiling on all cores is timed again after it: the two ceilings' difference shows how much the
+    machine's load moved during the run.
+    """
     n, cores = cfg.batch_pushes, os.cpu_count() or 1
     results: dict[str, dict] = {}
 
@@ -131,6 +150,8 @@ def run_batch(cfg: BenchConfig) -> dict:
                 return sim.simulate(state0, control, out)
 
             record(f"physics_ceiling_{threads}", _best(ceiling, cfg.repeats))
+            if threads == cores:
+                ceiling_inputs = (state0, control, out)
             del out
             record(f"batch_{threads}", _best_fresh(sim.rollout, fresh_actions, cfg.repeats))
     clear_simulators()
@@ -139,6 +160,12 @@ def run_batch(cfg: BenchConfig) -> dict:
         return _fresh_commands(n, 20_000 + 100 * cfg.seed + k)
 
     record("collect_pushes_local", _best_fresh(lambda c: collect_pushes(*c, progress=False), local, cfg.repeats))
+    collect = None
+    if cfg.collect:
+        collect = time_collect(cfg)
+        with PushSimulator(nthread=cores) as sim:
+            record(f"physics_ceiling_{cores}_again", _best(lambda: sim.simulate(*ceiling_inputs), cfg.repeats))
+        del ceiling_inputs
     if cfg.ray and ray_available():
         with RayEngine(num_cpus=cores) as engine:
             record("collect_pushes_ray", _best_fresh(lambda c: collect_pushes(*c, engine=engine, progress=False),
@@ -152,7 +179,9 @@ def run_batch(cfg: BenchConfig) -> dict:
     print(f"{'variant':<24}{'pushes/s':>10}{'/ ceiling':>11}")
     for name, r in results.items():
         print(f"{name:<24}{r['pushes_per_s']:>10.1f}{r['ratio_to_ceiling']:>11.3f}")
-    return results
+    if collect is not None:
+        collect["ratio_to_ceiling"] = collect["pushes_per_s"] / ceiling
+    return results, collect
 
 
 def run(cfg: BenchConfig) -> dict:
@@ -160,23 +189,20 @@ def run(cfg: BenchConfig) -> dict:
     summary: dict = {"cores": os.cpu_count(), "physics_timestep": load().physics.model.opt.timestep}
     if cfg.per_step:
         summary.update(run_per_step(cfg))
+    collect = None
     if cfg.batch_pushes:
         summary["batch_pushes"] = cfg.batch_pushes
-        summary["batch"] = run_batch(cfg)
-    if cfg.collect:
-        clear_simulators()
-        t, cpu = time.perf_counter(), time.process_time()
-        collect_dataset(cfg.collect, seed=cfg.seed, progress=False)
-        seconds, cpu = time.perf_counter() - t, time.process_time() - cpu
-        summary["collect_dataset"] = {"pushes": cfg.collect, "seconds": seconds, "pushes_per_s": cfg.collect / seconds,
-                                      "profile_ms_per_push": _profile(cfg.collect, cpu)}
-        line = f"collect_dataset: {cfg.collect} pushes on all cores in {seconds:.1f} s ({cfg.collect / seconds:.1f} pushes/s)"
-        if "batch" in summary:
-            ceiling = summary["batch"][f"physics_ceiling_{os.cpu_count() or 1}"]["pushes_per_s"]
-            summary["collect_dataset"]["ratio_to_ceiling"] = cfg.collect / seconds / ceiling
-            line += f", {cfg.collect / seconds / ceiling:.3f} of the physics-only ceiling"
+        summary["batch"], collect = run_batch(cfg)
+    elif cfg.collect:
+        collect = time_collect(cfg)
+    if collect is not None:
+        summary["collect_dataset"] = collect
+        line = (f"collect_dataset: {cfg.collect} pushes on all cores, cold, in {collect['seconds']:.1f} s "
+                f"({collect['pushes_per_s']:.1f} pushes/s)")
+        if "ratio_to_ceiling" in collect:
+            line += f", {collect['ratio_to_ceiling']:.3f} of the physics-only ceiling"
         print(line)
-        prof = summary["collect_dataset"]["profile_ms_per_push"]
+        prof = collect["profile_ms_per_push"]
         print("collect_dataset's CPU per push (ms; CPU time, so robust to other processes' load): "
               + ", ".join(f"{k} {v:.2f}" for k, v in prof.items() if k != "python_share")
               + f"; Python work / rollout threads' work {prof['python_share']:.3f}")

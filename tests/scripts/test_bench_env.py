@@ -21,7 +21,8 @@ def test_bench_env_batch_rows(tmp_path):
     summary = json.loads(out.read_text())
     cores = os.cpu_count() or 1
     rows = summary["batch"]
-    assert {f"physics_ceiling_{cores}", f"batch_{cores}", "physics_ceiling_1", "batch_1", "collect_pushes_local"} <= set(rows)
+    assert {f"physics_ceiling_{cores}", f"batch_{cores}", "physics_ceiling_1", "batch_1", "collect_pushes_local",
+            f"physics_ceiling_{cores}_again"} <= set(rows)
     assert rows[f"physics_ceiling_{cores}"]["ratio_to_ceiling"] == 1.0
     assert all(r["pushes_per_s"] > 0 and r["ratio_to_ceiling"] > 0 for r in rows.values())
     assert summary["collect_dataset"]["pushes"] == 2 and summary["collect_dataset"]["ratio_to_ceiling"] > 0
