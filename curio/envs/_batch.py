@@ -2,8 +2,9 @@
 
 A push's servo targets are planned before it starts
 (:attr:`curio.envs.push.PushPlan.joint_targets`), so its physics is open loop:
-:class:`PushSimulator` hands many pushes at once to ``mujoco.rollout``'s
-persistent thread pool (``mujoco.rollout.Rollout(nthread=...)``), each from
+:class:`PushSimulator` hands many pushes at once to ``mujoco.rollout``
+(``nthread`` persistent threads, each running one ``mujoco.rollout.Rollout``
+call of a few pushes after another, the GIL released), each from
 the full physics state the environment's first step sets up (the arm at the
 command's start pose, the polyflap at rest) with each step's targets held for
 the control step's physics substeps, and reads the poses at 30 Hz from what
@@ -134,16 +135,19 @@ def _positive_int(value, name: str) -> int:
 
 
 class PushSimulator:
-    """Simulates many pushes at once with ``mujoco.rollout`` (persistent thread pool).
+    """Simulates many pushes at once with ``mujoco.rollout`` on persistent threads.
 
     Args:
         start_positions: the allowed start positions, as in :func:`curio.envs.make_push_env`
             (the action's first entry picks among them; default all 18).
         scene: the scene (default: the original's).
-        nthread: threads of MuJoCo's rollout pool (1: the rollout runs on one
-            thread beside the Python one that plans and reads).
-        chunk_size: pushes per rollout call (memory: about ``chunk_size * 91 *
-            substeps * 26 * 8`` bytes, twice, e.g. 12 MB for 16 pushes at 1/600 s).
+        nthread: rollout threads (1: the rollout runs on one thread beside
+            the Python one that plans and reads).
+        chunk_size: pushes simulated at once: each thread runs rollout calls
+            of ``ceil(chunk_size / nthread)`` pushes one after another
+            (memory: about ``(chunk_size + chunk_size / nthread) * 91 * substeps
+            * (26 + 24) * 8`` bytes, the states and the pose sensors' readings of
+            every substep, e.g. 17 MB for 16 pushes on 2 threads at 1/600 s).
 
     Examples:
         >>> from curio.envs import PushSimulator, actions_for, classify_outcomes
