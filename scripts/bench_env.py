@@ -85,14 +85,18 @@ class BenchConfig:
     out: str = "runs/bench_env.json"
 
 
-def _best(fn, repeats: int) -> float:
+def _best(fn, repeats: int, cpu: list | None = None) -> float:
+    """Best wall time of ``fn()`` over repetitions (after a warm-up); ``cpu`` gets the process CPU time of that repetition."""
     fn()  # warm-up: plans cached, workers started
     times = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
+        times.append((time.perf_counter() - t, time.process_time() - c))
+    best = min(times)
+    if cpu is not None:
+        cpu.append(best[1])
+    return best[0]
 
 
 def _best_fresh(fn, make_input, repeats: int) -> float:
@@ -149,7 +153,9 @@ def run_batch(cfg: BenchConfig) -> tuple[dict, dict | None]:
             def ceiling(out=out):
                 return sim.simulate(state0, control, out)
 
-            record(f"physics_ceiling_{threads}", _best(ceiling, cfg.repeats))
+            cpu: list[float] = []
+            record(f"physics_ceiling_{threads}", _best(ceiling, cfg.repeats, cpu))
+            results[f"physics_ceiling_{threads}"]["cpu_ms_per_push"] = 1000 * cpu[0] / n
             if threads == cores:
                 ceiling_inputs = (state0, control, out)
             del out
@@ -181,6 +187,7 @@ def run_batch(cfg: BenchConfig) -> tuple[dict, dict | None]:
         print(f"{name:<24}{r['pushes_per_s']:>10.1f}{r['ratio_to_ceiling']:>11.3f}")
     if collect is not None:
         collect["ratio_to_ceiling"] = collect["pushes_per_s"] / ceiling
+        collect["ceiling_cpu_ms_per_push"] = results[f"physics_ceiling_{cores}"]["cpu_ms_per_push"]
     return results, collect
 
 
@@ -206,6 +213,9 @@ def run(cfg: BenchConfig) -> dict:
         print("collect_dataset's CPU per push (ms; CPU time, so robust to other processes' load): "
               + ", ".join(f"{k} {v:.2f}" for k, v in prof.items() if k != "python_share")
               + f"; Python work / rollout threads' work {prof['python_share']:.3f}")
+        if "ceiling_cpu_ms_per_push" in collect:
+            print(f"the physics-only ceiling's CPU per push: {collect['ceiling_cpu_ms_per_push']:.2f} ms "
+                  "(against the rollout threads' above: what sharing the cores with Python costs the physics)")
     if cfg.out:
         atomic_write_json(cfg.out, summary)
     return summary
