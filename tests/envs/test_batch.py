@@ -64,9 +64,14 @@ def test_threads_and_chunks_do_not_change_the_result():
     one = rollout_pushes(actions, nthread=1, chunk_size=5)
     with PushSimulator(nthread=2, chunk_size=2) as sim:
         two = sim.rollout(actions)
+        plan_cpu = sim.cpu_seconds["plan"]
         again = sim.rollout(actions[3:])
+        cpu = dict(sim.cpu_seconds)
     _assert_identical(one, two)
     _assert_identical(one[3:], again)
+    # the profile counts every push and every phase; the second call planned nothing new (cached plans)
+    assert cpu["pushes"] == 7 and min(cpu[k] for k in ("plan", "setup", "rollout", "read", "assemble")) > 0
+    assert cpu["plan"] - plan_cpu < plan_cpu and cpu["rollout"] > cpu["read"]
 
 
 def test_physics_only_stage_gives_every_substep():
