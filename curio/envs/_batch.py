@@ -2,12 +2,16 @@
 
 A push's servo targets are planned before it starts
 (:attr:`curio.envs.push.PushPlan.joint_targets`), so its physics is open loop:
-:class:`PushSimulator` hands many pushes at once to ``mujoco.rollout``'s
-persistent thread pool (``mujoco.rollout.Rollout(nthread=...)``), each from
+:class:`PushSimulator` hands many pushes at once to ``mujoco.rollout``
+(``nthread`` persistent threads, each running one ``mujoco.rollout.Rollout``
+call of a few pushes after another, the GIL released), each from
 the full physics state the environment's first step sets up (the arm at the
 command's start pose, the polyflap at rest) with each step's targets held for
-the control step's physics substeps, and reads the poses at 30 Hz from the
-states it returns. The result is the TensorDict [N, 91] that
+the control step's physics substeps, and reads the poses at 30 Hz from what
+it returns: the states, and the readings of frame sensors added to the
+rollout's copy of the scene (the fingertip site's and the polyflap's position
+and rotation-matrix columns, copies of ``site_xpos``/``site_xmat`` and
+``xpos``/``xmat``), so that no Python runs per control step. The result is the TensorDict [N, 91] that
 ``make_push_env().rollout(91, HoldCommand(action))`` gives push by push: the
 same keys, dtypes and shapes and the same numbers, bit for bit (the same
 plans, the same ``mj_step`` sequence, the same kinematics and the same angle
@@ -36,6 +40,7 @@ import concurrent.futures
 import copy
 import functools
 import math
+import time
 from collections.abc import Sequence
 
 import mujoco
@@ -54,17 +59,57 @@ from curio.envs._scene import SceneSpec
 __all__ = ["PushSimulator", "rollout_pushes", "clear_simulators"]
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
+# New pushes planned together: the planner's batched IK costs numpy calls per step whatever the
+# number of rows, so planning several chunks at once (ahead of their rollouts) costs less per push.
+_PLAN_AHEAD = 64
 _OBS_KEYS = ("effector_pose", "polyflap_pose", "joint_angles", "motor_command", "effector_target")
+
+
+# The batch path's rollout model is the scene's with these sensors added: they copy the fingertip
+# site's and the polyflap body's position and rotation-matrix columns (``site_xpos``/``site_xmat``,
+# ``xpos``/``xmat``: objtype "xbody" is the body frame, "body" would be its inertial frame) into
+# ``sensordata``, so that ``mujoco.rollout`` returns the poses with the states. Position sensors
+# only read the kinematics ``mj_forward`` computes anyway: the physics is the same, bit for bit
+# (``tests/envs/test_batch.py`` checks the states with and without them).
+_POSE_SENSORS = (("site", "fingertip_site"), ("xbody", "polyflap"))
+_POSE_WIDTH = 12  # per frame: position (3), then the rotation matrix's x, y and z columns (3 each)
+
+
+def _with_pose_sensors(xml: str) -> str:
+    """The scene's MJCF with the pose sensors of :data:`_POSE_SENSORS` appended (the scene has none of its own)."""
+    if "<sensor" in xml or xml.count("</mujoco>") != 1:
+        raise ValueError("the scene's MJCF must have no <sensor> section and one </mujoco> (curio.envs._scene.build_mjcf's)")
+    lines = []
+    for objtype, name in _POSE_SENSORS:
+        for kind in ("framepos", "framexaxis", "frameyaxis", "framezaxis"):
+            lines.append(f'    <{kind} name="curio_{name}_{kind}" objtype="{objtype}" objname="{name}"/>')
+    return xml.replace("</mujoco>", "  <sensor>\n" + "\n".join(lines) + "\n  </sensor>\n</mujoco>")
+
+
+def _frame_rows(block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions [..., 3] and flat rotation matrices [..., 9] (MuJoCo's row-major ``xmat``) of pose blocks [..., 12]."""
+    cols = block[..., 3:12].reshape(*block.shape[:-1], 3, 3)  # [..., column, row]
+    return block[..., :3], np.swapaxes(cols, -1, -2).reshape(*block.shape[:-1], 9)
 
 
 def _euler_rows(mats: np.ndarray) -> np.ndarray:
     """:func:`curio.envs._kinematics.euler_from_matrix` of each row of ``mats`` [M, 9], the same float operations."""
-    m21, m20, m22, m01, m11 = (mats[:, i].tolist() for i in (7, 6, 8, 1, 4))
+    # math's asin/atan2 (the C library's, as the task's), not numpy's (SIMD kernels that may round otherwise);
+    # the clip and the negation are exact in numpy.
     out = np.empty((len(mats), 3))
-    out[:, 0] = [math.asin(max(-1.0, min(1.0, v))) for v in m21]
-    out[:, 1] = [math.atan2(-a, b) for a, b in zip(m20, m22)]
-    out[:, 2] = [math.atan2(-a, b) for a, b in zip(m01, m11)]
+    out[:, 0] = list(map(math.asin, np.clip(mats[:, 7], -1.0, 1.0).tolist()))
+    out[:, 1] = list(map(math.atan2, (-mats[:, 6]).tolist(), mats[:, 8].tolist()))
+    out[:, 2] = list(map(math.atan2, (-mats[:, 1]).tolist(), mats[:, 4].tolist()))
     return out
+
+
+class _Diverged(RuntimeError):
+    """MuJoCo warned during some pushes of a rollout (``pushes``: their indices in it)."""
+
+    def __init__(self, pushes: list[int], offset: int = 0) -> None:
+        self.pushes = [offset + i for i in pushes]
+        super().__init__(f"MuJoCo raised a warning during pushes {self.pushes} of this batch; their physics "
+                         "diverged (the TorchRL environment would raise PhysicsError)")
 
 
 def _check_actions(actions) -> torch.Tensor:
@@ -90,16 +135,19 @@ def _positive_int(value, name: str) -> int:
 
 
 class PushSimulator:
-    """Simulates many pushes at once with ``mujoco.rollout`` (persistent thread pool).
+    """Simulates many pushes at once with ``mujoco.rollout`` on persistent threads.
 
     Args:
         start_positions: the allowed start positions, as in :func:`curio.envs.make_push_env`
             (the action's first entry picks among them; default all 18).
         scene: the scene (default: the original's).
-        nthread: threads of MuJoCo's rollout pool (1: the rollout runs on one
-            thread beside the Python one that plans and reads).
-        chunk_size: pushes per rollout call (memory: about ``chunk_size * 91 *
-            substeps * 26 * 8`` bytes, twice, e.g. 12 MB for 16 pushes at 1/600 s).
+        nthread: rollout threads (1: the rollout runs on one thread beside
+            the Python one that plans and reads).
+        chunk_size: pushes simulated at once: each thread runs rollout calls
+            of ``ceil(chunk_size / nthread)`` pushes one after another
+            (memory: about ``(chunk_size + chunk_size / nthread) * 91 * substeps
+            * (26 + 24) * 8`` bytes, the states and the pose sensors' readings of
+            every substep, e.g. 17 MB for 16 pushes on 2 threads at 1/600 s).
 
     Examples:
         >>> from curio.envs import PushSimulator, actions_for, classify_outcomes
@@ -129,10 +177,17 @@ class PushSimulator:
         m = self._model
         self.substeps = round(push_task.CONTROL_TIMESTEP / m.opt.timestep)
         self._nstate = mujoco.mj_stateSize(m, _FULL)
-        self._pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        self._qpos_at = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)  # a full state is time, qpos, ...
+        # The batch path's model: the scene's with the pose sensors (the same physics, the poses recorded).
+        self._sensed = mujoco.MjModel.from_xml_string(_with_pose_sensors(push_task.get_model_and_assets(self.scene)[0]))
+        if (mujoco.mj_stateSize(self._sensed, _FULL), self._sensed.nsensordata) != (self._nstate, 2 * _POSE_WIDTH):
+            raise RuntimeError("the scene with pose sensors compiled to another state size")
+        self._pool: mujoco.rollout.Rollout | None = None  # simulate()'s pool of nthread threads, made on first use
         self._datas = [mujoco.MjData(m) for _ in range(self.nthread)]
+        # The batch path's streams: one rollout on each of nthread threads at a time (see rollout()).
+        self._streams = [(mujoco.rollout.Rollout(nthread=0), [mujoco.MjData(self._sensed)]) for _ in range(self.nthread)]
         self._scratch = mujoco.MjData(m)
-        self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="curio-rollout")
+        self._executor = concurrent.futures.ThreadPoolExecutor(self.nthread, thread_name_prefix="curio-rollout")
         ids = self._physics._lookup()
         self._site, self._body, self._arm_qpos = ids["site"], ids["body"], ids["arm_qpos"]
         self._rest = self._task.rest_state
@@ -145,6 +200,10 @@ class PushSimulator:
         flap = np.concatenate([d.xpos[self._body], _euler_rows(d.xmat[self._body][None])[0]])
         self._reset_angles = (eff[3:], flap[3:])
         self._closed = False
+        self.cpu_seconds: dict[str, float] = dict.fromkeys(("plan", "setup", "rollout", "read", "assemble", "pushes"), 0.0)
+        """CPU seconds :meth:`rollout` has spent since construction, by phase (a benchmark's profile, robust to
+        other processes' load): ``plan`` (the planner), ``setup`` (initial states, controls), ``rollout`` (the
+        rollout threads' own CPU time), ``read`` (the poses), ``assemble`` (the TensorDict); ``pushes``: how many."""
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -152,7 +211,10 @@ class PushSimulator:
         if not self._closed:
             self._closed = True
             self._executor.shutdown(wait=True)
-            self._pool.close()
+            for pool, _ in self._streams:
+                pool.close()
+            if self._pool is not None:
+                self._pool.close()
 
     def __enter__(self) -> PushSimulator:
         return self
@@ -211,17 +273,20 @@ class PushSimulator:
         return [scenario.perturb(action_to_command(a, self.start_positions)[0], self.scene, rest, rng)
                 for a in actions.numpy()]
 
-    def _models(self, perturbations: Sequence[PushPerturbation] | None) -> mujoco.MjModel | list[mujoco.MjModel]:
-        """The model of each push: the scene's, or a copy with the push's friction where it differs."""
+    def _models(
+        self, perturbations: Sequence[PushPerturbation] | None, sensed: bool = False
+    ) -> mujoco.MjModel | list[mujoco.MjModel]:
+        """The model of each push: the scene's (with the pose sensors if ``sensed``), or a copy with the push's friction where it differs."""
+        base = self._sensed if sensed else self._model
         if perturbations is None:
-            return self._model
+            return base
         nominal = float(self.scene.polyflap.friction)
         models = []
         for p in perturbations:
             if p.friction == nominal:
-                models.append(self._model)
+                models.append(base)
             else:
-                m = copy.copy(self._model)
+                m = copy.copy(base)
                 p.apply(m)
                 models.append(m)
         return models
@@ -243,11 +308,49 @@ class PushSimulator:
         if state is None or state.shape[0] < n:
             state = np.empty((n, nstep, self._nstate))
         out = state[:n]
+        if self._pool is None:
+            self._pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
         self._pool.rollout(self._model if models is None else models, self._datas, state0, control, state=out)
         return out
 
-    def read(self, plans: Sequence[push_task.PushPlan], states: np.ndarray) -> dict[str, np.ndarray]:
-        """The 30 Hz observations of simulated pushes, as the task emits them ([n, 91, ...] float32)."""
+    def _simulate_sensed(
+        self, stream: int, state0: np.ndarray, control: np.ndarray, buffers: tuple[np.ndarray, np.ndarray],
+        models: mujoco.MjModel | Sequence[mujoco.MjModel],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`simulate` on the model with the pose sensors (``models`` from ``_models(..., sensed=True)``),
+        on the calling thread with stream ``stream``'s MjData: the states and the sensors' readings after
+        every substep, into ``buffers`` (states, sensordata)."""
+        n = control.shape[0]
+        state, sensordata = buffers[0][:n], buffers[1][:n]
+        pool, datas = self._streams[stream]
+        pool.rollout(models, datas, state0, control, state=state, sensordata=sensordata)
+        return state, sensordata
+
+    def _poses_of_states(self, states: np.ndarray) -> np.ndarray:
+        """The pose sensors' readings [M, 24] of full physics states [M, nstate], by ``mj_kinematics``."""
+        m, d = self._model, self._scratch
+        out = np.empty((len(states), 2 * _POSE_WIDTH))
+        s, b = self._site, self._body
+        for j in range(len(states)):
+            mujoco.mj_setState(m, d, states[j], _FULL)
+            mujoco.mj_kinematics(m, d)
+            for at, pos, mat in ((0, d.site_xpos[s], d.site_xmat[s]), (_POSE_WIDTH, d.xpos[b], d.xmat[b])):
+                out[j, at: at + 3] = pos
+                out[j, at + 3: at + _POSE_WIDTH] = mat.reshape(3, 3).T.ravel()  # the columns, as the axis sensors
+        return out
+
+    def read(
+        self, plans: Sequence[push_task.PushPlan], states: np.ndarray, sensordata: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        """The 30 Hz observations of simulated pushes, as the task emits them ([n, 91, ...] float32).
+
+        Args:
+            plans: the pushes' plans.
+            states: the states after every substep [n, 91 * substeps, nstate] (:meth:`simulate`).
+            sensordata: the pose sensors' readings after every substep (the batch path's
+                rollout records them), or None: the poses are then computed from the
+                states by ``mj_kinematics`` (the same numbers, one Python call per control step).
+        """
         n, steps = len(plans), push_task.EPISODE_STEPS
         sub = self.substeps
         picked = states[:n, sub - 1 :: sub]  # the state after each control step [n, 91, nstate]
@@ -256,27 +359,24 @@ class PushSimulator:
         # mujoco.rollout stops a rollout whose warning counters rose and repeats its last state: time stops.
         stalled = np.nonzero(states[:n, -1, 0] <= states[:n, -2, 0])[0]
         if len(stalled):
-            raise RuntimeError(f"MuJoCo raised a warning during pushes {stalled.tolist()} of this batch; "
-                               "their physics diverged (the TorchRL environment would raise PhysicsError)")
-        m, d = self._model, self._scratch
-        flat = picked.reshape(n * steps, self._nstate)
-        site_pos, site_mat = np.empty((n * steps, 3)), np.empty((n * steps, 9))
-        body_pos, body_mat = np.empty((n * steps, 3)), np.empty((n * steps, 9))
-        qpos = np.empty((n * steps, self._model.nq))
-        s, b = self._site, self._body
-        for j in range(n * steps):
-            mujoco.mj_setState(m, d, flat[j], _FULL)
-            mujoco.mj_kinematics(m, d)
-            site_pos[j], site_mat[j] = d.site_xpos[s], d.site_xmat[s]
-            body_pos[j], body_mat[j] = d.xpos[b], d.xmat[b]
-            qpos[j] = d.qpos
-        eff_ang = _euler_rows(site_mat).reshape(n, steps, 3)
-        flap_ang = _euler_rows(body_mat).reshape(n, steps, 3)
-        prev_e = np.broadcast_to(self._reset_angles[0], (n, 3))
-        prev_f = np.broadcast_to(self._reset_angles[1], (n, 3))
-        for k in range(steps):  # in time, as the task unwraps them
-            eff_ang[:, k] = prev_e = unwrap_angles(eff_ang[:, k], prev_e)
-            flap_ang[:, k] = prev_f = unwrap_angles(flap_ang[:, k], prev_f)
+            raise _Diverged(stalled.tolist())
+        if sensordata is None:
+            poses = self._poses_of_states(picked.reshape(n * steps, self._nstate)).reshape(n, steps, -1)
+        else:
+            # mj_step computes the sensors in mj_forward, before it integrates: the readings of
+            # substep t are those of the state after substep t - 1. The state after control step k
+            # (substep (k + 1) * sub - 1) is read at substep (k + 1) * sub; the last one has no
+            # next substep and is computed from its state.
+            last = self._poses_of_states(picked[:, -1])
+            poses = np.concatenate([sensordata[:n, sub::sub], last[:, None]], axis=1)
+        site_pos, site_mat = _frame_rows(poses[..., :_POSE_WIDTH].reshape(n * steps, _POSE_WIDTH))
+        body_pos, body_mat = _frame_rows(poses[..., _POSE_WIDTH:].reshape(n * steps, _POSE_WIDTH))
+        qpos = picked[..., self._qpos_at: self._qpos_at + self._model.nq].reshape(n * steps, self._model.nq)
+        angles = np.concatenate([_euler_rows(site_mat), _euler_rows(body_mat)], -1).reshape(n, steps, 6)
+        prev = np.broadcast_to(np.concatenate(self._reset_angles), (n, 6))
+        for k in range(steps):  # in time, as the task unwraps them (elementwise: both frames at once)
+            angles[:, k] = prev = unwrap_angles(angles[:, k], prev)
+        eff_ang, flap_ang = angles[..., :3], angles[..., 3:]
         obs = {
             "effector_pose": np.concatenate([site_pos.reshape(n, steps, 3), eff_ang], -1).astype(np.float32),
             "polyflap_pose": np.concatenate([body_pos.reshape(n, steps, 3), flap_ang], -1).astype(np.float32),
@@ -313,8 +413,9 @@ class PushSimulator:
     ) -> TensorDict:
         """Simulate pushes: ``actions`` [N, 2] (:func:`curio.envs.actions_for`) to trajectories [N, 91].
 
-        Planning the next chunk and reading the previous one overlap the
-        current chunk's rollout (which releases the GIL).
+        Planning the next chunks and reading the previous one overlap the
+        current chunk's rollout (which releases the GIL). New pushes are
+        planned about 64 at a time (each thread's first call alone), ahead of their rollouts.
 
         Args:
             actions: the pushes' actions [N, 2].
@@ -339,37 +440,87 @@ class PushSimulator:
                 if p.position != action_to_command(a, self.start_positions)[0]:
                     raise ValueError(f"perturbations must match the pushes' start positions: one for position "
                                      f"{p.position} is given for a push from {action_to_command(a, self.start_positions)[0]}")
-        chunks = list(torch.split(actions, self.chunk_size))
-        pchunks = ([perturbations[i: i + self.chunk_size] for i in range(0, len(actions), self.chunk_size)]
-                   if perturbations is not None else [None] * len(chunks))
+        n = len(actions)
+        commands = [action_to_command(a, self.start_positions) for a in actions.numpy()]
+        size = -(-self.chunk_size // self.nthread)  # pushes per rollout call; each thread runs one call at a time
+        units = [(lo, min(lo + size, n)) for lo in range(0, n, size)]
+        ahead = max(1, _PLAN_AHEAD // size)  # units planned together
         nstep = push_task.EPISODE_STEPS * self.substeps
-        buffers = [np.empty((min(self.chunk_size, len(actions)), nstep, self._nstate)) for _ in range(min(2, len(chunks)))]
-        results: list[dict[str, np.ndarray]] = []
-        bar = tqdm(total=len(actions), desc="pushes", unit="push", disable=not progress)
+        rows = min(size, n)
+        buffers = [(np.empty((rows, nstep, self._nstate)), np.empty((rows, nstep, self._sensed.nsensordata)))
+                   for _ in range(min(self.nthread + 1, len(units)))]  # one spare: a thread never waits for a read
+        results: list[dict[str, np.ndarray] | None] = [None] * len(units)
+        bar = tqdm(total=n, desc="pushes", unit="push", disable=not progress)
+        planner = self._task.planner
+
+        cpu = self.cpu_seconds
 
         def prepare(k: int):
-            plans = self.plans(chunks[k])
-            return plans, self.initial_states(plans, pchunks[k]), self.controls(plans), self._models(pchunks[k])
+            lo, hi = units[k]
+            t = time.thread_time()
+            # The first unit of each thread alone (every thread starts as soon as it can), then `ahead` units at a time.
+            if k < self.nthread or (k - self.nthread) % ahead == 0:
+                planner.plan_many(commands[lo: units[min(k + (1 if k < self.nthread else ahead), len(units)) - 1][1]])
+            plans = planner.plan_many(commands[lo:hi])  # from the planner's cache
+            t, cpu["plan"] = time.thread_time(), cpu["plan"] + time.thread_time() - t
+            pert = perturbations[lo:hi] if perturbations is not None else None
+            out = plans, self.initial_states(plans, pert), self.controls(plans), self._models(pert, sensed=True)
+            cpu["setup"] += time.thread_time() - t
+            return out
 
+        def simulate(*args):
+            t = time.thread_time()
+            return self._simulate_sensed(*args), time.thread_time() - t
+
+        running: dict[concurrent.futures.Future, tuple[int, int, int, list]] = {}
+        free_streams, free_buffers = list(range(self.nthread)), list(range(len(buffers)))
+        pipe = {"next": 0, "ready": None}  # the next unit to start, and its prepared inputs
+
+        def launch() -> None:
+            """Start the prepared units on the idle threads, preparing the next one after each (overlapping them)."""
+            while pipe["ready"] is not None and free_streams and free_buffers:
+                k, (plans, state0, ctrl, models) = pipe["next"], pipe["ready"]
+                stream, b = free_streams.pop(), free_buffers.pop()
+                running[self._executor.submit(simulate, stream, state0, ctrl, buffers[b], models)] = (
+                    k, stream, b, plans)
+                pipe["next"] = k + 1
+                pipe["ready"] = prepare(k + 1) if k + 1 < len(units) else None
+
+        # Each of the nthread threads runs one rollout call (size pushes) after another, not one call spread over
+        # all threads: a call ends with its slowest push, and pushes differ 3x in cost (contacts), so a shared call
+        # leaves threads idle at its end; here a thread idles only at the end of the whole batch.
         try:
-            plans, state0, ctrl, models = prepare(0)
-            running = self._executor.submit(self.simulate, state0, ctrl, buffers[0], models)
-            for k in range(1, len(chunks) + 1):
-                nxt = prepare(k) if k < len(chunks) else None  # overlaps rollout k - 1
-                states = running.result()
-                done_plans = plans
-                if nxt is not None:
-                    plans, state0, ctrl, models = nxt
-                    running = self._executor.submit(self.simulate, state0, ctrl, buffers[k % 2], models)
-                results.append(self.read(done_plans, states))  # overlaps rollout k
-                bar.update(len(done_plans))
+            pipe["ready"] = prepare(0)
+            launch()
+            while running:
+                done, _ = concurrent.futures.wait(running, return_when=concurrent.futures.FIRST_COMPLETED)
+                finished = sorted((running.pop(f), f) for f in done)
+                free_streams.extend(info[1] for info, _ in finished)
+                launch()  # the idle threads first (a spare buffer is free), then read
+                for (k, _, b, plans), f in finished:
+                    outputs, seconds = f.result()
+                    cpu["rollout"] += seconds
+                    t = time.thread_time()
+                    try:
+                        results[k] = self.read(plans, *outputs)  # overlaps the running rollouts
+                    except _Diverged as e:
+                        raise _Diverged(e.pushes, offset=units[k][0]) from None
+                    cpu["read"] += time.thread_time() - t
+                    cpu["pushes"] += len(plans)
+                    free_buffers.append(b)
+                    bar.update(len(plans))
+                launch()
         finally:
+            concurrent.futures.wait(running)  # no rollout is left writing into this call's buffers
             bar.close()
+        t = time.thread_time()
         obs = {key: np.concatenate([r[key] for r in results]) for key in _OBS_KEYS}
         for i, p in enumerate(perturbations or ()):
             if p.pose_noise is not None:  # as the task observes them: float32 pose + float32 noise
                 obs["polyflap_pose"][i] += p.pose_noise
-        return self._trajectories(actions, obs)
+        out = self._trajectories(actions, obs)
+        cpu["assemble"] += time.thread_time() - t
+        return out
 
 
 _SIMULATORS: list[PushSimulator] = []
