@@ -371,7 +371,8 @@ def load_config(out: str | os.PathLike) -> CuriosityConfig:
         raise ValueError(f"{str(path)!r} has format_version {d.get('format_version')!r}; this curio reads {_RUN_VERSION}")
     stored = d["config"]
     fields = {f.name for f in dataclasses.fields(CuriosityConfig)} - set(RESUME_FREE)
-    unknown, missing = sorted(set(stored) - fields), sorted(fields - set(stored))
+    # observation_noise is stored only when set (CuriosityConfig.stored): absent means None.
+    unknown, missing = sorted(set(stored) - fields), sorted(fields - set(stored) - {"observation_noise"})
     if unknown or missing:
         raise ValueError(f"{str(path)!r} is corrupt: unknown settings {unknown}, missing settings {missing}")
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()}

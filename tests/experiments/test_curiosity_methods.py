@@ -65,6 +65,15 @@ def test_observation_noise_overrides_the_scenarios_and_keeps_old_digests(tmp_pat
     assert quiet.stored()["observation_noise"] == (0.0, 0.0) and quiet.digest() != default.digest()
     with pytest.raises(ValueError, match="observation_noise.*paper"):
         _cfg(tmp_path, scenario="paper", observation_noise=(0.001, 0.01))
+    # A run folder's config.json gives back the same settings, with and without the override.
+    from curio.experiments import load_config
+    from curio.experiments._curiosity import _start_run_folder
+
+    for cfg, name in ((default, "a"), (quiet, "b")):
+        cfg = dataclasses.replace(cfg, out=str(tmp_path / name))
+        _start_run_folder(cfg, resume=False, overwrite=False)
+        back = load_config(tmp_path / name)
+        assert back.observation_noise == cfg.observation_noise and back.digest() == cfg.digest()
 
 
 @pytest.mark.parametrize("field, value", [("scenario", "maze"), ("scenario", None), ("seed_offset", -1), ("seed_offset", 1.5),
