@@ -119,6 +119,30 @@ class LaneLayer(torch.autograd.Function):
         return dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, None, d_w_o, d_b_o, d_p0, None, None, None
 
 
+def _scan_forward(xp, w_hh, w_p, h0, c0, keep) -> tuple[torch.Tensor, ...]:
+    """The native recurrence on ``xp`` ``[M, B, T, 4H]``: ``(hs, cs, gates, tcs)``."""
+    M, B, T, G4 = xp.shape
+    H = G4 // 4
+    hs, cs, tcs = (xp.new_empty(M, B, T, H) for _ in range(3))
+    gates = torch.empty_like(xp)
+    _native.scan_forward_call((T, M, B, H), xp, w_hh, w_p, h0, c0, keep, gates, hs, cs, tcs)
+    return hs, cs, gates, tcs
+
+
+def _scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs) -> tuple[torch.Tensor | None, ...]:
+    """The native recurrence's backward: ``(d_xp, d_w_hh, d_peep, dh0, dc0)`` from ``d_hs``, ``d_cs`` (either may be None)."""
+    M, B, T, G4 = gates.shape
+    H = G4 // 4
+    d_hs = d_hs.contiguous() if d_hs is not None else None
+    d_cs = d_cs.contiguous() if d_cs is not None else None
+    da = torch.empty_like(gates)
+    dh, dc = gates.new_zeros(M, B, H), gates.new_zeros(M, B, H)
+    d_w_hh = torch.zeros_like(w_hh)
+    d_peep = torch.zeros_like(w_p) if w_p is not None else None
+    _native.scan_backward_call((T, M, B, H), gates, cs, tcs, w_hh, w_p, c0, keep, d_hs, d_cs, hs, h0, da, dh, dc, d_w_hh, d_peep)
+    return da, d_w_hh, d_peep, dh, dc
+
+
 class SeqScan(torch.autograd.Function):
     """The recurrence of :func:`lstm_scan` on ``xp = W_ih x + b`` ``[M, B, T, 4H]``, one sequence at a time in C.
 
@@ -128,12 +152,7 @@ class SeqScan(torch.autograd.Function):
 
     @staticmethod
     def forward(xp, weight_hh, weight_peephole, h0, c0, keep):  # type: ignore[override]
-        M, B, T, G4 = xp.shape
-        H = G4 // 4
-        hs, cs, tcs = (xp.new_empty(M, B, T, H) for _ in range(3))
-        gates = torch.empty_like(xp)
-        _native.scan_forward_call((T, M, B, H), xp, weight_hh, weight_peephole, h0, c0, keep, gates, hs, cs, tcs)
-        return hs, cs, gates, tcs
+        return _scan_forward(xp, weight_hh, weight_peephole, h0, c0, keep)
 
     @staticmethod
     def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
@@ -146,16 +165,7 @@ class SeqScan(torch.autograd.Function):
     @staticmethod
     def backward(ctx: Any, d_hs, d_cs, _dg=None, _dt=None):  # type: ignore[override]
         gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep = ctx.saved_tensors
-        M, B, T, G4 = gates.shape
-        H = G4 // 4
-        d_hs = d_hs.contiguous() if d_hs is not None else None
-        d_cs = d_cs.contiguous() if d_cs is not None else None
-        da = torch.empty_like(gates)
-        dh, dc = gates.new_zeros(M, B, H), gates.new_zeros(M, B, H)
-        d_w_hh = torch.zeros_like(w_hh)
-        d_peep = torch.zeros_like(w_p) if w_p is not None else None
-        _native.scan_backward_call((T, M, B, H), gates, cs, tcs, w_hh, w_p, c0, keep, d_hs, d_cs, hs, h0, da, dh, dc, d_w_hh, d_peep)
-        return da, d_w_hh, d_peep, dh, dc, None
+        return (*_scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs), None)
 
 
 def _sum_to(t: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
@@ -191,11 +201,8 @@ class SeqReadout(torch.autograd.Function):
         w_ih, w_hh, b = weight_ih.contiguous(), weight_hh.contiguous(), bias.contiguous()
         w_p = weight_peephole.contiguous() if weight_peephole is not None else None
         M, B, T, I = x.shape
-        H = w_hh.shape[-1]
         xp = torch.baddbmm(b.unsqueeze(1), x.reshape(M, B * T, I), w_ih.transpose(1, 2)).view(M, B, T, -1)
-        hs, cs, tcs = (xp.new_empty(M, B, T, H) for _ in range(3))
-        gates = torch.empty_like(xp)
-        _native.scan_forward_call((T, M, B, H), xp, w_hh, w_p, h0, c0, keep, gates, hs, cs, tcs)
+        hs, cs, gates, tcs = _scan_forward(xp, w_hh, w_p, h0, c0, keep)
         ys = torch.matmul(hs, w_o.transpose(1, 2).unsqueeze(1)) + b_o[:, None, None, :]
         return ys, hs[:, :, -1].clone(), cs[:, :, -1].clone(), hs, cs, gates, tcs
 
@@ -235,12 +242,7 @@ class SeqReadout(torch.autograd.Function):
         if d_cN is not None:
             d_cs = cs.new_zeros(M, B, T, H)
             d_cs[:, :, -1] = d_cN
-        d_hs = d_hs.contiguous() if d_hs is not None else None
-        da = torch.empty_like(gates)
-        dh, dc = gates.new_zeros(M, B, H), gates.new_zeros(M, B, H)
-        d_w_hh = torch.zeros_like(w_hh)
-        d_peep = torch.zeros_like(w_p) if w_p is not None else None
-        _native.scan_backward_call((T, M, B, H), gates, cs, tcs, w_hh, w_p, c0, keep, d_hs, d_cs, hs, h0, da, dh, dc, d_w_hh, d_peep)
+        da, d_w_hh, d_peep, dh, dc = _scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs)
         # xp = baddbmm(b [M, 1, 4H], x [M, B * T, I], w_ih^T)
         g = da.view(M, B * T, 4 * H)
         d_x = g.bmm(w_ih).view(M, B, T, I) if need[0] else None
