@@ -99,6 +99,8 @@ RUN_FORMAT = "curio.curiosity_run"
 _RUN_VERSION = 1
 # Settings that cannot change a run's results: they are not stored, may differ on resume.
 RESUME_FREE: tuple[str, ...] = ("out", "progress", "workers", "device")
+# Settings stored only when set (not None), so that runs written before they existed keep their digest.
+_STORED_IF_SET: tuple[str, ...] = ("observation_noise",)
 _CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_loop_result"
 
 # The default methods (the paper's Table 1 and its baselines) and every method a run may hold; a
@@ -287,7 +289,7 @@ class CuriosityConfig:
         before it existed keep their digest).
         """
         return {k: v for k, v in dataclasses.asdict(self).items()
-                if k not in RESUME_FREE and not (k == "observation_noise" and v is None)}
+                if k not in RESUME_FREE and not (k in _STORED_IF_SET and v is None)}
 
     def scenario_spec(self) -> Scenario:
         """The run's :class:`curio.envs.Scenario`: ``scenario`` with ``observation_noise`` if given."""
@@ -371,8 +373,8 @@ def load_config(out: str | os.PathLike) -> CuriosityConfig:
         raise ValueError(f"{str(path)!r} has format_version {d.get('format_version')!r}; this curio reads {_RUN_VERSION}")
     stored = d["config"]
     fields = {f.name for f in dataclasses.fields(CuriosityConfig)} - set(RESUME_FREE)
-    # observation_noise is stored only when set (CuriosityConfig.stored): absent means None.
-    unknown, missing = sorted(set(stored) - fields), sorted(fields - set(stored) - {"observation_noise"})
+    # Settings stored only when set (CuriosityConfig.stored): absent means None.
+    unknown, missing = sorted(set(stored) - fields), sorted(fields - set(stored) - set(_STORED_IF_SET))
     if unknown or missing:
         raise ValueError(f"{str(path)!r} is corrupt: unknown settings {unknown}, missing settings {missing}")
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()}

@@ -259,7 +259,7 @@ class RIAC(_Tagged):
 
     def _split(self, nid: int) -> Any:
         event = super()._split(nid)
-        if event is not None and self._options.histories != "own":
+        if event is not None:
             self._own_histories(event.left, event.right)
         return event
 
