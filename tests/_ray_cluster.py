@@ -78,6 +78,16 @@ def kill_sessions(sessions: set[int]) -> list[tuple[int, str]]:
     raise RuntimeError(f"processes of sessions {sorted(sessions)} outlived SIGKILL: {victims}")
 
 
+def signal_sessions(sessions: set[int], sig: int) -> None:
+    """Sends ``sig`` to every process of these sessions (SIGSTOP freezes a node: no process title changes then)."""
+    for pid, (_, sid, _) in processes().items():
+        if sid in sessions:
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass
+
+
 def _pid() -> int:
     return os.getpid()
 
@@ -188,21 +198,33 @@ def start_cluster():
 def kill_worker_when(session: int, ready: Callable[[], bool]) -> tuple[threading.Thread, threading.Event, list[int]]:
     """A thread that SIGKILLs the first Ray worker of ``session`` running a task (``ray::_ray_job``) once ``ready()``.
 
-    Returns the thread (started), an event that stops it, and the list the killed pid is put in.
+    The session is stopped (SIGSTOP) while the worker is looked for and killed, and continued after.
+
+    Returns the thread (started), an event that stops it, and the list the killed pid is put in. An exception
+    raised in the thread (by ``ready()``, say) ends it and is kept as ``thread.error``.
     """
     killed: list[int] = []
     stop = threading.Event()
 
     def killer() -> None:
-        while not stop.is_set() and not killed:
-            if ready():
-                for pid, (_, sid, cmd) in processes().items():
-                    if sid == session and cmd.startswith("ray::_ray_job"):
-                        os.kill(pid, signal.SIGKILL)
-                        killed.append(pid)
-                        break
-            time.sleep(0.005)
+        try:
+            while not stop.is_set() and not killed:
+                if ready():
+                    # freeze the node first, so that the worker seen running a task is still running it when killed
+                    signal_sessions({session}, signal.SIGSTOP)
+                    try:
+                        for pid, (_, sid, cmd) in processes().items():
+                            if sid == session and cmd.startswith("ray::_ray_job"):
+                                os.kill(pid, signal.SIGKILL)
+                                killed.append(pid)
+                                break
+                    finally:
+                        signal_sessions({session}, signal.SIGCONT)
+                time.sleep(0.005)
+        except BaseException as e:  # kept for the test to raise: a dead watcher must not read as "nothing to kill"
+            thread.error = e
 
     thread = threading.Thread(target=killer, daemon=True)
+    thread.error = None
     thread.start()
     return thread, stop, killed

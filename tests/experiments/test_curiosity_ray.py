@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import re
+import signal
 import threading
 import time
 from pathlib import Path
@@ -25,7 +27,7 @@ import torch
 
 ray = pytest.importorskip("ray")
 
-from _ray_cluster import kill_sessions, kill_worker_when, processes, worker_log_lines  # noqa: E402
+from _ray_cluster import kill_sessions, kill_worker_when, processes, signal_sessions, worker_log_lines  # noqa: E402
 
 from curio._tensorfile import load_tensors  # noqa: E402
 from curio.experiments import CuriosityConfig, run_curiosity_experiment  # noqa: E402
@@ -43,8 +45,15 @@ def _without_timings(x):
     return x
 
 
+def _checkpoint_paths(out: Path) -> list[Path]:
+    """Every ``checkpoint.pt`` under ``out``, read while the loops write: ``os.walk`` skips a folder that is
+    renamed or removed mid-scan (a dataset's temporary folder), where ``Path.glob`` raises FileNotFoundError
+    and would end the watching thread."""
+    return [Path(root) / "checkpoint.pt" for root, _, files in os.walk(out) if "checkpoint.pt" in files]
+
+
 def _checkpoints(out: Path) -> int:
-    return len(list(out.glob("**/checkpoint.pt")))
+    return len(_checkpoint_paths(out))
 
 
 def _pushes(folder: Path) -> torch.Tensor:
@@ -70,6 +79,8 @@ def _run_killing_node2(cluster, out: Path, run) -> object:
     finally:
         stop.set()
         thread.join(5)
+    if thread.error is not None:
+        raise AssertionError("the thread watching for a loop to kill failed") from thread.error
     assert killed, "node 2 ran no loop after the checkpoints (nothing was killed)"
     assert killed[0] not in processes()
     return result
@@ -105,9 +116,15 @@ _RESUMED = re.compile(r"^curio-log pid=(?P<pid>\d+) (?P<method>\w+) seed (?P<see
 
 
 def _checkpointed_pushes(out: Path) -> dict[Path, int]:
-    """Loop folder -> the pushes its checkpoint holds, for every checkpoint under ``out``."""
-    return {p.parent: int(load_tensors(p, kind="curio.curiosity_loop_checkpoint")["pushes"].batch_size[0])
-            for p in out.glob("**/checkpoint.pt")}
+    """Loop folder -> the pushes its checkpoint holds, for every checkpoint under ``out`` (one that a loop on the
+    head removes, as it finishes, between the scan and the read is left out)."""
+    found = {}
+    for p in _checkpoint_paths(out):
+        try:
+            found[p.parent] = int(load_tensors(p, kind="curio.curiosity_loop_checkpoint")["pushes"].batch_size[0])
+        except FileNotFoundError:
+            continue
+    return found
 
 
 def test_the_experiment_finishes_on_the_head_after_node_2_is_killed(ray_cluster, tmp_path):
@@ -129,13 +146,25 @@ def test_the_experiment_finishes_on_the_head_after_node_2_is_killed(ray_cluster,
         jobs = [sid for _, sid, cmd in processes().values() if sid in (session, head) and cmd.startswith("ray::_ray_job")]
         return session in jobs and _checkpoints(out) >= len(jobs)
 
+    errors: list[BaseException] = []
+
     def killer() -> None:
-        while not stop.is_set():
-            if node2_runs_a_checkpointed_loop():
-                killed.extend(kill_sessions({session}))  # the raylet, its workers, agents: all of node 2, SIGKILL
-                at_kill.update(_checkpointed_pushes(out))  # node 2 is gone: nobody writes its loop's folder now
-                return
-            time.sleep(0.005)
+        try:
+            while not stop.is_set():
+                if node2_runs_a_checkpointed_loop():
+                    # Freeze node 2 and look again: its loop may have ended between the look and the kill.
+                    signal_sessions({session}, signal.SIGSTOP)
+                    try:
+                        if node2_runs_a_checkpointed_loop():
+                            killed.extend(kill_sessions({session}))  # the raylet, its workers, agents: all of node 2
+                            at_kill.update(_checkpointed_pushes(out))  # node 2 is gone: nobody writes its loop's folder
+                            return
+                    finally:
+                        if not killed:
+                            signal_sessions({session}, signal.SIGCONT)
+                time.sleep(0.005)
+        except BaseException as e:  # raised below: a dead watcher must not read as "nothing to kill"
+            errors.append(e)
 
     thread = threading.Thread(target=killer, daemon=True)
     thread.start()
@@ -151,6 +180,8 @@ def test_the_experiment_finishes_on_the_head_after_node_2_is_killed(ray_cluster,
                 time.sleep(0.5)
         finally:
             ray_cluster["add_node"]()  # the session's other tests get their second node back
+    if errors:
+        raise AssertionError("the thread watching for node 2's loop failed") from errors[0]
     # The whole node was killed (its raylet and the worker running the loop), and Ray saw it die.
     assert killed, "node 2 never ran a loop once every running loop had checkpointed (nothing was killed)"
     commands = [cmd for _, cmd in killed]
