@@ -290,8 +290,33 @@ class LSTMWorldModel(TensorDictModuleBase):
             raise ValueError("LSTMWorldModel.member: this model is not a stack (num_models=None)")
         if not 0 <= k < self.num_models:
             raise ValueError(f"LSTMWorldModel.member: k must lie in [0, {self.num_models}), got {k}")
-        out = LSTMWorldModel.from_config(self.config(), num_models=None, device=self.device)
+        out = LSTMWorldModel.from_config(self.config(), num_models=None, compile=self.lstm.compile,
+                                         device=self.device).to(self.lstm.weight_ih.dtype)
         out.load_state_dict({name: v[k].clone() for name, v in self.state_dict().items()})
+        return out
+
+    def select(self, members: Sequence[int] | torch.Tensor) -> LSTMWorldModel:
+        """The stack of some of this stack's members, in the order given (weights and normalisation copied).
+
+        Args:
+            members: distinct member indices in ``[0, num_models)``, at least one.
+
+        Examples:
+            >>> stack = LSTMWorldModel(num_models=4)
+            >>> sub = stack.select([3, 1])
+            >>> sub.num_models, bool((sub.lstm.weight_ih[0] == stack.lstm.weight_ih[3]).all())
+            (2, True)
+        """
+        if self.num_models is None:
+            raise ValueError("LSTMWorldModel.select: this model is not a stack (num_models=None)")
+        idx = [int(k) for k in (members.tolist() if isinstance(members, torch.Tensor) else members)]
+        if not idx or len(set(idx)) != len(idx) or not all(0 <= k < self.num_models for k in idx):
+            raise ValueError(f"LSTMWorldModel.select: members must be distinct indices in [0, {self.num_models}), "
+                             f"at least one, got {idx}")
+        out = LSTMWorldModel.from_config(self.config(), num_models=len(idx), compile=self.lstm.compile,
+                                         device=self.device).to(self.lstm.weight_ih.dtype)
+        rows = torch.tensor(idx, device=self.device)
+        out.load_state_dict({name: v.index_select(0, rows) for name, v in self.state_dict().items()})
         return out
 
     @classmethod

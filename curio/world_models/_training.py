@@ -213,6 +213,22 @@ def _clip_per_model(model: LSTMWorldModel, max_norm: float) -> None:
         g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
 
 
+def _select_members(
+    model: LSTMWorldModel, optimizer: torch.optim.Optimizer, keep: torch.Tensor, config: TrainConfig
+) -> tuple[LSTMWorldModel, torch.optim.Optimizer]:
+    """The stack of ``model``'s members ``keep`` and an optimiser over it in the state ``optimizer`` had for them."""
+    sub = model.select(keep)
+    M = model.num_models
+    old = optimizer.state_dict()
+    opt = make_optimizer(sub, config)
+    state = {i: {k: (v if not isinstance(v, torch.Tensor) else v.index_select(0, keep.to(v.device))
+                     if v.dim() > 0 and v.shape[0] == M else v.clone())  # Adam's step too: nothing shared
+                 for k, v in s.items()}
+             for i, s in old["state"].items()}
+    opt.load_state_dict({"state": state, "param_groups": old["param_groups"]})
+    return sub, opt
+
+
 def train_on_features(
     model: LSTMWorldModel,
     optimizer: torch.optim.Optimizer,
@@ -352,8 +368,9 @@ class FitResult:
         best_epoch: epoch (1-based) of each model's best test error.
         best_test_avg_sse: each model's (one-step) test Avg SSE at its best epoch.
         stopped_epoch: last epoch each model counted before its early stop (or the cap).
-        epochs_run: epochs run in all (the stack runs until every member stopped).
-        history: one dict per epoch: ``epoch``, ``train_loss`` and ``test_avg_sse`` (lists over models).
+        epochs_run: epochs run in all (a stack runs until every member stopped).
+        history: one dict per epoch: ``epoch``, ``train_loss`` and ``test_avg_sse`` (lists over models;
+            NaN for a stack member after its stop, when it is no longer trained).
     """
 
     best_epoch: list[int]
@@ -415,6 +432,14 @@ def fit(
     A small CPU model trains on one torch intra-op thread (the calling
     thread's count is restored on return; the numbers do not depend on it:
     ``curio.world_models._threads``).
+
+    A stack trains as one computation, of the members that have not stopped
+    yet: a member that stops leaves it, so the epochs after the first stops
+    cost less. Members never mix, so each trains as it would in the whole
+    stack: bit for bit where every batch holds at least 4 sequences (the lane
+    kernel); a smaller batch (the last of an epoch, say) takes the
+    per-sequence path, whose batched torch ops may round differently for
+    another number of models (in the last bits).
 
     Args:
         model: a single model, or a stack of ``M`` (trained as one computation).
@@ -497,7 +522,6 @@ def _fit(
         if not bool(torch.isfinite(t).all()):
             raise ValueError(f"fit: {name} holds NaN or infinite values (after normalisation)")
     optimizer = make_optimizer(model, config)
-    rows = torch.arange(Mx, device=dev).unsqueeze(1)
     best = torch.full((Mx,), math.inf, device=dev)  # the selection criterion
     best_sse = torch.full((Mx,), math.inf, device=dev)  # the one-step test Avg SSE at the best criterion
     best_epoch = [0] * Mx
@@ -506,54 +530,72 @@ def _fit(
     active = torch.ones(Mx, dtype=torch.bool, device=dev)
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
     history: list[dict[str, Any]] = []
+    # A stack trains only its members that have not stopped: once some stop, ``work`` is the stack of the others
+    # (``LSTMWorldModel.select``) with their optimiser state, and ``members`` their indices. The members never
+    # mix, the shuffles and the noise are still drawn for all of them, and the optimisers act element by element,
+    # so each member trains as in the whole stack (to rounding on the per-sequence path: see the docstring).
+    work, members = model, torch.arange(Mx, device=dev)
+    tensors = (x_tr, y_tr, x_te, y_te, c_tr, p0_tr, c_te, p0_te)
     bar = tqdm(range(1, config.max_epochs + 1), desc=log_prefix.rstrip("/") or "train", disable=not progress, leave=False)
     epoch = 0
     for epoch in bar:
-        model.train()
-        perm = torch.argsort(torch.rand(Mx, N, generator=generator), dim=1).to(dev)
-        train_err = torch.zeros(Mx, device=dev)
+        if M is not None and len(members) > int(active.sum()):
+            keep = active[members].nonzero().flatten()
+            work, optimizer = _select_members(work, optimizer, keep, config)
+            members = members[keep]
+            tensors = tuple(t.index_select(0, keep) for t in tensors)
+        wx_tr, wy_tr, wx_te, wy_te, wc_tr, wp0_tr, wc_te, wp0_te = tensors
+        Mw = len(members)
+        rows = torch.arange(Mw, device=dev).unsqueeze(1)
+        work.train()
+        perm = torch.argsort(torch.rand(Mx, N, generator=generator), dim=1).to(dev)[members]
+        train_err = torch.full((Mx,), math.nan, device=dev)
+        train_err[members] = 0.0
         for start in range(0, N, config.batch_size):
             idx = perm[:, start : start + config.batch_size]
-            xb, yb = x_tr[rows, idx], y_tr[rows, idx]
+            xb, yb = wx_tr[rows, idx], wy_tr[rows, idx]
             if config.input_noise > 0:
                 xb = xb.clone()
                 p0 = model.layout.motor_dim + model.layout.effector_dim
-                xb[..., p0:] += config.input_noise * torch.randn(xb[..., p0:].shape, generator=generator, dtype=xb.dtype).to(dev)
+                noise = torch.randn((Mx, *xb.shape[1:-1], xb.shape[-1] - p0), generator=generator, dtype=xb.dtype)
+                xb[..., p0:] += config.input_noise * noise.to(dev)[members]
             ol = None
             if use_ol:
-                ol = (c_tr[rows, idx], p0_tr[rows, idx], config.open_loop_weight)
+                ol = (wc_tr[rows, idx], wp0_tr[rows, idx], config.open_loop_weight)
             if M is None:
                 xb, yb = xb[0], yb[0]
                 if ol is not None:
                     ol = (ol[0][0], ol[1][0], ol[2])
-            err = train_on_features(model, optimizer, xb, yb, grad_clip=config.grad_clip, open_loop=ol)
-            train_err += err.reshape(Mx) * idx.shape[1]
+            err = train_on_features(work, optimizer, xb, yb, grad_clip=config.grad_clip, open_loop=ol)
+            train_err[members] += err.reshape(Mw) * idx.shape[1]
         train_err /= N
         if config.lr_decay != 1.0:
             for group in optimizer.param_groups:
                 group["lr"] *= config.lr_decay
-        model.eval()
+        work.eval()
+        test_err = torch.full((Mx,), math.nan, device=dev)
+        test_ol = torch.full((Mx,), math.nan, device=dev)
         with torch.no_grad():
-            test_err = model.sequence_sse_features(x_te[0] if M is None else x_te, y_te[0] if M is None else y_te)
-            test_err = test_err.reshape(Mx, -1).mean(-1)
+            err = work.sequence_sse_features(wx_te[0] if M is None else wx_te, wy_te[0] if M is None else wy_te)
+            test_err[members] = err.reshape(Mw, -1).mean(-1)
             crit = test_err
             if use_ol:
-                test_ol = model.free_run_sse_features(
-                    c_te[0] if M is None else c_te, p0_te[0] if M is None else p0_te, y_te[0] if M is None else y_te
-                ).reshape(Mx, -1).mean(-1)
+                test_ol[members] = work.free_run_sse_features(
+                    wc_te[0] if M is None else wc_te, wp0_te[0] if M is None else wp0_te, wy_te[0] if M is None else wy_te
+                ).reshape(Mw, -1).mean(-1)
                 crit = test_err + config.open_loop_weight * test_ol
-        if not bool(torch.isfinite(crit).all()):
-            crit = torch.nan_to_num(crit, nan=math.inf)
+        crit = torch.nan_to_num(crit, nan=math.inf)  # NaN: a diverged model, or a member that has stopped
         improved = (crit < best) & active
         if bool(improved.any()):
             best = torch.where(improved, crit, best)
             best_sse = torch.where(improved, test_err, best_sse)
-            state = model.state_dict()
-            for k, v in state.items():
-                if M is None:
-                    best_state[k] = v.detach().clone()
-                else:
-                    best_state[k][improved] = v.detach()[improved]
+            state = work.state_dict()
+            if M is None:
+                best_state = {k: v.detach().clone() for k, v in state.items()}
+            else:
+                local = improved[members]
+                for k, v in state.items():
+                    best_state[k][members[local]] = v.detach()[local]
             for k in improved.nonzero().flatten().tolist():
                 best_epoch[k] = epoch
         since = torch.where(improved, torch.zeros_like(since), since + 1)

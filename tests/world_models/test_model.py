@@ -91,6 +91,25 @@ def test_stack_and_member_round_trip():
     assert out["next", "polyflap_pose_pred"].shape == (2, 5, 10, 6)
 
 
+def test_select_gives_the_chosen_members_in_order_with_their_dtype():
+    data = make_synthetic_pushes(5, T=10)
+    stack = LSTMWorldModel(num_models=4, generator=torch.Generator().manual_seed(0)).double()
+    stack.fit_normalization(torch.stack([data] * 4))
+    sub = stack.select(torch.tensor([3, 0]))
+    assert sub.num_models == 2 and sub.lstm.weight_ih.dtype == torch.float64
+    for j, k in enumerate((3, 0)):
+        for name, v in sub.state_dict().items():
+            assert torch.equal(v[j], stack.state_dict()[name][k]), name
+    sub.lstm.weight_ih.data.zero_()  # a copy: the stack keeps its weights
+    assert bool(stack.lstm.weight_ih.abs().sum() > 0)
+    assert stack.member(2).lstm.weight_ih.dtype == torch.float64
+    for bad in ([], [1, 1], [4], [-1]):
+        with pytest.raises(ValueError, match="members must be distinct indices"):
+            stack.select(bad)
+    with pytest.raises(ValueError, match="not a stack"):
+        LSTMWorldModel().select([0])
+
+
 def test_primer_declares_recurrent_state():
     primer = _model().make_tensordict_primer()
     assert set(primer.primers.keys()) == {"recurrent_state_h", "recurrent_state_c"}

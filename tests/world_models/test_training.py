@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import math
 import os
 
 import pytest
@@ -92,6 +93,36 @@ def test_stacked_folds_train_like_separate_runs(backend):
         assert r.best_epoch[0] == res.best_epoch[k]
         for n, v in single.state_dict().items():
             torch.testing.assert_close(v, stack.state_dict()[n][k], atol=1e-5, rtol=1e-4)
+
+
+def test_a_stack_member_trains_the_same_whenever_the_others_stop():
+    # fit trains only the members that have not stopped; a member's whole run (weights, best epoch, curve)
+    # must not depend on when the others stop. Member 0 sees the same data in both stacks; the others differ,
+    # and they stop at other epochs. Every batch holds 8 sequences (the lane kernel: bit for bit on every
+    # number of models; batches under 4 take the per-sequence path, equal only to rounding).
+    data = make_synthetic_pushes(60, T=9, seed=0)
+    tr, te = data[:40], data[40:]
+    others = make_synthetic_pushes(60, T=9, seed=1)
+    cfg = make_train_config(max_epochs=30, patience=2, batch_size=8, input_noise=0.05, open_loop_weight=0.5)
+    runs = []
+    for mates in ((tr, te), (others[:40], others[40:])):
+        train = torch.stack([tr, mates[0], mates[0]])
+        test = torch.stack([te, mates[1], mates[1]])
+        stack = make_world_model(cfg, num_models=3, generator=_g(3))
+        res = fit(stack, train, test, cfg, generator=_g(), progress=False)
+        runs.append((res, stack))
+    (a, sa), (b, sb) = runs
+    assert len(set(a.stopped_epoch)) > 1 and a.stopped_epoch[1:] != b.stopped_epoch[1:]  # stops at other epochs
+    assert a.best_epoch[0] == b.best_epoch[0] and a.stopped_epoch[0] == b.stopped_epoch[0]
+    assert a.best_test_avg_sse[0] == b.best_test_avg_sse[0] and a.curve(0) == b.curve(0)
+    for n, v in sa.state_dict().items():
+        assert torch.equal(v[0], sb.state_dict()[n][0]), n
+    # after its stop a member is not trained: its history entries are NaN, its curve ends at its stop
+    for res in (a, b):
+        for k, stop in enumerate(res.stopped_epoch):
+            assert len(res.curve(k)) == stop
+            after = [h["test_avg_sse"][k] for h in res.history if h["epoch"] > stop]
+            assert all(math.isnan(x) for x in after) and len(after) == res.epochs_run - stop
 
 
 def test_cross_validate_is_deterministic():
