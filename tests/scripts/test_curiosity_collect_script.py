@@ -48,18 +48,27 @@ def test_curiosity_collect_script_runs_and_resumes(tmp_path):
         other = next(r for r in tuned["rows"] if r["method"] == name and r["setting"] == "3:0.03:0.99:0")
         assert other["avg_sse"] != none["avg_sse"]
     assert (out / "consolidation_tuning.csv").read_text().count("\n") == 1 + 9
-    bad = subprocess.run([sys.executable, str(REPO / "scripts" / "tune_consolidation.py"), "--run", str(out),
-                          "--settings", "3:0.03:1.5:0", "--no-progress"], capture_output=True, text=True, timeout=600)
-    assert bad.returncode != 0 and "lr_decay" in bad.stderr
+    # The refusals run in this process (each is refused before any work; a subprocess would only add its start).
+    with pytest.raises(SystemExit, match="lr_decay"):
+        _script("tune_consolidation").main(["--run", str(out), "--settings", "3:0.03:1.5:0", "--no-progress"])
     again = subprocess.run([sys.executable, str(SCRIPT), "--resume", str(out), "--no-progress"], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
     assert json.loads((out / "table1.json").read_text())["active"] == table["active"]
-    other = subprocess.run([sys.executable, str(SCRIPT), "--out", str(out), *tiny[:-1], "--iterations", "7"],
-                           capture_output=True, text=True, timeout=600)
-    assert other.returncode != 0 and "holds a curiosity run; it is finished" in other.stderr and "--overwrite" in other.stderr
-    missing = subprocess.run([sys.executable, str(SCRIPT), "--resume", str(tmp_path / "nothing")], capture_output=True, text=True, timeout=600)
-    assert missing.returncode != 0 and "config.json missing" in missing.stderr
+    curiosity_collect = _script("curiosity_collect")
+    with pytest.raises(SystemExit, match="holds a curiosity run; it is finished.*--overwrite"):
+        curiosity_collect.main(["--out", str(out), *tiny[:-1], "--iterations", "7"])
+    with pytest.raises(SystemExit, match="config.json missing"):
+        curiosity_collect.main(["--resume", str(tmp_path / "nothing")])
     _copied_runs_resume_in_place(out, tmp_path)
+
+
+def _script(name: str):
+    """scripts/<name>.py imported as a module (for calls of its main in this process)."""
+    sys.path.insert(0, str(REPO / "scripts"))
+    try:
+        return __import__(name)
+    finally:
+        sys.path.pop(0)
 
 
 def _tree(path: Path) -> str:
@@ -91,19 +100,15 @@ def _copied_runs_resume_in_place(out: Path, tmp_path: Path) -> None:
     assert (moved / "table1.json").exists() and (moved / "seed_0" / "random" / "result.pt").exists()
     assert _tree(out) == original  # the original was not touched
     assert json.loads((moved / "table1.json").read_text())["random"] == json.loads((out / "table1.json").read_text())["random"]
-    sys.path.insert(0, str(REPO / "scripts"))
-    try:
-        import curiosity_collect
-    finally:
-        sys.path.pop(0)
+    curiosity_collect = _script("curiosity_collect")
     for flags, name in ((["--iterations", "50"], "--iterations"), (["--kappa", "3"], "--kappa"), (["--overwrite"], "--overwrite")):
         with pytest.raises(SystemExit, match="cannot be given with --resume") as refused:  # in-process: refused before any work
             curiosity_collect.main(["--resume", str(moved), *flags])
         assert name in str(refused.value)
     marker = tmp_path / "MARKER"
     (moved / "seed_0" / "active" / "result.pt").write_bytes(pickle.dumps(_Payload(marker)))
-    planted = run("--resume", moved, "--no-progress")
-    assert planted.returncode != 0 and "result.pt" in planted.stderr and "Traceback" not in planted.stderr
+    with pytest.raises(SystemExit, match="result.pt"):  # refused as corrupt, never unpickled
+        curiosity_collect.main(["--resume", str(moved), "--no-progress"])
     assert not marker.exists()
     foreign = tmp_path / "foreign"
     foreign.mkdir()
@@ -135,6 +140,6 @@ def test_curiosity_collect_script_runs_the_distractor_scenario_with_rival_method
     assert "| 4 | all | riac |" in proc.stdout and (out / "statistics.md").read_text().startswith("### Paired")
     for name in ("curves.csv", "sector_shares.csv", "learning_curves.png", "sector_shares.png"):
         assert (out / name).stat().st_size > 100, name
-    refused = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path / "bad"), "--scenario", "maze"],
-                             capture_output=True, text=True, timeout=600)
-    assert refused.returncode != 0 and "scenario" in refused.stderr and "Traceback" not in refused.stderr
+    with pytest.raises(SystemExit, match="scenario"):  # in this process: refused before any work
+        _script("curiosity_collect").main(["--out", str(tmp_path / "bad"), "--scenario", "maze"])
+    assert not (tmp_path / "bad").exists()

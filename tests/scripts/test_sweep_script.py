@@ -28,7 +28,7 @@ def _mtimes(runs: Path) -> dict[str, int]:
     return {str(p.relative_to(runs)): p.stat().st_mtime_ns for p in runs.glob("**/result.pt")}
 
 
-def test_sweep_script_writes_the_table_and_resumes_skipping_finished_runs(tmp_path):
+def test_sweep_script_writes_the_table_and_resumes_skipping_finished_runs(tmp_path, sweep_main):
     out = tmp_path / "sweep"
     proc = _run("--out", out, *TINY, *GRID)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -73,10 +73,11 @@ def test_sweep_script_writes_the_table_and_resumes_skipping_finished_runs(tmp_pa
     assert redone == {f"{names[0]}/seed_1/result.pt", f"{names[3]}/seed_0/result.pt"}  # only the unfinished runs ran
     assert json.loads((out / "sweep_table.json").read_text())["rows"] == table["rows"]
 
-    refused = _run("--out", out, *TINY, *GRID)
-    assert refused.returncode != 0 and "holds a sweep; it is finished" in refused.stderr and "--resume" in refused.stderr
-    flags = _run("--resume", out, "--kappa", "5")
-    assert flags.returncode != 0 and "--kappa cannot be given with --resume" in flags.stderr
+    # the refusals in this process: each is refused before any work
+    with pytest.raises(SystemExit, match="holds a sweep; it is finished.*--resume"):
+        sweep_main(["--out", str(out), *TINY, *GRID])
+    with pytest.raises(SystemExit, match="--kappa cannot be given with --resume"):
+        sweep_main(["--resume", str(out), "--kappa", "5"])
 
 
 @pytest.mark.parametrize("args, message", [
