@@ -39,7 +39,6 @@ def test_bench_sweep_times_both_engines_on_the_same_loops(tmp_path):
     assert "Ray / pool:" in proc.stdout
 
 
-def test_bench_sweep_refuses_bad_settings():
-    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "bench_sweep.py"), "--iterations", "0"],
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode != 0 and "--iterations must be an int >= 1, got 0" in proc.stderr
+def test_bench_sweep_refuses_bad_settings(script_main):
+    with pytest.raises(SystemExit, match="--iterations must be an int >= 1, got 0"):
+        script_main("bench_sweep")(["--iterations", "0"])

@@ -8,13 +8,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from curio.envs import load_dataset
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}  # this checkout's curio
 
 
-def test_collect_dataset_script(tmp_path):
+def test_collect_dataset_script(tmp_path, script_main):
     out = tmp_path / "ds"
     cmd = [sys.executable, str(REPO / "scripts" / "collect_dataset.py"), "--n", "4", "--seed", "1", "--out", str(out),
            "--workers", "2", "--no-progress", "--start-positions", "2", "17"]
@@ -28,5 +30,5 @@ def test_collect_dataset_script(tmp_path):
     labels = json.loads((out / "metadata.json").read_text())["outcomes"]
     for label in ("slide", "flip"):
         assert (out / "pictures" / f"{label}.png").exists() == (label in labels)
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=ENV)
-    assert again.returncode != 0 and "overwrite" in again.stderr
+    with pytest.raises(SystemExit, match="overwrite"):  # in this process: refused before any work
+        script_main("collect_dataset")(cmd[2:])

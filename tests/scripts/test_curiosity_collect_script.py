@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "scripts" / "curiosity_collect.py"
 
 
-def test_curiosity_collect_script_runs_and_resumes(tmp_path):
+def test_curiosity_collect_script_runs_and_resumes(tmp_path, script_main):
     out = tmp_path / "cur"
     tiny = ["--seeds", "1", "--d0-size", "12", "--iterations", "6", "--test-size", "6", "--offline-max-epochs", "3",
             "--kappa", "3", "--n-candidates", "50", "--checkpoint-every", "2", "--consolidate-epochs", "4", "--workers", "1", "--no-progress"]
@@ -50,25 +50,16 @@ def test_curiosity_collect_script_runs_and_resumes(tmp_path):
     assert (out / "consolidation_tuning.csv").read_text().count("\n") == 1 + 9
     # The refusals run in this process (each is refused before any work; a subprocess would only add its start).
     with pytest.raises(SystemExit, match="lr_decay"):
-        _script("tune_consolidation").main(["--run", str(out), "--settings", "3:0.03:1.5:0", "--no-progress"])
+        script_main("tune_consolidation")(["--run", str(out), "--settings", "3:0.03:1.5:0", "--no-progress"])
     again = subprocess.run([sys.executable, str(SCRIPT), "--resume", str(out), "--no-progress"], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
     assert json.loads((out / "table1.json").read_text())["active"] == table["active"]
-    curiosity_collect = _script("curiosity_collect")
+    curiosity_collect = script_main("curiosity_collect")
     with pytest.raises(SystemExit, match="holds a curiosity run; it is finished.*--overwrite"):
-        curiosity_collect.main(["--out", str(out), *tiny[:-1], "--iterations", "7"])
+        curiosity_collect(["--out", str(out), *tiny[:-1], "--iterations", "7"])
     with pytest.raises(SystemExit, match="config.json missing"):
-        curiosity_collect.main(["--resume", str(tmp_path / "nothing")])
-    _copied_runs_resume_in_place(out, tmp_path)
-
-
-def _script(name: str):
-    """scripts/<name>.py imported as a module (for calls of its main in this process)."""
-    sys.path.insert(0, str(REPO / "scripts"))
-    try:
-        return __import__(name)
-    finally:
-        sys.path.pop(0)
+        curiosity_collect(["--resume", str(tmp_path / "nothing")])
+    _copied_runs_resume_in_place(out, tmp_path, curiosity_collect)
 
 
 def _tree(path: Path) -> str:
@@ -86,7 +77,7 @@ class _Payload:
         return (os.system, (f"touch {self.marker}",))
 
 
-def _copied_runs_resume_in_place(out: Path, tmp_path: Path) -> None:
+def _copied_runs_resume_in_place(out: Path, tmp_path: Path, curiosity_collect) -> None:
     def run(*args):
         return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True, timeout=600)
 
@@ -100,25 +91,24 @@ def _copied_runs_resume_in_place(out: Path, tmp_path: Path) -> None:
     assert (moved / "table1.json").exists() and (moved / "seed_0" / "random" / "result.pt").exists()
     assert _tree(out) == original  # the original was not touched
     assert json.loads((moved / "table1.json").read_text())["random"] == json.loads((out / "table1.json").read_text())["random"]
-    curiosity_collect = _script("curiosity_collect")
     for flags, name in ((["--iterations", "50"], "--iterations"), (["--kappa", "3"], "--kappa"), (["--overwrite"], "--overwrite")):
         with pytest.raises(SystemExit, match="cannot be given with --resume") as refused:  # in-process: refused before any work
-            curiosity_collect.main(["--resume", str(moved), *flags])
+            curiosity_collect(["--resume", str(moved), *flags])
         assert name in str(refused.value)
     marker = tmp_path / "MARKER"
     (moved / "seed_0" / "active" / "result.pt").write_bytes(pickle.dumps(_Payload(marker)))
     with pytest.raises(SystemExit, match="result.pt"):  # refused as corrupt, never unpickled
-        curiosity_collect.main(["--resume", str(moved), "--no-progress"])
+        curiosity_collect(["--resume", str(moved), "--no-progress"])
     assert not marker.exists()
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "precious").write_text("x")
     with pytest.raises(SystemExit, match="not a curiosity run folder"):
-        curiosity_collect.main(["--out", str(foreign), "--overwrite", "--seeds", "1"])
+        curiosity_collect(["--out", str(foreign), "--overwrite", "--seeds", "1"])
     assert (foreign / "precious").exists()
 
 
-def test_curiosity_collect_script_runs_the_distractor_scenario_with_rival_methods(tmp_path):
+def test_curiosity_collect_script_runs_the_distractor_scenario_with_rival_methods(tmp_path, script_main):
     out = tmp_path / "dis"
     tiny = ["--seeds", "1", "--seed-offset", "3", "--d0-size", "8", "--iterations", "4", "--test-size", "9",
             "--offline-max-epochs", "2", "--kappa", "3", "--n-candidates", "20", "--updates-per-push", "2",
@@ -141,5 +131,5 @@ def test_curiosity_collect_script_runs_the_distractor_scenario_with_rival_method
     for name in ("curves.csv", "sector_shares.csv", "learning_curves.png", "sector_shares.png"):
         assert (out / name).stat().st_size > 100, name
     with pytest.raises(SystemExit, match="scenario"):  # in this process: refused before any work
-        _script("curiosity_collect").main(["--out", str(tmp_path / "bad"), "--scenario", "maze"])
+        script_main("curiosity_collect")(["--out", str(tmp_path / "bad"), "--scenario", "maze"])
     assert not (tmp_path / "bad").exists()

@@ -8,11 +8,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}  # this checkout's curio
 
 
-def test_measure_physics_step_script(tmp_path):
+def test_measure_physics_step_script(tmp_path, script_main):
     md, js = tmp_path / "step.md", tmp_path / "step.json"
     cmd = [sys.executable, str(REPO / "scripts" / "measure_physics_step.py"), "--pushes", "3", "--seed", "2",
            "--rates", "1200", "300", "--threads", "1", "--out-md", str(md), "--out-json", str(js), "--no-progress"]
@@ -25,6 +27,5 @@ def test_measure_physics_step_script(tmp_path):
     assert 0.0 <= coarse["agreement"] <= 1.0 and coarse["final_position_mm"]["max"] > 0.0  # another step, other numbers
     assert summary["chosen_rate"] in (1200, 300)
     assert "| 1/300 s | 10 |" in md.read_text()
-    bad = subprocess.run(cmd[:2] + ["--rates", "1000", "--out-md", "", "--out-json", ""], capture_output=True, text=True,
-                         timeout=120, env=ENV)
-    assert bad.returncode != 0 and "multiples of 30" in bad.stderr
+    with pytest.raises(SystemExit, match="multiples of 30"):  # in this process: refused before any work
+        script_main("measure_physics_step")(["--rates", "1000", "--out-md", "", "--out-json", ""])

@@ -8,10 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 
 
-def test_scenario_stats_script(tmp_path):
+def test_scenario_stats_script(tmp_path, script_main):
     cmd = [sys.executable, str(REPO / "scripts" / "scenario_stats.py"), "--scenario", "distractor", "--n", "3",
            "--commands", "1", "--repeats", "3", "--seed", "1", "--out", str(tmp_path), "--no-progress"]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
@@ -24,6 +26,6 @@ def test_scenario_stats_script(tmp_path):
     # Repeats of one command: the learnable sector's land on the same pose, the trivial sector's never move.
     assert sectors["learnable"]["repeat_position_sd_mm"] == 0.0
     assert sectors["trivial"]["mean_moved_mm"] < 0.1 and sectors["trivial"]["outcome_rates"]["none"] == 1.0
-    bad = subprocess.run([*cmd[:2], "--scenario", "noisy", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300,
-                         env=env)
-    assert bad.returncode != 0 and "scenario" in bad.stderr
+    with pytest.raises(SystemExit, match="scenario"):  # in this process: refused before any work
+        script_main("scenario_stats")(["--scenario", "noisy", "--out", str(tmp_path / "bad")])
+    assert not (tmp_path / "bad").exists()

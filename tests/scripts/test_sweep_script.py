@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import shutil
 import subprocess
@@ -101,11 +100,7 @@ def test_sweep_script_names_what_is_wrong_before_any_work(sweep_main, tmp_path, 
     assert not (tmp_path / "s").exists()
 
 
-@pytest.fixture(scope="module")
-def sweep_main():
+@pytest.fixture
+def sweep_main(script_main):
     """The script's main, imported (in this process: the error checks need no subprocess each)."""
-    spec = importlib.util.spec_from_file_location("sweep_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module.main
+    return script_main("sweep")
