@@ -213,6 +213,12 @@ def _clip_per_model(model: LSTMWorldModel, max_norm: float) -> None:
         g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
 
 
+def _rows(t: torch.Tensor, flat: torch.Tensor, m: int) -> torch.Tensor:
+    """``t[member, seq]`` of a contiguous ``[M, N, ..]`` tensor at the flat row indices ``member * N + seq``, as
+    ``[m, len(flat) // m, ..]`` (one ``index_select`` of whole rows: faster than the two-tensor advanced index)."""
+    return t.flatten(0, 1).index_select(0, flat).view(m, -1, *t.shape[2:])
+
+
 def _select_members(
     model: LSTMWorldModel, optimizer: torch.optim.Optimizer, keep: torch.Tensor, config: TrainConfig
 ) -> tuple[LSTMWorldModel, torch.optim.Optimizer]:
@@ -535,7 +541,7 @@ def _fit(
     # mix, the shuffles and the noise are still drawn for all of them, and the optimisers act element by element,
     # so each member trains as in the whole stack (to rounding on the per-sequence path: see the docstring).
     work, members = model, torch.arange(Mx, device=dev)
-    tensors = (x_tr, y_tr, x_te, y_te, c_tr, p0_tr, c_te, p0_te)
+    tensors = tuple(t.contiguous() for t in (x_tr, y_tr, x_te, y_te, c_tr, p0_tr, c_te, p0_te))
     bar = tqdm(range(1, config.max_epochs + 1), desc=log_prefix.rstrip("/") or "train", disable=not progress, leave=False)
     epoch = 0
     for epoch in bar:
@@ -546,14 +552,15 @@ def _fit(
             tensors = tuple(t.index_select(0, keep) for t in tensors)
         wx_tr, wy_tr, wx_te, wy_te, wc_tr, wp0_tr, wc_te, wp0_te = tensors
         Mw = len(members)
-        rows = torch.arange(Mw, device=dev).unsqueeze(1)
+        rows = torch.arange(Mw, device=dev).unsqueeze(1) * N  # batch b of member m: rows m * N + perm[m, b]
         work.train()
         perm = torch.argsort(torch.rand(Mx, N, generator=generator), dim=1).to(dev)[members]
         train_err = torch.full((Mx,), math.nan, device=dev)
         train_err[members] = 0.0
         for start in range(0, N, config.batch_size):
             idx = perm[:, start : start + config.batch_size]
-            xb, yb = wx_tr[rows, idx], wy_tr[rows, idx]
+            flat = (rows + idx).reshape(-1)
+            xb, yb = _rows(wx_tr, flat, Mw), _rows(wy_tr, flat, Mw)
             if config.input_noise > 0:
                 xb = xb.clone()
                 p0 = model.layout.motor_dim + model.layout.effector_dim
@@ -561,7 +568,7 @@ def _fit(
                 xb[..., p0:] += config.input_noise * noise.to(dev)[members]
             ol = None
             if use_ol:
-                ol = (wc_tr[rows, idx], wp0_tr[rows, idx], config.open_loop_weight)
+                ol = (_rows(wc_tr, flat, Mw), _rows(wp0_tr, flat, Mw), config.open_loop_weight)
             if M is None:
                 xb, yb = xb[0], yb[0]
                 if ol is not None:
