@@ -14,6 +14,7 @@ removes the cluster's temporary folder (logs, sockets, the token).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 import shutil
@@ -24,7 +25,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -58,6 +59,17 @@ def processes() -> dict[int, tuple[int, int, str]]:
     return out
 
 
+def signal_sessions(sessions: set[int], sig: int) -> dict[int, str]:
+    """Sends ``sig`` to every process of these sessions; returns their ``{pid: command line}``."""
+    victims = {pid: cmd for pid, (_, sid, cmd) in processes().items() if sid in sessions}
+    for pid in victims:
+        try:
+            os.kill(pid, sig)
+        except ProcessLookupError:
+            pass
+    return victims
+
+
 def kill_sessions(sessions: set[int]) -> list[tuple[int, str]]:
     """SIGKILL every process of these sessions (the ray start processes and all they spawned).
 
@@ -65,27 +77,23 @@ def kill_sessions(sessions: set[int]) -> list[tuple[int, str]]:
     """
     killed: dict[int, str] = {}
     for _ in range(50):
-        victims = {pid: cmd for pid, (_, sid, cmd) in processes().items() if sid in sessions}
+        victims = signal_sessions(sessions, signal.SIGKILL)
         if not victims:
             return sorted(killed.items())
-        for pid in victims:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
         killed.update(victims)
         time.sleep(0.1)
     raise RuntimeError(f"processes of sessions {sorted(sessions)} outlived SIGKILL: {victims}")
 
 
-def signal_sessions(sessions: set[int], sig: int) -> None:
-    """Sends ``sig`` to every process of these sessions (SIGSTOP freezes a node: no process title changes then)."""
-    for pid, (_, sid, _) in processes().items():
-        if sid in sessions:
-            try:
-                os.kill(pid, sig)
-            except ProcessLookupError:
-                pass
+@contextlib.contextmanager
+def frozen(sessions: set[int]) -> Iterator[None]:
+    """Every process of these sessions stopped (SIGSTOP) for the block, continued after: a node frozen so,
+    its process titles (what a worker runs) cannot change between a look and a kill."""
+    signal_sessions(sessions, signal.SIGSTOP)
+    try:
+        yield
+    finally:
+        signal_sessions(sessions, signal.SIGCONT)
 
 
 def _pid() -> int:
@@ -210,16 +218,12 @@ def kill_worker_when(session: int, ready: Callable[[], bool]) -> tuple[threading
         try:
             while not stop.is_set() and not killed:
                 if ready():
-                    # freeze the node first, so that the worker seen running a task is still running it when killed
-                    signal_sessions({session}, signal.SIGSTOP)
-                    try:
+                    with frozen({session}):  # the worker seen running a task still runs it when killed
                         for pid, (_, sid, cmd) in processes().items():
                             if sid == session and cmd.startswith("ray::_ray_job"):
                                 os.kill(pid, signal.SIGKILL)
                                 killed.append(pid)
                                 break
-                    finally:
-                        signal_sessions({session}, signal.SIGCONT)
                 time.sleep(0.005)
         except BaseException as e:  # kept for the test to raise: a dead watcher must not read as "nothing to kill"
             thread.error = e

@@ -17,7 +17,6 @@ import dataclasses
 import json
 import os
 import re
-import signal
 import threading
 import time
 from pathlib import Path
@@ -27,7 +26,7 @@ import torch
 
 ray = pytest.importorskip("ray")
 
-from _ray_cluster import kill_sessions, kill_worker_when, processes, signal_sessions, worker_log_lines  # noqa: E402
+from _ray_cluster import frozen, kill_sessions, kill_worker_when, processes, worker_log_lines  # noqa: E402
 
 from curio._tensorfile import load_tensors  # noqa: E402
 from curio.experiments import CuriosityConfig, run_curiosity_experiment  # noqa: E402
@@ -153,15 +152,11 @@ def test_the_experiment_finishes_on_the_head_after_node_2_is_killed(ray_cluster,
             while not stop.is_set():
                 if node2_runs_a_checkpointed_loop():
                     # Freeze node 2 and look again: its loop may have ended between the look and the kill.
-                    signal_sessions({session}, signal.SIGSTOP)
-                    try:
+                    with frozen({session}):
                         if node2_runs_a_checkpointed_loop():
                             killed.extend(kill_sessions({session}))  # the raylet, its workers, agents: all of node 2
                             at_kill.update(_checkpointed_pushes(out))  # node 2 is gone: nobody writes its loop's folder
                             return
-                    finally:
-                        if not killed:
-                            signal_sessions({session}, signal.SIGCONT)
                 time.sleep(0.005)
         except BaseException as e:  # raised below: a dead watcher must not read as "nothing to kill"
             errors.append(e)
