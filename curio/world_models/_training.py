@@ -541,7 +541,9 @@ def _fit(
     # mix, the shuffles and the noise are still drawn for all of them, and the optimisers act element by element,
     # so each member trains as in the whole stack (to rounding on the per-sequence path: see the docstring).
     work, members = model, torch.arange(Mx, device=dev)
-    tensors = tuple(t.contiguous() for t in (x_tr, y_tr, x_te, y_te, c_tr, p0_tr, c_te, p0_te))
+    # without the open-loop loss, c_* and p0_* only stand in for x_*: they are not carried (nor selected)
+    carried = (x_tr, y_tr, x_te, y_te, c_tr, p0_tr, c_te, p0_te) if use_ol else (x_tr, y_tr, x_te, y_te)
+    tensors = tuple(t.contiguous() for t in carried)
     bar = tqdm(range(1, config.max_epochs + 1), desc=log_prefix.rstrip("/") or "train", disable=not progress, leave=False)
     epoch = 0
     for epoch in bar:
@@ -550,7 +552,8 @@ def _fit(
             work, optimizer = _select_members(work, optimizer, keep, config)
             members = members[keep]
             tensors = tuple(t.index_select(0, keep) for t in tensors)
-        wx_tr, wy_tr, wx_te, wy_te, wc_tr, wp0_tr, wc_te, wp0_te = tensors
+        wx_tr, wy_tr, wx_te, wy_te = tensors[:4]
+        wc_tr, wp0_tr, wc_te, wp0_te = tensors[4:] if use_ol else (None,) * 4
         Mw = len(members)
         rows = torch.arange(Mw, device=dev).unsqueeze(1) * N  # batch b of member m: rows m * N + perm[m, b]
         work.train()
