@@ -15,11 +15,15 @@ so no plan comes from a cache: ``batch_*`` and ``collect_pushes_*`` include
 all the planning a new dataset needs. ``collect_pushes_ray`` runs the pushes
 as Ray tasks on a local Ray instance with as many CPUs as this machine has
 cores (``--ray``; the instance's start is not timed). Optionally
-(``--collect N``) it also times one ``collect_dataset(N)`` (whole-degree
-commands, plans cached by nothing before it, the simulator built inside the
-timed call; run before the Ray row, with the ceiling on all cores timed again
-after it, ``physics_ceiling_N_again``, to show how far the machine's load
-drifted) and prints its CPU time per push by phase (planning, setup,
+(``--collect N``) it also times cold ``collect_dataset(N)`` calls (whole-degree
+commands, plans cached by nothing before them, the simulator built inside the
+timed call; run before the Ray row) against the physics-only ceiling of the
+*same* N pushes (``mujoco.rollout`` of their precomputed states and controls,
+timed before, between and after the collects: pushes differ about 3x in
+physics cost, so the batch rows' ceiling, of other pushes, is printed beside
+it but is not the yardstick), times the batch rows' ceiling again after them
+(``physics_ceiling_N_again``, to show how far the machine's load drifted),
+and prints the collect's CPU time per push by phase (planning, setup,
 reading, assembling, the rollout threads' physics): CPU times, unlike wall
 times, barely move when other processes share the cores, so the Python share
 of the work is the figure to compare between busy machines.
@@ -122,10 +126,53 @@ def time_collect(cfg: BenchConfig) -> dict:
     t, cpu = time.perf_counter(), time.process_time()
     collect_dataset(cfg.collect, seed=cfg.seed, progress=False)
     seconds, cpu = time.perf_counter() - t, time.process_time() - cpu
-    out = {"pushes": cfg.collect, "seconds": seconds, "pushes_per_s": cfg.collect / seconds,
+    out = {"pushes": cfg.collect, "seconds": seconds, "pushes_per_s": cfg.collect / seconds, "cpu_seconds": cpu,
            "profile_ms_per_push": _profile(cfg.collect, cpu)}
     clear_simulators()
     return out
+
+
+def time_collect_against_its_ceiling(cfg: BenchConfig, cores: int) -> dict:
+    """Cold ``collect_dataset(cfg.collect)`` against the physics-only ceiling of *the same pushes*.
+
+    The ceiling is ``mujoco.rollout`` of the same commands' precomputed initial states and
+    controls on ``cores`` threads (one call, one push per job: the threads balanced as well as
+    they can be). Pushes differ about 3x in physics cost, so a ceiling of other pushes (the
+    batch rows') is no yardstick for these. The two alternate, ``cfg.repeats`` times each,
+    ceiling first and last: every collect sits between two ceilings, and its ratio is to their
+    mean (the load's drift cancels to first order). Reported: the best of each, their ratio,
+    and the per-collect ratios.
+    """
+    with PushSimulator(nthread=cores) as sim:  # its own plan cache: the collects stay cold
+        plans = sim.plans(actions_for(*sample_commands(cfg.collect, seed=cfg.seed)))
+        state0, control = sim.initial_states(plans), sim.controls(plans)
+        del plans
+        out = sim.simulate(state0, control, chunk_size=1)  # warm-up, and the buffer the timed calls reuse
+
+        ceiling_cpu: list[float] = []
+
+        def ceiling() -> float:
+            t, c = time.perf_counter(), time.process_time()
+            sim.simulate(state0, control, out, chunk_size=1)
+            ceiling_cpu.append(time.process_time() - c)
+            return time.perf_counter() - t
+
+        ceilings, collects = [ceiling()], []
+        for _ in range(cfg.repeats):
+            collects.append(time_collect(cfg))
+            ceilings.append(ceiling())
+    del out
+    n = cfg.collect
+    best = min(collects, key=lambda c: c["seconds"])
+    pair_ratios = [0.5 * (ceilings[i] + ceilings[i + 1]) / c["seconds"] for i, c in enumerate(collects)]
+    return {**best, "collect_seconds": [c["seconds"] for c in collects],
+            "same_pushes_ceiling_seconds": ceilings,
+            "same_pushes_ceiling_pushes_per_s": n / min(ceilings),
+            "ratio_to_same_pushes_ceiling": min(ceilings) / best["seconds"],
+            "pair_ratios_to_same_pushes_ceiling": pair_ratios,
+            # CPU, robust to other processes' load: the same physics alone against the whole collect
+            "same_pushes_ceiling_cpu_ms_per_push": 1000 * min(ceiling_cpu) / n,
+            "cpu_ratio_to_same_pushes_ceiling": min(ceiling_cpu) / min(c["cpu_seconds"] for c in collects)}
 
 
 def run_batch(cfg: BenchConfig) -> tuple[dict, dict | None]:
@@ -168,7 +215,7 @@ def run_batch(cfg: BenchConfig) -> tuple[dict, dict | None]:
     record("collect_pushes_local", _best_fresh(lambda c: collect_pushes(*c, progress=False), local, cfg.repeats))
     collect = None
     if cfg.collect:
-        collect = time_collect(cfg)
+        collect = time_collect_against_its_ceiling(cfg, cores)
         with PushSimulator(nthread=cores) as sim:
             record(f"physics_ceiling_{cores}_again", _best(lambda: sim.simulate(*ceiling_inputs), cfg.repeats))
         del ceiling_inputs
@@ -201,14 +248,22 @@ def run(cfg: BenchConfig) -> dict:
         summary["batch_pushes"] = cfg.batch_pushes
         summary["batch"], collect = run_batch(cfg)
     elif cfg.collect:
-        collect = time_collect(cfg)
+        collect = time_collect_against_its_ceiling(cfg, os.cpu_count() or 1)
     if collect is not None:
         summary["collect_dataset"] = collect
-        line = (f"collect_dataset: {cfg.collect} pushes on all cores, cold, in {collect['seconds']:.1f} s "
-                f"({collect['pushes_per_s']:.1f} pushes/s)")
+        line = (f"collect_dataset: {cfg.collect} pushes on all cores, cold, best of {cfg.repeats} in "
+                f"{collect['seconds']:.2f} s ({collect['pushes_per_s']:.1f} pushes/s)")
         if "ratio_to_ceiling" in collect:
-            line += f", {collect['ratio_to_ceiling']:.3f} of the physics-only ceiling"
+            line += f", {collect['ratio_to_ceiling']:.3f} of the batch rows' ceiling (other pushes)"
         print(line)
+        print(f"the same {cfg.collect} pushes' physics-only ceiling on all cores: best "
+              f"{collect['same_pushes_ceiling_pushes_per_s']:.1f} pushes/s; collect_dataset / ceiling "
+              f"{collect['ratio_to_same_pushes_ceiling']:.3f} (best against best); each collect against the "
+              "mean of the ceilings before and after it: "
+              + ", ".join(f"{r:.3f}" for r in collect["pair_ratios_to_same_pushes_ceiling"]))
+        print(f"in CPU time (robust to other processes' load): the same pushes' physics alone "
+              f"{collect['same_pushes_ceiling_cpu_ms_per_push']:.2f} ms per push, collect_dataset's whole process "
+              f"{1000 * collect['cpu_seconds'] / cfg.collect:.2f}; ratio {collect['cpu_ratio_to_same_pushes_ceiling']:.3f}")
         prof = collect["profile_ms_per_push"]
         print("collect_dataset's CPU per push (ms; CPU time, so robust to other processes' load): "
               + ", ".join(f"{k} {v:.2f}" for k, v in prof.items() if k != "python_share")

@@ -298,19 +298,23 @@ class PushSimulator:
 
     def simulate(
         self, state0: np.ndarray, control: np.ndarray, state: np.ndarray | None = None,
-        models: mujoco.MjModel | Sequence[mujoco.MjModel] | None = None,
+        models: mujoco.MjModel | Sequence[mujoco.MjModel] | None = None, chunk_size: int | None = None,
     ) -> np.ndarray:
         """The physics alone: ``mujoco.rollout`` of these initial states and controls; the states after every substep.
 
-        ``models``: the scene's model (default) or one model per push.
+        ``models``: the scene's model (default) or one model per push. ``chunk_size``: pushes per job
+        of the rollout's threads (``None``: ``mujoco.rollout``'s default; 1 balances the threads best).
         """
+        if chunk_size is not None:
+            chunk_size = _positive_int(chunk_size, "chunk_size")
         n, nstep = control.shape[:2]
         if state is None or state.shape[0] < n:
             state = np.empty((n, nstep, self._nstate))
         out = state[:n]
         if self._pool is None:
             self._pool = mujoco.rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
-        self._pool.rollout(self._model if models is None else models, self._datas, state0, control, state=out)
+        self._pool.rollout(self._model if models is None else models, self._datas, state0, control, state=out,
+                           chunk_size=chunk_size)
         return out
 
     def _simulate_sensed(

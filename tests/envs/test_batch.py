@@ -198,6 +198,10 @@ def test_pose_sensors_change_no_state_and_read_the_kinematics_poses():
         plans = sim.plans(actions)
         state0, control = sim.initial_states(plans), sim.controls(plans)
         plain = sim.simulate(state0, control)
+        # one push per thread job (the benchmark's ceiling) changes which thread runs a push, not its states
+        assert np.array_equal(sim.simulate(state0, control, chunk_size=1), plain)
+        with pytest.raises(ValueError, match="chunk_size must be a positive integer"):
+            sim.simulate(state0, control, chunk_size=0)
         nstep = control.shape[1]
         buffers = (np.empty((3, nstep, plain.shape[-1])), np.empty((3, nstep, 24)))
         states, sensordata = sim._simulate_sensed(0, state0, control, buffers, sim._models(None, sensed=True))

@@ -26,7 +26,16 @@ def test_bench_env_batch_rows(tmp_path):
     assert rows[f"physics_ceiling_{cores}"]["ratio_to_ceiling"] == 1.0
     assert all(r["pushes_per_s"] > 0 and r["ratio_to_ceiling"] > 0 for r in rows.values())
     assert summary["collect_dataset"]["pushes"] == 2 and summary["collect_dataset"]["ratio_to_ceiling"] > 0
-    assert "collect_pushes_local" in proc.stdout and "of the physics-only ceiling" in proc.stdout
+    assert "collect_pushes_local" in proc.stdout and "of the batch rows' ceiling" in proc.stdout
+    # the same pushes' ceiling: timed before, between and after the collects (1 repeat: 2 ceilings, 1 collect)
+    collect = summary["collect_dataset"]
+    assert len(collect["same_pushes_ceiling_seconds"]) == 2 and len(collect["collect_seconds"]) == 1
+    assert collect["ratio_to_same_pushes_ceiling"] == min(collect["same_pushes_ceiling_seconds"]) / collect["seconds"]
+    assert collect["pair_ratios_to_same_pushes_ceiling"] == [
+        sum(collect["same_pushes_ceiling_seconds"]) / 2 / collect["seconds"]]
+    assert "the same 2 pushes' physics-only ceiling" in proc.stdout
+    # the physics alone costs less CPU than the whole collect (planning, reading and the rest come on top)
+    assert 0 < collect["cpu_ratio_to_same_pushes_ceiling"] < 1
     prof = summary["collect_dataset"]["profile_ms_per_push"]
     assert {"plan", "setup", "read", "assemble", "rollout", "other", "python_share"} <= set(prof)
     # 2 new pushes: each planned, each simulated (about 1,800 physics steps: milliseconds of CPU at least)
