@@ -44,6 +44,7 @@ import sys
 import time
 
 import mujoco
+import numpy as np
 import torch
 from torchrl.envs import ParallelEnv
 
@@ -151,7 +152,7 @@ def time_collect_against_its_ceiling(cfg: BenchConfig, cores: int) -> dict:
 
         ceiling_cpu: list[float] = []
 
-        def ceiling() -> float:
+        def ceiling(out: np.ndarray = out) -> float:
             t, c = time.perf_counter(), time.process_time()
             sim.simulate(state0, control, out, chunk_size=1)
             ceiling_cpu.append(time.process_time() - c)

@@ -1,0 +1,85 @@
+"""scripts/learning_vs_data.py on a run folder whose errors follow a known power law."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+BUDGETS = (0, 100, 200, 300)
+
+
+def _write_run(folder: Path, shares: dict[str, list[float]], exponent: float) -> None:
+    """curves.csv and sector_shares.csv as curiosity_collect.py writes them: error = 0.01 * pushes^exponent."""
+    seeds = [f"seed_{i}" for i in range(len(next(iter(shares.values()))))]
+    folder.mkdir()
+    with (folder / "curves.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "sector", "pushes", "mean", "ci_low", "ci_high", *seeds])
+        for method, per_seed in shares.items():
+            for p in BUDGETS:
+                errs = [0.01 * (s * p) ** exponent if p else 0.02 for s in per_seed]
+                w.writerow([method, "learnable", p, sum(errs) / len(errs), 0, 0, *errs])
+                w.writerow([method, "unlearnable", p, 0.05, 0, 0, *[0.05] * len(seeds)])
+    with (folder / "sector_shares.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "sector", "pushes", "kind", "mean", "ci_low", "ci_high", *seeds])
+        for method, per_seed in shares.items():
+            for p in BUDGETS[1:]:
+                w.writerow([method, "learnable", p, "cumulative", 0, 0, 0, *per_seed])
+                w.writerow([method, "learnable", p, "window", 0, 0, 0, *[0.9] * len(seeds)])  # not read
+
+
+def test_the_exponent_and_what_the_target_needs(tmp_path, script_main):
+    run = tmp_path / "run"
+    # active sends 0.5 of its pushes to the sector, random 0.25-0.35; error ~ pushes^-0.5 for both
+    _write_run(run, {"active": [0.5, 0.5, 0.5], "random_regions": [0.25, 0.3, 0.35]}, exponent=-0.5)
+    cmd = [sys.executable, str(REPO / "scripts" / "learning_vs_data.py"), "--run", str(run), "--resamples", "50"]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads((run / "learning_vs_data.json").read_text())
+    for method in ("active", "random_regions"):
+        r = result["methods"][method]
+        assert r["seeds"] == 3 and r["points"] == 9  # budgets 100, 200, 300 of each seed (0 is left out)
+        assert r["exponent"] == pytest.approx(-0.5, abs=1e-9)
+        assert r["exponent_ci"] == pytest.approx([-0.5, -0.5], abs=1e-9)
+    c = result["comparison"]
+    assert c["method_pushes"] == pytest.approx(150) and c["baseline_pushes"] == pytest.approx(90)
+    assert c["data_ratio"] == pytest.approx(150 / 90)
+    assert c["most_pushes_any_model_could_send"] == pytest.approx(300 * 0.7 + 0.3 * 90)
+    by = c["by_exponent"]["active"]
+    assert by["error_ratio_this_data_ratio_buys"] == pytest.approx((150 / 90) ** -0.5)
+    assert by["data_ratio_the_target_needs"] == pytest.approx(0.85 ** (1 / -0.5))
+    assert "a ratio of 0.85 needs 1.38x the pushes" in proc.stdout
+    # an exponent that is not negative: no data ratio reaches the target
+    flat = tmp_path / "flat"
+    _write_run(flat, {"active": [0.5, 0.5], "random_regions": [0.3, 0.3]}, exponent=0.0)
+    script_main("learning_vs_data")(["--run", str(flat), "--resamples", "5"])
+    assert math.isinf(json.loads((flat / "learning_vs_data.json").read_text())
+                      ["comparison"]["by_exponent"]["active"]["data_ratio_the_target_needs"])
+
+
+def test_refusals_name_the_flag(tmp_path, script_main):
+    main = script_main("learning_vs_data")
+    with pytest.raises(FileNotFoundError, match="--run: .*curves.csv is missing"):
+        main(["--run", str(tmp_path / "nothing")])
+    run = tmp_path / "run"
+    _write_run(run, {"active": [0.5, 0.5]}, exponent=-0.3)
+    with pytest.raises(ValueError, match="--method/--baseline: 'random_regions' is not in the run"):
+        main(["--run", str(run)])
+    with pytest.raises(ValueError, match="--epsilon"):
+        main(["--run", str(run), "--epsilon", "1.5"])
+    with pytest.raises(ValueError, match="--at: budget 400"):
+        main(["--run", str(run), "--baseline", "active", "--at", "400"])
+    (run / "curves.csv").write_text("method,sector,pushes,seed_0\nactive,learnable,many,0.1\n")
+    with pytest.raises(ValueError, match="malformed row"):
+        main(["--run", str(run), "--baseline", "active"])
+    assert not (run / "learning_vs_data.json").exists()  # nothing written by a refused call
