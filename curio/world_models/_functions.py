@@ -27,7 +27,10 @@ import torch
 from . import _native
 from ._scratch import SCRATCH
 
-__all__ = ["LaneLayer", "SeqReadout", "SeqRollout", "SeqScan", "apply"]
+__all__ = [
+    "LaneLayer", "SeqReadout", "SeqRollout", "SeqScan", "apply", "lane_backward", "lane_forward", "rollout_backward",
+    "rollout_forward", "scan_backward", "scan_forward", "seq_readout_backward", "seq_readout_forward",
+]
 
 
 def apply(fn: type[torch.autograd.Function], *args: Any):
@@ -50,27 +53,10 @@ class LaneLayer(torch.autograd.Function):
 
     @staticmethod
     def forward(x, weight_ih, bias, weight_hh, weight_peephole, h0, c0, keep, w_o, b_o, p0, residual, target, parts):  # type: ignore[override]
-        M, B, T, _ = x.shape
-        I = weight_ih.shape[-1]
-        H = weight_hh.shape[-1]
-        P = 0 if w_o is None else w_o.shape[1]
-        feedback = p0 is not None
-        lanes = _native.lane_count()
-        hs = cs = ys = err = None
-        if P:
-            ys = x.new_empty(M, B, T, P)
-        else:
-            hs, cs = x.new_empty(M, B, T, H), x.new_empty(M, B, T, H)
-        hN, cN = x.new_empty(M, B, H), x.new_empty(M, B, H)
-        work = SCRATCH.empty(x, (M, -(-B // lanes), T, I + 6 * H, lanes))
+        out, aux, hN, cN, work = lane_forward(x, weight_ih, bias, weight_hh, weight_peephole, h0, c0, keep, w_o, b_o, p0, residual, target, parts)
         if target is not None:
-            err = x.new_empty(M, B)
-        dims = (T, M, B, I, H, P, int(feedback), int(bool(residual)))
-        _native.lane_forward_call(parts, dims, x, weight_ih, bias, weight_hh, weight_peephole, w_o, b_o, h0, c0, p0, keep,
-                                  work, hs, cs, ys, hN, cN, target, err)
-        if err is not None:
-            return err, hN, cN, work, ys
-        return (ys, hN, cN, work) if P else (hs, cs, hN, cN, work)
+            return out, hN, cN, work, aux
+        return (out, hN, cN, work) if w_o is not None else (out, aux, hN, cN, work)
 
     @staticmethod
     def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
@@ -90,46 +76,107 @@ class LaneLayer(torch.autograd.Function):
     @staticmethod
     def backward(ctx: Any, *grads_out):  # type: ignore[override]
         work, w_ih, w_hh, w_p, w_o, c0, keep, ydiff = ctx.saved_tensors
-        T, M, B, I, H, P, feedback, residual = ctx.dims
-        need = ctx.needs_input_grad
-        g = [t.contiguous() if t is not None else None for t in grads_out]
-        d_err = d_ys = d_hs = d_cs = None
         if ctx.mode == "sse":
-            d_err, d_hN, d_cN = g[:3]
-            if d_err is None:
-                ydiff = None
+            d_out, d_hN, d_cN = grads_out[:3]
+            d_aux = None
         elif ctx.mode == "readout":
-            d_ys, d_hN, d_cN = g[:3]
+            (d_out, d_hN, d_cN), d_aux = grads_out[:3], None
         else:
-            d_hs, d_cs, d_hN, d_cN = g[:4]
-        dx = work.new_empty(M, B, T, I - P if feedback else I) if need[0] else None
-        d_w_ih = torch.empty_like(w_ih) if need[1] else None
-        d_bias = work.new_empty(M, 4 * H) if need[2] else None
-        d_w_hh = torch.empty_like(w_hh) if need[3] else None
-        d_peep = torch.empty_like(w_p) if w_p is not None and need[4] else None
-        d_w_o = torch.empty_like(w_o) if P and need[8] else None
-        d_b_o = work.new_empty(M, P) if P and need[9] else None
-        dh0, dc0 = work.new_empty(M, B, H), work.new_empty(M, B, H)
-        d_p0 = work.new_empty(M, B, P) if feedback and need[10] else None
-        lanes = work.shape[-1]
-        n = max(1, min(ctx.parts, M))
-        room = SCRATCH.empty(work, (n, T, 5 * H + P, lanes))
-        _native.lane_backward_call(n, ctx.dims, work, w_ih, w_hh, w_p, w_o, c0, keep, d_hs, d_cs, d_ys, d_hN, d_cN,
-                                   dx, d_w_ih, d_bias, d_w_hh, d_peep, d_w_o, d_b_o, dh0, dc0, d_p0, room, ydiff, d_err)
+            d_out, d_aux, d_hN, d_cN = grads_out[:4]
+        need = ctx.needs_input_grad
+        dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, d_w_o, d_b_o, d_p0 = lane_backward(
+            ctx.parts, ctx.dims, ctx.mode, (need[0], need[1], need[2], need[3], need[4], need[8], need[9], need[10]),
+            work, w_ih, w_hh, w_p, w_o, c0, keep, ydiff, d_out, d_aux, d_hN, d_cN,
+        )
         return dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, None, d_w_o, d_b_o, d_p0, None, None, None
 
 
-def _scan_forward(xp, w_hh, w_p, h0, c0, keep) -> tuple[torch.Tensor, ...]:
+def lane_forward(x, weight_ih, bias, weight_hh, weight_peephole, h0, c0, keep, w_o, b_o, p0, residual, target, parts,
+                 *, fake: bool = False) -> tuple[torch.Tensor | None, ...]:
+    """The lane kernel's forward pass (:class:`LaneLayer`): ``(out, aux, hN, cN, work)``.
+
+    ``(hs, cs)`` without a readout, ``(ys, None)`` with one, ``(err, ydiff)``
+    with a target. ``fake``: the tensors only describe shapes (fake or meta
+    tensors): the outputs are allocated and every argument checked, C never called.
+    """
+    M, B, T, _ = x.shape
+    I = weight_ih.shape[-1]
+    H = weight_hh.shape[-1]
+    P = 0 if w_o is None else w_o.shape[1]
+    feedback = p0 is not None
+    lanes = _native.lane_count()
+    if not lanes:
+        raise RuntimeError(f"the native backend is unavailable: {_native.kernel_status()[1]}")
+    hs = cs = ys = err = None
+    if P:
+        ys = x.new_empty(M, B, T, P)
+    else:
+        hs, cs = x.new_empty(M, B, T, H), x.new_empty(M, B, T, H)
+    hN, cN = x.new_empty(M, B, H), x.new_empty(M, B, H)
+    shape = (M, -(-B // lanes), T, I + 6 * H, lanes)
+    work = x.new_empty(shape) if fake else SCRATCH.empty(x, shape)
+    if target is not None:
+        err = x.new_empty(M, B)
+    dims = (T, M, B, I, H, P, int(feedback), int(bool(residual)))
+    _native.lane_forward_call(parts, dims, x, weight_ih, bias, weight_hh, weight_peephole, w_o, b_o, h0, c0, p0, keep,
+                              work, hs, cs, ys, hN, cN, target, err, fake=fake)
+    if err is not None:
+        return err, ys, hN, cN, work
+    return (ys, None, hN, cN, work) if P else (hs, cs, hN, cN, work)
+
+
+def lane_backward(parts: int, dims: tuple[int, ...], mode: str, need: tuple[bool, ...], work, w_ih, w_hh, w_p, w_o, c0, keep,
+                  ydiff, d_out, d_aux, d_hN, d_cN, *, fake: bool = False) -> tuple[torch.Tensor | None, ...]:
+    """The lane kernel's backward pass: ``(dx, d_weight_ih, d_bias, d_weight_hh, d_peephole, dh0, dc0, d_head_weight, d_head_bias, d_p0)``.
+
+    ``mode``: ``"states"`` (``d_out, d_aux`` are the gradients of ``hs, cs``),
+    ``"readout"`` (``d_out`` of ``ys``) or ``"sse"`` (``d_out`` of ``err``);
+    ``need``: which of ``x, weight_ih, bias, weight_hh, weight_peephole,
+    head_weight, head_bias, p0`` want a gradient (the others come back None;
+    ``dh0, dc0`` always come). Any gradient may be None (no gradient flowed).
+    """
+    T, M, B, I, H, P, feedback, _ = dims
+    c = [t.contiguous() if t is not None else None for t in (d_out, d_aux, d_hN, d_cN)]
+    d_out, d_aux, d_hN, d_cN = c
+    d_err = d_ys = d_hs = d_cs = None
+    if mode == "sse":
+        d_err = d_out
+        if d_err is None:
+            ydiff = None
+    elif mode == "readout":
+        d_ys = d_out
+    else:
+        d_hs, d_cs = d_out, d_aux
+    n_x, n_ih, n_b, n_hh, n_p, n_o, n_bo, n_p0 = need
+    dx = work.new_empty(M, B, T, I - P if feedback else I) if n_x else None
+    d_w_ih = torch.empty_like(w_ih) if n_ih else None
+    d_bias = work.new_empty(M, 4 * H) if n_b else None
+    d_w_hh = torch.empty_like(w_hh) if n_hh else None
+    d_peep = torch.empty_like(w_p) if w_p is not None and n_p else None
+    d_w_o = torch.empty_like(w_o) if P and n_o else None
+    d_b_o = work.new_empty(M, P) if P and n_bo else None
+    dh0, dc0 = work.new_empty(M, B, H), work.new_empty(M, B, H)
+    d_p0 = work.new_empty(M, B, P) if feedback and n_p0 else None
+    lanes = work.shape[-1]
+    n = max(1, min(parts, M))
+    shape = (n, T, 5 * H + P, lanes)
+    room = work.new_empty(shape) if fake else SCRATCH.empty(work, shape)
+    _native.lane_backward_call(n, dims, work, w_ih, w_hh, w_p, w_o, c0, keep, d_hs, d_cs, d_ys, d_hN, d_cN,
+                               dx, d_w_ih, d_bias, d_w_hh, d_peep, d_w_o, d_b_o, dh0, dc0, d_p0, room, ydiff, d_err, fake=fake)
+    return dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, d_w_o, d_b_o, d_p0
+
+
+def scan_forward(xp, w_hh, w_p, h0, c0, keep, *, fake: bool = False) -> tuple[torch.Tensor, ...]:
     """The native recurrence on ``xp`` ``[M, B, T, 4H]``: ``(hs, cs, gates, tcs)``."""
     M, B, T, G4 = xp.shape
     H = G4 // 4
     hs, cs, tcs = (xp.new_empty(M, B, T, H) for _ in range(3))
     gates = torch.empty_like(xp)
-    _native.scan_forward_call((T, M, B, H), xp, w_hh, w_p, h0, c0, keep, gates, hs, cs, tcs)
+    _native.scan_forward_call((T, M, B, H), xp, w_hh, w_p, h0, c0, keep, gates, hs, cs, tcs, fake=fake)
     return hs, cs, gates, tcs
 
 
-def _scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs) -> tuple[torch.Tensor | None, ...]:
+def scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs, *, fake: bool = False) -> tuple[torch.Tensor | None, ...]:
     """The native recurrence's backward: ``(d_xp, d_w_hh, d_peep, dh0, dc0)`` from ``d_hs``, ``d_cs`` (either may be None)."""
     M, B, T, G4 = gates.shape
     H = G4 // 4
@@ -139,7 +186,8 @@ def _scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs) -> t
     dh, dc = gates.new_zeros(M, B, H), gates.new_zeros(M, B, H)
     d_w_hh = torch.zeros_like(w_hh)
     d_peep = torch.zeros_like(w_p) if w_p is not None else None
-    _native.scan_backward_call((T, M, B, H), gates, cs, tcs, w_hh, w_p, c0, keep, d_hs, d_cs, hs, h0, da, dh, dc, d_w_hh, d_peep)
+    _native.scan_backward_call((T, M, B, H), gates, cs, tcs, w_hh, w_p, c0, keep, d_hs, d_cs, hs, h0, da, dh, dc, d_w_hh, d_peep,
+                               fake=fake)
     return da, d_w_hh, d_peep, dh, dc
 
 
@@ -152,7 +200,7 @@ class SeqScan(torch.autograd.Function):
 
     @staticmethod
     def forward(xp, weight_hh, weight_peephole, h0, c0, keep):  # type: ignore[override]
-        return _scan_forward(xp, weight_hh, weight_peephole, h0, c0, keep)
+        return scan_forward(xp, weight_hh, weight_peephole, h0, c0, keep)
 
     @staticmethod
     def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
@@ -165,7 +213,7 @@ class SeqScan(torch.autograd.Function):
     @staticmethod
     def backward(ctx: Any, d_hs, d_cs, _dg=None, _dt=None):  # type: ignore[override]
         gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep = ctx.saved_tensors
-        return (*_scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs), None)
+        return (*scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs), None)
 
 
 def _sum_to(t: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
@@ -194,17 +242,7 @@ class SeqReadout(torch.autograd.Function):
 
     @staticmethod
     def forward(x, weight_ih, weight_hh, bias, weight_peephole, h0, c0, keep, w_o, b_o):  # type: ignore[override]
-        single = weight_ih.dim() == 2
-        if single:
-            weight_ih, weight_hh, bias, w_o, b_o = (t.unsqueeze(0) for t in (weight_ih, weight_hh, bias, w_o, b_o))
-            weight_peephole = weight_peephole.unsqueeze(0) if weight_peephole is not None else None
-        w_ih, w_hh, b = weight_ih.contiguous(), weight_hh.contiguous(), bias.contiguous()
-        w_p = weight_peephole.contiguous() if weight_peephole is not None else None
-        M, B, T, I = x.shape
-        xp = torch.baddbmm(b.unsqueeze(1), x.reshape(M, B * T, I), w_ih.transpose(1, 2)).view(M, B, T, -1)
-        hs, cs, gates, tcs = _scan_forward(xp, w_hh, w_p, h0, c0, keep)
-        ys = torch.matmul(hs, w_o.transpose(1, 2).unsqueeze(1)) + b_o[:, None, None, :]
-        return ys, hs[:, :, -1].clone(), cs[:, :, -1].clone(), hs, cs, gates, tcs
+        return seq_readout_forward(x, weight_ih, weight_hh, bias, weight_peephole, h0, c0, keep, w_o, b_o)
 
     @staticmethod
     def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
@@ -217,42 +255,62 @@ class SeqReadout(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx: Any, d_ys, d_hN, d_cN, *_):  # type: ignore[override]
-        x, w_ih, w_hh, w_p, h0, c0, keep, w_o, hs, cs, gates, tcs = ctx.saved_tensors
-        need = ctx.needs_input_grad
-        if ctx.single:
-            w_ih, w_hh, w_o = w_ih.unsqueeze(0), w_hh.unsqueeze(0), w_o.unsqueeze(0)
-            w_p = w_p.unsqueeze(0) if w_p is not None else None
-        w_ih, w_hh = w_ih.contiguous(), w_hh.contiguous()
-        w_p = w_p.contiguous() if w_p is not None else None
-        M, B, T, I = x.shape
-        H, P = w_hh.shape[-1], w_o.shape[1]
-        d_w_o = d_b_o = d_hs = d_cs = None
-        if d_ys is not None:
-            # y = matmul(hs, t2) + b_o[:, None, None, :], t2 = w_o^T [M, 1, H, P]: matmul's bmm on
-            # hs [M * B, T, H] and t2 expanded to [M * B, H, P]
-            g = d_ys.reshape(M * B, T, P)  # what UnsafeViewBackward passes on
-            d_b_o = _sum_to(d_ys, (M, 1, 1, P)).reshape(M, P)
-            t2e = w_o.transpose(1, 2).unsqueeze(1).expand(M, B, H, P).reshape(M * B, H, P)
-            d_hs = g.bmm(t2e.transpose(1, 2)).view(M, B, T, H)
-            d_t2 = _sum_to(hs.view(M * B, T, H).transpose(1, 2).bmm(g).view(M, B, H, P), (M, 1, H, P))
-            d_w_o = d_t2.squeeze(1).transpose(1, 2)
-        if d_hN is not None:  # hN = hs[:, :, -1]
-            d_hs = hs.new_zeros(M, B, T, H) if d_hs is None else d_hs.clone()
-            d_hs[:, :, -1] += d_hN
-        if d_cN is not None:
-            d_cs = cs.new_zeros(M, B, T, H)
-            d_cs[:, :, -1] = d_cN
-        da, d_w_hh, d_peep, dh, dc = _scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs)
-        # xp = baddbmm(b [M, 1, 4H], x [M, B * T, I], w_ih^T)
-        g = da.view(M, B * T, 4 * H)
-        d_x = g.bmm(w_ih).view(M, B, T, I) if need[0] else None
-        d_w_ih = x.reshape(M, B * T, I).transpose(1, 2).bmm(g).transpose(1, 2) if need[1] else None
-        d_bias = _sum_to(g, (M, 1, 4 * H)).squeeze(1) if need[3] else None
-        if ctx.single:
-            d_w_ih, d_w_hh, d_bias, d_w_o, d_b_o = (t.squeeze(0) if t is not None else None for t in (d_w_ih, d_w_hh, d_bias, d_w_o, d_b_o))
-            d_peep = d_peep.squeeze(0) if d_peep is not None else None
-        return (d_x, d_w_ih, d_w_hh if need[2] else None, d_bias, d_peep if need[4] else None, dh if need[5] else None, dc if need[6] else None,
-                None, d_w_o if need[8] else None, d_b_o if need[9] else None)
+        return seq_readout_backward(ctx.needs_input_grad, *ctx.saved_tensors, d_ys, d_hN, d_cN)
+
+
+def seq_readout_forward(x, weight_ih, weight_hh, bias, weight_peephole, h0, c0, keep, w_o, b_o, *, fake: bool = False) -> tuple[torch.Tensor, ...]:
+    """:class:`SeqReadout`'s forward pass: ``(ys, hN, cN, hs, cs, gates, tcs)``."""
+    single = weight_ih.dim() == 2
+    if single:
+        weight_ih, weight_hh, bias, w_o, b_o = (t.unsqueeze(0) for t in (weight_ih, weight_hh, bias, w_o, b_o))
+        weight_peephole = weight_peephole.unsqueeze(0) if weight_peephole is not None else None
+    w_ih, w_hh, b = weight_ih.contiguous(), weight_hh.contiguous(), bias.contiguous()
+    w_p = weight_peephole.contiguous() if weight_peephole is not None else None
+    M, B, T, I = x.shape
+    xp = torch.baddbmm(b.unsqueeze(1), x.reshape(M, B * T, I), w_ih.transpose(1, 2)).view(M, B, T, -1)
+    hs, cs, gates, tcs = scan_forward(xp, w_hh, w_p, h0, c0, keep, fake=fake)
+    ys = torch.matmul(hs, w_o.transpose(1, 2).unsqueeze(1)) + b_o[:, None, None, :]
+    return ys, hs[:, :, -1].clone(), cs[:, :, -1].clone(), hs, cs, gates, tcs
+
+
+def seq_readout_backward(need, x, w_ih, w_hh, w_p, h0, c0, keep, w_o, hs, cs, gates, tcs, d_ys, d_hN, d_cN, *,
+                         fake: bool = False) -> tuple[torch.Tensor | None, ...]:
+    """:class:`SeqReadout`'s backward pass: the gradients of its ten inputs (``need``: which want one)."""
+    single = w_ih.dim() == 2
+    if single:
+        w_ih, w_hh, w_o = w_ih.unsqueeze(0), w_hh.unsqueeze(0), w_o.unsqueeze(0)
+        w_p = w_p.unsqueeze(0) if w_p is not None else None
+    w_ih, w_hh = w_ih.contiguous(), w_hh.contiguous()
+    w_p = w_p.contiguous() if w_p is not None else None
+    M, B, T, I = x.shape
+    H, P = w_hh.shape[-1], w_o.shape[1]
+    d_w_o = d_b_o = d_hs = d_cs = None
+    if d_ys is not None:
+        # y = matmul(hs, t2) + b_o[:, None, None, :], t2 = w_o^T [M, 1, H, P]: matmul's bmm on
+        # hs [M * B, T, H] and t2 expanded to [M * B, H, P]
+        g = d_ys.reshape(M * B, T, P)  # what UnsafeViewBackward passes on
+        d_b_o = _sum_to(d_ys, (M, 1, 1, P)).reshape(M, P)
+        t2e = w_o.transpose(1, 2).unsqueeze(1).expand(M, B, H, P).reshape(M * B, H, P)
+        d_hs = g.bmm(t2e.transpose(1, 2)).view(M, B, T, H)
+        d_t2 = _sum_to(hs.view(M * B, T, H).transpose(1, 2).bmm(g).view(M, B, H, P), (M, 1, H, P))
+        d_w_o = d_t2.squeeze(1).transpose(1, 2)
+    if d_hN is not None:  # hN = hs[:, :, -1]
+        d_hs = hs.new_zeros(M, B, T, H) if d_hs is None else d_hs.clone()
+        d_hs[:, :, -1] += d_hN
+    if d_cN is not None:
+        d_cs = cs.new_zeros(M, B, T, H)
+        d_cs[:, :, -1] = d_cN
+    da, d_w_hh, d_peep, dh, dc = scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs, fake=fake)
+    # xp = baddbmm(b [M, 1, 4H], x [M, B * T, I], w_ih^T)
+    g = da.view(M, B * T, 4 * H)
+    d_x = g.bmm(w_ih).view(M, B, T, I) if need[0] else None
+    d_w_ih = x.reshape(M, B * T, I).transpose(1, 2).bmm(g).transpose(1, 2) if need[1] else None
+    d_bias = _sum_to(g, (M, 1, 4 * H)).squeeze(1) if need[3] else None
+    if single:
+        d_w_ih, d_w_hh, d_bias, d_w_o, d_b_o = (t.squeeze(0) if t is not None else None for t in (d_w_ih, d_w_hh, d_bias, d_w_o, d_b_o))
+        d_peep = d_peep.squeeze(0) if d_peep is not None else None
+    return (d_x, d_w_ih, d_w_hh if need[2] else None, d_bias, d_peep if need[4] else None, dh if need[5] else None, dc if need[6] else None,
+            None, d_w_o if need[8] else None, d_b_o if need[9] else None)
 
 
 class SeqRollout(torch.autograd.Function):
@@ -264,15 +322,7 @@ class SeqRollout(torch.autograd.Function):
 
     @staticmethod
     def forward(xs, p0, w_rec, weight_peephole, head_weight, head_bias, residual):  # type: ignore[override]
-        L, M, B, G4 = xs.shape
-        H = G4 // 4
-        P = p0.shape[-1]
-        gates = torch.empty_like(xs)
-        hs, cs, tcs = (xs.new_empty(L, M, B, H) for _ in range(3))
-        ps = xs.new_empty(L, M, B, P)
-        _native.rollout_forward_call((L, M, B, H, P), bool(residual), xs, p0, w_rec, weight_peephole, head_weight, head_bias,
-                                     gates, hs, cs, tcs, ps)
-        return ps, gates, hs, cs, tcs
+        return rollout_forward(xs, p0, w_rec, weight_peephole, head_weight, head_bias, residual)
 
     @staticmethod
     def setup_context(ctx: Any, inputs: tuple, output: tuple) -> None:
@@ -284,27 +334,45 @@ class SeqRollout(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx: Any, d_ps, *_):  # type: ignore[override]
-        gates, hs, cs, tcs, ps, p0, w_rec, wp, head_weight = ctx.saved_tensors
-        L, M, B, G4 = gates.shape
-        H = G4 // 4
-        P = p0.shape[-1]
-        d_ps = d_ps.contiguous() if d_ps is not None else torch.zeros_like(ps)
-        da = torch.empty_like(gates)
-        gps = torch.empty_like(ps)
-        dh, dc = gates.new_zeros(M, B, H), gates.new_zeros(M, B, H)
-        d_p0 = gates.new_zeros(M, B, P)
-        _native.rollout_backward_call((L, M, B, H, P), ctx.residual, gates, cs, tcs, w_rec, wp, head_weight, d_ps, da, gps, dh, dc, d_p0)
-        zeros = gates.new_zeros(1, M, B, H)
-        h_prev = torch.cat([zeros, hs[:-1]], 0)
-        c_prev = torch.cat([zeros, cs[:-1]], 0)
-        p_in = torch.cat([p0.unsqueeze(0), ps[:-1]], 0)
-        inputs = torch.cat([h_prev, p_in], -1)  # [L, M, B, H + P]
-        d_rec = torch.bmm(da.permute(1, 3, 0, 2).reshape(M, 4 * H, L * B), inputs.permute(1, 0, 2, 3).reshape(M, L * B, H + P))
-        d_peep = None
-        if wp is not None:
-            d_peep = torch.stack(
-                [(da[..., :H] * c_prev).sum((0, 2)), (da[..., H : 2 * H] * c_prev).sum((0, 2)), (da[..., 3 * H :] * cs).sum((0, 2))], 1
-            )
-        d_wo = torch.bmm(gps.permute(1, 3, 0, 2).reshape(M, P, L * B), hs.permute(1, 0, 2, 3).reshape(M, L * B, H))
-        d_bo = gps.sum((0, 2))
-        return da, d_p0, d_rec, d_peep, d_wo, d_bo, None
+        return (*rollout_backward(ctx.residual, *ctx.saved_tensors, d_ps), None)
+
+
+def rollout_forward(xs, p0, w_rec, weight_peephole, head_weight, head_bias, residual, *, fake: bool = False) -> tuple[torch.Tensor, ...]:
+    """:class:`SeqRollout`'s forward pass: ``(ps, gates, hs, cs, tcs)``."""
+    L, M, B, G4 = xs.shape
+    H = G4 // 4
+    P = p0.shape[-1]
+    gates = torch.empty_like(xs)
+    hs, cs, tcs = (xs.new_empty(L, M, B, H) for _ in range(3))
+    ps = xs.new_empty(L, M, B, P)
+    _native.rollout_forward_call((L, M, B, H, P), bool(residual), xs, p0, w_rec, weight_peephole, head_weight, head_bias,
+                                 gates, hs, cs, tcs, ps, fake=fake)
+    return ps, gates, hs, cs, tcs
+
+
+def rollout_backward(residual, gates, hs, cs, tcs, ps, p0, w_rec, wp, head_weight, d_ps, *, fake: bool = False) -> tuple[torch.Tensor | None, ...]:
+    """:class:`SeqRollout`'s backward pass: ``(d_xs, d_p0, d_w_rec, d_peephole, d_head_weight, d_head_bias)``."""
+    L, M, B, G4 = gates.shape
+    H = G4 // 4
+    P = p0.shape[-1]
+    d_ps = d_ps.contiguous() if d_ps is not None else torch.zeros_like(ps)
+    da = torch.empty_like(gates)
+    gps = torch.empty_like(ps)
+    dh, dc = gates.new_zeros(M, B, H), gates.new_zeros(M, B, H)
+    d_p0 = gates.new_zeros(M, B, P)
+    _native.rollout_backward_call((L, M, B, H, P), bool(residual), gates, cs, tcs, w_rec, wp, head_weight, d_ps, da, gps, dh, dc, d_p0,
+                                  fake=fake)
+    zeros = gates.new_zeros(1, M, B, H)
+    h_prev = torch.cat([zeros, hs[:-1]], 0)
+    c_prev = torch.cat([zeros, cs[:-1]], 0)
+    p_in = torch.cat([p0.unsqueeze(0), ps[:-1]], 0)
+    inputs = torch.cat([h_prev, p_in], -1)  # [L, M, B, H + P]
+    d_rec = torch.bmm(da.permute(1, 3, 0, 2).reshape(M, 4 * H, L * B), inputs.permute(1, 0, 2, 3).reshape(M, L * B, H + P))
+    d_peep = None
+    if wp is not None:
+        d_peep = torch.stack(
+            [(da[..., :H] * c_prev).sum((0, 2)), (da[..., H : 2 * H] * c_prev).sum((0, 2)), (da[..., 3 * H :] * cs).sum((0, 2))], 1
+        )
+    d_wo = torch.bmm(gps.permute(1, 3, 0, 2).reshape(M, P, L * B), hs.permute(1, 0, 2, 3).reshape(M, L * B, H))
+    d_bo = gps.sum((0, 2))
+    return da, d_p0, d_rec, d_peep, d_wo, d_bo

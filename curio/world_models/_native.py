@@ -250,6 +250,7 @@ def load_kernel() -> ctypes.CDLL | None:
             if "lib" not in _STATE:
                 lib, why = _load()
                 _STATE["reason"] = why
+                _STATE["lanes"] = int(lib.lane_count()) if lib is not None else 0
                 _STATE["lib"] = lib
                 if lib is None:
                     log.warning("curio.world_models: the native LSTM kernel is unavailable (%s); the 'auto' backend runs PyTorch", why)
@@ -263,9 +264,13 @@ def kernel_status() -> tuple[bool, str]:
 
 
 def lane_count() -> int:
-    """Sequences per SIMD lane group of the float32 kernels (16 with AVX-512, else 8); 0 without a kernel."""
-    lib = load_kernel()
-    return int(lib.lane_count()) if lib is not None else 0
+    """Sequences per SIMD lane group of the float32 kernels (16 with AVX-512, else 8); 0 without a kernel.
+
+    Read from the library once, when it loads (a plain int after that: no call into C).
+    """
+    if "lib" not in _STATE:
+        load_kernel()
+    return int(_STATE.get("lanes", 0))  # type: ignore[call-overload]
 
 
 # ---------------------------------------------------------------------------- checked calls
@@ -277,14 +282,19 @@ _CPU = torch.device("cpu")
 
 
 def _check(name: str, t: torch.Tensor | None, shape: tuple[int, ...], dtype: torch.dtype, *, optional: bool = False,
-           contiguous: bool = True, last_contiguous: bool = False) -> None:
-    """Raises a ``ValueError`` naming ``name`` unless ``t`` is a CPU tensor of ``dtype`` and exactly ``shape``."""
+           contiguous: bool = True, last_contiguous: bool = False, fake: bool = False) -> None:
+    """Raises a ``ValueError`` naming ``name`` unless ``t`` is a CPU tensor of ``dtype`` and exactly ``shape``.
+
+    ``fake``: ``t`` only describes a tensor (a fake tensor while ``torch.compile``
+    traces, or a meta tensor) and never reaches C; every check but the plain-tensor
+    one applies, a meta device counting as the CPU.
+    """
     if t is None:
         if optional:
             return
         raise ValueError(f"native kernel: {name} is required")
     # the common case in one expression; the details only when it fails
-    if (
+    if not fake and (
         type(t) in (torch.Tensor, torch.nn.Parameter)
         and t.device == _CPU
         and t.dtype == dtype
@@ -296,7 +306,7 @@ def _check(name: str, t: torch.Tensor | None, shape: tuple[int, ...], dtype: tor
         return
     if not isinstance(t, torch.Tensor):
         raise ValueError(f"native kernel: {name} must be a torch.Tensor, got {type(t).__name__}")
-    if t.device.type != "cpu":
+    if t.device.type != "cpu" and not (fake and t.device.type == "meta"):
         raise ValueError(f"native kernel: {name} must be on the CPU, got device {t.device}")
     if t.dtype != dtype:
         raise ValueError(f"native kernel: {name} must be {dtype} like the other inputs, got {t.dtype}")
@@ -306,6 +316,8 @@ def _check(name: str, t: torch.Tensor | None, shape: tuple[int, ...], dtype: tor
         raise ValueError(f"native kernel: {name} must be contiguous, got strides {t.stride()}")
     if last_contiguous and (t.stride(-1) != 1 or any(s < 0 for s in t.stride())):
         raise ValueError(f"native kernel: {name} must have a contiguous last dimension, got strides {t.stride()}")
+    if fake and not t.is_neg() and t.layout == torch.strided:
+        return
     raise ValueError(f"native kernel: {name} must be a plain strided tensor (no subclass, negative or sparse view)")
 
 
@@ -322,45 +334,47 @@ def _status(rc: int, what: str) -> None:
 
 
 def lane_forward_call(parts: int, dims: tuple[int, ...], x, w_ih, bias, w_hh, w_p, w_o, b_o, h0, c0, p0, keep,
-                      work, hs, cs, ys, hN, cN, target, err) -> None:
+                      work, hs, cs, ys, hN, cN, target, err, *, fake: bool = False) -> None:
     """``lane_fwd_mt`` after checking every argument against ``dims = (T, M, B, I, H, P, feedback, residual)``."""
     T, M, B, I, H, P, feedback, residual = dims
     f = torch.float32
-    lanes = lane_count()
+    lanes = lane_count() or _need().lane_count()  # no kernel: _need raises
     Ix = I - P if feedback else I
-    _check("x", x, (M, B, T, Ix), f, contiguous=False, last_contiguous=True)
-    _check("weight_ih", w_ih, (M, 4 * H, I), f)
-    _check("bias", bias, (M, 4 * H), f)
-    _check("weight_hh", w_hh, (M, 4 * H, H), f)
-    _check("weight_peephole", w_p, (M, 3, H), f, optional=True)
-    _check("head weight", w_o, (M, P, H), f, optional=not P)
-    _check("head bias", b_o, (M, P), f, optional=not P)
-    _check("h0", h0, (M, B, H), f)
-    _check("c0", c0, (M, B, H), f)
+    _check("x", x, (M, B, T, Ix), f, contiguous=False, last_contiguous=True, fake=fake)
+    _check("weight_ih", w_ih, (M, 4 * H, I), f, fake=fake)
+    _check("bias", bias, (M, 4 * H), f, fake=fake)
+    _check("weight_hh", w_hh, (M, 4 * H, H), f, fake=fake)
+    _check("weight_peephole", w_p, (M, 3, H), f, optional=True, fake=fake)
+    _check("head weight", w_o, (M, P, H), f, optional=not P, fake=fake)
+    _check("head bias", b_o, (M, P), f, optional=not P, fake=fake)
+    _check("h0", h0, (M, B, H), f, fake=fake)
+    _check("c0", c0, (M, B, H), f, fake=fake)
     if feedback and not P:
         raise ValueError("native kernel: free running needs a readout")
-    _check("p0", p0, (M, B, P), f, optional=not feedback)
+    _check("p0", p0, (M, B, P), f, optional=not feedback, fake=fake)
     if not feedback and p0 is not None:
         raise ValueError("native kernel: p0 is only taken when free running")
-    _check("keep", keep, (M, B, T, 1), f, optional=True)
+    _check("keep", keep, (M, B, T, 1), f, optional=True, fake=fake)
     C = -(-B // lanes)
-    _check("work", work, (M, C, T, I + 6 * H, lanes), f)
-    if work.data_ptr() % 64:
+    _check("work", work, (M, C, T, I + 6 * H, lanes), f, fake=fake)
+    if not fake and work.data_ptr() % 64:
         raise ValueError("native kernel: work must be 64-byte aligned")
     if P:
-        _check("ys", ys, (M, B, T, P), f)
+        _check("ys", ys, (M, B, T, P), f, fake=fake)
     else:
-        _check("hs", hs, (M, B, T, H), f)
-        _check("cs", cs, (M, B, T, H), f)
-    _check("hN", hN, (M, B, H), f)
-    _check("cN", cN, (M, B, H), f)
+        _check("hs", hs, (M, B, T, H), f, fake=fake)
+        _check("cs", cs, (M, B, T, H), f, fake=fake)
+    _check("hN", hN, (M, B, H), f, fake=fake)
+    _check("cN", cN, (M, B, H), f, fake=fake)
     tg = (0, 0, 0, 0)
     if target is not None:
         if not P:
             raise ValueError("native kernel: a target needs a readout")
-        _check("target", target, (M, B, T, P), f, contiguous=False, last_contiguous=True)
-        _check("err", err, (M, B), f)
-        tg = (target.data_ptr(), *target.stride()[:3])
+        _check("target", target, (M, B, T, P), f, contiguous=False, last_contiguous=True, fake=fake)
+        _check("err", err, (M, B), f, fake=fake)
+        tg = (0 if fake else target.data_ptr(), *target.stride()[:3])
+    if fake:
+        return
     sxm, sxb, sxt = x.stride()[:3]
     rc = _need().lane_fwd_mt(
         parts, T, M, B, I, H, P, feedback, residual, 1, T, x.data_ptr(), sxm, sxb, sxt,
@@ -371,49 +385,51 @@ def lane_forward_call(parts: int, dims: tuple[int, ...], x, w_ih, bias, w_hh, w_
 
 def lane_backward_call(parts: int, dims: tuple[int, ...], work, w_ih, w_hh, w_p, w_o, c0, keep, d_hs, d_cs, d_ys,
                        d_hN, d_cN, dx, d_w_ih, d_bias, d_w_hh, d_peep, d_w_o, d_b_o, dh0, dc0, d_p0, room,
-                       ydiff, d_err) -> None:
+                       ydiff, d_err, *, fake: bool = False) -> None:
     """``lane_bwd_mt`` after checking every argument against ``dims``."""
     T, M, B, I, H, P, feedback, residual = dims
     f = torch.float32
-    lanes = lane_count()
+    lanes = lane_count() or _need().lane_count()  # no kernel: _need raises
     Ix = I - P if feedback else I
     C = -(-B // lanes)
-    _check("work", work, (M, C, T, I + 6 * H, lanes), f)
-    _check("weight_ih", w_ih, (M, 4 * H, I), f)
-    _check("weight_hh", w_hh, (M, 4 * H, H), f)
-    _check("weight_peephole", w_p, (M, 3, H), f, optional=True)
-    _check("head weight", w_o, (M, P, H), f, optional=not P)
-    _check("c0", c0, (M, B, H), f)
-    _check("keep", keep, (M, B, T, 1), f, optional=True)
-    _check("grad hs", d_hs, (M, B, T, H), f, optional=True)
-    _check("grad cs", d_cs, (M, B, T, H), f, optional=True)
-    _check("grad ys", d_ys, (M, B, T, P), f, optional=True)
-    _check("grad hN", d_hN, (M, B, H), f, optional=True)
-    _check("grad cN", d_cN, (M, B, H), f, optional=True)
-    _check("grad x", dx, (M, B, T, Ix), f, optional=True)
-    _check("grad weight_ih", d_w_ih, (M, 4 * H, I), f, optional=True)
-    _check("grad bias", d_bias, (M, 4 * H), f, optional=True)
-    _check("grad weight_hh", d_w_hh, (M, 4 * H, H), f, optional=True)
-    _check("grad weight_peephole", d_peep, (M, 3, H), f, optional=True)
+    _check("work", work, (M, C, T, I + 6 * H, lanes), f, fake=fake)
+    _check("weight_ih", w_ih, (M, 4 * H, I), f, fake=fake)
+    _check("weight_hh", w_hh, (M, 4 * H, H), f, fake=fake)
+    _check("weight_peephole", w_p, (M, 3, H), f, optional=True, fake=fake)
+    _check("head weight", w_o, (M, P, H), f, optional=not P, fake=fake)
+    _check("c0", c0, (M, B, H), f, fake=fake)
+    _check("keep", keep, (M, B, T, 1), f, optional=True, fake=fake)
+    _check("grad hs", d_hs, (M, B, T, H), f, optional=True, fake=fake)
+    _check("grad cs", d_cs, (M, B, T, H), f, optional=True, fake=fake)
+    _check("grad ys", d_ys, (M, B, T, P), f, optional=True, fake=fake)
+    _check("grad hN", d_hN, (M, B, H), f, optional=True, fake=fake)
+    _check("grad cN", d_cN, (M, B, H), f, optional=True, fake=fake)
+    _check("grad x", dx, (M, B, T, Ix), f, optional=True, fake=fake)
+    _check("grad weight_ih", d_w_ih, (M, 4 * H, I), f, optional=True, fake=fake)
+    _check("grad bias", d_bias, (M, 4 * H), f, optional=True, fake=fake)
+    _check("grad weight_hh", d_w_hh, (M, 4 * H, H), f, optional=True, fake=fake)
+    _check("grad weight_peephole", d_peep, (M, 3, H), f, optional=True, fake=fake)
     if d_peep is not None and w_p is None:
         raise ValueError("native kernel: grad weight_peephole without weight_peephole")
     if P == 0 and any(t is not None for t in (d_ys, d_w_o, d_b_o, ydiff, d_err)):
         raise ValueError("native kernel: readout gradients without a readout")
-    _check("grad head weight", d_w_o, (M, P, H), f, optional=True)
-    _check("grad head bias", d_b_o, (M, P), f, optional=True)
-    _check("grad h0", dh0, (M, B, H), f)
-    _check("grad c0", dc0, (M, B, H), f)
-    _check("grad p0", d_p0, (M, B, P), f, optional=True)
+    _check("grad head weight", d_w_o, (M, P, H), f, optional=True, fake=fake)
+    _check("grad head bias", d_b_o, (M, P), f, optional=True, fake=fake)
+    _check("grad h0", dh0, (M, B, H), f, fake=fake)
+    _check("grad c0", dc0, (M, B, H), f, fake=fake)
+    _check("grad p0", d_p0, (M, B, P), f, optional=True, fake=fake)
     if d_p0 is not None and not feedback:
         raise ValueError("native kernel: grad p0 is only given when free running")
     n = max(1, min(parts, M))
-    _check("room", room, (n, T, 5 * H + P, lanes), f)
-    if room.data_ptr() % 64:
+    _check("room", room, (n, T, 5 * H + P, lanes), f, fake=fake)
+    if not fake and room.data_ptr() % 64:
         raise ValueError("native kernel: room must be 64-byte aligned")
     if (ydiff is None) != (d_err is None):
         raise ValueError("native kernel: ydiff and grad err go together")
-    _check("ydiff", ydiff, (M, B, T, P), f, optional=True)
-    _check("grad err", d_err, (M, B), f, optional=True)
+    _check("ydiff", ydiff, (M, B, T, P), f, optional=True, fake=fake)
+    _check("grad err", d_err, (M, B), f, optional=True, fake=fake)
+    if fake:
+        return
     rc = _need().lane_bwd_mt(
         n, T, M, B, I, H, P, feedback, residual, 1, T,
         *map(_ptr, (work, w_ih, w_hh, w_p, w_o, c0, keep, d_hs, d_cs, d_ys, d_hN, d_cN,
@@ -423,88 +439,107 @@ def lane_backward_call(parts: int, dims: tuple[int, ...], work, w_ih, w_hh, w_p,
     _status(rc, "the layer's backward pass")
 
 
-def _seq_fn(name: str, dtype: torch.dtype):
+def _seq_dtype(dtype: torch.dtype) -> None:
     if dtype not in (torch.float32, torch.float64):
         raise ValueError(f"native kernel: the per-sequence kernels take float32 or float64, got {dtype}")
+
+
+def _seq_fn(name: str, dtype: torch.dtype):
+    _seq_dtype(dtype)
     return getattr(_need(), f"{name}_{'f32' if dtype == torch.float32 else 'f64'}")
 
 
-def scan_forward_call(dims: tuple[int, int, int, int], xp, w_hh, w_p, h0, c0, keep, gates, hs, cs, tcs) -> None:
+def scan_forward_call(dims: tuple[int, int, int, int], xp, w_hh, w_p, h0, c0, keep, gates, hs, cs, tcs, *,
+                      fake: bool = False) -> None:
     """``lstm_fwd_*`` (batch-major ``[M, B, T, .]`` buffers) after checking every argument."""
     T, M, B, H = dims
     d = xp.dtype
-    _check("xp", xp, (M, B, T, 4 * H), d)
-    _check("weight_hh", w_hh, (M, 4 * H, H), d)
-    _check("weight_peephole", w_p, (M, 3, H), d, optional=True)
-    _check("h0", h0, (M, B, H), d)
-    _check("c0", c0, (M, B, H), d)
-    _check("keep", keep, (M, B, T, 1), d, optional=True)
+    _check("xp", xp, (M, B, T, 4 * H), d, fake=fake)
+    _check("weight_hh", w_hh, (M, 4 * H, H), d, fake=fake)
+    _check("weight_peephole", w_p, (M, 3, H), d, optional=True, fake=fake)
+    _check("h0", h0, (M, B, H), d, fake=fake)
+    _check("c0", c0, (M, B, H), d, fake=fake)
+    _check("keep", keep, (M, B, T, 1), d, optional=True, fake=fake)
     for name, t, w in (("gates", gates, 4 * H), ("hs", hs, H), ("cs", cs, H), ("tcs", tcs, H)):
-        _check(name, t, (M, B, T, w), d)
+        _check(name, t, (M, B, T, w), d, fake=fake)
+    _seq_dtype(d)
+    if fake:
+        return
     _status(_seq_fn("lstm_fwd", d)(T, M, B, H, 1, T, *map(_ptr, (xp, w_hh, w_p, h0, c0, keep, gates, hs, cs, tcs))), "the scan")
 
 
 def scan_backward_call(dims: tuple[int, int, int, int], gates, cs, tcs, w_hh, w_p, c0, keep, d_hs, d_cs, hs, h0,
-                       da, dh, dc, d_w_hh, d_peep) -> None:
+                       da, dh, dc, d_w_hh, d_peep, *, fake: bool = False) -> None:
     """``lstm_bwd_*`` after checking every argument (``dh, dc, d_w_hh, d_peep`` zero on entry)."""
     T, M, B, H = dims
     d = gates.dtype
-    _check("gates", gates, (M, B, T, 4 * H), d)
+    _check("gates", gates, (M, B, T, 4 * H), d, fake=fake)
     for name, t in (("cs", cs), ("tcs", tcs), ("hs", hs)):
-        _check(name, t, (M, B, T, H), d)
-    _check("weight_hh", w_hh, (M, 4 * H, H), d)
-    _check("weight_peephole", w_p, (M, 3, H), d, optional=True)
-    _check("c0", c0, (M, B, H), d)
-    _check("h0", h0, (M, B, H), d)
-    _check("keep", keep, (M, B, T, 1), d, optional=True)
-    _check("grad hs", d_hs, (M, B, T, H), d, optional=True)
-    _check("grad cs", d_cs, (M, B, T, H), d, optional=True)
-    _check("grad gates", da, (M, B, T, 4 * H), d)
-    _check("grad h0", dh, (M, B, H), d)
-    _check("grad c0", dc, (M, B, H), d)
-    _check("grad weight_hh", d_w_hh, (M, 4 * H, H), d)
-    _check("grad weight_peephole", d_peep, (M, 3, H), d, optional=w_p is None)
+        _check(name, t, (M, B, T, H), d, fake=fake)
+    _check("weight_hh", w_hh, (M, 4 * H, H), d, fake=fake)
+    _check("weight_peephole", w_p, (M, 3, H), d, optional=True, fake=fake)
+    _check("c0", c0, (M, B, H), d, fake=fake)
+    _check("h0", h0, (M, B, H), d, fake=fake)
+    _check("keep", keep, (M, B, T, 1), d, optional=True, fake=fake)
+    _check("grad hs", d_hs, (M, B, T, H), d, optional=True, fake=fake)
+    _check("grad cs", d_cs, (M, B, T, H), d, optional=True, fake=fake)
+    _check("grad gates", da, (M, B, T, 4 * H), d, fake=fake)
+    _check("grad h0", dh, (M, B, H), d, fake=fake)
+    _check("grad c0", dc, (M, B, H), d, fake=fake)
+    _check("grad weight_hh", d_w_hh, (M, 4 * H, H), d, fake=fake)
+    _check("grad weight_peephole", d_peep, (M, 3, H), d, optional=w_p is None, fake=fake)
     if w_p is None and d_peep is not None:
         raise ValueError("native kernel: grad weight_peephole without weight_peephole")
+    _seq_dtype(d)
+    if fake:
+        return
     rc = _seq_fn("lstm_bwd", d)(
         T, M, B, H, 1, T, *map(_ptr, (gates, cs, tcs, w_hh, w_p, c0, keep, d_hs, d_cs, hs, h0, da, dh, dc, d_w_hh, d_peep))
     )
     _status(rc, "the scan's backward pass")
 
 
-def rollout_forward_call(dims: tuple[int, ...], residual: bool, xs, p0, w_rec, w_p, w_o, b_o, gates, hs, cs, tcs, ps) -> None:
+def rollout_forward_call(dims: tuple[int, ...], residual: bool, xs, p0, w_rec, w_p, w_o, b_o, gates, hs, cs, tcs, ps, *,
+                         fake: bool = False) -> None:
     """``rollout_fwd_*`` (time-major ``[L, M, B, .]`` buffers) after checking every argument."""
     L, M, B, H, P = dims
     d = xs.dtype
-    _check("xs", xs, (L, M, B, 4 * H), d)
-    _check("p0", p0, (M, B, P), d)
-    _check("weight_rec", w_rec, (M, 4 * H, H + P), d)
-    _check("weight_peephole", w_p, (M, 3, H), d, optional=True)
-    _check("head weight", w_o, (M, P, H), d)
-    _check("head bias", b_o, (M, P), d)
-    _check("gates", gates, (L, M, B, 4 * H), d)
+    _check("xs", xs, (L, M, B, 4 * H), d, fake=fake)
+    _check("p0", p0, (M, B, P), d, fake=fake)
+    _check("weight_rec", w_rec, (M, 4 * H, H + P), d, fake=fake)
+    _check("weight_peephole", w_p, (M, 3, H), d, optional=True, fake=fake)
+    _check("head weight", w_o, (M, P, H), d, fake=fake)
+    _check("head bias", b_o, (M, P), d, fake=fake)
+    _check("gates", gates, (L, M, B, 4 * H), d, fake=fake)
     for name, t in (("hs", hs), ("cs", cs), ("tcs", tcs)):
-        _check(name, t, (L, M, B, H), d)
-    _check("ps", ps, (L, M, B, P), d)
+        _check(name, t, (L, M, B, H), d, fake=fake)
+    _check("ps", ps, (L, M, B, P), d, fake=fake)
+    _seq_dtype(d)
+    if fake:
+        return
     rc = _seq_fn("rollout_fwd", d)(L, M, B, H, P, int(residual), *map(_ptr, (xs, p0, w_rec, w_p, w_o, b_o, gates, hs, cs, tcs, ps)))
     _status(rc, "the rollout")
 
 
-def rollout_backward_call(dims: tuple[int, ...], residual: bool, gates, cs, tcs, w_rec, w_p, w_o, d_ps, da, gps, dh, dc, d_p0) -> None:
+def rollout_backward_call(dims: tuple[int, ...], residual: bool, gates, cs, tcs, w_rec, w_p, w_o, d_ps, da, gps, dh, dc, d_p0, *,
+                          fake: bool = False) -> None:
     """``rollout_bwd_*`` after checking every argument (``dh, dc, d_p0`` zero on entry)."""
     L, M, B, H, P = dims
     d = gates.dtype
-    _check("gates", gates, (L, M, B, 4 * H), d)
-    _check("cs", cs, (L, M, B, H), d)
-    _check("tcs", tcs, (L, M, B, H), d)
-    _check("weight_rec", w_rec, (M, 4 * H, H + P), d)
-    _check("weight_peephole", w_p, (M, 3, H), d, optional=True)
-    _check("head weight", w_o, (M, P, H), d)
-    _check("grad ps", d_ps, (L, M, B, P), d)
-    _check("grad gates", da, (L, M, B, 4 * H), d)
-    _check("gps", gps, (L, M, B, P), d)
-    _check("grad h", dh, (M, B, H), d)
-    _check("grad c", dc, (M, B, H), d)
-    _check("grad p0", d_p0, (M, B, P), d)
+    _check("gates", gates, (L, M, B, 4 * H), d, fake=fake)
+    _check("cs", cs, (L, M, B, H), d, fake=fake)
+    _check("tcs", tcs, (L, M, B, H), d, fake=fake)
+    _check("weight_rec", w_rec, (M, 4 * H, H + P), d, fake=fake)
+    _check("weight_peephole", w_p, (M, 3, H), d, optional=True, fake=fake)
+    _check("head weight", w_o, (M, P, H), d, fake=fake)
+    _check("grad ps", d_ps, (L, M, B, P), d, fake=fake)
+    _check("grad gates", da, (L, M, B, 4 * H), d, fake=fake)
+    _check("gps", gps, (L, M, B, P), d, fake=fake)
+    _check("grad h", dh, (M, B, H), d, fake=fake)
+    _check("grad c", dc, (M, B, H), d, fake=fake)
+    _check("grad p0", d_p0, (M, B, P), d, fake=fake)
+    _seq_dtype(d)
+    if fake:
+        return
     rc = _seq_fn("rollout_bwd", d)(L, M, B, H, P, int(residual), *map(_ptr, (gates, cs, tcs, w_rec, w_p, w_o, d_ps, da, gps, dh, dc, d_p0)))
     _status(rc, "the rollout's backward pass")
