@@ -5,10 +5,13 @@ Backends:
 - ``"torch"``: plain PyTorch (:mod:`curio.world_models._reference`): every
   device and dtype, autograd, ``torch.func``, ``torch.compile``.
 - ``"native"``: the compiled CPU kernel (:mod:`curio.world_models._native`),
-  float32 and float64 CPU tensors; raises where it is not built.
-- ``"auto"`` (the default): ``"native"`` for float32 CPU tensors where the
-  kernel is built and no ``torch.func`` transform or fake tensor is involved,
-  else ``"torch"``.
+  float32 and float64 CPU tensors; raises where it is not built. Registered as
+  torch operators (:mod:`curio.world_models._ops`), so it also runs under
+  ``torch.compile`` (``fullgraph=True``) and gives shapes on meta tensors; not
+  under ``torch.func`` transforms.
+- ``"auto"`` (the default): ``"native"`` for float32 CPU tensors (under
+  ``torch.compile`` too) where the kernel is built and no ``torch.func``
+  transform is involved, else ``"torch"``.
 
 Without peepholes, a single model's whole-sequence pass runs ``torch.lstm``
 (cuDNN / MKL-DNN) on every backend.
@@ -20,6 +23,7 @@ import os
 from typing import Literal
 
 import torch
+from torch._subclasses.fake_tensor import FakeTensor
 
 from . import _native
 
@@ -34,6 +38,8 @@ def available_backends() -> dict[str, str]:
 
     Returns:
         ``{"torch": "available", "native": "available" | "unavailable: <reason>"}``.
+        An available native backend runs eagerly, under ``torch.compile`` and on
+        meta tensors (shapes only), on CPU float32/float64 tensors.
 
     Examples:
         >>> sorted(available_backends())
@@ -53,32 +59,54 @@ def check_backend(backend: object, where: str) -> str:
 
 
 def _plain(t: torch.Tensor) -> bool:
-    """Whether ``t`` holds real CPU data the kernel may read (a plain tensor: no fake, meta or subclass tensor)."""
-    return t.device.type == "cpu" and type(t) in (torch.Tensor, torch.nn.Parameter)
+    """Whether ``t`` is a plain tensor or a fake one (what ``torch.compile`` traces with): no other subclass, no functorch wrapper."""
+    return type(t) in (torch.Tensor, torch.nn.Parameter) or isinstance(t, FakeTensor)
 
 
 def resolve_backend(backend: str, tensors: list[torch.Tensor | None], where: str) -> str:
-    """``"torch"`` or ``"native"`` for a call on ``tensors``; raises where ``"native"`` is asked for and cannot run."""
+    """``"torch"`` or ``"native"`` for a call on ``tensors``; raises where ``"native"`` is asked for and cannot run.
+
+    ``"auto"`` gives ``"native"`` where every tensor is a float32 CPU tensor (a
+    fake one while ``torch.compile`` traces included) and the kernel is built,
+    outside ``torch.func`` transforms. ``"native"`` also runs on meta tensors
+    (the operators' fake kernels give the shapes) and under ``torch.compile``,
+    and refuses CUDA tensors, other dtypes, mixed dtypes and ``torch.func``
+    transforms (the operators have no ``vmap`` rule).
+
+    Examples:
+        >>> x = torch.zeros(2, 3)
+        >>> resolve_backend("torch", [x], "f")
+        'torch'
+        >>> resolve_backend("auto", [x.double()], "f")  # the kernels of "auto" are float32 only
+        'torch'
+        >>> resolve_backend("auto", [x], "f") == ("native" if _native.kernel_status()[0] else "torch")
+        True
+    """
     live = [t for t in tensors if t is not None]
     if backend == "torch":
         return "torch"
     transformed = torch._C._are_functorch_transforms_active()
     if backend == "auto":
-        if not transformed and live and all(t.dtype == torch.float32 and _plain(t) for t in live) and _native.load_kernel() is not None:
+        if (
+            not transformed
+            and live
+            and all(t.dtype == torch.float32 and t.device.type == "cpu" and _plain(t) for t in live)
+            and _native.lane_count() > 0
+        ):
             return "native"
         return "torch"
     ok, why = _native.kernel_status()
     if not ok:
         raise RuntimeError(f"{where}: the native backend is unavailable here: {why}")
     for t in live:
-        if t.device.type != "cpu":
+        if t.device.type not in ("cpu", "meta"):
             raise ValueError(f"{where}: the native backend runs on the CPU only, got a tensor on {t.device} (use backend='torch')")
         if t.dtype not in (torch.float32, torch.float64):
             raise ValueError(f"{where}: the native backend takes float32 or float64, got {t.dtype} (use backend='torch')")
         if transformed or not _plain(t):
             raise ValueError(
-                f"{where}: the native backend cannot run under torch.func transforms, torch.compile or on fake tensors "
-                "(use backend='torch')"
+                f"{where}: the native backend cannot run under torch.func transforms (vmap, grad, ...) or on tensor "
+                "subclasses other than fake tensors (use backend='torch')"
             )
     dtypes = {t.dtype for t in live}
     if len(dtypes) > 1:

@@ -30,8 +30,8 @@ import torch
 from torch import nn
 
 from . import _native
-from ._backends import Backend, check_backend, kernel_threads, resolve_backend
-from ._functions import LaneLayer, SeqReadout, SeqRollout, SeqScan, apply
+from ._backends import Backend, check_backend, resolve_backend
+from ._ops import lane_layer, seq_readout, seq_rollout, seq_scan
 from ._reference import lstm_rollout_reference, lstm_scan, torch_lstm
 
 __all__ = ["PeepholeLSTM", "lstm_layer", "lstm_rollout", "sequence_sse"]
@@ -86,19 +86,18 @@ def lstm_layer(
     if backend == "torch":
         out, cells, hn, cn = lstm_scan(x, weight_ih, weight_hh, bias, weight_peephole, h, c, keep)
         return (_apply_readout(out, readout), hn, cn) if readout is not None else (out, cells, hn, cn)
-    parts = kernel_threads()
     w_ih, w_hh, b, w_p, h, c, keep = map(_c, (weight_ih, weight_hh, bias, weight_peephole, h, c, keep))
     if _lanes(x):
         if x.stride(-1) != 1:
             x = x.contiguous()
         if readout is not None:
-            ys, hn, cn, _ = apply(LaneLayer, x, w_ih, b, w_hh, w_p, h, c, keep, _c(readout[0]), _c(readout[1]), None, False, None, parts)
+            ys, hn, cn, _ = lane_layer(x, w_ih, b, w_hh, w_p, h, c, keep, _c(readout[0]), _c(readout[1]), None, False, None)
             return ys, hn, cn
-        hs, cs, hn, cn, _ = apply(LaneLayer, x, w_ih, b, w_hh, w_p, h, c, keep, None, None, None, False, None, parts)
+        hs, cs, hn, cn, _ = lane_layer(x, w_ih, b, w_hh, w_p, h, c, keep, None, None, None, False, None)
         return hs, cs, hn, cn
     M, B, T, I = x.shape
     xp = torch.baddbmm(b.unsqueeze(1), x.reshape(M, B * T, I), w_ih.transpose(1, 2)).view(M, B, T, -1)
-    hs, cs, _, _ = apply(SeqScan, xp, w_hh, w_p, h, c, keep)
+    hs, cs, _, _ = seq_scan(xp, w_hh, w_p, h, c, keep)
     if readout is not None:
         return _apply_readout(hs, readout), hs[:, :, -1], cs[:, :, -1]
     return hs, cs, hs[:, :, -1], cs[:, :, -1]
@@ -178,11 +177,11 @@ def lstm_rollout(
         if x_ctrl.stride(-1) != 1:
             x_ctrl = x_ctrl.contiguous()
         zeros = x_ctrl.new_zeros(M, B, H)
-        ys, _, _, _ = apply(LaneLayer, x_ctrl, w_ih, b, w_hh, w_p, zeros, zeros, None, w_o, b_o, p0, residual, None, kernel_threads())
+        ys, _, _, _ = lane_layer(x_ctrl, w_ih, b, w_hh, w_p, zeros, zeros, None, w_o, b_o, p0, residual, None)
         return ys
     xs_tm = torch.matmul(x_ctrl.permute(2, 0, 1, 3), w_ih[..., :Ic].transpose(1, 2)) + b.unsqueeze(1)
     w_rec = torch.cat([w_hh, w_ih[..., Ic:]], -1).contiguous()
-    ps = apply(SeqRollout, xs_tm.contiguous(), p0, w_rec, w_p, w_o, b_o, residual)[0]
+    ps = seq_rollout(xs_tm.contiguous(), p0, w_rec, w_p, w_o, b_o, residual)[0]
     return ps.permute(1, 2, 0, 3)
 
 
@@ -215,7 +214,7 @@ def sequence_sse(
         target = target.contiguous()
     zeros = x.new_zeros(M, B, weight_hh.shape[-1])
     w_ih, w_hh, b, w_p, w_o, b_o, p0 = map(_c, (weight_ih, weight_hh, bias, weight_peephole, readout[0], readout[1], p0))
-    err = apply(LaneLayer, x, w_ih, b, w_hh, w_p, zeros, zeros, None, w_o, b_o, p0, residual, target, kernel_threads())[0]
+    err = lane_layer(x, w_ih, b, w_hh, w_p, zeros, zeros, None, w_o, b_o, p0, residual, target)[0]
     return err
 
 
@@ -231,9 +230,12 @@ def _compiled_scan() -> Callable:
 
 
 def _inspectable(t: torch.Tensor) -> bool:
-    """Whether ``t``'s values may be read in Python (not under a ``torch.func`` transform, not a meta/fake tensor)."""
-    return t.device.type != "meta" and not torch._C._functorch.is_functorch_wrapped_tensor(t) and not isinstance(
-        t, torch._subclasses.FakeTensor
+    """Whether ``t``'s values may be read in Python (not while ``torch.compile`` traces, not under a ``torch.func`` transform, not a meta/fake tensor)."""
+    return (
+        not torch.compiler.is_compiling()
+        and t.device.type != "meta"
+        and not torch._C._functorch.is_functorch_wrapped_tensor(t)
+        and not isinstance(t, torch._subclasses.FakeTensor)
     )
 
 
@@ -467,7 +469,7 @@ class PeepholeLSTM(nn.Module):
             # lstm_layer's per-sequence path with its readout in one graph node, on the parameters as
             # they are (no unsqueeze nodes for a single model); the same numbers
             p = (self.weight_ih, self.weight_hh, self.bias, self.weight_peephole)
-            y, hn, cn = apply(SeqReadout, x, *p, h.contiguous(), c.contiguous(), _c(keep), *raw_readout)[:3]  # type: ignore[misc]
+            y, hn, cn = seq_readout(x, *p, h.contiguous(), c.contiguous(), _c(keep), *raw_readout)[:3]  # type: ignore[misc]
             return (y[0], (hn[0], cn[0])) if squeeze else (y, (hn, cn))
         w_ih, w_hh, b, w_p = self.stacked_parameters()
         if squeeze and w_p is None and keep is None and not return_cells:

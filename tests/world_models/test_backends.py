@@ -234,9 +234,8 @@ def test_meta_device_shapes_on_the_torch_backend():
     is_init = torch.zeros(2, 4, 9, dtype=torch.bool, device="meta")
     out, cells, _ = model.lstm(x, None, is_init, return_cells=True)
     assert out.device.type == "meta" and cells.shape == (2, 4, 9, 10)
-    if NATIVE:
-        with pytest.raises(ValueError, match="CPU"):
-            LSTMWorldModel(backend="native", device="meta").forward_features(torch.empty(4, 9, 19, device="meta"))
+    # "auto" on meta tensors is torch; "native" there runs the operators' fake kernels (tests/world_models/test_ops.py)
+    assert LSTMWorldModel(backend="auto", device="meta").lstm.resolve(x) == "torch"
 
 
 def test_checkpoints_keep_the_backend_and_old_ones_load_as_auto(tmp_path):

@@ -408,7 +408,6 @@ def test_per_sequence_readout_node_equals_the_composite_bit_for_bit(M, B, dtype,
     # node); its values and every gradient must be those of the composite it replaces
     # (lstm_layer: baddbmm, the C scan, the 4-D matmul of the readout), bit for bit
     from curio.world_models import PeepholeLSTM, _layer
-    from curio.world_models._functions import SeqReadout
 
     g = _g(11)
     lead = () if M is None else (M,)
@@ -426,23 +425,21 @@ def test_per_sequence_readout_node_equals_the_composite_bit_for_bit(M, B, dtype,
         loss = (y * torch.linspace(-1, 1, y.numel(), dtype=dtype).view(y.shape)).sum() + (hn * 0.3).sum() + cn.sin().sum()
         return (y, hn, cn, *torch.autograd.grad(loss, [x, w, b, h0, c0, *layer.parameters()]))
 
-    real_apply = _layer.apply
+    real = _layer.seq_readout
 
-    def composite(fn, *args):
-        if fn is SeqReadout:  # what ran before: lstm_layer on the parameters with a leading [M]
-            calls.append(1)
-            xx, w_ih, w_hh, bias, w_p, h, c, keep, w_o, b_o = args
-            if w_ih.dim() == 2:
-                w_ih, w_hh, bias, w_p, w_o, b_o = (t.unsqueeze(0) for t in (w_ih, w_hh, bias, w_p, w_o, b_o))
-            return _layer.lstm_layer(xx, w_ih, w_hh, bias, w_p, h, c, keep, (w_o, b_o), backend="native")
-        return real_apply(fn, *args)
+    def composite(*args):  # what ran before: lstm_layer on the parameters with a leading [M]
+        calls.append(1)
+        xx, w_ih, w_hh, bias, w_p, h, c, keep, w_o, b_o = args
+        if w_ih.dim() == 2:
+            w_ih, w_hh, bias, w_p, w_o, b_o = (t.unsqueeze(0) for t in (w_ih, w_hh, bias, w_p, w_o, b_o))
+        return _layer.lstm_layer(xx, w_ih, w_hh, bias, w_p, h, c, keep, (w_o, b_o), backend="native")
 
     fused = run()
-    _layer.apply = composite
+    _layer.seq_readout = composite
     try:
         ref = run()
     finally:
-        _layer.apply = real_apply
+        _layer.seq_readout = real
     assert calls, "the per-sequence readout path did not run"
     for a, r in zip(fused, ref):
         assert torch.equal(a, r)
