@@ -172,7 +172,7 @@ def _(work, weight_ih, weight_hh, weight_peephole, head_weight, c0, keep, ydiff,
 
 
 def _lane_setup(ctx: Any, inputs: tuple, output: tuple) -> None:
-    x, w_ih, _, w_hh, w_p, _, c0, keep, w_o, _, p0, residual, target = inputs
+    _, w_ih, _, w_hh, w_p, _, c0, keep, w_o, _, p0, residual, target = inputs
     _, aux, _, _, work = output
     mode = _lane_mode(w_o, target)
     ctx.mode, ctx.feedback, ctx.residual = mode, p0 is not None, bool(residual)
