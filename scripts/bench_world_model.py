@@ -4,7 +4,11 @@
 Rows, all measured in one run, with the thread settings a user gets unless
 ``--threads`` / ``--kernel-threads`` say otherwise: nn.LSTM + Linear and the
 peephole world model on each backend (native, torch) at batch 1 and at the
-default batch, each a plain SGD step on the teacher-forced loss; and
+default batch, each a plain SGD step on the teacher-forced loss, plus the
+native backend called eagerly through its registered torch operators
+(``torch.ops.curio.*``, the path torch.compile takes) instead of its autograd
+Functions (the default eager path), the same numbers, to show what the
+dispatcher costs; and
 ``--folds`` models trained as one stacked model against the same number of
 single-model runs trained one after another, on each backend, twice: with the
 step cross-validation takes (:func:`curio.world_models.train_on_features`
@@ -70,6 +74,7 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
         LSTMWorldModel, TrainConfig, available_backends, kernel_threads, make_optimizer, make_train_config, make_world_model,
         set_kernel_threads, train_on_features,
     )
+    from curio.world_models._ops import eager_ops
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -113,7 +118,10 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
 
         return step
 
-    def model_step(b: int, *, backend: str = "auto", compile: bool = False, num_models: int | None = None, member: int = 0):
+    def model_step(b: int, *, backend: str = "auto", compile: bool = False, num_models: int | None = None, member: int = 0,
+                   ops: bool = False):
+        # ops: eager calls through the registered torch operators (torch.ops.curio.*) instead of the
+        # autograd Functions (the same numbers; what the dispatcher costs)
         model = LSTMWorldModel(H, num_models=num_models, compile=compile, backend=backend)
         opt = make_optimizer(model, TrainConfig(optimizer="sgd", lr=1e-4))
         xs = x[member] if num_models is None else x[:num_models]
@@ -124,8 +132,9 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             i = state["i"] % (N - b + 1)
             state["i"] += b
             opt.zero_grad()
-            pred, _ = model.forward_features(xs[..., i : i + b, :, :])
-            (0.5 * (pred - ys[..., i : i + b, :, :]).pow(2).sum()).backward()
+            with eager_ops(ops):
+                pred, _ = model.forward_features(xs[..., i : i + b, :, :])
+                (0.5 * (pred - ys[..., i : i + b, :, :]).pow(2).sum()).backward()
             opt.step()
 
         return step
@@ -156,6 +165,8 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
         rows = {f"nn.LSTM b={b}": (lstm_step(b), None)}
         for be in backends:
             rows[f"peephole {be} b={b}"] = (model_step(b, backend=be), be)
+        if "native" in backends:
+            rows[f"peephole native ops b={b}"] = (model_step(b, backend="native", ops=True), "native")
         times: dict[str, list[float]] = {k: [] for k in rows}
         for step, _ in rows.values():
             step()  # warm-up
@@ -172,6 +183,9 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             ratios[f"peephole {be} / nn.LSTM, b={b}"] = sec[f"peephole {be} b={b}"] / sec[f"nn.LSTM b={b}"]
         if {"native", "torch"} <= set(backends):
             ratios[f"peephole torch / native, b={b}"] = sec[f"peephole torch b={b}"] / sec[f"peephole native b={b}"]
+        if "native" in backends:
+            ratios[f"peephole native ops / nn.LSTM, b={b}"] = sec[f"peephole native ops b={b}"] / sec[f"nn.LSTM b={b}"]
+            ratios[f"peephole native ops / native, b={b}"] = sec[f"peephole native ops b={b}"] / sec[f"peephole native b={b}"]
         print({k: round(v, 3) for k, v in sec.items()}, flush=True)
     # F folds: one stacked model against F single models run one after the other, cfg.epochs
     # epochs each; the two rows alternate epoch by epoch, so that a load that comes and goes

@@ -76,11 +76,11 @@ def use_ops(x: Tensor) -> bool:
     and inside :func:`eager_ops`.
     """
     return (
-        _EAGER_OPS[0]
+        type(x) is not torch.Tensor
+        or not x.is_cpu  # (x.device.type costs 8 times as much)
+        or _EAGER_OPS[0]
         or torch.compiler.is_compiling()
         or torch._C._len_torch_dispatch_stack() > 0
-        or type(x) is not torch.Tensor
-        or x.device.type != "cpu"
     )
 
 

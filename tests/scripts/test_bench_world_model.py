@@ -28,6 +28,9 @@ def test_bench_runs_and_writes_every_row(tmp_path):
         assert sec[f"nn.LSTM b={b}"] > 0
         for be in backends:
             assert res["ratios"][f"peephole {be} / nn.LSTM, b={b}"] == sec[f"peephole {be} b={b}"] / sec[f"nn.LSTM b={b}"]
+        if "native" in backends:  # the eager calls through the registered operators, beside the autograd Functions
+            key = f"peephole native ops / native, b={b}"
+            assert res["ratios"][key] == sec[f"peephole native ops b={b}"] / sec[f"peephole native b={b}"] and key in proc.stdout
     for be in backends:
         for label in ("train step", "plain SGD"):
             epochs = res["folds_epochs"][f"{be}, {label}"]
