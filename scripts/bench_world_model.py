@@ -18,8 +18,9 @@ alternating epoch by epoch; each reports its fastest epoch, the one least
 disturbed by other load. The torch backend's rows run ``--torch-measure``
 sequences per epoch (it is several times slower on the CPU), the others
 ``--measure`` (default: all); every row scales to a whole epoch. The compiled
-rows (``--compile``) come last (after torch.compile the whole process runs
-slower). The training steps run as ``fit`` runs them (a small CPU model's
+rows (``--compile``: the torch backend's loop compiled, and the native
+backend's loss under ``torch.compile(fullgraph=True)``) come last (after
+torch.compile the whole process runs slower). The training steps run as ``fit`` runs them (a small CPU model's
 step on one torch intra-op thread, docs/world_model.md); ``--caller-threads``
 keeps torch's thread count in them, the behaviour before, for A/B runs.
 Prints a table with ratios and writes JSON.
@@ -139,6 +140,28 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
 
         return step
 
+    def compiled_native_step(b: int):
+        # the teacher-forced loss through torch.compile(fullgraph=True) on the native backend: the
+        # registered operators inside an inductor graph
+        model = LSTMWorldModel(H, backend="native")
+        opt = make_optimizer(model, TrainConfig(optimizer="sgd", lr=1e-4))
+        state = {"i": 0}
+
+        def loss(xb, yb):
+            pred, _ = model.forward_features(xb)
+            return 0.5 * (pred - yb).pow(2).sum()
+
+        compiled = torch.compile(loss, fullgraph=True)
+
+        def step():
+            i = state["i"] % (N - b + 1)
+            state["i"] += b
+            opt.zero_grad()
+            compiled(x[0, i : i + b], y[0, i : i + b]).backward()
+            opt.step()
+
+        return step
+
     def train_step(*, backend: str = "auto", num_models: int | None = None, member: int = 0):
         # the default preset's step as fit takes it: Adam, the fused errors, the open-loop loss
         config = make_train_config("default", backend=backend)
@@ -234,6 +257,13 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             results[f"compile_seconds b={b}"] = time.perf_counter() - t0
             sec[f"peephole compiled b={b}"] = _epoch_time(step, n_batches, meas)
             ratios[f"peephole compiled / nn.LSTM, b={b}"] = sec[f"peephole compiled b={b}"] / sec[f"nn.LSTM b={b}"]
+            if "native" in backends:
+                t0 = time.perf_counter()
+                step = compiled_native_step(b)
+                step()
+                results[f"compile_seconds native b={b}"] = time.perf_counter() - t0
+                sec[f"peephole native compiled b={b}"] = _epoch_time(step, n_batches, meas)
+                ratios[f"peephole native compiled / native, b={b}"] = sec[f"peephole native compiled b={b}"] / sec[f"peephole native b={b}"]
     results["ratios"] = ratios
     print(f"\nseconds per epoch ({N} sequences x {T} steps, {results['torch_threads']} torch thread(s), "
           f"{results['kernel_threads']} kernel thread(s), backends measured: {', '.join(backends)}):")
