@@ -3,7 +3,11 @@
 All use the ``forward`` / ``setup_context`` form. Their tensors are checked
 (:mod:`curio.world_models._native`) before they reach C. They run on CPU
 tensors only and have no ``vmap`` rule: under ``torch.func`` transforms the
-layer uses the "torch" backend.
+layer uses the "torch" backend. Eager calls take them; ``torch.compile`` and
+meta tensors take the registered operators of :mod:`curio.world_models._ops`,
+which run the same plain functions below (``lane_forward``, ``scan_backward``,
+...; ``fake=True`` checks the arguments and allocates the outputs without
+calling C).
 
 - :class:`LaneLayer`: the whole float32 layer (input projection, recurrence,
   optional fused readout, optional fused squared error, every gradient), the

@@ -13,7 +13,9 @@ flags, compiler version or CPU changed, or the library is missing or corrupt.
 Every call into C goes through one of the ``*_call`` functions below: each
 checks every tensor it passes (device CPU, one dtype for all, contiguity or
 the strides the kernel reads, exact shapes) and raises a ``ValueError`` naming
-the argument before any pointer reaches C.
+the argument before any pointer reaches C. With ``fake=True`` (the fake kernels of
+:mod:`curio.world_models._ops`, on fake or meta tensors) they run the same checks
+and return without calling C.
 """
 
 from __future__ import annotations
