@@ -240,21 +240,13 @@ def _(gates, hs, cs, tcs, weight_hh, weight_peephole, h0, c0, keep, grad_hs, gra
     return _scan_backward(gates, hs, cs, tcs, weight_hh, weight_peephole, h0, c0, keep, grad_hs, grad_cs, True)
 
 
-def _scan_setup(ctx: Any, inputs: tuple, output: tuple) -> None:
-    _, w_hh, w_p, h0, c0, keep = inputs
-    hs, cs, gates, tcs = output
-    ctx.mark_non_differentiable(gates, tcs)
-    ctx.save_for_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep)
-    ctx.set_materialize_grads(False)
-
-
 def _scan_grad(ctx: Any, d_hs, d_cs, _dg, _dt):
     gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep = ctx.saved_tensors
     d_xp, d_w_hh, d_peep, dh0, dc0 = torch.ops.curio.scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs)
     return d_xp, d_w_hh, d_peep if w_p is not None else None, dh0, dc0, None
 
 
-scan_forward_op.register_autograd(_scan_grad, setup_context=_scan_setup)
+scan_forward_op.register_autograd(_scan_grad, setup_context=F.SeqScan.setup_context)  # the same saved state as the Function
 
 
 def seq_scan(xp, w_hh, w_p, h0, c0, keep) -> tuple[Tensor, ...]:
@@ -309,14 +301,6 @@ def _(x, weight_ih, weight_hh, weight_peephole, h0, c0, keep, head_weight, hs, c
                              grad_cN, needs, True)
 
 
-def _readout_setup(ctx: Any, inputs: tuple, output: tuple) -> None:
-    x, w_ih, w_hh, _, w_p, h0, c0, keep, w_o, _ = inputs
-    _, _, _, hs, cs, gates, tcs = output
-    ctx.mark_non_differentiable(hs, cs, gates, tcs)
-    ctx.save_for_backward(x, w_ih, w_hh, w_p, h0, c0, keep, w_o, hs, cs, gates, tcs)
-    ctx.set_materialize_grads(False)
-
-
 def _readout_grad(ctx: Any, d_ys, d_hN, d_cN, *_):
     saved = ctx.saved_tensors
     need = list(ctx.needs_input_grad)
@@ -328,7 +312,7 @@ def _readout_grad(ctx: Any, d_ys, d_hN, d_cN, *_):
     return (*g, None, d_w_o if need[8] and d_ys is not None else None, d_b_o if need[9] and d_ys is not None else None)
 
 
-seq_readout_forward_op.register_autograd(_readout_grad, setup_context=_readout_setup)
+seq_readout_forward_op.register_autograd(_readout_grad, setup_context=F.SeqReadout.setup_context)
 
 
 def seq_readout(x, w_ih, w_hh, b, w_p, h0, c0, keep, w_o, b_o) -> tuple[Tensor, ...]:
@@ -371,21 +355,13 @@ def _(gates, hs, cs, tcs, ps, p0, weight_rec, weight_peephole, head_weight, grad
     return _rollout_backward(gates, hs, cs, tcs, ps, p0, weight_rec, weight_peephole, head_weight, grad_ps, residual, True)
 
 
-def _rollout_setup(ctx: Any, inputs: tuple, output: tuple) -> None:
-    _, p0, w_rec, w_p, head_weight, _, residual = inputs
-    ps, gates, hs, cs, tcs = output
-    ctx.residual = bool(residual)
-    ctx.mark_non_differentiable(gates, hs, cs, tcs)
-    ctx.save_for_backward(gates, hs, cs, tcs, ps, p0, w_rec, w_p, head_weight)
-
-
 def _rollout_grad(ctx: Any, d_ps, *_):
     saved = ctx.saved_tensors
     d_xs, d_p0, d_rec, d_peep, d_wo, d_bo = torch.ops.curio.rollout_backward(*saved, d_ps, ctx.residual)
     return d_xs, d_p0, d_rec, d_peep if saved[7] is not None else None, d_wo, d_bo, None
 
 
-rollout_forward_op.register_autograd(_rollout_grad, setup_context=_rollout_setup)
+rollout_forward_op.register_autograd(_rollout_grad, setup_context=F.SeqRollout.setup_context)
 
 
 def seq_rollout(xs, p0, w_rec, w_p, w_o, b_o, residual) -> tuple[Tensor, ...]:
