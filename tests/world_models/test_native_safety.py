@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 import textwrap
-from pathlib import Path
 
 import pytest
 
+from _snippets import REFUSES, run_python
+
 from curio.world_models._native import kernel_status
 
-ROOT = Path(__file__).resolve().parents[2]
 needs_kernel = pytest.mark.skipif(not kernel_status()[0], reason=f"the native kernel is unavailable: {kernel_status()[1]}")
 
 PRELUDE = """
@@ -20,26 +19,12 @@ import os, sys, threading, time
 import torch
 from curio.world_models import LSTMWorldModel, PeepholeLSTM, set_kernel_threads
 from curio.world_models import _native
-def refuses(fn, *words):
-    try:
-        fn()
-    except ValueError as e:
-        msg = str(e)
-        assert all(w in msg for w in words), (words, msg)
-        return msg
-    raise AssertionError(f"no ValueError (expected one naming {words})")
-"""
+""" + REFUSES
 
 
 def _run(code: str, env: dict | None = None, timeout: int = 240) -> str:
-    """Runs ``code`` in a fresh interpreter; fails the test on any non-zero exit (a signal included)."""
-    proc = subprocess.run(
-        [sys.executable, "-c", PRELUDE + textwrap.dedent(code)],
-        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})},
-        capture_output=True, text=True, timeout=timeout,
-    )
-    assert proc.returncode == 0, f"exit {proc.returncode}\nstdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-3000:]}"
-    return proc.stdout
+    """Runs ``code`` after :data:`PRELUDE` in a fresh interpreter; fails the test on any non-zero exit (a signal included)."""
+    return run_python(PRELUDE + textwrap.dedent(code), env, timeout)
 
 
 @needs_kernel

@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import textwrap
-from pathlib import Path
 
 import pytest
 import torch
 
+from _snippets import REFUSES, run_python
+
 from curio.world_models import LSTMWorldModel, PeepholeLSTM
 from curio.world_models._native import kernel_status
 
-ROOT = Path(__file__).resolve().parents[2]
 needs_kernel = pytest.mark.skipif(not kernel_status()[0], reason=f"the native kernel is unavailable: {kernel_status()[1]}")
 pytestmark = needs_kernel
 
@@ -211,25 +208,12 @@ PRELUDE = """
 import torch
 from curio.world_models import LSTMWorldModel
 from curio.world_models import _ops  # registers torch.ops.curio
-def refuses(fn, *words, exc=ValueError):
-    try:
-        fn()
-    except exc as e:
-        msg = str(e)
-        assert all(w in msg for w in words), (words, msg)
-        return e
-    raise AssertionError(f"no {exc.__name__} (expected one naming {words})")
-"""
+""" + REFUSES
 
 
 def _run(code: str, timeout: int = 300) -> str:
-    """Runs ``code`` in a fresh interpreter; fails the test on any non-zero exit (a signal included)."""
-    proc = subprocess.run(
-        [sys.executable, "-c", PRELUDE + textwrap.dedent(code)],
-        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=timeout, check=False,
-    )
-    assert proc.returncode == 0, f"exit {proc.returncode}\nstdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-3000:]}"
-    return proc.stdout
+    """Runs ``code`` after :data:`PRELUDE` in a fresh interpreter; fails the test on any non-zero exit (a signal included)."""
+    return run_python(PRELUDE + textwrap.dedent(code), timeout=timeout)
 
 
 def test_bad_operator_arguments_raise_value_errors_naming_them_on_every_path():
