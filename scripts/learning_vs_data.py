@@ -63,7 +63,11 @@ class LearningVsDataConfig:
 
 
 def _read(path: Path, sector: str, kind: str | None) -> dict[tuple[str, str], dict[int, float]]:
-    """{(method, seed column): {pushes: value}} of one CSV's rows for ``sector`` (and ``kind``)."""
+    """{(method, seed column): {pushes: value}} of one CSV's rows for ``sector``.
+
+    With ``kind`` (sector_shares.csv) the value is a share of the pushes so far, returned as a count
+    (share * pushes); without (curves.csv), the held-out error as it is.
+    """
     if not path.is_file():
         raise FileNotFoundError(f"--run: {path} is missing (is it a run folder of curiosity_collect.py?)")
     out: dict[tuple[str, str], dict[int, float]] = defaultdict(dict)
