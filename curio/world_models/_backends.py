@@ -58,9 +58,12 @@ def check_backend(backend: object, where: str) -> str:
     return backend
 
 
+_PLAIN_TYPES = (torch.Tensor, torch.nn.Parameter)
+
+
 def _plain(t: torch.Tensor) -> bool:
     """Whether ``t`` is a plain tensor or a fake one (what ``torch.compile`` traces with): no other subclass, no functorch wrapper."""
-    return type(t) in (torch.Tensor, torch.nn.Parameter) or isinstance(t, FakeTensor)
+    return type(t) in _PLAIN_TYPES or isinstance(t, FakeTensor)
 
 
 def resolve_backend(backend: str, tensors: list[torch.Tensor | None], where: str) -> str:
@@ -82,10 +85,19 @@ def resolve_backend(backend: str, tensors: list[torch.Tensor | None], where: str
         >>> resolve_backend("auto", [x], "f") == ("native" if _native.kernel_status()[0] else "torch")
         True
     """
-    live = [t for t in tensors if t is not None]
     if backend == "torch":
         return "torch"
+    live = [t for t in tensors if t is not None]
     transformed = torch._C._are_functorch_transforms_active()
+    if live and not transformed:  # the common case, plain CPU tensors of one dtype, in one pass
+        dt = live[0].dtype
+        if (dt is torch.float32 or (dt is torch.float64 and backend == "native")) and all(
+            type(t) in _PLAIN_TYPES and t.is_cpu and t.dtype is dt for t in live
+        ):
+            if backend == "auto":
+                return "native" if _native.lane_count() > 0 else "torch"
+            if _native.lane_count() > 0:
+                return "native"
     if backend == "auto":
         if (
             not transformed

@@ -16,9 +16,8 @@ calling C).
 - :class:`SeqScan`: the recurrence on a precomputed input projection, one
   sequence at a time (float64, and float32 batches too small to fill lanes).
 - :class:`SeqReadout`: :class:`SeqScan` with the input projection before it
-  and the readout after it in one autograd node (a batch of one pays for
-  every node of a graph): the same ATen calls as the composite, so the same
-  numbers.
+  and the readout after it, one autograd node and one C call each way (a
+  batch of one pays for every node of a graph and every ATen call).
 - :class:`SeqRollout`: the free-running loop, one sequence at a time.
 """
 
@@ -220,28 +219,21 @@ class SeqScan(torch.autograd.Function):
         return (*scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs), None)
 
 
-def _sum_to(t: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
-    """``at::sum_to`` (what autograd does to the gradient of a broadcast input): the sum over the dims where ``shape`` is 1 and ``t`` is not."""
-    dims = [i for i, (n, k) in enumerate(zip(t.shape, shape)) if k == 1 and n != 1]
-    return t.sum(dims, keepdim=True) if dims else t
-
-
 class SeqReadout(torch.autograd.Function):
     """``lstm_layer``'s per-sequence path with a readout, as one autograd node.
 
     ``forward(x [M, B, T, I], weight_ih, weight_hh, bias, weight_peephole, h0, c0,
     keep [M, B, T, 1] | None, w_o, b_o)`` returns ``(ys [M, B, T, P], hN, cN, hs, cs,
     gates, tcs)`` (the last four are saved state); the weights either carry the
-    leading ``[M]`` or, for a single model (``M = 1``), not (they are then
-    unsqueezed here, outside the graph, and their gradients come back without it).
+    leading ``[M]`` or, for a single model (``M = 1``), not (the same memory to
+    C; their gradients come back in the weights' own shapes).
 
-    The forward pass makes the calls the composite makes (``baddbmm`` for the
-    input projection, the C scan, the 4-D ``matmul`` of the readout plus its
-    bias) and the backward pass those autograd would (the ``bmm`` of each
-    ``BmmBackward``/``BaddbmmBackward`` on the same operands, ``sum_to`` for the
-    broadcast biases), so every number is that of the composite; what goes is
-    the twenty-odd graph nodes around them, the overhead that dominates a batch
-    of one.
+    The input projection, the scan and the readout run in one C call
+    (``seq_fwd_*``), and the whole backward pass in another (``seq_bwd_*``):
+    a batch of one pays for every graph node and every ATen call, which cost
+    it more than its arithmetic. The numbers are those of the composite (the
+    projection by ``baddbmm``, the C scan, the readout by ``matmul``) up to
+    rounding: the sums run in another order.
     """
 
     @staticmethod
@@ -263,58 +255,23 @@ class SeqReadout(torch.autograd.Function):
 
 
 def seq_readout_forward(x, weight_ih, weight_hh, bias, weight_peephole, h0, c0, keep, w_o, b_o, *, fake: bool = False) -> tuple[torch.Tensor, ...]:
-    """:class:`SeqReadout`'s forward pass: ``(ys, hN, cN, hs, cs, gates, tcs)``."""
-    single = weight_ih.dim() == 2
-    if single:
-        weight_ih, weight_hh, bias, w_o, b_o = (t.unsqueeze(0) for t in (weight_ih, weight_hh, bias, w_o, b_o))
-        weight_peephole = weight_peephole.unsqueeze(0) if weight_peephole is not None else None
-    w_ih, w_hh, b = weight_ih.contiguous(), weight_hh.contiguous(), bias.contiguous()
-    w_p = weight_peephole.contiguous() if weight_peephole is not None else None
+    """:class:`SeqReadout`'s forward pass, one C call: ``(ys, hN, cN, hs, cs, gates, tcs)``."""
     M, B, T, I = x.shape
-    xp = torch.baddbmm(b.unsqueeze(1), x.reshape(M, B * T, I), w_ih.transpose(1, 2)).view(M, B, T, -1)
-    hs, cs, gates, tcs = scan_forward(xp, w_hh, w_p, h0, c0, keep, fake=fake)
-    ys = torch.matmul(hs, w_o.transpose(1, 2).unsqueeze(1)) + b_o[:, None, None, :]
-    return ys, hs[:, :, -1].clone(), cs[:, :, -1].clone(), hs, cs, gates, tcs
+    ws = [t.contiguous() if t is not None else None for t in (weight_ih, bias, weight_hh, weight_peephole, w_o, b_o)]
+    return _native.seq_forward_call((T, M, B, I, weight_hh.shape[-1], w_o.shape[-2]), x.contiguous(), *ws[:4], h0, c0, keep, *ws[4:],
+                                    fake=fake)
 
 
 def seq_readout_backward(need, x, w_ih, w_hh, w_p, h0, c0, keep, w_o, hs, cs, gates, tcs, d_ys, d_hN, d_cN, *,
                          fake: bool = False) -> tuple[torch.Tensor | None, ...]:
-    """:class:`SeqReadout`'s backward pass: the gradients of its ten inputs (``need``: which want one)."""
-    single = w_ih.dim() == 2
-    if single:
-        w_ih, w_hh, w_o = w_ih.unsqueeze(0), w_hh.unsqueeze(0), w_o.unsqueeze(0)
-        w_p = w_p.unsqueeze(0) if w_p is not None else None
-    w_ih, w_hh = w_ih.contiguous(), w_hh.contiguous()
-    w_p = w_p.contiguous() if w_p is not None else None
+    """:class:`SeqReadout`'s backward pass, one C call: the gradients of its ten inputs (``need``: which want one)."""
     M, B, T, I = x.shape
-    H, P = w_hh.shape[-1], w_o.shape[1]
-    d_w_o = d_b_o = d_hs = d_cs = None
-    if d_ys is not None:
-        # y = matmul(hs, t2) + b_o[:, None, None, :], t2 = w_o^T [M, 1, H, P]: matmul's bmm on
-        # hs [M * B, T, H] and t2 expanded to [M * B, H, P]
-        g = d_ys.reshape(M * B, T, P)  # what UnsafeViewBackward passes on
-        d_b_o = _sum_to(d_ys, (M, 1, 1, P)).reshape(M, P)
-        t2e = w_o.transpose(1, 2).unsqueeze(1).expand(M, B, H, P).reshape(M * B, H, P)
-        d_hs = g.bmm(t2e.transpose(1, 2)).view(M, B, T, H)
-        d_t2 = _sum_to(hs.view(M * B, T, H).transpose(1, 2).bmm(g).view(M, B, H, P), (M, 1, H, P))
-        d_w_o = d_t2.squeeze(1).transpose(1, 2)
-    if d_hN is not None:  # hN = hs[:, :, -1]
-        d_hs = hs.new_zeros(M, B, T, H) if d_hs is None else d_hs.clone()
-        d_hs[:, :, -1] += d_hN
-    if d_cN is not None:
-        d_cs = cs.new_zeros(M, B, T, H)
-        d_cs[:, :, -1] = d_cN
-    da, d_w_hh, d_peep, dh, dc = scan_backward(gates, hs, cs, tcs, w_hh, w_p, h0, c0, keep, d_hs, d_cs, fake=fake)
-    # xp = baddbmm(b [M, 1, 4H], x [M, B * T, I], w_ih^T)
-    g = da.view(M, B * T, 4 * H)
-    d_x = g.bmm(w_ih).view(M, B, T, I) if need[0] else None
-    d_w_ih = x.reshape(M, B * T, I).transpose(1, 2).bmm(g).transpose(1, 2) if need[1] else None
-    d_bias = _sum_to(g, (M, 1, 4 * H)).squeeze(1) if need[3] else None
-    if single:
-        d_w_ih, d_w_hh, d_bias, d_w_o, d_b_o = (t.squeeze(0) if t is not None else None for t in (d_w_ih, d_w_hh, d_bias, d_w_o, d_b_o))
-        d_peep = d_peep.squeeze(0) if d_peep is not None else None
-    return (d_x, d_w_ih, d_w_hh if need[2] else None, d_bias, d_peep if need[4] else None, dh if need[5] else None, dc if need[6] else None,
-            None, d_w_o if need[8] else None, d_b_o if need[9] else None)
+    ins = [t.contiguous() if t is not None else None for t in (x, w_ih, w_hh, w_p, h0, c0, keep, w_o, gates, hs, cs, tcs, d_ys, d_hN, d_cN)]
+    dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, d_w_o, d_b_o = _native.seq_backward_call(
+        (T, M, B, I, w_hh.shape[-1], w_o.shape[-2]), *ins, bool(need[0]), fake=fake
+    )
+    return (dx, d_w_ih if need[1] else None, d_w_hh if need[2] else None, d_bias if need[3] else None, d_peep if need[4] else None,
+            dh0 if need[5] else None, dc0 if need[6] else None, None, d_w_o if need[8] else None, d_b_o if need[9] else None)
 
 
 class SeqRollout(torch.autograd.Function):

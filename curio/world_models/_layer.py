@@ -46,6 +46,10 @@ def _lanes(x: torch.Tensor) -> bool:
     return x.dtype == torch.float32 and _lanes_pay(x.shape[1])
 
 
+def _shape_of(t: object) -> object:
+    return tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
+
+
 def _c(t: torch.Tensor | None) -> torch.Tensor | None:
     return t.contiguous() if t is not None else None
 
@@ -363,7 +367,7 @@ class PeepholeLSTM(nn.Module):
         """The backend (``"torch"`` or ``"native"``) a call on ``tensors`` runs on."""
         if self.compile:
             return "torch"
-        return resolve_backend(self.backend, [*tensors, *self.parameters()], "PeepholeLSTM")
+        return resolve_backend(self.backend, [*tensors, *self._parameters.values()], "PeepholeLSTM")
 
     def _check_input(self, x: torch.Tensor) -> None:
         M = self.num_models
@@ -415,7 +419,7 @@ class PeepholeLSTM(nn.Module):
         M = self.num_models
         squeeze = M is None
         if x.dim() == 3:
-            x = x.unsqueeze(0).expand(M or 1, *x.shape)
+            x = x.unsqueeze(0) if M is None else x.unsqueeze(0).expand(M, *x.shape)
         Mx, B, T, _ = x.shape
         H = self.hidden_size
         if state is None:
@@ -433,21 +437,21 @@ class PeepholeLSTM(nn.Module):
                     raise ValueError(f"PeepholeLSTM: state {name} must have x's dtype and device, got {s.dtype} on {s.device}")
             if squeeze:
                 h, c = h.unsqueeze(0), c.unsqueeze(0)
-        raw_readout = readout
         if readout is not None:
             if return_cells:
                 raise ValueError("PeepholeLSTM: return_cells and readout exclude each other")
             w_o, b_o = readout
-            if squeeze:
-                w_o, b_o = w_o.unsqueeze(0), b_o.unsqueeze(0)
-            if w_o.dim() != 3 or w_o.shape[0] != Mx or w_o.shape[2] != H or b_o.shape != w_o.shape[:2]:
+            lead = () if squeeze else (Mx,)
+            if (
+                not isinstance(w_o, torch.Tensor) or not isinstance(b_o, torch.Tensor)
+                or w_o.dim() != len(lead) + 2 or w_o.shape[:-2] != lead or w_o.shape[-1] != H or b_o.shape != w_o.shape[:-1]
+            ):
                 raise ValueError(
                     f"PeepholeLSTM: readout must be (weight [(M,) P, {H}], bias [(M,) P]), got "
-                    f"{tuple(readout[0].shape)} and {tuple(readout[1].shape)}"
+                    f"{_shape_of(readout[0])} and {_shape_of(readout[1])}"
                 )
             if w_o.dtype != x.dtype or b_o.dtype != x.dtype or w_o.device != x.device or b_o.device != x.device:
                 raise ValueError("PeepholeLSTM: readout weight and bias must have x's dtype and device")
-            readout = (w_o, b_o)
         backend = self.resolve(x, h, c, *(readout or ()))
         keep = None
         if is_init is not None:
@@ -469,8 +473,10 @@ class PeepholeLSTM(nn.Module):
             # lstm_layer's per-sequence path with its readout in one graph node, on the parameters as
             # they are (no unsqueeze nodes for a single model); the same numbers
             p = (self.weight_ih, self.weight_hh, self.bias, self.weight_peephole)
-            y, hn, cn = seq_readout(x, *p, h.contiguous(), c.contiguous(), _c(keep), *raw_readout)[:3]  # type: ignore[misc]
+            y, hn, cn = seq_readout(x, *p, h.contiguous(), c.contiguous(), _c(keep), *readout)[:3]  # type: ignore[misc]
             return (y[0], (hn[0], cn[0])) if squeeze else (y, (hn, cn))
+        if readout is not None and squeeze:
+            readout = (readout[0].unsqueeze(0), readout[1].unsqueeze(0))
         w_ih, w_hh, b, w_p = self.stacked_parameters()
         if squeeze and w_p is None and keep is None and not return_cells:
             out, hn, cn = torch_lstm(x[0], w_ih[0], w_hh[0], b[0], h[0], c[0], self.training)

@@ -856,3 +856,123 @@ int rollout_bwd_##SUF(long L, long M, long B, long H, long P, long residual,    
 
 DEFINE_ROLLOUT(float, f32, expf, tanh_f32)
 DEFINE_ROLLOUT(double, f64, exp, tanh)
+
+/* ---- the per-sequence layer with its input projection and readout (float32 and float64) ----
+   What a batch too small for the lanes runs: xp = bias + W_ih x, the scan of lstm_fwd_* on it,
+   ys = b_o + W_o h, in one call, and the whole backward pass in one more. Buffers are
+   batch-major [M, B, T, .]; the weights carry a leading [M] (a single model's may not: the
+   same memory). */
+#define DEFINE_SEQ(T_, SUF)                                                                          \
+int seq_fwd_##SUF(long T, long M, long B, long I, long H, long P, const T_* x, const T_* wih,        \
+                  const T_* bias, const T_* whh, const T_* wp, const T_* h0, const T_* c0,           \
+                  const T_* keep, const T_* wo, const T_* bo, T_* gates, T_* hs, T_* cs, T_* tcs,    \
+                  T_* ys, T_* hN, T_* cN) {                                                          \
+    long G = 4 * H, R = B * T;                                                                       \
+    for (long m = 0; m < M; ++m) {                                                                   \
+        const T_* W = wih + m * G * I;                                                               \
+        const T_* bb = bias + m * G;                                                                 \
+        for (long r = 0; r < R; ++r) {                                                               \
+            const T_* xr = x + (m * R + r) * I;                                                      \
+            T_* a = gates + (m * R + r) * G;                                                         \
+            for (long j = 0; j < G; ++j) {                                                           \
+                const T_* w = W + j * I;                                                             \
+                T_ acc = 0;                                                                          \
+                for (long q = 0; q < I; ++q) acc += w[q] * xr[q];                                    \
+                a[j] = acc + bb[j];                                                                  \
+            }                                                                                        \
+        }                                                                                            \
+    }                                                                                                \
+    /* the scan reads each pre-activation before it writes that gate: in place is safe */          \
+    int rc = lstm_fwd_##SUF(T, M, B, H, 1, T, gates, whh, wp, h0, c0, keep, gates, hs, cs, tcs);     \
+    if (rc) return rc;                                                                               \
+    for (long m = 0; m < M; ++m) {                                                                   \
+        for (long r = 0; r < R; ++r) {                                                               \
+            const T_* h = hs + (m * R + r) * H;                                                      \
+            T_* y = ys + (m * R + r) * P;                                                            \
+            for (long p = 0; p < P; ++p) {                                                           \
+                const T_* w = wo + (m * P + p) * H;                                                  \
+                T_ acc = 0;                                                                          \
+                for (long q = 0; q < H; ++q) acc += w[q] * h[q];                                     \
+                y[p] = acc + bo[m * P + p];                                                          \
+            }                                                                                        \
+        }                                                                                            \
+        for (long b = 0; b < B; ++b) {                                                               \
+            long s = m * B + b;                                                                      \
+            memcpy(hN + s * H, hs + (s * T + T - 1) * H, (size_t)H * sizeof(T_));                    \
+            memcpy(cN + s * H, cs + (s * T + T - 1) * H, (size_t)H * sizeof(T_));                    \
+        }                                                                                            \
+    }                                                                                                \
+    return 0;                                                                                        \
+}                                                                                                    \
+/* Writes every gradient: dx [M, B, T, I] (or NULL: not wanted), dwih, dbias, dwhh, dwp (NULL      \
+   without peepholes), dh0, dc0, dwo, dbo. dys, dhN, dcN may each be NULL (no gradient). */          \
+int seq_bwd_##SUF(long T, long M, long B, long I, long H, long P, const T_* x, const T_* wih,        \
+                  const T_* whh, const T_* wp, const T_* h0, const T_* c0, const T_* keep,           \
+                  const T_* wo, const T_* gates, const T_* hs, const T_* cs, const T_* tcs,          \
+                  const T_* dys, const T_* dhN, const T_* dcN, T_* dx, T_* dwih, T_* dbias,          \
+                  T_* dwhh, T_* dwp, T_* dh0, T_* dc0, T_* dwo, T_* dbo) {                           \
+    long G = 4 * H, R = B * T;                                                                       \
+    size_t nd = (size_t)M * R * (size_t)G, nh = dys ? (size_t)M * R * (size_t)H : 0;                 \
+    T_* da = malloc((nd + nh) * sizeof(T_));                                                         \
+    if (!da) return -1;                                                                              \
+    T_* dhs = dys ? da + nd : NULL;                                                                  \
+    memset(dwo, 0, (size_t)M * P * H * sizeof(T_));                                                  \
+    memset(dbo, 0, (size_t)M * P * sizeof(T_));                                                      \
+    if (dys) {                                                                                       \
+        for (long m = 0; m < M; ++m) {                                                               \
+            for (long r = 0; r < R; ++r) {                                                           \
+                const T_* g = dys + (m * R + r) * P;                                                 \
+                const T_* h = hs + (m * R + r) * H;                                                  \
+                T_* dh = dhs + (m * R + r) * H;                                                      \
+                for (long q = 0; q < H; ++q) dh[q] = 0;                                              \
+                for (long p = 0; p < P; ++p) {                                                       \
+                    T_ gp = g[p];                                                                    \
+                    const T_* w = wo + (m * P + p) * H;                                              \
+                    T_* dw = dwo + (m * P + p) * H;                                                  \
+                    dbo[m * P + p] += gp;                                                            \
+                    for (long q = 0; q < H; ++q) { dw[q] += gp * h[q]; dh[q] += gp * w[q]; }         \
+                }                                                                                    \
+            }                                                                                        \
+        }                                                                                            \
+    }                                                                                                \
+    size_t ns = (size_t)M * B * (size_t)H * sizeof(T_);                                              \
+    if (dhN) memcpy(dh0, dhN, ns); else memset(dh0, 0, ns);                                          \
+    if (dcN) memcpy(dc0, dcN, ns); else memset(dc0, 0, ns);                                          \
+    memset(dwhh, 0, (size_t)M * G * H * sizeof(T_));                                                 \
+    if (dwp) memset(dwp, 0, (size_t)M * 3 * H * sizeof(T_));                                         \
+    /* the last step's state gradients enter as the scan's running ones */                         \
+    int rc = lstm_bwd_##SUF(T, M, B, H, 1, T, gates, cs, tcs, whh, wp, c0, keep, dhs, NULL, hs, h0,  \
+                            da, dh0, dc0, dwhh, dwp);                                                \
+    if (rc) { free(da); return rc; }                                                                 \
+    memset(dwih, 0, (size_t)M * G * I * sizeof(T_));                                                 \
+    memset(dbias, 0, (size_t)M * G * sizeof(T_));                                                    \
+    for (long m = 0; m < M; ++m) {                                                                   \
+        const T_* W = wih + m * G * I;                                                               \
+        T_* DW = dwih + m * G * I;                                                                   \
+        T_* db = dbias + m * G;                                                                      \
+        for (long r = 0; r < R; ++r) {                                                               \
+            const T_* d = da + (m * R + r) * G;                                                      \
+            const T_* xr = x + (m * R + r) * I;                                                      \
+            for (long j = 0; j < G; ++j) {                                                           \
+                T_ dj = d[j];                                                                        \
+                T_* dw = DW + j * I;                                                                 \
+                db[j] += dj;                                                                         \
+                for (long q = 0; q < I; ++q) dw[q] += dj * xr[q];                                    \
+            }                                                                                        \
+            if (dx) {                                                                                \
+                T_* o = dx + (m * R + r) * I;                                                        \
+                for (long q = 0; q < I; ++q) o[q] = 0;                                               \
+                for (long j = 0; j < G; ++j) {                                                       \
+                    T_ dj = d[j];                                                                    \
+                    const T_* w = W + j * I;                                                         \
+                    for (long q = 0; q < I; ++q) o[q] += dj * w[q];                                  \
+                }                                                                                    \
+            }                                                                                        \
+        }                                                                                            \
+    }                                                                                                \
+    free(da);                                                                                        \
+    return 0;                                                                                        \
+}
+
+DEFINE_SEQ(float, f32)
+DEFINE_SEQ(double, f64)

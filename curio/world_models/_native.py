@@ -216,7 +216,10 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
         getattr(lib, f"lstm_bwd_{suf}").argtypes = [L] * 6 + [P] * 16
         getattr(lib, f"rollout_fwd_{suf}").argtypes = [L] * 6 + [P] * 11
         getattr(lib, f"rollout_bwd_{suf}").argtypes = [L] * 6 + [P] * 12
-    for name in ("lane_fwd_mt", "lane_bwd_mt", *(f"{n}_{s}" for n in ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd") for s in ("f32", "f64"))):
+        getattr(lib, f"seq_fwd_{suf}").argtypes = [L] * 6 + [P] * 17
+        getattr(lib, f"seq_bwd_{suf}").argtypes = [L] * 6 + [P] * 24
+    names = ("lstm_fwd", "lstm_bwd", "rollout_fwd", "rollout_bwd", "seq_fwd", "seq_bwd")
+    for name in ("lane_fwd_mt", "lane_bwd_mt", *(f"{n}_{s}" for n in names for s in ("f32", "f64"))):
         getattr(lib, name).restype = I
     return lib
 
@@ -545,3 +548,79 @@ def rollout_backward_call(dims: tuple[int, ...], residual: bool, gates, cs, tcs,
         return
     rc = _seq_fn("rollout_bwd", d)(L, M, B, H, P, int(residual), *map(_ptr, (gates, cs, tcs, w_rec, w_p, w_o, d_ps, da, gps, dh, dc, d_p0)))
     _status(rc, "the rollout's backward pass")
+
+
+def _lead(M: int, w_ih) -> tuple[int, ...]:
+    """The leading dims of the weights: ``(M,)``, or none for a single model's 2-D ones."""
+    return () if M == 1 and isinstance(w_ih, torch.Tensor) and w_ih.dim() == 2 else (M,)
+
+
+def seq_forward_call(dims: tuple[int, ...], x, w_ih, bias, w_hh, w_p, h0, c0, keep, w_o, b_o, *,
+                     fake: bool = False) -> tuple[torch.Tensor, ...]:
+    """``seq_fwd_*``: projection, scan and readout of batch-major ``x`` ``[M, B, T, I]``: ``(ys, hN, cN, hs, cs, gates, tcs)``.
+
+    Every input is checked first; the outputs are allocated here. The weights
+    carry a leading ``[M]``, or for a single model (``M = 1``) may not.
+    """
+    T, M, B, I, H, P = dims
+    d = x.dtype
+    lead = _lead(M, w_ih)
+    _check("x", x, (M, B, T, I), d, fake=fake)
+    _check("weight_ih", w_ih, (*lead, 4 * H, I), d, fake=fake)
+    _check("bias", bias, (*lead, 4 * H), d, fake=fake)
+    _check("weight_hh", w_hh, (*lead, 4 * H, H), d, fake=fake)
+    _check("weight_peephole", w_p, (*lead, 3, H), d, optional=True, fake=fake)
+    _check("h0", h0, (M, B, H), d, fake=fake)
+    _check("c0", c0, (M, B, H), d, fake=fake)
+    _check("keep", keep, (M, B, T, 1), d, optional=True, fake=fake)
+    _check("head weight", w_o, (*lead, P, H), d, fake=fake)
+    _check("head bias", b_o, (*lead, P), d, fake=fake)
+    _seq_dtype(d)
+    if T < 1:
+        raise ValueError(f"native kernel: the per-sequence layer needs at least one step, got T={T}")
+    gates, hs, cs, tcs = x.new_empty(M, B, T, 4 * H), x.new_empty(M, B, T, H), x.new_empty(M, B, T, H), x.new_empty(M, B, T, H)
+    ys, hN, cN = x.new_empty(M, B, T, P), x.new_empty(M, B, H), x.new_empty(M, B, H)
+    if not fake:
+        ptrs = map(_ptr, (x, w_ih, bias, w_hh, w_p, h0, c0, keep, w_o, b_o, gates, hs, cs, tcs, ys, hN, cN))
+        _status(_seq_fn("seq_fwd", d)(T, M, B, I, H, P, *ptrs), "the per-sequence layer")
+    return ys, hN, cN, hs, cs, gates, tcs
+
+
+def seq_backward_call(dims: tuple[int, ...], x, w_ih, w_hh, w_p, h0, c0, keep, w_o, gates, hs, cs, tcs, d_ys, d_hN, d_cN,
+                      need_dx: bool, *, fake: bool = False) -> tuple[torch.Tensor | None, ...]:
+    """``seq_bwd_*``: ``(dx, d_weight_ih, d_bias, d_weight_hh, d_peephole, dh0, dc0, d_head_weight, d_head_bias)``.
+
+    The gradients of :func:`seq_forward_call`'s inputs from those of its outputs
+    (``d_ys``, ``d_hN``, ``d_cN``; each may be None: no gradient). Every input is
+    checked first; the gradients are allocated here, in the shapes of their
+    tensors (``dx`` only with ``need_dx``, ``d_peephole`` only with peepholes).
+    """
+    T, M, B, I, H, P = dims
+    d = x.dtype
+    lead = _lead(M, w_ih)
+    _check("x", x, (M, B, T, I), d, fake=fake)
+    _check("weight_ih", w_ih, (*lead, 4 * H, I), d, fake=fake)
+    _check("weight_hh", w_hh, (*lead, 4 * H, H), d, fake=fake)
+    _check("weight_peephole", w_p, (*lead, 3, H), d, optional=True, fake=fake)
+    _check("h0", h0, (M, B, H), d, fake=fake)
+    _check("c0", c0, (M, B, H), d, fake=fake)
+    _check("keep", keep, (M, B, T, 1), d, optional=True, fake=fake)
+    _check("head weight", w_o, (*lead, P, H), d, fake=fake)
+    _check("gates", gates, (M, B, T, 4 * H), d, fake=fake)
+    for name, t in (("hs", hs), ("cs", cs), ("tcs", tcs)):
+        _check(name, t, (M, B, T, H), d, fake=fake)
+    _check("grad ys", d_ys, (M, B, T, P), d, optional=True, fake=fake)
+    _check("grad hN", d_hN, (M, B, H), d, optional=True, fake=fake)
+    _check("grad cN", d_cN, (M, B, H), d, optional=True, fake=fake)
+    _seq_dtype(d)
+    if T < 1:
+        raise ValueError(f"native kernel: the per-sequence layer needs at least one step, got T={T}")
+    dx = x.new_empty(M, B, T, I) if need_dx else None
+    d_w_ih, d_bias, d_w_hh = x.new_empty(*lead, 4 * H, I), x.new_empty(*lead, 4 * H), x.new_empty(*lead, 4 * H, H)
+    d_peep = x.new_empty(*lead, 3, H) if w_p is not None else None
+    dh0, dc0, d_w_o, d_b_o = x.new_empty(M, B, H), x.new_empty(M, B, H), x.new_empty(*lead, P, H), x.new_empty(*lead, P)
+    if not fake:
+        ptrs = map(_ptr, (x, w_ih, w_hh, w_p, h0, c0, keep, w_o, gates, hs, cs, tcs, d_ys, d_hN, d_cN, dx, d_w_ih, d_bias, d_w_hh,
+                          d_peep, dh0, dc0, d_w_o, d_b_o))
+        _status(_seq_fn("seq_bwd", d)(T, M, B, I, H, P, *ptrs), "the per-sequence layer's backward pass")
+    return dx, d_w_ih, d_bias, d_w_hh, d_peep, dh0, dc0, d_w_o, d_b_o

@@ -403,10 +403,11 @@ def test_fused_readout_equals_the_layer_then_a_linear_map(monkeypatch, M, B):
 @pytest.mark.parametrize("B", [1, 3])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("with_keep", [False, True])
-def test_per_sequence_readout_node_equals_the_composite_bit_for_bit(M, B, dtype, with_keep):
-    # batches too small for the lanes run SeqReadout (projection, scan and readout in one graph
-    # node); its values and every gradient must be those of the composite it replaces
-    # (lstm_layer: baddbmm, the C scan, the 4-D matmul of the readout), bit for bit
+def test_per_sequence_readout_node_equals_the_composite(M, B, dtype, with_keep):
+    # batches too small for the lanes run SeqReadout (projection, scan and readout in one C call
+    # each way); its values and every gradient must be those of the composite it replaces
+    # (lstm_layer: baddbmm, the C scan, the 4-D matmul of the readout) up to rounding: its sums
+    # over the 5 inputs, 6 cells and 7 steps run in another order
     from curio.world_models import PeepholeLSTM, _layer
 
     g = _g(11)
@@ -441,8 +442,10 @@ def test_per_sequence_readout_node_equals_the_composite_bit_for_bit(M, B, dtype,
     finally:
         _layer.seq_readout = real
     assert calls, "the per-sequence readout path did not run"
+    tol = {"rtol": 1e-5, "atol": 1e-6} if dtype == torch.float32 else {"rtol": 1e-12, "atol": 1e-13}
     for a, r in zip(fused, ref):
-        assert torch.equal(a, r)
+        assert a.shape == r.shape and a.dtype == r.dtype
+        torch.testing.assert_close(a, r, **tol)
     if dtype == torch.float64:  # and the node's own backward is the derivative of its forward
         def f(x_, w_, b_, h_, c_):
             y, (hn, cn) = layer(x_, (h_, c_), is_init, readout=(w_, b_))

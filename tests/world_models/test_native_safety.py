@@ -140,6 +140,40 @@ def test_every_kernel_argument_is_checked_before_c():
             continue
         a = roll_args(); a[i] = val[..., :-1].contiguous()
         refuses(lambda: _native.rollout_forward_call(rd, True, *a), "native kernel")
+    # the per-sequence layer (projection, scan and readout in one call), both ways; a single
+    # model's 2-D weights are taken as [1, ...] only when M == 1
+    qd = (T, M, 3, I, H, P)
+    def seq_args(d=torch.float64):
+        z = lambda *s: torch.zeros(*s, dtype=d)
+        return {"x": z(M, 3, T, I), "weight_ih": z(M, 4 * H, I), "bias": z(M, 4 * H), "weight_hh": z(M, 4 * H, H),
+                "weight_peephole": z(M, 3, H), "h0": z(M, 3, H), "c0": z(M, 3, H), "keep": z(M, 3, T, 1), "head weight": z(M, P, H),
+                "head bias": z(M, P)}
+    outs = _native.seq_forward_call(qd, *seq_args().values())
+    assert [tuple(o.shape) for o in outs] == [(M, 3, T, P), (M, 3, H), (M, 3, H)] + [(M, 3, T, 4 * H if i == 2 else H) for i in range(4)]
+    for key, val in seq_args().items():
+        # (x sets the dtype: a float32 x makes the first weight the odd one out)
+        for bad, word in ((val[..., :-1].contiguous(), key), (val.float(), key if key != "x" else "weight_ih"), (val.to("meta"), key),
+                          (torch.zeros(*val.shape[:-1], 2 * val.shape[-1], dtype=val.dtype)[..., ::2], key)):
+            a = seq_args(); a[key] = bad
+            refuses(lambda: _native.seq_forward_call(qd, *a.values()), word)
+    a = seq_args(); a["weight_ih"] = a["weight_ih"][0]
+    refuses(lambda: _native.seq_forward_call(qd, *a.values()), "weight_ih")
+    a = seq_args(); a["x"] = torch.zeros(M, 3, 0, I, dtype=torch.float64); a["keep"] = None
+    refuses(lambda: _native.seq_forward_call((0, M, 3, I, H, P), *a.values()), "at least one step")
+    ys, hN, cN, hs, cs, gates, tcs = outs
+    def seq_bwd_args():
+        q = seq_args()
+        return {"x": q["x"], "weight_ih": q["weight_ih"], "weight_hh": q["weight_hh"], "weight_peephole": q["weight_peephole"],
+                "h0": q["h0"], "c0": q["c0"], "keep": q["keep"], "head weight": q["head weight"], "gates": gates, "hs": hs, "cs": cs,
+                "tcs": tcs, "grad ys": torch.ones_like(ys), "grad hN": torch.ones_like(hN), "grad cN": None}
+    grads = _native.seq_backward_call(qd, *seq_bwd_args().values(), True)
+    assert grads[0].shape == (M, 3, T, I) and grads[1].shape == (M, 4 * H, I) and grads[4].shape == (M, 3, H)
+    for key, val in seq_bwd_args().items():
+        if val is None:
+            continue
+        for bad, word in ((val[..., :-1].contiguous(), key), (val.float(), key if key != "x" else "weight_ih")):
+            a = seq_bwd_args(); a[key] = bad
+            refuses(lambda: _native.seq_backward_call(qd, *a.values(), True), word)
     print("ok")
     """)
 
@@ -158,6 +192,14 @@ def test_a_large_hidden_size_runs_like_the_torch_backend():
             res[be] = (out, c, *torch.autograd.grad(out.sum() + c.sum(), [x, *layer.parameters()]))
         for a, b in zip(res["native"], res["torch"]):
             torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-3)
+        w, b = 0.05 * torch.randn(6, 1000), torch.zeros(6)
+        ys = {}
+        for be in ("native", "torch"):  # with a readout: at B=1 the per-sequence layer's one C call each way
+            layer.backend = be
+            y = layer(x, readout=(w, b))[0]
+            ys[be] = (y, *torch.autograd.grad(y.pow(2).sum(), [x, *layer.parameters()]))
+        for a, b_ in zip(ys["native"], ys["torch"]):
+            torch.testing.assert_close(a, b_, atol=1e-4, rtol=1e-3)
     m = LSTMWorldModel(hidden_size=1000, num_models=2, backend="native")
     e = m.free_run_sse_features(torch.randn(2, 16, 5, 13), torch.randn(2, 16, 6), torch.randn(2, 16, 5, 6))
     e.sum().backward()
@@ -359,6 +401,7 @@ def test_kernel_is_clean_under_address_and_undefined_behaviour_sanitizers(tmp_pa
     big = PeepholeLSTM(19, 300, backend="native")
     for B in (1, 16):
         out, _ = big(torch.randn(B, 4, 19, requires_grad=True)); out.sum().backward()
+        out, _ = big(torch.randn(B, 4, 19, requires_grad=True), readout=(torch.randn(6, 300), torch.randn(6))); out.sum().backward()
     print("sanitized ok")
     """, env={**env, "LD_PRELOAD": ":".join(libs), "ASAN_OPTIONS": "detect_leaks=0:abort_on_error=1"}, timeout=600)
     assert "sanitized ok" in out
