@@ -226,7 +226,8 @@ class SeqReadout(torch.autograd.Function):
     keep [M, B, T, 1] | None, w_o, b_o)`` returns ``(ys [M, B, T, P], hN, cN, hs, cs,
     gates, tcs)`` (the last four are saved state); the weights either carry the
     leading ``[M]`` or, for a single model (``M = 1``), not (the same memory to
-    C; their gradients come back in the weights' own shapes).
+    C; their gradients come back in the weights' own shapes, and ``ys``, ``hN``
+    and ``cN`` without the ``[M]``).
 
     The input projection, the scan and the readout run in one C call
     (``seq_fwd_*``), and the whole backward pass in another (``seq_bwd_*``):

@@ -470,11 +470,11 @@ class PeepholeLSTM(nn.Module):
                 k0 = (~is_init[..., 0]).unsqueeze(-1).to(x.dtype)
                 h, c = h * k0, c * k0
         if backend == "native" and readout is not None and not _lanes(x) and not (squeeze and self.weight_peephole is None and keep is None):
-            # lstm_layer's per-sequence path with its readout in one graph node, on the parameters as
-            # they are (no unsqueeze nodes for a single model); the same numbers
+            # lstm_layer's per-sequence path with its readout in one graph node and one C call each
+            # way, on the parameters as they are: a single model's outputs come without the [M]
             p = (self.weight_ih, self.weight_hh, self.bias, self.weight_peephole)
             y, hn, cn = seq_readout(x, *p, h.contiguous(), c.contiguous(), _c(keep), *readout)[:3]  # type: ignore[misc]
-            return (y[0], (hn[0], cn[0])) if squeeze else (y, (hn, cn))
+            return y, (hn, cn)
         if readout is not None and squeeze:
             readout = (readout[0].unsqueeze(0), readout[1].unsqueeze(0))
         w_ih, w_hh, b, w_p = self.stacked_parameters()

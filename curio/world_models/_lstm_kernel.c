@@ -668,16 +668,58 @@ static inline T_ gate_bwd_##SUF(const T_* a, T_ tcj, T_ cp, T_ dhj, T_ dcj, cons
 DEFINE_GATE_BWD(float, f32)
 DEFINE_GATE_BWD(double, f64)
 
-#define DEFINE_LSTM(T_, SUF, EXP, TANH)                                                              \
-static T_ sig_##SUF(T_ x) { return (T_)1 / ((T_)1 + EXP(-x)); }                              \
+/* The per-sequence scan's activations, in place over n contiguous values: float32 in lane
+   vectors (the lane kernel's vsig / vtanh, NaN kept), float64 one by one through exp / tanh */
+static void sig_n_f32(float* a, long n) {
+    for (long k = 0; k < n; k += LANES) {
+        long m = n - k < LANES ? n - k : LANES;
+        vf v = {0};
+        memcpy(&v, a + k, (size_t)m * sizeof(float));
+        v = vsig(v);
+        memcpy(a + k, &v, (size_t)m * sizeof(float));
+    }
+}
+static void tanh_n_f32(float* a, long n) {
+    for (long k = 0; k < n; k += LANES) {
+        long m = n - k < LANES ? n - k : LANES;
+        vf v = {0};
+        memcpy(&v, a + k, (size_t)m * sizeof(float));
+        v = vtanh(v);
+        memcpy(a + k, &v, (size_t)m * sizeof(float));
+    }
+}
+static void sig_n_f64(double* a, long n) { for (long k = 0; k < n; ++k) a[k] = 1.0 / (1.0 + exp(-a[k])); }
+static void tanh_n_f64(double* a, long n) { for (long k = 0; k < n; ++k) a[k] = tanh(a[k]); }
+
+/* y[j] += w[j] * s for j < n: the matrix-vector products of the per-sequence kernels run over
+   transposed weights, one input at a time, so that consecutive outputs fill the vectors; each
+   output still adds its terms in the order of its inputs */
+#define DEFINE_AXPY(T_, SUF)                                                                  \
+static inline void axpy_##SUF(long n, T_* restrict y, const T_* restrict w, T_ s) {          \
+    for (long j = 0; j < n; ++j) y[j] += w[j] * s;                                          \
+}                                                                                           \
+/* out[m][q][j] = in[m][j][q] for M matrices of n x k */                                   \
+static void transpose_##SUF(long M, long n, long k, const T_* in, T_* out) {                \
+    for (long m = 0; m < M; ++m)                                                            \
+        for (long j = 0; j < n; ++j)                                                        \
+            for (long q = 0; q < k; ++q) out[(m * k + q) * n + j] = in[(m * n + j) * k + q]; \
+}
+DEFINE_AXPY(float, f32)
+DEFINE_AXPY(double, f64)
+
+#define DEFINE_LSTM(T_, SUF)                                                                         \
 int lstm_fwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* xp, const T_* whh,            \
                     const T_* wp, const T_* h0, const T_* c0, const T_* keep,                \
                     T_* gates, T_* hs, T_* cs, T_* tcs) {                                    \
     long G = 4 * H;                                                                          \
-    T_* hp = malloc(2 * (size_t)H * sizeof(T_));   if (!hp) return -1;  T_* cp = hp + H;                                                                           \
+    /* h(t-1), c(t-1) as read, then W_hh transposed ([M, H, 4H]) */                         \
+    T_* hp = malloc((2 * (size_t)H + (size_t)M * G * H) * sizeof(T_));   if (!hp) return -1;  \
+    T_* cp = hp + H;                                                                         \
+    T_* wt = hp + 2 * H;                                                                     \
+    transpose_##SUF(M, G, H, whh, wt);                                                       \
     for (long t = 0; t < T; ++t) {                                                           \
         for (long m = 0; m < M; ++m) {                                                       \
-            const T_* W = whh + m * G * H;                                                   \
+            const T_* W = wt + m * G * H;                                                    \
             const T_* P = wp ? wp + m * 3 * H : NULL;                                        \
             for (long b = 0; b < B; ++b) {                                                   \
                 long s = m * B + b;                                                          \
@@ -687,25 +729,22 @@ int lstm_fwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* x
                 for (long j = 0; j < H; ++j) { hp[j] = hq[j] * k; cp[j] = cq[j] * k; }       \
                 const T_* x = xp + (t * ST + s * SS) * G;                                      \
                 T_* a = gates + (t * ST + s * SS) * G;                                         \
-                for (long j = 0; j < G; ++j) {                                               \
-                    T_ acc = x[j];                                                           \
-                    const T_* w = W + j * H;                                                 \
-                    for (long q = 0; q < H; ++q) acc += w[q] * hp[q];                        \
-                    a[j] = acc;                                                              \
-                }                                                                            \
+                for (long j = 0; j < G; ++j) a[j] = x[j];  /* x may be a itself */          \
+                for (long q = 0; q < H; ++q) axpy_##SUF(G, a, W + q * G, hp[q]);             \
                 T_* c = cs + (t * ST + s * SS) * H;                                            \
                 T_* tc = tcs + (t * ST + s * SS) * H;                                          \
                 T_* h = hs + (t * ST + s * SS) * H;                                            \
+                if (P) for (long j = 0; j < H; ++j) { a[j] += P[j] * cp[j]; a[H + j] += P[H + j] * cp[j]; } \
+                sig_n_##SUF(a, 2 * H);                                                       \
+                tanh_n_##SUF(a + 2 * H, H);                                                  \
                 for (long j = 0; j < H; ++j) {                                               \
-                    T_ ai = a[j], af = a[H + j], ag = a[2 * H + j], ao = a[3 * H + j];       \
-                    if (P) { ai += P[j] * cp[j]; af += P[H + j] * cp[j]; }                   \
-                    T_ i = sig_##SUF(ai), f = sig_##SUF(af), g = TANH(ag);              \
-                    T_ cn = f * cp[j] + i * g;                                               \
-                    if (P) ao += P[2 * H + j] * cn;                                          \
-                    T_ o = sig_##SUF(ao), tcn = TANH(cn);                                \
-                    a[j] = i; a[H + j] = f; a[2 * H + j] = g; a[3 * H + j] = o;              \
-                    c[j] = cn; tc[j] = tcn; h[j] = o * tcn;                                  \
+                    T_ cn = a[H + j] * cp[j] + a[j] * a[2 * H + j];                          \
+                    c[j] = cn; tc[j] = cn;                                                   \
+                    if (P) a[3 * H + j] += P[2 * H + j] * cn;                                \
                 }                                                                            \
+                sig_n_##SUF(a + 3 * H, H);                                                   \
+                tanh_n_##SUF(tc, H);                                                         \
+                for (long j = 0; j < H; ++j) h[j] = a[3 * H + j] * tc[j];                    \
             }                                                                                \
         }                                                                                    \
     }                                                                                        \
@@ -761,8 +800,8 @@ int lstm_bwd_##SUF(long T, long M, long B, long H, long ST, long SS, const T_* g
     return 0;                                                                            \
 }
 
-DEFINE_LSTM(float, f32, expf, tanh_f32)
-DEFINE_LSTM(double, f64, exp, tanh)
+DEFINE_LSTM(float, f32)
+DEFINE_LSTM(double, f64)
 #define DEFINE_ROLLOUT(T_, SUF, EXP, TANH)                                                           \
 int rollout_fwd_##SUF(long L, long M, long B, long H, long P, long residual,               \
                        const T_* xs, const T_* p0, const T_* wrec, const T_* wp,             \
@@ -868,20 +907,20 @@ int seq_fwd_##SUF(long T, long M, long B, long I, long H, long P, const T_* x, c
                   const T_* keep, const T_* wo, const T_* bo, T_* gates, T_* hs, T_* cs, T_* tcs,    \
                   T_* ys, T_* hN, T_* cN) {                                                          \
     long G = 4 * H, R = B * T;                                                                       \
+    T_* wt = malloc((size_t)M * G * (size_t)I * sizeof(T_));  /* W_ih transposed, [M, I, 4H] */      \
+    if (!wt) return -1;                                                                              \
+    transpose_##SUF(M, G, I, wih, wt);                                                               \
     for (long m = 0; m < M; ++m) {                                                                   \
-        const T_* W = wih + m * G * I;                                                               \
         const T_* bb = bias + m * G;                                                                 \
         for (long r = 0; r < R; ++r) {                                                               \
             const T_* xr = x + (m * R + r) * I;                                                      \
             T_* a = gates + (m * R + r) * G;                                                         \
-            for (long j = 0; j < G; ++j) {                                                           \
-                const T_* w = W + j * I;                                                             \
-                T_ acc = 0;                                                                          \
-                for (long q = 0; q < I; ++q) acc += w[q] * xr[q];                                    \
-                a[j] = acc + bb[j];                                                                  \
-            }                                                                                        \
+            for (long j = 0; j < G; ++j) a[j] = 0;                                                   \
+            for (long q = 0; q < I; ++q) axpy_##SUF(G, a, wt + (m * I + q) * G, xr[q]);              \
+            for (long j = 0; j < G; ++j) a[j] += bb[j];                                              \
         }                                                                                            \
     }                                                                                                \
+    free(wt);                                                                                        \
     /* the scan reads each pre-activation before it writes that gate: in place is safe */          \
     int rc = lstm_fwd_##SUF(T, M, B, H, 1, T, gates, whh, wp, h0, c0, keep, gates, hs, cs, tcs);     \
     if (rc) return rc;                                                                               \

@@ -560,7 +560,8 @@ def seq_forward_call(dims: tuple[int, ...], x, w_ih, bias, w_hh, w_p, h0, c0, ke
     """``seq_fwd_*``: projection, scan and readout of batch-major ``x`` ``[M, B, T, I]``: ``(ys, hN, cN, hs, cs, gates, tcs)``.
 
     Every input is checked first; the outputs are allocated here. The weights
-    carry a leading ``[M]``, or for a single model (``M = 1``) may not.
+    carry a leading ``[M]``, or for a single model (``M = 1``) may not; ``ys``,
+    ``hN`` and ``cN`` then have no leading ``[M]`` either (the same memory).
     """
     T, M, B, I, H, P = dims
     d = x.dtype
@@ -579,7 +580,8 @@ def seq_forward_call(dims: tuple[int, ...], x, w_ih, bias, w_hh, w_p, h0, c0, ke
     if T < 1:
         raise ValueError(f"native kernel: the per-sequence layer needs at least one step, got T={T}")
     gates, hs, cs, tcs = x.new_empty(M, B, T, 4 * H), x.new_empty(M, B, T, H), x.new_empty(M, B, T, H), x.new_empty(M, B, T, H)
-    ys, hN, cN = x.new_empty(M, B, T, P), x.new_empty(M, B, H), x.new_empty(M, B, H)
+    rows = (*lead, B)
+    ys, hN, cN = x.new_empty(*rows, T, P), x.new_empty(*rows, H), x.new_empty(*rows, H)
     if not fake:
         ptrs = map(_ptr, (x, w_ih, bias, w_hh, w_p, h0, c0, keep, w_o, b_o, gates, hs, cs, tcs, ys, hN, cN))
         _status(_seq_fn("seq_fwd", d)(T, M, B, I, H, P, *ptrs), "the per-sequence layer")
@@ -609,9 +611,10 @@ def seq_backward_call(dims: tuple[int, ...], x, w_ih, w_hh, w_p, h0, c0, keep, w
     _check("gates", gates, (M, B, T, 4 * H), d, fake=fake)
     for name, t in (("hs", hs), ("cs", cs), ("tcs", tcs)):
         _check(name, t, (M, B, T, H), d, fake=fake)
-    _check("grad ys", d_ys, (M, B, T, P), d, optional=True, fake=fake)
-    _check("grad hN", d_hN, (M, B, H), d, optional=True, fake=fake)
-    _check("grad cN", d_cN, (M, B, H), d, optional=True, fake=fake)
+    rows = (*lead, B)
+    _check("grad ys", d_ys, (*rows, T, P), d, optional=True, fake=fake)
+    _check("grad hN", d_hN, (*rows, H), d, optional=True, fake=fake)
+    _check("grad cN", d_cN, (*rows, H), d, optional=True, fake=fake)
     _seq_dtype(d)
     if T < 1:
         raise ValueError(f"native kernel: the per-sequence layer needs at least one step, got T={T}")

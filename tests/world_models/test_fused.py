@@ -431,8 +431,9 @@ def test_per_sequence_readout_node_equals_the_composite(M, B, dtype, with_keep):
     def composite(*args):  # what ran before: lstm_layer on the parameters with a leading [M]
         calls.append(1)
         xx, w_ih, w_hh, bias, w_p, h, c, keep, w_o, b_o = args
-        if w_ih.dim() == 2:
+        if w_ih.dim() == 2:  # a single model's outputs come without the [M]
             w_ih, w_hh, bias, w_p, w_o, b_o = (t.unsqueeze(0) for t in (w_ih, w_hh, bias, w_p, w_o, b_o))
+            return [t[0] for t in _layer.lstm_layer(xx, w_ih, w_hh, bias, w_p, h, c, keep, (w_o, b_o), backend="native")]
         return _layer.lstm_layer(xx, w_ih, w_hh, bias, w_p, h, c, keep, (w_o, b_o), backend="native")
 
     fused = run()
