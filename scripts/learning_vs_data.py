@@ -13,6 +13,14 @@ This is what allocation alone can buy: with ``b`` near 0, sending more
 pushes to the sector cannot lower its error much, whichever interest model
 sends them. Writes RUN/learning_vs_data.json.
 
+It also bounds the avoidance target: the least share of its first
+``--avoid-at`` pushes that an interest model of IAC's family (one region
+until its first split at ``kappa + 1`` samples, so every choice before is
+uniform; a random command with probability ``epsilon``) could put in
+``--avoid-sector``, against the baseline's share, and the share of its greedy
+choices after the first split that ``--share-target`` allows and each method
+spent there.
+
     python scripts/learning_vs_data.py --run runs/distractor10n
 """
 
@@ -20,6 +28,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import math
 import sys
 from collections import defaultdict
@@ -44,6 +53,9 @@ class LearningVsDataConfig:
         at: the budget of the comparison.
         target: the error ratio (method / baseline) the comparison asks about.
         epsilon: the interest models' share of random choices (the bound on what any of them could send).
+        avoid_sector: the sector of the avoidance bound.
+        avoid_at: the budget of the avoidance bound (the issue's: the first 100 pushes).
+        share_target: the share ratio (method / baseline) the avoidance target asks for.
         resamples: bootstrap resamples over seeds for the exponents' intervals.
         seed: seed of the bootstrap.
         out: the JSON file ('' : RUN/learning_vs_data.json).
@@ -57,6 +69,9 @@ class LearningVsDataConfig:
     at: int = 300
     target: float = 0.85
     epsilon: float = 0.3
+    avoid_sector: str = "unlearnable"
+    avoid_at: int = 100
+    share_target: float = 0.5
     resamples: int = 2000
     seed: int = 0
     out: str = ""
@@ -144,13 +159,50 @@ def analyse(cfg: LearningVsDataConfig) -> dict:
             "data_ratio_the_target_needs": cfg.target ** (1 / e) if e < 0 else math.inf,
         }
     result["comparison"] = comparison
+    result["avoidance"] = _avoidance(cfg, run)
     return result
+
+
+def _avoidance(cfg: LearningVsDataConfig, run: Path) -> dict:
+    """The least share of the first ``avoid_at`` pushes an IAC-family model could put in ``avoid_sector``."""
+    try:
+        kappa = json.loads((run / "config.json").read_text())["config"]["kappa"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"--run: {run / 'config.json'} gives no kappa ({type(e).__name__}: {e})") from None
+    if isinstance(kappa, bool) or not isinstance(kappa, int) or kappa < 2:
+        raise ValueError(f"--run: {run / 'config.json'} has kappa {kappa!r}, not an int >= 2")
+    counts = _read(run / "sector_shares.csv", cfg.avoid_sector, "cumulative")
+    n, k, eps = cfg.avoid_at, kappa + 1, cfg.epsilon
+    if n <= k:
+        raise ValueError(f"--avoid-at: {n} pushes end before the first split (kappa + 1 = {k})")
+    per_seed: dict[str, list[float]] = defaultdict(list)
+    for (method, _), by_pushes in counts.items():
+        if n in by_pushes:
+            per_seed[method].append(by_pushes[n] / n)
+    share = {m: float(np.mean(v)) for m, v in per_seed.items()}
+    if cfg.baseline not in share:
+        raise ValueError(f"--avoid-at: budget {n} of sector {cfg.avoid_sector!r} is not in {run / 'sector_shares.csv'} for {cfg.baseline!r}")
+    u = share[cfg.baseline]
+    if not u > 0:
+        raise ValueError(f"--avoid-sector: {cfg.baseline!r} spent no pushes in {cfg.avoid_sector!r} by {n}: no ratio")
+
+    def greedy(s: float) -> float:  # the share of greedy choices after the first split in the sector, for a total share s
+        return (s * n - k * u - (n - k) * eps * u) / ((n - k) * (1 - eps)) if eps < 1 else math.nan
+
+    least = (k + (n - k) * eps) * u / n
+    return {
+        "sector": cfg.avoid_sector, "pushes": n, "kappa": kappa, "uniform_pushes_before_the_first_split": k,
+        "baseline_share": u, "least_share": least, "least_ratio": least / u,
+        "greedy_share_the_target_allows": greedy(cfg.share_target * u),
+        "methods": {m: {"share": v, "ratio": v / u, "greedy_share": greedy(v)} for m, v in sorted(share.items())},
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
     cfg = parse_config(LearningVsDataConfig, argv, description=__doc__.split("\n")[0])
     check_fields(cfg, {"min_pushes": "int>=1", "at": "int>=1", "target": "num>0", "epsilon": "frac", "resamples": "int>=1",
-                       "seed": "int>=0", "sector": "choice:learnable|unlearnable|trivial|all"})
+                       "seed": "int>=0", "sector": "choice:learnable|unlearnable|trivial|all", "avoid_at": "int>=1",
+                       "share_target": "num>0", "avoid_sector": "choice:learnable|unlearnable|trivial"})
     result = analyse(cfg)
     print(f"held-out error on the {cfg.sector} part against pushes spent in it (budgets >= {cfg.min_pushes}):")
     print(f"{'method':<18}{'seeds':>6}{'exponent b':>12}{'95% CI':>20}{f'pushes at {cfg.at}':>16}")
@@ -168,6 +220,13 @@ def main(argv: list[str] | None = None) -> None:
         print(f"  by {name}'s exponent ({r['exponent']:.3f}): {cfg.method}'s pushes buy an error ratio of "
               f"{r['error_ratio_this_data_ratio_buys']:.3f}, the most {r['error_ratio_the_most_could_buy']:.3f}; "
               f"a ratio of {cfg.target} needs {r['data_ratio_the_target_needs']:.2f}x the pushes")
+    a = result["avoidance"]
+    print(f"share of the first {a['pushes']} pushes in the {a['sector']} sector (the first {a['uniform_pushes_before_the_first_split']} "
+          f"uniform, then epsilon {cfg.epsilon} random): {cfg.baseline} {a['baseline_share']:.3f}; the least an IAC-family model "
+          f"could reach {a['least_share']:.3f} ({a['least_ratio']:.2f}x); a ratio of {cfg.share_target} allows "
+          f"{a['greedy_share_the_target_allows']:.3f} of the greedy choices after the first split there")
+    for name, r in a["methods"].items():
+        print(f"  {name:<18} share {r['share']:.3f} ({r['ratio']:.2f}x), greedy choices there {r['greedy_share']:.3f}")
     atomic_write_json(cfg.out or Path(cfg.run) / "learning_vs_data.json", result)
 
 

@@ -16,10 +16,15 @@ REPO = Path(__file__).resolve().parents[2]
 BUDGETS = (0, 100, 200, 300)
 
 
-def _write_run(folder: Path, shares: dict[str, list[float]], exponent: float) -> None:
-    """curves.csv and sector_shares.csv as curiosity_collect.py writes them: error = 0.01 * pushes^exponent."""
+def _write_run(folder: Path, shares: dict[str, list[float]], exponent: float, unlearnable: dict[str, float] | None = None,
+               kappa: int = 17) -> None:
+    """curves.csv, sector_shares.csv and config.json as curiosity_collect.py writes them: error = 0.01 * pushes^exponent.
+
+    ``unlearnable``: each method's share of its pushes in the unlearnable sector (every seed and budget alike; default 0.3).
+    """
     seeds = [f"seed_{i}" for i in range(len(next(iter(shares.values()))))]
     folder.mkdir()
+    (folder / "config.json").write_text(json.dumps({"format": "curio.curiosity_run", "config": {"kappa": kappa, "epsilon": 0.3}}))
     with (folder / "curves.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["method", "sector", "pushes", "mean", "ci_low", "ci_high", *seeds])
@@ -35,12 +40,14 @@ def _write_run(folder: Path, shares: dict[str, list[float]], exponent: float) ->
             for p in BUDGETS[1:]:
                 w.writerow([method, "learnable", p, "cumulative", 0, 0, 0, *per_seed])
                 w.writerow([method, "learnable", p, "window", 0, 0, 0, *[0.9] * len(seeds)])  # not read
+                w.writerow([method, "unlearnable", p, "cumulative", 0, 0, 0, *[(unlearnable or {}).get(method, 0.3)] * len(seeds)])
 
 
 def test_the_exponent_and_what_the_target_needs(tmp_path, script_main):
     run = tmp_path / "run"
     # active sends 0.5 of its pushes to the sector, random 0.25-0.35; error ~ pushes^-0.5 for both
-    _write_run(run, {"active": [0.5, 0.5, 0.5], "random_regions": [0.25, 0.3, 0.35]}, exponent=-0.5)
+    _write_run(run, {"active": [0.5, 0.5, 0.5], "random_regions": [0.25, 0.3, 0.35]}, exponent=-0.5,
+               unlearnable={"active": 0.2, "random_regions": 0.3})
     cmd = [sys.executable, str(REPO / "scripts" / "learning_vs_data.py"), "--run", str(run), "--resamples", "50"]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
@@ -59,6 +66,15 @@ def test_the_exponent_and_what_the_target_needs(tmp_path, script_main):
     assert by["error_ratio_this_data_ratio_buys"] == pytest.approx((150 / 90) ** -0.5)
     assert by["data_ratio_the_target_needs"] == pytest.approx(0.85 ** (1 / -0.5))
     assert "a ratio of 0.85 needs 1.38x the pushes" in proc.stdout
+    # the avoidance bound at 100 pushes, kappa 17: 18 uniform pushes, then 82 of which 0.3 are random
+    a = result["avoidance"]
+    assert a["kappa"] == 17 and a["uniform_pushes_before_the_first_split"] == 18 and a["baseline_share"] == pytest.approx(0.3)
+    assert a["least_share"] == pytest.approx((18 + 82 * 0.3) * 0.3 / 100) and a["least_ratio"] == pytest.approx(0.426)
+    assert a["greedy_share_the_target_allows"] == pytest.approx((15 - 18 * 0.3 - 82 * 0.3 * 0.3) / (82 * 0.7))
+    assert a["methods"]["random_regions"]["greedy_share"] == pytest.approx(0.3)  # uniform choice: its greedy picks are uniform too
+    assert a["methods"]["active"]["greedy_share"] == pytest.approx((20 - 5.4 - 7.38) / 57.4)
+    assert a["methods"]["active"]["ratio"] == pytest.approx(2 / 3)
+    assert "the least an IAC-family model could reach 0.128 (0.43x)" in proc.stdout
     # an exponent that is not negative: no data ratio reaches the target
     flat = tmp_path / "flat"
     _write_run(flat, {"active": [0.5, 0.5], "random_regions": [0.3, 0.3]}, exponent=0.0)
@@ -79,6 +95,17 @@ def test_refusals_name_the_flag(tmp_path, script_main):
         main(["--run", str(run), "--epsilon", "1.5"])
     with pytest.raises(ValueError, match="--at: budget 400"):
         main(["--run", str(run), "--baseline", "active", "--at", "400"])
+    with pytest.raises(ValueError, match="--avoid-at: 18 pushes end before the first split"):
+        main(["--run", str(run), "--baseline", "active", "--avoid-at", "18"])
+    with pytest.raises(ValueError, match="--avoid-at: budget 150"):
+        main(["--run", str(run), "--baseline", "active", "--avoid-at", "150"])
+    bad = tmp_path / "bad"
+    _write_run(bad, {"active": [0.5, 0.5]}, exponent=-0.3, kappa=1)
+    with pytest.raises(ValueError, match="--run: .*config.json has kappa 1"):
+        main(["--run", str(bad), "--baseline", "active"])
+    (bad / "config.json").write_text("{not json")
+    with pytest.raises(ValueError, match="--run: .*config.json gives no kappa"):
+        main(["--run", str(bad), "--baseline", "active"])
     (run / "curves.csv").write_text("method,sector,pushes,seed_0\nactive,learnable,many,0.1\n")
     with pytest.raises(ValueError, match="malformed row"):
         main(["--run", str(run), "--baseline", "active"])
