@@ -670,24 +670,17 @@ DEFINE_GATE_BWD(double, f64)
 
 /* The per-sequence scan's activations, in place over n contiguous values: float32 in lane
    vectors (the lane kernel's vsig / vtanh, NaN kept), float64 one by one through exp / tanh */
-static void sig_n_f32(float* a, long n) {
+static void lanes_apply_f32(float* a, long n, vf (*fn)(vf)) {
     for (long k = 0; k < n; k += LANES) {
         long m = n - k < LANES ? n - k : LANES;
         vf v = {0};
         memcpy(&v, a + k, (size_t)m * sizeof(float));
-        v = vsig(v);
+        v = fn(v);
         memcpy(a + k, &v, (size_t)m * sizeof(float));
     }
 }
-static void tanh_n_f32(float* a, long n) {
-    for (long k = 0; k < n; k += LANES) {
-        long m = n - k < LANES ? n - k : LANES;
-        vf v = {0};
-        memcpy(&v, a + k, (size_t)m * sizeof(float));
-        v = vtanh(v);
-        memcpy(a + k, &v, (size_t)m * sizeof(float));
-    }
-}
+static void sig_n_f32(float* a, long n) { lanes_apply_f32(a, n, vsig); }
+static void tanh_n_f32(float* a, long n) { lanes_apply_f32(a, n, vtanh); }
 static void sig_n_f64(double* a, long n) { for (long k = 0; k < n; ++k) a[k] = 1.0 / (1.0 + exp(-a[k])); }
 static void tanh_n_f64(double* a, long n) { for (long k = 0; k < n; ++k) a[k] = tanh(a[k]); }
 

@@ -555,6 +555,21 @@ def _lead(M: int, w_ih) -> tuple[int, ...]:
     return () if M == 1 and isinstance(w_ih, torch.Tensor) and w_ih.dim() == 2 else (M,)
 
 
+def _check_seq_inputs(dims: tuple[int, ...], x, w_ih, w_hh, w_p, h0, c0, keep, w_o, fake: bool) -> tuple[int, ...]:
+    """Checks the inputs both per-sequence layer calls take (in ``x``'s dtype); returns the weights' leading dims."""
+    T, M, B, I, H, P = dims
+    d, lead = x.dtype, _lead(M, w_ih)
+    _check("x", x, (M, B, T, I), d, fake=fake)
+    _check("weight_ih", w_ih, (*lead, 4 * H, I), d, fake=fake)
+    _check("weight_hh", w_hh, (*lead, 4 * H, H), d, fake=fake)
+    _check("weight_peephole", w_p, (*lead, 3, H), d, optional=True, fake=fake)
+    _check("h0", h0, (M, B, H), d, fake=fake)
+    _check("c0", c0, (M, B, H), d, fake=fake)
+    _check("keep", keep, (M, B, T, 1), d, optional=True, fake=fake)
+    _check("head weight", w_o, (*lead, P, H), d, fake=fake)
+    return lead
+
+
 def seq_forward_call(dims: tuple[int, ...], x, w_ih, bias, w_hh, w_p, h0, c0, keep, w_o, b_o, *,
                      fake: bool = False) -> tuple[torch.Tensor, ...]:
     """``seq_fwd_*``: projection, scan and readout of batch-major ``x`` ``[M, B, T, I]``: ``(ys, hN, cN, hs, cs, gates, tcs)``.
@@ -565,16 +580,8 @@ def seq_forward_call(dims: tuple[int, ...], x, w_ih, bias, w_hh, w_p, h0, c0, ke
     """
     T, M, B, I, H, P = dims
     d = x.dtype
-    lead = _lead(M, w_ih)
-    _check("x", x, (M, B, T, I), d, fake=fake)
-    _check("weight_ih", w_ih, (*lead, 4 * H, I), d, fake=fake)
+    lead = _check_seq_inputs(dims, x, w_ih, w_hh, w_p, h0, c0, keep, w_o, fake)
     _check("bias", bias, (*lead, 4 * H), d, fake=fake)
-    _check("weight_hh", w_hh, (*lead, 4 * H, H), d, fake=fake)
-    _check("weight_peephole", w_p, (*lead, 3, H), d, optional=True, fake=fake)
-    _check("h0", h0, (M, B, H), d, fake=fake)
-    _check("c0", c0, (M, B, H), d, fake=fake)
-    _check("keep", keep, (M, B, T, 1), d, optional=True, fake=fake)
-    _check("head weight", w_o, (*lead, P, H), d, fake=fake)
     _check("head bias", b_o, (*lead, P), d, fake=fake)
     _seq_dtype(d)
     if T < 1:
@@ -599,15 +606,7 @@ def seq_backward_call(dims: tuple[int, ...], x, w_ih, w_hh, w_p, h0, c0, keep, w
     """
     T, M, B, I, H, P = dims
     d = x.dtype
-    lead = _lead(M, w_ih)
-    _check("x", x, (M, B, T, I), d, fake=fake)
-    _check("weight_ih", w_ih, (*lead, 4 * H, I), d, fake=fake)
-    _check("weight_hh", w_hh, (*lead, 4 * H, H), d, fake=fake)
-    _check("weight_peephole", w_p, (*lead, 3, H), d, optional=True, fake=fake)
-    _check("h0", h0, (M, B, H), d, fake=fake)
-    _check("c0", c0, (M, B, H), d, fake=fake)
-    _check("keep", keep, (M, B, T, 1), d, optional=True, fake=fake)
-    _check("head weight", w_o, (*lead, P, H), d, fake=fake)
+    lead = _check_seq_inputs(dims, x, w_ih, w_hh, w_p, h0, c0, keep, w_o, fake)
     _check("gates", gates, (M, B, T, 4 * H), d, fake=fake)
     for name, t in (("hs", hs), ("cs", cs), ("tcs", tcs)):
         _check(name, t, (M, B, T, H), d, fake=fake)

@@ -17,9 +17,9 @@ autograd rule whose backward calls the backward operator:
 
 An operator runs the same function as its autograd Function, so both give the
 same numbers bit for bit. Which one a call takes (:func:`use_ops`): eager calls
-on plain CPU tensors keep the autograd Functions (the dispatcher costs a batch
-of one about 15-20 % of its training step, ``scripts/bench_world_model.py``,
-docs/world_model.md); while ``torch.compile`` traces, under a dispatch mode
+on plain CPU tensors keep the autograd Functions (the dispatcher's cost to a
+batch of one: the ``peephole native ops`` rows of
+``scripts/bench_world_model.py``); while ``torch.compile`` traces, under a dispatch mode
 (fake tensors, ``make_fx``) and on meta or fake tensors, the operators run.
 
 Optional tensors are ``Tensor?`` in the schemas; an operator cannot return

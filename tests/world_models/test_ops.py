@@ -261,7 +261,11 @@ def test_bad_operator_arguments_raise_value_errors_naming_them_on_every_path():
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("M", "Bx"), [(None, 16), (None, 1), (3, 2), (3, 16)])
-def test_inductor_fullgraph_forward_and_backward_equal_eager_native(M, Bx):
+def test_inductor_fullgraph_forward_and_backward_equal_eager_native(M, Bx, tmp_path, monkeypatch):
+    # a cache of its own: inductor's on-disk caches key a graph by its ops' names, not by what their
+    # fake kernels return, so a graph compiled before an operator's output layout changed fails its
+    # stride asserts (docs/world_model.md, "Torch operators")
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path))
     # with inductor the ATen ops around the operators are generated code: its reductions (the loss'
     # sums, the readout's bias gradient in the graph) may add in another order, so the float32 numbers
     # agree to rounding (rtol 1e-5: a few float32 ulps of sums over <= 16 * 9 * 10 terms), not bit for bit;
