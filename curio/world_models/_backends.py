@@ -66,6 +66,13 @@ def _plain(t: torch.Tensor) -> bool:
     return type(t) in _PLAIN_TYPES or isinstance(t, FakeTensor)
 
 
+def _on_cpu(t: torch.Tensor) -> bool:
+    """Whether ``t`` is a plain CPU tensor, or a fake one standing for a CPU tensor (what ``torch.compile`` traces with)."""
+    if type(t) in _PLAIN_TYPES:
+        return t.is_cpu  # (t.device.type costs several times as much)
+    return isinstance(t, FakeTensor) and t.device.type == "cpu"
+
+
 def resolve_backend(backend: str, tensors: list[torch.Tensor | None], where: str) -> str:
     """``"torch"`` or ``"native"`` for a call on ``tensors``; raises where ``"native"`` is asked for and cannot run.
 
@@ -89,24 +96,15 @@ def resolve_backend(backend: str, tensors: list[torch.Tensor | None], where: str
         return "torch"
     live = [t for t in tensors if t is not None]
     transformed = torch._C._are_functorch_transforms_active()
-    if live and not transformed:  # the common case, plain CPU tensors of one dtype, in one pass
-        dt = live[0].dtype
-        if (dt is torch.float32 or (dt is torch.float64 and backend == "native")) and all(
-            type(t) in _PLAIN_TYPES and t.is_cpu and t.dtype is dt for t in live
-        ):
-            if backend == "auto":
-                return "native" if _native.lane_count() > 0 else "torch"
-            if _native.lane_count() > 0:
-                return "native"
+    dt = live[0].dtype if live else None
+    kernel_runs = bool(
+        not transformed and live and _native.lane_count() > 0 and (dt is torch.float32 or (dt is torch.float64 and backend == "native"))
+        and all(t.dtype is dt and _on_cpu(t) for t in live)
+    )
     if backend == "auto":
-        if (
-            not transformed
-            and live
-            and all(t.dtype == torch.float32 and t.device.type == "cpu" and _plain(t) for t in live)
-            and _native.lane_count() > 0
-        ):
-            return "native"
-        return "torch"
+        return "native" if kernel_runs else "torch"
+    if kernel_runs:  # else say why not
+        return "native"
     ok, why = _native.kernel_status()
     if not ok:
         raise RuntimeError(f"{where}: the native backend is unavailable here: {why}")

@@ -556,7 +556,7 @@ def _lead(M: int, w_ih) -> tuple[int, ...]:
 
 
 def _check_seq_inputs(dims: tuple[int, ...], x, w_ih, w_hh, w_p, h0, c0, keep, w_o, fake: bool) -> tuple[int, ...]:
-    """Checks the inputs both per-sequence layer calls take (in ``x``'s dtype); returns the weights' leading dims."""
+    """Checks the inputs both per-sequence layer calls take (in ``x``'s dtype, float32 or float64; T >= 1); returns the weights' leading dims."""
     T, M, B, I, H, P = dims
     d, lead = x.dtype, _lead(M, w_ih)
     _check("x", x, (M, B, T, I), d, fake=fake)
@@ -567,6 +567,9 @@ def _check_seq_inputs(dims: tuple[int, ...], x, w_ih, w_hh, w_p, h0, c0, keep, w
     _check("c0", c0, (M, B, H), d, fake=fake)
     _check("keep", keep, (M, B, T, 1), d, optional=True, fake=fake)
     _check("head weight", w_o, (*lead, P, H), d, fake=fake)
+    _seq_dtype(d)
+    if T < 1:
+        raise ValueError(f"native kernel: the per-sequence layer needs at least one step, got T={T}")
     return lead
 
 
@@ -583,9 +586,6 @@ def seq_forward_call(dims: tuple[int, ...], x, w_ih, bias, w_hh, w_p, h0, c0, ke
     lead = _check_seq_inputs(dims, x, w_ih, w_hh, w_p, h0, c0, keep, w_o, fake)
     _check("bias", bias, (*lead, 4 * H), d, fake=fake)
     _check("head bias", b_o, (*lead, P), d, fake=fake)
-    _seq_dtype(d)
-    if T < 1:
-        raise ValueError(f"native kernel: the per-sequence layer needs at least one step, got T={T}")
     gates, hs, cs, tcs = x.new_empty(M, B, T, 4 * H), x.new_empty(M, B, T, H), x.new_empty(M, B, T, H), x.new_empty(M, B, T, H)
     rows = (*lead, B)
     ys, hN, cN = x.new_empty(*rows, T, P), x.new_empty(*rows, H), x.new_empty(*rows, H)
@@ -614,9 +614,6 @@ def seq_backward_call(dims: tuple[int, ...], x, w_ih, w_hh, w_p, h0, c0, keep, w
     _check("grad ys", d_ys, (*rows, T, P), d, optional=True, fake=fake)
     _check("grad hN", d_hN, (*rows, H), d, optional=True, fake=fake)
     _check("grad cN", d_cN, (*rows, H), d, optional=True, fake=fake)
-    _seq_dtype(d)
-    if T < 1:
-        raise ValueError(f"native kernel: the per-sequence layer needs at least one step, got T={T}")
     dx = x.new_empty(M, B, T, I) if need_dx else None
     d_w_ih, d_bias, d_w_hh = x.new_empty(*lead, 4 * H, I), x.new_empty(*lead, 4 * H), x.new_empty(*lead, 4 * H, H)
     d_peep = x.new_empty(*lead, 3, H) if w_p is not None else None
