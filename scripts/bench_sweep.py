@@ -42,7 +42,7 @@ class BenchSweepConfig:
         seeds: seeds (the quickstart: 3); each runs the 3 methods.
         d0_size: pushes in each seed's D_0 (made once, not timed).
         offline_max_epochs: epoch cap of the offline training (once, not timed).
-        consolidate_epochs: epochs of each loop's consolidation pass (timed, part of a loop; 0, the experiment's default: none).
+        consolidate_epochs: epochs of each loop's consolidation pass (timed, part of a loop; 0: none).
         workers: processes of the pool and CPUs of the Ray instance (default: all cores).
         folder: where the data and the loops go ('' : a temporary folder, removed at the end).
         out: JSON file for the results ('' to skip).

@@ -1,7 +1,7 @@
 """Tune the consolidation pass on a finished curiosity run, without running its loops again.
 
 Each loop's region models, as the loop left them, are consolidated again with
-every setting given (EPOCHS:LR:LR_DECAY:HOLDOUT, and always none) and scored
+every setting given (EPOCHS:LR:LR_DECAY:HOLDOUT[:MIN_PUSHES], and always none) and scored
 on the run's held-out pushes and on D_0 u D_1 of the seed's active loop.
 Prints, per method and setting, the mean Avg SSE and the paired difference
 against no consolidation (bootstrap 95% CI, wins per seed), and writes
@@ -31,7 +31,7 @@ class TuneConsolidationConfig:
 
     Attributes:
         run: a finished run folder of curiosity_collect.py (made with tuning seeds, e.g. --seed-offset 100).
-        settings: consolidation settings to try, EPOCHS:LR:LR_DECAY:HOLDOUT each (none is always added).
+        settings: consolidation settings to try, EPOCHS:LR:LR_DECAY:HOLDOUT[:MIN_PUSHES] each (none is always added; MIN_PUSHES: regions with fewer pushes keep their models, default 1).
         methods: the run's methods to tune on (default: all of them).
         workers: processes (default: all cores).
         resamples: bootstrap resamples of the paired intervals.

@@ -32,7 +32,7 @@ from curio.world_models import load_checkpoint, make_train_config
 
 __all__ = ["ConsolidationSetting", "reconsolidate", "tune_consolidation"]
 
-_SETTING = re.compile(r"^(\d+):([0-9.eE+-]+):([0-9.eE+-]+):([0-9.eE+-]+)$")
+_SETTING = re.compile(r"^(\d+):([0-9.eE+-]+):([0-9.eE+-]+):([0-9.eE+-]+)(?::(\d+))?$")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,10 +44,13 @@ class ConsolidationSetting:
         lr: learning rate of the pass.
         lr_decay: factor on the learning rate after each epoch.
         holdout: share of a region's pushes held out to pick the best epoch (0: all of them pick it).
+        min_pushes: regions with fewer pushes keep their models (1: every region is consolidated).
 
     Examples:
         >>> ConsolidationSetting.parse("150:0.03:0.99:0.2")
-        ConsolidationSetting(epochs=150, lr=0.03, lr_decay=0.99, holdout=0.2)
+        ConsolidationSetting(epochs=150, lr=0.03, lr_decay=0.99, holdout=0.2, min_pushes=1)
+        >>> ConsolidationSetting.parse("150:0.03:0.99:0:16").name
+        '150:0.03:0.99:0:16'
         >>> ConsolidationSetting.parse("none").name
         'none'
     """
@@ -56,10 +59,13 @@ class ConsolidationSetting:
     lr: float = 0.03
     lr_decay: float = 0.99
     holdout: float = 0.0
+    min_pushes: int = 1
 
     def __post_init__(self) -> None:
         if isinstance(self.epochs, bool) or not isinstance(self.epochs, int) or self.epochs < 0:
             raise ValueError(f"ConsolidationSetting.epochs must be an int >= 0, got {self.epochs!r}")
+        if isinstance(self.min_pushes, bool) or not isinstance(self.min_pushes, int) or self.min_pushes < 1:
+            raise ValueError(f"ConsolidationSetting.min_pushes must be an int >= 1, got {self.min_pushes!r}")
         for name, low, high in (("lr", 0.0, math.inf), ("lr_decay", 0.0, 1.0), ("holdout", 0.0, 1.0)):
             v = getattr(self, name)
             ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
@@ -69,24 +75,28 @@ class ConsolidationSetting:
 
     @classmethod
     def parse(cls, text: str) -> ConsolidationSetting:
-        """``"none"`` (no pass) or ``"EPOCHS:LR:LR_DECAY:HOLDOUT"``, e.g. ``"150:0.03:0.99:0"``."""
+        """``"none"`` (no pass) or ``"EPOCHS:LR:LR_DECAY:HOLDOUT[:MIN_PUSHES]"``, e.g. ``"150:0.03:0.99:0"``."""
         if not isinstance(text, str):
             raise ValueError(f"a consolidation setting must be a string, got {type(text).__name__}")
         if text == "none":
             return cls(0)
         m = _SETTING.match(text)
         if m is None:
-            raise ValueError(f"a consolidation setting must be 'none' or EPOCHS:LR:LR_DECAY:HOLDOUT "
-                             f"(e.g. 150:0.03:0.99:0.2), got {text!r}")
+            raise ValueError(f"a consolidation setting must be 'none' or EPOCHS:LR:LR_DECAY:HOLDOUT[:MIN_PUSHES] "
+                             f"(e.g. 150:0.03:0.99:0.2 or 150:0.03:0.99:0:16), got {text!r}")
         try:
-            return cls(int(m.group(1)), float(m.group(2)), float(m.group(3)), float(m.group(4)))
+            return cls(int(m.group(1)), float(m.group(2)), float(m.group(3)), float(m.group(4)),
+                       1 if m.group(5) is None else int(m.group(5)))
         except ValueError as e:
             raise ValueError(f"bad consolidation setting {text!r}: {e}") from None
 
     @property
     def name(self) -> str:
-        """``"none"`` or ``"EPOCHS:LR:LR_DECAY:HOLDOUT"``."""
-        return "none" if self.epochs == 0 else f"{self.epochs}:{self.lr:g}:{self.lr_decay:g}:{self.holdout:g}"
+        """``"none"`` or ``"EPOCHS:LR:LR_DECAY:HOLDOUT"``, with ``":MIN_PUSHES"`` when it is not 1."""
+        if self.epochs == 0:
+            return "none"
+        name = f"{self.epochs}:{self.lr:g}:{self.lr_decay:g}:{self.holdout:g}"
+        return name if self.min_pushes == 1 else f"{name}:{self.min_pushes}"
 
 
 def _loop_result(out: Path, cfg: Any, method: str, seed: int) -> tuple[Any, Any, Any, dict[str, Any]]:
@@ -141,7 +151,8 @@ def reconsolidate(out: str | Path, method: str, seed: int, setting: Consolidatio
     for k, sd in before.items():
         learner.models[k].load_state_dict(sd)
     learner.generator.manual_seed(31_000 + 1000 * seed + ALL_METHODS.index(method))
-    learner.consolidate(setting.epochs, lr=setting.lr, lr_decay=setting.lr_decay, holdout=setting.holdout)
+    learner.consolidate(setting.epochs, lr=setting.lr, lr_decay=setting.lr_decay, holdout=setting.holdout,
+                        min_pushes=setting.min_pushes)
     ens = learner.ensemble()
     union = torch.cat([d0, d1], 0)
     return {"method": method, "seed": seed, "setting": setting.name,

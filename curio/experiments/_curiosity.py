@@ -26,9 +26,9 @@ by a torchrl ``Collector`` driving a :class:`~curio.intrinsic.CuriosityPolicy`
 (each push is chosen after the last); the uniform ones, whose commands do not
 depend on their pushes, draw them ahead and simulate them on the batch path
 (:class:`~curio.envs.PushSimulator`, bit-identical to the environment). A
-consolidation pass after the loop (beyond the paper; off by default, since on
-tuning seeds it did not help on held-out pushes) trains each region model on
-all the pushes of its region, D_0's included
+consolidation pass after the loop (beyond the paper; on by default since stop
+20, when a region must hold 32 pushes to take part: so tuned, it helped a little
+on held-out pushes) trains each region model on all the pushes of its region, D_0's included
 (:meth:`~curio.intrinsic.RegionLearner.consolidate`). Each machine is tested on
 D_0 u D_1 of the active run (the paper's Table 1 protocol; D_1 is the data the
 active loop made) and on a common held-out set of uniformly random pushes
@@ -100,7 +100,7 @@ _RUN_VERSION = 1
 # Settings that cannot change a run's results: they are not stored, may differ on resume.
 RESUME_FREE: tuple[str, ...] = ("out", "progress", "workers", "device")
 # Settings stored only when set (not None), so that runs written before they existed keep their digest.
-_STORED_IF_SET: tuple[str, ...] = ("observation_noise",)
+_STORED_IF_SET: tuple[str, ...] = ("observation_noise", "consolidate_min_pushes")
 _CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_loop_result"
 
 # The default methods (the paper's Table 1 and its baselines) and every method a run may hold; a
@@ -157,15 +157,20 @@ class CuriosityConfig:
         consolidate_epochs: after the loop, train each region model this many
             epochs on all the pushes of its region, D_0's included with
             ``replay_d0`` (beyond the paper; the same pass for every method:
-            the one-model baseline trains on D_0 plus its D_1). 0 (the default):
-            none. Tuned on seeds 100-102 (``scripts/tune_consolidation.py``), the
-            pass (150 epochs, lr 0.03, decay 0.99) lowers the active machine's
-            error on D_0 u D_1 but not on held-out pushes, so it is off.
+            the one-model baseline trains on D_0 plus its D_1). 0: none. The
+            default, 150 epochs at lr 0.03 and decay 0.99 with
+            ``consolidate_min_pushes`` 32, was tuned on seeds 100-105
+            (``scripts/tune_consolidation.py``): it lowers the active machine's
+            error on D_0 u D_1 by 16 % and its held-out error a little (5 of 6
+            seeds). Without the minimum it raised the held-out error.
         consolidate_lr: learning rate of that pass (None: ``lr``).
         consolidate_lr_decay: factor on that pass's learning rate after each
             epoch (None: the region models' 0.98).
         consolidate_holdout: share of a region's pushes held out to pick the
             pass's best epoch (0: the epoch with the lowest error on all of them).
+        consolidate_min_pushes: regions with fewer pushes (D_0's included) keep
+            their models through that pass (None: every region is consolidated,
+            as in runs written before this setting existed).
         offline: a world-model checkpoint to use as the offline machine (default: train one on D_0).
         offline_max_epochs: epoch cap of the offline training.
         checkpoint_every: save a loop's state every this many pushes.
@@ -196,10 +201,11 @@ class CuriosityConfig:
     error_timing: str = "before"
     lr: float = 1e-2
     replay_d0: bool = True
-    consolidate_epochs: int = 0
+    consolidate_epochs: int = 150
     consolidate_lr: float | None = 0.03
     consolidate_lr_decay: float | None = 0.99
     consolidate_holdout: float = 0.0
+    consolidate_min_pushes: int | None = 32
     offline: str | None = None
     offline_max_epochs: int = 150
     checkpoint_every: int = 20
@@ -265,6 +271,8 @@ class CuriosityConfig:
             raise fail("consolidate_lr_decay", "None or a number in (0, 1]")
         if not is_num(self.consolidate_holdout) or not 0.0 <= self.consolidate_holdout < 1.0:
             raise fail("consolidate_holdout", "a number in [0, 1)")
+        if self.consolidate_min_pushes is not None and (not is_int(self.consolidate_min_pushes) or self.consolidate_min_pushes < 1):
+            raise fail("consolidate_min_pushes", "None or an int >= 1")
         if self.error_timing not in ("before", "after"):
             raise fail("error_timing", "'before' or 'after'")
         for name in ("replay_d0", "progress"):
@@ -285,8 +293,8 @@ class CuriosityConfig:
     def stored(self) -> dict[str, Any]:
         """The settings that shape the results (what ``config.json`` holds): all but :data:`RESUME_FREE`.
 
-        ``observation_noise`` is left out while it is None (the runs written
-        before it existed keep their digest).
+        ``observation_noise`` and ``consolidate_min_pushes`` are left out while
+        they are None (the runs written before they existed keep their digest).
         """
         return {k: v for k, v in dataclasses.asdict(self).items()
                 if k not in RESUME_FREE and not (k in _STORED_IF_SET and v is None)}
@@ -325,7 +333,7 @@ class CuriosityConfig:
             error_timing=self.error_timing,  # type: ignore[arg-type]
             replay_prior=self.replay_d0, consolidate_epochs=self.consolidate_epochs,
             consolidate_lr=self.consolidate_lr, consolidate_lr_decay=self.consolidate_lr_decay,
-            consolidate_holdout=self.consolidate_holdout,
+            consolidate_holdout=self.consolidate_holdout, consolidate_min_pushes=self.consolidate_min_pushes or 1,
         )
 
 

@@ -78,6 +78,7 @@ METRICS: tuple[str, ...] = ("heldout_avg_sse", "own_d0_d1_avg_sse")
 LOOP_FIELDS: tuple[str, ...] = (
     "methods", "iterations", "kappa", "epsilon", "n_candidates", "updates_per_push", "batch_size", "error_timing",
     "lr", "replay_d0", "consolidate_epochs", "consolidate_lr", "consolidate_lr_decay", "consolidate_holdout",
+    "consolidate_min_pushes",
     "checkpoint_every",
 )
 # Fields a grid cannot vary: the sweep's own (folder, seeds, the method dimension) and those that cannot change results.

@@ -173,6 +173,11 @@ class LearnerOptions:
         consolidate_holdout: share of a region's pushes held out to pick the
             consolidation's best epoch (0: the epoch with the lowest error on
             all the region's pushes).
+        consolidate_min_pushes: a region with fewer pushes than this keeps its
+            model as the loop left it (1: every region is consolidated). Many
+            epochs on a handful of pushes overfit them: at stop 20 a region of
+            4 pushes, trained 150 epochs, raised the held-out error of its
+            part of the command space from 0.0038 to 0.12.
     """
 
     kappa: int = 17
@@ -190,9 +195,10 @@ class LearnerOptions:
     consolidate_lr: float | None = None
     consolidate_lr_decay: float | None = None
     consolidate_holdout: float = 0.0
+    consolidate_min_pushes: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("kappa", "updates_per_push", "batch_size", "n_candidates", "buffer_capacity"):
+        for name in ("kappa", "updates_per_push", "batch_size", "n_candidates", "buffer_capacity", "consolidate_min_pushes"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"LearnerOptions.{name} must be a positive int, got {v!r}")
@@ -489,6 +495,7 @@ class RegionLearner:
         lr: float | None = None,
         lr_decay: float | None = None,
         holdout: float | None = None,
+        min_pushes: int | None = None,
     ) -> dict[int, dict[str, float]]:
         """Train each leaf's model for some epochs on all the pushes of its region.
 
@@ -500,8 +507,9 @@ class RegionLearner:
         :meth:`region_pushes`. The best epoch is the one with the lowest error
         on all of them, or with ``holdout`` on a held-out share of them
         (stopping after ``train_config.patience`` epochs without a new best).
-        One model and no partition (``options.split=False``) is the same pass
-        over all the learner's pushes.
+        A region with fewer than ``min_pushes`` pushes keeps its model. One
+        model and no partition (``options.split=False``) is the same pass over
+        all the learner's pushes.
 
         Args:
             epochs: epochs per region (default ``options.consolidate_epochs``; 0 does nothing).
@@ -509,16 +517,25 @@ class RegionLearner:
             lr_decay: factor on the learning rate after each epoch (default
                 ``options.consolidate_lr_decay``, else the region models' ``lr_decay``).
             holdout: share held out to pick the best epoch (default ``options.consolidate_holdout``).
+            min_pushes: the fewest pushes a region must hold to be consolidated (an int >= 1;
+                default ``options.consolidate_min_pushes``).
 
         Returns:
-            per region: ``n`` (its pushes), ``before`` and ``after`` (their Avg SSE), ``best_epoch``.
+            per consolidated region: ``n`` (its pushes), ``before`` and ``after`` (their Avg
+            SSE), ``best_epoch``. The regions left as they were are not in it.
+
+        Raises:
+            ValueError: ``epochs`` < 0, ``holdout`` outside [0, 1) or ``min_pushes`` not an int >= 1.
         """
         epochs = self.options.consolidate_epochs if epochs is None else int(epochs)
         lr = lr if lr is not None else (self.options.consolidate_lr or self.train_config.lr)
         lr_decay = lr_decay if lr_decay is not None else (self.options.consolidate_lr_decay or self.train_config.lr_decay)
         holdout = self.options.consolidate_holdout if holdout is None else float(holdout)
+        min_pushes = self.options.consolidate_min_pushes if min_pushes is None else min_pushes
         if epochs < 0 or not 0.0 <= holdout < 1.0:
             raise ValueError(f"consolidate: epochs must be >= 0 and holdout in [0, 1), got {epochs!r}, {holdout!r}")
+        if isinstance(min_pushes, bool) or not isinstance(min_pushes, int) or min_pushes < 1:
+            raise ValueError(f"consolidate: min_pushes must be an int >= 1, got {min_pushes!r}")
         stats: dict[int, dict[str, float]] = {}
         if epochs == 0:
             return stats
@@ -526,7 +543,7 @@ class RegionLearner:
                                    batch_size=self.options.batch_size, open_loop_weight=0.0, input_noise=0.0)
         for region in sorted(self.models):
             data = self.region_pushes(region)
-            if data is None:
+            if data is None or data.batch_size[0] < min_pushes:
                 continue
             model, n = self.models[region], int(data.batch_size[0])
             n_test = int(n * holdout)
@@ -587,7 +604,10 @@ class RegionLearner:
                           "history"} - set(state))
         if missing:
             raise ValueError(f"state lacks the entries {missing}")
-        if state["options"] != dataclasses.asdict(self.options):
+        saved = state["options"]
+        if isinstance(saved, dict):  # states written before consolidate_min_pushes existed consolidated every region
+            saved = {"consolidate_min_pushes": 1, **saved}
+        if saved != dataclasses.asdict(self.options):
             raise ValueError("state was saved with other LearnerOptions than this learner's")
         models, opts, bufs = state["models"], state["optimizers"], state["buffers"]
         if not (isinstance(models, dict) and isinstance(opts, dict) and isinstance(bufs, dict)

@@ -37,7 +37,8 @@ def test_the_new_settings_and_their_defaults(tmp_path):
     cfg = CuriosityConfig(out=str(tmp_path))
     assert (cfg.scenario, cfg.methods, cfg.seed_offset) == ("paper", ("active", "random", "random_regions"), 0)
     assert cfg.seed_list == [0, 1, 2] and cfg.curve_points() == list(range(0, 301, 25))
-    assert cfg.consolidate_epochs == 0  # off: on the tuning seeds it did not help on held-out pushes
+    # on, with the minimum region size that made it help on held-out pushes of the tuning seeds
+    assert (cfg.consolidate_epochs, cfg.consolidate_lr, cfg.consolidate_lr_decay, cfg.consolidate_min_pushes) == (150, 0.03, 0.99, 32)
     assert cfg.stat_budgets() == [100, 200, 300]
     tuned = _cfg(tmp_path, seeds=2, seed_offset=100, budgets=(4, 3, 1), scenario="distractor", methods=list(ALL_METHODS))
     assert tuned.seed_list == [100, 101] and tuned.curve_points() == [0, 2, 4, 5]
@@ -76,11 +77,28 @@ def test_observation_noise_overrides_the_scenarios_and_keeps_old_digests(tmp_pat
         assert back.observation_noise == cfg.observation_noise and back.digest() == cfg.digest()
 
 
+def test_consolidate_min_pushes_reaches_the_learner_and_keeps_old_digests(tmp_path):
+    default = _cfg(tmp_path, consolidate_min_pushes=None)
+    assert "consolidate_min_pushes" not in default.stored()  # runs from before the setting keep their digest
+    assert default.learner_options("active").consolidate_min_pushes == 1
+    assert _cfg(tmp_path).stored()["consolidate_min_pushes"] == 32
+    set16 = _cfg(tmp_path, consolidate_min_pushes=16)
+    assert set16.stored()["consolidate_min_pushes"] == 16 and set16.digest() != default.digest()
+    assert all(set16.learner_options(m).consolidate_min_pushes == 16 for m in ("active", "random", "random_regions"))
+    from curio.experiments import load_config
+    from curio.experiments._curiosity import _start_run_folder
+
+    cfg = dataclasses.replace(set16, out=str(tmp_path / "m"))
+    _start_run_folder(cfg, resume=False, overwrite=False)
+    assert load_config(tmp_path / "m").consolidate_min_pushes == 16
+
+
 @pytest.mark.parametrize("field, value", [("scenario", "maze"), ("scenario", None), ("seed_offset", -1), ("seed_offset", 1.5),
                                           ("curve_every", 0), ("budgets", ()), ("budgets", (0,)), ("budgets", (5, 5)),
                                           ("budgets", "100"), ("methods", ("riac", "riac")), ("methods", ("iac",)),
                                           ("bootstrap_resamples", 0), ("observation_noise", (0.003,)),
-                                          ("observation_noise", (0.5, 0.0)), ("observation_noise", "0.003")])
+                                          ("observation_noise", (0.5, 0.0)), ("observation_noise", "0.003"),
+                                          ("consolidate_min_pushes", 0), ("consolidate_min_pushes", 2.5)])
 def test_bad_new_settings_are_refused_by_name(tmp_path, field, value):
     with pytest.raises(ValueError, match=field):
         _cfg(tmp_path, **{field: value})

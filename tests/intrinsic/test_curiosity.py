@@ -158,7 +158,7 @@ def test_learner_state_dict_round_trip_continues_identically(model):
 
 def test_resume_after_an_interruption_equals_the_uninterrupted_run(model, tmp_path):
     cfg = CuriosityConfig(out=str(tmp_path), iterations=7, checkpoint_every=3, kappa=3, updates_per_push=1, batch_size=2,
-                          n_candidates=50, consolidate_epochs=5, progress=False)
+                          n_candidates=50, consolidate_epochs=5, consolidate_min_pushes=1, progress=False)
     whole = run_loop(model, cfg, "active", 0, tmp_path / "whole")
     with pytest.raises(KeyboardInterrupt):
         run_loop(model, cfg, "active", 0, tmp_path / "killed", stop_after=5)
@@ -240,6 +240,47 @@ def test_consolidation_lowers_each_region_models_error_on_all_its_pushes(model):
         LearnerOptions(consolidate_lr=0.0)
 
 
+def test_consolidation_leaves_regions_with_fewer_than_min_pushes_as_they_were(model):
+    # min_pushes: a region of few pushes keeps its model bit for bit, the others are trained as without it
+    prior = collect_pushes([2, 17, 11, 5, 14], [90.0, 90.0, 70.0, 100.0, 80.0], num_workers=1, progress=False)
+    options = LearnerOptions(kappa=3, updates_per_push=1, batch_size=2)
+    learner = RegionLearner(model, PushCommandSpace(), options, prior=prior, seed=4)
+    _run(learner, 8)
+    sizes = {k: 0 if learner.region_pushes(k) is None else int(learner.region_pushes(k).batch_size[0]) for k in learner.models}
+    cut = max(sizes.values())  # only the largest regions are consolidated
+    assert any(0 < n < cut for n in sizes.values()), sizes
+    twin = RegionLearner(model, PushCommandSpace(), options, prior=prior, seed=4)
+    twin.load_state_dict(learner.state_dict())
+    before = {k: {n: v.clone() for n, v in m.state_dict().items()} for k, m in learner.models.items()}
+    stats = learner.consolidate(epochs=5, lr=1e-2, min_pushes=cut)
+    assert set(stats) == {k for k, n in sizes.items() if n >= cut}
+    for k, m in learner.models.items():
+        same = all(torch.equal(before[k][n], v) for n, v in m.state_dict().items())
+        assert same == (sizes[k] < cut), (k, sizes[k])
+    # the option is the default of the call; a learner without it consolidates the small regions too
+    twin.options = dataclasses.replace(options, consolidate_min_pushes=cut)
+    assert set(twin.consolidate(epochs=5, lr=1e-2)) == set(stats)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="min_pushes"):
+            learner.consolidate(epochs=1, min_pushes=bad)
+    with pytest.raises(ValueError, match="consolidate_min_pushes"):
+        LearnerOptions(consolidate_min_pushes=0)
+
+
+def test_a_state_saved_before_consolidate_min_pushes_existed_still_loads(model):
+    learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=2)
+    _run(learner, 2)
+    state = learner.state_dict()
+    del state["options"]["consolidate_min_pushes"]  # what stop 19's files hold
+    fresh = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=2)
+    fresh.load_state_dict(state)
+    assert fresh.history == learner.history
+    other = RegionLearner(model, PushCommandSpace(),
+                          LearnerOptions(kappa=3, updates_per_push=1, batch_size=2, consolidate_min_pushes=8), seed=2)
+    with pytest.raises(ValueError, match="LearnerOptions"):
+        other.load_state_dict(state)  # an old state meant min_pushes 1
+
+
 def test_consolidation_with_a_holdout_keeps_the_best_epoch_on_the_held_out_share(model):
     prior = collect_pushes([2, 17, 11, 5, 14, 8], [90.0, 90.0, 70.0, 100.0, 80.0, 110.0], num_workers=1, progress=False)
     learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(split=False, updates_per_push=1, batch_size=2),
@@ -251,7 +292,7 @@ def test_consolidation_with_a_holdout_keeps_the_best_epoch_on_the_held_out_share
 def test_every_method_gets_the_same_consolidation_over_all_its_pushes(model, tmp_path):
     d0 = collect_pushes([2, 17, 11], [90.0, 90.0, 70.0], num_workers=1, progress=False)
     cfg = CuriosityConfig(out=str(tmp_path), iterations=6, kappa=3, updates_per_push=1, batch_size=2, n_candidates=50,
-                          consolidate_epochs=3, progress=False)
+                          consolidate_epochs=3, consolidate_min_pushes=1, progress=False)
     for method in ("active", "random", "random_regions"):
         res = run_loop(model, cfg, method, 0, tmp_path / method, d0=d0)
         stats = res["consolidation"]

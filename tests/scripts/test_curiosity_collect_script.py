@@ -20,7 +20,8 @@ SCRIPT = REPO / "scripts" / "curiosity_collect.py"
 def test_curiosity_collect_script_runs_and_resumes(tmp_path, script_main):
     out = tmp_path / "cur"
     tiny = ["--seeds", "1", "--d0-size", "12", "--iterations", "6", "--test-size", "6", "--offline-max-epochs", "3",
-            "--kappa", "3", "--n-candidates", "50", "--checkpoint-every", "2", "--consolidate-epochs", "4", "--workers", "1", "--no-progress"]
+            "--kappa", "3", "--n-candidates", "50", "--checkpoint-every", "2", "--consolidate-epochs", "4", "--consolidate-min-pushes", "1",
+            "--workers", "1", "--no-progress"]
     proc = subprocess.run([sys.executable, str(SCRIPT), "--out", str(out), *tiny], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     table = json.loads((out / "table1.json").read_text())
