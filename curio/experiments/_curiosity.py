@@ -161,7 +161,7 @@ class CuriosityConfig:
             default, 150 epochs at lr 0.03 and decay 0.99 with
             ``consolidate_min_pushes`` 32, was tuned on seeds 100-105
             (``scripts/tune_consolidation.py``): it lowers the active machine's
-            error on D_0 u D_1 by 16 % and its held-out error a little (5 of 6
+            error on D_0 u D_1 by 15 % and its held-out error a little (5 of 6
             seeds). Without the minimum it raised the held-out error.
         consolidate_lr: learning rate of that pass (None: ``lr``).
         consolidate_lr_decay: factor on that pass's learning rate after each
