@@ -151,7 +151,25 @@ def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping
             a = curves["shares"]["active"]["unlearnable"]["cumulative"]["mean"][k]
             u = curves["shares"][uniform]["unlearnable"]["cumulative"]["mean"][k]
             t["unlearnable_share_at_100"] = {"active": a, uniform: u, "ratio": a / u if u else math.nan,
-                                             "target": "ratio <= 0.5", "met": bool(u and a / u <= 0.5)}
+                                             "target": "ratio <= 0.5", "met": bool(u and a / u <= 0.5),
+                                             "reading": "the share of the first 100 pushes"}
+            last = points[-1]
+            if last > 100:
+                # The other reading of "after the first 100 pushes": the pushes 101..last, per seed from the
+                # cumulative shares at 100 and at the last point, paired by seed.
+                def after(m: str) -> list[float]:
+                    c = curves["shares"][m]["unlearnable"]["cumulative"]["per_seed"]
+                    return [(last * v[-1] - 100 * v[k]) / (last - 100) for v in c]
+                ours, theirs = after("active"), after(uniform)
+                p = paired(ours, theirs, resamples=int(cfg.bootstrap_resamples))
+                # the margin: half of uniform choice's share - IAC's, per seed (a CI above 0: met with confidence)
+                half = paired(ours, [0.5 * x for x in theirs], resamples=int(cfg.bootstrap_resamples))
+                t["unlearnable_share_after_100"] = {
+                    **p, "active": p["reference_mean"], uniform: p["rival_mean"],
+                    "target": "ratio <= 0.5", "met": bool(p["rival_mean"] and p["ratio"] <= 0.5),
+                    "margin_to_half": {f: half[f] for f in ("mean_difference", "ci_low", "ci_high", "ci_excludes_zero",
+                                                            "reference_wins")},
+                    "reading": f"the share of the pushes after the first 100 (101-{last})"}
         if 300 in points and "learnable" in curves["sectors"] and "random_regions" in curves["methods"]:
             p = stats["heldout"].get("300", {}).get("learnable", {}).get("random_regions")
             if p is not None:
@@ -209,7 +227,12 @@ def format_statistics(stats: Mapping[str, Any]) -> str:
         for name, t in stats["targets"].items():
             body = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in t.items()
                              if k in ("ratio", "active", "random_regions", "random", "consolidated", "unconsolidated",
-                                      "ci_excludes_zero", "target"))
+                                      "ci_excludes_zero", "reference_wins", "target", "reading"))
+            if "margin_to_half" in t:
+                h = t["margin_to_half"]
+                body += (f", half of the rival's share - the reference's: {h['mean_difference']:+.4f} "
+                         f"[{h['ci_low']:+.4f}, {h['ci_high']:+.4f}]{' *' if h['ci_excludes_zero'] else ''}, "
+                         f"below half on {h['reference_wins']}/{t['n']} seeds")
             lines.append(f"- {name}: {'MET' if t['met'] else 'NOT met'} ({body})")
     return "\n".join(lines)
 

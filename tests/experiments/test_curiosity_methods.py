@@ -209,6 +209,35 @@ def test_learning_curves_statistics_and_their_files(tmp_path):
         learning_curves(dataclasses.replace(cfg, curve_every=1), results, test_sectors, Scenario.distractor())
 
 
+def test_the_unlearnable_share_target_is_measured_on_the_first_100_pushes_and_on_those_after(tmp_path):
+    cfg = _cfg(tmp_path, scenario="distractor", methods=("active", "random_regions"), seeds=2, iterations=300,
+               curve_every=100, budgets=(100, 300))
+    results, test_sectors = _fake_results(cfg, cfg.methods, cfg.seed_list)
+    for s in cfg.seed_list:  # position 1 lies in the unlearnable sector, 2 in the learnable one
+        # active: 30 of its first 100 pushes in the unlearnable sector, then 10 + s of the 200 after them
+        results[("active", s)]["history"] = [{"position": 1 if (i < 30 or 100 <= i < 110 + s) else 2} for i in range(300)]
+        # uniform choice: 31 of every 100
+        results[("random_regions", s)]["history"] = [{"position": 1 if i % 100 < 31 else 2} for i in range(300)]
+    curves = learning_curves(cfg, results, test_sectors, Scenario.distractor())
+    t = paired_statistics(curves, cfg)["targets"]
+    first, after = t["unlearnable_share_at_100"], t["unlearnable_share_after_100"]
+    assert first["active"] == pytest.approx(0.30) and first["random_regions"] == pytest.approx(0.31) and not first["met"]
+    assert after["active"] == pytest.approx(0.0525) and after["random_regions"] == pytest.approx(0.31)
+    assert after["ratio"] == pytest.approx(0.0525 / 0.31) and after["met"] and after["reference_wins"] == 2
+    assert after["ci_excludes_zero"] and after["reading"] == "the share of the pushes after the first 100 (101-300)"
+    half = after["margin_to_half"]  # 0.155 - 0.0525 per seed on average; both seeds below half of uniform's share
+    assert half["mean_difference"] == pytest.approx(0.155 - 0.0525) and half["reference_wins"] == 2
+    md = format_statistics(paired_statistics(curves, cfg))
+    assert "- unlearnable_share_after_100: MET" in md and "- unlearnable_share_at_100: NOT met" in md
+    # a run that stops at 100 pushes has no pushes after the first 100
+    short = dataclasses.replace(cfg, iterations=100, budgets=(100,))
+    for k in results:
+        results[k]["history"] = results[k]["history"][:100]
+        results[k]["curve"] = {"pushes": torch.tensor([0, 100]), "heldout_sse": results[k]["curve"]["heldout_sse"][:2]}
+    assert "unlearnable_share_after_100" not in paired_statistics(
+        learning_curves(short, results, test_sectors, Scenario.distractor()), short)["targets"]
+
+
 def test_uniform_loops_on_the_batch_path_equal_a_collector_driving_the_env(model, tmp_path):
     """The random baselines draw their commands ahead and simulate them at once (no Collector); the pushes, the
     errors and the learned models are those a Collector driving the TorchRL env with CuriosityPolicy gives."""
