@@ -100,7 +100,7 @@ _RUN_VERSION = 1
 # Settings that cannot change a run's results: they are not stored, may differ on resume.
 RESUME_FREE: tuple[str, ...] = ("out", "progress", "workers", "device")
 # Settings stored only when set (not None), so that runs written before they existed keep their digest.
-_STORED_IF_SET: tuple[str, ...] = ("observation_noise", "consolidate_min_pushes")
+_STORED_IF_SET: tuple[str, ...] = ("observation_noise", "consolidate_min_pushes", "hidden_size")
 _CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_loop_result"
 
 # The default methods (the paper's Table 1 and its baselines) and every method a run may hold; a
@@ -173,6 +173,10 @@ class CuriosityConfig:
             as in runs written before this setting existed).
         offline: a world-model checkpoint to use as the offline machine (default: train one on D_0).
         offline_max_epochs: epoch cap of the offline training.
+        hidden_size: LSTM memory blocks of the offline machine, and so of every
+            region model and one-model baseline, which start as its copies (None:
+            the world model's default, 10, the paper's). Not with ``offline``
+            (a checkpoint has its own).
         checkpoint_every: save a loop's state every this many pushes.
         workers: processes for the loops (default: all cores).
         device: where the world models train and are evaluated (cpu, cuda, cuda:1, ...);
@@ -208,6 +212,7 @@ class CuriosityConfig:
     consolidate_min_pushes: int | None = 32
     offline: str | None = None
     offline_max_epochs: int = 150
+    hidden_size: int | None = None
     checkpoint_every: int = 20
     workers: int | None = None
     device: str = "cpu"
@@ -282,6 +287,11 @@ class CuriosityConfig:
             raise fail("workers", "None (all cores) or an int >= 1")
         if self.offline is not None and (not isinstance(self.offline, str) or not self.offline):
             raise fail("offline", "None or the path of a world-model checkpoint")
+        if self.hidden_size is not None:
+            if not is_int(self.hidden_size) or not 1 <= self.hidden_size <= 1024:
+                raise fail("hidden_size", "None (the world model's 10) or an int in [1, 1024]")
+            if self.offline is not None:
+                raise fail("hidden_size", "None when offline is given (the checkpoint has its own size)")
         try:
             self.d0_positions = tuple(int(p) for p in check_start_positions(self.d0_positions))
         except ValueError as e:
@@ -293,8 +303,9 @@ class CuriosityConfig:
     def stored(self) -> dict[str, Any]:
         """The settings that shape the results (what ``config.json`` holds): all but :data:`RESUME_FREE`.
 
-        ``observation_noise`` and ``consolidate_min_pushes`` are left out while
-        they are None (the runs written before they existed keep their digest).
+        ``observation_noise``, ``consolidate_min_pushes`` and ``hidden_size`` are
+        left out while they are None (the runs written before they existed keep
+        their digest).
         """
         return {k: v for k, v in dataclasses.asdict(self).items()
                 if k not in RESUME_FREE and not (k in _STORED_IF_SET and v is None)}
@@ -454,7 +465,7 @@ def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Pa
         perms = [torch.randperm(n, generator=g) for _ in d0s]
         train = torch.stack([d[:n][p[n_test:]] for d, p in zip(d0s, perms)])
         test = torch.stack([d[:n][p[:n_test]] for d, p in zip(d0s, perms)])
-        config = make_train_config("default", max_epochs=cfg.offline_max_epochs)
+        config = make_train_config("default", max_epochs=cfg.offline_max_epochs, hidden_size=cfg.hidden_size)
         stack = make_world_model(config, num_models=len(d0s), generator=g, device=cfg.device)
         fit(stack, train, test, config, generator=g, progress=cfg.progress)
         models = [stack.member(k) for k in range(len(d0s))]

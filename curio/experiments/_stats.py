@@ -26,7 +26,7 @@ from torchrl.collectors import paired_comparison
 
 from curio._io import atomic_write_text, json_safe
 
-__all__ = ["paired", "paired_statistics", "write_statistics", "format_statistics"]
+__all__ = ["paired", "ratio_interval", "paired_statistics", "write_statistics", "format_statistics"]
 
 _STATS_SEED = 31_337
 
@@ -74,6 +74,49 @@ def paired(reference: Sequence[float], rival: Sequence[float], *, resamples: int
     return {"n": len(a), "reference_mean": float(a.mean()), "rival_mean": float(b.mean()), "ratio": ratio,
             "mean_difference": diff, "ci_low": lo, "ci_high": hi, "ci_excludes_zero": bool(lo > 0 or hi < 0),
             "reference_wins": wins, "ties": ties}
+
+
+def ratio_interval(numerator: Sequence[float], denominator: Sequence[float], *, resamples: int = 10_000,
+                   seed: int = _STATS_SEED, at_most: float | None = None) -> dict[str, Any]:
+    """A percentile bootstrap 95% interval, over seeds, of a ratio of means (e.g. active / offline).
+
+    Seeds are resampled in pairs, so each resample keeps a seed's two values together.
+
+    Args:
+        numerator: one value per seed.
+        denominator: the same seeds' values, in the same order (positive).
+        resamples: bootstrap resamples.
+        seed: seed of the resampling.
+        at_most: a target; the result then counts the seeds whose own ratio is at most it.
+
+    Returns:
+        ``{"ci_low", "ci_high"}``, and ``"seeds_at_most"`` with ``at_most``.
+
+    Raises:
+        ValueError: on sequences of different lengths, empty, non-finite, or a denominator <= 0.
+
+    Examples:
+        >>> r = ratio_interval([1.0, 2.0, 3.0], [2.0, 4.0, 6.0], resamples=200, at_most=0.5)
+        >>> r["ci_low"], r["ci_high"], r["seeds_at_most"]
+        (0.5, 0.5, 3)
+    """
+    a = torch.as_tensor(list(numerator), dtype=torch.float64)
+    b = torch.as_tensor(list(denominator), dtype=torch.float64)
+    if a.ndim != 1 or a.shape != b.shape or len(a) == 0:
+        raise ValueError(f"numerator and denominator must be equally long non-empty sequences, got {tuple(a.shape)} "
+                         f"and {tuple(b.shape)}")
+    if not (torch.isfinite(a).all() and torch.isfinite(b).all()) or not bool((b > 0).all()):
+        raise ValueError("numerator and denominator must be finite numbers, the denominator > 0")
+    if not isinstance(resamples, int) or isinstance(resamples, bool) or resamples < 1:
+        raise ValueError(f"resamples must be an int >= 1, got {resamples!r}")
+    g = torch.Generator().manual_seed(seed)
+    idx = torch.randint(0, len(a), (resamples, len(a)), generator=g)
+    r = a[idx].mean(1) / b[idx].mean(1)
+    lo, hi = torch.quantile(r, torch.tensor([0.025, 0.975], dtype=torch.float64)).tolist()
+    out: dict[str, Any] = {"ci_low": lo, "ci_high": hi}
+    if at_most is not None:
+        out["seeds_at_most"] = int((a / b <= at_most).sum())
+    return out
 
 
 def _reference(methods: Sequence[str]) -> str:
@@ -180,6 +223,11 @@ def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping
         held = table["active"]["heldout_avg_sse"]
         before = table["active"].get("before_consolidation", {}).get("heldout_avg_sse")
         t["paper_active_over_offline"] = {"ratio": ratio, "target": "<= 0.45", "met": bool(ratio <= 0.45)}
+        rows = table.get("per_seed") or []
+        if rows and all("active" in r and "offline" in r for r in rows):
+            t["paper_active_over_offline"].update(
+                ratio_interval([r["active"]["avg_sse"] for r in rows], [r["offline"]["avg_sse"] for r in rows],
+                               resamples=int(cfg.bootstrap_resamples), at_most=0.45))
         if before is not None:
             t["paper_heldout_no_worse_than_unconsolidated"] = {"consolidated": held, "unconsolidated": before,
                                                                "met": bool(held <= before)}
@@ -227,7 +275,8 @@ def format_statistics(stats: Mapping[str, Any]) -> str:
         for name, t in stats["targets"].items():
             body = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in t.items()
                              if k in ("ratio", "active", "random_regions", "random", "consolidated", "unconsolidated",
-                                      "ci_excludes_zero", "reference_wins", "target", "reading"))
+                                      "ci_low", "ci_high", "ci_excludes_zero", "reference_wins", "seeds_at_most",
+                                      "target", "reading"))
             if "margin_to_half" in t:
                 h = t["margin_to_half"]
                 body += (f", half of the rival's share - the reference's: {h['mean_difference']:+.4f} "

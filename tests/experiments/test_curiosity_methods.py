@@ -11,12 +11,12 @@ import math
 import pytest
 import torch
 
-from curio.envs import Scenario, collect_dataset, collect_pushes
+from curio.envs import PushCommandSpace, Scenario, collect_dataset, collect_pushes
 from curio.experiments import ALL_METHODS, CuriosityConfig, interest_factory, run_loop
 from curio.experiments._curves import band, learning_curves, write_curves
-from curio.experiments._stats import format_statistics, paired, paired_statistics, write_statistics
-from curio.intrinsic import IAC, RIAC, ErrorMaxInterest, UniformInterest
-from curio.world_models import LSTMWorldModel
+from curio.experiments._stats import format_statistics, paired, paired_statistics, ratio_interval, write_statistics
+from curio.intrinsic import IAC, RIAC, ErrorMaxInterest, RegionLearner, UniformInterest
+from curio.world_models import LSTMWorldModel, make_train_config
 
 
 @pytest.fixture(scope="module")
@@ -93,12 +93,29 @@ def test_consolidate_min_pushes_reaches_the_learner_and_keeps_old_digests(tmp_pa
     assert load_config(tmp_path / "m").consolidate_min_pushes == 16
 
 
+def test_hidden_size_shapes_the_offline_machine_and_keeps_old_digests(tmp_path):
+    from curio.experiments._curiosity import _dataset, _offline_models
+
+    assert "hidden_size" not in _cfg(tmp_path).stored()  # runs from before the setting keep their digest
+    cfg = _cfg(tmp_path, hidden_size=3, offline_max_epochs=1, d0_size=4)
+    assert cfg.stored()["hidden_size"] == 3 and cfg.digest() != _cfg(tmp_path).digest()
+    d0 = _dataset(tmp_path / "seed_0" / "d0", 4, 0, [1, 2], False, 1)
+    (model,) = _offline_models(cfg, [d0], tmp_path, seeds=[0])
+    assert model.hidden_size == 3 and (tmp_path / "seed_0" / "offline.pt").is_file()
+    # a region model starts as the offline machine's copy, so it has its size too
+    learner = RegionLearner(model, PushCommandSpace(), cfg.learner_options("active"), make_train_config("default"))
+    assert all(m.hidden_size == 3 for m in learner.models.values())
+    with pytest.raises(ValueError, match="hidden_size.*offline"):
+        _cfg(tmp_path, hidden_size=3, offline="some.pt")
+
+
 @pytest.mark.parametrize("field, value", [("scenario", "maze"), ("scenario", None), ("seed_offset", -1), ("seed_offset", 1.5),
                                           ("curve_every", 0), ("budgets", ()), ("budgets", (0,)), ("budgets", (5, 5)),
                                           ("budgets", "100"), ("methods", ("riac", "riac")), ("methods", ("iac",)),
                                           ("bootstrap_resamples", 0), ("observation_noise", (0.003,)),
                                           ("observation_noise", (0.5, 0.0)), ("observation_noise", "0.003"),
-                                          ("consolidate_min_pushes", 0), ("consolidate_min_pushes", 2.5)])
+                                          ("consolidate_min_pushes", 0), ("consolidate_min_pushes", 2.5),
+                                          ("hidden_size", 0), ("hidden_size", 4.0), ("hidden_size", True)])
 def test_bad_new_settings_are_refused_by_name(tmp_path, field, value):
     with pytest.raises(ValueError, match=field):
         _cfg(tmp_path, **{field: value})
@@ -236,6 +253,47 @@ def test_the_unlearnable_share_target_is_measured_on_the_first_100_pushes_and_on
         results[k]["curve"] = {"pushes": torch.tensor([0, 100]), "heldout_sse": results[k]["curve"]["heldout_sse"][:2]}
     assert "unlearnable_share_after_100" not in paired_statistics(
         learning_curves(short, results, test_sectors, Scenario.distractor()), short)["targets"]
+
+
+def test_the_paper_targets_carry_an_interval_over_seeds():
+    off = [0.004, 0.004, 0.004, 0.004]
+    act = [0.0016, 0.0016, 0.0020, 0.0020]  # per seed 0.40, 0.40, 0.50, 0.50: the ratio of means is 0.45
+    r = ratio_interval(act, off, resamples=2000, at_most=0.45)
+    assert 0.40 <= r["ci_low"] < 0.45 < r["ci_high"] <= 0.50 and r["seeds_at_most"] == 2
+    assert ratio_interval(act, off, resamples=2000) == {k: r[k] for k in ("ci_low", "ci_high")}  # seeded
+    for bad, match in (((act, off[:3]), "equally long"), (([math.nan], [1.0]), "finite"), (([1.0], [0.0]), "> 0")):
+        with pytest.raises(ValueError, match=match):
+            ratio_interval(*bad)
+    with pytest.raises(ValueError, match="resamples"):
+        ratio_interval(act, off, resamples=0)
+
+
+def test_paired_statistics_check_the_paper_targets(tmp_path):
+    cfg = _cfg(tmp_path, methods=("active", "random"), seeds=4, iterations=4, budgets=(2, 4), consolidate_epochs=2)
+    results, test_sectors = _fake_results(cfg, cfg.methods, cfg.seed_list)
+    curves = learning_curves(cfg, results, test_sectors, Scenario.paper())
+    assert curves["sectors"] == ["all"]
+    act = [0.0016, 0.0016, 0.0020, 0.0019]  # per seed 0.40, 0.40, 0.50, 0.475 of the offline machine's
+    held, held_before = [0.0030, 0.0029, 0.0031, 0.0030], [0.0031, 0.0030, 0.0031, 0.0031]
+    per_seed = [{"offline": {"avg_sse": 0.004, "heldout_avg_sse": 0.005},
+                 "active": {"avg_sse": a, "heldout_avg_sse": h, "before_consolidation": {"avg_sse": 0.002, "heldout_avg_sse": hb}},
+                 "random": {"avg_sse": 0.003, "heldout_avg_sse": 0.003}} for a, h, hb in zip(act, held, held_before)]
+    table = {"offline": {"avg_sse": 0.004, "heldout_avg_sse": 0.005}, "per_seed": per_seed,
+             "active": {"avg_sse": sum(act) / 4, "heldout_avg_sse": sum(held) / 4,
+                        "before_consolidation": {"avg_sse": 0.002, "heldout_avg_sse": sum(held_before) / 4}},
+             "random": {"avg_sse": 0.003, "heldout_avg_sse": 0.003}}
+    stats = paired_statistics(curves, cfg, table)
+    t = stats["targets"]
+    assert t["paper_active_over_offline"]["ratio"] == pytest.approx(0.44375) and t["paper_active_over_offline"]["met"]
+    assert t["paper_active_over_offline"]["seeds_at_most"] == 2
+    assert t["paper_active_over_offline"]["ci_low"] < 0.45 < t["paper_active_over_offline"]["ci_high"]
+    assert t["paper_heldout_no_worse_than_unconsolidated"]["met"]  # 0.0030 against 0.003075
+    c = stats["consolidation"]["active"]
+    assert c["mean_difference"] == pytest.approx(0.000075) and c["reference_wins"] == 3 and c["ties"] == 1
+    assert "unlearnable_share_at_100" not in t and "random" not in stats["consolidation"]
+    md = format_statistics(stats)
+    line = next(x for x in md.splitlines() if x.startswith("- paper_active_over_offline: MET (ratio=0.4437"))
+    assert "ci_low=0.4" in line and "seeds_at_most=2" in line
 
 
 def test_uniform_loops_on_the_batch_path_equal_a_collector_driving_the_env(model, tmp_path):
