@@ -31,6 +31,21 @@ __all__ = ["paired", "ratio_interval", "paired_statistics", "write_statistics", 
 _STATS_SEED = 31_337
 
 
+def _per_seed_pair(x: Sequence[float], y: Sequence[float], names: tuple[str, str],
+                   resamples: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two equally long, non-empty, finite per-seed sequences as float64 tensors (``resamples`` checked too)."""
+    a = torch.as_tensor(list(x), dtype=torch.float64)
+    b = torch.as_tensor(list(y), dtype=torch.float64)
+    if a.ndim != 1 or a.shape != b.shape or len(a) == 0:
+        raise ValueError(f"{names[0]} and {names[1]} must be equally long non-empty sequences, got {tuple(a.shape)} "
+                         f"and {tuple(b.shape)}")
+    if not (torch.isfinite(a).all() and torch.isfinite(b).all()):
+        raise ValueError(f"{names[0]} and {names[1]} must be finite numbers")
+    if not isinstance(resamples, int) or isinstance(resamples, bool) or resamples < 1:
+        raise ValueError(f"resamples must be an int >= 1, got {resamples!r}")
+    return a, b
+
+
 def paired(reference: Sequence[float], rival: Sequence[float], *, resamples: int = 10_000, seed: int = _STATS_SEED,
            lower_is_better: bool = True) -> dict[str, Any]:
     """Paired comparison of two methods' values on the same seeds.
@@ -55,14 +70,7 @@ def paired(reference: Sequence[float], rival: Sequence[float], *, resamples: int
         >>> r["mean_difference"], r["reference_wins"], r["ci_excludes_zero"]
         (1.125, 4, True)
     """
-    a = torch.as_tensor(list(reference), dtype=torch.float64)
-    b = torch.as_tensor(list(rival), dtype=torch.float64)
-    if a.ndim != 1 or a.shape != b.shape or len(a) == 0:
-        raise ValueError(f"reference and rival must be equally long non-empty sequences, got {tuple(a.shape)} and {tuple(b.shape)}")
-    if not (torch.isfinite(a).all() and torch.isfinite(b).all()):
-        raise ValueError("reference and rival must be finite numbers")
-    if not isinstance(resamples, int) or isinstance(resamples, bool) or resamples < 1:
-        raise ValueError(f"resamples must be an int >= 1, got {resamples!r}")
+    a, b = _per_seed_pair(reference, rival, ("reference", "rival"), resamples)
     sign = 1.0 if lower_is_better else -1.0
     g = torch.Generator().manual_seed(seed)
     res = paired_comparison(sign * b, sign * a, statistic="mean", confidence=0.95, num_resamples=resamples, generator=g)
@@ -100,15 +108,9 @@ def ratio_interval(numerator: Sequence[float], denominator: Sequence[float], *, 
         >>> r["ci_low"], r["ci_high"], r["seeds_at_most"]
         (0.5, 0.5, 3)
     """
-    a = torch.as_tensor(list(numerator), dtype=torch.float64)
-    b = torch.as_tensor(list(denominator), dtype=torch.float64)
-    if a.ndim != 1 or a.shape != b.shape or len(a) == 0:
-        raise ValueError(f"numerator and denominator must be equally long non-empty sequences, got {tuple(a.shape)} "
-                         f"and {tuple(b.shape)}")
-    if not (torch.isfinite(a).all() and torch.isfinite(b).all()) or not bool((b > 0).all()):
-        raise ValueError("numerator and denominator must be finite numbers, the denominator > 0")
-    if not isinstance(resamples, int) or isinstance(resamples, bool) or resamples < 1:
-        raise ValueError(f"resamples must be an int >= 1, got {resamples!r}")
+    a, b = _per_seed_pair(numerator, denominator, ("numerator", "denominator"), resamples)
+    if not bool((b > 0).all()):
+        raise ValueError("the denominator must be > 0 on every seed")
     g = torch.Generator().manual_seed(seed)
     idx = torch.randint(0, len(a), (resamples, len(a)), generator=g)
     r = a[idx].mean(1) / b[idx].mean(1)
