@@ -76,7 +76,8 @@ def _parser(cls: type, description: str | None, suppress: bool) -> argparse.Argu
         flag = "--" + f.name.replace("_", "-")
         tp = hints[f.name]
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        help_text = f"{docs.get(f.name, '')} (default: {default})"
+        # argparse %-formats help strings: a literal "%" in a docstring must reach it as "%%"
+        help_text = f"{docs.get(f.name, '')} (default: {default})".replace("%", "%%")
         origin = typing.get_origin(_inner(tp))
         kw = {} if suppress else {"default": default}
         if tp is bool:

@@ -32,7 +32,6 @@ Example:
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import time
@@ -40,25 +39,41 @@ from typing import Any, Sequence
 
 import torch
 
+from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json
 
 
 @dataclasses.dataclass
 class BenchConfig:
-    """Settings of the benchmark (every field is a command-line option)."""
+    """Settings of the benchmark (every field is a command-line option).
 
-    sequences: int = dataclasses.field(default=500, metadata={"help": "sequences per epoch"})
-    steps: int = dataclasses.field(default=90, metadata={"help": "steps per sequence (T-1 of the default 91)"})
-    measure: int = dataclasses.field(default=0, metadata={"help": "sequences actually run per row and epoch (0: all; scaled to an epoch)"})
-    torch_measure: int = dataclasses.field(default=64, metadata={"help": "sequences run per epoch by the torch backend's rows (0: as --measure)"})
-    epochs: int = dataclasses.field(default=5, metadata={"help": "epochs run by the batched and the sequential folds rows (each row reports its fastest)"})
-    folds: int = dataclasses.field(default=10, metadata={"help": "folds of the batched-vs-sequential rows"})
-    threads: int = dataclasses.field(default=0, metadata={"help": "torch CPU threads (0: torch's default, what a user gets)"})
-    kernel_threads: int = dataclasses.field(default=0, metadata={"help": "threads of the native kernel over the models of a stack (0: the library's default)"})
-    backends: str = dataclasses.field(default="native,torch", metadata={"help": "comma-separated backends to measure (those not available are left out)"})
-    compile: bool = dataclasses.field(default=False, metadata={"help": "add the torch.compile rows (a cold compile takes minutes)"})
-    caller_threads: bool = dataclasses.field(default=False, metadata={"help": "train steps on the caller's torch threads instead of the library's one-thread step (the behaviour before it, for A/B runs)"})
-    out: str = dataclasses.field(default="runs/bench_world_model.json", metadata={"help": "JSON output"})
+    Attributes:
+        sequences: sequences per epoch.
+        steps: steps per sequence (T-1 of the default 91).
+        measure: sequences actually run per row and epoch (0: all; scaled to an epoch).
+        torch_measure: sequences run per epoch by the torch backend's rows (0: as --measure).
+        epochs: epochs run by the batched and the sequential folds rows (each row reports its fastest).
+        folds: folds of the batched-vs-sequential rows.
+        threads: torch CPU threads (0: torch's default, what a user gets).
+        kernel_threads: threads of the native kernel over the models of a stack (0: the library's default).
+        backends: comma-separated backends to measure (those not available are left out).
+        compile: add the torch.compile rows (a cold compile takes minutes).
+        caller_threads: train steps on the caller's torch threads instead of the library's one-thread step (the behaviour before it, for A/B runs).
+        out: JSON output.
+    """
+
+    sequences: int = 500
+    steps: int = 90
+    measure: int = 0
+    torch_measure: int = 64
+    epochs: int = 5
+    folds: int = 10
+    threads: int = 0
+    kernel_threads: int = 0
+    backends: str = "native,torch"
+    compile: bool = False
+    caller_threads: bool = False
+    out: str = "runs/bench_world_model.json"
 
 
 def _epoch_time(step, n_batches: int, measure_batches: int) -> float:
@@ -279,14 +294,14 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Parses ``argv`` and runs."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for f in dataclasses.fields(BenchConfig):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            parser.add_argument(flag, action="store_true", help=f.metadata["help"])
-        else:
-            parser.add_argument(flag, type=int if f.type in ("int", int) else str, default=f.default, help=f.metadata["help"])
-    return run(BenchConfig(**vars(parser.parse_args(argv))))
+    cfg = parse_config(BenchConfig, argv, description=__doc__.splitlines()[0])
+    try:
+        check_fields(cfg, {"sequences": "int>=1", "steps": "int>=1", "measure": "int>=0", "torch_measure": "int>=0",
+                           "epochs": "int>=1", "folds": "int>=1", "threads": "int>=0", "kernel_threads": "int>=0",
+                           "backends": "str", "out": "str"})
+    except ValueError as e:
+        sys.exit(f"bench_world_model.py: error: {e}")
+    return run(cfg)
 
 
 if __name__ == "__main__":

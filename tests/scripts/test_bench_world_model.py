@@ -41,3 +41,10 @@ def test_bench_runs_and_writes_every_row(tmp_path):
             assert res["ratios"][key] == sequential / batched and key in proc.stdout
     if len(backends) == 2:
         assert "peephole torch / native, b=16" in proc.stdout and "3 folds batched torch / native, train step" in proc.stdout
+
+
+def test_bench_refuses_a_bad_setting_by_its_flag():
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_world_model.py"), "--folds", "0"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0
+    assert "--folds must be an int >= 1, got 0" in proc.stderr

@@ -1,0 +1,84 @@
+"""The scripts' command-line plumbing (``curio._cli``): help text as written, flags as typed."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from curio._cli import _parser, field_docs, parse_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclasses.dataclass
+class _PercentConfig:
+    """A config whose documentation holds a percent sign.
+
+    Attributes:
+        share: lowers the error by 15 % (and 100%% is not a format).
+        n: how many, at least 1.
+    """
+
+    share: float = 0.5
+    n: int = 1
+
+
+def _squash(text: str) -> str:
+    return " ".join(text.split())
+
+
+def test_percent_in_a_field_doc_reaches_the_help_verbatim():
+    text = _squash(_parser(_PercentConfig, None, suppress=False).format_help())
+    assert "lowers the error by 15 % (and 100%% is not a format). (default: 0.5)" in text
+    assert "option_strings" not in text
+
+
+def test_parse_config_types_and_refuses():
+    cfg = parse_config(_PercentConfig, ["--share", "0.25", "--n", "3"])
+    assert cfg == _PercentConfig(share=0.25, n=3)
+    with pytest.raises(SystemExit):
+        parse_config(_PercentConfig, ["--share", "nan"])
+    with pytest.raises(SystemExit):
+        parse_config(_PercentConfig, ["--n", "1.5"])
+
+
+_EVERY_SCRIPT = r"""
+import dataclasses, json, runpy, sys
+from pathlib import Path
+from curio._cli import _parser, field_docs
+out = {}
+for path in sorted(Path(sys.argv[1]).glob("*.py")):
+    name = "curio_help_" + path.stem
+    module = runpy.run_path(str(path), run_name=name)
+    for obj in module.values():
+        if dataclasses.is_dataclass(obj) and isinstance(obj, type) and obj.__module__ == name:
+            out[f"{path.stem}.{obj.__qualname__}"] = {
+                "help": _parser(obj, None, suppress=False).format_help(),
+                "docs": field_docs(obj),
+                "fields": [f.name for f in dataclasses.fields(obj)],
+            }
+print(json.dumps(out))
+"""
+
+
+def test_every_script_config_renders_each_field_doc_in_its_help():
+    """Each script's ``--help`` shows every field's documentation as written (a subprocess: it imports them all)."""
+    proc = subprocess.run([sys.executable, "-c", _EVERY_SCRIPT, str(ROOT / "scripts")], capture_output=True,
+                          text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    configs = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert "curiosity_collect.CuriosityCollectConfig" in configs or any(k.startswith("curiosity_collect.")
+                                                                        for k in configs)
+    assert len(configs) >= 10
+    for key, entry in configs.items():
+        help_text = "".join(entry["help"].split())  # argparse wraps lines, also after hyphens
+        assert "option_strings" not in help_text, key
+        for field in entry["fields"]:
+            doc = entry["docs"].get(field)
+            assert doc, f"{key}: field {field!r} has no documentation"
+            assert "".join(doc.split()) in help_text, f"{key}: --{field.replace('_', '-')}'s help is not its doc"
