@@ -100,7 +100,8 @@ _RUN_VERSION = 1
 # Settings that cannot change a run's results: they are not stored, may differ on resume.
 RESUME_FREE: tuple[str, ...] = ("out", "progress", "workers", "device")
 # Settings stored only when set (not None), so that runs written before they existed keep their digest.
-_STORED_IF_SET: tuple[str, ...] = ("observation_noise", "consolidate_min_pushes", "hidden_size")
+_STORED_IF_SET: tuple[str, ...] = ("observation_noise", "unlearnable_positions", "trivial_positions",
+                                    "consolidate_min_pushes", "hidden_size")
 _CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_loop_result"
 
 # The default methods (the paper's Table 1 and its baselines) and every method a run may hold; a
@@ -130,6 +131,14 @@ class CuriosityConfig:
         observation_noise: the unlearnable sector's observation noise (position SD in m,
             yaw SD in rad; :attr:`curio.envs.Scenario.observation_noise`) instead of the
             scenario's own; None: the scenario's. Only outside the paper's scenario.
+        unlearnable_positions: the start positions of the unlearnable sector instead of the
+            scenario's (the distractor's left column, 1 4 7 10 13 16); None: the scenario's.
+            Only outside the paper's scenario; disjoint from the trivial sector's, and at
+            least one position must stay learnable. With this or ``trivial_positions`` the
+            scenario's name becomes ``"<scenario>-custom"``.
+        trivial_positions: the start positions of the trivial sector instead of the
+            scenario's (the distractor's right column, 3 6 9 12 15 18); None: the scenario's.
+            Only outside the paper's scenario.
         d0_size: pushes in D_0.
         d0_positions: start positions of D_0 (the offline machine's subset).
         iterations: active iterations I (pushes in D_1).
@@ -189,6 +198,8 @@ class CuriosityConfig:
     seed_offset: int = 0
     scenario: str = "paper"
     observation_noise: tuple[float, ...] | None = None
+    unlearnable_positions: tuple[int, ...] | None = None
+    trivial_positions: tuple[int, ...] | None = None
     d0_size: int = 500
     d0_positions: tuple[int, ...] = D0_POSITIONS
     iterations: int = 300
@@ -245,6 +256,30 @@ class CuriosityConfig:
                 self.observation_noise = Scenario.distractor(observation_noise=tuple(self.observation_noise)).observation_noise
             except (TypeError, ValueError) as e:
                 raise ValueError(f"CuriosityConfig.observation_noise: {e}") from None
+        for name in ("unlearnable_positions", "trivial_positions"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if self.scenario == "paper":
+                raise fail(name, "None in the paper's scenario (it has no sectors; use scenario='distractor')")
+            if isinstance(value, (str, bytes)) or not isinstance(value, (tuple, list)) or not value:
+                raise fail(name, "None or a non-empty list of start positions in 1..18")
+            try:
+                positions = tuple(int(p) for p in check_start_positions(value))
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"CuriosityConfig.{name}: {e}") from None
+            if len(set(positions)) != len(positions):
+                raise fail(name, "distinct start positions")
+            setattr(self, name, tuple(sorted(positions)))
+        if self.unlearnable_positions is not None or self.trivial_positions is not None:
+            try:
+                spec = self.scenario_spec()
+            except ValueError as e:
+                raise ValueError(f"CuriosityConfig.unlearnable_positions / trivial_positions: {e}") from None
+            if not spec.positions("learnable"):
+                raise ValueError("CuriosityConfig.unlearnable_positions and trivial_positions must leave at least one "
+                                 f"start position learnable, got unlearnable {list(spec.unlearnable_positions)} and "
+                                 f"trivial {list(spec.trivial_positions)}")
         if not is_int(self.seed_offset) or not 0 <= self.seed_offset <= 10**6:
             raise fail("seed_offset", "an int in [0, 1000000]")
         if (isinstance(self.budgets, str) or not isinstance(self.budgets, (tuple, list)) or not self.budgets
@@ -303,18 +338,29 @@ class CuriosityConfig:
     def stored(self) -> dict[str, Any]:
         """The settings that shape the results (what ``config.json`` holds): all but :data:`RESUME_FREE`.
 
-        ``observation_noise``, ``consolidate_min_pushes`` and ``hidden_size`` are
-        left out while they are None (the runs written before they existed keep
-        their digest).
+        ``observation_noise``, ``unlearnable_positions``, ``trivial_positions``,
+        ``consolidate_min_pushes`` and ``hidden_size`` are left out while they are
+        None (the runs written before they existed keep their digest).
         """
         return {k: v for k, v in dataclasses.asdict(self).items()
                 if k not in RESUME_FREE and not (k in _STORED_IF_SET and v is None)}
 
     def scenario_spec(self) -> Scenario:
-        """The run's :class:`curio.envs.Scenario`: ``scenario`` with ``observation_noise`` if given."""
+        """The run's :class:`curio.envs.Scenario`: ``scenario`` with ``observation_noise`` and the sectors' positions if given.
+
+        Examples:
+            >>> cfg = CuriosityConfig(scenario="distractor", unlearnable_positions=(1, 4, 7, 10, 13, 16, 2, 5, 8))
+            >>> spec = cfg.scenario_spec()
+            >>> spec.name, spec.positions("learnable")
+            ('distractor-custom', (11, 14, 17))
+        """
         spec = check_scenario(self.scenario)
         if self.observation_noise is not None:
             spec = dataclasses.replace(spec, observation_noise=tuple(self.observation_noise))
+        sectors = {name: tuple(getattr(self, name)) for name in ("unlearnable_positions", "trivial_positions")
+                   if getattr(self, name) is not None}
+        if sectors:
+            spec = dataclasses.replace(spec, name=f"{spec.name}-custom", **sectors)
         return spec
 
     def digest(self) -> str:

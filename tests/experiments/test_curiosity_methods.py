@@ -109,13 +109,53 @@ def test_hidden_size_shapes_the_offline_machine_and_keeps_old_digests(tmp_path):
         _cfg(tmp_path, hidden_size=3, offline="some.pt")
 
 
+def test_sector_positions_override_the_scenarios_and_keep_old_digests(model, tmp_path):
+    from curio.experiments import load_config
+    from curio.experiments._curiosity import _start_run_folder
+
+    default = _cfg(tmp_path, scenario="distractor")
+    assert "unlearnable_positions" not in default.stored() and "trivial_positions" not in default.stored()
+    custom = _cfg(tmp_path, scenario="distractor", unlearnable_positions=[16, 1, 4, 7, 10, 13, 2, 5, 8])
+    spec = custom.scenario_spec()
+    assert custom.unlearnable_positions == (1, 2, 4, 5, 7, 8, 10, 13, 16)  # sorted, a tuple
+    assert spec.name == "distractor-custom" and spec.positions("learnable") == (11, 14, 17)
+    assert spec.positions("trivial") == Scenario.distractor().trivial_positions  # the other sector kept
+    assert spec.observation_noise == Scenario.distractor().observation_noise
+    assert custom.stored()["unlearnable_positions"] == custom.unlearnable_positions
+    assert custom.digest() != default.digest()
+    cfg = dataclasses.replace(custom, out=str(tmp_path / "c"))
+    _start_run_folder(cfg, resume=False, overwrite=False)
+    back = load_config(tmp_path / "c")
+    assert back.unlearnable_positions == custom.unlearnable_positions and back.digest() == custom.digest()
+    # The loop's environment has the custom sectors: every push but those from position 2 starts out of reach.
+    test = collect_dataset(4, seed=5, num_workers=1, progress=False, scenario="distractor")
+    trivial = _cfg(tmp_path, scenario="distractor", unlearnable_positions=[1], trivial_positions=list(range(3, 19)),
+                   iterations=6, curve_every=6)
+    res = run_loop(model, trivial, "random_regions", 0, tmp_path / "t", test=test)
+    rest = collect_pushes([2], [90.0], num_workers=1, progress=False)["polyflap_pose"][0, 0]
+    positions = [h["position"] for h in res["history"]]
+    assert len(positions) == 6 and any(p >= 3 for p in positions)
+    for p, pose in zip(positions, res["pushes"]["next", "polyflap_pose"][:, 0]):  # after the first step
+        moved = float((pose[:2] - rest[:2]).norm())
+        assert (moved > 0.3) if p >= 3 else (moved < 0.02), (p, moved)
+    with pytest.raises(ValueError, match="unlearnable_positions.*paper"):
+        _cfg(tmp_path, scenario="paper", unlearnable_positions=(1,))
+    with pytest.raises(ValueError, match="disjoint"):
+        _cfg(tmp_path, scenario="distractor", unlearnable_positions=(1, 2), trivial_positions=(2, 3))
+    with pytest.raises(ValueError, match="at least one start position learnable"):
+        _cfg(tmp_path, scenario="distractor", unlearnable_positions=tuple(range(1, 10)), trivial_positions=tuple(range(10, 19)))
+
+
 @pytest.mark.parametrize("field, value", [("scenario", "maze"), ("scenario", None), ("seed_offset", -1), ("seed_offset", 1.5),
                                           ("curve_every", 0), ("budgets", ()), ("budgets", (0,)), ("budgets", (5, 5)),
                                           ("budgets", "100"), ("methods", ("riac", "riac")), ("methods", ("iac",)),
                                           ("bootstrap_resamples", 0), ("observation_noise", (0.003,)),
                                           ("observation_noise", (0.5, 0.0)), ("observation_noise", "0.003"),
                                           ("consolidate_min_pushes", 0), ("consolidate_min_pushes", 2.5),
-                                          ("hidden_size", 0), ("hidden_size", 4.0), ("hidden_size", True)])
+                                          ("hidden_size", 0), ("hidden_size", 4.0), ("hidden_size", True),
+                                          ("unlearnable_positions", (0,)), ("unlearnable_positions", ()),
+                                          ("unlearnable_positions", "1 4"), ("trivial_positions", (3, 3)),
+                                          ("trivial_positions", (19,)), ("trivial_positions", (2.5,))])
 def test_bad_new_settings_are_refused_by_name(tmp_path, field, value):
     with pytest.raises(ValueError, match=field):
         _cfg(tmp_path, **{field: value})
@@ -147,13 +187,13 @@ def test_curves_are_recorded_at_their_points_and_a_killed_distractor_loop_resume
         assert torch.equal(again["curve"]["heldout_sse"], curve["heldout_sse"])
     # The loop's environment is the scenario's: its unlearnable pushes are perturbed (start pose moved or turned).
     res = run_loop(model, dataclasses.replace(cfg, iterations=4, curve_every=4), "random_regions", 1, tmp_path / "x", test=test)
-    first = res["pushes"]["polyflap_pose"][:, 0]
+    first = res["pushes"]["next", "polyflap_pose"][:, 0]  # the pose after the first step, where the perturbation is
     sectors = [Scenario.distractor().sector(h["position"]) for h in res["history"]]
-    assert sectors  # four pushes, from any sector
+    assert len(sectors) == 4 and "unlearnable" in sectors  # (the trivial sector: the custom-sector test)
     rest = collect_pushes([2], [90.0], num_workers=1, progress=False)["polyflap_pose"][0, 0]
     for s, pose in zip(sectors, first):
         moved = float((pose[:2] - rest[:2]).norm())
-        assert (moved > 0.3) if s == "trivial" else (moved < 0.02)
+        assert {"trivial": moved > 0.3, "unlearnable": 0 < moved < 0.03, "learnable": moved < 1e-6}[s], (s, moved)
 
 
 def test_paired_statistics_on_a_known_input():

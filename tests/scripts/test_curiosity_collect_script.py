@@ -134,3 +134,14 @@ def test_curiosity_collect_script_runs_the_distractor_scenario_with_rival_method
     with pytest.raises(SystemExit, match="scenario"):  # in this process: refused before any work
         script_main("curiosity_collect")(["--out", str(tmp_path / "bad"), "--scenario", "maze"])
     assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--unlearnable-positions", "1", "4"], "unlearnable_positions must be None in the paper's scenario"),
+    (["--scenario", "distractor", "--trivial-positions", "0"], "trivial_positions"),
+    (["--scenario", "distractor", "--unlearnable-positions", "2", "--trivial-positions", "2"], "disjoint"),
+])
+def test_curiosity_collect_refuses_bad_sector_positions_by_name(tmp_path, script_main, flags, message):
+    with pytest.raises(SystemExit, match=message):  # refused before any work
+        script_main("curiosity_collect")(["--out", str(tmp_path / "bad"), *flags])
+    assert not (tmp_path / "bad").exists()
