@@ -21,6 +21,15 @@ uniform; a random command with probability ``epsilon``) could put in
 choices after the first split that ``--share-target`` allows and each method
 spent there.
 
+Where the run folder holds its loops' results (a run of ``curiosity_collect.py``,
+not only its CSVs), it also sets, start position by start position of the
+sector, how many pushes ``--method`` and ``--baseline`` made there by ``--at``
+against their held-out error there at ``--at``, and how narrowly each spread a
+position's pushes over the direction theta: the share of them in the most
+visited fifth of the theta range (uniform choice: about 0.2 plus the
+sampling spread of a few pushes). This is where the pushes went *within* the
+sector, which the exponent's fit cannot see.
+
     python scripts/learning_vs_data.py --run runs/distractor10n
 """
 
@@ -160,7 +169,57 @@ def analyse(cfg: LearningVsDataConfig) -> dict:
         }
     result["comparison"] = comparison
     result["avoidance"] = _avoidance(cfg, run)
+    result["coverage"] = _coverage(cfg, run)
     return result
+
+
+THETA_BINS = 5  # the fifths of the theta range of the coverage's concentration
+
+
+def _coverage(cfg: LearningVsDataConfig, run: Path) -> dict | None:
+    """Per start position of ``cfg.sector``: pushes by ``cfg.at``, held-out error at ``cfg.at`` and theta concentration.
+
+    None when the folder holds no loop results (only the CSVs).
+    """
+    if not (run / "heldout").is_dir():
+        return None
+    from curio.envs import ALL_START_POSITIONS, THETA_RANGE_DEG, load_dataset
+    from curio.experiments import load_config, load_loop_result, push_positions
+
+    run_cfg = load_config(run)
+    positions = ALL_START_POSITIONS if cfg.sector == "all" else run_cfg.scenario_spec().positions(cfg.sector)
+    test_positions = np.array(push_positions(load_dataset(run / "heldout")))
+    methods = list(dict.fromkeys((cfg.method, cfg.baseline)))
+    per: dict[str, dict[int, dict[str, list[float]]]] = {
+        m: {q: {"pushes": [], "error": [], "top_fifth": []} for q in positions} for m in methods}
+    for m in methods:
+        for seed in run_cfg.seed_list:
+            r = load_loop_result(run, m, seed)
+            points = r["curve"]["pushes"].tolist()
+            if cfg.at not in points:
+                raise ValueError(f"--at: {cfg.at} is not a point of the learning curves of {run} (they are {points})")
+            errors = r["curve"]["heldout_sse"][points.index(cfg.at)].double().numpy()
+            history = r["history"][:cfg.at]
+            for q in positions:
+                thetas = [h["theta_deg"] for h in history if h["position"] == q]
+                rec = per[m][q]
+                rec["pushes"].append(len(thetas))
+                here = test_positions == q
+                if here.any():
+                    rec["error"].append(float(errors[here].mean()))
+                if thetas:
+                    counts = np.histogram(thetas, bins=THETA_BINS, range=THETA_RANGE_DEG)[0]
+                    rec["top_fifth"].append(float(counts.max() / len(thetas)))
+    table: dict[str, dict] = {}
+    for q in positions:
+        row: dict = {"test_pushes": int((test_positions == q).sum())}
+        for m in methods:
+            rec = per[m][q]
+            row[m] = {k: (float(np.mean(v)) if v else None) for k, v in rec.items()}
+        a, b = (row[m]["error"] for m in (cfg.method, cfg.baseline))
+        row["error_ratio"] = a / b if a is not None and b else None
+        table[str(q)] = row
+    return {"sector": cfg.sector, "at": cfg.at, "theta_bins": THETA_BINS, "seeds": run_cfg.seed_list, "positions": table}
 
 
 def _avoidance(cfg: LearningVsDataConfig, run: Path) -> dict:
@@ -227,6 +286,24 @@ def main(argv: list[str] | None = None) -> None:
           f"{a['greedy_share_the_target_allows']:.3f} of the greedy choices after the first split there")
     for name, r in a["methods"].items():
         print(f"  {name:<18} share {r['share']:.3f} ({r['ratio']:.2f}x), greedy choices there {r['greedy_share']:.3f}")
+    cov = result["coverage"]
+    if cov is None:
+        print("coverage: the run folder holds no loop results (only its CSVs), so it is left out")
+    else:
+        print(f"by start position of the {cfg.sector} sector at {cfg.at} pushes (means over seeds; top fifth: the share of a "
+              f"position's pushes in its most visited fifth of the theta range):")
+        names = list(dict.fromkeys((cfg.method, cfg.baseline)))
+        print(f"{'':>17}" + "".join(f"{m:>40}" for m in names))
+        print(f"{'position':>8}{'held-out':>9}" + f"{'pushes':>20}{'error':>10}{'top fifth':>10}" * len(names)
+              + f"{'error ratio':>13}")
+        for q, row in cov["positions"].items():
+            cells = ""
+            for m in dict.fromkeys((cfg.method, cfg.baseline)):
+                r = row[m]
+                cells += (f"{r['pushes']:>20.1f}" + (f"{r['error']:>10.5f}" if r["error"] is not None else f"{'-':>10}")
+                          + (f"{r['top_fifth']:>10.3f}" if r["top_fifth"] is not None else f"{'-':>10}"))
+            ratio = row["error_ratio"]
+            print(f"{q:>8}{row['test_pushes']:>9}{cells}{'' if ratio is None else f'{ratio:.3f}':>13}")
     atomic_write_json(cfg.out or Path(cfg.run) / "learning_vs_data.json", result)
 
 

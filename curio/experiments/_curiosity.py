@@ -91,7 +91,7 @@ from curio.world_models import (
 )
 
 __all__ = ["METHODS", "ALL_METHODS", "D0_POSITIONS", "RESUME_FREE", "RUN_FORMAT", "CuriosityConfig", "run_loop", "run_curiosity_experiment",
-           "load_config", "restore_learner", "format_table", "interest_factory", "push_positions"]
+           "load_config", "load_loop_result", "restore_learner", "format_table", "interest_factory", "push_positions"]
 
 log = logging.getLogger("curio")
 
@@ -444,6 +444,47 @@ def load_config(out: str | os.PathLike) -> CuriosityConfig:
         raise ValueError(f"{str(path)!r} is corrupt: unknown settings {unknown}, missing settings {missing}")
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()}
     return CuriosityConfig(**values, out=str(out))
+
+
+def load_loop_result(out: str | os.PathLike, method: str, seed: int) -> dict[str, Any]:
+    """A finished loop of an experiment folder, checked to be that run's (never unpickled).
+
+    For analyses beyond the files the experiment writes: where each push went
+    (``"history"``: one dict a push, with its ``position``, ``theta_deg``,
+    ``region`` and whether it was ``random``), the learning curve's error on
+    every held-out push (``"curve"``: ``pushes`` [K] and ``heldout_sse``
+    [K, N_test], in the order of ``out/heldout``) and the pushes themselves.
+    The keys are :func:`run_loop`'s.
+
+    Args:
+        out: the experiment folder (``CuriosityConfig.out``; moved or copied folders work).
+        method: one of the run's methods.
+        seed: one of the run's seeds.
+
+    Raises:
+        FileNotFoundError: no experiment at ``out``, or that loop has not finished.
+        ValueError: ``method`` or ``seed`` is not the run's, or the file is not that loop's or is corrupt.
+
+    Examples:
+        >>> load_loop_result("no/such/run", "active", 0)
+        Traceback (most recent call last):
+        ...
+        FileNotFoundError: no experiment to resume at out='no/such/run' (config.json missing)
+    """
+    cfg = load_config(out)
+    if method not in cfg.methods:
+        raise ValueError(f"method must be one of the run's methods {list(cfg.methods)}, got {method!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed not in cfg.seed_list:
+        raise ValueError(f"seed must be one of the run's seeds {cfg.seed_list}, got {seed!r}")
+    folder = Path(out) / f"seed_{seed}"
+    path = folder / method / "result.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"the {method} loop of seed {seed} has not finished in out={str(out)!r} ({path} missing)")
+    model = load_checkpoint(folder / "offline.pt")
+    test = load_dataset(Path(out) / "heldout")
+    owner = {"run": cfg.digest(), "method": method, "seed": seed, "model": _model_digest(model),
+             "test": int(test.batch_size[0])}
+    return _read_loop_file(path, _RESULT_KIND, owner, cfg)
 
 
 # ---------------------------------------------------------------------------- data and offline machine

@@ -368,3 +368,32 @@ def test_uniform_loops_on_the_batch_path_equal_a_collector_driving_the_env(model
     for region, state in learner.state_dict()["models"].items():
         for name, value in state.items():
             assert torch.equal(res["learner"]["models"][region][name], value), (region, name)
+
+
+def test_a_custom_sector_run_and_its_loops_read_back(tmp_path):
+    import shutil
+
+    from curio.experiments import load_loop_result, push_positions, run_curiosity_experiment
+
+    out = tmp_path / "run"
+    cfg = _cfg(out, scenario="distractor", unlearnable_positions=(1, 2, 4, 5, 7, 8, 10, 13, 16), seeds=1, d0_size=8,
+               test_size=9, iterations=4, offline_max_epochs=2, workers=1, budgets=(2, 4), methods=("active", "random_regions"))
+    run_curiosity_experiment(cfg)
+    stats = json.loads((out / "statistics.json").read_text())
+    assert stats["scenario"] == "distractor-custom"
+    meta = json.loads((out / "heldout" / "metadata.json").read_text())
+    assert meta["scenario"]["unlearnable_positions"] == [1, 2, 4, 5, 7, 8, 10, 13, 16]
+    r = load_loop_result(out, "active", 0)
+    assert len(r["history"]) == 4 and r["curve"]["pushes"].tolist() == [0, 2, 4]
+    assert r["curve"]["heldout_sse"].shape == (3, 9) and bool((r["curve"]["heldout_sse"] > 0).all())
+    assert [h["position"] for h in r["history"]] == push_positions(r["pushes"])  # the history is the pushes'
+    with pytest.raises(ValueError, match="method must be one of the run's methods"):
+        load_loop_result(out, "riac", 0)
+    with pytest.raises(ValueError, match=r"seed must be one of the run's seeds \[0\]"):
+        load_loop_result(out, "active", 1)
+    shutil.copy(out / "seed_0" / "random_regions" / "result.pt", out / "seed_0" / "active" / "result.pt")
+    with pytest.raises(ValueError, match="written by another run"):  # another loop's file is not read as this one's
+        load_loop_result(out, "active", 0)
+    (out / "seed_0" / "active" / "result.pt").unlink()
+    with pytest.raises(FileNotFoundError, match="has not finished"):
+        load_loop_result(out, "active", 0)

@@ -110,3 +110,43 @@ def test_refusals_name_the_flag(tmp_path, script_main):
     with pytest.raises(ValueError, match="malformed row"):
         main(["--run", str(run), "--baseline", "active"])
     assert not (run / "learning_vs_data.json").exists()  # nothing written by a refused call
+
+
+def test_coverage_by_start_position_on_a_real_run(tmp_path, script_main):
+    """On a tiny real run: per start position of the sector, the loops' pushes, held-out errors and theta spread."""
+    import numpy as np
+
+    from curio.envs import load_dataset
+    from curio.experiments import CuriosityConfig, load_loop_result, push_positions, run_curiosity_experiment
+
+    run = tmp_path / "run"
+    learnable = (2, 5, 6, 8, 9, 11, 12, 14, 15, 17, 18)
+    cfg = CuriosityConfig(out=str(run), scenario="distractor", trivial_positions=(3,), seeds=2,
+                          d0_size=8, test_size=30, iterations=8, offline_max_epochs=2, workers=1, kappa=2, n_candidates=20,
+                          updates_per_push=1, batch_size=2, consolidate_epochs=0, curve_every=4, budgets=(4, 8),
+                          bootstrap_resamples=100, checkpoint_every=4, methods=("active", "random_regions"), progress=False)
+    run_curiosity_experiment(cfg)
+    script_main("learning_vs_data")(["--run", str(run), "--at", "8", "--min-pushes", "4", "--avoid-at", "4", "--resamples", "20"])
+    cov = json.loads((run / "learning_vs_data.json").read_text())["coverage"]
+    assert cov["sector"] == "learnable" and cov["at"] == 8 and sorted(map(int, cov["positions"])) == list(learnable)
+    test_positions = np.array(push_positions(load_dataset(run / "heldout")))
+    for method in ("active", "random_regions"):
+        loops = [load_loop_result(run, method, s) for s in (0, 1)]
+        for q in learnable:
+            row = cov["positions"][str(q)]
+            assert row["test_pushes"] == int((test_positions == q).sum())
+            counts = [sum(h["position"] == q for h in r["history"]) for r in loops]
+            assert row[method]["pushes"] == pytest.approx(np.mean(counts))
+            if row["test_pushes"]:
+                errs = [float(r["curve"]["heldout_sse"][-1][test_positions == q].double().mean()) for r in loops]
+                assert row[method]["error"] == pytest.approx(np.mean(errs))
+            if any(counts):
+                assert 0.2 <= row[method]["top_fifth"] <= 1.0  # at least a fifth of a position's pushes lie in its top fifth
+            else:
+                assert row[method]["top_fifth"] is None
+        # the learnable pushes by 8, position by position, add up to the sector's share in sector_shares.csv
+        with (run / "sector_shares.csv").open(newline="") as f:
+            rows = [r for r in csv.DictReader(f) if (r["method"], r["sector"], r["pushes"], r["kind"]) ==
+                    (method, "learnable", "8", "cumulative")]
+        assert sum(cov["positions"][str(q)][method]["pushes"] for q in learnable) == pytest.approx(8 * float(rows[0]["mean"]))
+    assert sum(cov["positions"][str(q)]["active"]["pushes"] for q in learnable) > 0  # the check above had pushes to count
