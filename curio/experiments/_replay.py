@@ -1,0 +1,199 @@
+"""Learn a finished loop's pushes again: is a method's held-out error its pushes' doing, or their order's?
+
+An interest model changes two things at once: *which* pushes the region
+models learn from, and *when* (a greedy loop sends bursts of pushes to the
+region of the highest progress). :func:`replay_loop` separates them. It gives
+a finished loop's pushes to a fresh learner that chooses nothing (the
+partition and training of every method, :class:`~curio.intrinsic.UniformInterest`
+with IAC's partition), in the order the loop made them or shuffled, and
+scores its ensemble on the run's held-out pushes. :func:`replay_pushes` does
+so for every seed of some methods of a run and pairs the results by seed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from curio._engine import Engine, make_engine
+from curio._threads import torch_threads
+from curio.envs import PushCommandSpace, load_dataset
+from curio.experiments._curiosity import ALL_METHODS, interest_factory, load_config, load_loop_result, push_positions
+from curio.experiments._stats import paired
+from curio.intrinsic import RegionLearner
+from curio.world_models import load_checkpoint, make_train_config
+
+__all__ = ["ORDERS", "replay_loop", "replay_pushes"]
+
+ORDERS: tuple[str, ...] = ("recorded", "shuffled")
+"""The orders of a replay: the loop's own, or a permutation seeded by (seed, method)."""
+
+_LEARNER = "random_regions"  # the learner that replays: IAC's partition, uniform interest (it chooses nothing here)
+
+
+def _check(out: Path, method: str, seed: int, order: str) -> Any:
+    cfg = load_config(out)
+    if method not in cfg.methods:
+        raise ValueError(f"method must be one of the run's methods {list(cfg.methods)}, got {method!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed not in cfg.seed_list:
+        raise ValueError(f"seed must be one of the run's seeds {cfg.seed_list}, got {seed!r}")
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {list(ORDERS)}, got {order!r}")
+    return cfg
+
+
+@torch_threads(1)
+def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "recorded") -> dict[str, Any]:
+    """A finished loop's pushes learned again by a learner that does not choose, scored on the held-out pushes.
+
+    The learner is the run's ``random_regions`` learner (IAC's partition rule,
+    the run's updates per push, batch size, learning rate and D_0 replay) with
+    its own seed, so two replays of a loop differ only by the order of the
+    pushes; its ensemble is scored before any consolidation, as the learning
+    curves are. Deterministic: the same call gives the same errors.
+
+    Args:
+        out: a finished run folder of :func:`~curio.experiments.run_curiosity_experiment`.
+        method: one of the run's methods, whose pushes are replayed.
+        seed: one of the run's seeds.
+        order: ``"recorded"`` (the loop's order) or ``"shuffled"`` (a permutation seeded by seed and method).
+
+    Returns:
+        ``{"method", "seed", "order", "heldout_sse": [N_test] floats (in the order of out/heldout),
+        "loop_heldout_sse": the loop's own errors at its last curve point, "n_regions"}``.
+
+    Raises:
+        ValueError: ``method``, ``seed`` or ``order`` is not one of the run's / :data:`ORDERS`.
+        FileNotFoundError: no run at ``out``, or the loop has not finished.
+    """
+    out = Path(out)
+    cfg = _check(out, method, seed, order)
+    result = load_loop_result(out, method, seed)
+    pushes = result["pushes"]
+    k = ALL_METHODS.index(method)
+    index = np.arange(int(pushes.batch_size[0]))
+    if order == "shuffled":
+        index = np.random.RandomState(51_000 + 1000 * seed + k).permutation(len(index))
+    model = load_checkpoint(out / f"seed_{seed}" / "offline.pt").to(cfg.device)
+    d0 = load_dataset(out / f"seed_{seed}" / "d0")
+    test = load_dataset(out / "heldout")
+    learner = RegionLearner(model, PushCommandSpace(), cfg.learner_options(_LEARNER), make_train_config("default", lr=cfg.lr),
+                            prior=d0, seed=41_000 + 1000 * seed + k, interest=interest_factory(_LEARNER))
+    for i in index:
+        learner.observe(pushes[int(i)])
+    errors = learner.ensemble().sequence_errors(test).detach().to("cpu", torch.float64)
+    return {"method": method, "seed": seed, "order": order, "heldout_sse": errors.tolist(),
+            "loop_heldout_sse": result["curve"]["heldout_sse"][-1].tolist(), "n_regions": len(learner.models)}
+
+
+def _job(args: tuple) -> dict[str, Any]:
+    out, method, seed, order = args
+    return replay_loop(out, method, seed, order=order)
+
+
+def replay_pushes(
+    out: str | Path,
+    *,
+    methods: list[str] | None = None,
+    orders: tuple[str, ...] = ORDERS,
+    engine: Engine | None = None,
+    workers: int | None = None,
+    resamples: int = 10_000,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """:func:`replay_loop` for every seed of some methods and orders of a finished run, paired by seed.
+
+    Args:
+        out: the finished run folder.
+        methods: the run's methods to replay (default: ``active`` and ``random_regions``, those of them the run has).
+        orders: the orders to replay in (some of :data:`ORDERS`).
+        engine: where the replays run (default: the local pool of ``workers`` processes).
+        workers: processes of the default pool (default: all cores).
+        resamples: bootstrap resamples of the paired intervals.
+        progress: show a progress bar.
+
+    Returns:
+        ``{"run", "scenario", "seeds", "rows": [per replay: method, seed, order, the held-out error of each part
+        and the loop's own], "means": {part: {"method/order": mean}}, "comparisons": {part: {name: paired}}}``.
+        The comparisons (:func:`~curio.experiments.paired`, diff = second - first, so positive: the first is
+        better): each method's shuffled against its recorded order, the loop's own error against its recorded
+        replay, and, per order, the first method against each other.
+
+    Raises:
+        ValueError: on methods or orders that are not the run's / :data:`ORDERS`.
+        FileNotFoundError: a loop has not finished.
+    """
+    from tqdm.auto import tqdm
+
+    out = Path(out)
+    cfg = load_config(out)
+    if methods is None:
+        methods = [m for m in ("active", _LEARNER) if m in cfg.methods]
+    methods = list(dict.fromkeys(methods))
+    bad = [m for m in methods if m not in cfg.methods]
+    if bad or not methods:
+        raise ValueError(f"methods must be some of the run's methods {list(cfg.methods)}, got {methods!r}")
+    if isinstance(orders, str) or not orders or any(o not in ORDERS for o in orders):
+        raise ValueError(f"orders must be a non-empty subset of {list(ORDERS)}, got {orders!r}")
+    orders = tuple(dict.fromkeys(orders))
+    for m in methods:  # fail before any work on an unfinished loop
+        for s in cfg.seed_list:
+            if not (out / f"seed_{s}" / m / "result.pt").is_file():
+                raise FileNotFoundError(f"{str(out / f'seed_{s}' / m)!r} holds no finished loop: finish the run first")
+    scenario = cfg.scenario_spec()
+    sectors = np.array([scenario.sector(p) for p in push_positions(load_dataset(out / "heldout"))])
+    parts = {"all": np.ones(len(sectors), bool)}
+    if not scenario.is_paper:
+        parts.update({s: sectors == s for s in ("learnable", "unlearnable", "trivial") if (sectors == s).any()})
+    jobs = [(str(out), m, s, o) for m in methods for o in orders for s in cfg.seed_list]
+    runner = engine or make_engine("local", workers=workers)
+    raw: list[dict[str, Any]] = [{}] * len(jobs)
+    bar = tqdm(total=len(jobs), desc="replays", unit="loop", disable=not progress)
+    try:
+        for i, row in runner.map_unordered(_job, jobs):
+            raw[i] = row
+            bar.update(1)
+    finally:
+        bar.close()
+        if engine is None:
+            runner.close()
+    rows = []
+    for r in raw:
+        err, own = np.array(r["heldout_sse"]), np.array(r["loop_heldout_sse"])
+        rows.append({"method": r["method"], "seed": r["seed"], "order": r["order"], "n_regions": r["n_regions"],
+                     **{f"heldout_{p}": float(err[mask].mean()) for p, mask in parts.items()},
+                     **{f"loop_heldout_{p}": float(own[mask].mean()) for p, mask in parts.items()}})
+
+    def values(method: str, order: str, key: str) -> list[float]:
+        by_seed = {r["seed"]: r[key] for r in rows if r["method"] == method and r["order"] == order}
+        return [by_seed[s] for s in cfg.seed_list]
+
+    means: dict[str, dict[str, float]] = {}
+    comparisons: dict[str, dict[str, Any]] = {}
+    pair = len(cfg.seed_list) >= 2
+    for p in parts:
+        key = f"heldout_{p}"
+        means[p] = {f"{m}/{o}": float(np.mean(values(m, o, key))) for m in methods for o in orders}
+        for m in methods:
+            means[p][f"{m}/loop"] = float(np.mean(values(m, orders[0], f"loop_{key}")))
+        if not pair:
+            continue
+        c: dict[str, Any] = {}
+        for m in methods:
+            if "recorded" in orders:
+                c[f"{m}: recorded replay vs the loop"] = paired(values(m, "recorded", key), values(m, "recorded", f"loop_{key}"),
+                                                                resamples=resamples)
+                if "shuffled" in orders:
+                    c[f"{m}: recorded vs shuffled"] = paired(values(m, "recorded", key), values(m, "shuffled", key),
+                                                             resamples=resamples)
+        for o in orders:
+            for rival in methods[1:]:
+                c[f"{o}: {methods[0]} vs {rival}"] = paired(values(methods[0], o, key), values(rival, o, key),
+                                                            resamples=resamples)
+        comparisons[p] = c
+    return {"run": str(out), "scenario": scenario.name, "seeds": cfg.seed_list, "methods": methods, "orders": list(orders),
+            "learner": _LEARNER, "rows": rows, "means": means, "comparisons": comparisons,
+            "note": None if pair else "one seed: no paired comparisons"}

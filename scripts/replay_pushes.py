@@ -1,0 +1,84 @@
+"""Learn a finished curiosity run's pushes again, in their order and shuffled: which pushes, or when?
+
+Each loop's pushes are given to a fresh learner that chooses nothing (the
+run's random-with-the-partition learner: IAC's partition rule and the run's
+training), in the order the loop made them and shuffled, and its ensemble is
+scored on the run's held-out pushes (each part of a scenario's held-out set).
+If a method's pushes, learned by the same learner in the same shuffled order,
+give a higher held-out error than another method's, its deficit lies in which
+pushes it chose, not in when it made them. Prints the means and the paired
+comparisons (bootstrap 95% CI over seeds, wins) and writes RUN/replay.json
+and RUN/replay.csv.
+
+    python scripts/replay_pushes.py --run runs/distractor10
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import sys
+from pathlib import Path
+
+from curio._cli import check_fields, parse_config
+from curio._io import atomic_write_json, atomic_write_text
+from curio.experiments import replay_pushes
+
+
+@dataclasses.dataclass
+class ReplayConfig:
+    """Settings of the replay.
+
+    Attributes:
+        run: a finished run folder of curiosity_collect.py.
+        methods: the run's methods whose pushes are replayed; the first is compared with each other
+            (default: active and random_regions).
+        orders: the orders of the replays: recorded (the loop's), shuffled, or both.
+        workers: processes (default: all cores).
+        resamples: bootstrap resamples of the paired intervals.
+        progress: show a progress bar.
+    """
+
+    run: str = "runs/curiosity"
+    methods: tuple[str, ...] = ()
+    orders: tuple[str, ...] = ("recorded", "shuffled")
+    workers: int | None = None
+    resamples: int = 10_000
+    progress: bool = True
+
+
+def _fmt(p: dict) -> str:
+    star = " *" if p["ci_excludes_zero"] else ""
+    return (f"{p['reference_mean']:.5f} vs {p['rival_mean']:.5f} (ratio {p['ratio']:.3f}); diff {p['mean_difference']:+.5f} "
+            f"[{p['ci_low']:+.5f}, {p['ci_high']:+.5f}]{star}; wins {p['reference_wins']}/{p['n']}")
+
+
+def main(argv: list[str] | None = None) -> dict:
+    cfg = parse_config(ReplayConfig, argv, description=__doc__.split("\n")[0])
+    try:
+        check_fields(cfg, {"run": "str", "workers": "?int>=1", "resamples": "int>=1", "progress": "bool"})
+        result = replay_pushes(cfg.run, methods=list(cfg.methods) or None, orders=tuple(cfg.orders),
+                               workers=cfg.workers, resamples=cfg.resamples, progress=cfg.progress)
+    except (FileNotFoundError, ValueError, TypeError) as e:
+        sys.exit(f"replay_pushes.py: error: {e}")
+    print(f"replays of {cfg.run} ({result['scenario']} scenario, seeds {result['seeds']}), learned by {result['learner']}'s "
+          "learner; held-out Avg SSE before consolidation")
+    for part, means in result["means"].items():
+        print(f"{part}: " + ", ".join(f"{k} {v:.5f}" for k, v in means.items()))
+    print("\npaired by seed (first vs second; diff = second - first, positive: the first is lower; *: the CI excludes 0)")
+    for part, comparisons in result["comparisons"].items():
+        for name, p in comparisons.items():
+            print(f"  {part:<12} {name:<42} {_fmt(p)}")
+    out = Path(cfg.run)
+    atomic_write_json(out / "replay.json", result)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(result["rows"][0]))
+    writer.writeheader()
+    writer.writerows(result["rows"])
+    atomic_write_text(out / "replay.csv", buf.getvalue())
+    return result
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,81 @@
+"""Replaying a finished loop's pushes (curio.experiments._replay): which pushes, or when."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from curio.experiments import CuriosityConfig, load_loop_result, replay_loop, replay_pushes, run_curiosity_experiment
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("replay") / "run"
+    cfg = CuriosityConfig(out=str(out), scenario="distractor", seeds=2, d0_size=8, test_size=12, iterations=6,
+                          offline_max_epochs=2, workers=1, kappa=3, n_candidates=20, updates_per_push=2, batch_size=2,
+                          consolidate_epochs=0, curve_every=3, budgets=(3, 6), bootstrap_resamples=100, checkpoint_every=3,
+                          methods=("active", "random_regions"), progress=False)
+    run_curiosity_experiment(cfg)
+    return out
+
+
+def test_a_replay_is_deterministic_and_its_order_matters(run):
+    a = replay_loop(run, "active", 0)
+    assert (a["method"], a["seed"], a["order"]) == ("active", 0, "recorded")
+    assert len(a["heldout_sse"]) == 12 and all(math.isfinite(e) and e > 0 for e in a["heldout_sse"])
+    assert replay_loop(run, "active", 0)["heldout_sse"] == a["heldout_sse"]  # bit for bit
+    assert a["loop_heldout_sse"] == load_loop_result(run, "active", 0)["curve"]["heldout_sse"][-1].tolist()
+    assert a["n_regions"] >= 1
+    shuffled = replay_loop(run, "active", 0, order="shuffled")
+    assert shuffled["heldout_sse"] != a["heldout_sse"]  # the same pushes in another order train other models
+    with pytest.raises(ValueError, match="order must be one of"):
+        replay_loop(run, "active", 0, order="reversed")
+    with pytest.raises(ValueError, match="method must be one of the run's methods"):
+        replay_loop(run, "riac", 0)
+    with pytest.raises(ValueError, match="seed must be one of the run's seeds"):
+        replay_loop(run, "active", 5)
+
+
+def test_replay_pushes_pairs_the_replays_by_seed(run):
+    res = replay_pushes(run, workers=1, resamples=100, progress=False)
+    assert res["methods"] == ["active", "random_regions"] and res["orders"] == ["recorded", "shuffled"]
+    assert len(res["rows"]) == 8 and res["seeds"] == [0, 1] and res["scenario"] == "distractor"
+    one = next(r for r in res["rows"] if (r["method"], r["seed"], r["order"]) == ("random_regions", 1, "shuffled"))
+    direct = replay_loop(run, "random_regions", 1, order="shuffled")["heldout_sse"]
+    assert one["heldout_all"] == pytest.approx(sum(direct) / len(direct))  # the same replay, on the pool
+    means = res["means"]["all"]
+    assert set(means) == {"active/recorded", "active/shuffled", "random_regions/recorded", "random_regions/shuffled",
+                          "active/loop", "random_regions/loop"}
+    c = res["comparisons"]["all"]
+    assert set(c) == {"active: recorded replay vs the loop", "active: recorded vs shuffled",
+                      "random_regions: recorded replay vs the loop", "random_regions: recorded vs shuffled",
+                      "recorded: active vs random_regions", "shuffled: active vs random_regions"}
+    p = c["shuffled: active vs random_regions"]
+    assert p["n"] == 2 and p["reference_mean"] == pytest.approx(means["active/shuffled"])
+    with pytest.raises(ValueError, match="methods must be some of the run's methods"):
+        replay_pushes(run, methods=["error_max"], progress=False)
+    with pytest.raises(ValueError, match="orders must be a non-empty subset"):
+        replay_pushes(run, orders=("backwards",), progress=False)
+
+
+def test_the_replay_script_writes_its_json_and_csv(run, tmp_path):
+    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "replay_pushes.py"), "--run", str(run), "--orders", "shuffled",
+                           "--workers", "1", "--resamples", "50", "--no-progress"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads((run / "replay.json").read_text())
+    assert res["orders"] == ["shuffled"] and "shuffled: active vs random_regions" in proc.stdout
+    with (run / "replay.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4 and {r["order"] for r in rows} == {"shuffled"}
+    assert float(rows[0]["heldout_all"]) == pytest.approx(res["rows"][0]["heldout_all"])
+    bad = subprocess.run([sys.executable, str(REPO / "scripts" / "replay_pushes.py"), "--run", str(tmp_path / "none")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "replay_pushes.py: error: no experiment" in bad.stderr
