@@ -8,7 +8,7 @@ If a method's pushes, learned by the same learner in the same shuffled order,
 give a higher held-out error than another method's, its deficit lies in which
 pushes it chose, not in when it made them. Prints the means and the paired
 comparisons (bootstrap 95% CI over seeds, wins) and writes RUN/replay.json
-and RUN/replay.csv.
+and RUN/replay.csv (with --sectors S ...: RUN/replay_S....json and .csv).
 
     python scripts/replay_pushes.py --run runs/distractor10
 """
@@ -35,6 +35,7 @@ class ReplayConfig:
         methods: the run's methods whose pushes are replayed; the first is compared with each other
             (default: active and random_regions).
         orders: the orders of the replays: recorded (the loop's), shuffled, or both.
+        sectors: replay only the pushes from these sectors (learnable, unlearnable, trivial; default: all pushes).
         workers: processes (default: all cores).
         resamples: bootstrap resamples of the paired intervals.
         progress: show a progress bar.
@@ -43,6 +44,7 @@ class ReplayConfig:
     run: str = "runs/curiosity"
     methods: tuple[str, ...] = ()
     orders: tuple[str, ...] = ("recorded", "shuffled")
+    sectors: tuple[str, ...] = ()
     workers: int | None = None
     resamples: int = 10_000
     progress: bool = True
@@ -59,11 +61,13 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         check_fields(cfg, {"run": "str", "workers": "?int>=1", "resamples": "int>=1", "progress": "bool"})
         result = replay_pushes(cfg.run, methods=list(cfg.methods) or None, orders=tuple(cfg.orders),
+                               sectors=tuple(cfg.sectors) or None,
                                workers=cfg.workers, resamples=cfg.resamples, progress=cfg.progress)
     except (FileNotFoundError, ValueError, TypeError) as e:
         sys.exit(f"replay_pushes.py: error: {e}")
     print(f"replays of {cfg.run} ({result['scenario']} scenario, seeds {result['seeds']}), learned by {result['learner']}'s "
-          "learner; held-out Avg SSE before consolidation")
+          f"learner{'' if result['sectors'] is None else ', only the pushes from ' + ' and '.join(result['sectors'])}; "
+          "held-out Avg SSE before consolidation")
     for part, means in result["means"].items():
         print(f"{part}: " + ", ".join(f"{k} {v:.5f}" for k, v in means.items()))
     print("\npaired by seed (first vs second; diff = second - first, positive: the first is lower; *: the CI excludes 0)")
@@ -71,12 +75,13 @@ def main(argv: list[str] | None = None) -> dict:
         for name, p in comparisons.items():
             print(f"  {part:<12} {name:<42} {_fmt(p)}")
     out = Path(cfg.run)
-    atomic_write_json(out / "replay.json", result)
+    name = "replay" if result["sectors"] is None else "replay_" + "_".join(result["sectors"])
+    atomic_write_json(out / f"{name}.json", result)
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(result["rows"][0]))
     writer.writeheader()
     writer.writerows(result["rows"])
-    atomic_write_text(out / "replay.csv", buf.getvalue())
+    atomic_write_text(out / f"{name}.csv", buf.getvalue())
     return result
 
 

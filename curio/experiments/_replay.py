@@ -20,7 +20,7 @@ import torch
 
 from curio._engine import Engine, make_engine
 from curio._threads import torch_threads
-from curio.envs import PushCommandSpace, load_dataset
+from curio.envs import SECTORS, PushCommandSpace, load_dataset
 from curio.experiments._curiosity import ALL_METHODS, interest_factory, load_config, load_loop_result, push_positions
 from curio.experiments._stats import paired
 from curio.intrinsic import RegionLearner
@@ -32,6 +32,15 @@ ORDERS: tuple[str, ...] = ("recorded", "shuffled")
 """The orders of a replay: the loop's own, or a permutation seeded by (seed, method)."""
 
 _LEARNER = "random_regions"  # the learner that replays: IAC's partition, uniform interest (it chooses nothing here)
+
+
+def _check_sectors(sectors: tuple[str, ...] | None) -> tuple[str, ...] | None:
+    if sectors is None:
+        return None
+    if isinstance(sectors, str) or not isinstance(sectors, (tuple, list)) or not sectors or any(
+            s not in SECTORS for s in sectors):
+        raise ValueError(f"sectors must be None (every push) or a non-empty subset of {list(SECTORS)}, got {sectors!r}")
+    return tuple(dict.fromkeys(sectors))
 
 
 def _check(out: Path, method: str, seed: int, order: str) -> Any:
@@ -46,7 +55,8 @@ def _check(out: Path, method: str, seed: int, order: str) -> Any:
 
 
 @torch_threads(1)
-def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "recorded") -> dict[str, Any]:
+def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "recorded",
+                sectors: tuple[str, ...] | None = None) -> dict[str, Any]:
     """A finished loop's pushes learned again by a learner that does not choose, scored on the held-out pushes.
 
     The learner is the run's ``random_regions`` learner (IAC's partition rule,
@@ -60,23 +70,31 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
         method: one of the run's methods, whose pushes are replayed.
         seed: one of the run's seeds.
         order: ``"recorded"`` (the loop's order) or ``"shuffled"`` (a permutation seeded by seed and method).
+        sectors: replay only the pushes from these sectors of the run's scenario (None: all of them), e.g.
+            ``("learnable",)`` to see what a method's pushes there are worth without the others.
 
     Returns:
-        ``{"method", "seed", "order", "heldout_sse": [N_test] floats (in the order of out/heldout),
-        "loop_heldout_sse": the loop's own errors at its last curve point, "n_regions"}``.
+        ``{"method", "seed", "order", "sectors", "pushes" (how many were replayed), "heldout_sse": [N_test]
+        floats (in the order of out/heldout), "loop_heldout_sse": the loop's own errors at its last curve
+        point, "n_regions"}``.
 
     Raises:
-        ValueError: ``method``, ``seed`` or ``order`` is not one of the run's / :data:`ORDERS`.
+        ValueError: ``method``, ``seed``, ``order`` or ``sectors`` is not one of the run's / :data:`ORDERS` /
+            :data:`curio.envs.SECTORS`.
         FileNotFoundError: no run at ``out``, or the loop has not finished.
     """
     out = Path(out)
     cfg = _check(out, method, seed, order)
+    sectors = _check_sectors(sectors)
     result = load_loop_result(out, method, seed)
     pushes = result["pushes"]
     k = ALL_METHODS.index(method)
     index = np.arange(int(pushes.batch_size[0]))
+    if sectors is not None:
+        scenario = cfg.scenario_spec()
+        index = np.array([i for i, p in enumerate(push_positions(pushes)) if scenario.sector(p) in sectors], dtype=int)
     if order == "shuffled":
-        index = np.random.RandomState(51_000 + 1000 * seed + k).permutation(len(index))
+        index = index[np.random.RandomState(51_000 + 1000 * seed + k).permutation(len(index))]
     model = load_checkpoint(out / f"seed_{seed}" / "offline.pt").to(cfg.device)
     d0 = load_dataset(out / f"seed_{seed}" / "d0")
     test = load_dataset(out / "heldout")
@@ -85,13 +103,14 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
     for i in index:
         learner.observe(pushes[int(i)])
     errors = learner.ensemble().sequence_errors(test).detach().to("cpu", torch.float64)
-    return {"method": method, "seed": seed, "order": order, "heldout_sse": errors.tolist(),
+    return {"method": method, "seed": seed, "order": order, "sectors": None if sectors is None else list(sectors),
+            "pushes": int(len(index)), "heldout_sse": errors.tolist(),
             "loop_heldout_sse": result["curve"]["heldout_sse"][-1].tolist(), "n_regions": len(learner.models)}
 
 
 def _job(args: tuple) -> dict[str, Any]:
-    out, method, seed, order = args
-    return replay_loop(out, method, seed, order=order)
+    out, method, seed, order, sectors = args
+    return replay_loop(out, method, seed, order=order, sectors=sectors)
 
 
 def replay_pushes(
@@ -99,6 +118,7 @@ def replay_pushes(
     *,
     methods: list[str] | None = None,
     orders: tuple[str, ...] = ORDERS,
+    sectors: tuple[str, ...] | None = None,
     engine: Engine | None = None,
     workers: int | None = None,
     resamples: int = 10_000,
@@ -110,6 +130,7 @@ def replay_pushes(
         out: the finished run folder.
         methods: the run's methods to replay (default: ``active`` and ``random_regions``, those of them the run has).
         orders: the orders to replay in (some of :data:`ORDERS`).
+        sectors: replay only the pushes from these sectors (None: all; see :func:`replay_loop`).
         engine: where the replays run (default: the local pool of ``workers`` processes).
         workers: processes of the default pool (default: all cores).
         resamples: bootstrap resamples of the paired intervals.
@@ -139,16 +160,17 @@ def replay_pushes(
     if isinstance(orders, str) or not orders or any(o not in ORDERS for o in orders):
         raise ValueError(f"orders must be a non-empty subset of {list(ORDERS)}, got {orders!r}")
     orders = tuple(dict.fromkeys(orders))
+    sectors = _check_sectors(sectors)
     for m in methods:  # fail before any work on an unfinished loop
         for s in cfg.seed_list:
             if not (out / f"seed_{s}" / m / "result.pt").is_file():
                 raise FileNotFoundError(f"{str(out / f'seed_{s}' / m)!r} holds no finished loop: finish the run first")
     scenario = cfg.scenario_spec()
-    sectors = np.array([scenario.sector(p) for p in push_positions(load_dataset(out / "heldout"))])
-    parts = {"all": np.ones(len(sectors), bool)}
+    test_sectors = np.array([scenario.sector(p) for p in push_positions(load_dataset(out / "heldout"))])
+    parts = {"all": np.ones(len(test_sectors), bool)}
     if not scenario.is_paper:
-        parts.update({s: sectors == s for s in ("learnable", "unlearnable", "trivial") if (sectors == s).any()})
-    jobs = [(str(out), m, s, o) for m in methods for o in orders for s in cfg.seed_list]
+        parts.update({s: test_sectors == s for s in SECTORS if (test_sectors == s).any()})
+    jobs = [(str(out), m, s, o, sectors) for m in methods for o in orders for s in cfg.seed_list]
     runner = engine or make_engine("local", workers=workers)
     raw: list[dict[str, Any]] = [{}] * len(jobs)
     bar = tqdm(total=len(jobs), desc="replays", unit="loop", disable=not progress)
@@ -163,7 +185,8 @@ def replay_pushes(
     rows = []
     for r in raw:
         err, own = np.array(r["heldout_sse"]), np.array(r["loop_heldout_sse"])
-        rows.append({"method": r["method"], "seed": r["seed"], "order": r["order"], "n_regions": r["n_regions"],
+        rows.append({"method": r["method"], "seed": r["seed"], "order": r["order"], "pushes": r["pushes"],
+                     "n_regions": r["n_regions"],
                      **{f"heldout_{p}": float(err[mask].mean()) for p, mask in parts.items()},
                      **{f"loop_heldout_{p}": float(own[mask].mean()) for p, mask in parts.items()}})
 
@@ -195,5 +218,5 @@ def replay_pushes(
                                                             resamples=resamples)
         comparisons[p] = c
     return {"run": str(out), "scenario": scenario.name, "seeds": cfg.seed_list, "methods": methods, "orders": list(orders),
-            "learner": _LEARNER, "rows": rows, "means": means, "comparisons": comparisons,
+            "learner": _LEARNER, "sectors": None if sectors is None else list(sectors), "rows": rows, "means": means, "comparisons": comparisons,
             "note": None if pair else "one seed: no paired comparisons"}

@@ -79,3 +79,26 @@ def test_the_replay_script_writes_its_json_and_csv(run, tmp_path):
     bad = subprocess.run([sys.executable, str(REPO / "scripts" / "replay_pushes.py"), "--run", str(tmp_path / "none")],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "replay_pushes.py: error: no experiment" in bad.stderr
+
+
+def test_a_replay_can_keep_only_some_sectors_pushes(run):
+    from curio.envs import Scenario
+    from curio.experiments import push_positions
+
+    sector = Scenario.distractor().sector
+    for seed in (0, 1):
+        positions = push_positions(load_loop_result(run, "active", seed)["pushes"])
+        kept = sum(sector(p) in ("learnable", "trivial") for p in positions)
+        r = replay_loop(run, "active", seed, order="shuffled", sectors=("learnable", "trivial"))
+        assert r["pushes"] == kept and r["sectors"] == ["learnable", "trivial"]
+        assert replay_loop(run, "active", seed)["pushes"] == len(positions) == 6
+    none = replay_loop(run, "active", 0, sectors=("unlearnable", "learnable", "trivial"))
+    assert none["heldout_sse"] == replay_loop(run, "active", 0)["heldout_sse"]  # every sector: every push, same order
+    res = replay_pushes(run, orders=("shuffled",), sectors=("learnable",), workers=1, resamples=50, progress=False)
+    assert res["sectors"] == ["learnable"] and len(res["rows"]) == 4
+    for row in res["rows"]:
+        positions = push_positions(load_loop_result(run, row["method"], row["seed"])["pushes"])
+        assert row["pushes"] == sum(sector(p) == "learnable" for p in positions)
+    for bad in ("learnable", (), ("easy",)):
+        with pytest.raises(ValueError, match="sectors must be None"):
+            replay_loop(run, "active", 0, sectors=bad)
