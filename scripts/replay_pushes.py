@@ -8,7 +8,9 @@ If a method's pushes, learned by the same learner in the same shuffled order,
 give a higher held-out error than another method's, its deficit lies in which
 pushes it chose, not in when it made them. Prints the means and the paired
 comparisons (bootstrap 95% CI over seeds, wins) and writes RUN/replay.json
-and RUN/replay.csv (with --sectors S ...: RUN/replay_S....json and .csv).
+and RUN/replay.csv. With --sectors S ... it writes RUN/replay_S....json and .csv, and
+sets each method's replays beside its replays of every push (RUN/replay.json, if
+an earlier run of this script wrote it with the same seeds), paired by seed.
 
     python scripts/replay_pushes.py --run runs/distractor10
 """
@@ -18,12 +20,13 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import json
 import sys
 from pathlib import Path
 
 from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json, atomic_write_text
-from curio.experiments import replay_pushes
+from curio.experiments import paired, replay_pushes
 
 
 @dataclasses.dataclass
@@ -56,6 +59,31 @@ def _fmt(p: dict) -> str:
             f"[{p['ci_low']:+.5f}, {p['ci_high']:+.5f}]{star}; wins {p['reference_wins']}/{p['n']}")
 
 
+def _against_all_pushes(result: dict, path: Path, resamples: int) -> dict | None:
+    """Each method's replays of every push (an earlier run of this script, ``path``) against these, paired by seed."""
+    try:
+        every = json.loads(path.read_text())
+        rows = every["rows"]
+        if every.get("sectors") is not None or every.get("seeds") != result["seeds"]:
+            return None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    out: dict = {}
+    for part in result["means"]:
+        key = f"heldout_{part}"
+        for m in result["methods"]:
+            for o in result["orders"]:
+                def values(rs: list) -> list | None:
+                    by_seed = {r.get("seed"): r.get(key) for r in rs if r.get("method") == m and r.get("order") == o}
+                    vals = [by_seed.get(seed) for seed in result["seeds"]]
+                    return vals if all(isinstance(v, float) for v in vals) else None
+                mine, theirs = values(result["rows"]), values(rows)
+                if mine is not None and theirs is not None and len(mine) >= 2:
+                    label = f"{m}, {o}: all pushes vs only {'+'.join(result['sectors'])}"
+                    out.setdefault(part, {})[label] = paired(theirs, mine, resamples=resamples)
+    return out or None
+
+
 def main(argv: list[str] | None = None) -> dict:
     cfg = parse_config(ReplayConfig, argv, description=__doc__.split("\n")[0])
     try:
@@ -75,6 +103,13 @@ def main(argv: list[str] | None = None) -> dict:
         for name, p in comparisons.items():
             print(f"  {part:<12} {name:<42} {_fmt(p)}")
     out = Path(cfg.run)
+    if result["sectors"] is not None:
+        result["against_all_pushes"] = _against_all_pushes(result, out / "replay.json", cfg.resamples)
+        for part, comparisons in (result["against_all_pushes"] or {}).items():
+            for name, p in comparisons.items():
+                print(f"  {part:<12} {name:<42} {_fmt(p)}")
+        if result["against_all_pushes"] is None:
+            print(f"  (no replay of all pushes with the same seeds in {out / 'replay.json'} to set these beside)")
     name = "replay" if result["sectors"] is None else "replay_" + "_".join(result["sectors"])
     atomic_write_json(out / f"{name}.json", result)
     buf = io.StringIO()

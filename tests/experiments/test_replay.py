@@ -76,6 +76,15 @@ def test_the_replay_script_writes_its_json_and_csv(run, tmp_path):
         rows = list(csv.DictReader(f))
     assert len(rows) == 4 and {r["order"] for r in rows} == {"shuffled"}
     assert float(rows[0]["heldout_all"]) == pytest.approx(res["rows"][0]["heldout_all"])
+    # Every sector's pushes are every push, in the same order: set beside the replays above, no difference at all.
+    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "replay_pushes.py"), "--run", str(run), "--orders", "shuffled",
+                           "--sectors", "learnable", "unlearnable", "trivial", "--workers", "1", "--resamples", "50",
+                           "--no-progress"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    again = json.loads((run / "replay_learnable_unlearnable_trivial.json").read_text())
+    label = "active, shuffled: all pushes vs only learnable+unlearnable+trivial"
+    p = again["against_all_pushes"]["all"][label]
+    assert p["mean_difference"] == 0 and p["ratio"] == 1 and p["n"] == 2 and label in proc.stdout
     bad = subprocess.run([sys.executable, str(REPO / "scripts" / "replay_pushes.py"), "--run", str(tmp_path / "none")],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "replay_pushes.py: error: no experiment" in bad.stderr
