@@ -26,7 +26,7 @@ from pathlib import Path
 
 from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json, atomic_write_text
-from curio.experiments import paired, replay_pushes
+from curio.experiments import load_config, paired, replay_pushes
 
 
 @dataclasses.dataclass
@@ -39,6 +39,8 @@ class ReplayConfig:
             (default: active and random_regions).
         orders: the orders of the replays: recorded (the loop's), shuffled, or both.
         sectors: replay only the pushes from these sectors (learnable, unlearnable, trivial; default: all pushes).
+        kappa: the replaying learner's split threshold instead of the run's (a leaf region holds at most kappa
+            pushes; default: the run's).
         workers: processes (default: all cores).
         resamples: bootstrap resamples of the paired intervals.
         progress: show a progress bar.
@@ -48,6 +50,7 @@ class ReplayConfig:
     methods: tuple[str, ...] = ()
     orders: tuple[str, ...] = ("recorded", "shuffled")
     sectors: tuple[str, ...] = ()
+    kappa: int | None = None
     workers: int | None = None
     resamples: int = 10_000
     progress: bool = True
@@ -59,12 +62,14 @@ def _fmt(p: dict) -> str:
             f"[{p['ci_low']:+.5f}, {p['ci_high']:+.5f}]{star}; wins {p['reference_wins']}/{p['n']}")
 
 
-def _against_all_pushes(result: dict, path: Path, resamples: int) -> dict | None:
-    """Each method's replays of every push (an earlier run of this script, ``path``) against these, paired by seed."""
+def _against_all_pushes(result: dict, path: Path, resamples: int, run_kappa: int) -> dict | None:
+    """Each method's replays of every push with the run's kappa (an earlier run of this script, ``path``) against
+    these, paired by seed."""
     try:
         every = json.loads(path.read_text())
         rows = every["rows"]
-        if every.get("sectors") is not None or every.get("seeds") != result["seeds"]:
+        if (every.get("sectors") is not None or every.get("seeds") != result["seeds"]
+                or every.get("kappa", run_kappa) != run_kappa):
             return None
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -79,7 +84,10 @@ def _against_all_pushes(result: dict, path: Path, resamples: int) -> dict | None
                     return vals if all(isinstance(v, float) for v in vals) else None
                 mine, theirs = values(result["rows"]), values(rows)
                 if mine is not None and theirs is not None and len(mine) >= 2:
-                    label = f"{m}, {o}: all pushes vs only {'+'.join(result['sectors'])}"
+                    these = [] if result["sectors"] is None else [f"only {'+'.join(result['sectors'])}"]
+                    if result["kappa"] != run_kappa:
+                        these.append(f"kappa {result['kappa']}")
+                    label = f"{m}, {o}: all pushes vs {', '.join(these)}"
                     out.setdefault(part, {})[label] = paired(theirs, mine, resamples=resamples)
     return out or None
 
@@ -87,14 +95,14 @@ def _against_all_pushes(result: dict, path: Path, resamples: int) -> dict | None
 def main(argv: list[str] | None = None) -> dict:
     cfg = parse_config(ReplayConfig, argv, description=__doc__.split("\n")[0])
     try:
-        check_fields(cfg, {"run": "str", "workers": "?int>=1", "resamples": "int>=1", "progress": "bool"})
+        check_fields(cfg, {"run": "str", "workers": "?int>=1", "resamples": "int>=1", "progress": "bool", "kappa": "?int>=2"})
         result = replay_pushes(cfg.run, methods=list(cfg.methods) or None, orders=tuple(cfg.orders),
-                               sectors=tuple(cfg.sectors) or None,
+                               sectors=tuple(cfg.sectors) or None, kappa=cfg.kappa,
                                workers=cfg.workers, resamples=cfg.resamples, progress=cfg.progress)
     except (FileNotFoundError, ValueError, TypeError) as e:
         sys.exit(f"replay_pushes.py: error: {e}")
     print(f"replays of {cfg.run} ({result['scenario']} scenario, seeds {result['seeds']}), learned by {result['learner']}'s "
-          f"learner{'' if result['sectors'] is None else ', only the pushes from ' + ' and '.join(result['sectors'])}; "
+          f"learner (kappa {result['kappa']}){'' if result['sectors'] is None else ', only the pushes from ' + ' and '.join(result['sectors'])}; "
           "held-out Avg SSE before consolidation")
     for part, means in result["means"].items():
         print(f"{part}: " + ", ".join(f"{k} {v:.5f}" for k, v in means.items()))
@@ -103,14 +111,17 @@ def main(argv: list[str] | None = None) -> dict:
         for name, p in comparisons.items():
             print(f"  {part:<12} {name:<42} {_fmt(p)}")
     out = Path(cfg.run)
-    if result["sectors"] is not None:
-        result["against_all_pushes"] = _against_all_pushes(result, out / "replay.json", cfg.resamples)
+    if result["sectors"] is not None or cfg.kappa is not None:
+        result["against_all_pushes"] = _against_all_pushes(result, out / "replay.json", cfg.resamples,
+                                                           load_config(out).kappa)
         for part, comparisons in (result["against_all_pushes"] or {}).items():
             for name, p in comparisons.items():
                 print(f"  {part:<12} {name:<42} {_fmt(p)}")
         if result["against_all_pushes"] is None:
             print(f"  (no replay of all pushes with the same seeds in {out / 'replay.json'} to set these beside)")
     name = "replay" if result["sectors"] is None else "replay_" + "_".join(result["sectors"])
+    if cfg.kappa is not None:
+        name += f"_kappa{cfg.kappa}"
     atomic_write_json(out / f"{name}.json", result)
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(result["rows"][0]))

@@ -12,6 +12,7 @@ so for every seed of some methods of a run and pairs the results by seed.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -56,7 +57,7 @@ def _check(out: Path, method: str, seed: int, order: str) -> Any:
 
 @torch_threads(1)
 def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "recorded",
-                sectors: tuple[str, ...] | None = None) -> dict[str, Any]:
+                sectors: tuple[str, ...] | None = None, kappa: int | None = None) -> dict[str, Any]:
     """A finished loop's pushes learned again by a learner that does not choose, scored on the held-out pushes.
 
     The learner is the run's ``random_regions`` learner (IAC's partition rule,
@@ -72,6 +73,8 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
         order: ``"recorded"`` (the loop's order) or ``"shuffled"`` (a permutation seeded by seed and method).
         sectors: replay only the pushes from these sectors of the run's scenario (None: all of them), e.g.
             ``("learnable",)`` to see what a method's pushes there are worth without the others.
+        kappa: the replaying learner's split threshold instead of the run's (None: the run's); a larger one
+            lets each region model replay more of the pushes (a leaf holds at most ``kappa``).
 
     Returns:
         ``{"method", "seed", "order", "sectors", "pushes" (how many were replayed), "heldout_sse": [N_test]
@@ -86,6 +89,8 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
     out = Path(out)
     cfg = _check(out, method, seed, order)
     sectors = _check_sectors(sectors)
+    if kappa is not None and (isinstance(kappa, bool) or not isinstance(kappa, int) or kappa < 2):
+        raise ValueError(f"kappa must be None (the run's) or an int >= 2, got {kappa!r}")
     result = load_loop_result(out, method, seed)
     pushes = result["pushes"]
     k = ALL_METHODS.index(method)
@@ -98,19 +103,22 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
     model = load_checkpoint(out / f"seed_{seed}" / "offline.pt").to(cfg.device)
     d0 = load_dataset(out / f"seed_{seed}" / "d0")
     test = load_dataset(out / "heldout")
-    learner = RegionLearner(model, PushCommandSpace(), cfg.learner_options(_LEARNER), make_train_config("default", lr=cfg.lr),
+    options = cfg.learner_options(_LEARNER)
+    if kappa is not None:
+        options = dataclasses.replace(options, kappa=kappa)
+    learner = RegionLearner(model, PushCommandSpace(), options, make_train_config("default", lr=cfg.lr),
                             prior=d0, seed=41_000 + 1000 * seed + k, interest=interest_factory(_LEARNER))
     for i in index:
         learner.observe(pushes[int(i)])
     errors = learner.ensemble().sequence_errors(test).detach().to("cpu", torch.float64)
     return {"method": method, "seed": seed, "order": order, "sectors": None if sectors is None else list(sectors),
-            "pushes": int(len(index)), "heldout_sse": errors.tolist(),
+            "pushes": int(len(index)), "kappa": options.kappa, "heldout_sse": errors.tolist(),
             "loop_heldout_sse": result["curve"]["heldout_sse"][-1].tolist(), "n_regions": len(learner.models)}
 
 
 def _job(args: tuple) -> dict[str, Any]:
-    out, method, seed, order, sectors = args
-    return replay_loop(out, method, seed, order=order, sectors=sectors)
+    out, method, seed, order, sectors, kappa = args
+    return replay_loop(out, method, seed, order=order, sectors=sectors, kappa=kappa)
 
 
 def replay_pushes(
@@ -119,6 +127,7 @@ def replay_pushes(
     methods: list[str] | None = None,
     orders: tuple[str, ...] = ORDERS,
     sectors: tuple[str, ...] | None = None,
+    kappa: int | None = None,
     engine: Engine | None = None,
     workers: int | None = None,
     resamples: int = 10_000,
@@ -131,6 +140,7 @@ def replay_pushes(
         methods: the run's methods to replay (default: ``active`` and ``random_regions``, those of them the run has).
         orders: the orders to replay in (some of :data:`ORDERS`).
         sectors: replay only the pushes from these sectors (None: all; see :func:`replay_loop`).
+        kappa: the replaying learner's split threshold (None: the run's; see :func:`replay_loop`).
         engine: where the replays run (default: the local pool of ``workers`` processes).
         workers: processes of the default pool (default: all cores).
         resamples: bootstrap resamples of the paired intervals.
@@ -170,7 +180,9 @@ def replay_pushes(
     parts = {"all": np.ones(len(test_sectors), bool)}
     if not scenario.is_paper:
         parts.update({s: test_sectors == s for s in SECTORS if (test_sectors == s).any()})
-    jobs = [(str(out), m, s, o, sectors) for m in methods for o in orders for s in cfg.seed_list]
+    if kappa is not None and (isinstance(kappa, bool) or not isinstance(kappa, int) or kappa < 2):
+        raise ValueError(f"kappa must be None (the run's) or an int >= 2, got {kappa!r}")
+    jobs = [(str(out), m, s, o, sectors, kappa) for m in methods for o in orders for s in cfg.seed_list]
     runner = engine or make_engine("local", workers=workers)
     raw: list[dict[str, Any]] = [{}] * len(jobs)
     bar = tqdm(total=len(jobs), desc="replays", unit="loop", disable=not progress)
@@ -218,5 +230,6 @@ def replay_pushes(
                                                             resamples=resamples)
         comparisons[p] = c
     return {"run": str(out), "scenario": scenario.name, "seeds": cfg.seed_list, "methods": methods, "orders": list(orders),
-            "learner": _LEARNER, "sectors": None if sectors is None else list(sectors), "rows": rows, "means": means, "comparisons": comparisons,
+            "learner": _LEARNER, "sectors": None if sectors is None else list(sectors),
+            "kappa": cfg.kappa if kappa is None else kappa, "rows": rows, "means": means, "comparisons": comparisons,
             "note": None if pair else "one seed: no paired comparisons"}

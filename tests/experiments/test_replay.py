@@ -111,3 +111,16 @@ def test_a_replay_can_keep_only_some_sectors_pushes(run):
     for bad in ("learnable", (), ("easy",)):
         with pytest.raises(ValueError, match="sectors must be None"):
             replay_loop(run, "active", 0, sectors=bad)
+
+
+def test_a_replay_can_use_another_split_threshold(run):
+    big = replay_loop(run, "random_regions", 1, kappa=100)
+    assert big["kappa"] == 100 and big["n_regions"] == 1  # 6 pushes never fill a region of 100
+    small = replay_loop(run, "random_regions", 1, kappa=2)
+    assert small["kappa"] == 2 and small["n_regions"] >= replay_loop(run, "random_regions", 1)["n_regions"] > 1
+    assert replay_loop(run, "random_regions", 1, kappa=3)["heldout_sse"] == replay_loop(run, "random_regions", 1)["heldout_sse"]
+    for bad in (1, 2.5, True):
+        with pytest.raises(ValueError, match="kappa must be None"):
+            replay_loop(run, "active", 0, kappa=bad)
+    with pytest.raises(ValueError, match="kappa must be None"):
+        replay_pushes(run, kappa=0, progress=False)
