@@ -22,13 +22,14 @@ from typing import Any
 
 import torch
 
-from curio._engine import Engine, make_engine
+from curio._engine import Engine
 from curio._threads import torch_threads
 from curio.envs import PushCommandSpace, load_dataset
-from curio.experiments._curiosity import ALL_METHODS, interest_factory, load_config, run_loop
+from curio.experiments._curiosity import (ALL_METHODS, _check_run_methods, _load_loop, _map_jobs, _require_finished,
+                                          interest_factory, load_config)
 from curio.experiments._stats import paired
 from curio.intrinsic import RegionLearner
-from curio.world_models import load_checkpoint, make_train_config
+from curio.world_models import make_train_config
 
 __all__ = ["ConsolidationSetting", "reconsolidate", "tune_consolidation"]
 
@@ -99,17 +100,6 @@ class ConsolidationSetting:
         return name if self.min_pushes == 1 else f"{name}:{self.min_pushes}"
 
 
-def _loop_result(out: Path, cfg: Any, method: str, seed: int) -> tuple[Any, Any, Any, dict[str, Any]]:
-    """(offline model, D_0, held-out set, the finished loop's result) of one loop of a finished run."""
-    folder = out / f"seed_{seed}" / method
-    if not (folder / "result.pt").is_file():
-        raise FileNotFoundError(f"{str(folder)!r} holds no finished loop (result.pt): finish the run first "
-                                f"(curiosity_collect.py --resume {str(out)!r})")
-    model = load_checkpoint(out / f"seed_{seed}" / "offline.pt")
-    d0, test = load_dataset(out / f"seed_{seed}" / "d0"), load_dataset(out / "heldout")
-    return model, d0, test, run_loop(model, cfg, method, seed, folder, d0=d0, test=test)
-
-
 @torch_threads(1)
 def reconsolidate(out: str | Path, method: str, seed: int, setting: ConsolidationSetting) -> dict[str, Any]:
     """Consolidate a finished loop's machine again with ``setting`` and score it.
@@ -133,15 +123,11 @@ def reconsolidate(out: str | Path, method: str, seed: int, setting: Consolidatio
         FileNotFoundError: the loop has not finished.
     """
     out = Path(out)
-    cfg = load_config(out)
-    if method not in cfg.methods:
-        raise ValueError(f"method must be one of the run's methods {list(cfg.methods)}, got {method!r}")
-    if seed not in cfg.seed_list:
-        raise ValueError(f"seed must be one of the run's seeds {cfg.seed_list}, got {seed!r}")
     if not isinstance(setting, ConsolidationSetting):
         raise ValueError(f"setting must be a ConsolidationSetting, got {type(setting).__name__}")
-    model, d0, test, res = _loop_result(out, cfg, method, seed)
-    d1 = res["pushes"] if "active" not in cfg.methods or method == "active" else _loop_result(out, cfg, "active", seed)[3]["pushes"]
+    cfg, model, test, res = _load_loop(out, method, seed)
+    d0 = load_dataset(out / f"seed_{seed}" / "d0")
+    d1 = res["pushes"] if "active" not in cfg.methods or method == "active" else _load_loop(out, "active", seed, cfg)[3]["pushes"]
     learner = RegionLearner(model, PushCommandSpace(), cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
                             prior=d0, seed=1000 * seed + ALL_METHODS.index(method), interest=interest_factory(method))
     learner.load_state_dict(res["learner"])
@@ -192,33 +178,15 @@ def tune_consolidation(
         :func:`~curio.experiments.paired` with no consolidation as the rival (a positive
         ``mean_difference``: the setting is better).
     """
-    from tqdm.auto import tqdm
-
     out = Path(out)
     cfg = load_config(out)
-    methods = list(cfg.methods) if methods is None else list(methods)
-    bad = [m for m in methods if m not in cfg.methods]
-    if bad or not methods:
-        raise ValueError(f"methods must be some of the run's methods {list(cfg.methods)}, got {methods!r}")
+    methods = _check_run_methods(cfg, list(cfg.methods) if methods is None else list(methods))
     if not settings or not all(isinstance(s, ConsolidationSetting) for s in settings):
         raise ValueError("settings must be a non-empty list of ConsolidationSetting")
     all_settings = [ConsolidationSetting(0), *[s for s in dict.fromkeys(settings) if s.epochs > 0]]
     jobs = [(str(out), m, s, st) for m in methods for s in cfg.seed_list for st in all_settings]
-    for m in methods:  # fail before any work on an unfinished loop
-        for s in cfg.seed_list:
-            if not (out / f"seed_{s}" / m / "result.pt").is_file():
-                raise FileNotFoundError(f"{str(out / f'seed_{s}' / m)!r} holds no finished loop: finish the run first")
-    runner = engine or make_engine("local", workers=workers)
-    rows: list[dict[str, Any]] = [{}] * len(jobs)
-    bar = tqdm(total=len(jobs), desc="consolidations", unit="loop", disable=not progress)
-    try:
-        for i, row in runner.map_unordered(_job, jobs):
-            rows[i] = row
-            bar.update(1)
-    finally:
-        bar.close()
-        if engine is None:
-            runner.close()
+    _require_finished(out, cfg, methods)  # before any work
+    rows = _map_jobs(_job, jobs, engine=engine, workers=workers, progress=progress, desc="consolidations")
     summary: dict[str, Any] = {}
     for m in methods:
         per = {st.name: [r for r in rows if r["method"] == m and r["setting"] == st.name] for st in all_settings}

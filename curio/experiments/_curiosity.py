@@ -471,7 +471,14 @@ def load_loop_result(out: str | os.PathLike, method: str, seed: int) -> dict[str
         ...
         FileNotFoundError: no experiment to resume at out='no/such/run' (config.json missing)
     """
-    cfg = load_config(out)
+    return _load_loop(out, method, seed)[3]
+
+
+def _load_loop(out: str | os.PathLike, method: str, seed: int, cfg: CuriosityConfig | None = None
+               ) -> tuple[CuriosityConfig, LSTMWorldModel, TensorDictBase, dict[str, Any]]:
+    """(the run's config, the seed's offline model, the held-out set, the finished loop) of one loop of a run,
+    each read once and the loop checked to be that run's (:func:`load_loop_result`'s errors)."""
+    cfg = load_config(out) if cfg is None else cfg
     if method not in cfg.methods:
         raise ValueError(f"method must be one of the run's methods {list(cfg.methods)}, got {method!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed not in cfg.seed_list:
@@ -479,12 +486,45 @@ def load_loop_result(out: str | os.PathLike, method: str, seed: int) -> dict[str
     folder = Path(out) / f"seed_{seed}"
     path = folder / method / "result.pt"
     if not path.is_file():
-        raise FileNotFoundError(f"the {method} loop of seed {seed} has not finished in out={str(out)!r} ({path} missing)")
+        raise FileNotFoundError(f"the {method} loop of seed {seed} has not finished in out={str(out)!r} ({path} missing; "
+                                f"finish it with curiosity_collect.py --resume {str(out)!r})")
     model = load_checkpoint(folder / "offline.pt")
     test = load_dataset(Path(out) / "heldout")
     owner = {"run": cfg.digest(), "method": method, "seed": seed, "model": _model_digest(model),
              "test": int(test.batch_size[0])}
-    return _read_loop_file(path, _RESULT_KIND, owner, cfg)
+    return cfg, model, test, _read_loop_file(path, _RESULT_KIND, owner, cfg)
+
+
+def _check_run_methods(cfg: CuriosityConfig, methods: Sequence[str]) -> list[str]:
+    """``methods`` as a list if it is a non-empty list of the run's methods; else a ValueError naming them."""
+    if isinstance(methods, str) or not methods or any(m not in cfg.methods for m in methods):
+        raise ValueError(f"methods must be some of the run's methods {list(cfg.methods)}, got {methods!r}")
+    return list(methods)
+
+
+def _require_finished(out: Path, cfg: CuriosityConfig, methods: Sequence[str]) -> None:
+    """Raise FileNotFoundError before any work if a loop of ``methods`` on the run's seeds has not finished."""
+    for m in methods:
+        for s in cfg.seed_list:
+            if not (out / f"seed_{s}" / m / "result.pt").is_file():
+                raise FileNotFoundError(f"{str(out / f'seed_{s}' / m)!r} holds no finished loop: finish the run first")
+
+
+def _map_jobs(fn: Any, jobs: list, *, engine: Engine | None, workers: int | None, progress: bool, desc: str) -> list:
+    """``fn`` of every job on ``engine`` (default: a local pool of ``workers`` processes, closed after), results in
+    the jobs' order, with a progress bar."""
+    runner = engine or make_engine("local", workers=workers)
+    results: list[Any] = [None] * len(jobs)
+    bar = tqdm(total=len(jobs), desc=desc, unit="loop", disable=not progress)
+    try:
+        for i, result in runner.map_unordered(fn, jobs):
+            results[i] = result
+            bar.update(1)
+    finally:
+        bar.close()
+        if engine is None:
+            runner.close()
+    return results
 
 
 # ---------------------------------------------------------------------------- data and offline machine

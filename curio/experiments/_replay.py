@@ -19,13 +19,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from curio._engine import Engine, make_engine
+from curio._engine import Engine
 from curio._threads import torch_threads
 from curio.envs import SECTORS, PushCommandSpace, load_dataset
-from curio.experiments._curiosity import ALL_METHODS, interest_factory, load_config, load_loop_result, push_positions
+from curio.experiments._curiosity import (ALL_METHODS, _check_run_methods, _load_loop, _map_jobs, _require_finished,
+                                          interest_factory, load_config, push_positions)
 from curio.experiments._stats import paired
 from curio.intrinsic import RegionLearner
-from curio.world_models import load_checkpoint, make_train_config
+from curio.world_models import make_train_config
 
 __all__ = ["ORDERS", "replay_loop", "replay_pushes"]
 
@@ -44,15 +45,9 @@ def _check_sectors(sectors: tuple[str, ...] | None) -> tuple[str, ...] | None:
     return tuple(dict.fromkeys(sectors))
 
 
-def _check(out: Path, method: str, seed: int, order: str) -> Any:
-    cfg = load_config(out)
-    if method not in cfg.methods:
-        raise ValueError(f"method must be one of the run's methods {list(cfg.methods)}, got {method!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed not in cfg.seed_list:
-        raise ValueError(f"seed must be one of the run's seeds {cfg.seed_list}, got {seed!r}")
-    if order not in ORDERS:
-        raise ValueError(f"order must be one of {list(ORDERS)}, got {order!r}")
-    return cfg
+def _check_kappa(kappa: int | None) -> None:
+    if kappa is not None and (isinstance(kappa, bool) or not isinstance(kappa, int) or kappa < 2):
+        raise ValueError(f"kappa must be None (the run's) or an int >= 2, got {kappa!r}")
 
 
 @torch_threads(1)
@@ -87,11 +82,11 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
         FileNotFoundError: no run at ``out``, or the loop has not finished.
     """
     out = Path(out)
-    cfg = _check(out, method, seed, order)
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {list(ORDERS)}, got {order!r}")
     sectors = _check_sectors(sectors)
-    if kappa is not None and (isinstance(kappa, bool) or not isinstance(kappa, int) or kappa < 2):
-        raise ValueError(f"kappa must be None (the run's) or an int >= 2, got {kappa!r}")
-    result = load_loop_result(out, method, seed)
+    _check_kappa(kappa)
+    cfg, model, test, result = _load_loop(out, method, seed)  # the offline model and held-out set, read once
     pushes = result["pushes"]
     k = ALL_METHODS.index(method)
     index = np.arange(int(pushes.batch_size[0]))
@@ -100,9 +95,8 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
         index = np.array([i for i, p in enumerate(push_positions(pushes)) if scenario.sector(p) in sectors], dtype=int)
     if order == "shuffled":
         index = index[np.random.RandomState(51_000 + 1000 * seed + k).permutation(len(index))]
-    model = load_checkpoint(out / f"seed_{seed}" / "offline.pt").to(cfg.device)
+    model = model.to(cfg.device)
     d0 = load_dataset(out / f"seed_{seed}" / "d0")
-    test = load_dataset(out / "heldout")
     options = cfg.learner_options(_LEARNER)
     if kappa is not None:
         options = dataclasses.replace(options, kappa=kappa)
@@ -157,43 +151,24 @@ def replay_pushes(
         ValueError: on methods or orders that are not the run's / :data:`ORDERS`.
         FileNotFoundError: a loop has not finished.
     """
-    from tqdm.auto import tqdm
-
     out = Path(out)
     cfg = load_config(out)
     if methods is None:
         methods = [m for m in ("active", _LEARNER) if m in cfg.methods]
-    methods = list(dict.fromkeys(methods))
-    bad = [m for m in methods if m not in cfg.methods]
-    if bad or not methods:
-        raise ValueError(f"methods must be some of the run's methods {list(cfg.methods)}, got {methods!r}")
+    methods = _check_run_methods(cfg, list(dict.fromkeys(methods)))
     if isinstance(orders, str) or not orders or any(o not in ORDERS for o in orders):
         raise ValueError(f"orders must be a non-empty subset of {list(ORDERS)}, got {orders!r}")
     orders = tuple(dict.fromkeys(orders))
     sectors = _check_sectors(sectors)
-    for m in methods:  # fail before any work on an unfinished loop
-        for s in cfg.seed_list:
-            if not (out / f"seed_{s}" / m / "result.pt").is_file():
-                raise FileNotFoundError(f"{str(out / f'seed_{s}' / m)!r} holds no finished loop: finish the run first")
+    _check_kappa(kappa)
+    _require_finished(out, cfg, methods)  # before any work
     scenario = cfg.scenario_spec()
     test_sectors = np.array([scenario.sector(p) for p in push_positions(load_dataset(out / "heldout"))])
     parts = {"all": np.ones(len(test_sectors), bool)}
     if not scenario.is_paper:
         parts.update({s: test_sectors == s for s in SECTORS if (test_sectors == s).any()})
-    if kappa is not None and (isinstance(kappa, bool) or not isinstance(kappa, int) or kappa < 2):
-        raise ValueError(f"kappa must be None (the run's) or an int >= 2, got {kappa!r}")
     jobs = [(str(out), m, s, o, sectors, kappa) for m in methods for o in orders for s in cfg.seed_list]
-    runner = engine or make_engine("local", workers=workers)
-    raw: list[dict[str, Any]] = [{}] * len(jobs)
-    bar = tqdm(total=len(jobs), desc="replays", unit="loop", disable=not progress)
-    try:
-        for i, row in runner.map_unordered(_job, jobs):
-            raw[i] = row
-            bar.update(1)
-    finally:
-        bar.close()
-        if engine is None:
-            runner.close()
+    raw = _map_jobs(_job, jobs, engine=engine, workers=workers, progress=progress, desc="replays")
     rows = []
     for r in raw:
         err, own = np.array(r["heldout_sse"]), np.array(r["loop_heldout_sse"])
