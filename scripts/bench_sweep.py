@@ -15,8 +15,12 @@ others) make a cheaper run.
 
 from __future__ import annotations
 
-import dataclasses
 import os
+
+if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    os.environ["MUJOCO_GL"] = "egl"  # headless: dm_control would otherwise try GLFW (set before curio.envs loads it)
+
+import dataclasses
 import shutil
 import sys
 import tempfile

@@ -32,6 +32,11 @@ Example:
 
 from __future__ import annotations
 
+import os
+
+if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    os.environ["MUJOCO_GL"] = "egl"  # headless: dm_control would otherwise try GLFW (set before curio.envs loads it)
+
 import dataclasses
 import sys
 import time

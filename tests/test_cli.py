@@ -82,3 +82,29 @@ def test_every_script_config_renders_each_field_doc_in_its_help():
             doc = entry["docs"].get(field)
             assert doc, f"{key}: field {field!r} has no documentation"
             assert "".join(doc.split()) in help_text, f"{key}: --{field.replace('_', '-')}'s help is not its doc"
+
+
+def _headless_env() -> dict[str, str]:
+    import os
+
+    return {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL")}
+
+
+def test_every_script_picks_a_headless_renderer_before_it_imports_curio():
+    """Without a display dm_control would try GLFW at import and print an X11 error: each script sets
+    ``MUJOCO_GL=egl`` (only where it is unset and there is no display) before its first curio import."""
+    import ast
+
+    for path in sorted((ROOT / "scripts").glob("*.py")):
+        body = ast.parse(path.read_text()).body
+        first_curio = next(i for i, node in enumerate(body) if isinstance(node, (ast.Import, ast.ImportFrom)) and any(
+            (getattr(node, "module", None) or alias.name).startswith("curio") for alias in node.names))
+        guard = [i for i, node in enumerate(body) if isinstance(node, ast.If) and "MUJOCO_GL" in ast.unparse(node.test)]
+        assert guard and guard[0] < first_curio, path.name
+
+
+def test_a_script_is_quiet_on_a_headless_machine():
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "replay_pushes.py"), "--help"], capture_output=True,
+                          text=True, timeout=120, cwd=ROOT, env=_headless_env())
+    assert proc.returncode == 0 and "--learner" in proc.stdout
+    assert "GLFW" not in proc.stderr and "DISPLAY" not in proc.stderr, proc.stderr[-2000:]

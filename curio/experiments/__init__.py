@@ -46,7 +46,7 @@ from curio.experiments._consolidation import ConsolidationSetting, reconsolidate
 from curio.experiments._curves import learning_curves, write_curves
 from curio.experiments._stats import paired, paired_statistics, write_statistics
 from curio.experiments._push import push_region_learner
-from curio.experiments._replay import ORDERS, replay_loop, replay_pushes
+from curio.experiments._replay import ORDERS, REPLAY_LEARNERS, replay_loop, replay_pushes
 from curio.experiments._cv import load_or_collect_pushes, make_logger, run_cv_experiment
 from curio.experiments._cv_plots import euler_to_matrix, plot_polyflap_prediction, plot_sse_vs_size, polyflap_corners
 
@@ -55,6 +55,7 @@ __all__ = [
     "D0_POSITIONS",
     "METHODS",
     "ORDERS",
+    "REPLAY_LEARNERS",
     "RESUME_FREE",
     "RUN_FORMAT",
     "ConsolidationSetting",

@@ -8,13 +8,18 @@ partition and training of every method, :class:`~curio.intrinsic.UniformInterest
 with IAC's partition), in the order the loop made them or shuffled, and
 scores its ensemble on the run's held-out pushes. :func:`replay_pushes` does
 so for every seed of some methods of a run and pairs the results by seed.
+
+The replaying learner can also be the run's one-model learner (``learner="random"``:
+every push trains the one model, which replays all pushes and all of D_0), to
+see whether what a method's pushes are worth depends on the partition into
+region models, and can take another split threshold or learning rate.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -28,12 +33,16 @@ from curio.experiments._stats import paired
 from curio.intrinsic import RegionLearner
 from curio.world_models import make_train_config
 
-__all__ = ["ORDERS", "replay_loop", "replay_pushes"]
+__all__ = ["REPLAY_LEARNERS", "ORDERS", "replay_loop", "replay_pushes"]
 
 ORDERS: tuple[str, ...] = ("recorded", "shuffled")
 """The orders of a replay: the loop's own, or a permutation seeded by (seed, method)."""
 
-_LEARNER = "random_regions"  # the learner that replays: IAC's partition, uniform interest (it chooses nothing here)
+REPLAY_LEARNERS: tuple[str, ...] = ("random_regions", "random")
+"""The learners that replay (they choose nothing): the run's ``random_regions`` learner (IAC's partition, a
+model per leaf region) or its ``random`` one (one model for the whole command space)."""
+
+_LEARNER = REPLAY_LEARNERS[0]  # the default
 
 
 def _check_sectors(sectors: tuple[str, ...] | None) -> tuple[str, ...] | None:
@@ -45,21 +54,28 @@ def _check_sectors(sectors: tuple[str, ...] | None) -> tuple[str, ...] | None:
     return tuple(dict.fromkeys(sectors))
 
 
-def _check_kappa(kappa: int | None) -> None:
+def _check_overrides(kappa: int | None, learner: str, lr: float | None) -> None:
     if kappa is not None and (isinstance(kappa, bool) or not isinstance(kappa, int) or kappa < 2):
         raise ValueError(f"kappa must be None (the run's) or an int >= 2, got {kappa!r}")
+    if learner not in REPLAY_LEARNERS:
+        raise ValueError(f"learner must be one of {list(REPLAY_LEARNERS)}, got {learner!r}")
+    if kappa is not None and learner == "random":
+        raise ValueError("kappa is the partition's split threshold: the 'random' learner (one model) has none")
+    if lr is not None and (isinstance(lr, bool) or not isinstance(lr, (int, float)) or not 0 < lr <= 1):
+        raise ValueError(f"lr must be None (the run's) or a float in (0, 1], got {lr!r}")
 
 
 @torch_threads(1)
 def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "recorded",
-                sectors: tuple[str, ...] | None = None, kappa: int | None = None) -> dict[str, Any]:
+                sectors: tuple[str, ...] | None = None, kappa: int | None = None,
+                learner: Literal["random_regions", "random"] = "random_regions", lr: float | None = None) -> dict[str, Any]:
     """A finished loop's pushes learned again by a learner that does not choose, scored on the held-out pushes.
 
-    The learner is the run's ``random_regions`` learner (IAC's partition rule,
-    the run's updates per push, batch size, learning rate and D_0 replay) with
-    its own seed, so two replays of a loop differ only by the order of the
-    pushes; its ensemble is scored before any consolidation, as the learning
-    curves are. Deterministic: the same call gives the same errors.
+    The learner is by default the run's ``random_regions`` learner (IAC's
+    partition rule, the run's updates per push, batch size, learning rate and
+    D_0 replay) with its own seed, so two replays of a loop differ only by the
+    order of the pushes; its ensemble is scored before any consolidation, as
+    the learning curves are. Deterministic: the same call gives the same errors.
 
     Args:
         out: a finished run folder of :func:`~curio.experiments.run_curiosity_experiment`.
@@ -70,6 +86,9 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
             ``("learnable",)`` to see what a method's pushes there are worth without the others.
         kappa: the replaying learner's split threshold instead of the run's (None: the run's); a larger one
             lets each region model replay more of the pushes (a leaf holds at most ``kappa``).
+        learner: ``"random_regions"`` (a model per leaf region of IAC's partition) or ``"random"`` (one model that
+            learns every push and replays all of them and all of D_0), the run's learner of that method.
+        lr: the replaying learner's learning rate instead of the run's (None: the run's).
 
     Returns:
         ``{"method", "seed", "order", "sectors", "pushes" (how many were replayed), "heldout_sse": [N_test]
@@ -77,15 +96,16 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
         point, "n_regions"}``.
 
     Raises:
-        ValueError: ``method``, ``seed``, ``order`` or ``sectors`` is not one of the run's / :data:`ORDERS` /
-            :data:`curio.envs.SECTORS`.
+        ValueError: ``method``, ``seed``, ``order``, ``sectors`` or ``learner`` is not one of the run's /
+            :data:`ORDERS` / :data:`curio.envs.SECTORS` / :data:`REPLAY_LEARNERS`; ``kappa`` or ``lr`` is out of range, or
+            ``kappa`` is given to the ``"random"`` learner.
         FileNotFoundError: no run at ``out``, or the loop has not finished.
     """
     out = Path(out)
     if order not in ORDERS:
         raise ValueError(f"order must be one of {list(ORDERS)}, got {order!r}")
     sectors = _check_sectors(sectors)
-    _check_kappa(kappa)
+    _check_overrides(kappa, learner, lr)
     cfg, model, test, result = _load_loop(out, method, seed)  # the offline model and held-out set, read once
     pushes = result["pushes"]
     k = ALL_METHODS.index(method)
@@ -97,22 +117,24 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
         index = index[np.random.RandomState(51_000 + 1000 * seed + k).permutation(len(index))]
     model = model.to(cfg.device)
     d0 = load_dataset(out / f"seed_{seed}" / "d0")
-    options = cfg.learner_options(_LEARNER)
+    options = cfg.learner_options(learner)
     if kappa is not None:
         options = dataclasses.replace(options, kappa=kappa)
-    learner = RegionLearner(model, PushCommandSpace(), options, make_train_config("default", lr=cfg.lr),
-                            prior=d0, seed=41_000 + 1000 * seed + k, interest=interest_factory(_LEARNER))
+    lr_used = cfg.lr if lr is None else float(lr)
+    replayer = RegionLearner(model, PushCommandSpace(), options, make_train_config("default", lr=lr_used),
+                             prior=d0, seed=41_000 + 1000 * seed + k, interest=interest_factory(learner))
     for i in index:
-        learner.observe(pushes[int(i)])
-    errors = learner.ensemble().sequence_errors(test).detach().to("cpu", torch.float64)
+        replayer.observe(pushes[int(i)])
+    errors = replayer.ensemble().sequence_errors(test).detach().to("cpu", torch.float64)
     return {"method": method, "seed": seed, "order": order, "sectors": None if sectors is None else list(sectors),
             "pushes": int(len(index)), "kappa": options.kappa, "heldout_sse": errors.tolist(),
-            "loop_heldout_sse": result["curve"]["heldout_sse"][-1].tolist(), "n_regions": len(learner.models)}
+            "loop_heldout_sse": result["curve"]["heldout_sse"][-1].tolist(), "n_regions": len(replayer.models),
+            "learner": learner, "lr": lr_used}
 
 
 def _job(args: tuple) -> dict[str, Any]:
-    out, method, seed, order, sectors, kappa = args
-    return replay_loop(out, method, seed, order=order, sectors=sectors, kappa=kappa)
+    out, method, seed, order, sectors, kappa, learner, lr = args
+    return replay_loop(out, method, seed, order=order, sectors=sectors, kappa=kappa, learner=learner, lr=lr)
 
 
 def replay_pushes(
@@ -122,6 +144,8 @@ def replay_pushes(
     orders: tuple[str, ...] = ORDERS,
     sectors: tuple[str, ...] | None = None,
     kappa: int | None = None,
+    learner: Literal["random_regions", "random"] = "random_regions",
+    lr: float | None = None,
     engine: Engine | None = None,
     workers: int | None = None,
     resamples: int = 10_000,
@@ -135,6 +159,8 @@ def replay_pushes(
         orders: the orders to replay in (some of :data:`ORDERS`).
         sectors: replay only the pushes from these sectors (None: all; see :func:`replay_loop`).
         kappa: the replaying learner's split threshold (None: the run's; see :func:`replay_loop`).
+        learner: the learner that replays (one of :data:`REPLAY_LEARNERS`; see :func:`replay_loop`).
+        lr: the replaying learner's learning rate (None: the run's; see :func:`replay_loop`).
         engine: where the replays run (default: the local pool of ``workers`` processes).
         workers: processes of the default pool (default: all cores).
         resamples: bootstrap resamples of the paired intervals.
@@ -148,7 +174,8 @@ def replay_pushes(
         replay, and, per order, the first method against each other.
 
     Raises:
-        ValueError: on methods or orders that are not the run's / :data:`ORDERS`.
+        ValueError: on methods, orders or a learner that are not the run's / :data:`ORDERS` / :data:`REPLAY_LEARNERS`, or
+            an out-of-range ``kappa`` or ``lr``.
         FileNotFoundError: a loop has not finished.
     """
     out = Path(out)
@@ -160,14 +187,14 @@ def replay_pushes(
         raise ValueError(f"orders must be a non-empty subset of {list(ORDERS)}, got {orders!r}")
     orders = tuple(dict.fromkeys(orders))
     sectors = _check_sectors(sectors)
-    _check_kappa(kappa)
+    _check_overrides(kappa, learner, lr)
     _require_finished(out, cfg, methods)  # before any work
     scenario = cfg.scenario_spec()
     test_sectors = np.array([scenario.sector(p) for p in push_positions(load_dataset(out / "heldout"))])
     parts = {"all": np.ones(len(test_sectors), bool)}
     if not scenario.is_paper:
         parts.update({s: test_sectors == s for s in SECTORS if (test_sectors == s).any()})
-    jobs = [(str(out), m, s, o, sectors, kappa) for m in methods for o in orders for s in cfg.seed_list]
+    jobs = [(str(out), m, s, o, sectors, kappa, learner, lr) for m in methods for o in orders for s in cfg.seed_list]
     raw = _map_jobs(_job, jobs, engine=engine, workers=workers, progress=progress, desc="replays")
     rows = []
     for r in raw:
@@ -205,6 +232,7 @@ def replay_pushes(
                                                             resamples=resamples)
         comparisons[p] = c
     return {"run": str(out), "scenario": scenario.name, "seeds": cfg.seed_list, "methods": methods, "orders": list(orders),
-            "learner": _LEARNER, "sectors": None if sectors is None else list(sectors),
-            "kappa": cfg.kappa if kappa is None else kappa, "rows": rows, "means": means, "comparisons": comparisons,
+            "learner": learner, "lr": cfg.lr if lr is None else float(lr),
+            "sectors": None if sectors is None else list(sectors),
+            "kappa": None if learner == "random" else (cfg.kappa if kappa is None else kappa), "rows": rows, "means": means, "comparisons": comparisons,
             "note": None if pair else "one seed: no paired comparisons"}

@@ -85,6 +85,18 @@ def test_the_replay_script_writes_its_json_and_csv(run, tmp_path):
     label = "active, shuffled: all pushes vs only learnable+unlearnable+trivial"
     p = again["against_all_pushes"]["all"][label]
     assert p["mean_difference"] == 0 and p["ratio"] == 1 and p["n"] == 2 and label in proc.stdout
+    # One model at another learning rate: a file of its own, set beside the same replays of every push.
+    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "replay_pushes.py"), "--run", str(run), "--orders", "shuffled",
+                           "--learner", "random", "--lr", "0.005", "--workers", "1", "--resamples", "50", "--no-progress"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    one = json.loads((run / "replay_random_lr0.005.json").read_text())
+    assert (one["learner"], one["lr"], one["kappa"]) == ("random", 0.005, None) and "one model, lr 0.005" in proc.stdout
+    assert {r["n_regions"] for r in one["rows"]} == {1}
+    assert "active, shuffled: all pushes vs learner random, lr 0.005" in one["against_all_pushes"]["all"]
+    bad = subprocess.run([sys.executable, str(REPO / "scripts" / "replay_pushes.py"), "--run", str(run), "--learner", "tree"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "--learner must be one of ['random_regions', 'random']" in bad.stderr
     bad = subprocess.run([sys.executable, str(REPO / "scripts" / "replay_pushes.py"), "--run", str(tmp_path / "none")],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "replay_pushes.py: error: no experiment" in bad.stderr
@@ -124,3 +136,23 @@ def test_a_replay_can_use_another_split_threshold(run):
             replay_loop(run, "active", 0, kappa=bad)
     with pytest.raises(ValueError, match="kappa must be None"):
         replay_pushes(run, kappa=0, progress=False)
+
+
+def test_a_replay_can_use_one_model_or_another_learning_rate(run):
+    regions = replay_loop(run, "active", 0, order="shuffled")
+    one = replay_loop(run, "active", 0, order="shuffled", learner="random")
+    assert one["learner"] == "random" and one["n_regions"] == 1 < regions["n_regions"]  # 6 pushes split kappa-3 regions
+    assert one["pushes"] == regions["pushes"] == 6 and one["heldout_sse"] != regions["heldout_sse"]
+    assert replay_loop(run, "active", 0, order="shuffled", learner="random")["heldout_sse"] == one["heldout_sse"]
+    assert regions["lr"] == 1e-2 and replay_loop(run, "active", 0, order="shuffled", lr=1e-2)["heldout_sse"] == regions["heldout_sse"]
+    slow = replay_loop(run, "active", 0, order="shuffled", lr=1e-4)
+    assert slow["lr"] == 1e-4 and slow["heldout_sse"] != regions["heldout_sse"]
+    with pytest.raises(ValueError, match="learner must be one of"):
+        replay_loop(run, "active", 0, learner="active")
+    with pytest.raises(ValueError, match="the 'random' learner \\(one model\\) has none"):
+        replay_loop(run, "active", 0, learner="random", kappa=5)
+    for bad in (0, -1e-3, 2.0, float("nan"), True, "0.01"):
+        with pytest.raises(ValueError, match="lr must be None"):
+            replay_loop(run, "active", 0, lr=bad)
+    with pytest.raises(ValueError, match="learner must be one of"):
+        replay_pushes(run, learner="one", progress=False)
