@@ -28,7 +28,11 @@ against their held-out error there at ``--at``, and how narrowly each spread a
 position's pushes over the direction theta: the share of them in the most
 visited fifth of the theta range (uniform choice: about 0.2 plus the
 sampling spread of a few pushes). This is where the pushes went *within* the
-sector, which the exponent's fit cannot see.
+sector, which the exponent's fit cannot see. And it sets how far each
+held-out push of the sector lies in theta from the nearest push at its start
+position that the machine learned from (the loop's and D_0's): the share of
+held-out pushes and their error in bins of that gap, and the method's error
+were its gaps the baseline's.
 
     python scripts/learning_vs_data.py --run runs/distractor10n
 """
@@ -175,6 +179,7 @@ def analyse(cfg: LearningVsDataConfig) -> dict:
     result["comparison"] = comparison
     result["avoidance"] = _avoidance(cfg, run)
     result["coverage"] = _coverage(cfg, run)
+    result["gaps"] = _gaps(cfg, run)
     return result
 
 
@@ -225,6 +230,73 @@ def _coverage(cfg: LearningVsDataConfig, run: Path) -> dict | None:
         row["error_ratio"] = a / b if a is not None and b else None
         table[str(q)] = row
     return {"sector": cfg.sector, "at": cfg.at, "theta_bins": THETA_BINS, "seeds": run_cfg.seed_list, "positions": table}
+
+
+GAP_EDGES_DEG = (2.0, 5.0)  # the bins of a held-out push's gap: <= 2 degrees, (2, 5], > 5 (or no push at its position)
+
+
+def _commands(pushes) -> np.ndarray:
+    """(start position, theta in degrees) of each push [N, T], from its first action."""
+    from curio.envs import action_to_command
+
+    return np.array([action_to_command(a, None) for a in pushes["action"][:, 0].numpy()], dtype=float).reshape(-1, 2)
+
+
+def _gaps(cfg: LearningVsDataConfig, run: Path) -> dict | None:
+    """How far each held-out push of ``cfg.sector`` lies, in theta, from the nearest push its machine learned from.
+
+    A held-out push's gap is the least |theta difference| to a push at its start position among the loop's
+    first ``cfg.at`` pushes and the seed's D_0 (which the region models replay); infinite where there is none.
+    Per method, pooled over seeds: the share of held-out pushes and their mean error in each bin of
+    :data:`GAP_EDGES_DEG`, and the method's mean error were its gaps distributed as the baseline's (its
+    per-bin errors weighted by the baseline's shares). None when the folder holds no loop results.
+    """
+    if not (run / "heldout").is_dir():
+        return None
+    from curio.envs import load_dataset
+    from curio.experiments import load_config, load_loop_result
+
+    run_cfg = load_config(run)
+    test = _commands(load_dataset(run / "heldout"))
+    if cfg.sector == "all":
+        mask = np.ones(len(test), bool)
+    else:
+        sector = set(run_cfg.scenario_spec().positions(cfg.sector))
+        mask = np.array([int(q) in sector for q in test[:, 0]])
+    methods = list(dict.fromkeys((cfg.method, cfg.baseline)))
+    edges = (-np.inf, *GAP_EDGES_DEG, np.inf)
+    names = [f"<= {GAP_EDGES_DEG[0]:g}"] + [f"({a:g}, {b:g}]" for a, b in zip(GAP_EDGES_DEG, GAP_EDGES_DEG[1:])] + [
+        f"> {GAP_EDGES_DEG[-1]:g}"]
+    out: dict = {"sector": cfg.sector, "at": cfg.at, "bins_deg": names, "methods": {}}
+    for m in methods:
+        gaps, errs = [], []
+        for seed in run_cfg.seed_list:
+            r = load_loop_result(run, m, seed)
+            points = r["curve"]["pushes"].tolist()
+            if cfg.at not in points:
+                raise ValueError(f"--at: {cfg.at} is not a point of the learning curves of {run} (they are {points})")
+            errors = r["curve"]["heldout_sse"][points.index(cfg.at)].double().numpy()
+            seen = np.concatenate([_commands(r["pushes"][:cfg.at]), _commands(load_dataset(run / f"seed_{seed}" / "d0"))])
+            for i in np.flatnonzero(mask):
+                here = seen[seen[:, 0] == test[i, 0], 1]
+                # commands are whole degrees decoded from float32 actions: round off the decoding's 1e-6
+                gaps.append(round(float(np.abs(here - test[i, 1]).min()), 3) if len(here) else math.inf)
+                errs.append(float(errors[i]))
+        gaps_a, errs_a = np.array(gaps), np.array(errs)
+        which = np.digitize(gaps_a, edges[1:-1], right=True)  # 0: <= 2, 1: (2, 5], 2: > 5
+        out["methods"][m] = {
+            "held_out": int(len(gaps_a)), "mean_gap_finite": float(gaps_a[np.isfinite(gaps_a)].mean()) if np.isfinite(gaps_a).any() else None,
+            "share": [float((which == b).mean()) for b in range(len(names))],
+            "error": [float(errs_a[which == b].mean()) if (which == b).any() else None for b in range(len(names))],
+            "mean_error": float(errs_a.mean()),
+        }
+    a, b = (out["methods"][m] for m in (cfg.method, cfg.baseline))
+    if all(e is not None for e in a["error"]):
+        reweighted = float(sum(s * e for s, e in zip(b["share"], a["error"])))
+        out["method_error_with_the_baseline_gaps"] = reweighted
+        out["ratio_with_the_baseline_gaps"] = reweighted / b["mean_error"]
+    out["ratio"] = a["mean_error"] / b["mean_error"]
+    return out
 
 
 def _avoidance(cfg: LearningVsDataConfig, run: Path) -> dict:
@@ -309,6 +381,17 @@ def main(argv: list[str] | None = None) -> None:
                           + (f"{r['top_fifth']:>10.3f}" if r["top_fifth"] is not None else f"{'-':>10}"))
             ratio = row["error_ratio"]
             print(f"{q:>8}{row['test_pushes']:>9}{cells}{'' if ratio is None else f'{ratio:.3f}':>13}")
+    gaps = result["gaps"]
+    if gaps is not None:
+        print(f"gaps in theta at {cfg.at} pushes: each held-out {cfg.sector} push's least |theta difference| to a push at its "
+              "start position that the machine learned from (the loop's and D_0's), pooled over seeds:")
+        print(f"{'method':<18}" + "".join(f"{'share ' + n:>16}{'error':>10}" for n in gaps["bins_deg"]) + f"{'all':>10}")
+        for name, g in gaps["methods"].items():
+            cells = "".join(f"{s:>16.3f}" + (f"{e:>10.5f}" if e is not None else f"{'-':>10}") for s, e in zip(g["share"], g["error"]))
+            print(f"{name:<18}{cells}{g['mean_error']:>10.5f}")
+        if "ratio_with_the_baseline_gaps" in gaps:
+            print(f"  {cfg.method} / {cfg.baseline}: {gaps['ratio']:.3f}; with {cfg.baseline}'s gaps (its per-bin errors "
+                  f"weighted by {cfg.baseline}'s shares): {gaps['ratio_with_the_baseline_gaps']:.3f}")
     atomic_write_json(cfg.out or Path(cfg.run) / "learning_vs_data.json", result)
 
 

@@ -3,7 +3,9 @@
 Each loop's pushes are given to a fresh learner that chooses nothing (the
 run's random-with-the-partition learner: IAC's partition rule and the run's
 training), in the order the loop made them and shuffled, and its ensemble is
-scored on the run's held-out pushes (each part of a scenario's held-out set).
+scored on the run's held-out pushes (each part of a scenario's held-out set);
+it also says what the model of each held-out push learned from (its leaf's
+pushes, the D_0 pushes it replays, and its lineage's pushes).
 If a method's pushes, learned by the same learner in the same shuffled order,
 give a higher held-out error than another method's, its deficit lies in which
 pushes it chose, not in when it made them. Prints the means and the paired
@@ -33,7 +35,7 @@ from pathlib import Path
 
 from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json, atomic_write_text
-from curio.experiments import load_config, paired, replay_pushes
+from curio.experiments import format_paired, load_config, paired, replay_pushes
 
 
 @dataclasses.dataclass
@@ -66,12 +68,6 @@ class ReplayConfig:
     workers: int | None = None
     resamples: int = 10_000
     progress: bool = True
-
-
-def _fmt(p: dict) -> str:
-    star = " *" if p["ci_excludes_zero"] else ""
-    return (f"{p['reference_mean']:.5f} vs {p['rival_mean']:.5f} (ratio {p['ratio']:.3f}); diff {p['mean_difference']:+.5f} "
-            f"[{p['ci_low']:+.5f}, {p['ci_high']:+.5f}]{star}; wins {p['reference_wins']}/{p['n']}")
 
 
 def _settings(result: dict, run_kappa: int | None, run_lr: float) -> tuple:
@@ -153,10 +149,17 @@ def main(argv: list[str] | None = None) -> dict:
           "held-out Avg SSE before consolidation")
     for part, means in result["means"].items():
         print(f"{part}: " + ", ".join(f"{k} {v:.5f}" for k, v in means.items()))
+    print("\nwhat the model of a held-out push learned from (means over seeds): the leaves that predict the part's "
+          "held-out pushes; per held-out push, the replayed pushes in its leaf, the D_0 pushes it replays, and the "
+          "replayed pushes that trained its model or the models it was copied from")
+    for part, cover in result["coverage"].items():
+        for k, c in cover.items():
+            print(f"  {part:<12} {k:<26} leaves {c['leaves']:5.1f}  leaf pushes {c['region_pushes']:5.1f}  "
+                  f"D_0 pushes {c['region_prior']:6.1f}  lineage pushes {c['lineage_pushes']:6.1f}")
     print("\npaired by seed (first vs second; diff = second - first, positive: the first is lower; *: the CI excludes 0)")
     for part, comparisons in result["comparisons"].items():
         for name, p in comparisons.items():
-            print(f"  {part:<12} {name:<42} {_fmt(p)}")
+            print(f"  {part:<12} {name:<42} {format_paired(p)}")
     out = Path(cfg.run)
     run = load_config(out)
     if _variant(result, run.kappa, run.lr):
@@ -165,7 +168,7 @@ def main(argv: list[str] | None = None) -> dict:
         result["against_all_pushes"] = _against_all_pushes(result, reference, cfg.resamples, run.kappa, run.lr)
         for part, comparisons in (result["against_all_pushes"] or {}).items():
             for name, p in comparisons.items():
-                print(f"  {part:<12} {name:<42} {_fmt(p)}")
+                print(f"  {part:<12} {name:<42} {format_paired(p)}")
         if result["against_all_pushes"] is None:
             print(f"  (no replay of all pushes by the same learner with the same seeds in {reference} to set these beside)")
     name = _stem(result["sectors"], cfg.learner, cfg.kappa, cfg.lr)

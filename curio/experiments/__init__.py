@@ -44,7 +44,7 @@ from curio.experiments._curiosity_plots import (
 )
 from curio.experiments._consolidation import ConsolidationSetting, reconsolidate, tune_consolidation
 from curio.experiments._curves import learning_curves, write_curves
-from curio.experiments._stats import paired, paired_statistics, write_statistics
+from curio.experiments._stats import format_paired, paired, paired_statistics, write_statistics
 from curio.experiments._push import push_region_learner
 from curio.experiments._replay import ORDERS, REPLAY_LEARNERS, replay_loop, replay_pushes
 from curio.experiments._cv import load_or_collect_pushes, make_logger, run_cv_experiment
@@ -61,6 +61,7 @@ __all__ = [
     "ConsolidationSetting",
     "CuriosityConfig",
     "euler_to_matrix",
+    "format_paired",
     "format_table",
     "interest_factory",
     "learning_curves",

@@ -13,6 +13,9 @@ method (:data:`ALL_METHODS`, each an interest model of
 - ``error_max``: error maximisation (:class:`~curio.intrinsic.ErrorMaxInterest`);
 - ``active_own``: IAC whose new regions keep their own samples' errors
   (``IAC(histories="own")``) instead of copies of the parent's;
+- ``active_spread``: IAC whose greedy choice, in the region of the highest
+  progress, is the candidate farthest from that region's pushes
+  (``IAC(pick="spread")``) instead of a random one;
 
 in the scenario ``cfg.scenario`` (the paper's, or ``"distractor"`` with
 unlearnable and trivial sectors, :class:`curio.envs.Scenario`). Every
@@ -107,7 +110,7 @@ _CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_l
 # The default methods (the paper's Table 1 and its baselines) and every method a run may hold; a
 # method's index in ALL_METHODS seeds its learner (the first three keep the seeds they always had).
 METHODS: tuple[str, ...] = ("active", "random", "random_regions")
-ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max", "active_own")
+ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max", "active_own", "active_spread")
 # D_0's start positions: the front ones and the back-up ones, so that the
 # offline machine sees both slides and flips; the back-down and back-centre
 # positions (10-15: slides away from the arm and tips) are new in D_1.
@@ -147,8 +150,9 @@ class CuriosityConfig:
             (R-IAC-style), ``error_max`` (error maximisation), ``random_regions`` (uniform
             random commands with IAC's partition), ``random`` (uniform, one model) and
             ``active_own`` (IAC whose new regions start from their own samples' errors,
-            ``IAC(histories="own")``, instead of copies of the parent's); all on the same
-            seeds, D_0s and held-out set.
+            ``IAC(histories="own")``, instead of copies of the parent's) and ``active_spread``
+            (IAC whose greedy choice is the candidate of the chosen region farthest from its
+            pushes, ``IAC(pick="spread")``); all on the same seeds, D_0s and held-out set.
         curve_every: every this many pushes (and at the last one) each loop scores its
             machine on the held-out pushes: the learning curves.
         budgets: the push counts at which the paired statistics compare the methods (those
@@ -383,7 +387,7 @@ class CuriosityConfig:
 
     def learner_options(self, method: str) -> LearnerOptions:
         """The learner of a loop: an interest-driven one, or a random baseline."""
-        greedy = method in ("active", "riac", "error_max", "active_own")
+        greedy = method in ("active", "riac", "error_max", "active_own", "active_spread")
         return LearnerOptions(
             kappa=self.kappa, epsilon=self.epsilon if greedy else 1.0, n_candidates=self.n_candidates,
             split=method != "random", updates_per_push=self.updates_per_push, batch_size=self.batch_size,
@@ -408,6 +412,7 @@ def interest_factory(method: str) -> Any:
         raise ValueError(f"method must be one of {list(ALL_METHODS)}, got {method!r}")
     return {"active": None, "riac": RIAC, "error_max": ErrorMaxInterest,
             "active_own": functools.partial(IAC, histories="own"),
+            "active_spread": functools.partial(IAC, pick="spread"),
             "random_regions": functools.partial(UniformInterest, partition=True),
             "random": functools.partial(UniformInterest, partition=False)}[method]
 

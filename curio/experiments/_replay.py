@@ -18,6 +18,7 @@ region models, and can take another split threshold or learning rate.
 from __future__ import annotations
 
 import dataclasses
+from collections import Counter
 from pathlib import Path
 from typing import Any, Literal
 
@@ -93,7 +94,11 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
     Returns:
         ``{"method", "seed", "order", "sectors", "pushes" (how many were replayed), "heldout_sse": [N_test]
         floats (in the order of out/heldout), "loop_heldout_sse": the loop's own errors at its last curve
-        point, "n_regions"}``.
+        point, "n_regions", "learner", "lr", "kappa"}`` and, for each held-out push, what the model that
+        predicts it learned from: ``"heldout_region"`` (its leaf), ``"heldout_region_pushes"`` (the replayed
+        pushes in that leaf), ``"heldout_region_prior"`` (the D_0 pushes in it that the leaf replays) and
+        ``"heldout_lineage_pushes"`` (the replayed pushes that trained the leaf's model or the models it was
+        copied from: each was followed by the run's updates per push).
 
     Raises:
         ValueError: ``method``, ``seed``, ``order``, ``sectors`` or ``learner`` is not one of the run's /
@@ -125,11 +130,38 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
                              prior=d0, seed=41_000 + 1000 * seed + k, interest=interest_factory(learner))
     for i in index:
         replayer.observe(pushes[int(i)])
-    errors = replayer.ensemble().sequence_errors(test).detach().to("cpu", torch.float64)
-    return {"method": method, "seed": seed, "order": order, "sectors": None if sectors is None else list(sectors),
+    ensemble = replayer.ensemble()
+    errors = ensemble.sequence_errors(test).detach().to("cpu", torch.float64)
+    return {**_coverage(replayer, ensemble.regions_of(test).tolist()), "method": method, "seed": seed, "order": order, "sectors": None if sectors is None else list(sectors),
             "pushes": int(len(index)), "kappa": options.kappa, "heldout_sse": errors.tolist(),
             "loop_heldout_sse": result["curve"]["heldout_sse"][-1].tolist(), "n_regions": len(replayer.models),
             "learner": learner, "lr": lr_used}
+
+
+_COVERAGE = ("region", "region_pushes", "region_prior", "lineage_pushes")  # replay_loop's "heldout_<k>" lists
+
+
+def _coverage(learner: RegionLearner, leaves: list[int]) -> dict[str, list[int]]:
+    """What the model of each held-out push's leaf learned from (see :func:`replay_loop`)."""
+    trained = Counter(int(r["region"]) for r in learner.history)  # the leaf that held each push after it came
+
+    def lineage(leaf: int) -> int:
+        total, node = 0, leaf
+        while node is not None:
+            total += trained[node]
+            node = learner.iac.node(node).parent
+        return total
+
+    def held(leaf: int) -> tuple[int, int]:
+        everything = learner.region_pushes(leaf)  # its buffer, then the prior pushes it replays
+        own = len(learner.buffers[leaf])
+        return own, (0 if everything is None else int(everything.batch_size[0])) - own
+
+    sizes = {leaf: (*held(leaf), lineage(leaf)) for leaf in set(leaves)}
+    return {"heldout_region": [int(r) for r in leaves],
+            "heldout_region_pushes": [sizes[r][0] for r in leaves],
+            "heldout_region_prior": [sizes[r][1] for r in leaves],
+            "heldout_lineage_pushes": [sizes[r][2] for r in leaves]}
 
 
 def _job(args: tuple) -> dict[str, Any]:
@@ -168,7 +200,10 @@ def replay_pushes(
 
     Returns:
         ``{"run", "scenario", "seeds", "rows": [per replay: method, seed, order, the held-out error of each part
-        and the loop's own], "means": {part: {"method/order": mean}}, "comparisons": {part: {name: paired}}}``.
+        and the loop's own, and per part the leaves that predict its held-out pushes and, averaged over those
+        pushes, their leaf's replayed pushes, D_0 pushes and lineage's pushes (see :func:`replay_loop`)],
+        "means": {part: {"method/order": mean}}, "coverage": {part: {"method/order": {"leaves", "region_pushes",
+        "region_prior", "lineage_pushes"}}} (means over seeds), "comparisons": {part: {name: paired}}}``.
         The comparisons (:func:`~curio.experiments.paired`, diff = second - first, so positive: the first is
         better): each method's shuffled against its recorded order, the loop's own error against its recorded
         replay, and, per order, the first method against each other.
@@ -199,21 +234,27 @@ def replay_pushes(
     rows = []
     for r in raw:
         err, own = np.array(r["heldout_sse"]), np.array(r["loop_heldout_sse"])
+        cover = {k: np.array(r[f"heldout_{k}"]) for k in _COVERAGE}
         rows.append({"method": r["method"], "seed": r["seed"], "order": r["order"], "pushes": r["pushes"],
                      "n_regions": r["n_regions"],
                      **{f"heldout_{p}": float(err[mask].mean()) for p, mask in parts.items()},
-                     **{f"loop_heldout_{p}": float(own[mask].mean()) for p, mask in parts.items()}})
+                     **{f"loop_heldout_{p}": float(own[mask].mean()) for p, mask in parts.items()},
+                     **{f"leaves_{p}": int(len(set(cover["region"][mask].tolist()))) for p, mask in parts.items()},
+                     **{f"{k}_{p}": float(cover[k][mask].mean()) for k in _COVERAGE[1:] for p, mask in parts.items()}})
 
     def values(method: str, order: str, key: str) -> list[float]:
         by_seed = {r["seed"]: r[key] for r in rows if r["method"] == method and r["order"] == order}
         return [by_seed[s] for s in cfg.seed_list]
 
     means: dict[str, dict[str, float]] = {}
+    coverage: dict[str, dict[str, dict[str, float]]] = {}
     comparisons: dict[str, dict[str, Any]] = {}
     pair = len(cfg.seed_list) >= 2
     for p in parts:
         key = f"heldout_{p}"
         means[p] = {f"{m}/{o}": float(np.mean(values(m, o, key))) for m in methods for o in orders}
+        coverage[p] = {f"{m}/{o}": {k: float(np.mean(values(m, o, f"{k}_{p}"))) for k in ("leaves", *_COVERAGE[1:])}
+                       for m in methods for o in orders}
         for m in methods:
             means[p][f"{m}/loop"] = float(np.mean(values(m, orders[0], f"loop_{key}")))
         if not pair:
@@ -234,5 +275,6 @@ def replay_pushes(
     return {"run": str(out), "scenario": scenario.name, "seeds": cfg.seed_list, "methods": methods, "orders": list(orders),
             "learner": learner, "lr": cfg.lr if lr is None else float(lr),
             "sectors": None if sectors is None else list(sectors),
-            "kappa": None if learner == "random" else (cfg.kappa if kappa is None else kappa), "rows": rows, "means": means, "comparisons": comparisons,
+            "kappa": None if learner == "random" else (cfg.kappa if kappa is None else kappa), "rows": rows, "means": means,
+            "coverage": coverage, "comparisons": comparisons,
             "note": None if pair else "one seed: no paired comparisons"}

@@ -26,7 +26,7 @@ from torchrl.collectors import paired_comparison
 
 from curio._io import atomic_write_text, json_safe
 
-__all__ = ["paired", "ratio_interval", "paired_statistics", "write_statistics", "format_statistics"]
+__all__ = ["paired", "format_paired", "ratio_interval", "paired_statistics", "write_statistics", "format_statistics"]
 
 _STATS_SEED = 31_337
 
@@ -239,9 +239,17 @@ def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping
     return t
 
 
-def _fmt(p: Mapping[str, Any]) -> str:
+def format_paired(p: Mapping[str, Any]) -> str:
+    """One :func:`paired` comparison on a line: the two means, their ratio, the difference with its 95% CI
+    (``*``: it excludes 0) and the reference's wins.
+
+    Examples:
+        >>> print(format_paired(paired([1.0, 2.0, 3.0, 4.0], [2.0, 3.0, 4.0, 5.5], resamples=500)))
+        2.50000 vs 3.62500 (ratio 0.690); diff +1.12500 [+1.00000, +1.37500] *; wins 4/4
+    """
     return (f"{p['reference_mean']:.5f} vs {p['rival_mean']:.5f} (ratio {p['ratio']:.3f}); diff {p['mean_difference']:+.5f} "
             f"[{p['ci_low']:+.5f}, {p['ci_high']:+.5f}]{' *' if p['ci_excludes_zero'] else ''}; wins {p['reference_wins']}/{p['n']}")
+
 
 
 def format_statistics(stats: Mapping[str, Any]) -> str:
@@ -254,11 +262,11 @@ def format_statistics(stats: Mapping[str, Any]) -> str:
     for b, by_sector in stats["heldout"].items():
         for s, by_rival in by_sector.items():
             for r, p in by_rival.items():
-                lines.append(f"| {b} | {s} | {r} | {_fmt(p)} |")
+                lines.append(f"| {b} | {s} | {r} | {format_paired(p)} |")
     if stats.get("final"):
         for s, by_rival in stats["final"].items():
             for r, p in by_rival.items():
-                lines.append(f"| last, consolidated | {s} | {r} | {_fmt(p)} |")
+                lines.append(f"| last, consolidated | {s} | {r} | {format_paired(p)} |")
     if stats.get("shares") and stats["scenario"] != "paper":
         lines += ["", "Share of the pushes so far in each sector of the command space (reference vs rival; diff "
                   "and wins: lower share is better, but higher for the learnable sector).", "",
@@ -266,12 +274,12 @@ def format_statistics(stats: Mapping[str, Any]) -> str:
         for b, by_sector in stats["shares"].items():
             for s, by_rival in by_sector.items():
                 for r, p in by_rival.items():
-                    lines.append(f"| {b} | {s} | {r} | {_fmt(p)} |")
+                    lines.append(f"| {b} | {s} | {r} | {format_paired(p)} |")
     if stats.get("consolidation"):
         lines += ["", "Consolidation on the held-out pushes (consolidated vs not; positive diff: it helps).", "",
                   "| machine | consolidated vs not; diff [95% CI]; wins |", "| --- | --- |"]
         for m, p in stats["consolidation"].items():
-            lines.append(f"| {m} | {_fmt(p)} |")
+            lines.append(f"| {m} | {format_paired(p)} |")
     if stats.get("targets"):
         lines += ["", "Targets:", ""]
         for name, t in stats["targets"].items():

@@ -182,6 +182,12 @@ class IACOptions:
             and learning-progress histories) or ``"own"`` (the errors of the
             samples that fall in the child, in time order, and the learning
             progress recomputed along them, as R-IAC does).
+        pick: Which of the candidates in the best region(s) a greedy choice
+            returns: ``"random"`` (the paper's and the original code's: one at
+            random) or ``"spread"`` (one of those farthest, in the box-scaled
+            command space, from the samples already in their region, so that a
+            region chosen again and again is covered evenly, not bunched where
+            chance first put its samples; beyond the paper).
 
     Examples:
         >>> IACOptions(kappa=11, tau=4, theta=7).epsilon
@@ -198,6 +204,7 @@ class IACOptions:
     epsilon: float = 0.3
     n_candidates: int = 1000
     histories: Literal["inherit", "own"] = "inherit"
+    pick: Literal["random", "spread"] = "random"
 
     def __post_init__(self) -> None:
         if not _is_int(self.kappa) or self.kappa < 2:
@@ -219,6 +226,8 @@ class IACOptions:
             raise ValueError(f"n_candidates must be an int >= 1, got {self.n_candidates!r}")
         if self.histories not in ("inherit", "own"):
             raise ValueError(f"histories must be 'inherit' or 'own', got {self.histories!r}")
+        if self.pick not in ("random", "spread"):
+            raise ValueError(f"pick must be 'random' or 'spread', got {self.pick!r}")
 
 
 @dataclass(frozen=True)
@@ -403,7 +412,8 @@ class IAC(InterestModel):
     draws ``n_candidates`` candidates and returns one, chosen uniformly at
     random, among those whose region has the highest score: the region's
     learning progress, or :data:`EMPTY_REGION_SCORE` (-1e5) for a region with
-    no sample. Before the first update every region is empty, so the greedy
+    no sample (with ``pick="spread"``: among those of them farthest from the
+    samples already in their region). Before the first update every region is empty, so the greedy
     pick is a uniformly random candidate (it still counts as greedy in
     :attr:`last_sample_random`).
 
@@ -433,6 +443,8 @@ class IAC(InterestModel):
         generator: A CPU ``torch.Generator`` to use instead of ``seed``.
         histories: ``"inherit"`` (the paper's) or ``"own"``: see
             :attr:`IACOptions.histories`.
+        pick: ``"random"`` (the paper's) or ``"spread"``: see
+            :attr:`IACOptions.pick`.
 
     Raises:
         ValueError: On a malformed box, option or sampler; the message names
@@ -467,10 +479,12 @@ class IAC(InterestModel):
         candidate_sampler: CandidateSampler | None = None,
         generator: torch.Generator | None = None,
         histories: Literal["inherit", "own"] = "inherit",
+        pick: Literal["random", "spread"] = "random",
     ) -> None:
         self._low, self._high = self._check_box(low, high)
         self._options = IACOptions(
-            kappa=kappa, tau=tau, theta=theta, epsilon=epsilon, n_candidates=n_candidates, histories=histories
+            kappa=kappa, tau=tau, theta=theta, epsilon=epsilon, n_candidates=n_candidates, histories=histories,
+            pick=pick,
         )
         if candidate_sampler is not None and not callable(candidate_sampler):
             raise ValueError(
@@ -786,21 +800,39 @@ class IAC(InterestModel):
             ValueError: If the candidate sampler returns a malformed tensor.
         """
         is_random = bool(torch.rand((), generator=self._gen).item() < self._options.epsilon)
-        if is_random:
-            command = self._draw(1)[0]
-        else:
-            cands = self._draw(self._options.n_candidates)
-            leaves = self._leaves_of(cands)
-            scores = torch.full((len(self._nodes),), EMPTY_REGION_SCORE, dtype=torch.float64)
-            for node in self._nodes:
-                if node.split is None and node.samples:
-                    scores[node.id] = node.lp[-1] if node.lp else 0.0
-            cand_scores = scores[leaves]
-            best = torch.nonzero(cand_scores == cand_scores.max()).flatten()
-            pick = torch.randint(best.numel(), (1,), generator=self._gen)
-            command = cands[best[pick]][0]
+        command = self._draw(1)[0] if is_random else self._greedy_pick(lambda node: node.lp[-1] if node.lp else 0.0)
         self._last_random = is_random
         return command
+
+    def _greedy_pick(self, score_of: Callable[[_Node], float]) -> Tensor:
+        """Among ``n_candidates`` candidates, one of those whose leaf scores highest (see :attr:`IACOptions.pick`)."""
+        cands = self._draw(self._options.n_candidates)
+        leaves = self._leaves_of(cands)
+        scores = torch.full((len(self._nodes),), EMPTY_REGION_SCORE, dtype=torch.float64)
+        for node in self._nodes:
+            if node.split is None and node.samples:
+                scores[node.id] = score_of(node)
+        cand_scores = scores[leaves]
+        best = torch.nonzero(cand_scores == cand_scores.max()).flatten()
+        if self._options.pick == "spread":
+            best = self._farthest(cands, leaves, best)
+        pick = torch.randint(best.numel(), (1,), generator=self._gen)
+        return cands[best[pick]][0]
+
+    def _farthest(self, cands: Tensor, leaves: Tensor, best: Tensor) -> Tensor:
+        """The indices among ``best`` of the candidates farthest (box-scaled) from the samples in their own leaf."""
+        span = (self._high - self._low).to(torch.float64)
+        commands = self.commands.to(torch.float64)
+        gap = torch.full((best.numel(),), math.inf, dtype=torch.float64)
+        for leaf in leaves[best].unique().tolist():
+            ids = self._nodes[leaf].samples
+            if not ids:
+                continue  # an empty leaf: every candidate in it is as far as can be
+            mine = (leaves[best] == leaf).nonzero().flatten()
+            x = (cands[best[mine]].to(torch.float64) - self._low) / span
+            y = (commands[torch.tensor(ids)] - self._low) / span
+            gap[mine] = ((x[:, None, :] - y[None, :, :]) ** 2).sum(-1).min(dim=1).values
+        return best[gap == gap.max()]
 
     # --------------------------------------------------------------- updating
 
@@ -1059,5 +1091,6 @@ class IAC(InterestModel):
         o = self._options
         return (
             f"IAC(dim={self.dim}, kappa={o.kappa}, tau={o.tau}, theta={o.theta}, epsilon={o.epsilon}, "
-            f"n_candidates={o.n_candidates}, n_samples={self.n_samples}, n_regions={len(self.regions)})"
+            f"n_candidates={o.n_candidates}{'' if o.pick == 'random' else f', pick={o.pick!r}'}, "
+            f"n_samples={self.n_samples}, n_regions={len(self.regions)})"
         )

@@ -91,20 +91,6 @@ class _Tagged(IAC):
         super().load_state_dict(state)
         self._load_extra_options(extra)
 
-    def _greedy_pick(self, score_of: Any) -> Tensor:
-        """Among ``n_candidates`` candidates, a random one of those whose leaf scores highest."""
-        cands = self._draw(self._options.n_candidates)
-        leaves = self._leaves_of(cands)
-        scores = torch.full((len(self._nodes),), EMPTY_REGION_SCORE, dtype=torch.float64)
-        for node in self._nodes:
-            if node.split is None and node.samples:
-                scores[node.id] = score_of(node)
-        cand_scores = scores[leaves]
-        best = torch.nonzero(cand_scores == cand_scores.max()).flatten()
-        pick = torch.randint(best.numel(), (1,), generator=self._gen)
-        return cands[best[pick]][0]
-
-
 class RIAC(_Tagged):
     """R-IAC-style interest: split where progress differs most, choose in proportion to progress.
 

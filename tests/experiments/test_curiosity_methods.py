@@ -51,6 +51,9 @@ def test_the_new_settings_and_their_defaults(tmp_path):
     assert issubclass(RIAC, IAC)
     own = interest_factory("active_own")
     assert own.func is IAC and own.keywords == {"histories": "own"}
+    spread = interest_factory("active_spread")
+    assert spread.func is IAC and spread.keywords == {"pick": "spread"}
+    assert tuned.learner_options("active_spread").epsilon == tuned.epsilon  # greedy, as IAC
     assert ALL_METHODS[:5] == ("active", "random", "random_regions", "riac", "error_max")  # the seeds they had
 
 

@@ -58,6 +58,9 @@ def test_replay_pushes_pairs_the_replays_by_seed(run):
     assert set(c) == {"active: recorded replay vs the loop", "active: recorded vs shuffled",
                       "random_regions: recorded replay vs the loop", "random_regions: recorded vs shuffled",
                       "recorded: active vs random_regions", "shuffled: active vs random_regions"}
+    cover = res["coverage"]["learnable"]["active/shuffled"]
+    assert set(cover) == {"leaves", "region_pushes", "region_prior", "lineage_pushes"} and cover["leaves"] >= 1
+    assert cover["lineage_pushes"] >= cover["region_pushes"] >= 0
     p = c["shuffled: active vs random_regions"]
     assert p["n"] == 2 and p["reference_mean"] == pytest.approx(means["active/shuffled"])
     with pytest.raises(ValueError, match="methods must be some of the run's methods"):
@@ -143,6 +146,17 @@ def test_a_replay_can_use_one_model_or_another_learning_rate(run):
     one = replay_loop(run, "active", 0, order="shuffled", learner="random")
     assert one["learner"] == "random" and one["n_regions"] == 1 < regions["n_regions"]  # 6 pushes split kappa-3 regions
     assert one["pushes"] == regions["pushes"] == 6 and one["heldout_sse"] != regions["heldout_sse"]
+    # What each held-out push's model learned from: one model holds every push and all of D_0.
+    from curio.envs import load_dataset
+
+    d0 = int(load_dataset(run / "seed_0" / "d0").batch_size[0])
+    assert one["heldout_region"] == [0] * 12 and one["heldout_region_pushes"] == [6] * 12
+    assert one["heldout_region_prior"] == [d0] * 12 and one["heldout_lineage_pushes"] == [6] * 12
+    leaves = dict(zip(regions["heldout_region"], zip(regions["heldout_region_pushes"], regions["heldout_region_prior"],
+                                                     regions["heldout_lineage_pushes"])))
+    assert sum(own for own, _, _ in leaves.values()) <= 6 and sum(prior for _, prior, _ in leaves.values()) <= d0
+    assert all(own <= lineage <= 6 for own, _, lineage in leaves.values())
+    assert any(own < lineage for own, _, lineage in leaves.values())  # a split leaf's model was trained before it
     assert replay_loop(run, "active", 0, order="shuffled", learner="random")["heldout_sse"] == one["heldout_sse"]
     assert regions["lr"] == 1e-2 and replay_loop(run, "active", 0, order="shuffled", lr=1e-2)["heldout_sse"] == regions["heldout_sse"]
     slow = replay_loop(run, "active", 0, order="shuffled", lr=1e-4)

@@ -499,3 +499,55 @@ def test_state_dict_is_a_copy() -> None:
     n_errors = len(state["errors"])
     _run(iac, 10)
     assert len(state["errors"]) == n_errors == 10
+
+
+# ------------------------------------------------------------- pick="spread"
+
+
+def test_spread_pick_fills_the_gaps_of_its_region() -> None:
+    """``pick="spread"``: a greedy choice returns the candidate farthest from its region's samples, so one
+    region chosen again and again is covered evenly; ``"random"`` (the paper's) bunches where chance falls."""
+    lo, hi = torch.zeros(1, dtype=torch.float64), torch.ones(1, dtype=torch.float64)
+
+    def fill(pick: str, seed: int) -> list[float]:
+        iac = IAC(lo, hi, kappa=100, tau=1, theta=1, epsilon=0.0, n_candidates=2000, seed=seed, pick=pick)
+        for x in (0.1, 0.2):
+            iac.update(torch.tensor([x], dtype=torch.float64), torch.zeros(2, 1), 1.0)
+        picks = []
+        for _ in range(8):
+            c = iac.sample()
+            iac.update(c, torch.zeros(2, 1), 1.0)
+            picks.append(float(c))
+        return picks
+
+    spread = fill("spread", 0)
+    assert spread[0] > 0.99  # the farthest candidate from 0.1 and 0.2 lies at the box's far end
+    assert 0.55 < spread[1] < 0.65  # then the middle of the widest gap, (0.2, 1.0)
+    widest = {}
+    for pick in ("spread", "random"):
+        gaps = []
+        for seed in range(5):
+            xs = sorted([0.0, 0.1, 0.2, *fill(pick, seed), 1.0])
+            gaps.append(max(b - a for a, b in zip(xs, xs[1:])))
+        widest[pick] = gaps
+    # Farthest-point picks halve the widest gap each round: after 8, none is wider than 0.2 (a tie at 0.1 from
+    # the samples may go to the box's edge); 8 random picks leave gaps of 0.19-0.33 on these seeds.
+    assert max(widest["spread"]) < 0.201 and sum(widest["random"]) / 5 > 0.25
+
+
+def test_spread_pick_keeps_the_choice_of_region_and_its_state() -> None:
+    lo, hi = _box(2)
+    a = IAC(lo, hi, kappa=4, tau=1, theta=2, n_candidates=64, seed=3)
+    b = IAC(lo, hi, kappa=4, tau=1, theta=2, n_candidates=64, seed=3, pick="spread")
+    ra, rb = _run(a, 40), _run(b, 40)
+    assert ra != rb and [x for _, _, x in ra] == [x for _, _, x in rb]  # the same epsilon draws, other commands
+    assert b.options.pick == "spread" and "pick='spread'" in repr(b) and "pick" not in repr(a)
+    clone = IAC(lo, hi, kappa=4, tau=1, theta=2, seed=0)
+    clone.load_state_dict(b.state_dict())
+    assert clone.options.pick == "spread" and _run(clone, 20) == _run(b, 20)
+    old = a.state_dict()
+    del old["options"]["pick"]  # a state written before the option: the paper's pick
+    clone.load_state_dict(old)
+    assert clone.options.pick == "random"
+    for bad in ("farthest", None, 1):
+        _raises("pick", IAC, lo, hi, kappa=4, tau=1, theta=1, pick=bad)

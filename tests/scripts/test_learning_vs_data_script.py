@@ -150,3 +150,28 @@ def test_coverage_by_start_position_on_a_real_run(tmp_path, script_main):
                     (method, "learnable", "8", "cumulative")]
         assert sum(cov["positions"][str(q)][method]["pushes"] for q in learnable) == pytest.approx(8 * float(rows[0]["mean"]))
     assert sum(cov["positions"][str(q)]["active"]["pushes"] for q in learnable) > 0  # the check above had pushes to count
+    # The gaps: each held-out learnable push's least theta distance to a push at its position that the machine
+    # learned from (the loop's first 8 and D_0's), recomputed here from the pushes themselves.
+    from curio.envs import action_to_command
+
+    def commands(pushes):
+        return np.array([action_to_command(a, None) for a in pushes["action"][:, 0].numpy()], dtype=float)
+
+    gaps = json.loads((run / "learning_vs_data.json").read_text())["gaps"]
+    test = commands(load_dataset(run / "heldout"))
+    mine = np.isin(test[:, 0], learnable)
+    for method in ("active", "random_regions"):
+        found = []
+        for s in (0, 1):
+            seen = np.concatenate([commands(load_loop_result(run, method, s)["pushes"][:8]),
+                                   commands(load_dataset(run / f"seed_{s}" / "d0"))])
+            for q, th in test[mine]:
+                here = seen[seen[:, 0] == q, 1]
+                found.append(round(np.abs(here - th).min(), 3) if len(here) else math.inf)
+        found = np.array(found)
+        g = gaps["methods"][method]
+        assert g["held_out"] == len(found) == 2 * int(mine.sum())
+        assert g["share"] == pytest.approx([(found <= 2).mean(), ((found > 2) & (found <= 5)).mean(), (found > 5).mean()])
+        assert sum(g["share"]) == pytest.approx(1.0) and g["mean_error"] > 0
+    assert gaps["bins_deg"] == ["<= 2", "(2, 5]", "> 5"]
+    assert gaps["ratio"] == pytest.approx(gaps["methods"]["active"]["mean_error"] / gaps["methods"]["random_regions"]["mean_error"])
