@@ -1056,7 +1056,8 @@ def format_table(table: dict[str, Any]) -> str:
         lines.append(line(name, row, f"  (paper: {paper[name]})" if name in paper else ""))
         if "before_consolidation" in row:
             lines.append(line(f"  {name}, not consolidated", row["before_consolidation"]))
-    if "offline" in table and "active" in table:
-        ratio = table["active"]["avg_sse"] / table["offline"]["avg_sse"]
-        lines.append(f"active / offline on D0 u D1: {ratio:.3f} (paper: 0.499)")
+    if "offline" in table:
+        for name in (m for m in ("active", "active_own", "active_spread") if m in table):
+            ratio = table[name]["avg_sse"] / table["offline"]["avg_sse"]
+            lines.append(f"{name} / offline on D0 u D1: {ratio:.3f} ({'paper' if name == 'active' else 'the paper, IAC'}: 0.499)")
     return "\n".join(lines)

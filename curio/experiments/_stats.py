@@ -121,6 +121,10 @@ def ratio_interval(numerator: Sequence[float], denominator: Sequence[float], *, 
     return out
 
 
+IAC_FAMILY: tuple[str, ...] = ("active", "active_own", "active_spread")
+"""The methods that are IAC or a variant of it: the issue's targets are measured for the reference if it is one."""
+
+
 def _reference(methods: Sequence[str]) -> str:
     return "active" if "active" in methods else methods[0]
 
@@ -186,16 +190,19 @@ def _consolidation(table: Mapping[str, Any], methods: Sequence[str], n_res: int)
 
 
 def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping[str, Any] | None, cfg: Any) -> dict[str, Any]:
-    """The issue's targets, measured (None where the run lacks what one needs)."""
+    """The issue's targets, measured for the reference where it is IAC or a variant of it (:data:`IAC_FAMILY`;
+    each target names it under ``"method"``); None where the run lacks what one needs."""
     t: dict[str, Any] = {}
     ref, points = stats["reference"], list(curves["points"])
+    if ref not in IAC_FAMILY:
+        return t
     uniform = next((m for m in ("random_regions", "random") if m in curves["methods"]), None)
-    if curves["scenario"] != "paper" and ref == "active" and uniform is not None:
+    if curves["scenario"] != "paper" and uniform is not None:
         if 100 in points:
             k = points.index(100)
-            a = curves["shares"]["active"]["unlearnable"]["cumulative"]["mean"][k]
+            a = curves["shares"][ref]["unlearnable"]["cumulative"]["mean"][k]
             u = curves["shares"][uniform]["unlearnable"]["cumulative"]["mean"][k]
-            t["unlearnable_share_at_100"] = {"active": a, uniform: u, "ratio": a / u if u else math.nan,
+            t["unlearnable_share_at_100"] = {"method": ref, ref: a, uniform: u, "ratio": a / u if u else math.nan,
                                              "target": "ratio <= 0.5", "met": bool(u and a / u <= 0.5),
                                              "reading": "the share of the first 100 pushes"}
             last = points[-1]
@@ -205,12 +212,12 @@ def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping
                 def after(m: str) -> list[float]:
                     c = curves["shares"][m]["unlearnable"]["cumulative"]["per_seed"]
                     return [(last * v[-1] - 100 * v[k]) / (last - 100) for v in c]
-                ours, theirs = after("active"), after(uniform)
+                ours, theirs = after(ref), after(uniform)
                 p = paired(ours, theirs, resamples=int(cfg.bootstrap_resamples))
                 # the margin: half of uniform choice's share - IAC's, per seed (a CI above 0: met with confidence)
                 half = paired(ours, [0.5 * x for x in theirs], resamples=int(cfg.bootstrap_resamples))
                 t["unlearnable_share_after_100"] = {
-                    **p, "active": p["reference_mean"], uniform: p["rival_mean"],
+                    **p, "method": ref, ref: p["reference_mean"], uniform: p["rival_mean"],
                     "target": "ratio <= 0.5", "met": bool(p["rival_mean"] and p["ratio"] <= 0.5),
                     "margin_to_half": {f: half[f] for f in ("mean_difference", "ci_low", "ci_high", "ci_excludes_zero",
                                                             "reference_wins")},
@@ -218,23 +225,24 @@ def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping
         if 300 in points and "learnable" in curves["sectors"] and "random_regions" in curves["methods"]:
             p = stats["heldout"].get("300", {}).get("learnable", {}).get("random_regions")
             if p is not None:
-                t["learnable_error_at_300"] = {**p, "target": "ratio <= 0.85 and CI of the difference excludes 0",
+                t["learnable_error_at_300"] = {**p, "method": ref, "target": "ratio <= 0.85 and CI of the difference excludes 0",
                                                "met": bool(p["ratio"] <= 0.85 and p["ci_excludes_zero"])}
-    if curves["scenario"] == "paper" and table is not None and "active" in table and "offline" in table:
-        ratio = table["active"]["avg_sse"] / table["offline"]["avg_sse"]
-        held = table["active"]["heldout_avg_sse"]
-        before = table["active"].get("before_consolidation", {}).get("heldout_avg_sse")
-        t["paper_active_over_offline"] = {"ratio": ratio, "target": "<= 0.45", "met": bool(ratio <= 0.45)}
+    if curves["scenario"] == "paper" and table is not None and ref in table and "offline" in table:
+        ratio = table[ref]["avg_sse"] / table["offline"]["avg_sse"]
+        held = table[ref]["heldout_avg_sse"]
+        before = table[ref].get("before_consolidation", {}).get("heldout_avg_sse")
+        t["paper_active_over_offline"] = {"method": ref, "ratio": ratio, "target": "<= 0.45", "met": bool(ratio <= 0.45)}
         rows = table.get("per_seed") or []
-        if rows and all("active" in r and "offline" in r for r in rows):
+        if rows and all(ref in r and "offline" in r for r in rows):
             t["paper_active_over_offline"].update(
-                ratio_interval([r["active"]["avg_sse"] for r in rows], [r["offline"]["avg_sse"] for r in rows],
+                ratio_interval([r[ref]["avg_sse"] for r in rows], [r["offline"]["avg_sse"] for r in rows],
                                resamples=int(cfg.bootstrap_resamples), at_most=0.45))
         if before is not None:
-            t["paper_heldout_no_worse_than_unconsolidated"] = {"consolidated": held, "unconsolidated": before,
+            t["paper_heldout_no_worse_than_unconsolidated"] = {"method": ref, "consolidated": held, "unconsolidated": before,
                                                                "met": bool(held <= before)}
         elif not getattr(cfg, "consolidate_epochs", 0):
-            t["paper_heldout_no_worse_than_unconsolidated"] = {"consolidated": None, "unconsolidated": held, "met": True,
+            t["paper_heldout_no_worse_than_unconsolidated"] = {"method": ref, "consolidated": None, "unconsolidated": held,
+                                                               "met": True,
                                                                "note": "no consolidation pass (consolidate_epochs 0)"}
     return t
 
@@ -284,7 +292,7 @@ def format_statistics(stats: Mapping[str, Any]) -> str:
         lines += ["", "Targets:", ""]
         for name, t in stats["targets"].items():
             body = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in t.items()
-                             if k in ("ratio", "active", "random_regions", "random", "consolidated", "unconsolidated",
+                             if k in ("method", "ratio", *IAC_FAMILY, "random_regions", "random", "consolidated", "unconsolidated",
                                       "ci_low", "ci_high", "ci_excludes_zero", "reference_wins", "seeds_at_most",
                                       "target", "reading"))
             if "margin_to_half" in t:

@@ -335,7 +335,7 @@ def test_paired_statistics_check_the_paper_targets(tmp_path):
     assert c["mean_difference"] == pytest.approx(0.000075) and c["reference_wins"] == 3 and c["ties"] == 1
     assert "unlearnable_share_at_100" not in t and "random" not in stats["consolidation"]
     md = format_statistics(stats)
-    line = next(x for x in md.splitlines() if x.startswith("- paper_active_over_offline: MET (ratio=0.4437"))
+    line = next(x for x in md.splitlines() if x.startswith("- paper_active_over_offline: MET (method=active, ratio=0.4437"))
     assert "ci_low=0.4" in line and "seeds_at_most=2" in line
 
 
@@ -400,3 +400,25 @@ def test_a_custom_sector_run_and_its_loops_read_back(tmp_path):
     (out / "seed_0" / "active" / "result.pt").unlink()
     with pytest.raises(FileNotFoundError, match="has not finished"):
         load_loop_result(out, "active", 0)
+
+
+def test_the_targets_are_measured_for_a_variant_of_iac_without_iac(tmp_path):
+    """A run of ``active_spread`` (no ``active``) gets the issue's targets for it, named; a run whose reference is
+    no IAC variant gets none."""
+    cfg = _cfg(tmp_path, scenario="distractor", methods=("active_spread", "random_regions"), seeds=2, iterations=300,
+               curve_every=100, budgets=(100, 300))
+    results, test_sectors = _fake_results(cfg, cfg.methods, cfg.seed_list)
+    for s in cfg.seed_list:
+        results[("active_spread", s)]["history"] = [{"position": 1 if i < 10 else 2} for i in range(300)]
+        results[("random_regions", s)]["history"] = [{"position": 1 if i % 100 < 31 else 2} for i in range(300)]
+    curves = learning_curves(cfg, results, test_sectors, Scenario.distractor())
+    stats = paired_statistics(curves, cfg)
+    t = stats["targets"]
+    assert stats["reference"] == "active_spread" and t["unlearnable_share_at_100"]["method"] == "active_spread"
+    assert t["unlearnable_share_at_100"]["active_spread"] == pytest.approx(0.10) and t["unlearnable_share_at_100"]["met"]
+    assert t["learnable_error_at_300"]["method"] == "active_spread"
+    assert "method=active_spread" in format_statistics(stats)
+    other = _cfg(tmp_path, scenario="distractor", methods=("riac", "random_regions"), seeds=2, iterations=300,
+                 curve_every=100, budgets=(100, 300))
+    results, test_sectors = _fake_results(other, other.methods, other.seed_list)
+    assert paired_statistics(learning_curves(other, results, test_sectors, Scenario.distractor()), other)["targets"] == {}
