@@ -32,7 +32,7 @@ sector, which the exponent's fit cannot see. And it sets how far each
 held-out push of the sector lies in theta from the nearest push at its start
 position that the machine learned from (the loop's and D_0's): the share of
 held-out pushes and their error in bins of that gap, and the method's error
-were its gaps the baseline's.
+were its gaps the baseline's (and draws them: RUN/gaps.png).
 
     python scripts/learning_vs_data.py --run runs/distractor10n
 """
@@ -299,6 +299,31 @@ def _gaps(cfg: LearningVsDataConfig, run: Path) -> dict | None:
     return out
 
 
+def _plot_gaps(gaps: dict, path: Path) -> Path:
+    """gaps.png: per gap bin, each method's share of the held-out pushes and their mean error."""
+    from matplotlib.figure import Figure
+
+    from curio._io import atomic_write
+
+    fig = Figure(figsize=(9, 3.6), layout="constrained")
+    share_ax, error_ax = fig.subplots(1, 2)
+    names = list(gaps["methods"])
+    width = 0.8 / len(names)
+    for j, m in enumerate(names):
+        g = gaps["methods"][m]
+        x = [i + (j - (len(names) - 1) / 2) * width for i in range(len(gaps["bins_deg"]))]
+        share_ax.bar(x, g["share"], width, label=m)
+        error_ax.bar(x, [e if e is not None else 0.0 for e in g["error"]], width, label=m)
+    for ax, title in ((share_ax, "share of the held-out pushes"), (error_ax, "their mean held-out error (Avg SSE)")):
+        ax.set_xticks(range(len(gaps["bins_deg"])), [f"{b} deg" for b in gaps["bins_deg"]])
+        ax.set_title(title, fontsize=10)
+    share_ax.legend(fontsize=8)
+    fig.supxlabel("gap in theta to the nearest push learned from at the same start position (the loop's and D_0's)",
+                  fontsize=9)
+    fig.suptitle(f"{gaps['sector']} held-out pushes at {gaps['at']} pushes (pooled over seeds)", fontsize=10)
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"))
+
+
 def _avoidance(cfg: LearningVsDataConfig, run: Path) -> dict:
     """The least share of the first ``avoid_at`` pushes an IAC-family model could put in ``avoid_sector``."""
     try:
@@ -392,6 +417,8 @@ def main(argv: list[str] | None = None) -> None:
         if "ratio_with_the_baseline_gaps" in gaps:
             print(f"  {cfg.method} / {cfg.baseline}: {gaps['ratio']:.3f}; with {cfg.baseline}'s gaps (its per-bin errors "
                   f"weighted by {cfg.baseline}'s shares): {gaps['ratio_with_the_baseline_gaps']:.3f}")
+        figure = (Path(cfg.out).parent if cfg.out else Path(cfg.run)) / "gaps.png"
+        print(f"  figure: {_plot_gaps(gaps, figure)}")
     atomic_write_json(cfg.out or Path(cfg.run) / "learning_vs_data.json", result)
 
 

@@ -173,5 +173,5 @@ def test_coverage_by_start_position_on_a_real_run(tmp_path, script_main):
         assert g["held_out"] == len(found) == 2 * int(mine.sum())
         assert g["share"] == pytest.approx([(found <= 2).mean(), ((found > 2) & (found <= 5)).mean(), (found > 5).mean()])
         assert sum(g["share"]) == pytest.approx(1.0) and g["mean_error"] > 0
-    assert gaps["bins_deg"] == ["<= 2", "(2, 5]", "> 5"]
+    assert gaps["bins_deg"] == ["<= 2", "(2, 5]", "> 5"] and (run / "gaps.png").read_bytes()[:4] == b"\x89PNG"
     assert gaps["ratio"] == pytest.approx(gaps["methods"]["active"]["mean_error"] / gaps["methods"]["random_regions"]["mean_error"])
