@@ -44,7 +44,7 @@ from curio.experiments._curiosity_plots import (
 )
 from curio.experiments._consolidation import ConsolidationSetting, reconsolidate, tune_consolidation
 from curio.experiments._curves import learning_curves, write_curves
-from curio.experiments._stats import format_paired, paired, paired_statistics, write_statistics
+from curio.experiments._stats import IAC_FAMILY, format_paired, paired, paired_statistics, write_statistics
 from curio.experiments._push import push_region_learner
 from curio.experiments._replay import ORDERS, REPLAY_LEARNERS, replay_loop, replay_pushes
 from curio.experiments._cv import load_or_collect_pushes, make_logger, run_cv_experiment
@@ -53,6 +53,7 @@ from curio.experiments._cv_plots import euler_to_matrix, plot_polyflap_predictio
 __all__ = [
     "ALL_METHODS",
     "D0_POSITIONS",
+    "IAC_FAMILY",
     "METHODS",
     "ORDERS",
     "REPLAY_LEARNERS",

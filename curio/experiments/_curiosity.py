@@ -16,6 +16,7 @@ method (:data:`ALL_METHODS`, each an interest model of
 - ``active_spread``: IAC whose greedy choice, in the region of the highest
   progress, is the candidate farthest from that region's pushes
   (``IAC(pick="spread")``) instead of a random one;
+- ``active_own_spread``: both (``IAC(histories="own", pick="spread")``);
 
 in the scenario ``cfg.scenario`` (the paper's, or ``"distractor"`` with
 unlearnable and trivial sectors, :class:`curio.envs.Scenario`). Every
@@ -80,7 +81,7 @@ from curio.envs import EPISODE_STEPS, PushCommandSpace, PushSimulator, SceneSpec
 from curio.envs import SCENARIOS, Scenario, action_to_command, check_scenario, load_dataset_metadata, push_task_of
 from curio.experiments._curiosity_plots import write_figures
 from curio.experiments._curves import learning_curves, write_curves
-from curio.experiments._stats import format_statistics, paired_statistics, write_statistics
+from curio.experiments._stats import IAC_FAMILY, format_statistics, paired_statistics, write_statistics
 from curio.intrinsic import RIAC, CuriosityPolicy, ErrorMaxInterest, LearnerOptions, RegionLearner
 from curio.intrinsic import IAC, UniformInterest
 from curio.world_models import (
@@ -110,7 +111,8 @@ _CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_l
 # The default methods (the paper's Table 1 and its baselines) and every method a run may hold; a
 # method's index in ALL_METHODS seeds its learner (the first three keep the seeds they always had).
 METHODS: tuple[str, ...] = ("active", "random", "random_regions")
-ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max", "active_own", "active_spread")
+ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max", "active_own", "active_spread",
+                                 "active_own_spread")
 # D_0's start positions: the front ones and the back-up ones, so that the
 # offline machine sees both slides and flips; the back-down and back-centre
 # positions (10-15: slides away from the arm and tips) are new in D_1.
@@ -152,7 +154,8 @@ class CuriosityConfig:
             ``active_own`` (IAC whose new regions start from their own samples' errors,
             ``IAC(histories="own")``, instead of copies of the parent's) and ``active_spread``
             (IAC whose greedy choice is the candidate of the chosen region farthest from its
-            pushes, ``IAC(pick="spread")``); all on the same seeds, D_0s and held-out set.
+            pushes, ``IAC(pick="spread")``) and ``active_own_spread`` (both); all on the same
+            seeds, D_0s and held-out set.
         curve_every: every this many pushes (and at the last one) each loop scores its
             machine on the held-out pushes: the learning curves.
         budgets: the push counts at which the paired statistics compare the methods (those
@@ -387,7 +390,7 @@ class CuriosityConfig:
 
     def learner_options(self, method: str) -> LearnerOptions:
         """The learner of a loop: an interest-driven one, or a random baseline."""
-        greedy = method in ("active", "riac", "error_max", "active_own", "active_spread")
+        greedy = method in (*IAC_FAMILY, "riac", "error_max")
         return LearnerOptions(
             kappa=self.kappa, epsilon=self.epsilon if greedy else 1.0, n_candidates=self.n_candidates,
             split=method != "random", updates_per_push=self.updates_per_push, batch_size=self.batch_size,
@@ -413,6 +416,7 @@ def interest_factory(method: str) -> Any:
     return {"active": None, "riac": RIAC, "error_max": ErrorMaxInterest,
             "active_own": functools.partial(IAC, histories="own"),
             "active_spread": functools.partial(IAC, pick="spread"),
+            "active_own_spread": functools.partial(IAC, histories="own", pick="spread"),
             "random_regions": functools.partial(UniformInterest, partition=True),
             "random": functools.partial(UniformInterest, partition=False)}[method]
 
@@ -1057,7 +1061,7 @@ def format_table(table: dict[str, Any]) -> str:
         if "before_consolidation" in row:
             lines.append(line(f"  {name}, not consolidated", row["before_consolidation"]))
     if "offline" in table:
-        for name in (m for m in ("active", "active_own", "active_spread") if m in table):
+        for name in (m for m in IAC_FAMILY if m in table):
             ratio = table[name]["avg_sse"] / table["offline"]["avg_sse"]
             lines.append(f"{name} / offline on D0 u D1: {ratio:.3f} ({'paper' if name == 'active' else 'the paper, IAC'}: 0.499)")
     return "\n".join(lines)

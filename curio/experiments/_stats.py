@@ -121,7 +121,7 @@ def ratio_interval(numerator: Sequence[float], denominator: Sequence[float], *, 
     return out
 
 
-IAC_FAMILY: tuple[str, ...] = ("active", "active_own", "active_spread")
+IAC_FAMILY: tuple[str, ...] = ("active", "active_own", "active_spread", "active_own_spread")
 """The methods that are IAC or a variant of it: the issue's targets are measured for the reference if it is one."""
 
 

@@ -53,7 +53,14 @@ def test_the_new_settings_and_their_defaults(tmp_path):
     assert own.func is IAC and own.keywords == {"histories": "own"}
     spread = interest_factory("active_spread")
     assert spread.func is IAC and spread.keywords == {"pick": "spread"}
-    assert tuned.learner_options("active_spread").epsilon == tuned.epsilon  # greedy, as IAC
+    both = interest_factory("active_own_spread")
+    assert both.func is IAC and both.keywords == {"histories": "own", "pick": "spread"}
+    from curio.experiments import IAC_FAMILY
+
+    assert set(IAC_FAMILY) <= set(ALL_METHODS) and IAC_FAMILY[0] == "active"
+    for m in IAC_FAMILY:  # greedy, as IAC; each a partial of IAC itself (None: IAC)
+        assert tuned.learner_options(m).epsilon == tuned.epsilon
+        assert interest_factory(m) is None or interest_factory(m).func is IAC
     assert ALL_METHODS[:5] == ("active", "random", "random_regions", "riac", "error_max")  # the seeds they had
 
 
