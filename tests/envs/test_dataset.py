@@ -106,13 +106,15 @@ def test_interrupted_collection_leaves_no_dataset(tmp_path):
     # A shell's background jobs inherit SIGINT ignored; give the child the default disposition,
     # so that Python turns Ctrl-C into KeyboardInterrupt as it does in a terminal.
     proc = subprocess.Popen(
-        [sys.executable, str(REPO / "scripts" / "collect_dataset.py"), "--n", "400", "--seed", "0", "--out", str(out)],
+        # 4000 pushes take over a minute on 2 cores: at 8 s the collection is surely under way (with 400 a fast
+        # machine had already swapped the finished dataset into place and was printing its summary).
+        [sys.executable, str(REPO / "scripts" / "collect_dataset.py"), "--n", "4000", "--seed", "0", "--out", str(out)],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     time.sleep(8.0)
     assert proc.poll() is None, "the collection finished before it could be interrupted"
     os.killpg(proc.pid, signal.SIGINT)
-    proc.wait(timeout=60)
+    assert proc.wait(timeout=60) != 0  # interrupted, not finished
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".killed")]
