@@ -178,37 +178,49 @@ def analyse(cfg: LearningVsDataConfig) -> dict:
         }
     result["comparison"] = comparison
     result["avoidance"] = _avoidance(cfg, run)
-    result["coverage"] = _coverage(cfg, run)
-    result["gaps"] = _gaps(cfg, run)
+    loops = _loops_at(cfg, run)
+    result["coverage"] = None if loops is None else _coverage(cfg, run, loops)
+    result["gaps"] = None if loops is None else _gaps(cfg, run, loops)
     return result
 
 
 THETA_BINS = 5  # the fifths of the theta range of the coverage's concentration
 
 
-def _coverage(cfg: LearningVsDataConfig, run: Path) -> dict | None:
-    """Per start position of ``cfg.sector``: pushes by ``cfg.at``, held-out error at ``cfg.at`` and theta concentration.
-
-    None when the folder holds no loop results (only the CSVs).
-    """
+def _loops_at(cfg: LearningVsDataConfig, run: Path) -> dict | None:
+    """The run's config and, for ``cfg.method`` and ``cfg.baseline`` on every seed, the finished loop and its
+    held-out errors at ``cfg.at``: ``{"cfg", "methods", "loops": {(method, seed): (result, errors)}}``, each loop
+    read once. None when the folder holds no loop results (only the CSVs)."""
     if not (run / "heldout").is_dir():
         return None
-    from curio.envs import ALL_START_POSITIONS, THETA_RANGE_DEG, load_dataset
-    from curio.experiments import load_config, load_loop_result, push_positions
+    from curio.experiments import load_config, load_loop_result
 
     run_cfg = load_config(run)
-    positions = ALL_START_POSITIONS if cfg.sector == "all" else run_cfg.scenario_spec().positions(cfg.sector)
-    test_positions = np.array(push_positions(load_dataset(run / "heldout")))
     methods = list(dict.fromkeys((cfg.method, cfg.baseline)))
-    per: dict[str, dict[int, dict[str, list[float]]]] = {
-        m: {q: {"pushes": [], "error": [], "top_fifth": []} for q in positions} for m in methods}
+    loops = {}
     for m in methods:
         for seed in run_cfg.seed_list:
             r = load_loop_result(run, m, seed)
             points = r["curve"]["pushes"].tolist()
             if cfg.at not in points:
                 raise ValueError(f"--at: {cfg.at} is not a point of the learning curves of {run} (they are {points})")
-            errors = r["curve"]["heldout_sse"][points.index(cfg.at)].double().numpy()
+            loops[(m, seed)] = (r, r["curve"]["heldout_sse"][points.index(cfg.at)].double().numpy())
+    return {"cfg": run_cfg, "methods": methods, "loops": loops}
+
+
+def _coverage(cfg: LearningVsDataConfig, run: Path, loops: dict) -> dict:
+    """Per start position of ``cfg.sector``: pushes by ``cfg.at``, held-out error at ``cfg.at`` and theta concentration."""
+    from curio.envs import ALL_START_POSITIONS, THETA_RANGE_DEG, load_dataset
+    from curio.experiments import push_positions
+
+    run_cfg, methods = loops["cfg"], loops["methods"]
+    positions = ALL_START_POSITIONS if cfg.sector == "all" else run_cfg.scenario_spec().positions(cfg.sector)
+    test_positions = np.array(push_positions(load_dataset(run / "heldout")))
+    per: dict[str, dict[int, dict[str, list[float]]]] = {
+        m: {q: {"pushes": [], "error": [], "top_fifth": []} for q in positions} for m in methods}
+    for m in methods:
+        for seed in run_cfg.seed_list:
+            r, errors = loops["loops"][(m, seed)]
             history = r["history"][:cfg.at]
             for q in positions:
                 thetas = [h["theta_deg"] for h in history if h["position"] == q]
@@ -242,28 +254,24 @@ def _commands(pushes) -> np.ndarray:
     return np.array([action_to_command(a, None) for a in pushes["action"][:, 0].numpy()], dtype=float).reshape(-1, 2)
 
 
-def _gaps(cfg: LearningVsDataConfig, run: Path) -> dict | None:
+def _gaps(cfg: LearningVsDataConfig, run: Path, loops: dict) -> dict:
     """How far each held-out push of ``cfg.sector`` lies, in theta, from the nearest push its machine learned from.
 
     A held-out push's gap is the least |theta difference| to a push at its start position among the loop's
     first ``cfg.at`` pushes and the seed's D_0 (which the region models replay); infinite where there is none.
     Per method, pooled over seeds: the share of held-out pushes and their mean error in each bin of
     :data:`GAP_EDGES_DEG`, and the method's mean error were its gaps distributed as the baseline's (its
-    per-bin errors weighted by the baseline's shares). None when the folder holds no loop results.
+    per-bin errors weighted by the baseline's shares).
     """
-    if not (run / "heldout").is_dir():
-        return None
     from curio.envs import load_dataset
-    from curio.experiments import load_config, load_loop_result
 
-    run_cfg = load_config(run)
+    run_cfg, methods = loops["cfg"], loops["methods"]
     test = _commands(load_dataset(run / "heldout"))
     if cfg.sector == "all":
         mask = np.ones(len(test), bool)
     else:
         sector = set(run_cfg.scenario_spec().positions(cfg.sector))
         mask = np.array([int(q) in sector for q in test[:, 0]])
-    methods = list(dict.fromkeys((cfg.method, cfg.baseline)))
     edges = (-np.inf, *GAP_EDGES_DEG, np.inf)
     names = [f"<= {GAP_EDGES_DEG[0]:g}"] + [f"({a:g}, {b:g}]" for a, b in zip(GAP_EDGES_DEG, GAP_EDGES_DEG[1:])] + [
         f"> {GAP_EDGES_DEG[-1]:g}"]
@@ -271,11 +279,7 @@ def _gaps(cfg: LearningVsDataConfig, run: Path) -> dict | None:
     for m in methods:
         gaps, errs = [], []
         for seed in run_cfg.seed_list:
-            r = load_loop_result(run, m, seed)
-            points = r["curve"]["pushes"].tolist()
-            if cfg.at not in points:
-                raise ValueError(f"--at: {cfg.at} is not a point of the learning curves of {run} (they are {points})")
-            errors = r["curve"]["heldout_sse"][points.index(cfg.at)].double().numpy()
+            r, errors = loops["loops"][(m, seed)]
             seen = np.concatenate([_commands(r["pushes"][:cfg.at]), _commands(load_dataset(run / f"seed_{seed}" / "d0"))])
             for i in np.flatnonzero(mask):
                 here = seen[seen[:, 0] == test[i, 0], 1]
