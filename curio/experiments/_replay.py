@@ -132,8 +132,9 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
         replayer.observe(pushes[int(i)])
     ensemble = replayer.ensemble()
     errors = ensemble.sequence_errors(test).detach().to("cpu", torch.float64)
-    return {**_coverage(replayer, ensemble.regions_of(test).tolist()), "method": method, "seed": seed, "order": order, "sectors": None if sectors is None else list(sectors),
-            "pushes": int(len(index)), "kappa": options.kappa, "heldout_sse": errors.tolist(),
+    return {**_coverage(replayer, ensemble.regions_of(test).tolist()), "method": method, "seed": seed, "order": order,
+            "sectors": None if sectors is None else list(sectors), "pushes": int(len(index)),
+            "kappa": None if learner == "random" else options.kappa, "heldout_sse": errors.tolist(),
             "loop_heldout_sse": result["curve"]["heldout_sse"][-1].tolist(), "n_regions": len(replayer.models),
             "learner": learner, "lr": lr_used}
 

@@ -144,7 +144,7 @@ def test_a_replay_can_use_another_split_threshold(run):
 def test_a_replay_can_use_one_model_or_another_learning_rate(run):
     regions = replay_loop(run, "active", 0, order="shuffled")
     one = replay_loop(run, "active", 0, order="shuffled", learner="random")
-    assert one["learner"] == "random" and one["n_regions"] == 1 < regions["n_regions"]  # 6 pushes split kappa-3 regions
+    assert one["learner"] == "random" and one["kappa"] is None and one["n_regions"] == 1 < regions["n_regions"]  # 6 pushes split kappa-3 regions
     assert one["pushes"] == regions["pushes"] == 6 and one["heldout_sse"] != regions["heldout_sse"]
     # What each held-out push's model learned from: one model holds every push and all of D_0.
     from curio.envs import load_dataset
