@@ -44,7 +44,8 @@ from curio.experiments._curiosity_plots import (
 )
 from curio.experiments._consolidation import ConsolidationSetting, reconsolidate, tune_consolidation
 from curio.experiments._curves import learning_curves, write_curves
-from curio.experiments._stats import IAC_FAMILY, format_paired, paired, paired_statistics, write_statistics
+from curio.experiments._pool import POOL_FREE, pooled_comparison
+from curio.experiments._stats import IAC_FAMILY, format_paired, geometric_ratio, paired, paired_statistics, write_statistics
 from curio.experiments._push import push_region_learner
 from curio.experiments._replay import ORDERS, REPLAY_LEARNERS, replay_loop, replay_pushes
 from curio.experiments._cv import load_or_collect_pushes, make_logger, run_cv_experiment
@@ -56,6 +57,7 @@ __all__ = [
     "IAC_FAMILY",
     "METHODS",
     "ORDERS",
+    "POOL_FREE",
     "REPLAY_LEARNERS",
     "RESUME_FREE",
     "RUN_FORMAT",
@@ -64,10 +66,12 @@ __all__ = [
     "euler_to_matrix",
     "format_paired",
     "format_table",
+    "geometric_ratio",
     "interest_factory",
     "learning_curves",
     "paired",
     "paired_statistics",
+    "pooled_comparison",
     "push_positions",
     "load_config",
     "load_loop_result",

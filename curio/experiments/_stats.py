@@ -26,7 +26,7 @@ from torchrl.collectors import paired_comparison
 
 from curio._io import atomic_write_text, json_safe
 
-__all__ = ["paired", "format_paired", "ratio_interval", "paired_statistics", "write_statistics", "format_statistics"]
+__all__ = ["paired", "format_paired", "ratio_interval", "geometric_ratio", "paired_statistics", "write_statistics", "format_statistics"]
 
 _STATS_SEED = 31_337
 
@@ -119,6 +119,51 @@ def ratio_interval(numerator: Sequence[float], denominator: Sequence[float], *, 
     if at_most is not None:
         out["seeds_at_most"] = int((a / b <= at_most).sum())
     return out
+
+
+def geometric_ratio(reference: Sequence[float], rival: Sequence[float], *, resamples: int = 10_000,
+                    seed: int = _STATS_SEED) -> dict[str, Any]:
+    """The geometric mean over seeds of the per-seed ratio reference / rival, with a paired bootstrap 95% interval.
+
+    A ratio of means (:func:`paired`'s ``"ratio"``) can rest on one seed where the rival does badly; the
+    geometric mean of the per-seed ratios weighs every seed's ratio alike, so one seed at 4x the rival's
+    usual error moves it by a tenth of that seed's log ratio, not by its share of the total error. The
+    interval is :func:`torchrl.collectors.paired_comparison` on the log values (percentile bootstrap over
+    seeds, seeded), mapped back to ratios.
+
+    Args:
+        reference: the reference method's value per seed (positive, e.g. held-out errors).
+        rival: the rival's value on the same seeds, in the same order (positive).
+        resamples: bootstrap resamples of the interval.
+        seed: seed of the resampling.
+
+    Returns:
+        ``{"n", "geometric_mean_ratio", "ci_low", "ci_high", "ci_excludes_one", "median_ratio",
+        "reference_lower"}`` (``reference_lower``: the seeds whose ratio is below 1).
+
+    Raises:
+        ValueError: on sequences of different lengths, empty, non-finite or not positive.
+
+    Examples:
+        >>> r = geometric_ratio([1.0, 1.0, 2.0, 1.0], [2.0, 2.0, 2.0, 8.0], resamples=500)
+        >>> round(r["geometric_mean_ratio"], 4), r["median_ratio"], r["reference_lower"]
+        (0.4204, 0.5, 3)
+        >>> geometric_ratio([1.0], [0.0])
+        Traceback (most recent call last):
+        ...
+        ValueError: reference and rival must be > 0 on every seed (a log ratio), got a value <= 0
+    """
+    a, b = _per_seed_pair(reference, rival, ("reference", "rival"), resamples)
+    if not (bool((a > 0).all()) and bool((b > 0).all())):
+        raise ValueError("reference and rival must be > 0 on every seed (a log ratio), got a value <= 0")
+    g = torch.Generator().manual_seed(seed)
+    res = paired_comparison(b.log(), a.log(), statistic="mean", confidence=0.95, num_resamples=resamples, generator=g)
+    lo, hi = math.exp(-float(res["ci_high"])), math.exp(-float(res["ci_low"]))
+    ratios = a / b
+    return {"n": len(a), "geometric_mean_ratio": math.exp(float((a.log() - b.log()).mean())), "ci_low": lo, "ci_high": hi,
+            "ci_excludes_one": bool(lo > 1.0 or hi < 1.0), "median_ratio": float(ratios.median()) if len(a) % 2
+            else float(ratios.sort().values[len(a) // 2 - 1: len(a) // 2 + 1].mean()),
+            "reference_lower": int((ratios < 1).sum())}
 
 
 IAC_FAMILY: tuple[str, ...] = ("active", "active_own", "active_spread", "active_own_spread")
@@ -225,8 +270,13 @@ def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping
         if 300 in points and "learnable" in curves["sectors"] and "random_regions" in curves["methods"]:
             p = stats["heldout"].get("300", {}).get("learnable", {}).get("random_regions")
             if p is not None:
+                k = points.index(300)
+                ours, theirs = ([v[k] for v in curves["heldout"][m]["learnable"]["per_seed"]] for m in (ref, "random_regions"))
                 t["learnable_error_at_300"] = {**p, "method": ref, "target": "ratio <= 0.85 and CI of the difference excludes 0",
                                                "met": bool(p["ratio"] <= 0.85 and p["ci_excludes_zero"])}
+                if all(x > 0 for x in ours + theirs):
+                    # for information (the target is the ratio of means): a statistic that one heavy-tailed seed cannot carry
+                    t["learnable_error_at_300"]["geometric"] = geometric_ratio(ours, theirs, resamples=int(cfg.bootstrap_resamples))
     if curves["scenario"] == "paper" and table is not None and ref in table and "offline" in table:
         ratio = table[ref]["avg_sse"] / table["offline"]["avg_sse"]
         held = table[ref]["heldout_avg_sse"]
@@ -295,6 +345,10 @@ def format_statistics(stats: Mapping[str, Any]) -> str:
                              if k in ("method", "ratio", *IAC_FAMILY, "random_regions", "random", "consolidated", "unconsolidated",
                                       "ci_low", "ci_high", "ci_excludes_zero", "reference_wins", "seeds_at_most",
                                       "target", "reading"))
+            if "geometric" in t:
+                gm = t["geometric"]
+                body += (f", geometric mean of the per-seed ratios {gm['geometric_mean_ratio']:.3f} [{gm['ci_low']:.3f}, "
+                         f"{gm['ci_high']:.3f}]{' *' if gm['ci_excludes_one'] else ''}, median {gm['median_ratio']:.3f}")
             if "margin_to_half" in t:
                 h = t["margin_to_half"]
                 body += (f", half of the rival's share - the reference's: {h['mean_difference']:+.4f} "

@@ -14,7 +14,14 @@ import torch
 from curio.envs import PushCommandSpace, Scenario, collect_dataset, collect_pushes
 from curio.experiments import ALL_METHODS, CuriosityConfig, interest_factory, run_loop
 from curio.experiments._curves import band, learning_curves, write_curves
-from curio.experiments._stats import format_statistics, paired, paired_statistics, ratio_interval, write_statistics
+from curio.experiments._stats import (
+    format_statistics,
+    geometric_ratio,
+    paired,
+    paired_statistics,
+    ratio_interval,
+    write_statistics,
+)
 from curio.intrinsic import IAC, RIAC, ErrorMaxInterest, RegionLearner, UniformInterest
 from curio.world_models import LSTMWorldModel, make_train_config
 
@@ -316,6 +323,39 @@ def test_the_paper_targets_carry_an_interval_over_seeds():
             ratio_interval(*bad)
     with pytest.raises(ValueError, match="resamples"):
         ratio_interval(act, off, resamples=0)
+
+
+def test_the_geometric_ratio_weighs_every_seed_alike():
+    # nine seeds where the reference is 10 % worse, one where the rival is 5x worse: by the ratio of means the
+    # reference is 22 % lower, by the geometric mean of the per-seed ratios 7 %, by the median ratio 10 % higher
+    ref, rival = [1.1] * 9 + [1.0], [1.0] * 9 + [5.0]
+    p, g = paired(ref, rival, resamples=2000), geometric_ratio(ref, rival, resamples=2000)
+    assert p["ratio"] == pytest.approx(10.9 / 14.0)
+    assert g["geometric_mean_ratio"] == pytest.approx(math.exp((9 * math.log(1.1) + math.log(0.2)) / 10))
+    assert 0.92 < g["geometric_mean_ratio"] < 0.93
+    assert g["median_ratio"] == pytest.approx(1.1) and g["reference_lower"] == 1 and g["n"] == 10
+    assert g["ci_low"] <= g["geometric_mean_ratio"] <= g["ci_high"]
+    same = geometric_ratio([2.0, 3.0, 4.0], [4.0, 6.0, 8.0], resamples=500)  # every seed at 0.5: a point interval
+    assert same["geometric_mean_ratio"] == pytest.approx(0.5) and same["ci_low"] == pytest.approx(0.5)
+    assert same["ci_high"] == pytest.approx(0.5) and same["ci_excludes_one"] and same["median_ratio"] == 0.5
+    assert geometric_ratio(ref, rival, resamples=300) == geometric_ratio(ref, rival, resamples=300)  # seeded
+    for bad, match in (((ref, rival[:3]), "equally long"), (([math.nan], [1.0]), "finite"), (([1.0], [-1.0]), "> 0"),
+                       (([0.0], [1.0]), "> 0")):
+        with pytest.raises(ValueError, match=match):
+            geometric_ratio(*bad)
+
+
+def test_the_learnable_target_carries_the_geometric_ratio(tmp_path):
+    cfg = _cfg(tmp_path, scenario="distractor", methods=("active", "random_regions"), seeds=3, iterations=300,
+               curve_every=100, budgets=(100, 300))
+    results, test_sectors = _fake_results(cfg, cfg.methods, cfg.seed_list)
+    stats = paired_statistics(learning_curves(cfg, results, test_sectors, Scenario.distractor()), cfg)
+    t = stats["targets"]["learnable_error_at_300"]
+    # at 300 pushes (k = 3) active's learnable error is 0.7 - 0.1 * seed, random_regions' 0.7
+    want = math.exp(sum(math.log((0.7 - 0.1 * s) / 0.7) for s in range(3)) / 3)
+    assert t["geometric"]["geometric_mean_ratio"] == pytest.approx(want) and t["geometric"]["reference_lower"] == 2
+    assert t["ratio"] == pytest.approx(0.6 / 0.7)  # the target's ratio of means is unchanged
+    assert f"geometric mean of the per-seed ratios {want:.3f}" in format_statistics(stats)
 
 
 def test_paired_statistics_check_the_paper_targets(tmp_path):

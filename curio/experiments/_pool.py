@@ -1,0 +1,136 @@
+"""Paired comparisons pooled over several runs of the same experiment with different seeds.
+
+Ten seeds are often too few to size an effect whose per-seed values have a
+heavy tail. :func:`pooled_comparison` reads the loops of several finished runs
+of ``curiosity_collect.py`` that differ only in their seeds (and in the methods
+each ran), takes two methods' held-out error at one budget on one part of the
+held-out set, and compares them paired by seed: per run, and over all the
+runs' seeds together. Each pair stays within its run (the same D_0, offline
+model and held-out set); the runs' held-out sets may differ.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from curio.envs import SECTORS, load_dataset
+from curio.experiments._curiosity import load_config, load_loop_result, push_positions
+from curio.experiments._stats import geometric_ratio, paired
+
+__all__ = ["POOL_FREE", "pooled_comparison"]
+
+POOL_FREE: tuple[str, ...] = ("seeds", "seed_offset", "methods", "budgets", "bootstrap_resamples")
+"""The settings in which pooled runs may differ; they must agree on every other stored setting."""
+
+
+def _part_values(run: Path, cfg: Any, methods: Sequence[str], part: str, at: int) -> dict[str, list[float]]:
+    """Each method's per-seed mean held-out error on ``part`` at ``at`` pushes (the machine before consolidation)."""
+    scenario = cfg.scenario_spec()
+    sectors = [scenario.sector(p) for p in push_positions(load_dataset(run / "heldout"))]
+    mask = torch.tensor([part == "all" or s == part for s in sectors])
+    if not bool(mask.any()):
+        present = sorted(set(sectors))
+        raise ValueError(f"part {part!r} has no held-out pushes in run {str(run)!r} (its parts: 'all', {present})")
+    out: dict[str, list[float]] = {}
+    for m in methods:
+        vals = []
+        for seed in cfg.seed_list:
+            curve = load_loop_result(run, m, seed)["curve"]
+            k = curve["pushes"].tolist().index(at)
+            vals.append(float(curve["heldout_sse"][k].double()[mask].mean()))
+        out[m] = vals
+    return out
+
+
+def pooled_comparison(
+    runs: Sequence[str | os.PathLike],
+    reference: str,
+    rival: str,
+    *,
+    part: str = "learnable",
+    at: int | None = None,
+    resamples: int = 10_000,
+) -> dict[str, Any]:
+    """Two methods' held-out error compared, paired by seed, per run and pooled over runs.
+
+    Args:
+        runs: finished run folders of ``curiosity_collect.py`` that agree on every stored setting but
+            those of :data:`POOL_FREE`, with no seed in two of them; each ran both methods.
+        reference: the method compared (e.g. ``"active"``).
+        rival: the method it is compared with (e.g. ``"random_regions"``).
+        part: the part of each run's held-out set: ``"all"`` or a sector (``"learnable"``, ...).
+        at: the budget, in pushes: one of the runs' curve points (default: the last, the loop's end).
+        resamples: bootstrap resamples of every interval.
+
+    Returns:
+        ``{"reference", "rival", "part", "at", "runs": [{"run", "seeds", "paired", "geometric"}],
+        "pooled": {"seeds", "paired", "geometric"}, "per_seed": [{"run", "seed", reference, rival,
+        "ratio"}]}``; ``paired`` is :func:`~curio.experiments.paired` (a positive ``mean_difference``:
+        the reference's error is lower) and ``geometric`` is
+        :func:`~curio.experiments.geometric_ratio` of the same values.
+
+    Raises:
+        FileNotFoundError: a run folder, or one of its loops, is missing.
+        ValueError: no runs, runs that differ in a setting outside :data:`POOL_FREE` (named) or share a
+            seed, a method a run did not run, the reference as its own rival, a part with no held-out
+            pushes, or ``at`` not a curve point.
+        TypeError: ``runs`` is a single path instead of a sequence of them.
+
+    Examples:
+        >>> pooled_comparison([], "active", "random_regions")
+        Traceback (most recent call last):
+        ...
+        ValueError: runs must name at least one run folder, got none
+    """
+    if isinstance(runs, (str, os.PathLike)):
+        raise TypeError(f"runs must be a sequence of run folders, got the single path {str(runs)!r}")
+    folders = [Path(r) for r in runs]
+    if not folders:
+        raise ValueError("runs must name at least one run folder, got none")
+    if reference == rival:
+        raise ValueError(f"rival must differ from reference, got {rival!r} for both")
+    if part not in ("all", *SECTORS):
+        raise ValueError(f"part must be one of {['all', *SECTORS]}, got {part!r}")
+    if isinstance(resamples, bool) or not isinstance(resamples, int) or resamples < 1:
+        raise ValueError(f"resamples must be an int >= 1, got {resamples!r}")
+    cfgs = [load_config(f) for f in folders]
+    first = {k: v for k, v in cfgs[0].stored().items() if k not in POOL_FREE}
+    for f, cfg in zip(folders[1:], cfgs[1:]):
+        this = {k: v for k, v in cfg.stored().items() if k not in POOL_FREE}
+        for key in sorted(set(first) | set(this)):
+            if first.get(key) != this.get(key):
+                raise ValueError(f"runs differ in the setting {key!r}: {first.get(key)!r} in {str(folders[0])!r}, "
+                                 f"{this.get(key)!r} in {str(f)!r} (only {', '.join(POOL_FREE)} may differ)")
+    seen: dict[int, Path] = {}
+    for f, cfg in zip(folders, cfgs):
+        for m in (reference, rival):
+            if m not in cfg.methods:
+                raise ValueError(f"method {m!r} is not one of the methods {list(cfg.methods)} of run {str(f)!r}")
+        for s in cfg.seed_list:
+            if s in seen:
+                raise ValueError(f"seed {s} is in two runs ({str(seen[s])!r} and {str(f)!r}): a seed is pooled once")
+            seen[s] = f
+    points = cfgs[0].curve_points()
+    at = points[-1] if at is None else at
+    if isinstance(at, bool) or not isinstance(at, int) or at not in points:
+        raise ValueError(f"at must be one of the runs' curve points {points}, got {at!r}")
+    out: dict[str, Any] = {"reference": reference, "rival": rival, "part": part, "at": at, "runs": [], "per_seed": []}
+    ours: list[float] = []
+    theirs: list[float] = []
+    for f, cfg in zip(folders, cfgs):
+        vals = _part_values(f, cfg, (reference, rival), part, at)
+        a, b = vals[reference], vals[rival]
+        out["runs"].append({"run": str(f), "seeds": cfg.seed_list, "paired": paired(a, b, resamples=resamples),
+                            "geometric": geometric_ratio(a, b, resamples=resamples)})
+        out["per_seed"] += [{"run": str(f), "seed": s, reference: x, rival: y, "ratio": x / y}
+                            for s, x, y in zip(cfg.seed_list, a, b)]
+        ours += a
+        theirs += b
+    out["pooled"] = {"seeds": [r["seed"] for r in out["per_seed"]], "paired": paired(ours, theirs, resamples=resamples),
+                     "geometric": geometric_ratio(ours, theirs, resamples=resamples)}
+    return out

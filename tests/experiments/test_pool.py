@@ -1,0 +1,125 @@
+"""Paired comparisons pooled over runs that differ only in their seeds (curio.experiments._pool), and its script."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from curio.envs import Scenario, load_dataset
+from curio.experiments import (
+    CuriosityConfig,
+    geometric_ratio,
+    load_loop_result,
+    paired,
+    pooled_comparison,
+    push_positions,
+    run_curiosity_experiment,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _cfg(out: Path, **kw) -> CuriosityConfig:
+    base = dict(out=str(out), scenario="distractor", seeds=1, d0_size=8, test_size=12, iterations=4,
+                offline_max_epochs=2, workers=1, kappa=3, n_candidates=20, updates_per_push=1, batch_size=2,
+                consolidate_epochs=0, curve_every=2, budgets=(2, 4), bootstrap_resamples=100, checkpoint_every=2,
+                methods=("active", "random_regions"), progress=False)
+    return CuriosityConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Two real runs of the distractor scenario: seed 0, and seeds 1-2 with a third method."""
+    root = tmp_path_factory.mktemp("pool")
+    a, b = root / "a", root / "b"
+    run_curiosity_experiment(_cfg(a))
+    run_curiosity_experiment(_cfg(b, seeds=2, seed_offset=1, methods=("active", "random", "random_regions")))
+    return a, b
+
+
+def _learnable_at(run: Path, method: str, seed: int, at: int) -> float:
+    """What a loop's own files say: its mean held-out error on the learnable pushes at ``at`` pushes."""
+    test = load_dataset(run / "heldout")
+    mask = torch.tensor([Scenario.distractor().sector(p) == "learnable" for p in push_positions(test)])
+    curve = load_loop_result(run, method, seed)["curve"]
+    return float(curve["heldout_sse"][curve["pushes"].tolist().index(at)].double()[mask].mean())
+
+
+def test_the_pooled_pairs_are_each_runs_own_and_the_pool_is_their_union(runs):
+    a, b = runs
+    res = pooled_comparison([a, b], "active", "random_regions", resamples=500)
+    assert (res["part"], res["at"]) == ("learnable", 4)  # the default budget: the last curve point
+    assert [r["seeds"] for r in res["runs"]] == [[0], [1, 2]] and res["pooled"]["seeds"] == [0, 1, 2]
+    want = [(run, s, _learnable_at(run, "active", s, 4), _learnable_at(run, "random_regions", s, 4))
+            for run, s in ((a, 0), (b, 1), (b, 2))]
+    got = [(Path(r["run"]), r["seed"], r["active"], r["random_regions"]) for r in res["per_seed"]]
+    assert got == want and all(x > 0 and y > 0 for *_, x, y in want)
+    ours, theirs = [w[2] for w in want], [w[3] for w in want]
+    assert res["pooled"]["paired"] == paired(ours, theirs, resamples=500)
+    assert res["pooled"]["geometric"] == geometric_ratio(ours, theirs, resamples=500)
+    assert res["runs"][1]["paired"] == paired(ours[1:], theirs[1:], resamples=500)
+    assert [r["ratio"] for r in res["per_seed"]] == pytest.approx([x / y for x, y in zip(ours, theirs)])
+    # another part, budget and rival: the values are those of that part at that budget
+    at2 = pooled_comparison([b], "active", "random", part="all", at=2, resamples=50)
+    r = load_loop_result(b, "random", 2)["curve"]
+    assert at2["per_seed"][1]["random"] == pytest.approx(float(r["heldout_sse"][1].double().mean()))
+
+
+def test_runs_that_cannot_be_pooled_are_refused_by_name(runs, tmp_path):
+    a, b = runs
+    other = tmp_path / "other"  # a run whose kappa differs: only its config is needed to refuse it
+    other.mkdir()
+    stored = json.loads((b / "config.json").read_text())
+    stored["config"]["kappa"] = 4
+    (other / "config.json").write_text(json.dumps(stored))
+    cases = [
+        (([a, other], "active", "random_regions"), {}, ValueError, r"runs differ in the setting 'kappa': 3 .* 4"),
+        (([a, a], "active", "random_regions"), {}, ValueError, "seed 0 is in two runs"),
+        (([a, b], "active", "random"), {}, ValueError, r"method 'random' is not one of the methods \['active', 'random_regions'\]"),
+        (([a], "active", "active"), {}, ValueError, "rival must differ from reference"),
+        (([a], "active", "random_regions"), {"at": 3}, ValueError, r"at must be one of the runs' curve points \[0, 2, 4\]"),
+        (([a], "active", "random_regions"), {"part": "easy"}, ValueError, "part must be one of"),
+        (([a], "active", "random_regions"), {"resamples": 0}, ValueError, "resamples must be an int >= 1"),
+        (([], "active", "random_regions"), {}, ValueError, "at least one run folder"),
+        ((str(a), "active", "random_regions"), {}, TypeError, "a sequence of run folders"),
+        (([tmp_path / "none"], "active", "random_regions"), {}, FileNotFoundError, "config.json missing"),
+    ]
+    for args, kw, err, match in cases:
+        with pytest.raises(err, match=match):
+            pooled_comparison(*args, **kw)
+
+
+def test_a_part_without_held_out_pushes_is_refused(tmp_path):
+    run = tmp_path / "paper"
+    run_curiosity_experiment(_cfg(run, scenario="paper", test_size=4, iterations=2, budgets=(2,)))
+    assert pooled_comparison([run], "active", "random_regions", part="all", resamples=50)["pooled"]["paired"]["n"] == 1
+    with pytest.raises(ValueError, match="part 'trivial' has no held-out pushes"):
+        pooled_comparison([run], "active", "random_regions", part="trivial")
+
+
+def test_the_script_prints_and_writes_the_pooled_comparison(runs, tmp_path):
+    a, b = runs
+    out = tmp_path / "pool.json"
+    proc = subprocess.run([sys.executable, str(REPO / "scripts" / "pool_seeds.py"), "--runs", str(a), str(b),
+                           "--reference", "active", "--rival", "random_regions", "--resamples", "200", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    written = json.loads(out.read_text())
+    assert written == json.loads(json.dumps(pooled_comparison([a, b], "active", "random_regions", resamples=200),
+                                            default=str))
+    pooled = written["pooled"]
+    assert f"pooled (3 seeds): {pooled['paired']['reference_mean']:.5f} vs {pooled['paired']['rival_mean']:.5f}" in proc.stdout
+    assert f"geometric mean of the ratios {pooled['geometric']['geometric_mean_ratio']:.3f}" in proc.stdout
+    assert math.isfinite(pooled["geometric"]["median_ratio"])
+    bad = subprocess.run([sys.executable, str(REPO / "scripts" / "pool_seeds.py"), "--runs", str(a), "--part", "easy"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "--part must be one of" in bad.stderr
+    none = subprocess.run([sys.executable, str(REPO / "scripts" / "pool_seeds.py")], capture_output=True, text=True,
+                          timeout=120)
+    assert none.returncode != 0 and "--runs: give at least one run folder" in none.stderr
