@@ -48,7 +48,10 @@ to be its own: the datasets' metadata (size, seed, start positions, scene),
 and the offline models and loop states, which record a digest of the run's
 settings, the method, the seed and the model they started from. Loop states
 and results are curio tensor files (:mod:`curio._tensorfile`): tensors and
-JSON, no pickle.
+JSON, no pickle. ``machine.json`` lists the machine that started the run and
+each that resumed it (CPU, vector extensions, library versions, the LSTM
+kernel's flags): the same settings give other numbers on another machine. With
+``engine="ray"`` the loops may run on other nodes; the file names the driver's.
 """
 
 from __future__ import annotations
@@ -74,6 +77,7 @@ from tqdm.auto import tqdm
 
 import curio
 from curio._io import atomic_write_text, clean_leftovers, fresh_dir, read_json_marker
+from curio._machine import record_machine
 from curio._engine import Engine, make_engine
 from curio._tensorfile import load_tensors, save_tensors
 from curio._threads import torch_threads
@@ -958,6 +962,7 @@ def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, over
         raise ValueError(f"ray_address must be a non-empty 'HOST:PORT' with engine='ray', got {ray_address!r} "
                          f"with engine={engine!r}")
     out = _start_run_folder(cfg, resume, overwrite)
+    record_machine(out, resumed=resume)
 
     seeds = cfg.seed_list
     jobs = [(str(out / f"seed_{seed}" / "offline.pt"), str(out / f"seed_{seed}" / "d0"), str(out / "heldout"),

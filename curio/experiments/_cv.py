@@ -9,7 +9,8 @@ writes to ``out``:
 - ``fig4_sse_vs_size.png``: Avg SSE (mean, std) against dataset size;
 - ``fig8_flip.png`` / ``fig9_slide.png``: one-step and open-loop predictions of a
   flip and a slide from the best model's held-out fold;
-- ``best_model.pt``: the checkpoint of the best fold at the largest size.
+- ``best_model.pt``: the checkpoint of the best fold at the largest size;
+- ``machine.json``: the machine that made them (CPU, vector extensions, library versions, LSTM kernel flags).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from tensordict import TensorDictBase
 from torchrl.record.loggers import CSVLogger, TensorboardLogger
 
 from curio._io import atomic_write, atomic_write_text
+from curio._machine import record_machine
 from curio.envs import classify_outcomes, collect_dataset, load_dataset
 from curio.experiments._cv_plots import plot_polyflap_prediction, plot_sse_vs_size
 from curio.world_models import (
@@ -135,6 +137,7 @@ def run_cv_experiment(
     config = make_train_config(preset, **{k: v for k, v in overrides.items() if v is not None})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    record_machine(out, resumed=False)
     t0 = time.perf_counter()
     pushes = load_or_collect_pushes(max(sizes), data=data, synthetic=synthetic, seed=seed, progress=progress)
     t_data = time.perf_counter() - t0

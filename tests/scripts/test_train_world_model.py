@@ -25,6 +25,8 @@ def test_script_runs_end_to_end(tmp_path):
         assert (out / name).is_file(), name
     assert (out / "curves" / "size40_fold1.csv").read_text().startswith("epoch,")
     assert any((out / "logs").rglob("*.csv"))
+    machine = json.loads((out / "machine.json").read_text())  # the machine that made these numbers, once
+    assert len(machine) == 1 and machine[0]["resumed"] is False and machine[0]["cores"] >= 1
 
 
 def test_script_main_is_callable(tmp_path):
