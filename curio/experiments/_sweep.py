@@ -54,6 +54,7 @@ from tqdm.auto import tqdm
 import curio
 from curio._engine import Engine
 from curio._io import atomic_write_json, atomic_write_text, clean_leftovers, fresh_dir, read_json_marker
+from curio._machine import record_machine
 from curio.envs import load_dataset
 from curio.experiments._curiosity import (
     METHODS,
@@ -374,6 +375,7 @@ def run_sweep(
         state = "finished" if (out / "sweep_table.json").exists() else "unfinished"
         fresh_dir(out, "sweep.json", desc, overwrite=overwrite, ours=lambda p: _read_sweep(p) is not None, what="sweep",
                   hint=f"it is {state}: continue it with --resume {str(out)!r}, or replace it with --overwrite")
+    record_machine(out, resumed=resume)
 
     # The data of every group of settings that share it, then one job per unfinished run.
     data_cfgs = {name: _data_config(cfg, base) for name, cfg in cfgs.items()}

@@ -71,6 +71,7 @@ def test_sweep_script_writes_the_table_and_resumes_skipping_finished_runs(tmp_pa
     redone = {k for k in after if after[k] != before.get(k)}
     assert redone == {f"{names[0]}/seed_1/result.pt", f"{names[3]}/seed_0/result.pt"}  # only the unfinished runs ran
     assert json.loads((out / "sweep_table.json").read_text())["rows"] == table["rows"]
+    assert [m["resumed"] for m in json.loads((out / "machine.json").read_text())] == [False, True]  # started, resumed
 
     # the refusals in this process: each is refused before any work
     with pytest.raises(SystemExit, match="holds a sweep; it is finished.*--resume"):
