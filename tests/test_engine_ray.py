@@ -28,7 +28,7 @@ from _ray_cluster import REPO, kill_worker_when, processes  # noqa: E402
 
 from curio.envs import actions_for, collect_dataset, sample_commands  # noqa: E402
 
-N, SEED, CHUNK = 10, 7, 2  # 5 tasks of 2 pushes
+N, SEED, CHUNK = 40, 7, 8  # 5 tasks of 8 pushes: long enough (>= 0.2 s) for the killer to see one run on node 2
 
 
 @pytest.fixture(scope="module")
