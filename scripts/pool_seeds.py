@@ -7,7 +7,8 @@ Prints, per run and pooled, the ratio of the means with the paired
 difference's bootstrap 95% CI and the reference's wins (what the issue's
 targets are stated in), and the geometric mean of the per-seed ratios with
 its CI and the median ratio (statistics that one seed with a heavy-tailed
-error cannot carry). Writes the figures to --out as JSON if given.
+error cannot carry). Writes the figures to --out as JSON, and a plot of every
+seed's ratio to --figure as PNG, if given.
 
     python scripts/pool_seeds.py --runs runs/a runs/b --reference active --rival random_regions --part learnable
 """
@@ -25,7 +26,7 @@ from typing import Any
 
 from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json
-from curio.experiments import format_paired, pooled_comparison
+from curio.experiments import format_paired, plot_pooled, pooled_comparison
 
 
 @dataclasses.dataclass
@@ -40,6 +41,7 @@ class PoolConfig:
         at: the budget in pushes, one of the runs' curve points (default: the last).
         resamples: bootstrap resamples of every interval.
         out: write the comparison to this JSON file (default: print only).
+        figure: plot each seed's ratio, the geometric mean with its band and the ratio of means to this PNG file.
     """
 
     runs: tuple[str, ...] = ()
@@ -49,6 +51,7 @@ class PoolConfig:
     at: int | None = None
     resamples: int = 10_000
     out: str | None = None
+    figure: str | None = None
 
 
 def _geometric(g: dict[str, Any]) -> str:
@@ -60,7 +63,8 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = parse_config(PoolConfig, argv, description=__doc__.split("\n")[0])
     try:
         check_fields(cfg, {"reference": "str", "rival": "str", "part": "choice:all|learnable|unlearnable|trivial",
-                           "at": "?int>=1", "resamples": "int>=1", "out": "?str"})
+                           "at": "?int>=1", "resamples": "int>=1", "out": "?str",
+                           "figure": "?str"})
         if not cfg.runs:
             raise ValueError("--runs: give at least one run folder")
         result = pooled_comparison(list(cfg.runs), cfg.reference, cfg.rival, part=cfg.part, at=cfg.at,
@@ -78,6 +82,8 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"      {_geometric(pooled['geometric'])}")
     if cfg.out is not None:
         atomic_write_json(cfg.out, result)
+    if cfg.figure is not None:
+        plot_pooled(result, cfg.figure)
     return result
 
 

@@ -44,7 +44,7 @@ from curio.experiments._curiosity_plots import (
 )
 from curio.experiments._consolidation import ConsolidationSetting, reconsolidate, tune_consolidation
 from curio.experiments._curves import learning_curves, write_curves
-from curio.experiments._pool import POOL_FREE, pooled_comparison
+from curio.experiments._pool import POOL_FREE, plot_pooled, pooled_comparison
 from curio.experiments._stats import IAC_FAMILY, format_paired, geometric_ratio, paired, paired_statistics, write_statistics
 from curio.experiments._push import push_region_learner
 from curio.experiments._replay import ORDERS, REPLAY_LEARNERS, replay_loop, replay_pushes
@@ -71,7 +71,6 @@ __all__ = [
     "learning_curves",
     "paired",
     "paired_statistics",
-    "pooled_comparison",
     "push_positions",
     "load_config",
     "load_loop_result",
@@ -79,11 +78,13 @@ __all__ = [
     "make_logger",
     "plot_partition",
     "plot_polyflap_prediction",
+    "plot_pooled",
     "plot_region_frequency",
     "plot_region_progress",
     "plot_sse_vs_size",
     "plot_start_position_frequency",
     "polyflap_corners",
+    "pooled_comparison",
     "push_region_learner",
     "reconsolidate",
     "replay_loop",

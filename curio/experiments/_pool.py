@@ -17,12 +17,15 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from matplotlib.figure import Figure
+from matplotlib.ticker import NullLocator
 
+from curio._io import atomic_write
 from curio.envs import SECTORS, load_dataset
 from curio.experiments._curiosity import load_config, load_loop_result, push_positions
 from curio.experiments._stats import geometric_ratio, paired
 
-__all__ = ["POOL_FREE", "pooled_comparison"]
+__all__ = ["POOL_FREE", "pooled_comparison", "plot_pooled"]
 
 POOL_FREE: tuple[str, ...] = ("seeds", "seed_offset", "methods", "budgets", "bootstrap_resamples")
 """The settings in which pooled runs may differ; they must agree on every other stored setting."""
@@ -134,3 +137,58 @@ def pooled_comparison(
     out["pooled"] = {"seeds": [r["seed"] for r in out["per_seed"]], "paired": paired(ours, theirs, resamples=resamples),
                      "geometric": geometric_ratio(ours, theirs, resamples=resamples)}
     return out
+
+
+_RATIO_TICKS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.35, 1.5, 1.75, 2.0, 2.5, 3.0, 4.0, 5.0, 7.0, 10.0)
+
+
+def plot_pooled(result: dict[str, Any], path: str | os.PathLike) -> Path:
+    """Each seed's ratio reference / rival of a :func:`pooled_comparison`, on a log axis, grouped by run.
+
+    Drawn over them: 1 (no difference), the geometric mean of the ratios with its 95% band, and the ratio
+    of the means, so that one can see whether a few seeds carry the ratio of means. Written atomically.
+
+    Args:
+        result: :func:`pooled_comparison`'s output (or the JSON it was written to, read back).
+        path: the PNG file.
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        ValueError: ``result`` lacks the per-seed values or the pooled statistics.
+    """
+    try:
+        ref, rival, rows = result["reference"], result["rival"], result["per_seed"]
+        geo, pooled = result["pooled"]["geometric"], result["pooled"]["paired"]
+        ratios = [float(r["ratio"]) for r in rows]
+        runs = [str(r["run"]) for r in rows]
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"result must be pooled_comparison's output, got one without {err}") from None
+    fig = Figure(figsize=(max(5.0, 0.22 * len(rows) + 2.0) + 2.6, 3.6), constrained_layout=True)
+    ax = fig.subplots()
+    x = list(range(len(rows)))
+    names = list(dict.fromkeys(runs))
+    for i, name in enumerate(names):
+        idx = [k for k in x if runs[k] == name]
+        ax.scatter(idx, [ratios[k] for k in idx], s=14, zorder=3, label=f"{Path(name).name} (seeds {rows[idx[0]]['seed']}-"
+                   f"{rows[idx[-1]]['seed']})")
+    ax.axhline(1.0, color="black", lw=0.8)
+    ax.axhspan(geo["ci_low"], geo["ci_high"], color="tab:green", alpha=0.15, lw=0)
+    ax.axhline(geo["geometric_mean_ratio"], color="tab:green", lw=1.2,
+               label=f"geometric mean {geo['geometric_mean_ratio']:.3f} [{geo['ci_low']:.3f}, {geo['ci_high']:.3f}]")
+    ax.axhline(pooled["ratio"], color="tab:red", lw=1.2, ls="--", label=f"ratio of means {pooled['ratio']:.3f}")
+    ax.set_yscale("log")
+    shown = [*ratios, geo["ci_low"], geo["ci_high"], pooled["ratio"], 1.0]
+    lo, hi = min(shown) / 1.05, max(shown) * 1.05
+    ax.set_ylim(lo, hi)
+    ticks = [t for t in _RATIO_TICKS if lo <= t <= hi]
+    ax.yaxis.set_minor_locator(NullLocator())
+    ax.set_yticks(ticks, [f"{t:g}" for t in ticks], fontsize=7)
+    ax.set_xticks(x, [str(r["seed"]) for r in rows], fontsize=6, rotation=90)
+    ax.set_xlabel("seed")
+    ax.set_ylabel("ratio (log axis)")
+    ax.set_title(f"held-out Avg SSE, {result['part']} part, at {result['at']} pushes: {ref} / {rival}, per seed", fontsize=9)
+    ax.grid(alpha=0.3, which="both", axis="y")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside: it hides no seed
+    return atomic_write(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))

@@ -17,6 +17,7 @@ from curio.experiments import (
     geometric_ratio,
     load_loop_result,
     paired,
+    plot_pooled,
     pooled_comparison,
     push_positions,
     run_curiosity_experiment,
@@ -103,13 +104,26 @@ def test_a_part_without_held_out_pushes_is_refused(tmp_path):
         pooled_comparison([run], "active", "random_regions", part="trivial")
 
 
+def test_the_plot_of_the_per_seed_ratios_is_written_whole_or_refused(runs, tmp_path):
+    a, b = runs
+    res = pooled_comparison([a, b], "active", "random_regions", resamples=100)
+    path = plot_pooled(res, tmp_path / "ratios.png")
+    assert path.read_bytes()[:4] == b"\x89PNG" and sorted(p.name for p in tmp_path.iterdir()) == ["ratios.png"]
+    again = plot_pooled(json.loads(json.dumps(res)), tmp_path / "again.png")  # the JSON it was written to, read back
+    assert again.stat().st_size > 0
+    with pytest.raises(ValueError, match="pooled_comparison's output"):
+        plot_pooled({"reference": "active"}, tmp_path / "bad.png")
+    assert not (tmp_path / "bad.png").exists()
+
+
 def test_the_script_prints_and_writes_the_pooled_comparison(runs, tmp_path):
     a, b = runs
-    out = tmp_path / "pool.json"
+    out, figure = tmp_path / "pool.json", tmp_path / "pool.png"
     proc = subprocess.run([sys.executable, str(REPO / "scripts" / "pool_seeds.py"), "--runs", str(a), str(b),
-                           "--reference", "active", "--rival", "random_regions", "--resamples", "200", "--out", str(out)],
-                          capture_output=True, text=True, timeout=300)
+                           "--reference", "active", "--rival", "random_regions", "--resamples", "200", "--out", str(out),
+                           "--figure", str(figure)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
+    assert figure.read_bytes()[:4] == b"\x89PNG"
     written = json.loads(out.read_text())
     assert written == json.loads(json.dumps(pooled_comparison([a, b], "active", "random_regions", resamples=200),
                                             default=str))
