@@ -44,6 +44,7 @@ def _cpu() -> tuple[str, list[str]]:
         lines = Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:
         return platform.processor() or platform.machine(), []
+
     def field(name: str) -> str:
         return next((x.split(":", 1)[1].strip() for x in lines if x.split(":", 1)[0].strip() == name), "")
 

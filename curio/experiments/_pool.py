@@ -22,7 +22,7 @@ from matplotlib.ticker import NullLocator
 
 from curio._io import atomic_write
 from curio.envs import SECTORS, load_dataset
-from curio.experiments._curiosity import load_config, load_loop_result, push_positions
+from curio.experiments._curiosity import _load_loop, load_config, push_positions
 from curio.experiments._stats import geometric_ratio, paired
 
 __all__ = ["POOL_FREE", "pooled_comparison", "plot_pooled"]
@@ -43,7 +43,7 @@ def _part_values(run: Path, cfg: Any, methods: Sequence[str], part: str, at: int
     for m in methods:
         vals = []
         for seed in cfg.seed_list:
-            curve = load_loop_result(run, m, seed)["curve"]
+            curve = _load_loop(run, m, seed, cfg)[3]["curve"]  # checked as load_loop_result does; config.json read once
             k = curve["pushes"].tolist().index(at)
             vals.append(float(curve["heldout_sse"][k].double()[mask].mean()))
         out[m] = vals
@@ -169,7 +169,7 @@ def plot_pooled(result: dict[str, Any], path: str | os.PathLike) -> Path:
     ax = fig.subplots()
     x = list(range(len(rows)))
     names = list(dict.fromkeys(runs))
-    for i, name in enumerate(names):
+    for name in names:
         idx = [k for k in x if runs[k] == name]
         ax.scatter(idx, [ratios[k] for k in idx], s=14, zorder=3, label=f"{Path(name).name} (seeds {rows[idx[0]]['seed']}-"
                    f"{rows[idx[-1]]['seed']})")

@@ -161,8 +161,7 @@ def geometric_ratio(reference: Sequence[float], rival: Sequence[float], *, resam
     lo, hi = math.exp(-float(res["ci_high"])), math.exp(-float(res["ci_low"]))
     ratios = a / b
     return {"n": len(a), "geometric_mean_ratio": math.exp(float((a.log() - b.log()).mean())), "ci_low": lo, "ci_high": hi,
-            "ci_excludes_one": bool(lo > 1.0 or hi < 1.0), "median_ratio": float(ratios.median()) if len(a) % 2
-            else float(ratios.sort().values[len(a) // 2 - 1: len(a) // 2 + 1].mean()),
+            "ci_excludes_one": bool(lo > 1.0 or hi < 1.0), "median_ratio": float(torch.quantile(ratios, 0.5)),
             "reference_lower": int((ratios < 1).sum())}
 
 
