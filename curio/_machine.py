@@ -84,11 +84,8 @@ def machine_info() -> dict[str, Any]:
 
     model, isa = _cpu()
     available, reason = _native.kernel_status()
-    kernel: dict[str, Any] = {"available": available, "lanes": _native.lane_count(), "flags": None}
-    if available:
-        manifest = _native._read_manifest(_native._slot()[1]) or {}
-        kernel["flags"] = manifest.get("flags")
-    else:
+    kernel: dict[str, Any] = {"available": available, "lanes": _native.lane_count(), "flags": _native.kernel_flags()}
+    if not available:
         kernel["reason"] = reason
     return {
         "cpu": model,

@@ -39,6 +39,7 @@ __all__ = [
     "KernelBuildError",
     "build_kernel",
     "kernel_cache_dir",
+    "kernel_flags",
     "kernel_status",
     "lane_count",
     "load_kernel",
@@ -224,20 +225,22 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     return lib
 
 
-def _load() -> tuple[ctypes.CDLL | None, str]:
+def _load() -> tuple[ctypes.CDLL | None, str, dict | None]:
+    """``(library, why not, its manifest)``: the library and the manifest that vouched for it, or ``None``s."""
     if os.environ.get("CURIO_NO_KERNEL", "") not in ("", "0"):
-        return None, "CURIO_NO_KERNEL is set"
+        return None, "CURIO_NO_KERNEL is set", None
     try:
         library, manifest = _slot()
     except OSError as err:
-        return None, f"its source {SOURCE.name} cannot be read ({err})"
+        return None, f"its source {SOURCE.name} cannot be read ({err})", None
     data, why = _check_slot(library, manifest)
     if data is None:
-        return None, why
+        return None, why, None
     try:
-        return _bind(ctypes.CDLL(str(library))), ""
+        return _bind(ctypes.CDLL(str(library))), "", data
     except (OSError, AttributeError) as err:
-        return None, f"the cached library {str(library)!r} does not load ({err}; rebuild: `python -m curio.world_models.build_kernel`)"
+        return (None, f"the cached library {str(library)!r} does not load ({err}; rebuild: "
+                "`python -m curio.world_models.build_kernel`)", None)
 
 
 def load_kernel() -> ctypes.CDLL | None:
@@ -253,8 +256,9 @@ def load_kernel() -> ctypes.CDLL | None:
     if "lib" not in _STATE:
         with _LOCK:
             if "lib" not in _STATE:
-                lib, why = _load()
+                lib, why, data = _load()
                 _STATE["reason"] = why
+                _STATE["flags"] = data.get("flags") if data is not None else None
                 _STATE["lanes"] = int(lib.lane_count()) if lib is not None else 0
                 _STATE["lib"] = lib
                 if lib is None:
@@ -276,6 +280,16 @@ def lane_count() -> int:
     if "lib" not in _STATE:
         load_kernel()
     return int(_STATE.get("lanes", 0))  # type: ignore[call-overload]
+
+
+def kernel_flags() -> list[str] | None:
+    """The compiler flags the loaded kernel was built with, from the manifest that vouched for it when it loaded
+    (``None`` without a kernel). No file is read again.
+    """
+    if "lib" not in _STATE:
+        load_kernel()
+    flags = _STATE.get("flags")
+    return list(flags) if isinstance(flags, (list, tuple)) else None
 
 
 # ---------------------------------------------------------------------------- checked calls

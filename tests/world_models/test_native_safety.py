@@ -308,6 +308,7 @@ def test_an_unbuilt_corrupt_or_stale_kernel_is_visible_and_rebuilt(tmp_path):
     logging.getLogger("curio.world_models").addHandler(logging.StreamHandler(stream))
     from curio.world_models import available_backends
     assert available_backends()["native"].startswith("unavailable: it is not built"), available_backends()
+    assert _native.kernel_flags() is None and _native.lane_count() == 0
     m = LSTMWorldModel()
     m.forward_features(torch.randn(16, 9, 19)); m.forward_features(torch.randn(16, 9, 19))
     assert stream.getvalue().count("native LSTM kernel is unavailable") == 1, stream.getvalue()
@@ -320,6 +321,9 @@ def test_an_unbuilt_corrupt_or_stale_kernel_is_visible_and_rebuilt(tmp_path):
     from curio.world_models import build_kernel
     assert build_kernel.main(["--cflags=-O1"]) == 0
     assert _native.kernel_status()[0]
+    flags = _native.kernel_flags()  # the flags of the manifest that vouched for the library now loaded
+    assert "-O1" in flags and "-O3" not in flags, flags
+    assert flags == json.loads(_native._slot()[1].read_text())["flags"]
     print("ok")
     """, env={"CURIO_KERNEL_CACHE": str(tmp_path)})
     import json
