@@ -159,7 +159,8 @@ class LearnerOptions:
             unbiased, held-out estimate: the push is new to the model) or
             ``"after"`` it (the authors' code, which trains 100 passes and keeps
             the last error; biased low, as the model has just fitted the push).
-        buffer_capacity: pushes each region's replay buffer can hold.
+        buffer_capacity: pushes each region's replay buffer can hold. A region keeps every push it
+            gets until it splits: a push to a region whose buffer is full is refused (ValueError).
         replay_prior: also replay the learner's prior pushes (e.g. D_0) that
             lie in the region when updating its model, so that region models
             specialise on all the data of their region and do not forget it.
@@ -438,6 +439,12 @@ class RegionLearner:
                 f"push was made with command {command.tolist()}, not the learner's pending command {self.pending.tolist()}"
             )
         region = self.iac.region_of(command)
+        if len(self.buffers[region]) >= self.options.buffer_capacity:
+            # a full buffer would overwrite its oldest push, while the interest model and the splits count every push
+            raise ValueError(
+                f"region {region}'s replay buffer is full ({len(self.buffers[region])} pushes, LearnerOptions.buffer_capacity): "
+                f"a region holds all its pushes; raise buffer_capacity (the region has not split: its pushes may be too alike)"
+            )
         self.buffers[region].extend(push.unsqueeze(0).clone())
         if self.options.error_timing == "after":
             self._train(region)
@@ -651,6 +658,9 @@ class RegionLearner:
                 if bufs[k] is not None:
                     if not isinstance(bufs[k], TensorDictBase) or bufs[k].batch_dims != 2:
                         raise ValueError(f"region {k}'s buffer must be None or pushes [n, T]")
+                    if bufs[k].batch_size[0] > self.options.buffer_capacity:
+                        raise ValueError(f"region {k}'s buffer holds {bufs[k].batch_size[0]} pushes, more than "
+                                         f"LearnerOptions.buffer_capacity ({self.options.buffer_capacity})")
                     buffer.extend(bufs[k])
                 new_models[k], new_opts[k], new_bufs[k] = model, opt, buffer
         except (TypeError, KeyError, RuntimeError, AttributeError, IndexError) as e:
