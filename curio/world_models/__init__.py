@@ -4,8 +4,8 @@ A :class:`LSTMWorldModel` (a TensorDict module: a peephole LSTM and a linear
 layer over the paper's features ``f_0 = [m, e_0, p_0]``, ``f_t = [0, e_t, p_t]``)
 predicts the next polyflap pose; :func:`fit` trains it by Algorithm 1,
 :func:`cross_validate` runs n-fold cross-validation with all folds as one
-batched computation, and :func:`run_cv_experiment` writes the paper's Fig. 4
-and Figs. 8-9.
+batched computation. The paper's section-5 experiment that writes Fig. 4 and
+Figs. 8-9 on top of them is :func:`curio.experiments.run_cv_experiment`.
 
 Examples:
     >>> import torch

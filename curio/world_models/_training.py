@@ -451,7 +451,9 @@ def fit(
         model: a single model, or a stack of ``M`` (trained as one computation).
         train: training trajectories ``[N, T]`` (``[M, N, T]`` for a stack: one set per member).
         test: test trajectories, same layout.
-        config: optimiser and stopping settings.
+        config: optimiser and stopping settings. Its fields that build a model (``hidden_size``,
+            ``peephole``, ``residual``, ``normalization``, ``init_range``, ``compile``, ``backend``) are
+            not applied to ``model``: build the model from the same config with :func:`make_world_model`.
         generator: the random source of the shuffles.
         logger: a torchrl logger (``log_scalar(name, value, step)``), or ``None``.
         log_prefix: prefix of the logged names.

@@ -61,7 +61,7 @@ def test_forward_operators_pass_opcheck(case):
 
 
 def test_backward_operators_pass_opcheck():
-    # the backward operators, on the saved state of a real forward pass; no test is skipped (their
+    # the four backward operators, on the saved state of a real forward pass; no test is skipped (their
     # autograd registration is checked too: nothing needs their gradient, so none is registered)
     op, args = _forward_cases()["lane readout keep"]
     _, w_ih, _, w_hh, w_p, _, c0, keep, w_o, _, _, residual, _ = args
@@ -83,6 +83,15 @@ def test_backward_operators_pass_opcheck():
     _, p0, w_rec, rp, rw, _, res = (a.detach() if isinstance(a, torch.Tensor) else a for a in rargs)
     torch.library.opcheck(torch.ops.curio.rollout_backward.default,
                           (rg, rh, rc, rt, ps, p0, w_rec, rp, rw, torch.randn(ps.shape, generator=g), res))
+    for case in ("readout single", "readout stack float64"):
+        xop, xargs = _forward_cases()[case]
+        with torch.no_grad():
+            ys, hN, cN, hs, cs, gates, tcs = xop(*xargs)
+        x, x_ih, x_hh, _, x_p, xh0, xc0, xkeep, x_o, _ = (a.detach() if a is not None else None for a in xargs)
+        torch.library.opcheck(torch.ops.curio.seq_readout_backward.default,
+                              (x, x_ih, x_hh, x_p, xh0, xc0, xkeep, x_o, hs, cs, gates, tcs,
+                               torch.randn(ys.shape, generator=g, dtype=ys.dtype), torch.randn(hN.shape, generator=g, dtype=hN.dtype),
+                               None, [True] * 10))
 
 
 def _model_loss(model: LSTMWorldModel):
