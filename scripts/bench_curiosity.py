@@ -24,7 +24,7 @@ import time
 import torch
 from torchrl.collectors import Collector
 
-from curio._cli import parse_config
+from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json
 from curio.envs import EPISODE_STEPS, PushCommandSpace, collect_dataset, make_push_env
 from curio.intrinsic import CuriosityPolicy, LearnerOptions, RegionLearner
@@ -96,7 +96,13 @@ def run(cfg: BenchCuriosityConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    run(parse_config(BenchCuriosityConfig, argv, description=__doc__.split("\n")[0]))
+    try:
+        cfg = parse_config(BenchCuriosityConfig, argv, description=__doc__.split("\n")[0])
+        check_fields(cfg, {"iterations": "int>=1", "kappa": "int>=2", "updates_per_push": "int>=1", "batch_size": "int>=1",
+                           "seed": "int>=0"})
+    except (TypeError, ValueError) as e:
+        sys.exit(f"bench_curiosity.py: error: {e}")
+    run(cfg)
 
 
 if __name__ == "__main__":

@@ -205,6 +205,10 @@ class LearnerOptions:
                 raise ValueError(f"LearnerOptions.{name} must be a positive int, got {v!r}")
         if self.kappa < 2:
             raise ValueError(f"LearnerOptions.kappa must be >= 2, got {self.kappa!r}")
+        for name in ("tau", "theta"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
+                raise ValueError(f"LearnerOptions.{name} must be None (sized from kappa) or a positive int, got {v!r}")
         if not 0.0 <= self.epsilon <= 1.0:
             raise ValueError(f"LearnerOptions.epsilon must lie in [0, 1], got {self.epsilon!r}")
         if not isinstance(self.consolidate_epochs, int) or isinstance(self.consolidate_epochs, bool) or self.consolidate_epochs < 0:
@@ -221,7 +225,7 @@ class LearnerOptions:
     def windows(self) -> tuple[int, int]:
         """(tau, theta), sized from kappa where not given."""
         tau, theta = windows_from_kappa(self.kappa)
-        return (self.tau or tau, self.theta or theta)
+        return (tau if self.tau is None else self.tau, theta if self.theta is None else self.theta)
 
 
 def _extra_keys(a: TensorDictBase, b: TensorDictBase) -> list:
@@ -598,6 +602,28 @@ class RegionLearner:
             "history": self.history,
         })
 
+    def _check_buffer(self, region: int, pushes: TensorDictBase, n_samples: int, reference: TensorDictBase | None) -> None:
+        """Refuse a saved buffer that is not the region's pushes: the entries the learner reads, finite, one push
+        per sample of the interest model's region, each of ``episode_steps`` steps, the entries of the other buffers."""
+        if pushes.batch_size[0] != n_samples:
+            raise ValueError(f"region {region}'s buffer holds {pushes.batch_size[0]} pushes, but its interest-model "
+                             f"region holds {n_samples}")
+        if self.episode_steps is not None and pushes.batch_size[1] != self.episode_steps:
+            raise ValueError(f"region {region}'s buffer holds pushes of {pushes.batch_size[1]} steps, not "
+                             f"{self.episode_steps} (episode_steps)")
+        keys = set(pushes.keys(True, True))
+        lacks = [k for k in (self.command_key, self.target_key, *self.outcome_keys) if k not in keys]
+        if lacks:
+            raise ValueError(f"region {region}'s buffer lacks the entries {lacks} the learner reads")
+        if reference is not None and (keys != set(reference.keys(True, True)) or pushes.batch_size[1] != reference.batch_size[1] or any(
+                pushes.get(k).shape[2:] != reference.get(k).shape[2:] or pushes.get(k).dtype != reference.get(k).dtype
+                for k in keys)):
+            raise ValueError(f"region {region}'s buffer does not have the steps, entries, shapes and dtypes of the other "
+                             "regions' buffers")
+        bad = [k for k in keys if pushes.get(k).is_floating_point() and not torch.isfinite(pushes.get(k)).all()]
+        if bad:
+            raise ValueError(f"region {region}'s buffer has NaN or infinite values in {bad}")
+
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a :meth:`state_dict` (into a learner built with the same model config and options).
 
@@ -641,6 +667,7 @@ class RegionLearner:
         generator = torch.Generator()
         template = next(iter(self.models.values()))
         new_models, new_opts, new_bufs = {}, {}, {}
+        reference: TensorDictBase | None = None  # the first buffer: the others must have its entries and shapes
         try:
             generator.set_state(state["generator"])
             for k, sd in models.items():
@@ -653,7 +680,10 @@ class RegionLearner:
                     raise ValueError(f"region {k}'s model state does not fit the model (names, shapes, dtypes, finite)")
                 model.load_state_dict(sd)
                 opt = make_optimizer(model, self.train_config)
-                opt.load_state_dict(opts[k])
+                try:
+                    opt.load_state_dict(opts[k])
+                except ValueError as e:  # torch's message names no entry
+                    raise ValueError(f"region {k}'s optimizer state does not fit its model's optimizer ({e})") from None
                 buffer = _make_buffer(self.options.buffer_capacity)
                 if bufs[k] is not None:
                     if not isinstance(bufs[k], TensorDictBase) or bufs[k].batch_dims != 2:
@@ -661,7 +691,12 @@ class RegionLearner:
                     if bufs[k].batch_size[0] > self.options.buffer_capacity:
                         raise ValueError(f"region {k}'s buffer holds {bufs[k].batch_size[0]} pushes, more than "
                                          f"LearnerOptions.buffer_capacity ({self.options.buffer_capacity})")
+                    self._check_buffer(k, bufs[k], iac.node(k).n_samples, reference)
+                    reference = reference if reference is not None else bufs[k]
                     buffer.extend(bufs[k])
+                elif iac.node(k).n_samples:
+                    raise ValueError(f"region {k}'s buffer is empty, but its interest-model region holds "
+                                     f"{iac.node(k).n_samples} pushes")
                 new_models[k], new_opts[k], new_bufs[k] = model, opt, buffer
         except (TypeError, KeyError, RuntimeError, AttributeError, IndexError) as e:
             raise ValueError(f"state is malformed ({type(e).__name__}: {e})") from None

@@ -95,7 +95,7 @@ class _IntrinsicReward(Transform):
         if self.add_to_reward:
             reward = next_tensordict.get(self.env_reward_key, None)
             if reward is None:
-                raise KeyError(f"add_to_reward=True but the step holds no {self.env_reward_key!r} entry")
+                raise ValueError(f"add_to_reward=True but the step holds no env_reward_key {self.env_reward_key!r} entry")
             next_tensordict.set(self.env_reward_key, reward + self.scale * intrinsic.to(reward.dtype).reshape(reward.shape))
 
     def transform_reward_spec(self, reward_spec: Composite) -> Composite:
@@ -489,7 +489,9 @@ class LearningProgressReward(_IntrinsicReward):
 
     Raises:
         ValueError: a malformed argument (the message names it); at a step, a
-            command that ``command_fn`` maps outside the interest model's box.
+            command that ``command_fn`` maps outside the interest model's box,
+            or no entry at ``command_key`` (or, with ``add_to_reward``, at
+            ``env_reward_key``).
 
     Examples:
         >>> import math, torch
@@ -556,13 +558,19 @@ class LearningProgressReward(_IntrinsicReward):
         values = [self._interest_of(row) for row in flat]
         return torch.tensor(values, dtype=torch.float32, device=command.device).reshape(*command.shape[:-1], 1)
 
+    def _command_in(self, tensordict: TensorDictBase, key: NestedKey, where: str) -> Tensor:
+        command = tensordict.get(key, None)
+        if command is None:
+            raise ValueError(f"command_key {self.command_key!r} is not in {where}")
+        return command
+
     def _read_command(self, tensordict: TensorDictBase | None, next_tensordict: TensorDictBase) -> Tensor:
         key = _as_tuple(self.command_key)
         if key[0] == "next":
-            return next_tensordict.get(key[1:] if len(key) > 2 else key[1])
+            return self._command_in(next_tensordict, key[1:] if len(key) > 2 else key[1], "the step's new observation")
         if tensordict is None:
-            raise KeyError(f"command_key {self.command_key!r} is read from the step's input, which is missing")
-        return tensordict.get(self.command_key)
+            raise ValueError(f"command_key {self.command_key!r} is read from the step's input, which is missing")
+        return self._command_in(tensordict, self.command_key, "the step's input")
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         command = self._read_command(tensordict, next_tensordict)
@@ -571,7 +579,7 @@ class LearningProgressReward(_IntrinsicReward):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Writes the current reward into stored steps or trajectories (``("next", reward_key)``)."""
-        command = tensordict.get(self.command_key)
+        command = self._command_in(tensordict, self.command_key, "the tensordict")
         self._write_reward(tensordict.get("next"), self.intrinsic_reward(command))
         return tensordict
 

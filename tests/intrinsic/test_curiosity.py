@@ -12,6 +12,7 @@ from torchrl.collectors import Collector
 from curio.envs import EPISODE_STEPS, PushCommandSpace, collect_pushes, make_push_env
 from curio.experiments import CuriosityConfig, run_loop
 from curio.intrinsic import (
+    BoxCommandSpace,
     CuriosityPolicy,
     LearnerOptions,
     RegionEnsemble,
@@ -130,7 +131,10 @@ def test_ensemble_routes_each_sequence_to_its_region_model(model):
     pushes = torch.stack(_run(learner, 8))
     ensemble = learner.ensemble()
     assert isinstance(ensemble, RegionEnsemble) and len(ensemble.members) == len(learner.models)
-    regions = ensemble.regions_of(pushes)
+    # Each push's region, found by the interest model itself (not by the ensemble's routing under test).
+    regions = learner.iac.regions_of(learner.space.from_motor_command(pushes["next", "motor_command"][:, 0]))
+    assert len(regions.unique()) >= 2  # the routing has more than one model to choose from
+    assert torch.equal(ensemble.regions_of(pushes), regions)
     expected = torch.stack([sequence_errors(learner.models[int(r)], pushes[i : i + 1])[0] for i, r in enumerate(regions)])
     assert torch.allclose(ensemble.sequence_errors(pushes), expected, rtol=1e-5, atol=1e-7)
     forecast = ensemble.open_loop_forecast(pushes)
@@ -281,12 +285,40 @@ def test_a_state_saved_before_consolidate_min_pushes_existed_still_loads(model):
         other.load_state_dict(state)  # an old state meant min_pushes 1
 
 
-def test_consolidation_with_a_holdout_keeps_the_best_epoch_on_the_held_out_share(model):
+def test_consolidation_with_a_holdout_keeps_the_best_epoch_on_the_held_out_share(model, monkeypatch):
+    import curio.intrinsic._curiosity as curiosity
+
     prior = collect_pushes([2, 17, 11, 5, 14, 8], [90.0, 90.0, 70.0, 100.0, 80.0, 110.0], num_workers=1, progress=False)
-    learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(split=False, updates_per_push=1, batch_size=2),
-                            prior=prior, seed=5)
-    stats = learner.consolidate(epochs=5, holdout=0.5)
-    assert stats[0]["n"] == 6 and 1 <= stats[0]["best_epoch"] <= 5 and stats[0]["after"] < stats[0]["before"]
+    options = LearnerOptions(split=False, updates_per_push=1, batch_size=2)
+    learner = RegionLearner(model, PushCommandSpace(), options, prior=prior, seed=5)
+    twin = RegionLearner(model, PushCommandSpace(), options, prior=prior, seed=5)  # the same start, bit for bit
+    fits = []  # a spy on the real fit: what it trained on, what it selected on, its per-epoch errors
+    real_fit = curiosity.fit
+
+    def spy(*args, **kwargs):
+        res = real_fit(*args, **kwargs)
+        fits.append((args[1], args[2], res))
+        return res
+
+    monkeypatch.setattr(curiosity, "fit", spy)
+    stats = learner.consolidate(epochs=20, lr=0.05, holdout=0.5)
+    ((train, held, res),) = fits
+    assert stats[0]["n"] == 6 and train.batch_size[0] == held.batch_size[0] == 3 and stats[0]["after"] < stats[0]["before"]
+
+    def commands(td):
+        return sorted(map(tuple, td["next", "motor_command"][:, 0].tolist()))
+
+    assert sorted(commands(train) + commands(held)) == commands(prior)
+    # The kept epoch is the one with the lowest error on the held-out half, and the model holds that epoch's weights.
+    curve = [h["test_avg_sse"][0] for h in res.history]
+    assert stats[0]["best_epoch"] == 1 + curve.index(min(curve)) < len(curve) == 20  # measured: epoch 7 of 20
+    assert float(sequence_errors(learner.models[0], held).mean()) == pytest.approx(min(curve), rel=1e-5)
+    # Without the holdout the same learner selects on all six pushes: another best epoch (measured: 18), other weights.
+    alone = twin.consolidate(epochs=20, lr=0.05, holdout=0.0)
+    train_all, test_all, _ = fits[1]
+    assert commands(train_all) == commands(test_all) == commands(prior)
+    assert alone[0]["best_epoch"] != stats[0]["best_epoch"]
+    assert any(not torch.equal(v, twin.models[0].state_dict()[n]) for n, v in learner.models[0].state_dict().items())
 
 
 def test_every_method_gets_the_same_consolidation_over_all_its_pushes(model, tmp_path):
@@ -318,8 +350,8 @@ def test_region_learner_takes_any_interest_model(model):
     # Default: the paper's IAC, drawing exactly what an IAC built the old way draws.
     default = RegionLearner(model, space, options, seed=3)
     assert type(default.iac) is IAC
-    tau, theta = options.windows()
-    ref = IAC(space.low, space.high, kappa=4, tau=tau, theta=theta, epsilon=0.3, n_candidates=1000, seed=7,
+    assert (default.iac.options.tau, default.iac.options.theta) == (2, 3)  # round-half-up 0.375 * 4 and 0.625 * 4
+    ref = IAC(space.low, space.high, kappa=4, tau=2, theta=3, epsilon=0.3, n_candidates=1000, seed=7,
               candidate_sampler=space.sampler)
     assert torch.equal(default.next_command(), ref.sample())
     # A factory: built with the learner's options, seed and the space's sampler; the loop runs and splits.
@@ -387,3 +419,182 @@ def test_commands_drawn_ahead_are_those_drawn_one_per_push_and_survive_a_state_r
     bad_state["queued"] = torch.zeros(2, ahead.space.dim + 1)
     with pytest.raises(ValueError, match="queued"):
         restored.load_state_dict(bad_state)
+
+
+def test_learner_options_size_the_windows_from_kappa_unless_given(model):
+    # The original's rule: tau = round(0.375 kappa), theta = round(0.625 kappa), rounded half up.
+    assert LearnerOptions(kappa=17).windows() == (6, 11)
+    assert LearnerOptions(kappa=4).windows() == (2, 3)
+    assert LearnerOptions(kappa=12).windows() == (5, 8)  # 4.5 and 7.5 round up
+    assert LearnerOptions(kappa=17, tau=3).windows() == (3, 11)
+    assert LearnerOptions(kappa=17, theta=5).windows() == (6, 5)
+    assert LearnerOptions(kappa=17, tau=2, theta=9).windows() == (2, 9)
+    learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=17, tau=2, theta=9), seed=0)
+    assert (learner.iac.options.kappa, learner.iac.options.tau, learner.iac.options.theta) == (17, 2, 9)
+
+
+@pytest.mark.parametrize(("name", "value"), [("tau", 0), ("theta", -1), ("tau", 2.5), ("theta", True)])
+def test_learner_options_refuse_a_window_that_is_no_positive_int(name, value):
+    with pytest.raises(ValueError, match=rf"LearnerOptions\.{name} must be None \(sized from kappa\) or a positive int"):
+        LearnerOptions(**{name: value})
+
+
+# ------------------------------------------------------------ load_state_dict refusals
+
+
+@pytest.fixture(scope="module")
+def five_pushes():
+    return collect_pushes([2, 17, 11, 5, 8], [90.0, 90.0, 70.0, 100.0, 80.0], num_workers=1, progress=False)
+
+
+def _learner_with_history(model, pushes) -> RegionLearner:
+    """A learner that observed five pushes (kappa 3: two regions, both buffers filled) and holds a pending command."""
+    learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=0)
+    for push in pushes:
+        learner.next_command()
+        learner.pending = learner.space.from_motor_command(push["next", "motor_command"][0])
+        learner.observe(push)
+    learner.next_command()
+    return learner
+
+
+def _same(a, b) -> bool:
+    """Deep equality of state dicts: tensors bit for bit, TensorDicts leaf by leaf, containers item by item."""
+    from tensordict import TensorDictBase
+
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
+    if isinstance(a, TensorDictBase):
+        keys = set(a.keys(True, True))
+        return (isinstance(b, TensorDictBase) and a.batch_size == b.batch_size and keys == set(b.keys(True, True))
+                and all(torch.equal(a.get(k), b.get(k)) for k in keys))
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return type(a) is type(b) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+def _first(state: dict) -> int:
+    return sorted(state["models"])[0]
+
+
+def _set_all(state: dict, fn) -> None:
+    for entry in ("models", "optimizers", "buffers"):
+        state[entry] = fn(state[entry])
+
+
+def _case(what: str, corrupt, match: str, bug: str | None = None):
+    marks = [pytest.mark.xfail(strict=True, reason=bug)] if bug else []
+    return pytest.param(what, corrupt, match, id=what, marks=marks)
+
+
+_CORRUPTIONS = [
+    _case("wrong version", lambda s: s.__setitem__("version", 2), r"RegionLearner state_dict \(version 1\), got 2"),
+    _case("missing entries", lambda s: [s.pop("iac"), s.pop("history")], r"lacks the entries \['history', 'iac'\]"),
+    _case("other options", lambda s: s["options"].__setitem__("kappa", 4), "other LearnerOptions"),
+    _case("an optimizer missing", lambda s: s["optimizers"].pop(_first(s)), "models, optimizers and buffers"),
+    _case("no region at all", lambda s: _set_all(s, lambda d: {}), "models, optimizers and buffers"),
+    _case("str region ids", lambda s: _set_all(s, lambda d: {str(k): v for k, v in d.items()}),
+          "models, optimizers and buffers"),
+    _case("regions not the interest model's", lambda s: _set_all(s, lambda d: {k + 10: v for k, v in d.items()}),
+          r"region models \[\d+, \d+\] are not its interest model's regions"),
+    _case("an interest state that is no IAC's", lambda s: s.__setitem__("iac", [1]), r"IAC\.state_dict\(\)"),
+    _case("an interest state without its nodes", lambda s: s["iac"].pop("nodes"), "malformed entries: 'nodes'"),
+    _case("a weight of another shape", lambda s: s["models"][_first(s)].__setitem__("lstm.weight_ih", torch.zeros(3)),
+          r"region \d+'s model state does not fit"),
+    _case("a weight missing", lambda s: s["models"][_first(s)].pop("lstm.weight_ih"), r"region \d+'s model state does not fit"),
+    _case("a NaN weight", lambda s: s["models"][_first(s)]["lstm.weight_ih"].fill_(float("nan")),
+          r"region \d+'s model state does not fit"),
+    _case("a buffer that is no pushes", lambda s: s["buffers"].__setitem__(_first(s), torch.zeros(3)),
+          r"region \d+'s buffer must be None or pushes \[n, T\]"),
+    _case("a generator state of another size", lambda s: s.__setitem__("generator", torch.zeros(3, dtype=torch.uint8)),
+          "state is malformed"),
+    _case("a pending command of another size", lambda s: s.__setitem__("pending", torch.zeros(5, dtype=torch.float64)),
+          r"pending command must be None or a finite tensor \[4\]"),
+    _case("a NaN pending command", lambda s: s["pending"].fill_(float("nan")), "pending command"),
+    _case("a pending_random that is no bool", lambda s: s.__setitem__("pending_random", "yes"), "pending_random"),
+    _case("a history that is no list", lambda s: s.__setitem__("history", {}), "history"),
+    _case("an optimizer state of another model", lambda s: s["optimizers"][_first(s)].__setitem__("param_groups", []),
+          r"region \d+'s optimizer state does not fit its model's optimizer"),
+    _case("a buffer without the push's entries",
+          lambda s: s["buffers"].__setitem__(_first(s), s["buffers"][_first(s)].select("action")),
+          r"region \d+'s buffer lacks the entries \[\('next', 'motor_command'\)"),
+    _case("a buffer with a push too few", lambda s: s["buffers"].__setitem__(_first(s), s["buffers"][_first(s)][:-1]),
+          r"region \d+'s buffer holds \d+ pushes, but its interest-model region holds \d+"),
+    _case("an empty buffer for a region with pushes", lambda s: s["buffers"].__setitem__(_first(s), None),
+          r"region \d+'s buffer is empty, but its interest-model region holds"),
+    _case("a buffer whose pushes are shorter", lambda s: s["buffers"].__setitem__(_first(s), s["buffers"][_first(s)][:, :50]),
+          r"region \d+'s buffer does not have the steps, entries, shapes and dtypes of the other regions' buffers"),
+    _case("a NaN in a buffer", lambda s: s["buffers"][_first(s)]["next", "polyflap_pose"].fill_(float("nan")),
+          r"region \d+'s buffer has NaN or infinite values"),
+]
+
+
+@pytest.mark.parametrize(("what", "corrupt", "match"), _CORRUPTIONS)
+def test_a_corrupt_state_is_refused_by_entry_and_leaves_the_learner_as_it_was(model, five_pushes, what, corrupt, match):
+    learner = _learner_with_history(model, five_pushes)
+    assert len(learner.models) == 2 and all(len(b) for b in learner.buffers.values()) and learner.pending is not None
+    before = learner.state_dict()
+    state = learner.state_dict()
+    corrupt(state)
+    with pytest.raises(ValueError, match=match):
+        learner.load_state_dict(state)
+    assert _same(learner.state_dict(), before), what
+    fresh = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=9)
+    fresh.load_state_dict(before)  # the uncorrupted state loads: each refusal is the corruption's
+    assert _same(fresh.state_dict(), before)
+
+
+# ------------------------------------------------------------ documented error paths
+
+
+def test_region_ensemble_refuses_no_models_unknown_regions_and_non_trajectories(model, five_pushes):
+    with pytest.raises(ValueError, match="models must hold at least one region model"):
+        RegionEnsemble({}, lambda m: torch.zeros(len(m), dtype=torch.long))
+    ensemble = RegionEnsemble({0: model.clone()}, lambda m: torch.where(m[:, 6] > 1.5, 1, 0))  # theta > 86 deg: region 1
+    with pytest.raises(ValueError, match="no model for region 1"):
+        ensemble.sequence_errors(five_pushes)
+    with pytest.raises(ValueError, match="no model for region 1"):
+        ensemble.map(lambda m, b: sequence_errors(m, b), five_pushes)
+    with pytest.raises(ValueError, match=r"batch must be trajectories \[N, T\], got batch size \(91,\)"):
+        ensemble.sequence_errors(five_pushes[0])
+    with pytest.raises(ValueError, match=r"batch must be trajectories \[N, T\]"):
+        ensemble.map(lambda m, b: sequence_errors(m, b), five_pushes[0])
+
+
+def test_policy_and_learner_refuse_batches_and_bad_arguments(model, five_pushes):
+    from tensordict import TensorDict
+
+    learner = RegionLearner(model, PushCommandSpace(), seed=0)
+    policy = CuriosityPolicy(learner)
+    with pytest.raises(ValueError, match=r"CuriosityPolicy drives one environment, got a tensordict of batch size \(2,\)"):
+        policy(TensorDict({"is_init": torch.ones(2, 1, dtype=torch.bool)}, [2]))
+    with pytest.raises(ValueError, match=r"push must be one trajectory \[T\] \(or \[1, T\]\), got batch size \(2, 91\)"):
+        learner.observe(five_pushes[:2])
+    assert learner.history == [] and learner.iac.n_samples == 0
+    with pytest.raises(ValueError, match="episode_steps must be None or an int >= 2, got 1"):
+        RegionLearner(model, PushCommandSpace(), episode_steps=1)
+    with pytest.raises(ValueError, match="outcome_keys must name at least one entry"):
+        RegionLearner(model, PushCommandSpace(), outcome_keys=[])
+
+
+@pytest.mark.parametrize(("low", "high", "dtype", "match"), [
+    ([0.0, 0.0], [1.0], torch.float32, r"low and high must be 1-D of the same length, got shapes \(2,\) and \(1,\)"),
+    ([[0.0]], [[1.0]], torch.float32, "low and high must be 1-D"),
+    ([], [], torch.float32, "low and high must be 1-D"),
+    ([0.0, 1.0], [1.0, 1.0], torch.float32, "low and high must be finite with low < high"),
+    ([0.0, float("-inf")], [1.0, 1.0], torch.float32, "low and high must be finite"),
+    ([0.0], [1.0], torch.int64, "dtype must be a floating-point torch.dtype"),
+    ([0.0], [1.0], "float32", "dtype must be a floating-point torch.dtype"),
+])
+def test_box_command_space_refuses_bad_boxes_and_dtypes(low, high, dtype, match):
+    with pytest.raises(ValueError, match=match):
+        BoxCommandSpace(low, high, dtype)
+
+
+def test_box_command_space_refuses_a_recorded_command_of_another_size():
+    space = BoxCommandSpace([-1.0, 0.0], [1.0, 2.0])
+    assert space.from_recorded(torch.zeros(5, 2)).dtype == torch.float64
+    with pytest.raises(ValueError, match=r"recorded command must have last dim 2, got shape \(5, 3\)"):
+        space.from_recorded(torch.zeros(5, 3))

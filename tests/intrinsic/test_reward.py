@@ -10,7 +10,7 @@ from torchrl.envs import Compose, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from curio.envs import HoldCommand, command_to_action, make_push_env
-from curio.intrinsic import IAC
+from curio.intrinsic import EMPTY_REGION_SCORE, IAC
 from curio.intrinsic._reward import LearningProgressReward, PredictionErrorReward
 from curio.world_models import LSTMWorldModel, WorldModelTrainer, make_train_config
 
@@ -259,6 +259,52 @@ def test_learning_progress_forward_and_command_fn_none(pushes):
     torch.testing.assert_close(out["next", "intrinsic_reward"], torch.full((2, T, 1), lp))
     none = LearningProgressReward(iac, command_fn=lambda m: None).forward(pushes.clone())
     assert (none["next", "intrinsic_reward"] == 0).all()
+
+
+def test_learning_progress_empty_reward_none_and_non_zero(pushes):
+    iac = _theta_iac()  # no sample yet: its one region scores the ranking sentinel
+    assert iac.interest(0) == EMPTY_REGION_SCORE
+    sentinel = LearningProgressReward(iac, command_fn=_theta, empty_reward=None).forward(pushes.clone())
+    torch.testing.assert_close(sentinel["next", "intrinsic_reward"], torch.full((2, T, 1), EMPTY_REGION_SCORE))
+    given = LearningProgressReward(iac, command_fn=_theta, empty_reward=-0.75).forward(pushes.clone())
+    torch.testing.assert_close(given["next", "intrinsic_reward"], torch.full((2, T, 1), -0.75))
+    # a region with samples is scored by its progress, whatever empty_reward says
+    iac.update(torch.tensor([math.pi / 2], dtype=torch.float64), torch.zeros(1, 1), 1.0)
+    iac.update(torch.tensor([math.pi / 2], dtype=torch.float64), torch.zeros(1, 1), 0.5)
+    for empty in (None, -0.75):
+        out = LearningProgressReward(iac, command_fn=_theta, empty_reward=empty).forward(pushes.clone())
+        torch.testing.assert_close(out["next", "intrinsic_reward"], torch.full((2, T, 1), 0.25))
+
+
+def test_learning_progress_reads_a_command_key_of_the_steps_input():
+    # "action" is in the step's input only (the push records the motor command under "next"): an IAC over the action box
+    iac = IAC(-torch.ones(2, dtype=torch.float64), torch.ones(2, dtype=torch.float64), kappa=4, tau=1, theta=2, seed=0)
+    for error in (1.0, 0.5):
+        iac.update(_action(0).double(), torch.zeros(1, 1), error)
+    lp = iac.interest(iac.region_of(_action(0).double()))
+    assert lp == pytest.approx(0.25)
+    td = _rollout(LearningProgressReward(iac, command_key="action", command_fn=lambda a: a.double()), steps=5)
+    assert "action" not in td["next"].keys()
+    torch.testing.assert_close(td["next", "intrinsic_reward"], torch.full((5, 1), lp))
+
+
+@pytest.mark.parametrize("key", ["no_such_command", ("next", "no_such_command")])
+def test_learning_progress_missing_command_key_raises_naming_it(pushes, key):
+    with pytest.raises(ValueError, match="command_key .*no_such_command"):
+        _rollout(LearningProgressReward(_theta_iac(), command_key=key, command_fn=_theta), steps=2)
+    with pytest.raises(ValueError, match="command_key .*no_such_command"):
+        LearningProgressReward(_theta_iac(), command_key=key, command_fn=_theta).forward(pushes.clone())
+
+
+def test_add_to_reward_without_the_env_reward_raises_naming_it(pushes):
+    transform = LearningProgressReward(_theta_iac(), command_fn=_theta, add_to_reward=True, env_reward_key="no_reward")
+    with pytest.raises(ValueError, match="env_reward_key 'no_reward'"):
+        transform.forward(pushes.clone())
+
+
+def test_prediction_error_forward_needs_a_time_dimension(model, pushes):
+    with pytest.raises(ValueError, match=r"time dimension \[\.\.\., T\]"):
+        PredictionErrorReward(model).forward(pushes[0, 0].clone())
 
 
 def test_learning_progress_command_outside_box_raises():
