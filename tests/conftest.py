@@ -11,8 +11,14 @@ os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (_ROOT, os.environ.get("PY
 
 import pytest  # noqa: E402
 import torch  # noqa: E402
+from hypothesis import settings  # noqa: E402
 
 torch.set_num_threads(1)
+
+# Every example Hypothesis draws comes from a seed (a hash of the test): the same examples on every run, no
+# example database. Deadlines and example counts stay Hypothesis' defaults unless a test's @settings says otherwise.
+settings.register_profile("curio", derandomize=True)
+settings.load_profile("curio")
 
 
 def pytest_collection_modifyitems(config, items):

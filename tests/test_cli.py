@@ -38,13 +38,16 @@ def test_percent_in_a_field_doc_reaches_the_help_verbatim():
     assert "option_strings" not in text
 
 
-def test_parse_config_types_and_refuses():
+def test_parse_config_types_and_refuses(capsys):
     cfg = parse_config(_PercentConfig, ["--share", "0.25", "--n", "3"])
     assert cfg == _PercentConfig(share=0.25, n=3)
-    with pytest.raises(SystemExit):
-        parse_config(_PercentConfig, ["--share", "nan"])
-    with pytest.raises(SystemExit):
-        parse_config(_PercentConfig, ["--n", "1.5"])
+    capsys.readouterr()
+    for argv, says in ((["--share", "nan"], "argument --share: must be a finite number, got 'nan'"),
+                       (["--n", "1.5"], "argument --n: invalid int value: '1.5'")):
+        with pytest.raises(SystemExit) as exit_:
+            parse_config(_PercentConfig, argv)
+        assert exit_.value.code == 2  # argparse's usage error
+        assert says in capsys.readouterr().err
 
 
 _EVERY_SCRIPT = r"""

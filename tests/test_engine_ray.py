@@ -69,7 +69,10 @@ def test_a_worker_killed_mid_task_costs_no_push(cluster, local_run):
         data = collect_dataset(N, seed=SEED, engine=cluster["engine"], chunk_size=CHUNK, progress=False)
     finally:
         stop.set()
-        thread.join(5)
+        thread.join(60)  # it stops within a few ms once told; only a hang waits this long
+    assert not thread.is_alive(), "the killer thread did not stop"
+    if thread.error is not None:  # a watcher that died must not read as "nothing to kill"
+        raise thread.error
     assert killed, "no task ran on node 2 (nothing to kill)"
     assert killed[0] not in processes()  # the worker is gone
     _assert_identical(local_run, data)

@@ -8,14 +8,15 @@ from importlib import metadata
 
 import torch
 
-from curio._machine import _ISA, MACHINE_FILE, machine_info, record_machine
+from curio._machine import _ISA, _NUMERIC_ENV, MACHINE_FILE, machine_info, record_machine
 from curio.experiments import CuriosityConfig, run_curiosity_experiment
 from curio.world_models import available_backends
 
 
 def test_the_description_names_the_cpu_its_vector_extensions_and_the_libraries(monkeypatch):
+    for name in _NUMERIC_ENV:  # a thread count (or any other of them) set by the caller must not show up below
+        monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("ATEN_CPU_CAPABILITY", "avx2")
-    monkeypatch.delenv("CURIO_KERNEL_CFLAGS", raising=False)
     info = machine_info()
     assert isinstance(info["cpu"], str) and info["cpu"]
     assert set(info["isa"]) <= set(_ISA) and info["isa"] == [f for f in _ISA if f in info["isa"]]  # in _ISA's order

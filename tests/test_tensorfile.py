@@ -108,7 +108,7 @@ def test_corrupt_files_are_refused(good, mutate, match):
 def test_wrong_kind_and_missing_file(good, tmp_path):
     with pytest.raises(TensorFileError, match="not a 'other'"):
         load_tensors(good, kind="other")
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(FileNotFoundError, match="no file at path=.*none"):
         load_tensors(tmp_path / "none", kind="k")
     assert torch.equal(load_tensors(good, kind="k", verify=False)["w"], torch.arange(100.0))
 

@@ -11,6 +11,7 @@ from curio.envs import (
     HoldCommand,
     PushSimulator,
     SceneSpec,
+    action_to_command,
     actions_for,
     classify_outcomes,
     make_push_env,
@@ -60,18 +61,23 @@ def test_batch_matches_other_scenes_and_start_positions():
 
 
 def test_threads_and_chunks_do_not_change_the_result():
-    actions = actions_for(*sample_commands(5, seed=4))
+    positions, thetas = sample_commands(5, seed=4)
+    actions = actions_for(positions, thetas)
     one = rollout_pushes(actions, nthread=1, chunk_size=5)
     with PushSimulator(nthread=2, chunk_size=2) as sim:
+        cache = sim._task.planner._plans  # (position, theta) -> PushPlan
+        assert not cache
         two = sim.rollout(actions)
-        plan_cpu = sim.cpu_seconds["plan"]
+        planned = dict(cache)
         again = sim.rollout(actions[3:])
         cpu = dict(sim.cpu_seconds)
+        # the first call planned each push once; the second planned nothing new: the very same plans
+        assert set(planned) == {action_to_command(a) for a in actions} and len(planned) == len(set(zip(positions, thetas)))
+        assert set(cache) == set(planned) and all(cache[k] is plan for k, plan in planned.items())
     _assert_identical(one, two)
     _assert_identical(one[3:], again)
-    # the profile counts every push and every phase; the second call planned nothing new (cached plans)
+    # the profile counts every push and every phase
     assert cpu["pushes"] == 7 and min(cpu[k] for k in ("plan", "setup", "rollout", "read", "assemble")) > 0
-    assert cpu["plan"] - plan_cpu < plan_cpu and cpu["rollout"] > cpu["read"]
 
 
 def test_physics_only_stage_gives_every_substep():

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -103,18 +105,39 @@ def test_corrupt_or_mismatched_datasets_fail_clearly(dataset, tmp_path):
 
 def test_interrupted_collection_leaves_no_dataset(tmp_path):
     out = tmp_path / "killed"
+    n = 4000
     # A shell's background jobs inherit SIGINT ignored; give the child the default disposition,
     # so that Python turns Ctrl-C into KeyboardInterrupt as it does in a terminal.
-    proc = subprocess.Popen(
-        # 4000 pushes take over a minute on 2 cores: at 8 s the collection is surely under way (with 400 a fast
-        # machine had already swapped the finished dataset into place and was printing its summary).
-        [sys.executable, str(REPO / "scripts" / "collect_dataset.py"), "--n", "4000", "--seed", "0", "--out", str(out)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
-    time.sleep(8.0)
-    assert proc.poll() is None, "the collection finished before it could be interrupted"
-    os.killpg(proc.pid, signal.SIGINT)
-    assert proc.wait(timeout=60) != 0  # interrupted, not finished
+    with open(tmp_path / "stdout", "w") as stdout:
+        proc = subprocess.Popen(
+            [sys.executable, str(REPO / "scripts" / "collect_dataset.py"), "--n", str(n), "--seed", "0", "--out", str(out)],
+            stdout=stdout, stderr=subprocess.PIPE, start_new_session=True,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
+    chunks: list[bytes] = []
+    reader = threading.Thread(target=lambda: chunks.extend(iter(lambda: proc.stderr.read1(4096), b"")), daemon=True)
+    reader.start()
+
+    def done_so_far() -> list[int]:
+        return [int(k) for k in re.findall(rf"(\d+)/{n} ", b"".join(chunks).decode(errors="replace"))]
+
+    try:
+        # the progress bar says pushes are done but not all of them: the signal lands during the collection
+        deadline = time.monotonic() + 300  # only a hang fails here
+        while not any(0 < k < n for k in done_so_far()):
+            assert proc.poll() is None, f"the collection ended before it could be interrupted: {b''.join(chunks)[-2000:]!r}"
+            assert time.monotonic() < deadline, f"no progress from the collection: {b''.join(chunks)[-2000:]!r}"
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=120) != 0  # interrupted, not finished
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    reader.join(60)
+    stderr = b"".join(chunks).decode(errors="replace")
+    assert "KeyboardInterrupt" in stderr, stderr[-2000:]  # stopped by the signal, not by an error of its own
+    assert max(done_so_far()) < n  # it never got to the end ...
+    assert "pushes in" not in (tmp_path / "stdout").read_text()  # ... nor to its summary
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".killed")]

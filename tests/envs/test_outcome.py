@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from curio.envs import classify_outcome, classify_outcomes
+from curio.envs._outcome import FLIP_TILT_DEG, SLIDE_DISTANCE, SLIDE_YAW_DEG
 
 
 def _poses(T: int = 20) -> torch.Tensor:
@@ -37,7 +38,40 @@ def test_tipping_over_the_fold_is_a_flip_whatever_the_yaw():
     assert classify_outcome(p) == "flip"
     back = p.clone()
     back[-1, 4] = -0.3  # tipped and fell back: not a flip
-    assert classify_outcome(back) == "slide" or classify_outcome(back) == "none"
+    assert classify_outcome(back) == "none"  # 17 degrees of tilt, no travel, no turn
+
+
+def _moved(dx: float = 0.0, dy: float = 0.0, yaw_deg: float = 0.0, tilt_deg: float = 0.0) -> torch.Tensor:
+    """Still poses whose last pose has moved by (dx, dy), turned by yaw_deg and tilted (about y) by tilt_deg."""
+    p = _poses()
+    p[-1, 0] += dx
+    p[-1, 1] += dy
+    p[-1, 5] += math.radians(yaw_deg)
+    p[-1, 4] += math.radians(tilt_deg)
+    return p
+
+
+@pytest.mark.parametrize(
+    "below, above",
+    [
+        (dict(tilt_deg=FLIP_TILT_DEG - 0.1), dict(tilt_deg=FLIP_TILT_DEG + 0.1)),
+        (dict(tilt_deg=-(FLIP_TILT_DEG - 0.1)), dict(tilt_deg=-(FLIP_TILT_DEG + 0.1))),
+        (dict(dx=SLIDE_DISTANCE - 1e-4), dict(dx=SLIDE_DISTANCE + 1e-4)),
+        (dict(dx=-(SLIDE_DISTANCE - 1e-4)), dict(dx=-(SLIDE_DISTANCE + 1e-4))),
+        (dict(dx=0.6 * SLIDE_DISTANCE, dy=0.79 * SLIDE_DISTANCE), dict(dx=0.6 * SLIDE_DISTANCE, dy=0.81 * SLIDE_DISTANCE)),
+        (dict(yaw_deg=SLIDE_YAW_DEG - 0.1), dict(yaw_deg=SLIDE_YAW_DEG + 0.1)),
+        (dict(yaw_deg=-(SLIDE_YAW_DEG - 0.1)), dict(yaw_deg=-(SLIDE_YAW_DEG + 0.1))),
+    ],
+)
+def test_thresholds_at_their_boundaries(below, above):
+    # just below a threshold nothing happened; just above it, its label (a flip also beats any slide)
+    label = "flip" if "tilt_deg" in above else "slide"
+    assert classify_outcomes(torch.stack([_moved(**below), _moved(**above)])) == ["none", label]
+
+
+def test_a_tilt_under_the_flip_threshold_with_travel_is_a_slide():
+    assert classify_outcome(_moved(dx=0.02, tilt_deg=FLIP_TILT_DEG - 0.1)) == "slide"
+    assert classify_outcome(_moved(dx=0.02, yaw_deg=30.0, tilt_deg=FLIP_TILT_DEG + 0.1)) == "flip"
 
 
 def test_bad_poses_raise():

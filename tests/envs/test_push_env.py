@@ -218,16 +218,53 @@ def test_parallel_env_matches_single_env(push_env):
 def test_collector_plays_one_command_per_episode():
     from torchrl.collectors import Collector
 
-    actions = actions_for([2, 17, 8], [90.0, 90.0, 70.0])
-    policy = CommandSchedule(actions)
+    positions, thetas = [2, 17, 8], [80.0, 100.0, 70.0]
+    policy = CommandSchedule(actions_for(positions, thetas))
     collector = Collector(make_push_env, policy, frames_per_batch=EPISODE_STEPS * 3, total_frames=EPISODE_STEPS * 3)
     try:
         batch = next(iter(collector))
     finally:
         collector.shutdown()
-    commands = batch["next", "motor_command"].reshape(-1, 7)
-    starts = batch["is_init"].reshape(-1).nonzero().reshape(-1)
-    thetas = [round(math.degrees(commands[i, 6].item()), 3) for i in starts.tolist()]
-    # The collector's construction-time probe may consume the first command.
-    assert thetas in ([90.0, 90.0, 70.0], [90.0, 70.0, 70.0])
     assert batch.numel() == EPISODE_STEPS * 3
+    commands = batch["next", "motor_command"].reshape(-1, 7)
+    starts = batch["is_init"].reshape(-1).nonzero().reshape(-1).tolist()
+    assert len(starts) == 3
+    played = [(round(math.degrees(commands[i, 6].item()), 3), commands[i, :3].tolist()) for i in starts]
+    expected = [(t, start_position_xyz(p).tolist()) for p, t in zip(positions, thetas)]
+    # The collector's construction-time probe may consume the first command; then the schedule,
+    # out of commands, repeats its last one for the third episode.
+    for want in (expected, expected[1:] + expected[-1:]):
+        if [t for t, _ in played] == [t for t, _ in want]:
+            for (_, xyz), (_, want_xyz) in zip(played, want):
+                assert xyz == pytest.approx(want_xyz, abs=1e-4)
+            break
+    else:
+        raise AssertionError(f"played thetas {[t for t, _ in played]}, expected {thetas} or {thetas[1:] + thetas[-1:]}")
+    # every step of an episode holds the command of its start
+    bounds = starts + [len(commands)]
+    for lo, hi in zip(bounds, bounds[1:]):
+        assert torch.equal(commands[lo:hi], commands[lo].expand(hi - lo, 7))
+
+
+def test_command_schedule_takes_the_next_command_at_each_start_and_then_repeats_the_last():
+    from tensordict import TensorDict
+
+    actions = actions_for([2, 17], [80.0, 100.0])
+    policy = CommandSchedule(actions)
+
+    def step(*is_init):
+        td = TensorDict({"is_init": torch.tensor(is_init).reshape(-1, 1)}, batch_size=[len(is_init)])
+        return policy(td)["action"]
+
+    # one environment: starts take commands 0, 1, then 1 again; other steps hold the current one
+    assert torch.equal(step(True), actions[:1])
+    assert torch.equal(step(False), actions[:1])
+    assert torch.equal(step(True), actions[1:2])
+    assert torch.equal(step(True), actions[1:2])
+    assert policy.next_index == 3
+    # a batch of two environments: each takes the next command when it starts, in order
+    three = actions_for([2, 17, 8], [80.0, 100.0, 70.0])
+    policy = CommandSchedule(three)
+    assert torch.equal(step(True, True), three[[0, 1]])
+    assert torch.equal(step(False, True), three[[0, 2]])
+    assert torch.equal(step(True, False), three[[2, 2]])

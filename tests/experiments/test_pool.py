@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from matplotlib.image import imread
 
 from curio.envs import Scenario, load_dataset
 from curio.experiments import (
@@ -108,9 +109,15 @@ def test_the_plot_of_the_per_seed_ratios_is_written_whole_or_refused(runs, tmp_p
     a, b = runs
     res = pooled_comparison([a, b], "active", "random_regions", resamples=100)
     path = plot_pooled(res, tmp_path / "ratios.png")
-    assert path.read_bytes()[:4] == b"\x89PNG" and sorted(p.name for p in tmp_path.iterdir()) == ["ratios.png"]
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and sorted(p.name for p in tmp_path.iterdir()) == ["ratios.png"]
+    pixels = imread(path)
+    # the figure's size at 110 dpi: (max(5, 0.22 * 3 seeds + 2) + 2.6) x 3.6 inches
+    assert pixels.shape == (round(3.6 * 110), round(7.6 * 110), 4)
+    assert len(torch.unique(torch.as_tensor(pixels).reshape(-1, 4), dim=0)) > 10  # drawn, not blank
     again = plot_pooled(json.loads(json.dumps(res)), tmp_path / "again.png")  # the JSON it was written to, read back
-    assert again.stat().st_size > 0
+    assert torch.equal(torch.as_tensor(imread(again)), torch.as_tensor(pixels))  # the same numbers, the same figure
+    fewer = plot_pooled({**res, "per_seed": res["per_seed"][:2]}, tmp_path / "fewer.png")
+    assert not torch.equal(torch.as_tensor(imread(fewer)), torch.as_tensor(pixels))  # and other numbers another one
     with pytest.raises(ValueError, match="pooled_comparison's output"):
         plot_pooled({"reference": "active"}, tmp_path / "bad.png")
     assert not (tmp_path / "bad.png").exists()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import io
 import math
-import time
 
 import pytest
 import torch
@@ -249,17 +248,39 @@ def test_boundary_rule_and_region_of() -> None:
     assert iac.region_of(torch.tensor([4.0])) == ev.right  # closed outer box
 
 
-def test_split_search_fast_for_hundreds_of_samples() -> None:
-    # Equal commands block any split, so each update searches all samples.
+def _sorted_sigma_cut(commands: torch.Tensor, outcomes: list[torch.Tensor]) -> tuple[int, float, float]:
+    """Criterion Γ by exhaustive search over every cut, each side's sigma computed from its rows (two-pass)."""
+    best = (-1, math.nan, math.inf)
+    for c in range(commands.shape[1]):
+        order = torch.argsort(commands[:, c], stable=True)
+        xs = commands[order, c]
+        rows = [outcomes[int(i)] for i in order]
+        for pos in range(len(xs) - 1):
+            if not xs[pos + 1] > xs[pos]:
+                continue
+            cost = (pos + 1) * _sigma(torch.cat(rows[: pos + 1])) + (len(xs) - pos - 1) * _sigma(torch.cat(rows[pos + 1 :]))
+            if cost < best[2]:
+                best = (c, float((xs[pos] + xs[pos + 1]) / 2), cost)
+    return best
+
+
+def test_split_search_over_hundreds_of_samples_finds_the_exhaustive_best_cut() -> None:
+    # kappa=400 holds the 400 random commands in one region; the 401st update searches all 7 x 400 cuts
+    # of 401 samples of 30 outcome rows each (the vectorised search, against an exhaustive one). The outcomes
+    # drift with dimension 3, so the best cut is there (measured: at 0.494).
     iac = IAC(*_box(7), kappa=400, tau=1, theta=1, seed=0)
     g = torch.Generator().manual_seed(0)
-    for _ in range(400):
-        c = torch.rand(7, generator=g, dtype=torch.float64)
-        iac.update(c, torch.randn(30, 12, generator=g, dtype=torch.float64), 1.0)
-    t0 = time.perf_counter()
-    iac.update(torch.rand(7, generator=g, dtype=torch.float64), torch.randn(30, 12, generator=g), 1.0)
-    assert time.perf_counter() - t0 < 2.0
-    assert len(iac.events) == 1
+    commands = torch.rand(401, 7, generator=g, dtype=torch.float64)
+    outcomes = [torch.randn(30, 12, generator=g, dtype=torch.float64) + 0.5 * commands[i, 3] for i in range(401)]
+    for i in range(400):
+        assert iac.update(commands[i], outcomes[i], 1.0) == 0
+    assert iac.events == []
+    iac.update(commands[400], outcomes[400], 1.0)
+    (event,) = iac.events
+    dim, value, _ = _sorted_sigma_cut(commands, outcomes)
+    assert dim == 3 and (event.dim, event.value) == (dim, pytest.approx(value, abs=1e-12))
+    assert event.left_indices == tuple(i for i in range(401) if commands[i, dim] < event.value)
+    assert len(event.left_indices) + len(event.right_indices) == 401
 
 
 # ------------------------------------------------------------------ learning progress

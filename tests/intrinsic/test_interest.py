@@ -168,6 +168,32 @@ def test_riac_proportional_choice_matches_interests() -> None:
     assert abs(left - expected) < 4 * (expected * (1 - expected) / n) ** 0.5 + 1e-9, (left, expected)
 
 
+def test_riac_signed_progress_clips_a_rising_error_to_zero_interest() -> None:
+    box = (torch.zeros(1, dtype=torch.float64), torch.ones(1, dtype=torch.float64))
+    models = {}
+    for absolute in (True, False):
+        model = RIAC(*box, kappa=3, tau=1, theta=1, epsilon=0.0, n_candidates=50, seed=0, absolute=absolute)
+        # left of 0.5 the error falls (1.0 -> 0.5: progress 0.5), right of it it rises (0.2 -> 0.6: progress -0.4)
+        for x, e in ((0.1, 1.0), (0.9, 0.2), (0.2, 0.5), (0.8, 0.6)):
+            model.update(torch.tensor([x], dtype=torch.float64), torch.tensor([[x]], dtype=torch.float64), e)
+        (event,) = model.events
+        assert event.value == pytest.approx(0.5)
+        assert model.node(event.left).errors == (1.0, 0.5) and model.node(event.right).errors == (0.2, 0.6)
+        models[absolute] = (model, event.left, event.right)
+    model, left, right = models[True]
+    assert (model.interest(left), model.interest(right)) == pytest.approx((0.5, 0.4))
+    n = 400
+    share = sum(model.region_of(model.sample()) == left for _ in range(n)) / n
+    expected = 0.5 / 0.9
+    assert abs(share - expected) < 4 * (expected * (1 - expected) / n) ** 0.5, share
+    model, left, right = models[False]
+    assert model.interest(left) == pytest.approx(0.5) and model.interest(right) == 0.0  # max(-0.4, 0)
+    assert all(model.region_of(model.sample()) == left for _ in range(50))  # a region of interest 0 is never chosen
+    clone = RIAC(*box, kappa=3, tau=1, theta=1, seed=1)  # absolute=True until the state says otherwise
+    clone.load_state_dict(model.state_dict())
+    assert not clone.absolute and clone.interest(right) == 0.0 and repr(clone) == repr(model)
+
+
 def test_error_max_picks_highest_recent_mean_error() -> None:
     model = ErrorMaxInterest(torch.zeros(1), torch.ones(1), kappa=4, tau=1, theta=2, epsilon=0.0, seed=0)
     for x, e in [(0.1, 0.2), (0.2, 0.2), (0.3, 0.2), (0.7, 0.9), (0.8, 0.1)]:
@@ -261,6 +287,17 @@ def test_bad_updates_raise_naming_the_argument(name: str) -> None:
         model.load_state_dict({"kind": model.state_dict()["kind"], "version": 1})
 
 
+def _same_state(a, b) -> bool:
+    """Deep equality of interest-model state dicts (tensors bit for bit)."""
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and a.shape == b.shape and a.dtype == b.dtype and torch.equal(a, b)
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same_state(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return type(a) is type(b) and len(a) == len(b) and all(_same_state(x, y) for x, y in zip(a, b))
+    return a == b
+
+
 def test_a_region_learner_restores_its_rival_interest_models_state_and_refuses_anothers():
     """RegionLearner.load_state_dict checks the state with a model of its own interest class (not always IAC)."""
     from curio.envs import collect_pushes
@@ -268,16 +305,27 @@ def test_a_region_learner_restores_its_rival_interest_models_state_and_refuses_a
     from curio.intrinsic import LearnerOptions, RegionLearner
     from curio.world_models import LSTMWorldModel
 
-    pushes = collect_pushes([2, 17, 5], [90.0, 70.0, 80.0], num_workers=1, progress=False)
+    pushes = collect_pushes([2, 17, 5, 11, 8], [90.0, 70.0, 80.0, 100.0, 110.0], num_workers=1, progress=False)
     model = LSTMWorldModel(generator=torch.Generator().manual_seed(0))
     model.fit_normalization(pushes)
     opts = LearnerOptions(kappa=3, updates_per_push=1, batch_size=2, n_candidates=10)
     for factory in (RIAC, ErrorMaxInterest, functools.partial(UniformInterest, partition=False)):
         learner = RegionLearner(model, PushCommandSpace(), opts, seed=1, interest=factory)
+        for push in pushes:  # each command drawn (the interest model's generator moves), then a push observed
+            learner.next_command()
+            learner.pending = learner.space.from_motor_command(push["next", "motor_command"][0])
+            learner.observe(push)
+        flat = isinstance(learner.iac, UniformInterest)  # partition=False: one region; the others split at kappa 3
+        assert learner.iac.n_samples == 5 and len(learner.iac.regions) == (1 if flat else 2)
         state = learner.state_dict()
-        again = RegionLearner(model, PushCommandSpace(), opts, seed=1, interest=factory)
+        again = RegionLearner(model, PushCommandSpace(), opts, seed=7, interest=factory)  # another seed: nothing shared
+        unrestored = again.iac.state_dict()
         again.load_state_dict(state)
         assert type(again.iac) is type(learner.iac)
-        assert torch.equal(again.iac.sample(), learner.iac.sample())
+        assert _same_state(again.iac.state_dict(), learner.iac.state_dict())
+        assert not _same_state(unrestored, learner.iac.state_dict())
+        assert again.history == learner.history and sorted(again.models) == sorted(learner.models)
+        for _ in range(5):  # the next choices are the saved learner's, not those of seed 7
+            assert torch.equal(again.iac.sample(), learner.iac.sample())
         with pytest.raises(ValueError, match="state dict of IAC"):
             RegionLearner(model, PushCommandSpace(), opts, seed=1).load_state_dict(state)

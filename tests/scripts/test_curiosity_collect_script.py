@@ -12,6 +12,12 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
+from matplotlib.image import imread
+
+from curio.envs import load_dataset
+from curio.experiments import load_config, load_loop_result, restore_learner
+from curio.world_models import load_checkpoint, sequence_errors
 
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "scripts" / "curiosity_collect.py"
@@ -32,9 +38,10 @@ def test_curiosity_collect_script_runs_and_resumes(tmp_path, script_main):
     for name in ("active", "random", "random_regions"):  # every method consolidated, the numbers before it kept
         assert set(table[name]["before_consolidation"]) >= {"avg_sse", "heldout_avg_sse"}
     assert "not consolidated" in proc.stdout and "active / offline" in proc.stdout
-    for fig in ("fig5_start_position_frequency.png", "fig6_region_frequency.png", "fig7_region_progress.png", "partition.png"):
-        assert (out / fig).stat().st_size > 1000, fig
-    assert "active" in proc.stdout and "offline" in proc.stdout
+    _table_recomputed_from_the_run_folder(out, table)
+    for fig, size in (("fig5_start_position_frequency.png", (8, 6)), ("fig6_region_frequency.png", (8, 3.2)),
+                      ("fig7_region_progress.png", (8, 3.6)), ("partition.png", (6 * 2, 4.6))):  # a panel a method but random
+        _check_png(out / fig, size)
     # The consolidation tuning on the finished run: "none" gives the run's numbers before its pass, exactly.
     tune = subprocess.run([sys.executable, str(REPO / "scripts" / "tune_consolidation.py"), "--run", str(out),
                            "--settings", "3:0.03:0.99:0", "4:0.01:0.98:0.5", "--workers", "1", "--no-progress"],
@@ -61,6 +68,38 @@ def test_curiosity_collect_script_runs_and_resumes(tmp_path, script_main):
     with pytest.raises(SystemExit, match="config.json missing"):
         curiosity_collect(["--resume", str(tmp_path / "nothing")])
     _copied_runs_resume_in_place(out, tmp_path, curiosity_collect)
+
+
+def _table_recomputed_from_the_run_folder(out: Path, table: dict) -> None:
+    """Table 1 from the run folder's own files: each machine's Avg SSE on D_0 u D_1 of the active loop (and held out)."""
+    cfg = load_config(out)
+    assert cfg.seed_list == [0]
+    d0, offline = load_dataset(out / "seed_0" / "d0"), load_checkpoint(out / "seed_0" / "offline.pt")
+    loops = {m: load_loop_result(out, m, 0) for m in ("active", "random", "random_regions")}
+    union = torch.cat([d0, loops["active"]["pushes"]], 0)
+    assert union.batch_size[0] == 12 + 6
+    test = load_dataset(out / "heldout")
+    mine = {"offline": (float(sequence_errors(offline, union).mean()), float(sequence_errors(offline, test).mean()))}
+    for method, res in loops.items():
+        ensemble = restore_learner(offline, cfg, method, res["learner"]).ensemble()
+        mine[method] = (float(ensemble.sequence_errors(union).mean()), float(ensemble.sequence_errors(test).mean()))
+    for name, (value, held) in mine.items():
+        assert table["per_seed"][0][name]["avg_sse"] == pytest.approx(value, rel=1e-6), name
+        assert table[name]["per_seed"] == pytest.approx([value], rel=1e-6), name
+        assert table[name]["avg_sse"] == pytest.approx(value, rel=1e-6) and table[name]["std"] == 0.0, name  # one seed
+        assert table[name]["heldout_avg_sse"] == pytest.approx(held, rel=1e-6), name
+    assert mine["active"][0] != mine["offline"][0]
+
+
+def _check_png(path: Path, size_in: tuple[float, float]) -> None:
+    """A whole PNG of a drawn figure: the signature, RGBA pixels of about the figure's size at 110 dpi (cropped to
+    what is drawn: measured 0.85-1.03 of it), not blank."""
+
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", path.name
+    pixels = imread(path)
+    (height, width, channels), (w_in, h_in) = pixels.shape, size_in
+    assert channels == 4 and 0.7 < width / (110 * w_in) < 1.15 and 0.7 < height / (110 * h_in) < 1.15, (path.name, pixels.shape)
+    assert len(torch.unique(torch.as_tensor(pixels).reshape(-1, 4), dim=0)) > 10, path.name  # lines and text drawn
 
 
 def _tree(path: Path) -> str:

@@ -83,6 +83,7 @@ def test_stack_equals_members():
         o, (hk, ck) = single(x[k])
         torch.testing.assert_close(o, out[k])
         torch.testing.assert_close(hk, h[k])
+        torch.testing.assert_close(ck, c[k])
 
 
 def test_is_init_resets_state():
@@ -106,11 +107,16 @@ def test_same_seed_same_weights():
 
 
 @pytest.mark.parametrize(
-    "kwargs",
-    [dict(input_size=0), dict(input_size=3, hidden_size=-1), dict(input_size=3, num_models=0), dict(input_size=3, init_range=float("nan"))],
+    "kwargs, name",
+    [
+        (dict(input_size=0), "input_size"),
+        (dict(input_size=3, hidden_size=-1), "hidden_size"),
+        (dict(input_size=3, num_models=0), "num_models"),
+        (dict(input_size=3, init_range=float("nan")), "init_range"),
+    ],
 )
-def test_bad_constructor_arguments(kwargs):
-    with pytest.raises(ValueError):
+def test_bad_constructor_arguments(kwargs, name):
+    with pytest.raises(ValueError, match=f"PeepholeLSTM: {name} must be"):
         PeepholeLSTM(**kwargs)
 
 

@@ -43,6 +43,9 @@ def test_minmax_maps_training_data_to_unit_interval():
     assert float(en.max()) <= 1 + 1e-5 and float(en.min()) >= -1 - 1e-5
     spread = (e.amax((0, 1)) - e.amin((0, 1))) / 2 > 1e-2
     torch.testing.assert_close(en.amax((0, 1))[spread], torch.ones(int(spread.sum())))
+    # [-1, 1], not [0, 1]: the smallest training value of every spread feature maps to -1
+    assert int(spread.sum()) > 0
+    torch.testing.assert_close(en.amin((0, 1))[spread], -torch.ones(int(spread.sum())))
 
 
 def test_stacked_normalisation_per_member():

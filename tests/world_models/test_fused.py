@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import textwrap
+from pathlib import Path
+
 import pytest
 import torch
+
+from _snippets import run_python
 
 from curio.world_models import (
     LSTMWorldModel,
@@ -243,20 +248,30 @@ def test_float32_kernels_equal_the_float64_loop(M, B, peephole, expand_x):
         torch.testing.assert_close(a.double(), b, atol=1e-5, rtol=1e-4)
 
 
+def _run_here(code: str) -> str:
+    """Runs ``code`` in a fresh interpreter, with this module's helpers imported as ``tf``; fails on any non-zero exit."""
+    here = Path(__file__).parent
+    prelude = f"import sys, torch\nsys.path[:0] = [{str(here)!r}, {str(here.parent)!r}]\nimport test_fused as tf\n"
+    return run_python(prelude + textwrap.dedent(code))
+
+
 @needs_kernel
 def test_lane_kernel_threads_split_models_without_changing_a_bit():
-    # the C worker pool: 1, 2, 3 parts, then 2 again (a worker that sat out a job joins the next)
-    args, keep = _f32_case(5, 9, True, False, seed=3)
-    try:
+    # the C worker pool: 1, 2, 3 parts, then 2 again (a worker that sat out a job joins the next);
+    # in a fresh interpreter, as the pool's threads live on in the process that resizes it
+    out = _run_here("""
+        from curio.world_models import set_kernel_threads
+        args, keep = tf._f32_case(5, 9, True, False, seed=3)
         results = []
         for threads in (1, 2, 3, 2):
             set_kernel_threads(threads)
-            results.append(_scan_and_grads(fused_lstm_scan, args, keep, torch.float32))
-    finally:
-        set_kernel_threads(None)
-    for outs, grads in results[1:]:
-        assert all(torch.equal(a, b) for a, b in zip(outs, results[0][0]))
-        assert all(torch.equal(a, b) for a, b in zip(grads, results[0][1]))
+            results.append(tf._scan_and_grads(tf.fused_lstm_scan, args, keep, torch.float32))
+        for outs, grads in results[1:]:
+            assert all(torch.equal(a, b) for a, b in zip(outs, results[0][0]))
+            assert all(torch.equal(a, b) for a, b in zip(grads, results[0][1]))
+        print("ok", len(results))
+    """)
+    assert out.split()[-2:] == ["ok", "4"]
 
 
 def _avx2_compiles() -> bool:
@@ -513,18 +528,20 @@ def test_kernel_threads_setting_is_validated_and_the_cores_by_default():
 @needs_kernel
 def test_kernel_threads_work_in_a_forked_child():
     # the thread pool of the parent does not survive a fork; the child must not hang on it
-    import multiprocessing as mp
-
-    args, keep = _f32_case(4, 16, True, False, seed=8)
-    try:
+    # (forked from a fresh interpreter whose kernel threads exist, not from pytest's process)
+    out = _run_here("""
+        import multiprocessing as mp
+        from curio.world_models import set_kernel_threads
+        args, keep = tf._f32_case(4, 16, True, False, seed=8)
         set_kernel_threads(2)
-        expected = fused_lstm_scan(*[a.detach() if a is not None else None for a in args], keep)[0]
+        expected = tf.fused_lstm_scan(*[a.detach() if a is not None else None for a in args], keep)[0]
         ctx = mp.get_context("fork")
         with ctx.Pool(1) as pool:
-            got = pool.apply_async(_scan_in_child, (args, keep)).get(timeout=60)
-    finally:
-        set_kernel_threads(None)
-    assert torch.equal(got, expected)
+            got = pool.apply_async(tf._scan_in_child, (args, keep)).get(timeout=60)
+        assert torch.equal(got, expected)
+        print("ok")
+    """)
+    assert out.split()[-1] == "ok"
 
 
 def _scan_in_child(args, keep):

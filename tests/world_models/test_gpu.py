@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import textwrap
+
 import pytest
 import torch
+
+from _snippets import REFUSES, run_python
 
 from curio.world_models import (
     LSTMWorldModel,
@@ -14,6 +18,7 @@ from curio.world_models import (
     open_loop_forecast,
     sequence_errors,
 )
+from curio.world_models._native import kernel_status
 
 pytestmark = pytest.mark.gpu
 
@@ -50,10 +55,18 @@ def test_auto_runs_torch_on_cuda_and_matches_the_cpu():
     assert out["next", "polyflap_pose_pred"].device.type == "cuda"
 
 
+@pytest.mark.skipif(not kernel_status()[0], reason=f"the native kernel is unavailable: {kernel_status()[1]}")
 def test_native_refuses_cuda_tensors():
-    model = LSTMWorldModel(backend="native", device="cuda")
-    with pytest.raises((ValueError, RuntimeError)):
-        model.forward_features(torch.zeros(2, 5, 19, device="cuda"))
+    # in a fresh interpreter: a CUDA pointer that reached the C kernel would crash the process
+    out = run_python(REFUSES + textwrap.dedent("""
+        import torch
+        from curio.world_models import LSTMWorldModel
+        model = LSTMWorldModel(backend="native", device="cuda")
+        refuses(lambda: model.forward_features(torch.zeros(2, 5, 19, device="cuda")), "native backend runs on the CPU only",
+                "cuda")
+        print("ok")
+    """))
+    assert out.strip().endswith("ok")
 
 
 def test_fit_and_cross_validation_run_on_the_model_device():

@@ -109,12 +109,16 @@ def test_every_kernel_argument_is_checked_before_c():
                     d_b_o=f(M, P), dh0=f(M, B, H), dc0=f(M, B, H), d_p0=None,
                     room=aligned_empty(torch.empty(1), (1, T, 5 * H + P, lanes)), ydiff=None, d_err=None)
     _native.lane_backward_call(1, dims, **bwd_args())
+    bwd_names = {"w_ih": "weight_ih", "w_hh": "weight_hh", "w_p": "weight_peephole", "w_o": "head weight", "d_ys": "grad ys",
+                 "d_hN": "grad hN", "d_cN": "grad cN", "dx": "grad x", "d_w_ih": "grad weight_ih", "d_bias": "grad bias",
+                 "d_w_hh": "grad weight_hh", "d_peep": "grad weight_peephole", "d_w_o": "grad head weight",
+                 "d_b_o": "grad head bias", "dh0": "grad h0", "dc0": "grad c0"}
     for key, val in bwd_args().items():
         if val is None:
             continue
         for bad in (val[..., :-1].contiguous(), val.double()):
             a = bwd_args(); a[key] = bad
-            refuses(lambda: _native.lane_backward_call(1, dims, **a), "native kernel")
+            refuses(lambda: _native.lane_backward_call(1, dims, **a), f"native kernel: {bwd_names.get(key, key)} must")
     # the per-sequence scan and rollout
     sd = (T, M, B, H)
     def scan_args(d=torch.float64):
@@ -122,24 +126,27 @@ def test_every_kernel_argument_is_checked_before_c():
         return [z(M, B, T, 4 * H), z(M, 4 * H, H), z(M, 3, H), z(M, B, H), z(M, B, H), None,
                 z(M, B, T, 4 * H), z(M, B, T, H), z(M, B, T, H), z(M, B, T, H)]
     _native.scan_forward_call(sd, *scan_args())
+    scan_names = ["xp", "weight_hh", "weight_peephole", "h0", "c0", "keep", "gates", "hs", "cs", "tcs"]
     for i, val in enumerate(scan_args()):
         if val is None:
             continue
         a = scan_args(); a[i] = val[..., :-1].contiguous()
-        refuses(lambda: _native.scan_forward_call(sd, *a), "native kernel")
+        refuses(lambda: _native.scan_forward_call(sd, *a), f"native kernel: {scan_names[i]} must have shape")
         a = scan_args(); a[i] = val.float()
-        refuses(lambda: _native.scan_forward_call(sd, *a), "native kernel")
+        # xp sets the dtype: a float32 xp makes the next argument the odd one out
+        refuses(lambda: _native.scan_forward_call(sd, *a), f"native kernel: {scan_names[i] if i else 'weight_hh'} must be torch.")
     rd = (T, M, B, H, P)
     def roll_args():
         z = lambda *s: torch.zeros(*s, dtype=torch.float64)
         return [z(T, M, B, 4 * H), z(M, B, P), z(M, 4 * H, H + P), None, z(M, P, H), z(M, P),
                 z(T, M, B, 4 * H), z(T, M, B, H), z(T, M, B, H), z(T, M, B, H), z(T, M, B, P)]
     _native.rollout_forward_call(rd, True, *roll_args())
+    roll_names = ["xs", "p0", "weight_rec", "weight_peephole", "head weight", "head bias", "gates", "hs", "cs", "tcs", "ps"]
     for i, val in enumerate(roll_args()):
         if val is None:
             continue
         a = roll_args(); a[i] = val[..., :-1].contiguous()
-        refuses(lambda: _native.rollout_forward_call(rd, True, *a), "native kernel")
+        refuses(lambda: _native.rollout_forward_call(rd, True, *a), f"native kernel: {roll_names[i]} must have shape")
     # the per-sequence layer (projection, scan and readout in one call), both ways; a single
     # model's 2-D weights are taken as [1, ...] only when M == 1
     qd = (T, M, 3, I, H, P)
@@ -288,13 +295,28 @@ def test_threads_at_once_give_the_results_each_gives_alone_and_a_fork_works():
         codes.append(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
     stop.set(); t.join()
     assert codes == [0, 0, 0, 0], codes
-    # an idle process uses no CPU: the kernel's workers sleep between calls
-    time.sleep(0.1)
-    t0 = os.times(); time.sleep(1.0); t1 = os.times()
-    print("idle", (t1.user - t0.user) + (t1.system - t0.system))
+    # an idle process uses no CPU: the kernel's workers end up asleep (not running, not spinning) between calls
+    def running():
+        me, out = threading.get_native_id(), []
+        for tid in map(int, os.listdir("/proc/self/task")):
+            try:
+                with open(f"/proc/self/task/{tid}/stat") as f:
+                    state = f.read().rsplit(")", 1)[1].split()[0]
+            except FileNotFoundError:
+                continue
+            if tid != me and state == "R":
+                out.append(tid)
+        return out
+    deadline = time.monotonic() + 60  # only a thread that never sleeps fails here
+    while running():
+        assert time.monotonic() < deadline, f"threads {running()} kept running in an idle process"
+        time.sleep(0.01)
+    for _ in range(50):  # and they stay asleep
+        assert not running(), running()
+        time.sleep(0.01)
+    print("threads", len(os.listdir("/proc/self/task")))
     """)
-    idle = float(out.split("idle")[-1])
-    assert idle < 0.05
+    assert int(out.split("threads")[-1]) >= 2  # the main thread and at least one kernel worker were looked at
 
 
 def test_an_unbuilt_corrupt_or_stale_kernel_is_visible_and_rebuilt(tmp_path):

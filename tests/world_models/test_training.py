@@ -68,7 +68,7 @@ def test_kfold_indices_are_disjoint_and_cover():
     for k in range(5):
         assert set(train[k].tolist()).isdisjoint(test[k].tolist())
         assert set(train[k].tolist()) | set(test[k].tolist()) == set(used)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"n must be an int >= folds \(5\), got 3"):
         kfold_indices(3, 5)
 
 
@@ -154,7 +154,7 @@ def test_checkpoint_round_trip_and_errors(tmp_path):
     torch.testing.assert_close(sequence_errors(loaded, data), sequence_errors(model, data))
     with pytest.raises(ValueError, match="feature layout"):
         load_checkpoint(path, layout=FeatureLayout(motor_dim=3))
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(FileNotFoundError, match="no checkpoint file at .*missing.pt"):
         load_checkpoint(tmp_path / "missing.pt")
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
