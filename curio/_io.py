@@ -174,7 +174,7 @@ def read_json_marker(path: str | os.PathLike, fmt: str, *, max_bytes: int | None
         if not path.is_file() or (max_bytes is not None and path.stat().st_size > max_bytes):
             return None
         d = json.loads(path.read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):  # RecursionError: JSON nested too deep
         return None
     return d if isinstance(d, dict) and d.get("format") == fmt else None
 

@@ -21,7 +21,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from curio._io import atomic_write_text
+from curio._io import atomic_write_text, json_safe
 
 __all__ = ["machine_info", "record_machine", "MACHINE_FILE"]
 
@@ -102,31 +102,58 @@ def machine_info() -> dict[str, Any]:
     }
 
 
-def record_machine(folder: str | os.PathLike, *, resumed: bool) -> Path:
+_MAX_RECORDS_BYTES = 2**22  # 4 MiB: thousands of records; a larger machine.json is not a list curio wrote
+
+
+def _read_records(path: Path) -> list[dict[str, Any]]:
+    """The records of an existing ``machine.json``, or ``[]`` (logged) where it is not a list of records curio wrote:
+    not a regular file (a folder, a device, a link to one), too large, unreadable, not JSON, nested too deep."""
+    try:
+        if not path.exists() and not path.is_symlink():
+            return []
+        if not path.is_file() or path.stat().st_size > _MAX_RECORDS_BYTES:
+            log.warning("%s is not a regular file of at most %d bytes; it is replaced by this machine's record",
+                        path, _MAX_RECORDS_BYTES)
+            return []
+        records = json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError) as err:
+        log.warning("%s is unreadable (%s); it is replaced by this machine's record", path, type(err).__name__)
+        return []
+    if not isinstance(records, list) or not all(isinstance(r, dict) for r in records):
+        log.warning("%s is not a list of machine records; it is replaced by this machine's record", path)
+        return []
+    return records
+
+
+def record_machine(folder: str | os.PathLike, *, resumed: bool) -> Path | None:
     """Write this machine (:func:`machine_info`, with the time and whether the run was resumed) to
     ``folder/machine.json``, atomically: a fresh run starts the list, a resumed one appends to it.
 
-    A ``machine.json`` that is not a list of records (corrupt, or from elsewhere) is not read: it is logged
-    and replaced by a list that starts here; it never stops the run.
+    A ``machine.json`` that is not a list of records (corrupt, too large, not a regular file, or from elsewhere)
+    is not read: it is logged and replaced by a list that starts here. A record that cannot be written (a folder
+    in the file's place, a folder that is not writable) is logged and skipped. Either way it never stops the run.
 
     Args:
         folder: the run folder.
         resumed: whether this start continues a run begun earlier (append) or starts it (replace).
 
     Returns:
-        The path of ``machine.json``.
+        The path of ``machine.json``, or ``None`` where it could not be written.
+
+    Raises:
+        ValueError: ``resumed`` is not a bool.
     """
+    if not isinstance(resumed, bool):
+        raise ValueError(f"resumed must be a bool, got {resumed!r}")
     path = Path(folder) / MACHINE_FILE
-    records: list[Any] = []
-    if resumed and path.exists():
-        try:
-            records = json.loads(path.read_text())
-        except (OSError, ValueError) as err:
-            log.warning("%s is unreadable (%s); it is replaced by this machine's record", path, err)
-            records = []
-        if not isinstance(records, list) or not all(isinstance(r, dict) for r in records):
-            log.warning("%s is not a list of machine records; it is replaced by this machine's record", path)
-            records = []
+    records = _read_records(path) if resumed else []
     stamp = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-    records.append({"started": stamp, "resumed": bool(resumed), **machine_info()})
-    return atomic_write_text(path, json.dumps(records, indent=1))
+    records.append({"started": stamp, "resumed": resumed, **machine_info()})
+    if path.is_dir() and not path.is_symlink():
+        log.warning("%s is a folder; this machine's record is not written", path)
+        return None
+    try:
+        return atomic_write_text(path, json.dumps(json_safe(records), indent=1))
+    except OSError as err:
+        log.warning("this machine's record could not be written to %s (%s)", path, err)
+        return None

@@ -137,4 +137,6 @@ def test_json_markers_are_read_only_when_they_are_curio_files(tmp_path):
     assert read_json_marker(big, "curio.x", max_bytes=None)["format"] == "curio.x"
     os.mkfifo(tmp_path / "fifo.json")  # never opened: it would block a reader
     assert read_json_marker(tmp_path / "fifo.json", "curio.x") is None
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)  # under max_bytes, but too deep for json
+    assert read_json_marker(tmp_path / "deep.json", "curio.x") is None
     assert json_safe({"a": [1.0, math.nan, (math.inf, 2)], "b": -math.inf, "c": "x"}) == {"a": [1.0, None, [None, 2]], "b": None, "c": "x"}

@@ -52,6 +52,38 @@ def test_a_fresh_start_replaces_the_list_and_a_resume_appends(tmp_path, caplog):
     assert sorted(p.name for p in tmp_path.iterdir()) == [MACHINE_FILE]  # nothing half-written left beside it
 
 
+def test_a_hostile_machine_file_never_stops_the_run(tmp_path, caplog):
+    import pytest
+
+    path = tmp_path / MACHINE_FILE
+    hostile = {
+        "nested too deep": lambda: path.write_text("[" * 100_000 + "]" * 100_000),
+        "too large": lambda: path.write_text("[" + ",".join(["{}"] * 1_500_000) + "]"),
+        "a link to a device": lambda: path.symlink_to("/dev/zero"),
+        "NaN in a record": lambda: path.write_text('[{"a": NaN}]'),
+    }
+    for what, make in hostile.items():
+        make()
+        with caplog.at_level(logging.WARNING, logger="curio._machine"):
+            assert record_machine(tmp_path, resumed=True) == path, what
+        records = json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"{what}: {c} written"))
+        assert not path.is_symlink() and records[-1]["resumed"] is True, what
+        assert len(records) == (2 if what == "NaN in a record" else 1), what  # a valid list is kept, made strict JSON
+        path.unlink()
+    victim = tmp_path / "victim.json"  # a link to a list elsewhere: read, and the link (not its target) replaced
+    victim.write_text("[]")
+    path.symlink_to(victim)
+    record_machine(tmp_path, resumed=True)
+    assert victim.read_text() == "[]" and not path.is_symlink()
+    path.unlink()
+    path.mkdir()  # a folder in its place: logged, not written, the run goes on
+    with caplog.at_level(logging.WARNING, logger="curio._machine"):
+        assert record_machine(tmp_path, resumed=True) is None
+    assert path.is_dir() and "is a folder" in caplog.text
+    with pytest.raises(ValueError, match="resumed must be a bool, got 'no'"):
+        record_machine(tmp_path, resumed="no")
+
+
 def test_a_curiosity_run_records_its_machine_and_each_resume(tmp_path):
     cfg = CuriosityConfig(out=str(tmp_path / "run"), seeds=1, d0_size=8, test_size=4, iterations=2, offline_max_epochs=1,
                           workers=1, kappa=3, n_candidates=10, updates_per_push=1, batch_size=2, consolidate_epochs=0,
