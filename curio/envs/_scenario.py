@@ -37,13 +37,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Sequence
 from typing import Literal
 
 import mujoco
 import numpy as np
+import torch
 
-from curio.envs._commands import ALL_START_POSITIONS, check_start_positions
+from curio.envs._commands import ALL_START_POSITIONS, _is_position, check_start_positions
 from curio.envs._scene import SceneSpec
 
 __all__ = ["SCENARIOS", "Sector", "SECTORS", "PushPerturbation", "Scenario", "check_scenario"]
@@ -57,6 +59,31 @@ _FRICTION_GEOMS: tuple[str, ...] = ("table", "lying_flap", "standing_flap")
 
 # Observations of a push after the reset (curio.envs.push.EPISODE_STEPS; not imported: push imports this module).
 _OBSERVATIONS = 91
+
+# How far from 1 the norm of a free joint's quaternion may be (MuJoCo keeps it normalized to ~1e-15).
+_QUAT_TOL = 1e-6
+
+
+def _is_real(v: object) -> bool:
+    """A real number (int, float or numpy scalar), not a bool or a string."""
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+
+def _check_qpos(name: str, value: object) -> np.ndarray:
+    """``value`` as float64 [7]: finite, its quaternion (entries 3-6) of unit norm within :data:`_QUAT_TOL`."""
+    try:
+        q = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{name} must be 7 finite numbers (position, unit quaternion w-x-y-z), got {value!r}") from None
+    if q.shape != (7,) or not np.isfinite(q).all():
+        raise ValueError(f"{name} must be 7 finite numbers (position, unit quaternion w-x-y-z), got shape {q.shape}"
+                         + ("" if q.shape != (7,) else f" with non-finite entries {q.tolist()}"))
+    norm = float(np.linalg.norm(q[3:]))
+    if abs(norm - 1.0) > _QUAT_TOL:
+        raise ValueError(f"{name}'s quaternion (entries 3-6) must have unit norm (within {_QUAT_TOL}), "
+                         f"got norm {norm} of {q[3:].tolist()}")
+    return q
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,13 +109,42 @@ class PushPerturbation:
     friction: float
     pose_noise: np.ndarray | None = None
 
+    def __post_init__(self) -> None:
+        # Checks only: the fields are kept as given (the physics gets exactly these values).
+        if not _is_position(self.position):
+            raise ValueError(f"PushPerturbation.position must be a start position in 1..18, got {self.position!r}")
+        if not isinstance(self.sector, str) or self.sector not in SECTORS:
+            raise ValueError(f"PushPerturbation.sector must be one of {list(SECTORS)}, got {self.sector!r}")
+        _check_qpos("PushPerturbation.polyflap_qpos", self.polyflap_qpos)
+        f = self.friction
+        if not (_is_real(f) and math.isfinite(f) and f > 0):
+            raise ValueError(f"PushPerturbation.friction must be a finite number > 0, got {f!r}")
+        noise = self.pose_noise
+        if noise is not None:
+            if not isinstance(noise, np.ndarray) or noise.dtype != np.float32 or noise.shape != (_OBSERVATIONS, 6):
+                got = (f"{noise.dtype} array of shape {noise.shape}" if isinstance(noise, np.ndarray)
+                       else type(noise).__name__)
+                raise ValueError(f"PushPerturbation.pose_noise must be None or a float32 array of shape "
+                                 f"({_OBSERVATIONS}, 6), got {got}")
+            if not np.isfinite(noise).all():
+                raise ValueError("PushPerturbation.pose_noise must be finite, got non-finite entries")
+
     def observe(self, step: int, pose: np.ndarray) -> np.ndarray:
         """The observed polyflap pose (float32 [6]) of the push's observation ``step`` (0-90) of ``pose``.
 
         The pose is cast to float32 first and the noise added in float32, the
         same operation on every path (the TorchRL environment, the batch path).
+
+        Raises:
+            ValueError: If ``step`` is not an int in 0..90 or ``pose`` is not 6 numbers.
         """
-        pose = np.asarray(pose).astype(np.float32)
+        if not (isinstance(step, numbers.Integral) and not isinstance(step, (bool, np.bool_))
+                and 0 <= step < _OBSERVATIONS):
+            raise ValueError(f"step must be an int in 0..{_OBSERVATIONS - 1}, got {step!r}")
+        pose = np.asarray(pose)
+        if pose.shape != (6,):
+            raise ValueError(f"pose must be a polyflap pose of shape (6,), got shape {pose.shape}")
+        pose = pose.astype(np.float32)
         return pose if self.pose_noise is None else pose + self.pose_noise[step]
 
     def apply(self, model: mujoco.MjModel, data: mujoco.MjData | None = None) -> None:
@@ -100,7 +156,8 @@ class PushPerturbation:
                 (a batch path then puts :attr:`polyflap_qpos` in the initial state).
 
         Raises:
-            ValueError: If ``model`` is not a model of the push scene.
+            ValueError: If ``model`` is not a model of the push scene, or
+                ``data`` not None nor a ``mujoco.MjData`` of its size.
         """
         if not isinstance(model, mujoco.MjModel):
             raise ValueError(f"model must be a mujoco.MjModel, got {type(model).__name__}")
@@ -108,6 +165,12 @@ class PushPerturbation:
         joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "polyflap_free")
         if min(ids) < 0 or joint < 0:
             raise ValueError("model must be a model of the push scene (geoms table, lying_flap, standing_flap)")
+        if data is not None:
+            if not isinstance(data, mujoco.MjData):
+                raise ValueError(f"data must be a mujoco.MjData or None, got {type(data).__name__}")
+            if data.qpos.shape != (model.nq,) or data.qvel.shape != (model.nv,):
+                raise ValueError(f"data must be a mujoco.MjData of model (nq {model.nq}, nv {model.nv}), "
+                                 f"got nq {data.qpos.shape[0]}, nv {data.qvel.shape[0]}")
         model.geom_friction[ids, 0] = self.friction
         if data is not None:
             q, v = int(model.jnt_qposadr[joint]), int(model.jnt_dofadr[joint])
@@ -116,12 +179,29 @@ class PushPerturbation:
 
 
 def _check_range(name: str, value: object, low: float, high: float) -> tuple[float, float]:
-    if not (isinstance(value, Sequence) and len(value) == 2):
+    if not (isinstance(value, Sequence) and not isinstance(value, (str, bytes)) and len(value) == 2):
         raise ValueError(f"Scenario.{name} must be a pair (low, high), got {value!r}")
+    if not all(_is_real(v) for v in value):
+        raise ValueError(f"Scenario.{name} must be a pair of numbers (low, high) (not strings or bools), got {value!r}")
     lo, hi = (float(v) for v in value)
     if not (math.isfinite(lo) and math.isfinite(hi) and low < lo <= hi <= high):
         raise ValueError(f"Scenario.{name} must satisfy {low} < low <= high <= {high}, got {value!r}")
     return lo, hi
+
+
+def _check_positions(name: str, value: object) -> tuple[int, ...]:
+    """Scenario's ``name`` (a sequence of start positions, () for none) sorted, or a ValueError naming it."""
+    if isinstance(value, (np.ndarray, torch.Tensor)):
+        value = value.tolist()
+    if (value is None or isinstance(value, (str, bytes, numbers.Number)) or not hasattr(value, "__iter__")
+            or not hasattr(value, "__len__")):
+        raise ValueError(f"Scenario.{name} must be a sequence of start positions in 1..18 (() for none), got {value!r}")
+    if len(value) == 0:
+        return ()
+    try:
+        return tuple(check_start_positions(value))
+    except ValueError as e:
+        raise ValueError(f"Scenario.{name}: {e}") from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,9 +255,7 @@ class Scenario:
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"Scenario.name must be a non-empty string, got {self.name!r}")
         for field in ("unlearnable_positions", "trivial_positions"):
-            value = getattr(self, field)
-            positions = () if len(value) == 0 else check_start_positions(value)
-            object.__setattr__(self, field, tuple(positions))
+            object.__setattr__(self, field, _check_positions(field, getattr(self, field)))
         both = set(self.unlearnable_positions) & set(self.trivial_positions)
         if both:
             raise ValueError(f"Scenario.unlearnable_positions and trivial_positions must be disjoint, both hold {sorted(both)}")
@@ -188,7 +266,8 @@ class Scenario:
                 raise ValueError(f"Scenario.{field} must be a number in [0, {high}], got {v!r}")
             object.__setattr__(self, field, float(v))
         shift = self.trivial_shift
-        if not (isinstance(shift, Sequence) and len(shift) == 2 and all(math.isfinite(float(v)) for v in shift)):
+        if not (isinstance(shift, Sequence) and not isinstance(shift, (str, bytes)) and len(shift) == 2
+                and all(_is_real(v) and math.isfinite(v) for v in shift)):
             raise ValueError(f"Scenario.trivial_shift must be 2 finite numbers (x, y) in m, got {shift!r}")
         if math.hypot(*shift) < 0.3:
             raise ValueError(f"Scenario.trivial_shift must be at least 0.3 m long (out of reach), got {shift!r}")
@@ -273,9 +352,7 @@ class Scenario:
         sector = self.sector(position)
         if not isinstance(scene, SceneSpec):
             raise ValueError(f"scene must be a SceneSpec, got {type(scene).__name__}")
-        rest = np.asarray(rest_qpos, dtype=np.float64)
-        if rest.shape != (7,) or not np.isfinite(rest).all():
-            raise ValueError(f"rest_qpos must be 7 finite numbers (position, quaternion), got shape {rest.shape}")
+        rest = _check_qpos("rest_qpos", rest_qpos)
         if not isinstance(rng, np.random.RandomState):
             raise ValueError(f"rng must be a np.random.RandomState, got {type(rng).__name__}")
         if scene.table_friction != scene.polyflap.friction:
