@@ -34,6 +34,8 @@ def sliding_frequency(flags: Sequence[bool], window: int = 20) -> torch.Tensor:
         >>> sliding_frequency([1, 0, 1, 1], window=2).tolist()
         [1.0, 0.5, 0.5, 1.0]
     """
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        raise ValueError(f"sliding_frequency: window must be an int >= 1, got {window!r}")
     x = torch.tensor([float(f) for f in flags])
     c = torch.cat([torch.zeros(1), x.cumsum(0)])
     idx = torch.arange(1, len(x) + 1)

@@ -61,7 +61,7 @@ def plot_sse_vs_size(summary: Mapping[str, Any], path: str | os.PathLike, *, tit
 
 
 def euler_to_matrix(angles: torch.Tensor, convention: str = "zxy") -> torch.Tensor:
-    """Rotation matrices ``[.., 3, 3]`` from angles ``(rx, ry, rz)`` ``[.., 3]`` (radians).
+    """Rotation matrices ``[.., 3, 3]`` from angles ``(rx, ry, rz)`` ``[.., 3]`` (radians; a NaN angle gives NaN entries).
 
     ``"zxy"`` (curio.envs' convention): ``R = Rz Rx Ry``; ``"xyz"``: ``R = Rz Ry Rx``.
 
@@ -71,6 +71,10 @@ def euler_to_matrix(angles: torch.Tensor, convention: str = "zxy") -> torch.Tens
     """
     if convention not in ("zxy", "xyz"):
         raise ValueError(f"euler_to_matrix: convention must be 'zxy' or 'xyz', got {convention!r}")
+    if not isinstance(angles, torch.Tensor) or not angles.is_floating_point() or angles.ndim < 1 or angles.shape[-1] != 3:
+        raise ValueError("euler_to_matrix: angles must be a floating tensor [.., 3] (rx, ry, rz), got "
+                         f"{tuple(angles.shape) if isinstance(angles, torch.Tensor) else type(angles).__name__}"
+                         f"{' of ' + str(angles.dtype) if isinstance(angles, torch.Tensor) else ''}")
     rx, ry, rz = angles.unbind(-1)
     cx, sx, cy, sy, cz, sz = rx.cos(), rx.sin(), ry.cos(), ry.sin(), rz.cos(), rz.sin()
     one, zero = torch.ones_like(rx), torch.zeros_like(rx)
@@ -93,6 +97,14 @@ def polyflap_corners(
     The body frame follows ``curio.envs``: origin at the middle of the fold line on
     the table, x along the lying flap, y along the fold.
     """
+    for name, v in (("lying_length", lying_length), ("standing_height", standing_height), ("width", width)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise ValueError(f"polyflap_corners: {name} must be a finite number > 0, got {v!r}")
+    if isinstance(fold_angle_deg, bool) or not isinstance(fold_angle_deg, (int, float)) or not 0 < fold_angle_deg < 180:
+        raise ValueError(f"polyflap_corners: fold_angle_deg must be a number in (0, 180), got {fold_angle_deg!r}")
+    if not isinstance(pose, torch.Tensor) or not pose.is_floating_point() or pose.ndim < 1 or pose.shape[-1] != 6:
+        raise ValueError("polyflap_corners: pose must be a floating tensor [.., 6] (position, Euler angles), got "
+                         f"{tuple(pose.shape) if isinstance(pose, torch.Tensor) else type(pose).__name__}")
     w = width / 2
     a = math.radians(fold_angle_deg)
     u = (math.cos(a), 0.0, math.sin(a))
