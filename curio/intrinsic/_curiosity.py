@@ -23,6 +23,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import numbers
 from collections.abc import Callable, Sequence
 from typing import Any, Literal, Protocol, runtime_checkable
 
@@ -209,6 +210,16 @@ class LearnerOptions:
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
                 raise ValueError(f"LearnerOptions.{name} must be None (sized from kappa) or a positive int, got {v!r}")
+        for name in ("split", "replay_prior"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"LearnerOptions.{name} must be a bool, got {getattr(self, name)!r}")
+        for name in ("epsilon", "consolidate_holdout"):
+            if not _is_real(getattr(self, name)):
+                raise ValueError(f"LearnerOptions.{name} must be a real number, got {getattr(self, name)!r}")
+        for name in ("consolidate_lr", "consolidate_lr_decay"):
+            v = getattr(self, name)
+            if v is not None and not _is_real(v):
+                raise ValueError(f"LearnerOptions.{name} must be None or a real number, got {v!r}")
         if not 0.0 <= self.epsilon <= 1.0:
             raise ValueError(f"LearnerOptions.epsilon must lie in [0, 1], got {self.epsilon!r}")
         if not isinstance(self.consolidate_epochs, int) or isinstance(self.consolidate_epochs, bool) or self.consolidate_epochs < 0:
@@ -226,6 +237,24 @@ class LearnerOptions:
         """(tau, theta), sized from kappa where not given."""
         tau, theta = windows_from_kappa(self.kappa)
         return (tau if self.tau is None else self.tau, theta if self.theta is None else self.theta)
+
+
+def _is_real(v: Any) -> bool:
+    """A real number (int, float or numpy scalar), not a bool."""
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _nonfinite(obj: Any) -> bool:
+    """Whether a (nested) optimizer state holds a NaN or infinite float or floating-point tensor."""
+    if isinstance(obj, Tensor):
+        return obj.is_floating_point() and not bool(torch.isfinite(obj).all())
+    if isinstance(obj, float):
+        return not math.isfinite(obj)
+    if isinstance(obj, dict):
+        return any(_nonfinite(v) for v in obj.values())
+    if isinstance(obj, (list, tuple)):
+        return any(_nonfinite(v) for v in obj)
+    return False
 
 
 def _extra_keys(a: TensorDictBase, b: TensorDictBase) -> list:
@@ -306,6 +335,16 @@ class RegionLearner:
         target_key: NestedKey = TARGET_KEY,
         episode_steps: int | None = None,
     ) -> None:
+        if not isinstance(model, LSTMWorldModel):
+            raise ValueError(f"model must be an LSTMWorldModel, got {type(model).__name__}")
+        if options is not None and not isinstance(options, LearnerOptions):
+            raise ValueError(f"options must be None or a LearnerOptions, got {type(options).__name__}")
+        if train_config is not None and not isinstance(train_config, TrainConfig):
+            raise ValueError(f"train_config must be None or a TrainConfig, got {type(train_config).__name__}")
+        if prior is not None and not isinstance(prior, TensorDictBase):
+            raise ValueError(f"prior must be None or a TensorDict of pushes [P, T], got {type(prior).__name__}")
+        if not isinstance(seed, numbers.Integral) or isinstance(seed, bool) or not 0 <= seed < 2**63:
+            raise ValueError(f"seed must be an int in [0, 2**63), got {seed!r}")
         model.features.check_fitted()
         if not isinstance(space, CommandSpace):
             raise ValueError(
@@ -323,6 +362,8 @@ class RegionLearner:
         if prior is not None and prior.batch_dims != 2:
             raise ValueError(f"prior must be pushes [P, T], got batch size {tuple(prior.batch_size)}")
         self.prior = prior if (prior is not None and (options is None or options.replay_prior)) else None
+        if self.prior is not None:
+            self._check_prior(model, space)
         self._prior_commands = (
             space.from_recorded(self.prior.get(command_key)[:, 0]) if self.prior is not None else None
         )
@@ -331,6 +372,11 @@ class RegionLearner:
         self.train_config = train_config or TrainConfig()
         self.seed = int(seed)
         self.iac = self._make_interest(interest, space)
+        if self._prior_commands is not None:
+            try:
+                self.iac.regions_of(self._prior_commands)
+            except ValueError as e:
+                raise ValueError(f"prior's commands (at command_key {command_key!r}) must lie in the command space's box: {e}") from None
         self.iac.add_split_callback(self._on_split)
         self.generator = torch.Generator().manual_seed(2 * self.seed)
         self.models: dict[int, LSTMWorldModel] = {0: model.clone()}
@@ -340,6 +386,76 @@ class RegionLearner:
         self.pending_random: bool | None = None
         self._queued: list[Tensor] = []  # commands drawn ahead by next_commands, after pending
         self.history: list[dict[str, Any]] = []
+
+    def _model_keys(self, model: LSTMWorldModel) -> dict[NestedKey, int]:
+        """The entries the world model reads, with their last dims."""
+        return {model.motor_key: model.layout.motor_dim, model.effector_key: model.layout.effector_dim,
+                model.polyflap_key: model.layout.polyflap_dim}
+
+    def _check_prior(self, model: LSTMWorldModel, space: CommandSpace) -> None:
+        """Refuse prior pushes the learner cannot replay: the command and the model's entries, finite, of the right size."""
+        prior = self.prior
+        if prior.batch_dims != 2 or prior.batch_size[1] < 2:
+            raise ValueError(f"prior must be pushes [P, T] (T >= 2), got batch size {tuple(prior.batch_size)}")
+        if self.episode_steps is not None and prior.batch_size[1] != self.episode_steps:
+            raise ValueError(f"prior must hold pushes of {self.episode_steps} steps (episode_steps), got {prior.batch_size[1]}")
+        keys = set(prior.keys(True, True))
+        wanted = {self.command_key: None, **self._model_keys(model)}
+        lacks = [k for k in wanted if k not in keys]
+        if lacks:
+            raise ValueError(f"prior lacks the entries {lacks} the learner and its model read (command_key, the model's keys)")
+        for k, dim in wanted.items():
+            x = prior.get(k)
+            if dim is not None and (not x.is_floating_point() or x.shape[2:] != (dim,)):
+                raise ValueError(f"prior[{k!r}] must be floating-point [P, T, {dim}], got {x.dtype} {tuple(x.shape)}")
+            if x.is_floating_point() and not torch.isfinite(x).all():
+                raise ValueError(f"prior[{k!r}] has NaN or infinite values")
+        try:
+            space.from_recorded(prior.get(self.command_key)[:, 0])
+        except ValueError as e:
+            raise ValueError(f"prior's commands at command_key {self.command_key!r} are not the space's: {e}") from None
+
+    def _check_push(self, push: TensorDictBase) -> None:
+        """Refuse a push before anything changes: the entries the learner and the model read, of the buffers' steps,
+        entries, shapes and dtypes, floating-point where they are read as numbers, finite."""
+        steps = push.batch_size[0]
+        if steps < 2:
+            raise ValueError(f"push must have at least 2 steps, got {steps}")
+        model = next(iter(self.models.values()))
+        keys = set(push.keys(True, True))
+        read = {self.command_key: None, **{k: None for k in self.outcome_keys}, self.target_key: None,
+                **self._model_keys(model)}
+        lacks = [k for k in read if k not in keys]
+        if lacks:
+            raise ValueError(f"push lacks the entries {lacks} the learner reads (command_key, outcome_keys, target_key "
+                             f"and the model's keys); it has {sorted(map(str, keys))[:16]}")
+        for k in read:
+            x = push.get(k)
+            dim = self._model_keys(model).get(k)
+            if k != self.command_key and not x.is_floating_point():
+                raise ValueError(f"push[{k!r}] must be floating-point, got {x.dtype}")
+            if dim is not None and x.shape[1:] != (dim,):
+                raise ValueError(f"push[{k!r}] must be [{steps}, {dim}] (the model's layout), got {tuple(x.shape)}")
+            if k in self.outcome_keys and x.ndim < 2:
+                raise ValueError(f"push[{k!r}] (an outcome key) must be [{steps}, ..., k], got {tuple(x.shape)}")
+        bad = [k for k in keys if push.get(k).is_floating_point() and not torch.isfinite(push.get(k)).all()]
+        if bad:
+            raise ValueError(f"push has NaN or infinite values in {bad}")
+        reference = next((b.storage[torch.arange(1)] for b in self.buffers.values() if len(b)), None)
+        if reference is not None:
+            ref_keys = set(reference.keys(True, True))
+            if keys != ref_keys:
+                raise ValueError(f"push must have the entries of the pushes the learner holds: it lacks "
+                                 f"{sorted(map(str, ref_keys - keys))} and has the extra {sorted(map(str, keys - ref_keys))}")
+            if reference.batch_size[1] != steps:
+                raise ValueError(f"push has {steps} steps, but the pushes the learner holds have {reference.batch_size[1]}")
+            other = [k for k in keys if push.get(k).shape[1:] != reference.get(k).shape[2:]
+                     or push.get(k).dtype != reference.get(k).dtype]
+            if other:
+                raise ValueError(f"push's entries {other} do not have the shapes and dtypes of the pushes the learner holds "
+                                 f"(e.g. {reference.get(other[0]).dtype} {tuple(reference.get(other[0]).shape[2:])} a step)")
+        if self.prior is not None and self.prior.batch_size[1] != steps:
+            raise ValueError(f"push has {steps} steps, but the prior pushes the learner replays have {self.prior.batch_size[1]}")
 
     def _make_interest(self, interest: IAC | Callable[..., IAC] | None, space: CommandSpace) -> IAC:
         """The interest model: IAC by default, a factory's product, or a fresh instance (checked)."""
@@ -430,17 +546,20 @@ class RegionLearner:
             (whether its command was a random pick), ``split`` (a
             :class:`SplitEvent` or ``None``), ``position`` and ``theta_deg``.
         """
+        if not isinstance(push, TensorDictBase):
+            raise ValueError(f"push must be a TensorDict trajectory [T] (or [1, T]), got {type(push).__name__}")
         push = push.reshape(-1) if push.batch_dims == 2 and push.batch_size[0] == 1 else push
         if push.batch_dims != 1:
             raise ValueError(f"push must be one trajectory [T] (or [1, T]), got batch size {tuple(push.batch_size)}")
         if self.episode_steps is not None and push.batch_size[0] != self.episode_steps:
             raise ValueError(f"push must have {self.episode_steps} steps (episode_steps), got {push.batch_size[0]}")
+        self._check_push(push)
         command = self.space.from_recorded(push.get(self.command_key)[0])
-        if self.pending is None and self._queued:  # pushes of commands drawn ahead come in their order
-            self.next_command()
-        if self.pending is not None and not torch.allclose(command, self.pending, atol=1e-4):
+        # pushes of commands drawn ahead come in their order (the queue is popped only once the push is accepted)
+        pending = self.pending if self.pending is not None or not self._queued else self._queued[0]
+        if pending is not None and not torch.allclose(command, pending.to(command.dtype), atol=1e-4):
             raise ValueError(
-                f"push was made with command {command.tolist()}, not the learner's pending command {self.pending.tolist()}"
+                f"push was made with command {command.tolist()}, not the learner's pending command {pending.tolist()}"
             )
         region = self.iac.region_of(command)
         if len(self.buffers[region]) >= self.options.buffer_capacity:
@@ -449,6 +568,8 @@ class RegionLearner:
                 f"region {region}'s replay buffer is full ({len(self.buffers[region])} pushes, LearnerOptions.buffer_capacity): "
                 f"a region holds all its pushes; raise buffer_capacity (the region has not split: its pushes may be too alike)"
             )
+        if self.pending is None and self._queued:
+            self.next_command()
         self.buffers[region].extend(push.unsqueeze(0).clone())
         if self.options.error_timing == "after":
             self._train(region)
@@ -651,17 +772,28 @@ class RegionLearner:
         if pending is not None and (not isinstance(pending, Tensor) or pending.shape != (self.space.dim,)
                                     or not torch.isfinite(pending).all()):
             raise ValueError(f"state's pending command must be None or a finite tensor [{self.space.dim}]")
+        low, high = self.space.low.to(torch.float64), self.space.high.to(torch.float64)
+        if pending is not None and not ((pending.to(torch.float64) >= low).all() and (pending.to(torch.float64) <= high).all()):
+            raise ValueError(f"state's pending command {pending.tolist()} must lie in the command space's box "
+                             f"[{low.tolist()}, {high.tolist()}]")
         if state["pending_random"] not in (None, True, False) or not isinstance(state["history"], list):
             raise ValueError("state's pending_random must be None or a bool and its history a list")
+        if not all(isinstance(item, dict) for item in state["history"]):
+            raise ValueError("state's history must be a list of dicts (one record per observed push)")
         queued = state.get("queued")  # absent in states saved before next_commands existed
         if queued is not None and (not isinstance(queued, Tensor) or queued.ndim != 2 or queued.shape[1] != self.space.dim
                                    or not torch.isfinite(queued).all()):
             raise ValueError(f"state's queued commands must be None or a finite tensor [k, {self.space.dim}]")
+        if queued is not None and not ((queued.to(torch.float64) >= low).all() and (queued.to(torch.float64) <= high).all()):
+            raise ValueError(f"state's queued commands must lie in the command space's box [{low.tolist()}, {high.tolist()}]")
         # A scratch model of the learner's own interest class (IAC or a rival) checks the state first.
         iac = type(self.iac)(self.space.low, self.space.high, kappa=self.iac.options.kappa, tau=self.iac.options.tau,
                   theta=self.iac.options.theta, epsilon=self.iac.options.epsilon,
                   n_candidates=self.iac.options.n_candidates, seed=0, candidate_sampler=self.space.sampler)
         iac.load_state_dict(state["iac"])
+        if not (torch.equal(iac.low, self.space.low.to(iac.low.dtype)) and torch.equal(iac.high, self.space.high.to(iac.high.dtype))):
+            raise ValueError(f"state's interest-model box (low {iac.low.tolist()}, high {iac.high.tolist()}) is not the "
+                             f"learner's command space's [{self.space.low.tolist()}, {self.space.high.tolist()}]")
         if sorted(r.id for r in iac.regions) != sorted(models):
             raise ValueError(f"state's region models {sorted(models)} are not its interest model's regions {[r.id for r in iac.regions]}")
         generator = torch.Generator()
@@ -680,6 +812,8 @@ class RegionLearner:
                     raise ValueError(f"region {k}'s model state does not fit the model (names, shapes, dtypes, finite)")
                 model.load_state_dict(sd)
                 opt = make_optimizer(model, self.train_config)
+                if _nonfinite(opts[k]):
+                    raise ValueError(f"region {k}'s optimizer state has NaN or infinite values")
                 try:
                     opt.load_state_dict(opts[k])
                 except ValueError as e:  # torch's message names no entry
