@@ -56,6 +56,9 @@ EMPTY_REGION_SCORE: float = -1e5
 SMOOTHING_FRACTION: float = 0.625
 WINDOW_FRACTION: float = 0.375
 
+# Most candidates one greedy choice may draw (each is a [d] command: 10**7 of them is already ~80 MB per dim).
+MAX_CANDIDATES: int = 10**7
+
 # Version tag of the layout returned by IAC.state_dict().
 _STATE_VERSION: int = 1
 
@@ -176,7 +179,8 @@ class IACOptions:
         epsilon: Probability of a random command instead of the greedy choice,
             in ``[0, 1]`` (0.3 in the paper and the original code).
         n_candidates: Number of candidate commands ranked by learning progress
-            at each greedy choice (an int >= 1; 1000 in the original code).
+            at each greedy choice (an int in ``[1, MAX_CANDIDATES]``, i.e. at
+            most 10**7; 1000 in the original code).
         histories: What the children of a split start from: ``"inherit"``
             (the paper's and the original code's: copies of the parent's error
             and learning-progress histories) or ``"own"`` (the errors of the
@@ -222,8 +226,8 @@ class IACOptions:
         ):
             raise ValueError(f"epsilon must be a number in [0, 1], got {eps!r}")
         object.__setattr__(self, "epsilon", float(eps))
-        if not _is_int(self.n_candidates) or self.n_candidates < 1:
-            raise ValueError(f"n_candidates must be an int >= 1, got {self.n_candidates!r}")
+        if not _is_int(self.n_candidates) or not 1 <= self.n_candidates <= MAX_CANDIDATES:
+            raise ValueError(f"n_candidates must be an int in [1, {MAX_CANDIDATES}], got {self.n_candidates!r}")
         if self.histories not in ("inherit", "own"):
             raise ValueError(f"histories must be 'inherit' or 'own', got {self.histories!r}")
         if self.pick not in ("random", "spread"):
@@ -353,6 +357,190 @@ class _Node:
         return node
 
 
+def _is_real(x: object) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
+
+
+def _route(nodes: Sequence[_Node], commands: Tensor) -> Tensor:
+    """Leaf ids ``[n]`` of commands ``[n, d]`` in the tree ``nodes`` (no validation; see :meth:`IAC.region_of`)."""
+    n = commands.shape[0]
+    ids = torch.zeros(n, dtype=torch.long)
+    if len(nodes) == 1:
+        return ids
+    m = len(nodes)
+    inner = torch.zeros(m, dtype=torch.bool)
+    dims = torch.zeros(m, dtype=torch.long)
+    values = torch.zeros(m, dtype=commands.dtype)
+    left = torch.zeros(m, dtype=torch.long)
+    right = torch.zeros(m, dtype=torch.long)
+    for node in nodes:
+        if node.split is not None:
+            inner[node.id] = True
+            dims[node.id], values[node.id] = node.split[0], node.split[1]
+            left[node.id], right[node.id] = node.split[2], node.split[3]
+    rows = torch.arange(n)
+    active = inner[ids]
+    while active.any():
+        comp = commands[rows, dims[ids]]
+        nxt = torch.where(comp < values[ids], left[ids], right[ids])
+        ids = torch.where(active, nxt, ids)
+        active = inner[ids]
+    return ids
+
+
+_NODE_KEYS = frozenset({"id", "parent", "low", "high", "cuts", "samples", "errors", "lp", "split"})
+_EVENT_KEYS = frozenset({"parent", "left", "right", "dim", "value", "left_indices", "right_indices"})
+
+
+def _node_from_state(i: int, s: object, n_samples: int, box_low: Tensor) -> _Node:
+    """Checks the types and ranges of ``state["nodes"][i]`` on its own and builds the node."""
+    where = f"state's nodes[{i}]"
+    d = box_low.numel()
+    if not isinstance(s, dict):
+        raise ValueError(f"{where} must be a dict from IAC.state_dict(), got {type(s).__name__}")
+    missing = sorted(_NODE_KEYS - set(s))
+    if missing:
+        raise ValueError(f"{where} lacks the entries {missing}")
+    if not _is_int(s["id"]) or s["id"] != i:
+        raise ValueError(f"{where}.id must be {i} (nodes are listed by id), got {s['id']!r}")
+    parent = s["parent"]
+    if i == 0 and parent is not None:
+        raise ValueError(f"{where}.parent must be None (node 0 is the root), got {parent!r}")
+    if i > 0 and (not _is_int(parent) or not 0 <= parent < i):
+        raise ValueError(f"{where}.parent must be the id of an earlier node, an int in [0, {i}), got {parent!r}")
+    for key in ("low", "high"):
+        t = s[key]
+        if (not isinstance(t, Tensor) or t.shape != (d,) or t.dtype == torch.bool or t.is_complex()
+                or not torch.isfinite(t).all()):
+            got = f"{t.dtype} tensor {t.tolist() if t.numel() <= 8 else tuple(t.shape)}" if isinstance(t, Tensor) \
+                else type(t).__name__
+            raise ValueError(f"{where}.{key} must be a finite real tensor [{d}], got {got}")
+    cuts = s["cuts"]
+    if not isinstance(cuts, (list, tuple)) or any(
+        not isinstance(c, (list, tuple)) or len(c) != 3 or not _is_int(c[0]) or not _is_real(c[1])
+        or c[2] not in ("left", "right") for c in cuts
+    ):
+        raise ValueError(f"{where}.cuts must be a list of [dim, value, 'left' | 'right'], got {cuts!r}")
+    samples = s["samples"]
+    if not isinstance(samples, (list, tuple)) or any(not _is_int(j) or not 0 <= j < n_samples for j in samples):
+        raise ValueError(f"state has a malformed region tree (ids, splits or sample ids out of range): "
+                         f"{where}.samples must be sample ids, ints in [0, {n_samples})")
+    if len(set(samples)) != len(samples):
+        raise ValueError(f"{where}.samples holds a sample id twice")
+    errors, lp = s["errors"], s["lp"]
+    if not isinstance(errors, (list, tuple)) or any(not _is_real(e) or not math.isfinite(e) or e < 0 for e in errors):
+        raise ValueError(f"{where}.errors must be a list of finite numbers >= 0 (prediction errors)")
+    if not isinstance(lp, (list, tuple)) or any(not _is_real(v) or not math.isfinite(v) for v in lp):
+        raise ValueError(f"{where}.lp must be a list of finite numbers (learning progress)")
+    if len(lp) != len(errors):
+        raise ValueError(f"{where}.lp must hold one learning progress per error ({len(errors)}), got {len(lp)}")
+    split = s["split"]
+    if split is not None:
+        if not isinstance(split, (list, tuple)) or len(split) != 4 or not all(_is_int(x) for x in (split[0], *split[2:])) \
+                or not _is_real(split[1]):
+            raise ValueError(f"{where}.split must be None or [dim, value, left id, right id], got {split!r}")
+        dim, value, left, right = split
+        if not 0 <= dim < d:
+            raise ValueError(f"state has a malformed region tree (ids, splits or sample ids out of range): "
+                             f"{where}.split dim must be in [0, {d}), got {dim}")
+        if not math.isfinite(value):
+            raise ValueError(f"{where}.split value must be finite, got {value!r}")
+    return _Node.from_state(s)
+
+
+def _check_tree(nodes: list[_Node], low: Tensor, high: Tensor, commands: Tensor, kappa: int) -> None:
+    """Checks that ``nodes`` (each checked by :func:`_node_from_state`) is a tree grown by :meth:`IAC.update`."""
+    m = len(nodes)
+    root = nodes[0]
+    if not (torch.equal(root.low.to(low.dtype), low) and torch.equal(root.high.to(low.dtype), high)):
+        raise ValueError("state's nodes[0] (the root) must span the box: its low and high must be the state's low and high")
+    if root.cuts:
+        raise ValueError(f"state's nodes[0].cuts must be empty (the root), got {root.cuts!r}")
+    for node in nodes:
+        i = node.id
+        if node.parent is not None:
+            ps = nodes[node.parent].split
+            if ps is None or i not in (ps[2], ps[3]):
+                raise ValueError(f"state's nodes[{i}].parent is {node.parent}, but nodes[{node.parent}].split does not "
+                                 f"name {i} as a child")
+        if node.split is None:
+            continue
+        dim, value, lid, rid = node.split
+        if not (i < lid < m and rid == lid + 1 < m):
+            raise ValueError(f"state has a malformed region tree (ids, splits or sample ids out of range): "
+                             f"nodes[{i}].split children must be two consecutive later node ids in ({i}, {m}), "
+                             f"got {lid} and {rid}")
+        lo, hi = node.low.to(low.dtype), node.high.to(low.dtype)
+        if not float(lo[dim]) < value <= float(hi[dim]):
+            raise ValueError(f"state's nodes[{i}].split value {value!r} must lie within the node's bounds on dim {dim}, "
+                             f"({float(lo[dim])}, {float(hi[dim])}]")
+        for cid, side in ((lid, "left"), (rid, "right")):
+            child = nodes[cid]
+            if child.parent != i:
+                raise ValueError(f"state's nodes[{cid}].parent must be {i} (nodes[{i}].split names it), "
+                                 f"got {child.parent!r}")
+            want_low, want_high = lo.clone(), hi.clone()
+            (want_high if side == "left" else want_low)[dim] = value
+            if not (torch.equal(child.low.to(low.dtype), want_low) and torch.equal(child.high.to(low.dtype), want_high)):
+                raise ValueError(f"state's nodes[{cid}].low and high must be nodes[{i}]'s bounds cut at "
+                                 f"dim {dim}, value {value!r} ({side} side)")
+            if child.cuts != [*node.cuts, (dim, value, side)]:
+                raise ValueError(f"state's nodes[{cid}].cuts must be nodes[{i}]'s cuts and [{dim}, {value!r}, {side!r}]")
+        held = set(nodes[lid].samples) | set(nodes[rid].samples)
+        if not set(node.samples) <= held:
+            raise ValueError(f"state's nodes[{i}].samples must all be held by its children {lid} and {rid}")
+    n = commands.shape[0]
+    owner = torch.full((n,), -1, dtype=torch.long)
+    for node in nodes:
+        if node.split is not None:
+            continue
+        for j in node.samples:
+            if owner[j] >= 0:
+                raise ValueError(f"state's sample {j} is held by two leaves, nodes[{int(owner[j])}] and nodes[{node.id}] "
+                                 "(the leaves' samples must partition all samples)")
+            owner[j] = node.id
+        if len(node.samples) > kappa and not bool((commands[node.samples] == commands[node.samples[0]]).all()):
+            raise ValueError(f"state's nodes[{node.id}] is a leaf with {len(node.samples)} samples of distinct commands, "
+                             f"more than options.kappa={kappa}: it would have been split")
+    orphans = (owner < 0).nonzero().flatten().tolist()
+    if orphans:
+        raise ValueError(f"state's sample {orphans[0]} is held by no leaf (the leaves' samples must partition all samples)")
+    wrong = (_route(nodes, commands) != owner).nonzero().flatten().tolist()
+    if wrong:
+        j = wrong[0]
+        raise ValueError(f"state's sample {j} is held by nodes[{int(owner[j])}], but its command commands[{j}] lies in "
+                         f"region {int(_route(nodes, commands[j : j + 1])[0])}")
+
+
+def _event_from_state(k: int, e: object, nodes: list[_Node]) -> SplitEvent:
+    """Checks ``state["events"][k]`` against the tree (the k-th split made nodes 2k+1 and 2k+2) and builds it."""
+    where = f"state's events[{k}]"
+    if not isinstance(e, dict) or sorted(_EVENT_KEYS - set(e)):
+        raise ValueError(f"{where} must be a dict with the entries {sorted(_EVENT_KEYS)}")
+    lid, rid = 2 * k + 1, 2 * k + 2
+    if rid >= len(nodes) or e["left"] != lid or e["right"] != rid or not (_is_int(e["left"]) and _is_int(e["right"])):
+        raise ValueError(f"{where} must name the children of the {k}-th split, left {lid} and right {rid}, "
+                         f"got {e['left']!r} and {e['right']!r}")
+    parent = nodes[lid].parent
+    dim, value = nodes[parent].split[:2]
+    if not _is_int(e["parent"]) or e["parent"] != parent or not _is_int(e["dim"]) or e["dim"] != dim \
+            or not _is_real(e["value"]) or e["value"] != value:
+        raise ValueError(f"{where} must be the split of nodes[{parent}] (dim {dim}, value {value!r}), got parent "
+                         f"{e['parent']!r}, dim {e['dim']!r}, value {e['value']!r}")
+    li, ri = e["left_indices"], e["right_indices"]
+    n_parent = len(nodes[parent].samples)
+    if not all(isinstance(x, (list, tuple)) and all(_is_int(j) for j in x) for x in (li, ri)) \
+            or sorted([*li, *ri]) != list(range(n_parent)) or list(li) != sorted(li) or list(ri) != sorted(ri):
+        raise ValueError(f"{where}.left_indices and right_indices must divide the positions 0..{n_parent - 1} of "
+                         f"nodes[{parent}]'s samples, each increasing")
+    for idx, cid, side in ((li, lid, "left"), (ri, rid, "right")):
+        if [nodes[parent].samples[j] for j in idx] != nodes[cid].samples[: len(idx)]:
+            raise ValueError(f"{where}.{side}_indices must be the positions of the samples nodes[{cid}] received "
+                             f"from nodes[{parent}]")
+    return SplitEvent(parent, lid, rid, dim, float(value), tuple(li), tuple(ri))
+
+
+
 class InterestModel(abc.ABC):
     """Base class of interest models (explauto's shape): choose, then learn.
 
@@ -433,7 +621,7 @@ class IAC(InterestModel):
         tau: Delay between the learning-progress windows (an int >= 1).
         theta: Smoothing window of the learning progress (an int >= 1).
         epsilon: Probability of a random command, in ``[0, 1]``.
-        n_candidates: Candidates ranked per greedy choice (an int >= 1).
+        n_candidates: Candidates ranked per greedy choice (an int in ``[1, 10**7]``).
         seed: Seed of a new CPU generator; None seeds it non-deterministically.
         candidate_sampler: Optional ``fn(n, generator) -> Tensor [n, d]``
             drawing candidate commands inside the box (e.g. discrete start
@@ -698,29 +886,7 @@ class IAC(InterestModel):
 
     def _leaves_of(self, commands: Tensor) -> Tensor:
         """Leaf ids ``[n]`` of commands ``[n, d]`` (no validation)."""
-        n = commands.shape[0]
-        ids = torch.zeros(n, dtype=torch.long)
-        if len(self._nodes) == 1:
-            return ids
-        m = len(self._nodes)
-        inner = torch.zeros(m, dtype=torch.bool)
-        dims = torch.zeros(m, dtype=torch.long)
-        values = torch.zeros(m, dtype=commands.dtype)
-        left = torch.zeros(m, dtype=torch.long)
-        right = torch.zeros(m, dtype=torch.long)
-        for node in self._nodes:
-            if node.split is not None:
-                inner[node.id] = True
-                dims[node.id], values[node.id] = node.split[0], node.split[1]
-                left[node.id], right[node.id] = node.split[2], node.split[3]
-        rows = torch.arange(n)
-        active = inner[ids]
-        while active.any():
-            comp = commands[rows, dims[ids]]
-            nxt = torch.where(comp < values[ids], left[ids], right[ids])
-            ids = torch.where(active, nxt, ids)
-            active = inner[ids]
-        return ids
+        return _route(self._nodes, commands)
 
     def region_of(self, command: Tensor) -> int:
         """Id of the leaf region that contains ``command``.
@@ -1035,57 +1201,118 @@ class IAC(InterestModel):
         generator object is kept and its state set). Registered callbacks and
         the candidate sampler of this instance stay.
 
+        The whole state is checked before anything changes (types, shapes,
+        finite values, commands inside the box, a consistent region tree whose
+        leaves partition the samples, events that match the tree's splits): a
+        malformed one raises ``ValueError`` and leaves the IAC as it was.
+
         Raises:
-            ValueError: If ``state`` is not a state dict of this class.
+            ValueError: If ``state`` is not a consistent state dict of this
+                class; the message names the entry.
         """
+        self._apply_state(self._parse_state(state))
+
+    def _parse_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """Validates ``state`` into new objects (nothing of ``self`` changes); see :meth:`load_state_dict`."""
         if not isinstance(state, dict) or state.get("version") != _STATE_VERSION:
             raise ValueError(f"state must be a dict from IAC.state_dict() (version {_STATE_VERSION})")
         kind = state.get("kind", "iac")  # rival models (curio.intrinsic._interest) tag their states
         if kind != getattr(type(self), "_KIND", "iac"):
             raise ValueError(f"state must be a state dict of {type(self).__name__}, got one of kind {kind!r}")
         try:
-            options = IACOptions(**state["options"])
-            low, high = self._check_box(state["low"], state["high"])
-            nodes = [_Node.from_state(s) for s in state["nodes"]]
-            commands = state["commands"].to(low.dtype)
-            outcomes = [o.to(torch.float64).clone() for o in state["outcomes"]]
-            errors = [float(e) for e in state["errors"]]
-            events = [
-                SplitEvent(
-                    int(e["parent"]), int(e["left"]), int(e["right"]), int(e["dim"]), float(e["value"]),
-                    tuple(int(i) for i in e["left_indices"]), tuple(int(i) for i in e["right_indices"]),
-                )
-                for e in state["events"]
-            ]
+            raw_options = state["options"]
+            if not isinstance(raw_options, dict):
+                raise ValueError(f"state's options must be a dict of IACOptions fields, got {type(raw_options).__name__}")
+            try:
+                options = IACOptions(**raw_options)
+            except ValueError as exc:
+                raise ValueError(f"state's options are invalid: {exc}") from None
+            try:
+                low, high = self._check_box(state["low"], state["high"])
+            except ValueError as exc:
+                raise ValueError(f"state's box is invalid: {exc}") from None
+            raw_commands, raw_outcomes, raw_errors = state["commands"], state["outcomes"], state["errors"]
+            raw_nodes, raw_events = state["nodes"], state["events"]
+            od, lr = state["outcome_dim"], state["last_sample_random"]
             gen_state = state["generator_state"]
             probe = torch.Generator()
             probe.set_state(gen_state)
         except (KeyError, TypeError, AttributeError, RuntimeError, IndexError) as exc:
             raise ValueError(f"state is missing or has malformed entries: {exc}") from None
-        if commands.shape != (len(errors), low.numel()) or len(outcomes) != len(errors):
+        d = low.numel()
+        # ---- samples: commands, outcomes, errors
+        if not isinstance(raw_errors, (list, tuple)):
+            raise ValueError(f"state's errors must be a list of numbers, got {type(raw_errors).__name__}")
+        if not isinstance(raw_outcomes, (list, tuple)):
+            raise ValueError(f"state's outcomes must be a list of tensors, got {type(raw_outcomes).__name__}")
+        if (not isinstance(raw_commands, Tensor) or raw_commands.ndim != 2 or raw_commands.dtype == torch.bool
+                or raw_commands.is_complex()):
+            got = (f"{raw_commands.dtype} tensor of shape {tuple(raw_commands.shape)}" if isinstance(raw_commands, Tensor)
+                   else type(raw_commands).__name__)
+            raise ValueError(f"state's commands must be a real tensor [n, {d}], got {got}")
+        commands = raw_commands.detach().to("cpu", low.dtype)
+        if commands.shape != (len(raw_errors), d) or len(raw_outcomes) != len(raw_errors):
             raise ValueError("state has inconsistent numbers of commands, outcomes and errors")
-        ids = [n.id for n in nodes]
-        if ids != list(range(len(nodes))) or not nodes or any(
-            (n.split is not None and not (0 <= n.split[0] < low.numel() and 0 < n.split[2] < len(nodes) and 0 < n.split[3] < len(nodes)))
-            or any(not 0 <= i < len(errors) for i in n.samples) or n.low.shape != low.shape or n.high.shape != low.shape
-            for n in nodes
-        ):
-            raise ValueError("state has a malformed region tree (ids, splits or sample ids out of range)")
-        if not all(math.isfinite(e) and e >= 0 for e in errors) or not torch.isfinite(commands).all():
-            raise ValueError("state holds non-finite commands or errors, or negative errors")
-        self._gen.set_state(gen_state)
-        self._options = options
-        self._low, self._high = low, high
-        self._nodes = nodes
+        n = len(raw_errors)
+        for i, e in enumerate(raw_errors):
+            if not _is_real(e) or not math.isfinite(e) or e < 0:
+                raise ValueError(f"state holds non-finite commands or errors, or negative errors: errors[{i}] = {e!r}")
+        errors = [float(e) for e in raw_errors]
+        if not torch.isfinite(commands).all():
+            raise ValueError("state holds non-finite commands or errors, or negative errors: commands are not finite")
+        outside = ((commands < low) | (commands > high)).any(1).nonzero().flatten().tolist()
+        if outside:
+            raise ValueError(
+                f"state's commands[{outside[0]}] = {commands[outside[0]].tolist()} lies outside the box "
+                f"[low, high] = [{low.tolist()}, {high.tolist()}]"
+            )
+        if (n == 0 and od is not None) or (n > 0 and not _is_int(od)):
+            raise ValueError(f"state's outcome_dim must be None before any sample, else the int k of the outcomes, got {od!r}")
+        outcomes = []
+        for i, o in enumerate(raw_outcomes):
+            if (not isinstance(o, Tensor) or o.ndim != 2 or o.numel() == 0 or o.dtype == torch.bool
+                    or o.is_complex()):
+                got = f"{o.dtype} tensor of shape {tuple(o.shape)}" if isinstance(o, Tensor) else type(o).__name__
+                raise ValueError(f"state's outcomes[{i}] must be a non-empty real tensor [rows, k], got {got}")
+            o = o.detach().to("cpu", torch.float64).clone()
+            if not torch.isfinite(o).all():
+                raise ValueError(f"state's outcomes[{i}] must be finite (no NaN or inf)")
+            if o.shape[1] != od:
+                raise ValueError(f"state's outcomes[{i}] has k={o.shape[1]} columns, but its outcome_dim is {od!r}")
+            outcomes.append(o)
+        if lr is not None and not isinstance(lr, bool):
+            raise ValueError(f"state's last_sample_random must be None or a bool, got {lr!r}")
+        # ---- the region tree
+        if not isinstance(raw_nodes, (list, tuple)) or not raw_nodes:
+            raise ValueError("state has a malformed region tree (ids, splits or sample ids out of range): "
+                             "nodes must be a non-empty list")
+        nodes = [_node_from_state(i, s, n, low) for i, s in enumerate(raw_nodes)]
+        _check_tree(nodes, low, high, commands, options.kappa)
+        # ---- split events: one per split, in the order of the splits
+        if not isinstance(raw_events, (list, tuple)):
+            raise ValueError(f"state's events must be a list, got {type(raw_events).__name__}")
+        events = [_event_from_state(k, e, nodes) for k, e in enumerate(raw_events)]
+        n_splits = sum(node.split is not None for node in nodes)
+        if len(events) != n_splits:
+            raise ValueError(f"state's events must hold one event per split of its tree ({n_splits}), got {len(events)}")
+        return {"options": options, "low": low, "high": high, "gen_state": gen_state, "nodes": nodes,
+                "commands": commands, "outcomes": outcomes, "errors": errors,
+                "outcome_dim": None if od is None else int(od), "events": events, "last_random": lr}
+
+    def _apply_state(self, parsed: dict[str, Any]) -> None:
+        """Sets the state validated by :meth:`_parse_state` (nothing here can fail)."""
+        self._gen.set_state(parsed["gen_state"])
+        self._options = parsed["options"]
+        self._low, self._high = parsed["low"], parsed["high"]
+        self._nodes = parsed["nodes"]
+        commands = parsed["commands"]
         self._command_list = [c.clone() for c in commands]
         self._commands = commands.clone()
-        self._outcomes = outcomes
-        self._errors = errors
-        od = state["outcome_dim"]
-        self._outcome_dim = None if od is None else int(od)
-        self._events = events
-        lr = state["last_sample_random"]
-        self._last_random = None if lr is None else bool(lr)
+        self._outcomes = parsed["outcomes"]
+        self._errors = parsed["errors"]
+        self._outcome_dim = parsed["outcome_dim"]
+        self._events = parsed["events"]
+        self._last_random = parsed["last_random"]
 
     def __repr__(self) -> str:
         o = self._options

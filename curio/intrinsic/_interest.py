@@ -41,6 +41,7 @@ from curio.intrinsic._iac import (
     EMPTY_REGION_SCORE,
     IAC,
     CandidateSampler,
+    IACOptions,
     _Node,
     learning_progress,
 )
@@ -59,8 +60,15 @@ class _Tagged(IAC):
     def _extra_options(self) -> dict[str, Any]:
         return {}
 
-    def _load_extra_options(self, extra: dict[str, Any]) -> None:
-        """Sets the extra options from a state dict (validated by the subclass)."""
+    def _parse_extra_options(self, extra: dict[str, Any]) -> dict[str, Any]:
+        """Checks a state dict's extra options and returns them (validated by the subclass); changes nothing."""
+        return {}
+
+    def _set_extra_options(self, extra: dict[str, Any]) -> None:
+        """Sets the extra options returned by :meth:`_parse_extra_options`."""
+
+    def _check_state_options(self, options: IACOptions, extra: dict[str, Any], n_nodes: int) -> None:
+        """Refuses a state whose options this model could not have held together (see the subclasses)."""
 
     def state_dict(self) -> dict[str, Any]:
         """The state of :meth:`IAC.state_dict`, plus ``"kind"`` and the model's own options.
@@ -76,10 +84,16 @@ class _Tagged(IAC):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores a :meth:`state_dict` of the same class; it then continues exactly as the original.
 
+        The whole state, its extra options included, is checked before
+        anything changes (see :meth:`IAC.load_state_dict`).
+
         Raises:
             ValueError: If ``state`` is not a state dict of this class (another
-                interest model's included).
+                interest model's included) or is inconsistent.
         """
+        super().load_state_dict(state)
+
+    def _parse_state(self, state: dict[str, Any]) -> dict[str, Any]:
         if not isinstance(state, dict) or state.get("kind") != self._KIND:
             got = state.get("kind", "iac") if isinstance(state, dict) else type(state).__name__
             raise ValueError(
@@ -88,8 +102,16 @@ class _Tagged(IAC):
         extra = state.get("extra_options")
         if not isinstance(extra, dict):
             raise ValueError("state is missing or has a malformed 'extra_options' entry")
-        super().load_state_dict(state)
-        self._load_extra_options(extra)
+        extra = self._parse_extra_options(extra)
+        parsed = super()._parse_state(state)
+        self._check_state_options(parsed["options"], extra, len(parsed["nodes"]))
+        parsed["extra_options"] = extra
+        return parsed
+
+    def _apply_state(self, parsed: dict[str, Any]) -> None:
+        super()._apply_state(parsed)
+        self._set_extra_options(parsed["extra_options"])
+
 
 class RIAC(_Tagged):
     """R-IAC-style interest: split where progress differs most, choose in proportion to progress.
@@ -189,11 +211,14 @@ class RIAC(_Tagged):
     def _extra_options(self) -> dict[str, Any]:
         return {"absolute": self._absolute}
 
-    def _load_extra_options(self, extra: dict[str, Any]) -> None:
+    def _parse_extra_options(self, extra: dict[str, Any]) -> dict[str, Any]:
         absolute = extra.get("absolute")
         if not isinstance(absolute, bool):
             raise ValueError(f"state's extra_options.absolute must be a bool, got {absolute!r}")
-        self._absolute = absolute
+        return {"absolute": absolute}
+
+    def _set_extra_options(self, extra: dict[str, Any]) -> None:
+        self._absolute = extra["absolute"]
 
     def _progress_interest(self, errors: list[float]) -> float:
         lp = learning_progress(errors, self._options.tau, self._options.theta)
@@ -451,11 +476,27 @@ class UniformInterest(_Tagged):
     def _extra_options(self) -> dict[str, Any]:
         return {"partition": self._partition}
 
-    def _load_extra_options(self, extra: dict[str, Any]) -> None:
+    def _parse_extra_options(self, extra: dict[str, Any]) -> dict[str, Any]:
         partition = extra.get("partition")
         if not isinstance(partition, bool):
             raise ValueError(f"state's extra_options.partition must be a bool, got {partition!r}")
-        self._partition = partition
+        return {"partition": partition}
+
+    def _check_state_options(self, options: IACOptions, extra: dict[str, Any], n_nodes: int) -> None:
+        # What a UniformInterest holds (see _set_split_threshold): epsilon 1, inherited histories, and
+        # without the partition the never-splitting kappa and one region.
+        if options.epsilon != 1.0:
+            raise ValueError(f"state's options.epsilon must be 1.0 for a UniformInterest (every choice is random), "
+                             f"got {options.epsilon!r}")
+        if options.histories != "inherit":
+            raise ValueError(f"state's options.histories must be 'inherit' for a UniformInterest, got {options.histories!r}")
+        if not extra["partition"] and (options.kappa != _NO_SPLIT_KAPPA or n_nodes != 1):
+            raise ValueError(f"state's extra_options.partition is False (one region), but its options.kappa is "
+                             f"{options.kappa} (not {_NO_SPLIT_KAPPA}, which never splits) or its tree has "
+                             f"{n_nodes} nodes (not 1)")
+
+    def _set_extra_options(self, extra: dict[str, Any]) -> None:
+        self._partition = extra["partition"]
 
     def __repr__(self) -> str:
         return super().__repr__().replace("IAC(", "UniformInterest(", 1)[:-1] + f", partition={self._partition})"
