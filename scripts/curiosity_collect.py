@@ -41,6 +41,7 @@ if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.enviro
     os.environ["MUJOCO_GL"] = "egl"  # headless: dm_control would otherwise try GLFW (set before curio.envs loads it)
 
 import dataclasses
+import re
 import sys
 
 from curio._cli import check_fields, given_fields, parse_config
@@ -75,12 +76,35 @@ def engine_of(ray: str | None) -> dict:
     return {"engine": "ray", "ray_address": None if ray == "local" else ray}
 
 
+def flag_message(e: BaseException) -> str:
+    """The library's error as the script's: ``CuriosityConfig.x_y`` named as the flag ``--x-y``, ``ray_address`` as
+    ``--ray`` (only in messages about a setting itself, not in those about a run's config.json)."""
+    text = str(e)
+    if text.startswith("CuriosityConfig."):
+        text = re.sub(r"CuriosityConfig\.(\w+)", lambda m: "--" + m.group(1).replace("_", "-"), text)
+    elif text.startswith("ray_address="):
+        text = "--ray " + text[len("ray_address="):]
+    return text
+
+
+def check_flags(cfg: CuriosityConfig, given: set[str]) -> None:
+    """Refuse given flags whose values the run would silently ignore (before any work)."""
+    if "curve_every" in given and cfg.curve_every > cfg.iterations:
+        raise ValueError(f"--curve-every must be at most --iterations ({cfg.iterations}), got {cfg.curve_every}")
+    if "budgets" in given:
+        points = set(cfg.curve_points())
+        bad = [b for b in cfg.budgets if b not in points]
+        if bad:
+            raise ValueError(f"--budgets must be points of the learning curves (multiples of --curve-every "
+                             f"{cfg.curve_every} up to --iterations {cfg.iterations}, or {cfg.iterations}), got {bad}")
+
+
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         cli = parse_config(CuriosityCollectConfig, argv, description=__doc__.split("\n")[0])
     except (TypeError, ValueError) as e:
-        sys.exit(f"curiosity_collect.py: error: {e}")
+        sys.exit(f"curiosity_collect.py: error: {flag_message(e)}")
     fields = {f.name for f in dataclasses.fields(CuriosityConfig)}
     free = {name for name in RESUME_FREE if name in fields and name != "out"}
     try:
@@ -99,9 +123,10 @@ def main(argv: list[str] | None = None) -> None:
             run_curiosity_experiment(cfg, resume=True, **engine_of(cli.ray))
         else:
             cfg = CuriosityConfig(**{k: v for k, v in dataclasses.asdict(cli).items() if k in fields})
+            check_flags(cfg, given_fields(CuriosityCollectConfig, argv))
             run_curiosity_experiment(cfg, overwrite=cli.overwrite, **engine_of(cli.ray))
-    except (FileNotFoundError, FileExistsError, ValueError, TypeError, ImportError) as e:
-        sys.exit(f"curiosity_collect.py: error: {e}")
+    except (FileNotFoundError, FileExistsError, ValueError, TypeError, ImportError, ConnectionError) as e:
+        sys.exit(f"curiosity_collect.py: error: {flag_message(e)}")
 
 
 if __name__ == "__main__":

@@ -82,7 +82,7 @@ from curio._engine import Engine, make_engine
 from curio._tensorfile import load_tensors, save_tensors
 from curio._threads import torch_threads
 from curio.envs import EPISODE_STEPS, PushCommandSpace, PushSimulator, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
-from curio.envs import SCENARIOS, Scenario, action_to_command, check_scenario, load_dataset_metadata, push_task_of
+from curio.envs import OBSERVATION_KEYS, SCENARIOS, Scenario, action_to_command, check_scenario, load_dataset_metadata, push_task_of
 from curio.experiments._curiosity_plots import write_figures
 from curio.experiments._curves import learning_curves, write_curves
 from curio.experiments._stats import IAC_FAMILY, format_statistics, paired_statistics, write_statistics
@@ -112,6 +112,10 @@ _STORED_IF_SET: tuple[str, ...] = ("observation_noise", "unlearnable_positions",
                                     "consolidate_min_pushes", "hidden_size")
 _CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_loop_result"
 
+# Upper bounds of the sizes (far above any real run; beyond them a run would only exhaust memory or time).
+_UPPER_BOUNDS: dict[str, int] = {"seeds": 10_000, "d0_size": 10**6, "iterations": 10**6, "test_size": 10**6,
+                                 "curve_every": 10**6, "bootstrap_resamples": 10**7}
+
 # The default methods (the paper's Table 1 and its baselines) and every method a run may hold; a
 # method's index in ALL_METHODS seeds its learner (the first three keep the seeds they always had).
 METHODS: tuple[str, ...] = ("active", "random", "random_regions")
@@ -130,7 +134,7 @@ class CuriosityConfig:
     Attributes:
         out: folder for everything the experiment writes.
         seeds: number of seeds (``seed_offset``, ``seed_offset + 1``, ...); each has its own D_0,
-            offline model and loops.
+            offline model and loops. At most 10000.
         seed_offset: the first seed. Settings tuned on some seeds are reported on others:
             e.g. tune with ``seed_offset=100`` and report with the default 0. It also picks
             the held-out set (seed ``999 + seed_offset``), so tuning never sees the reported one.
@@ -148,10 +152,10 @@ class CuriosityConfig:
         trivial_positions: the start positions of the trivial sector instead of the
             scenario's (the distractor's right column, 3 6 9 12 15 18); None: the scenario's.
             Only outside the paper's scenario.
-        d0_size: pushes in D_0.
+        d0_size: pushes in D_0 (4 to 10**6).
         d0_positions: start positions of D_0 (the offline machine's subset).
-        iterations: active iterations I (pushes in D_1).
-        test_size: held-out uniformly random pushes over all positions (one set for all seeds).
+        iterations: active iterations I (pushes in D_1; at most 10**6).
+        test_size: held-out uniformly random pushes over all positions (one set for all seeds; at most 10**6).
         methods: loops to run, any subset of ``active`` (IAC, the paper's), ``riac``
             (R-IAC-style), ``error_max`` (error maximisation), ``random_regions`` (uniform
             random commands with IAC's partition), ``random`` (uniform, one model) and
@@ -161,11 +165,12 @@ class CuriosityConfig:
             pushes, ``IAC(pick="spread")``) and ``active_own_spread`` (both); all on the same
             seeds, D_0s and held-out set.
         curve_every: every this many pushes (and at the last one) each loop scores its
-            machine on the held-out pushes: the learning curves.
+            machine on the held-out pushes: the learning curves (at most 10**6; above ``iterations``
+            the curve has only its first and last points).
         budgets: the push counts at which the paired statistics compare the methods (those
             that are points of the curves, i.e. multiples of ``curve_every`` up to
             ``iterations``; the last push is always one).
-        bootstrap_resamples: resamples of the bootstrap confidence intervals (seeded).
+        bootstrap_resamples: resamples of the bootstrap confidence intervals (seeded; at most 10**7).
         kappa: split threshold (the original: pushes / 18, at least 4).
         epsilon: probability of a random command in the active loop.
         n_candidates: random candidates ranked by learning progress.
@@ -302,6 +307,8 @@ class CuriosityConfig:
             v = getattr(self, name)
             if not is_int(v) or v < 1:
                 raise ValueError(f"CuriosityConfig.{name} must be a positive int, got {v!r}")
+            if name in _UPPER_BOUNDS and v > _UPPER_BOUNDS[name]:
+                raise ValueError(f"CuriosityConfig.{name} must be an int in [1, {_UPPER_BOUNDS[name]}], got {v!r}")
         if self.d0_size < 4:
             raise ValueError(f"CuriosityConfig.d0_size must be >= 4 (a tenth is held out for early stopping), got {self.d0_size}")
         try:
@@ -456,7 +463,10 @@ def load_config(out: str | os.PathLike) -> CuriosityConfig:
     if unknown or missing:
         raise ValueError(f"{str(path)!r} is corrupt: unknown settings {unknown}, missing settings {missing}")
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()}
-    return CuriosityConfig(**values, out=str(out))
+    try:
+        return CuriosityConfig(**values, out=str(out))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{str(path)!r} holds a bad setting: {e}") from None
 
 
 def load_loop_result(out: str | os.PathLike, method: str, seed: int) -> dict[str, Any]:
@@ -505,7 +515,12 @@ def _load_loop(out: str | os.PathLike, method: str, seed: int, cfg: CuriosityCon
     test = load_dataset(Path(out) / "heldout")
     owner = {"run": cfg.digest(), "method": method, "seed": seed, "model": _model_digest(model),
              "test": int(test.batch_size[0])}
-    return cfg, model, test, _read_loop_file(path, _RESULT_KIND, owner, cfg)
+    result = _read_loop_file(path, _RESULT_KIND, owner, cfg)
+    try:  # the learner state must load (it is what the figures and consumers restore)
+        restore_learner(copy.deepcopy(model), cfg, method, result["learner"])
+    except ValueError as e:
+        raise ValueError(f"{str(path)!r} is corrupt: its learner entry does not load ({e})") from None
+    return cfg, model, test, result
 
 
 def _check_run_methods(cfg: CuriosityConfig, methods: Sequence[str]) -> list[str]:
@@ -844,8 +859,67 @@ def _read_loop_file(path: Path, kind: str, owner: dict[str, Any], cfg: Curiosity
         raise ValueError(f"{str(path)!r} is corrupt: its curve is not {{pushes [K], heldout_sse [K, {n_test}]}} of finite errors")
     if kind == _RESULT_KIND and owner["test"] is not None and curve["pushes"].tolist() != cfg.curve_points():
         raise ValueError(f"{str(path)!r} is corrupt: its curve points are not {cfg.curve_points()}")
+    _check_loop_content(path, state, kind)
     del state["owner"]
     return state
+
+
+_PUSH_KEYS: tuple = ("action", *OBSERVATION_KEYS, *(("next", k) for k in OBSERVATION_KEYS))
+
+
+def _is_finite_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_loop_content(path: Path, state: dict[str, Any], kind: str) -> None:
+    """What a loop file holds (beyond whose it is): the types, dtypes, shapes and values of its entries, each refused by
+    name (a ValueError naming ``path`` and the entry)."""
+    def corrupt(entry: str, what: str) -> ValueError:
+        return ValueError(f"{str(path)!r} is corrupt: its {entry} must be {what}")
+
+    sse = state["curve"]["heldout_sse"]
+    if sse.dtype not in (torch.float32, torch.float64):
+        raise corrupt("curve's heldout_sse", f"float64 (or float32) errors, not {sse.dtype}")
+    if sse.numel() and not bool((sse >= 0).all()):
+        raise corrupt("curve's heldout_sse", "errors >= 0 (a sum of squares)")
+    pushes = state["pushes"]
+    keys = set(pushes.keys(include_nested=True, leaves_only=True))
+    missing = [k for k in _PUSH_KEYS if k not in keys]
+    if missing:
+        raise corrupt("pushes", f"a TensorDict [k, {EPISODE_STEPS}] with the push keys {list(_PUSH_KEYS)}; "
+                      f"{missing} are missing")
+    for k in _PUSH_KEYS:
+        v = pushes.get(k)
+        if not isinstance(v, torch.Tensor) or not v.is_floating_point():
+            raise corrupt(f"pushes' {k!r}", "a floating-point tensor")
+        if not bool(torch.isfinite(v).all()):
+            raise corrupt(f"pushes' {k!r}", "finite")
+    if kind != _RESULT_KIND:
+        return
+    history = state["history"]
+    if not isinstance(history, list) or not all(isinstance(h, dict) for h in history):
+        raise corrupt("history", f"a list of dicts (one a push), not {type(history).__name__}")
+    if len(history) != pushes.batch_size[0]:
+        raise corrupt("history", f"one dict a push ({pushes.batch_size[0]}), not {len(history)}")
+    for i, h in enumerate(history):
+        if not (isinstance(h.get("position"), int) and not isinstance(h.get("position"), bool)
+                and 1 <= h["position"] <= 18 and _is_finite_number(h.get("theta_deg"))
+                and isinstance(h.get("random"), bool) and isinstance(h.get("region"), int)):
+            raise corrupt(f"history[{i}]", "a push's {position: 1..18, theta_deg, region, random}")
+    before = state["models_before_consolidation"]
+    if not isinstance(before, dict) or not all(
+            isinstance(k, int) and isinstance(sd, dict) and all(isinstance(t, torch.Tensor) for t in sd.values())
+            for k, sd in before.items()):
+        raise corrupt("models_before_consolidation", "a dict {region: a model's state dict of tensors}")
+    consolidation = state["consolidation"]
+    if not isinstance(consolidation, dict) or not all(
+            isinstance(k, int) and isinstance(r, dict) and {"n", "before", "after", "best_epoch"} <= set(r)
+            and all(_is_finite_number(r[x]) for x in ("n", "before", "after", "best_epoch"))
+            for k, r in consolidation.items()):
+        raise corrupt("consolidation", "a dict {region: {n, before, after, best_epoch}} of finite numbers")
+    seconds = state["consolidation_seconds"]
+    if not _is_finite_number(seconds) or seconds < 0:
+        raise corrupt("consolidation_seconds", f"a finite number >= 0, not {seconds!r}")
 
 
 def _loop_job(args: tuple) -> tuple[str, int]:
@@ -910,6 +984,32 @@ def _prepare_data(cfg: CuriosityConfig, out: Path, engine: Engine | None = None
     return data, models
 
 
+def _check_device(device: str) -> None:
+    """Refuse (ValueError naming ``CuriosityConfig.device``) a device this machine cannot run the models on."""
+    d = torch.device(device)
+    if d.type not in ("cpu", "cuda"):
+        raise ValueError(f"CuriosityConfig.device must be 'cpu', 'cuda' or 'cuda:N', got {device!r}")
+    if d.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"CuriosityConfig.device must be 'cpu' here: no CUDA device is available, got {device!r}")
+        count = torch.cuda.device_count()
+        if d.index is not None and not 0 <= d.index < count:
+            raise ValueError(f"CuriosityConfig.device must be 'cpu', 'cuda' or 'cuda:N' with N in [0, {count - 1}] "
+                             f"(the CUDA devices here), got {device!r}")
+
+
+def _check_offline(path: str) -> None:
+    """Refuse (naming ``CuriosityConfig.offline``) an offline checkpoint that is missing or not a curio world model's
+    (read as :func:`_offline_models` reads it later: never unpickled)."""
+    try:
+        load_checkpoint(path)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"CuriosityConfig.offline must be a curio world-model checkpoint, got {path!r}: "
+                                "no such file") from None
+    except (ValueError, TypeError, OSError) as e:
+        raise ValueError(f"CuriosityConfig.offline must be a curio world-model checkpoint, got {path!r}: {e}") from None
+
+
 def _loop_engine(cfg: CuriosityConfig, jobs: int, engine: str | Engine | None = None, ray_address: str | None = None) -> Engine:
     """The engine that runs ``jobs`` loops: ``engine`` if it is one, Ray (``"ray"``, at ``ray_address``), else the
     local pool of ``cfg.workers`` processes (one process off the CPU)."""
@@ -920,7 +1020,13 @@ def _loop_engine(cfg: CuriosityConfig, jobs: int, engine: str | Engine | None = 
     if engine != "ray" and ray_address is not None:
         raise ValueError("ray_address is only for engine='ray'")
     if engine == "ray":
-        return make_engine("ray", address=ray_address, workers=cfg.workers)
+        try:
+            return make_engine("ray", address=ray_address, workers=cfg.workers)
+        except ImportError:
+            raise
+        except Exception as e:  # Ray's own errors (a bad address, an authentication or connection failure)
+            raise ConnectionError(f"ray_address={ray_address!r}: cannot start or join Ray "
+                                  f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from e
     on_cpu = torch.device(cfg.device).type == "cpu"
     return make_engine("local", workers=max(1, min(cfg.workers or os.cpu_count() or 1, jobs)) if on_cpu else 1)
 
@@ -948,7 +1054,10 @@ def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, over
     Raises:
         FileExistsError: ``cfg.out`` holds a run (without ``resume`` or ``overwrite``) or a foreign folder.
         FileNotFoundError: ``resume`` and no run in ``cfg.out``.
-        ValueError: a file in the folder is not this run's, or is corrupt.
+        ValueError: a file in the folder is not this run's, or is corrupt; ``cfg.device`` is not on this machine
+            (meta, or CUDA where there is none or not that index); ``cfg.offline`` is not a curio checkpoint.
+        FileNotFoundError: ``cfg.offline`` names no file (checked, like the device, before anything is written).
+        ConnectionError: Ray cannot be started or joined at ``ray_address`` (before anything is written).
     """
     if not isinstance(cfg, CuriosityConfig):
         raise TypeError(f"cfg must be a CuriosityConfig, got {type(cfg).__name__}")
@@ -961,15 +1070,18 @@ def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, over
     if ray_address is not None and (engine != "ray" or not isinstance(ray_address, str) or not ray_address):
         raise ValueError(f"ray_address must be a non-empty 'HOST:PORT' with engine='ray', got {ray_address!r} "
                          f"with engine={engine!r}")
-    out = _start_run_folder(cfg, resume, overwrite)
-    record_machine(out, resumed=resume)
-
+    _check_device(cfg.device)
+    out = Path(cfg.out)
     seeds = cfg.seed_list
+    if cfg.offline is not None and not (resume and all((out / f"seed_{s}" / "offline.pt").is_file() for s in seeds)):
+        _check_offline(cfg.offline)
     jobs = [(str(out / f"seed_{seed}" / "offline.pt"), str(out / f"seed_{seed}" / "d0"), str(out / "heldout"),
              dataclasses.asdict(cfg), method, seed, str(out / f"seed_{seed}" / method))
             for seed in seeds for method in cfg.methods]
-    runner = _loop_engine(cfg, len(jobs), engine, ray_address)
+    runner = _loop_engine(cfg, len(jobs), engine, ray_address)  # before the folder: a refused engine writes nothing
     try:
+        out = _start_run_folder(cfg, resume, overwrite)
+        record_machine(out, resumed=resume)
         data, models = _prepare_data(cfg, out, runner if runner.kind == "ray" else None)
         bar = tqdm(total=len(jobs), desc="loops", unit="loop", disable=not cfg.progress)
         start = time.perf_counter()

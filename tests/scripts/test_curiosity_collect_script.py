@@ -176,11 +176,62 @@ def test_curiosity_collect_script_runs_the_distractor_scenario_with_rival_method
 
 
 @pytest.mark.parametrize("flags, message", [
-    (["--unlearnable-positions", "1", "4"], "unlearnable_positions must be None in the paper's scenario"),
-    (["--scenario", "distractor", "--trivial-positions", "0"], "trivial_positions"),
+    (["--unlearnable-positions", "1", "4"], "--unlearnable-positions must be None in the paper's scenario"),
+    (["--scenario", "distractor", "--trivial-positions", "0"], "--trivial-positions"),
     (["--scenario", "distractor", "--unlearnable-positions", "2", "--trivial-positions", "2"], "disjoint"),
 ])
 def test_curiosity_collect_refuses_bad_sector_positions_by_name(tmp_path, script_main, flags, message):
     with pytest.raises(SystemExit, match=message):  # refused before any work
         script_main("curiosity_collect")(["--out", str(tmp_path / "bad"), *flags])
     assert not (tmp_path / "bad").exists()
+
+
+_TINY = ["--seeds", "1", "--d0-size", "12", "--iterations", "4", "--test-size", "4", "--offline-max-epochs", "1",
+         "--kappa", "3", "--n-candidates", "10", "--consolidate-epochs", "0", "--workers", "1", "--no-progress",
+         "--curve-every", "2", "--budgets", "2", "4"]
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--seeds", "1000000000"], r"--seeds must be an int in \[1, 10000\]"),
+    (["--iterations", str(10**6 + 1)], r"--iterations must be an int in \[1, 1000000\]"),
+    (["--test-size", str(10**7)], "--test-size"),
+    (["--bootstrap-resamples", str(10**8)], "--bootstrap-resamples"),
+    (["--d0-size", "3"], "--d0-size must be >= 4"),
+    (["--curve-every", "0"], "--curve-every"),
+    (["--curve-every", "9"], r"--curve-every must be at most --iterations \(4\)"),
+    (["--budgets", "999"], r"--budgets must be points of the learning curves.*\[999\]"),
+    (["--budgets", "3"], r"--budgets .*\[3\]"),
+    (["--device", "meta"], "--device must be 'cpu', 'cuda' or 'cuda:N'"),
+    (["--device", "cuda:9"], "--device"),
+    (["--device", "banana"], "--device"),
+    (["--offline", "NOPE"], "--offline must be a curio world-model checkpoint.*no such file"),
+    (["--offline", "PICKLE"], "--offline must be a curio world-model checkpoint.*pickle"),
+])
+def test_curiosity_collect_refuses_bad_flags_by_name_before_writing_anything(tmp_path, script_main, flags, message):
+    marker = tmp_path / "MARKER"
+    (tmp_path / "evil.pt").write_bytes(pickle.dumps(_Payload(marker)))
+    flags = [{"NOPE": str(tmp_path / "nope.pt"), "PICKLE": str(tmp_path / "evil.pt")}.get(f, f) for f in flags]
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit, match=message) as refused:
+        script_main("curiosity_collect")(["--out", str(out), *_TINY, *flags])
+    assert "CuriosityConfig." not in str(refused.value)
+    assert not out.exists() and not marker.exists()
+
+
+def test_curiosity_collect_refuses_cuda_without_a_device(tmp_path, script_main):
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA device is here")
+    with pytest.raises(SystemExit, match="--device must be 'cpu' here: no CUDA device"):
+        script_main("curiosity_collect")(["--out", str(tmp_path / "out"), *_TINY, "--device", "cuda"])
+    assert not (tmp_path / "out").exists()
+
+
+def test_curiosity_collect_refuses_an_unreachable_ray_cluster_by_name(tmp_path):
+    # a subprocess: in this process another test's Ray connection may be open, which an address would then have to name
+    pytest.importorskip("ray")
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path / "out"), *_TINY, "--ray", "notahost:1"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0
+    last = proc.stderr.strip().splitlines()[-1]
+    assert "error: --ray 'notahost:1': cannot start or join Ray" in last and "Traceback" not in proc.stderr, proc.stderr
+    assert not (tmp_path / "out").exists()
