@@ -56,6 +56,7 @@ import numpy as np
 
 from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json
+from curio.experiments._pool import check_figure_path
 
 
 @dataclasses.dataclass
@@ -143,9 +144,15 @@ def analyse(cfg: LearningVsDataConfig) -> dict:
             by_method[method][seed] = pts
         if cfg.at in counts:
             at[method].append(counts[cfg.at])
-    for name in (cfg.method, cfg.baseline):
+    in_run = sorted({method for method, _ in errors})
+    for flag, name in (("--method", cfg.method), ("--baseline", cfg.baseline)):
+        if name not in in_run:
+            raise ValueError(f"{flag}: {name!r} is not in the run (it has {in_run})")
+    for flag, name in (("--method", cfg.method), ("--baseline", cfg.baseline)):
         if name not in by_method:
-            raise ValueError(f"--method/--baseline: {name!r} is not in the run (it has {sorted(by_method)})")
+            budgets = sorted({p for (method, _), curve in errors.items() if method == name for p in curve})
+            raise ValueError(f"--min-pushes: {name!r} ({flag}) has no budget >= {cfg.min_pushes} with pushes in the "
+                             f"{cfg.sector!r} sector and an error > 0 to fit (its budgets: {budgets})")
     rng = np.random.default_rng(cfg.seed)
     result: dict = {"config": dataclasses.asdict(cfg), "methods": {}}
     for method, seeds in sorted(by_method.items()):
@@ -365,10 +372,20 @@ def _avoidance(cfg: LearningVsDataConfig, run: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> None:
     cfg = parse_config(LearningVsDataConfig, argv, description=__doc__.split("\n")[0])
-    check_fields(cfg, {"min_pushes": "int>=1", "at": "int>=1", "target": "num>0", "epsilon": "frac", "resamples": "int>=1",
-                       "seed": "int>=0", "sector": "choice:learnable|unlearnable|trivial|all", "avoid_at": "int>=1",
-                       "share_target": "num>0", "avoid_sector": "choice:learnable|unlearnable|trivial"})
-    result = analyse(cfg)
+    try:
+        check_fields(cfg, {"min_pushes": "int>=1", "at": "int>=1", "target": "num>0", "epsilon": "frac", "resamples": "int>=1",
+                           "seed": "int>=0", "sector": "choice:learnable|unlearnable|trivial|all", "avoid_at": "int>=1",
+                           "share_target": "num>0", "avoid_sector": "choice:learnable|unlearnable|trivial"})
+        if cfg.baseline == cfg.method:
+            raise ValueError(f"--baseline must differ from --method, got {cfg.method!r} for both")
+        if cfg.resamples > 10**7:
+            raise ValueError(f"--resamples must be an int >= 1 and <= 10000000, got {cfg.resamples}")
+        if cfg.out:
+            check_figure_path(cfg.out, "--out")
+        check_figure_path((Path(cfg.out).parent if cfg.out else Path(cfg.run)) / "gaps.png", "--out (its folder's gaps.png)")
+        result = analyse(cfg)
+    except (FileNotFoundError, ValueError, TypeError) as e:
+        sys.exit(f"learning_vs_data.py: error: {e}")
     print(f"held-out error on the {cfg.sector} part against pushes spent in it (budgets >= {cfg.min_pushes}):")
     print(f"{'method':<18}{'seeds':>6}{'exponent b':>12}{'95% CI':>20}{f'pushes at {cfg.at}':>16}")
     for name, r in result["methods"].items():

@@ -22,11 +22,14 @@ if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.enviro
 
 import dataclasses
 import sys
+from pathlib import Path
 from typing import Any
 
 from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json
-from curio.experiments import format_paired, plot_pooled, pooled_comparison
+from curio.experiments import format_paired, load_config, plot_pooled, pooled_comparison
+from curio.experiments._pool import check_figure_path
+from curio.experiments._stats import MAX_RESAMPLES
 
 
 @dataclasses.dataclass
@@ -65,8 +68,25 @@ def main(argv: list[str] | None = None) -> dict:
         check_fields(cfg, {"reference": "str", "rival": "str", "part": "choice:all|learnable|unlearnable|trivial",
                            "at": "?int>=1", "resamples": "int>=1", "out": "?str",
                            "figure": "?str"})
+        if cfg.resamples > MAX_RESAMPLES:
+            raise ValueError(f"--resamples must be an int >= 1 and <= {MAX_RESAMPLES}, got {cfg.resamples}")
         if not cfg.runs:
             raise ValueError("--runs: give at least one run folder")
+        if cfg.reference == cfg.rival:
+            raise ValueError(f"--rival must differ from --reference, got {cfg.rival!r} for both")
+        out = None if cfg.out is None else check_figure_path(cfg.out, "--out")
+        figure = None if cfg.figure is None else check_figure_path(cfg.figure, "--figure")
+        if out is not None and figure is not None and out.resolve() == figure.resolve():
+            raise ValueError(f"--out and --figure must be different files, got {cfg.out!r} for both")
+        for run in cfg.runs:
+            if not Path(run).is_dir():
+                raise ValueError(f"--runs: the run folder {run!r} does not exist")
+            if not (Path(run) / "config.json").is_file():
+                raise ValueError(f"--runs: {run!r} holds no curiosity run (config.json missing)")
+            methods = load_config(run).methods
+            for flag, m in (("--reference", cfg.reference), ("--rival", cfg.rival)):
+                if m not in methods:
+                    raise ValueError(f"{flag}: method {m!r} is not one of the methods {list(methods)} of run {run!r}")
         result = pooled_comparison(list(cfg.runs), cfg.reference, cfg.rival, part=cfg.part, at=cfg.at,
                                    resamples=cfg.resamples)
     except (FileNotFoundError, ValueError, TypeError) as e:
@@ -80,10 +100,18 @@ def main(argv: list[str] | None = None) -> dict:
     pooled = result["pooled"]
     print(f"  pooled ({len(pooled['seeds'])} seeds): {format_paired(pooled['paired'])}")
     print(f"      {_geometric(pooled['geometric'])}")
-    if cfg.out is not None:
-        atomic_write_json(cfg.out, result)
-    if cfg.figure is not None:
-        plot_pooled(result, cfg.figure)
+    if figure is not None:  # first, and the JSON only once it is written: a figure refused leaves no JSON behind
+        try:
+            plot_pooled(result, figure)
+        except ValueError as e:
+            sys.exit(f"pool_seeds.py: error: --figure: {e}")
+    if out is not None:
+        try:
+            atomic_write_json(out, result)
+        except BaseException:
+            if figure is not None:
+                figure.unlink(missing_ok=True)  # not one output without the other
+            raise
     return result
 
 

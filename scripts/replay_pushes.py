@@ -138,6 +138,10 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         check_fields(cfg, {"run": "str", "workers": "?int>=1", "resamples": "int>=1", "progress": "bool", "kappa": "?int>=2",
                            "learner": "choice:random_regions|random", "lr": "?frac"})
+        if not Path(cfg.run).is_dir():
+            raise ValueError(f"--run: the run folder {cfg.run!r} does not exist")
+        if not (Path(cfg.run) / "config.json").is_file():
+            raise ValueError(f"--run: {cfg.run!r} holds no curiosity run (config.json missing)")
         result = replay_pushes(cfg.run, methods=list(cfg.methods) or None, orders=tuple(cfg.orders),
                                sectors=tuple(cfg.sectors) or None, kappa=cfg.kappa, learner=cfg.learner, lr=cfg.lr,
                                workers=cfg.workers, resamples=cfg.resamples, progress=cfg.progress)

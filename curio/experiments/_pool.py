@@ -11,21 +11,23 @@ model and held-out set); the runs' held-out sets may differ.
 
 from __future__ import annotations
 
+import math
+import numbers
 import os
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
 from matplotlib.figure import Figure
-from matplotlib.ticker import NullLocator
+from matplotlib.ticker import FuncFormatter, NullLocator
 
 from curio._io import atomic_write
 from curio.envs import SECTORS, load_dataset
 from curio.experiments._curiosity import _load_loop, load_config, push_positions
-from curio.experiments._stats import geometric_ratio, paired
+from curio.experiments._stats import MAX_RESAMPLES, geometric_ratio, paired
 
-__all__ = ["POOL_FREE", "pooled_comparison", "plot_pooled"]
+__all__ = ["POOL_FREE", "PLOT_LABELLED_SEEDS", "pooled_comparison", "plot_pooled"]
 
 POOL_FREE: tuple[str, ...] = ("seeds", "seed_offset", "methods", "budgets", "bootstrap_resamples")
 """The settings in which pooled runs may differ; they must agree on every other stored setting."""
@@ -82,7 +84,8 @@ def pooled_comparison(
         ValueError: no runs, runs that differ in a setting outside :data:`POOL_FREE` (named) or share a
             seed, a method a run did not run, the reference as its own rival, a part with no held-out
             pushes, or ``at`` not a curve point.
-        TypeError: ``runs`` is a single path instead of a sequence of them.
+        TypeError: ``runs`` is a single path instead of a sequence of them, not a sequence, or holds something
+            other than a path; ``reference``, ``rival`` or ``part`` is not a str.
 
     Examples:
         >>> pooled_comparison([], "active", "random_regions")
@@ -92,6 +95,15 @@ def pooled_comparison(
     """
     if isinstance(runs, (str, os.PathLike)):
         raise TypeError(f"runs must be a sequence of run folders, got the single path {str(runs)!r}")
+    if isinstance(runs, (bytes, bytearray)) or not isinstance(runs, Iterable):
+        raise TypeError(f"runs must be a sequence of run folders (str or os.PathLike), got {type(runs).__name__}")
+    runs = list(runs)
+    for r in runs:
+        if not isinstance(r, (str, os.PathLike)) or isinstance(r, bytes) or isinstance(os.fspath(r), bytes):
+            raise TypeError(f"runs must hold run folders (str or os.PathLike), got the item {r!r}")
+    for name, value in (("reference", reference), ("rival", rival), ("part", part)):
+        if not isinstance(value, str):
+            raise TypeError(f"{name} must be a str, got {value!r}")
     folders = [Path(r) for r in runs]
     if not folders:
         raise ValueError("runs must name at least one run folder, got none")
@@ -99,8 +111,8 @@ def pooled_comparison(
         raise ValueError(f"rival must differ from reference, got {rival!r} for both")
     if part not in ("all", *SECTORS):
         raise ValueError(f"part must be one of {['all', *SECTORS]}, got {part!r}")
-    if isinstance(resamples, bool) or not isinstance(resamples, int) or resamples < 1:
-        raise ValueError(f"resamples must be an int >= 1, got {resamples!r}")
+    if isinstance(resamples, bool) or not isinstance(resamples, int) or not 1 <= resamples <= MAX_RESAMPLES:
+        raise ValueError(f"resamples must be an int >= 1 and <= {MAX_RESAMPLES}, got {resamples!r}")
     cfgs = [load_config(f) for f in folders]
     first = {k: v for k, v in cfgs[0].stored().items() if k not in POOL_FREE}
     for f, cfg in zip(folders[1:], cfgs[1:]):
@@ -139,6 +151,58 @@ def pooled_comparison(
     return out
 
 
+PLOT_LABELLED_SEEDS = 200
+"""The most seeds :func:`plot_pooled` labels one by one; beyond them the figure's width stops growing."""
+
+
+def _positive(value: Any, what: str) -> float:
+    """``value`` as a float if it is a finite real number > 0 (a point on the log axis), else a ValueError."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or value <= 0:
+        raise ValueError(f"result: {what} must be a finite number > 0 (drawn on a log axis), got {value!r}")
+    return float(value)
+
+
+def _checked_pooled(result: Any) -> tuple:
+    """What :func:`plot_pooled` draws from ``result``, every key and value checked first."""
+    def get(d: Any, key: str, where: str) -> Any:
+        if not isinstance(d, Mapping) or key not in d:
+            raise ValueError(f"result must be pooled_comparison's output, got one without {where}{key!r}")
+        return d[key]
+
+    ref, rival = get(result, "reference", ""), get(result, "rival", "")
+    get(result, "part", ""), get(result, "at", "")
+    rows = get(result, "per_seed", "")
+    pooled = get(result, "pooled", "")
+    geo, paired_ = get(pooled, "geometric", "pooled/"), get(pooled, "paired", "pooled/")
+    if not isinstance(rows, Sequence) or isinstance(rows, (str, bytes)) or not rows:
+        raise ValueError(f"result: per_seed must be a non-empty list of the seeds' rows, got {rows!r:.80}")
+    for k in ("geometric_mean_ratio", "ci_low", "ci_high"):
+        _positive(get(geo, k, "pooled/geometric/"), f"pooled/geometric/{k}")
+    _positive(get(paired_, "ratio", "pooled/paired/"), "pooled/paired/ratio")
+    ratios, runs = [], []
+    for i, r in enumerate(rows):
+        for k in ("run", "seed", "ratio"):
+            get(r, k, f"per_seed[{i}]/")
+        ratios.append(_positive(r["ratio"], f"per_seed[{i}]/ratio"))
+        runs.append(str(r["run"]))
+    return ref, rival, rows, geo, paired_, ratios, runs
+
+
+def check_figure_path(path: Any, name: str) -> Path:
+    """``path`` as a :class:`~pathlib.Path` if a file can be written there: not a folder, not under a file."""
+    if not isinstance(path, (str, os.PathLike)) or isinstance(os.fspath(path), bytes):
+        raise TypeError(f"{name} must be a file path (str or os.PathLike), got {type(path).__name__}")
+    path = Path(path)
+    if str(path) in ("", ".") or path.is_dir():
+        raise ValueError(f"{name} must be a file, got the folder {str(path)!r}")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"{name}: {str(path)!r} lies under {str(parent)!r}, which is a file, not a folder")
+            break
+    return path
+
+
 _RATIO_TICKS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.35, 1.5, 1.75, 2.0, 2.5, 3.0, 4.0, 5.0, 7.0, 10.0)
 
 
@@ -155,17 +219,19 @@ def plot_pooled(result: dict[str, Any], path: str | os.PathLike) -> Path:
     Returns:
         ``path`` as a :class:`~pathlib.Path`.
 
+    With more than :data:`PLOT_LABELLED_SEEDS` seeds the figure keeps the width of that many and labels
+    only matplotlib's ticks, not every seed.
+
     Raises:
-        ValueError: ``result`` lacks the per-seed values or the pooled statistics.
+        ValueError: ``result`` lacks the per-seed values or the pooled statistics (or a key the title or the
+            legend reads), has no seeds, or a ratio, a bound or a mean that is not a finite number > 0 (a log
+            axis); ``path`` is an existing folder or lies under a file.
+        TypeError: ``path`` is not a path.
     """
-    try:
-        ref, rival, rows = result["reference"], result["rival"], result["per_seed"]
-        geo, pooled = result["pooled"]["geometric"], result["pooled"]["paired"]
-        ratios = [float(r["ratio"]) for r in rows]
-        runs = [str(r["run"]) for r in rows]
-    except (KeyError, TypeError, ValueError) as err:
-        raise ValueError(f"result must be pooled_comparison's output, got one without {err}") from None
-    fig = Figure(figsize=(max(5.0, 0.22 * len(rows) + 2.0) + 2.6, 3.6), constrained_layout=True)
+    ref, rival, rows, geo, pooled, ratios, runs = _checked_pooled(result)
+    path = check_figure_path(path, "path")
+    n = len(rows)
+    fig = Figure(figsize=(max(5.0, 0.22 * min(n, PLOT_LABELLED_SEEDS) + 2.0) + 2.6, 3.6), constrained_layout=True)
     ax = fig.subplots()
     x = list(range(len(rows)))
     names = list(dict.fromkeys(runs))
@@ -185,7 +251,12 @@ def plot_pooled(result: dict[str, Any], path: str | os.PathLike) -> Path:
     ticks = [t for t in _RATIO_TICKS if lo <= t <= hi]
     ax.yaxis.set_minor_locator(NullLocator())
     ax.set_yticks(ticks, [f"{t:g}" for t in ticks], fontsize=7)
-    ax.set_xticks(x, [str(r["seed"]) for r in rows], fontsize=6, rotation=90)
+    if n <= PLOT_LABELLED_SEEDS:
+        ax.set_xticks(x, [str(r["seed"]) for r in rows], fontsize=6, rotation=90)
+    else:  # too many seeds to label each: matplotlib's ticks, labelled with the seed at each (the width is capped)
+        ax.xaxis.set_major_formatter(FuncFormatter(
+            lambda v, _: str(rows[int(v)]["seed"]) if float(v).is_integer() and 0 <= int(v) < n else ""))
+        ax.tick_params(axis="x", labelsize=6, labelrotation=90)
     ax.set_xlabel("seed")
     ax.set_ylabel("ratio (log axis)")
     ax.set_title(f"held-out Avg SSE, {result['part']} part, at {result['at']} pushes: {ref} / {rival}, per seed", fontsize=9)

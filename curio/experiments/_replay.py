@@ -55,6 +55,17 @@ def _check_sectors(sectors: tuple[str, ...] | None) -> tuple[str, ...] | None:
     return tuple(dict.fromkeys(sectors))
 
 
+def _check_scenario_sectors(sectors: tuple[str, ...] | None, scenario: Any) -> None:
+    """Refuse a sector the run's scenario does not have (the paper's has only learnable pushes)."""
+    if sectors is None:
+        return
+    has = [s for s in SECTORS if scenario.positions(s)]
+    missing = [s for s in sectors if s not in has]
+    if missing:
+        raise ValueError(f"sectors: the run's {scenario.name!r} scenario has no {' or '.join(map(repr, missing))} sector "
+                         f"(it has {has}), got {list(sectors)!r}")
+
+
 def _check_overrides(kappa: int | None, learner: str, lr: float | None) -> None:
     if kappa is not None and (isinstance(kappa, bool) or not isinstance(kappa, int) or kappa < 2):
         raise ValueError(f"kappa must be None (the run's) or an int >= 2, got {kappa!r}")
@@ -69,7 +80,8 @@ def _check_overrides(kappa: int | None, learner: str, lr: float | None) -> None:
 @torch_threads(1)
 def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "recorded",
                 sectors: tuple[str, ...] | None = None, kappa: int | None = None,
-                learner: Literal["random_regions", "random"] = "random_regions", lr: float | None = None) -> dict[str, Any]:
+                learner: Literal["random_regions", "random"] = "random_regions", lr: float | None = None,
+                allow_no_pushes: bool = False) -> dict[str, Any]:
     """A finished loop's pushes learned again by a learner that does not choose, scored on the held-out pushes.
 
     The learner is by default the run's ``random_regions`` learner (IAC's
@@ -90,6 +102,8 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
         learner: ``"random_regions"`` (a model per leaf region of IAC's partition) or ``"random"`` (one model that
             learns every push and replays all of them and all of D_0), the run's learner of that method.
         lr: the replaying learner's learning rate instead of the run's (None: the run's).
+        allow_no_pushes: replay a loop that made no push in ``sectors`` (it then learns nothing) instead of
+            refusing it; :func:`replay_pushes` does, to keep every seed's pair.
 
     Returns:
         ``{"method", "seed", "order", "sectors", "pushes" (how many were replayed), "heldout_sse": [N_test]
@@ -102,7 +116,8 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
 
     Raises:
         ValueError: ``method``, ``seed``, ``order``, ``sectors`` or ``learner`` is not one of the run's /
-            :data:`ORDERS` / :data:`curio.envs.SECTORS` / :data:`REPLAY_LEARNERS`; ``kappa`` or ``lr`` is out of range, or
+            :data:`ORDERS` / :data:`curio.envs.SECTORS` / :data:`REPLAY_LEARNERS`; ``sectors`` names a sector the
+            run's scenario does not have or holds none of the loop's pushes; ``kappa`` or ``lr`` is out of range, or
             ``kappa`` is given to the ``"random"`` learner.
         FileNotFoundError: no run at ``out``, or the loop has not finished.
     """
@@ -111,13 +126,19 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
         raise ValueError(f"order must be one of {list(ORDERS)}, got {order!r}")
     sectors = _check_sectors(sectors)
     _check_overrides(kappa, learner, lr)
+    if not isinstance(allow_no_pushes, bool):
+        raise TypeError(f"allow_no_pushes must be a bool, got {allow_no_pushes!r}")
     cfg, model, test, result = _load_loop(out, method, seed)  # the offline model and held-out set, read once
     pushes = result["pushes"]
     k = ALL_METHODS.index(method)
     index = np.arange(int(pushes.batch_size[0]))
     if sectors is not None:
         scenario = cfg.scenario_spec()
+        _check_scenario_sectors(sectors, scenario)
         index = np.array([i for i, p in enumerate(push_positions(pushes)) if scenario.sector(p) in sectors], dtype=int)
+        if len(index) == 0 and not allow_no_pushes:
+            raise ValueError(f"sectors {list(sectors)!r} hold none of the pushes of the {method} loop of seed {seed} in "
+                             f"out={str(out)!r}: nothing to replay")
     if order == "shuffled":
         index = index[np.random.RandomState(51_000 + 1000 * seed + k).permutation(len(index))]
     model = model.to(cfg.device)
@@ -167,7 +188,9 @@ def _coverage(learner: RegionLearner, leaves: list[int]) -> dict[str, list[int]]
 
 def _job(args: tuple) -> dict[str, Any]:
     out, method, seed, order, sectors, kappa, learner, lr = args
-    return replay_loop(out, method, seed, order=order, sectors=sectors, kappa=kappa, learner=learner, lr=lr)
+    # a loop that made no push in the sectors is one of the pairs (its replay learns nothing); all of them: refused below
+    return replay_loop(out, method, seed, order=order, sectors=sectors, kappa=kappa, learner=learner, lr=lr,
+                       allow_no_pushes=True)
 
 
 def replay_pushes(
@@ -210,8 +233,9 @@ def replay_pushes(
         replay, and, per order, the first method against each other.
 
     Raises:
-        ValueError: on methods, orders or a learner that are not the run's / :data:`ORDERS` / :data:`REPLAY_LEARNERS`, or
-            an out-of-range ``kappa`` or ``lr``.
+        ValueError: on methods, orders or a learner that are not the run's / :data:`ORDERS` / :data:`REPLAY_LEARNERS`,
+            sectors the run's scenario does not have (or that hold none of a loop's pushes), or an out-of-range
+            ``kappa`` or ``lr``.
         FileNotFoundError: a loop has not finished.
     """
     out = Path(out)
@@ -226,12 +250,16 @@ def replay_pushes(
     _check_overrides(kappa, learner, lr)
     _require_finished(out, cfg, methods)  # before any work
     scenario = cfg.scenario_spec()
+    _check_scenario_sectors(sectors, scenario)
     test_sectors = np.array([scenario.sector(p) for p in push_positions(load_dataset(out / "heldout"))])
     parts = {"all": np.ones(len(test_sectors), bool)}
     if not scenario.is_paper:
         parts.update({s: test_sectors == s for s in SECTORS if (test_sectors == s).any()})
     jobs = [(str(out), m, s, o, sectors, kappa, learner, lr) for m in methods for o in orders for s in cfg.seed_list]
     raw = _map_jobs(_job, jobs, engine=engine, workers=workers, progress=progress, desc="replays")
+    if sectors is not None and not any(r["pushes"] for r in raw):
+        raise ValueError(f"sectors {list(sectors)!r} hold none of the pushes of the loops of {methods} in "
+                         f"out={str(out)!r}: nothing to replay")
     rows = []
     for r in raw:
         err, own = np.array(r["heldout_sse"]), np.array(r["loop_heldout_sse"])

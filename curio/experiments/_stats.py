@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+import numbers
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torchrl.collectors import paired_comparison
 
@@ -31,19 +33,71 @@ __all__ = ["paired", "format_paired", "ratio_interval", "geometric_ratio", "pair
 _STATS_SEED = 31_337
 
 
+MAX_RESAMPLES = 10**7
+"""The most bootstrap resamples an interval takes (each resample holds one value per seed)."""
+
+
+def _values(x: Any, name: str) -> torch.Tensor:
+    """``x``, a 1-D sequence of real numbers (one per seed), as a float64 tensor; a clear error naming ``name`` else."""
+    if x is None or isinstance(x, (str, bytes, bytearray, Mapping)) or not isinstance(x, Iterable):
+        raise TypeError(f"{name} must be a sequence of real numbers (one per seed), got {type(x).__name__}")
+    if isinstance(x, (torch.Tensor, np.ndarray)) and x.ndim != 1:
+        raise ValueError(f"{name} must be 1-D (one value per seed), got an array of shape {tuple(x.shape)}")
+    items = list(x)
+    for v in items:
+        if isinstance(v, (torch.Tensor, np.ndarray)):
+            ok = v.ndim == 0 and (v.dtype.is_floating_point or (not v.dtype.is_complex and v.dtype != torch.bool)) \
+                if isinstance(v, torch.Tensor) else v.ndim == 0 and v.dtype.kind in "fiu"
+            if ok and isinstance(v, torch.Tensor) and v.device.type == "meta":
+                ok = False
+        else:
+            ok = isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+        if not ok:
+            raise TypeError(f"{name} must hold real numbers (one per seed), got the item {v!r}")
+    try:
+        return torch.as_tensor(items, dtype=torch.float64)
+    except (OverflowError, RuntimeError) as e:  # an int beyond float range
+        raise ValueError(f"{name} must hold finite numbers within float range ({e})") from None
+
+
 def _per_seed_pair(x: Sequence[float], y: Sequence[float], names: tuple[str, str],
                    resamples: Any) -> tuple[torch.Tensor, torch.Tensor]:
     """Two equally long, non-empty, finite per-seed sequences as float64 tensors (``resamples`` checked too)."""
-    a = torch.as_tensor(list(x), dtype=torch.float64)
-    b = torch.as_tensor(list(y), dtype=torch.float64)
+    a = _values(x, names[0])
+    b = _values(y, names[1])
     if a.ndim != 1 or a.shape != b.shape or len(a) == 0:
         raise ValueError(f"{names[0]} and {names[1]} must be equally long non-empty sequences, got {tuple(a.shape)} "
                          f"and {tuple(b.shape)}")
     if not (torch.isfinite(a).all() and torch.isfinite(b).all()):
         raise ValueError(f"{names[0]} and {names[1]} must be finite numbers")
-    if not isinstance(resamples, int) or isinstance(resamples, bool) or resamples < 1:
-        raise ValueError(f"resamples must be an int >= 1, got {resamples!r}")
+    if not isinstance(resamples, int) or isinstance(resamples, bool) or not 1 <= resamples <= MAX_RESAMPLES:
+        raise ValueError(f"resamples must be an int >= 1 and <= {MAX_RESAMPLES}, got {resamples!r}")
     return a, b
+
+
+def _generator(seed: Any) -> torch.Generator:
+    """A CPU generator seeded by ``seed`` (an int), refusing anything else by name."""
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral):
+        raise TypeError(f"seed must be an int, got {seed!r}")
+    try:
+        return torch.Generator().manual_seed(int(seed))
+    except (RuntimeError, OverflowError, ValueError) as e:
+        raise ValueError(f"seed must be an int in [-2**63, 2**64), got {seed!r}") from e
+
+
+def _finite(name: str, value: float, what: str) -> float:
+    if not math.isfinite(value):
+        raise ValueError(f"reference and rival: {what} {name} is {value} (the values are too large or too far apart "
+                         "for float64)")
+    return value
+
+
+def _exp(x: float, what: str) -> float:
+    try:
+        return math.exp(x)
+    except OverflowError:
+        raise ValueError(f"reference and rival: the {what} overflows float64 (exp({x:.4g})): the values are too far "
+                         "apart for a ratio") from None
 
 
 def paired(reference: Sequence[float], rival: Sequence[float], *, resamples: int = 10_000, seed: int = _STATS_SEED,
@@ -71,14 +125,22 @@ def paired(reference: Sequence[float], rival: Sequence[float], *, resamples: int
         (1.125, 4, True)
     """
     a, b = _per_seed_pair(reference, rival, ("reference", "rival"), resamples)
+    if not isinstance(lower_is_better, (bool, np.bool_)):
+        raise TypeError(f"lower_is_better must be a bool, got {lower_is_better!r}")
+    lower_is_better = bool(lower_is_better)
     sign = 1.0 if lower_is_better else -1.0
-    g = torch.Generator().manual_seed(seed)
+    g = _generator(seed)
     res = paired_comparison(sign * b, sign * a, statistic="mean", confidence=0.95, num_resamples=resamples, generator=g)
     diff = float(((b - a) * sign).mean())
     wins = int(((a < b) if lower_is_better else (a > b)).sum())
     ties = int((a == b).sum())
     lo, hi = float(res["ci_low"]), float(res["ci_high"])
     ratio = float(a.mean() / b.mean()) if float(b.mean()) != 0 else math.nan
+    if not math.isnan(ratio):
+        _finite("ratio of means", ratio, "the")
+    for name, v in (("reference mean", float(a.mean())), ("rival mean", float(b.mean())), ("mean difference", diff),
+                    ("CI bound", lo), ("CI bound", hi)):
+        _finite(name, v, "the")
     return {"n": len(a), "reference_mean": float(a.mean()), "rival_mean": float(b.mean()), "ratio": ratio,
             "mean_difference": diff, "ci_low": lo, "ci_high": hi, "ci_excludes_zero": bool(lo > 0 or hi < 0),
             "reference_wins": wins, "ties": ties}
@@ -111,10 +173,15 @@ def ratio_interval(numerator: Sequence[float], denominator: Sequence[float], *, 
     a, b = _per_seed_pair(numerator, denominator, ("numerator", "denominator"), resamples)
     if not bool((b > 0).all()):
         raise ValueError("the denominator must be > 0 on every seed")
-    g = torch.Generator().manual_seed(seed)
+    if at_most is not None and (isinstance(at_most, bool) or not isinstance(at_most, numbers.Real)
+                                or not math.isfinite(at_most)):
+        raise ValueError(f"at_most must be None or a finite number, got {at_most!r}")
+    g = _generator(seed)
     idx = torch.randint(0, len(a), (resamples, len(a)), generator=g)
     r = a[idx].mean(1) / b[idx].mean(1)
     lo, hi = torch.quantile(r, torch.tensor([0.025, 0.975], dtype=torch.float64)).tolist()
+    _finite("CI bound", lo, "the ratio's")
+    _finite("CI bound", hi, "the ratio's")
     out: dict[str, Any] = {"ci_low": lo, "ci_high": hi}
     if at_most is not None:
         out["seeds_at_most"] = int((a / b <= at_most).sum())
@@ -156,12 +223,14 @@ def geometric_ratio(reference: Sequence[float], rival: Sequence[float], *, resam
     a, b = _per_seed_pair(reference, rival, ("reference", "rival"), resamples)
     if not (bool((a > 0).all()) and bool((b > 0).all())):
         raise ValueError("reference and rival must be > 0 on every seed (a log ratio), got a value <= 0")
-    g = torch.Generator().manual_seed(seed)
+    g = _generator(seed)
     res = paired_comparison(b.log(), a.log(), statistic="mean", confidence=0.95, num_resamples=resamples, generator=g)
-    lo, hi = math.exp(-float(res["ci_high"])), math.exp(-float(res["ci_low"]))
+    lo, hi = _exp(-float(res["ci_high"]), "CI bound"), _exp(-float(res["ci_low"]), "CI bound")
     ratios = a / b
-    return {"n": len(a), "geometric_mean_ratio": math.exp(float((a.log() - b.log()).mean())), "ci_low": lo, "ci_high": hi,
-            "ci_excludes_one": bool(lo > 1.0 or hi < 1.0), "median_ratio": float(torch.quantile(ratios, 0.5)),
+    geometric = _exp(float((a.log() - b.log()).mean()), "geometric mean ratio")
+    median = _finite("median ratio", float(torch.quantile(ratios, 0.5)), "the")
+    return {"n": len(a), "geometric_mean_ratio": geometric, "ci_low": lo, "ci_high": hi,
+            "ci_excludes_one": bool(lo > 1.0 or hi < 1.0), "median_ratio": median,
             "reference_lower": int((ratios < 1).sum())}
 
 

@@ -144,3 +144,111 @@ def test_the_script_prints_and_writes_the_pooled_comparison(runs, tmp_path):
     none = subprocess.run([sys.executable, str(REPO / "scripts" / "pool_seeds.py")], capture_output=True, text=True,
                           timeout=120)
     assert none.returncode != 0 and "--runs: give at least one run folder" in none.stderr
+
+
+def _pool_main():
+    """scripts/pool_seeds.py's ``main``, imported into this process (its refusals come before any work)."""
+    import importlib.util
+
+    name = "_curio_script_pool_seeds"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / "pool_seeds.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name].main
+
+
+@pytest.mark.parametrize("runs_arg, error, match", [
+    (5, TypeError, "runs must be a sequence of run folders .*got int"),
+    (b"/tmp/run", TypeError, "runs must be a sequence of run folders .*got bytes"),
+    ([1, 2], TypeError, "runs must hold run folders .*got the item 1"),
+    (["a", None], TypeError, "runs must hold run folders .*got the item None"),
+])
+def test_runs_that_are_not_run_folders_are_refused_by_name(runs_arg, error, match):
+    with pytest.raises(error, match=match):
+        pooled_comparison(runs_arg, "active", "random_regions")
+
+
+def test_bad_arguments_of_the_pooled_comparison_are_refused_by_name(runs):
+    a, b = runs
+    with pytest.raises(TypeError, match="reference must be a str"):
+        pooled_comparison([a], 3, "random_regions")
+    with pytest.raises(ValueError, match=r"resamples must be an int >= 1 and <= 10000000"):
+        pooled_comparison([a], "active", "random_regions", resamples=10**12)
+
+
+def test_the_plot_refuses_incomplete_or_unplottable_results(runs, tmp_path):
+    a, b = runs
+    res = pooled_comparison([a, b], "active", "random_regions", resamples=100)
+
+    def bad(edit, match):
+        r = json.loads(json.dumps(res))
+        edit(r)
+        with pytest.raises(ValueError, match=match):
+            plot_pooled(r, tmp_path / "bad.png")
+        assert not list(tmp_path.iterdir())
+
+    bad(lambda r: r.pop("part"), "without 'part'")
+    bad(lambda r: r["pooled"]["geometric"].pop("ci_low"), "without pooled/geometric/'ci_low'")
+    bad(lambda r: r["pooled"]["paired"].pop("ratio"), "without pooled/paired/'ratio'")
+    bad(lambda r: r["per_seed"][0].pop("seed"), r"without per_seed\[0\]/'seed'")
+    bad(lambda r: r["per_seed"][1].pop("ratio"), r"without per_seed\[1\]/'ratio'")
+    bad(lambda r: r.update(per_seed=[]), "per_seed must be a non-empty list")
+    for value in (0.0, -1.0, float("nan"), float("inf"), "0.5", True):
+        bad(lambda r: r["per_seed"][0].update(ratio=value), r"per_seed\[0\]/ratio must be a finite number > 0")
+    bad(lambda r: r["pooled"]["geometric"].update(ci_high=float("nan")), "pooled/geometric/ci_high must be a finite")
+    bad(lambda r: r["pooled"]["paired"].update(ratio=-0.5), "pooled/paired/ratio must be a finite number > 0")
+    (tmp_path / "folder").mkdir()
+    with pytest.raises(ValueError, match="path must be a file, got the folder"):
+        plot_pooled(res, tmp_path / "folder")
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match="path: .* lies under .*which is a file"):
+        plot_pooled(res, tmp_path / "file" / "x.png")
+    with pytest.raises(TypeError, match="path must be a file path"):
+        plot_pooled(res, 5)
+
+
+def test_the_plot_of_many_seeds_has_a_capped_width_and_an_interrupted_one_leaves_nothing(runs, tmp_path, monkeypatch):
+    from curio.experiments._pool import PLOT_LABELLED_SEEDS
+
+    a, b = runs
+    res = pooled_comparison([a, b], "active", "random_regions", resamples=100)
+    many = {**res, "per_seed": [{**r, "seed": k} for k, r in enumerate(res["per_seed"] * 200)]}  # 600 seeds
+    pixels = imread(plot_pooled(many, tmp_path / "many.png"))
+    assert pixels.shape[1] == round((0.22 * PLOT_LABELLED_SEEDS + 2.0 + 2.6) * 110)
+    import matplotlib.figure
+
+    def interrupted(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        plot_pooled(res, tmp_path / "cut.png")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["many.png"]  # no temporary file left behind
+
+
+def test_the_script_refuses_bad_flags_in_one_line_before_writing(runs, tmp_path):
+    a, b = runs
+    main = _pool_main()
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "file").write_text("x")
+    out = tmp_path / "pool.json"
+    cases = [
+        (["--out", str(tmp_path / "folder")], "--out must be a file, got the folder"),
+        (["--figure", str(tmp_path / "folder")], "--figure must be a file, got the folder"),
+        (["--out", str(tmp_path / "file" / "x.json")], "--out: .* lies under .*which is a file"),
+        (["--out", str(out), "--figure", str(tmp_path / "folder")], "--figure must be a file"),
+        (["--out", str(out), "--figure", str(out)], "--out and --figure must be different files"),
+        (["--resamples", "1000000000000"], r"--resamples must be an int >= 1 and <= 10000000"),
+        (["--reference", "x"], "--reference: method 'x' is not one of the methods"),
+        (["--rival", "x"], "--rival: method 'x' is not one of the methods"),
+        (["--rival", "active"], "--rival must differ from --reference"),
+    ]
+    for flags, match in cases:
+        with pytest.raises(SystemExit, match="pool_seeds.py: error: " + match):
+            main(["--runs", str(a), str(b), "--resamples", "50", *flags])
+    for missing, match in ((tmp_path / "none", "does not exist"), (tmp_path / "folder", "holds no curiosity run")):
+        with pytest.raises(SystemExit, match=f"pool_seeds.py: error: --runs: .*{match}"):
+            main(["--runs", str(a), str(missing)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "folder"]  # nothing written by a refused call

@@ -102,7 +102,52 @@ def test_the_replay_script_writes_its_json_and_csv(run, tmp_path):
     assert bad.returncode != 0 and "--learner must be one of ['random_regions', 'random']" in bad.stderr
     bad = subprocess.run([sys.executable, str(REPO / "scripts" / "replay_pushes.py"), "--run", str(tmp_path / "none")],
                          capture_output=True, text=True, timeout=120)
-    assert bad.returncode != 0 and "replay_pushes.py: error: no experiment" in bad.stderr
+    assert bad.returncode != 0 and "replay_pushes.py: error: --run: the run folder" in bad.stderr
+    assert "does not exist" in bad.stderr and "Traceback" not in bad.stderr
+    (tmp_path / "empty").mkdir()
+    bad = subprocess.run([sys.executable, str(REPO / "scripts" / "replay_pushes.py"), "--run", str(tmp_path / "empty")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "replay_pushes.py: error: --run: " in bad.stderr and "holds no curiosity run" in bad.stderr
+
+
+def test_a_sector_selection_without_pushes_is_refused(run, tmp_path):
+    from curio.envs import Scenario
+    from curio.experiments import push_positions
+    from curio.experiments._replay import _check_scenario_sectors
+
+    with pytest.raises(ValueError, match="sectors: the run's 'paper' scenario has no 'trivial' sector"):
+        _check_scenario_sectors(("trivial",), Scenario.paper())
+    _check_scenario_sectors(("learnable",), Scenario.paper())
+    _check_scenario_sectors(("trivial", "unlearnable"), Scenario.distractor())
+    sector = Scenario.distractor().sector
+    for seed in (0, 1):
+        for method in ("active", "random_regions"):
+            held = {sector(p) for p in push_positions(load_loop_result(run, method, seed)["pushes"])}
+            for s in ("learnable", "unlearnable", "trivial"):
+                if s not in held:
+                    with pytest.raises(ValueError, match=f"sectors \\['{s}'\\] hold none of the pushes"):
+                        replay_loop(run, method, seed, sectors=(s,))
+    before = sorted(p.name for p in run.iterdir())
+    from curio.experiments import _replay
+
+    class Paper:  # the run's config as a paper run: its scenario has only learnable pushes
+        def __init__(self, cfg):
+            self._cfg = cfg
+
+        def __getattr__(self, name):
+            return getattr(self._cfg, name)
+
+        def scenario_spec(self):
+            return Scenario.paper()
+
+    real = _replay.load_config
+    try:
+        _replay.load_config = lambda out: Paper(real(out))
+        with pytest.raises(ValueError, match="sectors: the run's 'paper' scenario has no 'trivial' sector"):
+            replay_pushes(run, orders=("recorded",), sectors=("trivial",), workers=1, resamples=20, progress=False)
+    finally:
+        _replay.load_config = real
+    assert sorted(p.name for p in run.iterdir()) == before  # nothing written
 
 
 def test_a_replay_can_keep_only_some_sectors_pushes(run):

@@ -85,31 +85,57 @@ def test_the_exponent_and_what_the_target_needs(tmp_path, script_main):
 
 def test_refusals_name_the_flag(tmp_path, script_main):
     main = script_main("learning_vs_data")
-    with pytest.raises(FileNotFoundError, match="--run: .*curves.csv is missing"):
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --run: .*curves.csv is missing"):
         main(["--run", str(tmp_path / "nothing")])
     run = tmp_path / "run"
     _write_run(run, {"active": [0.5, 0.5]}, exponent=-0.3)
-    with pytest.raises(ValueError, match="--method/--baseline: 'random_regions' is not in the run"):
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --baseline: 'random_regions' is not in the run"):
         main(["--run", str(run)])
-    with pytest.raises(ValueError, match="--epsilon"):
+    run = tmp_path / "two"
+    _write_run(run, {"active": [0.5, 0.5], "random_regions": [0.5, 0.5]}, exponent=-0.3)
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --epsilon"):
         main(["--run", str(run), "--epsilon", "1.5"])
-    with pytest.raises(ValueError, match="--at: budget 400"):
-        main(["--run", str(run), "--baseline", "active", "--at", "400"])
-    with pytest.raises(ValueError, match="--avoid-at: 18 pushes end before the first split"):
-        main(["--run", str(run), "--baseline", "active", "--avoid-at", "18"])
-    with pytest.raises(ValueError, match="--avoid-at: budget 150"):
-        main(["--run", str(run), "--baseline", "active", "--avoid-at", "150"])
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --at: budget 400"):
+        main(["--run", str(run), "--at", "400"])
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --avoid-at: 18 pushes end before the first split"):
+        main(["--run", str(run), "--avoid-at", "18"])
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --avoid-at: budget 150"):
+        main(["--run", str(run), "--avoid-at", "150"])
     bad = tmp_path / "bad"
-    _write_run(bad, {"active": [0.5, 0.5]}, exponent=-0.3, kappa=1)
-    with pytest.raises(ValueError, match="--run: .*config.json has kappa 1"):
-        main(["--run", str(bad), "--baseline", "active"])
+    _write_run(bad, {"active": [0.5, 0.5], "random_regions": [0.5, 0.5]}, exponent=-0.3, kappa=1)
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --run: .*config.json has kappa 1"):
+        main(["--run", str(bad)])
     (bad / "config.json").write_text("{not json")
-    with pytest.raises(ValueError, match="--run: .*config.json gives no kappa"):
-        main(["--run", str(bad), "--baseline", "active"])
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --run: .*config.json gives no kappa"):
+        main(["--run", str(bad)])
     (run / "curves.csv").write_text("method,sector,pushes,seed_0\nactive,learnable,many,0.1\n")
-    with pytest.raises(ValueError, match="malformed row"):
-        main(["--run", str(run), "--baseline", "active"])
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --run: .*malformed row"):
+        main(["--run", str(run)])
     assert not (run / "learning_vs_data.json").exists()  # nothing written by a refused call
+
+
+def test_more_refusals_name_the_flag_in_one_line(tmp_path, script_main, capsys):
+    main = script_main("learning_vs_data")
+    run = tmp_path / "run"
+    _write_run(run, {"active": [0.5, 0.5], "random_regions": [0.4, 0.6]}, exponent=-0.3)
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --min-pushes: 'active' \\(--method\\) has no budget >= 1000"):
+        main(["--run", str(run), "--min-pushes", "1000"])
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --baseline must differ from --method, got 'active'"):
+        main(["--run", str(run), "--baseline", "active"])
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --method: 'banana' is not in the run"):
+        main(["--run", str(run), "--method", "banana"])
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --resamples must be an int >= 1 and <= 10000000"):
+        main(["--run", str(run), "--resamples", "100000000000"])
+    (tmp_path / "folder").mkdir()
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --out must be a file, got the folder"):
+        main(["--run", str(run), "--out", str(tmp_path / "folder")])
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --out: .* lies under .*which is a file"):
+        main(["--run", str(run), "--out", str(tmp_path / "file" / "x.json")])
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --epsilon"):
+        main(["--run", str(run), "--epsilon", "1.5"])
+    assert "Traceback" not in capsys.readouterr().err
+    assert not (run / "learning_vs_data.json").exists() and not (run / "gaps.png").exists()
 
 
 def test_coverage_by_start_position_on_a_real_run(tmp_path, script_main):
