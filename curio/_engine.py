@@ -129,7 +129,8 @@ class RayEngine(Engine):
         address: the cluster to connect to (``"HOST:PORT"`` of a head started
             by ``ray start --head``, or ``"auto"``); ``None`` starts a local Ray
             instance (stopped again by :meth:`close`). If this process is
-            already connected to Ray, that connection is used and left open.
+            already connected to Ray, that connection is used and left open;
+            an address that names another cluster is then refused (ValueError).
         num_cpus: CPUs of the local instance (``None``: all cores); ignored
             with an address.
         cpus_per_job: CPUs each task reserves.
@@ -163,6 +164,9 @@ class RayEngine(Engine):
 
     Raises:
         ImportError: Ray is not installed (``pip install 'curio[ray]'``).
+        ConnectionError: nothing answers at ``address`` within 10 s (Ray itself would retry for minutes).
+        ValueError: a malformed ``address``, or one that names another cluster than the one this process is
+            connected to.
     """
 
     kind = "ray"
@@ -200,9 +204,16 @@ class RayEngine(Engine):
                 kwargs["num_cpus"] = num_cpus or os.cpu_count() or 1
             else:
                 kwargs.pop("include_dashboard")
+                if address != "auto":
+                    _check_reachable(address)  # Ray itself retries an unreachable head for minutes
             ray.init(address=address, **kwargs)
             self._owns = True
             log.info("connected to Ray at %s", address or "a new local instance")
+        elif address is not None and address != "auto" and not address.startswith("ray://"):
+            current = ray.get_runtime_context().gcs_address
+            if not _same_cluster(address, current, ray.util.get_node_ip_address()):
+                raise ValueError(f"address={address!r}: this process is already connected to the Ray cluster at "
+                                 f"{current!r}; give that address, 'auto' or None to use it, or shut Ray down first")
         # No node affinity ("DEFAULT": the local node first, else any node with free CPUs), so a retry after a node
         # died runs on a live one; retry_exceptions=False: only lost workers/nodes are retried, never a job's error.
         self._remote = ray.remote(_ray_job).options(num_cpus=self.cpus_per_job, max_retries=self.max_retries,
@@ -235,6 +246,47 @@ class RayEngine(Engine):
             self._closed = True
             if self._owns and self._ray.is_initialized():
                 self._ray.shutdown()
+
+
+def _check_reachable(address: str, timeout: float = 10.0) -> None:
+    """Raise ``ConnectionError`` unless a TCP connection to ``address`` (``[ray://]HOST:PORT``) opens within ``timeout`` s."""
+    import socket
+
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"address must be 'HOST:PORT', 'ray://HOST:PORT', 'auto' or None, got {address!r}")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as e:
+        raise ConnectionError(f"address={address!r}: no Ray head answers there ({type(e).__name__}: {e})") from None
+
+
+def _same_cluster(a: str, b: str, node_ip: str | None = None) -> bool:
+    """Whether two ``HOST:PORT`` addresses name the same Ray head: the same port, and hosts that resolve to the same
+    address or are both this machine (a loopback address, this host's name or address, or ``node_ip``: the address
+    Ray gives this node)."""
+    import socket
+
+    def split(address: str) -> tuple[str, str]:
+        host, _, port = address.rpartition(":")
+        try:
+            host = socket.gethostbyname(host.strip("[]"))
+        except (OSError, UnicodeError):
+            pass
+        return host, port
+
+    (ha, pa), (hb, pb) = split(a), split(b)
+    if pa != pb:
+        return False
+    try:
+        here = {socket.gethostbyname(socket.gethostname())}
+    except OSError:
+        here = set()
+    here.discard(None)
+    if node_ip:
+        here.add(node_ip)
+    local = lambda h: h.startswith("127.") or h in here  # noqa: E731
+    return ha == hb or (local(ha) and local(hb))
 
 
 def make_engine(kind: EngineKind | Engine = "local", *, address: str | None = None, workers: int | None = None) -> Engine:

@@ -105,3 +105,30 @@ def test_ray_engine_without_an_address_starts_and_stops_a_local_instance(tmp_pat
     finally:
         shutil.rmtree(ray_tmp, ignore_errors=True)
     assert proc.returncode == 0 and "same" in proc.stdout, proc.stderr[-3000:]
+
+
+def test_an_address_of_another_cluster_is_refused_while_connected(cluster):
+    from curio import RayEngine
+
+    port = cluster["address"].rsplit(":", 1)[1]
+    again = RayEngine(f"localhost:{port}")  # the same head by another name: the open connection is used
+    assert again.workers == cluster["engine"].workers
+    with pytest.raises(ValueError, match=r"address='127\.0\.0\.1:1': this process is already connected to the Ray cluster"):
+        RayEngine("127.0.0.1:1")
+    assert ray.is_initialized()  # the refusal left the connection open
+
+
+@pytest.mark.parametrize(("address", "error", "match"), [
+    ("notahost:1", ConnectionError, r"address='notahost:1': no Ray head answers there \(gaierror"),
+    ("127.0.0.1:1", ConnectionError, r"address='127\.0\.0\.1:1': no Ray head answers there \(ConnectionRefusedError"),
+    ("nonsense", ValueError, r"address must be 'HOST:PORT', 'ray://HOST:PORT', 'auto' or None, got 'nonsense'"),
+])
+def test_an_address_where_no_head_answers_is_refused_at_once(address, error, match):
+    # in a fresh interpreter (here another test's connection may be open): Ray itself would retry for minutes
+    code = (f"from curio import RayEngine\ntry:\n    RayEngine({address!r})\nexcept {error.__name__} as e:\n    print(e)\n"
+            f"else:\n    raise SystemExit('accepted')\nimport ray\nassert not ray.is_initialized()")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    import re
+
+    assert re.search(match, proc.stdout), proc.stdout
