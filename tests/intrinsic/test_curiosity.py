@@ -9,6 +9,8 @@ import pytest
 import torch
 from torchrl.collectors import Collector
 
+from _compare import same_state
+
 from curio.envs import EPISODE_STEPS, PushCommandSpace, collect_pushes, make_push_env
 from curio.experiments import CuriosityConfig, run_loop
 from curio.intrinsic import (
@@ -458,22 +460,6 @@ def _learner_with_history(model, pushes) -> RegionLearner:
     return learner
 
 
-def _same(a, b) -> bool:
-    """Deep equality of state dicts: tensors bit for bit, TensorDicts leaf by leaf, containers item by item."""
-    from tensordict import TensorDictBase
-
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
-    if isinstance(a, TensorDictBase):
-        keys = set(a.keys(True, True))
-        return (isinstance(b, TensorDictBase) and a.batch_size == b.batch_size and keys == set(b.keys(True, True))
-                and all(torch.equal(a.get(k), b.get(k)) for k in keys))
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return type(a) is type(b) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    return a == b
-
 
 def _first(state: dict) -> int:
     return sorted(state["models"])[0]
@@ -540,10 +526,10 @@ def test_a_corrupt_state_is_refused_by_entry_and_leaves_the_learner_as_it_was(mo
     corrupt(state)
     with pytest.raises(ValueError, match=match):
         learner.load_state_dict(state)
-    assert _same(learner.state_dict(), before), what
+    assert same_state(learner.state_dict(), before), what
     fresh = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=9)
     fresh.load_state_dict(before)  # the uncorrupted state loads: each refusal is the corruption's
-    assert _same(fresh.state_dict(), before)
+    assert same_state(fresh.state_dict(), before)
 
 
 # ------------------------------------------------------------ documented error paths

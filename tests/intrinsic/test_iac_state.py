@@ -8,6 +8,8 @@ import math
 import pytest
 import torch
 
+from _compare import same_state
+
 from curio.intrinsic import IAC, RIAC, UniformInterest
 
 NAN = float("nan")
@@ -25,16 +27,6 @@ def _grow(model):
 def _iac(cls=IAC, seed=0, **kw):
     return cls(torch.zeros(2), torch.ones(2), kappa=3, tau=1, theta=2, seed=seed, **kw)
 
-
-def _same(a, b) -> bool:
-    """Deep equality of state dicts (tensors bit for bit)."""
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and a.shape == b.shape and a.dtype == b.dtype and torch.equal(a, b)
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return type(a) is type(b) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    return a == b
 
 
 def _leaf(s) -> dict:
@@ -145,10 +137,10 @@ def test_a_corrupt_state_is_refused_by_entry_and_leaves_the_model_as_it_was(grow
         before = target.state_dict()
         with pytest.raises(ValueError, match=match):
             target.load_state_dict(state)
-        assert _same(target.state_dict(), before), what
+        assert same_state(target.state_dict(), before), what
     fresh = _iac(seed=9)
     fresh.load_state_dict(good)  # the uncorrupted state loads: each refusal is the corruption's
-    assert _same(fresh.state_dict(), good)
+    assert same_state(fresh.state_dict(), good)
 
 
 def test_the_real_state_round_trips_and_continues_identically(grown):
@@ -159,7 +151,7 @@ def test_the_real_state_round_trips_and_continues_identically(grown):
         ca, cb = a.sample(), b.sample()
         assert torch.equal(ca, cb)
         assert a.update(ca, ca.repeat(2, 1), 0.5) == b.update(cb, cb.repeat(2, 1), 0.5)
-    assert _same(a.state_dict(), b.state_dict())
+    assert same_state(a.state_dict(), b.state_dict())
 
 
 def test_a_leaf_over_kappa_with_distinct_commands_is_refused():
@@ -173,7 +165,7 @@ def test_a_leaf_over_kappa_with_distinct_commands_is_refused():
     before = target.state_dict()
     with pytest.raises(ValueError, match=r"nodes\[0\] is a leaf with 3 samples of distinct commands, more than options.kappa=2"):
         target.load_state_dict(state)
-    assert _same(target.state_dict(), before)
+    assert same_state(target.state_dict(), before)
     same = _iac()
     for _ in range(4):  # equal commands cannot be split: a leaf over kappa is then what update leaves
         same.update(torch.tensor([0.5, 0.5]), torch.ones(2, 2), 0.1)
@@ -195,14 +187,14 @@ def test_riac_bad_extra_options_change_nothing():
     before = target.state_dict()
     with pytest.raises(ValueError, match="extra_options.absolute must be a bool"):
         target.load_state_dict(state)
-    assert _same(target.state_dict(), before) and target.n_samples == 0 and target.absolute is False
+    assert same_state(target.state_dict(), before) and target.n_samples == 0 and target.absolute is False
     state = copy.deepcopy(good)
     state["nodes"][1]["lp"][0] = math.inf  # a tree fault after good extra options: still nothing changes
     with pytest.raises(ValueError, match=r"nodes\[1\]\.lp"):
         target.load_state_dict(state)
-    assert _same(target.state_dict(), before) and target.absolute is False
+    assert same_state(target.state_dict(), before) and target.absolute is False
     target.load_state_dict(good)
-    assert _same(target.state_dict(), good) and target.absolute is True
+    assert same_state(target.state_dict(), good) and target.absolute is True
 
 
 def _uniform(partition=True, seed=0):
@@ -228,9 +220,9 @@ def test_uniform_states_must_hold_options_a_uniform_model_holds(corrupt, match):
     before = target.state_dict()
     with pytest.raises(ValueError, match=match):
         target.load_state_dict(state)
-    assert _same(target.state_dict(), before) and target.partition is False
+    assert same_state(target.state_dict(), before) and target.partition is False
     target.load_state_dict(good)
-    assert _same(target.state_dict(), good) and target.partition is True
+    assert same_state(target.state_dict(), good) and target.partition is True
 
 
 def test_uniform_without_partition_loads_into_a_partitioned_one_and_never_splits():
@@ -238,6 +230,6 @@ def test_uniform_without_partition_loads_into_a_partitioned_one_and_never_splits
     state = flat.state_dict()
     target = _uniform(partition=True, seed=2)  # as RegionLearner's scratch check builds it
     target.load_state_dict(state)
-    assert target.partition is False and _same(target.state_dict(), state)
+    assert target.partition is False and same_state(target.state_dict(), state)
     _grow(target)
     assert len(target.regions) == 1

@@ -8,6 +8,8 @@ import io
 import pytest
 import torch
 
+from _compare import same_state
+
 from curio.intrinsic import (
     IAC,
     INTEREST_MODELS,
@@ -287,16 +289,6 @@ def test_bad_updates_raise_naming_the_argument(name: str) -> None:
         model.load_state_dict({"kind": model.state_dict()["kind"], "version": 1})
 
 
-def _same_state(a, b) -> bool:
-    """Deep equality of interest-model state dicts (tensors bit for bit)."""
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and a.shape == b.shape and a.dtype == b.dtype and torch.equal(a, b)
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(_same_state(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return type(a) is type(b) and len(a) == len(b) and all(_same_state(x, y) for x, y in zip(a, b))
-    return a == b
-
 
 def test_a_region_learner_restores_its_rival_interest_models_state_and_refuses_anothers():
     """RegionLearner.load_state_dict checks the state with a model of its own interest class (not always IAC)."""
@@ -322,8 +314,8 @@ def test_a_region_learner_restores_its_rival_interest_models_state_and_refuses_a
         unrestored = again.iac.state_dict()
         again.load_state_dict(state)
         assert type(again.iac) is type(learner.iac)
-        assert _same_state(again.iac.state_dict(), learner.iac.state_dict())
-        assert not _same_state(unrestored, learner.iac.state_dict())
+        assert same_state(again.iac.state_dict(), learner.iac.state_dict())
+        assert not same_state(unrestored, learner.iac.state_dict())
         assert again.history == learner.history and sorted(again.models) == sorted(learner.models)
         for _ in range(5):  # the next choices are the saved learner's, not those of seed 7
             assert torch.equal(again.iac.sample(), learner.iac.sample())

@@ -5,6 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
+from _compare import same_state
+
 from curio.envs import PushCommandSpace, collect_pushes
 from curio.intrinsic import LearnerOptions, RegionLearner
 from curio.world_models import LSTMWorldModel
@@ -21,22 +23,6 @@ def model(pushes):
     m.fit_normalization(pushes)
     return m
 
-
-def _same(a, b) -> bool:
-    """Deep equality of state dicts: tensors bit for bit, TensorDicts leaf by leaf, containers item by item."""
-    from tensordict import TensorDictBase
-
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
-    if isinstance(a, TensorDictBase):
-        keys = set(a.keys(True, True))
-        return (isinstance(b, TensorDictBase) and a.batch_size == b.batch_size and keys == set(b.keys(True, True))
-                and all(torch.equal(a.get(k), b.get(k)) for k in keys))
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return type(a) is type(b) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    return a == b
 
 
 def _learner(model, **kw) -> RegionLearner:
@@ -84,13 +70,13 @@ def test_a_bad_push_is_refused_before_anything_changes(model, pushes, what, corr
     before = learner.state_dict()
     with pytest.raises(ValueError, match=match):
         learner.observe(corrupt(pushes[2]))
-    assert _same(learner.state_dict(), before), what
+    assert same_state(learner.state_dict(), before), what
     # a valid push after the refused one is learned as if nothing had come: as a learner that never saw the bad push
     twin = _learner(model)
     twin.load_state_dict(before)
     a, b = learner.observe(pushes[2]), twin.observe(pushes[2])
     assert a["error"] == b["error"] and learner.iac.n_samples == 3 and len(learner.history) == 3
-    assert _same(learner.state_dict(), twin.state_dict())
+    assert same_state(learner.state_dict(), twin.state_dict())
 
 
 def test_a_first_push_of_other_steps_or_without_the_keys_is_refused_by_name(model, pushes):
@@ -205,10 +191,10 @@ def test_a_bad_state_is_refused_and_leaves_the_learner_as_it_was(model, pushes, 
     corrupt(state)
     with pytest.raises(ValueError, match=match):
         learner.load_state_dict(state)
-    assert _same(learner.state_dict(), before), what
+    assert same_state(learner.state_dict(), before), what
     twin = _learner(model)
     twin.load_state_dict(before)
     learner.pending = twin.pending = None
     a, b = _feed(learner, pushes[3]), _feed(twin, pushes[3])
     assert a["error"] == b["error"] and all(torch.isfinite(q).all() for m in learner.models.values() for q in m.parameters())
-    assert _same(learner.state_dict(), twin.state_dict())
+    assert same_state(learner.state_dict(), twin.state_dict())
