@@ -532,7 +532,9 @@ class RegionLearner:
             batch = buffer.storage[own]
             from_prior = picks[picks >= n - 1] - (n - 1)
             if len(from_prior):
-                batch = torch.cat([batch, self.prior[prior_idx[from_prior]].exclude(*_extra_keys(self.prior, batch))], 0)
+                # the entries both hold (the model's are in both: _check_push, _check_prior); the others are not read
+                batch = torch.cat([batch.exclude(*_extra_keys(batch, self.prior)),
+                                   self.prior[prior_idx[from_prior]].exclude(*_extra_keys(self.prior, batch))], 0)
             train_on_sequences(model, opt, batch, grad_clip=self.train_config.grad_clip)
 
     def _error(self, region: int, push: TensorDictBase) -> float:

@@ -198,3 +198,19 @@ def test_a_bad_state_is_refused_and_leaves_the_learner_as_it_was(model, pushes, 
     a, b = _feed(learner, pushes[3]), _feed(twin, pushes[3])
     assert a["error"] == b["error"] and all(torch.isfinite(q).all() for m in learner.models.values() for q in m.parameters())
     assert same_state(learner.state_dict(), twin.state_dict())
+
+
+def test_pushes_with_entries_the_prior_lacks_replay_the_prior_all_the_same(model, pushes):
+    # the prior (say D_0 from a file) lacks an entry the collector's pushes carry: replaying it trains on the
+    # entries both hold, and the model's are among them, so the numbers are those of pushes without the entry
+    prior = pushes[:2].clone()
+    extra = pushes.clone()
+    extra.set("collector_note", torch.ones(*pushes.batch_size, 1))
+    opts = LearnerOptions(kappa=3, updates_per_push=2, batch_size=4)
+    with_extra = RegionLearner(model, PushCommandSpace(), opts, prior=prior, seed=0)
+    plain = RegionLearner(model, PushCommandSpace(), opts, prior=prior, seed=0)
+    for i in range(2, 4):
+        a, b = _feed(with_extra, extra[i]), _feed(plain, pushes[i])
+        assert a["error"] == b["error"]
+    for k in plain.models:
+        assert all(torch.equal(p, q) for p, q in zip(with_extra.models[k].parameters(), plain.models[k].parameters()))
