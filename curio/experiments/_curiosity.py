@@ -114,7 +114,9 @@ _CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_l
 
 # Upper bounds of the sizes (far above any real run; beyond them a run would only exhaust memory or time).
 _UPPER_BOUNDS: dict[str, int] = {"seeds": 10_000, "d0_size": 10**6, "iterations": 10**6, "test_size": 10**6,
-                                 "curve_every": 10**6, "bootstrap_resamples": 10**7}
+                                 "curve_every": 10**6, "bootstrap_resamples": 10**7, "n_candidates": 10**7,
+                                 "updates_per_push": 10**4, "batch_size": 10**5, "checkpoint_every": 10**6,
+                                 "offline_max_epochs": 10**6, "kappa": 10**6}
 
 # The default methods (the paper's Table 1 and its baselines) and every method a run may hold; a
 # method's index in ALL_METHODS seeds its learner (the first three keep the seeds they always had).
@@ -171,11 +173,11 @@ class CuriosityConfig:
             that are points of the curves, i.e. multiples of ``curve_every`` up to
             ``iterations``; the last push is always one).
         bootstrap_resamples: resamples of the bootstrap confidence intervals (seeded; at most 10**7).
-        kappa: split threshold (the original: pushes / 18, at least 4).
+        kappa: split threshold (the original: pushes / 18, at least 4; here 2 to 10**6).
         epsilon: probability of a random command in the active loop.
-        n_candidates: random candidates ranked by learning progress.
-        updates_per_push: gradient updates of a region's model per push.
-        batch_size: pushes per update (the new one plus replayed ones).
+        n_candidates: random candidates ranked by learning progress (at most 10**7).
+        updates_per_push: gradient updates of a region's model per push (at most 10**4).
+        batch_size: pushes per update (the new one plus replayed ones; at most 10**5).
         error_timing: record errors before or after the update (before/after).
         lr: learning rate of the region models (Adam).
         replay_d0: region models also replay the D_0 pushes that lie in their region.
@@ -197,12 +199,12 @@ class CuriosityConfig:
             their models through that pass (None: every region is consolidated,
             as in runs written before this setting existed).
         offline: a world-model checkpoint to use as the offline machine (default: train one on D_0).
-        offline_max_epochs: epoch cap of the offline training.
+        offline_max_epochs: epoch cap of the offline training (at most 10**6).
         hidden_size: LSTM memory blocks of the offline machine, and so of every
             region model and one-model baseline, which start as its copies (None:
             the world model's default, 10, the paper's). Not with ``offline``
             (a checkpoint has its own).
-        checkpoint_every: save a loop's state every this many pushes.
+        checkpoint_every: save a loop's state every this many pushes (at most 10**6).
         workers: processes for the loops (default: all cores).
         device: where the world models train and are evaluated (cpu, cuda, cuda:1, ...);
             off the CPU the loops run one after another in this process.
@@ -308,7 +310,8 @@ class CuriosityConfig:
             if not is_int(v) or v < 1:
                 raise ValueError(f"CuriosityConfig.{name} must be a positive int, got {v!r}")
             if name in _UPPER_BOUNDS and v > _UPPER_BOUNDS[name]:
-                raise ValueError(f"CuriosityConfig.{name} must be an int in [1, {_UPPER_BOUNDS[name]}], got {v!r}")
+                low = {"kappa": 2, "d0_size": 4}.get(name, 1)
+                raise ValueError(f"CuriosityConfig.{name} must be an int in [{low}, {_UPPER_BOUNDS[name]}], got {v!r}")
         if self.d0_size < 4:
             raise ValueError(f"CuriosityConfig.d0_size must be >= 4 (a tenth is held out for early stopping), got {self.d0_size}")
         try:

@@ -19,10 +19,16 @@ _RESULT_KIND = "curio.curiosity_loop_result"
 @pytest.mark.parametrize("field, value, message", [
     ("seeds", 10_001, r"seeds must be an int in \[1, 10000\]"),
     ("iterations", 10**6 + 1, r"iterations must be an int in \[1, 1000000\]"),
-    ("d0_size", 10**6 + 1, r"d0_size must be an int in \[1, 1000000\]"),
+    ("d0_size", 10**6 + 1, r"d0_size must be an int in \[4, 1000000\]"),
     ("test_size", 10**6 + 1, r"test_size must be an int in \[1, 1000000\]"),
     ("curve_every", 10**6 + 1, r"curve_every must be an int in \[1, 1000000\]"),
     ("bootstrap_resamples", 10**7 + 1, r"bootstrap_resamples must be an int in \[1, 10000000\]"),
+    ("n_candidates", 10**7 + 1, r"n_candidates must be an int in \[1, 10000000\]"),
+    ("updates_per_push", 10**4 + 1, r"updates_per_push must be an int in \[1, 10000\]"),
+    ("batch_size", 10**5 + 1, r"batch_size must be an int in \[1, 100000\]"),
+    ("checkpoint_every", 10**6 + 1, r"checkpoint_every must be an int in \[1, 1000000\]"),
+    ("offline_max_epochs", 10**6 + 1, r"offline_max_epochs must be an int in \[1, 1000000\]"),
+    ("kappa", 10**6 + 1, r"kappa must be an int in \[2, 1000000\]"),
 ])
 def test_sizes_have_upper_bounds_named_in_the_error(tmp_path, field, value, message):
     with pytest.raises(ValueError, match="CuriosityConfig." + message):
