@@ -27,6 +27,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from curio._checks import is_int
 from curio._io import atomic_write
 
 __all__ = ["MAGIC", "save_tensors", "load_tensors", "TensorFileError"]
@@ -137,10 +138,6 @@ def _digest(kind: str, tree: Any, specs: list, blob_digest: Any) -> str:
     return h.hexdigest()
 
 
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
 def _decode(node: Any, tensors: list[torch.Tensor], path: str) -> Any:
     if node is None or isinstance(node, (bool, int, float, str)):
         return node
@@ -150,7 +147,7 @@ def _decode(node: Any, tensors: list[torch.Tensor], path: str) -> Any:
         raise TensorFileError(f"{path!r} is corrupt: unexpected JSON node {str(node)[:80]}")
     (tag, value), = node.items()
     if tag == "__tensor__":
-        if not _is_int(value) or not 0 <= value < len(tensors):
+        if not is_int(value) or not 0 <= value < len(tensors):
             raise TensorFileError(f"{path!r} is corrupt: tensor reference {value!r} out of range")
         return tensors[value]
     if tag == "__float__":
@@ -168,7 +165,7 @@ def _decode(node: Any, tensors: list[torch.Tensor], path: str) -> Any:
         return out
     if tag == "__tensordict__" and isinstance(value, dict) and set(value) == {"batch_size", "names", "items"}:
         bs, names = value["batch_size"], value["names"]
-        if not (isinstance(bs, list) and all(_is_int(b) and b >= 0 for b in bs)):
+        if not (isinstance(bs, list) and all(is_int(b) and b >= 0 for b in bs)):
             raise TensorFileError(f"{path!r} is corrupt: bad TensorDict batch size {bs!r}")
         if names is not None and not (isinstance(names, list) and len(names) == len(bs)
                                       and all(n is None or isinstance(n, str) for n in names)):
@@ -219,12 +216,12 @@ def load_tensors(path: str | os.PathLike, *, kind: str, verify: bool = True) -> 
         if header.get("byteorder") != "little":
             raise TensorFileError(f"{str(path)!r} has byte order {header.get('byteorder')!r}; curio reads 'little'")
         data_bytes, specs = header.get("data_bytes"), header.get("tensors")
-        if not _is_int(data_bytes) or data_bytes != size - 16 - n or not isinstance(specs, list):
+        if not is_int(data_bytes) or data_bytes != size - 16 - n or not isinstance(specs, list):
             raise TensorFileError(f"{str(path)!r} is truncated or grown: {size - 16 - n} data bytes, "
                                   f"its header says {data_bytes!r}")
         for i, s in enumerate(specs):
             ok = (isinstance(s, dict) and isinstance(s.get("dtype"), str) and s["dtype"] in _DTYPES and isinstance(s.get("shape"), list)
-                  and all(_is_int(d) and d >= 0 for d in s["shape"]) and _is_int(s.get("offset")) and _is_int(s.get("nbytes")))
+                  and all(is_int(d) and d >= 0 for d in s["shape"]) and is_int(s.get("offset")) and is_int(s.get("nbytes")))
             if not ok:
                 raise TensorFileError(f"{str(path)!r} is corrupt: bad description of tensor {i}")
             itemsize = torch.empty((), dtype=_DTYPES[s["dtype"]]).element_size()

@@ -32,6 +32,7 @@ from tensordict import TensorDict, TensorDictBase
 from tqdm.auto import tqdm
 
 import curio
+from curio._checks import is_finite_number, is_int
 from curio._engine import Engine, make_engine
 from curio.envs._batch import _cached_simulator, rollout_pushes
 from curio.envs._scenario import Scenario, check_scenario
@@ -64,9 +65,9 @@ def sample_commands(
         >>> sample_commands(3, seed=0, start_positions=[16, 17])
         ([16, 17, 17], [60.0, 103.0, 99.0])
     """
-    if not _is_int(n) or n < 1:
+    if not is_int(n) or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
-    if not _is_int(seed):
+    if not is_int(seed):
         raise TypeError(f"seed must be an int, got {seed!r}")
     if not isinstance(whole_degrees, bool):
         raise TypeError(f"whole_degrees must be a bool, got {whole_degrees!r}")
@@ -134,9 +135,9 @@ def collect_pushes(
             does when it makes them one after another, draw for draw.
         scenario_seed: the seed of those draws (required with a scenario other than the paper's).
     """
-    if num_workers is not None and (not _is_int(num_workers) or num_workers < 1):
+    if num_workers is not None and (not is_int(num_workers) or num_workers < 1):
         raise ValueError(f"num_workers must be None (all cores) or an int >= 1, got {num_workers!r}")
-    if not _is_int(chunk_size) or chunk_size < 1:
+    if not is_int(chunk_size) or chunk_size < 1:
         raise ValueError(f"chunk_size must be an int >= 1, got {chunk_size!r}")
     for name, seq in (("positions", positions), ("thetas_deg", thetas_deg)):
         if isinstance(seq, (str, bytes)) or not hasattr(seq, "__len__"):
@@ -156,7 +157,7 @@ def collect_pushes(
     scenario = check_scenario(scenario)
     perturbations = None
     if not scenario.is_paper:
-        if not _is_int(scenario_seed) or not 0 <= scenario_seed < 2**32:
+        if not is_int(scenario_seed) or not 0 <= scenario_seed < 2**32:
             raise ValueError(f"scenario_seed must be an int in [0, 2**32) with scenario {scenario.name!r}, got {scenario_seed!r}")
         # Drawn here, in push order, so that the pushes do not depend on how they are split into jobs.
         perturbations = _cached_simulator(scene, allowed, 1, chunk_size).perturbations(actions, scenario, scenario_seed)
@@ -368,7 +369,7 @@ def collect_dataset(
     if scene is not None and not isinstance(scene, SceneSpec):
         raise TypeError(f"scene must be a SceneSpec or None, got {type(scene).__name__}")
     scene = scene or SceneSpec()
-    if not _is_int(seed):
+    if not is_int(seed):
         raise TypeError(f"seed must be an int, got {seed!r}")
     if out is not None:
         if not isinstance(out, (str, os.PathLike)):
@@ -388,14 +389,6 @@ def _fail(where: str, field: str, what: str, value) -> ValueError:
     return ValueError(f"dataset at {where!r} has a bad metadata field {field}: {what}, got {str(value)[:120]}")
 
 
-def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _check_metadata(meta: dict, where: str) -> dict:
     """Check every field of a dataset's metadata for type and range; the error names the field."""
     if meta.get("format") != DATASET_FORMAT:
@@ -413,11 +406,11 @@ def _check_metadata(meta: dict, where: str) -> dict:
     if not isinstance(meta["curio_version"], str):
         raise _fail(where, "curio_version", "a string", meta["curio_version"])
     n = meta["n"]
-    if not _is_int(n) or n < 1:
+    if not is_int(n) or n < 1:
         raise _fail(where, "n", "an int >= 1", n)
-    if meta["episode_steps"] != EPISODE_STEPS or not _is_int(meta["episode_steps"]):
+    if meta["episode_steps"] != EPISODE_STEPS or not is_int(meta["episode_steps"]):
         raise _fail(where, "episode_steps", f"the int {EPISODE_STEPS}", meta["episode_steps"])
-    if meta["seed"] is not None and not _is_int(meta["seed"]):
+    if meta["seed"] is not None and not is_int(meta["seed"]):
         raise _fail(where, "seed", "an int or null", meta["seed"])
     try:
         SceneSpec.from_dict(meta["scene"])
@@ -444,17 +437,17 @@ def _check_metadata(meta: dict, where: str) -> dict:
     if not isinstance(obs, list) or not all(isinstance(k, str) for k in obs) or not set(OBSERVATION_KEYS) <= set(obs):
         raise _fail(where, "observation_keys", f"a list of strings holding {list(OBSERVATION_KEYS)}", obs)
     pos, th, oc = meta["positions"], meta["thetas_deg"], meta["outcomes"]
-    if not isinstance(pos, list) or len(pos) != n or not all(_is_int(p) and p in allowed for p in pos):
+    if not isinstance(pos, list) or len(pos) != n or not all(is_int(p) and p in allowed for p in pos):
         raise _fail(where, "positions", f"a list of n={n} ints among start_positions {list(allowed)}", pos)
     lo, hi = THETA_RANGE_DEG
-    if not isinstance(th, list) or len(th) != n or not all(_is_number(t) and lo <= t <= hi for t in th):
+    if not isinstance(th, list) or len(th) != n or not all(is_finite_number(t) and lo <= t <= hi for t in th):
         raise _fail(where, "thetas_deg", f"a list of n={n} finite numbers in [{lo:g}, {hi:g}]", th)
     if not isinstance(oc, list) or len(oc) != n or not all(isinstance(o, str) and o in OUTCOMES for o in oc):
         raise _fail(where, "outcomes", f"a list of n={n} strings among {list(OUTCOMES)}", oc)
     rates = meta["outcome_rates"]
     counts = Counter(oc)
     if not isinstance(rates, dict) or set(rates) != set(OUTCOMES) or not all(
-        _is_number(rates[k]) and abs(rates[k] - counts.get(k, 0) / n) < 1e-9 for k in OUTCOMES
+        is_finite_number(rates[k]) and abs(rates[k] - counts.get(k, 0) / n) < 1e-9 for k in OUTCOMES
     ):
         raise _fail(where, "outcome_rates", "the share of each outcome among outcomes", rates)
     entries = meta["entries"]
@@ -469,7 +462,7 @@ def _check_metadata(meta: dict, where: str) -> dict:
         if not isinstance(spec["dtype"], str) or spec["dtype"] not in _DTYPES:
             raise _fail(where, f"{field}.dtype", f"one of {sorted(_DTYPES)}", spec["dtype"])
         shape = spec["shape"]
-        if not (isinstance(shape, list) and len(shape) >= 2 and all(_is_int(d) and d >= 0 for d in shape)
+        if not (isinstance(shape, list) and len(shape) >= 2 and all(is_int(d) and d >= 0 for d in shape)
                 and shape[:2] == [n, EPISODE_STEPS]):
             raise _fail(where, f"{field}.shape", f"a list of ints starting [n={n}, {EPISODE_STEPS}]", shape)
         if not (isinstance(spec["sha256"], str) and re.fullmatch(r"[0-9a-f]{64}", spec["sha256"])):

@@ -45,6 +45,7 @@ import mujoco
 import numpy as np
 import torch
 
+from curio._checks import is_real
 from curio.envs._commands import ALL_START_POSITIONS, _is_position, check_start_positions
 from curio.envs._scene import SceneSpec
 
@@ -62,11 +63,6 @@ _OBSERVATIONS = 91
 
 # How far from 1 the norm of a free joint's quaternion may be (MuJoCo keeps it normalized to ~1e-15).
 _QUAT_TOL = 1e-6
-
-
-def _is_real(v: object) -> bool:
-    """A real number (int, float or numpy scalar), not a bool or a string."""
-    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
 
 
 def _check_qpos(name: str, value: object) -> np.ndarray:
@@ -117,7 +113,7 @@ class PushPerturbation:
             raise ValueError(f"PushPerturbation.sector must be one of {list(SECTORS)}, got {self.sector!r}")
         _check_qpos("PushPerturbation.polyflap_qpos", self.polyflap_qpos)
         f = self.friction
-        if not (_is_real(f) and math.isfinite(f) and f > 0):
+        if not (is_real(f) and math.isfinite(f) and f > 0):
             raise ValueError(f"PushPerturbation.friction must be a finite number > 0, got {f!r}")
         noise = self.pose_noise
         if noise is not None:
@@ -181,7 +177,7 @@ class PushPerturbation:
 def _check_range(name: str, value: object, low: float, high: float) -> tuple[float, float]:
     if not (isinstance(value, Sequence) and not isinstance(value, (str, bytes)) and len(value) == 2):
         raise ValueError(f"Scenario.{name} must be a pair (low, high), got {value!r}")
-    if not all(_is_real(v) for v in value):
+    if not all(is_real(v) for v in value):
         raise ValueError(f"Scenario.{name} must be a pair of numbers (low, high) (not strings or bools), got {value!r}")
     lo, hi = (float(v) for v in value)
     if not (math.isfinite(lo) and math.isfinite(hi) and low < lo <= hi <= high):
@@ -267,7 +263,7 @@ class Scenario:
             object.__setattr__(self, field, float(v))
         shift = self.trivial_shift
         if not (isinstance(shift, Sequence) and not isinstance(shift, (str, bytes)) and len(shift) == 2
-                and all(_is_real(v) and math.isfinite(v) for v in shift)):
+                and all(is_real(v) and math.isfinite(v) for v in shift)):
             raise ValueError(f"Scenario.trivial_shift must be 2 finite numbers (x, y) in m, got {shift!r}")
         if math.hypot(*shift) < 0.3:
             raise ValueError(f"Scenario.trivial_shift must be at least 0.3 m long (out of reach), got {shift!r}")

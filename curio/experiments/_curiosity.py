@@ -62,7 +62,6 @@ import functools
 import hashlib
 import json
 import logging
-import math
 import os
 import time
 from collections.abc import Iterator, Sequence
@@ -76,6 +75,7 @@ from torchrl.collectors import Collector
 from tqdm.auto import tqdm
 
 import curio
+from curio._checks import is_finite_number, is_int
 from curio._io import atomic_write_text, clean_leftovers, fresh_dir, read_json_marker
 from curio._machine import record_machine
 from curio._engine import Engine, make_engine
@@ -251,12 +251,6 @@ class CuriosityConfig:
         def fail(name: str, what: str) -> ValueError:
             return ValueError(f"CuriosityConfig.{name} must be {what}, got {getattr(self, name)!r}")
 
-        def is_int(v: Any) -> bool:
-            return isinstance(v, int) and not isinstance(v, bool)
-
-        def is_num(v: Any) -> bool:
-            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
         if not isinstance(self.out, (str, os.PathLike)) or not str(self.out):
             raise fail("out", "a folder path")
         if isinstance(self.methods, str) or not isinstance(self.methods, (tuple, list)):
@@ -322,15 +316,15 @@ class CuriosityConfig:
             raise fail("kappa", "an int >= 2")
         if not is_int(self.consolidate_epochs) or self.consolidate_epochs < 0:
             raise fail("consolidate_epochs", "an int >= 0")
-        if not is_num(self.epsilon) or not 0.0 <= self.epsilon <= 1.0:
+        if not is_finite_number(self.epsilon) or not 0.0 <= self.epsilon <= 1.0:
             raise fail("epsilon", "a number in [0, 1]")
-        if not is_num(self.lr) or self.lr <= 0:
+        if not is_finite_number(self.lr) or self.lr <= 0:
             raise fail("lr", "a finite number > 0")
-        if self.consolidate_lr is not None and (not is_num(self.consolidate_lr) or self.consolidate_lr <= 0):
+        if self.consolidate_lr is not None and (not is_finite_number(self.consolidate_lr) or self.consolidate_lr <= 0):
             raise fail("consolidate_lr", "None or a finite number > 0")
-        if self.consolidate_lr_decay is not None and (not is_num(self.consolidate_lr_decay) or not 0 < self.consolidate_lr_decay <= 1):
+        if self.consolidate_lr_decay is not None and (not is_finite_number(self.consolidate_lr_decay) or not 0 < self.consolidate_lr_decay <= 1):
             raise fail("consolidate_lr_decay", "None or a number in (0, 1]")
-        if not is_num(self.consolidate_holdout) or not 0.0 <= self.consolidate_holdout < 1.0:
+        if not is_finite_number(self.consolidate_holdout) or not 0.0 <= self.consolidate_holdout < 1.0:
             raise fail("consolidate_holdout", "a number in [0, 1)")
         if self.consolidate_min_pushes is not None and (not is_int(self.consolidate_min_pushes) or self.consolidate_min_pushes < 1):
             raise fail("consolidate_min_pushes", "None or an int >= 1")
@@ -870,10 +864,6 @@ def _read_loop_file(path: Path, kind: str, owner: dict[str, Any], cfg: Curiosity
 _PUSH_KEYS: tuple = ("action", *OBSERVATION_KEYS, *(("next", k) for k in OBSERVATION_KEYS))
 
 
-def _is_finite_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _check_loop_content(path: Path, state: dict[str, Any], kind: str) -> None:
     """What a loop file holds (beyond whose it is): the types, dtypes, shapes and values of its entries, each refused by
     name (a ValueError naming ``path`` and the entry)."""
@@ -906,7 +896,7 @@ def _check_loop_content(path: Path, state: dict[str, Any], kind: str) -> None:
         raise corrupt("history", f"one dict a push ({pushes.batch_size[0]}), not {len(history)}")
     for i, h in enumerate(history):
         if not (isinstance(h.get("position"), int) and not isinstance(h.get("position"), bool)
-                and 1 <= h["position"] <= 18 and _is_finite_number(h.get("theta_deg"))
+                and 1 <= h["position"] <= 18 and is_finite_number(h.get("theta_deg"))
                 and isinstance(h.get("random"), bool) and isinstance(h.get("region"), int)):
             raise corrupt(f"history[{i}]", "a push's {position: 1..18, theta_deg, region, random}")
     before = state["models_before_consolidation"]
@@ -917,11 +907,11 @@ def _check_loop_content(path: Path, state: dict[str, Any], kind: str) -> None:
     consolidation = state["consolidation"]
     if not isinstance(consolidation, dict) or not all(
             isinstance(k, int) and isinstance(r, dict) and {"n", "before", "after", "best_epoch"} <= set(r)
-            and all(_is_finite_number(r[x]) for x in ("n", "before", "after", "best_epoch"))
+            and all(is_finite_number(r[x]) for x in ("n", "before", "after", "best_epoch"))
             for k, r in consolidation.items()):
         raise corrupt("consolidation", "a dict {region: {n, before, after, best_epoch}} of finite numbers")
     seconds = state["consolidation_seconds"]
-    if not _is_finite_number(seconds) or seconds < 0:
+    if not is_finite_number(seconds) or seconds < 0:
         raise corrupt("consolidation_seconds", f"a finite number >= 0, not {seconds!r}")
 
 

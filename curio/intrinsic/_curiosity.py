@@ -33,6 +33,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
+from curio._checks import is_real
 from curio.intrinsic._iac import IAC, InterestModel, SplitEvent, windows_from_kappa
 from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer, open_loop_forecast, pose_errors
 from curio.world_models import sequence_errors as _sequence_errors
@@ -214,11 +215,11 @@ class LearnerOptions:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"LearnerOptions.{name} must be a bool, got {getattr(self, name)!r}")
         for name in ("epsilon", "consolidate_holdout"):
-            if not _is_real(getattr(self, name)):
+            if not is_real(getattr(self, name)):
                 raise ValueError(f"LearnerOptions.{name} must be a real number, got {getattr(self, name)!r}")
         for name in ("consolidate_lr", "consolidate_lr_decay"):
             v = getattr(self, name)
-            if v is not None and not _is_real(v):
+            if v is not None and not is_real(v):
                 raise ValueError(f"LearnerOptions.{name} must be None or a real number, got {v!r}")
         if not 0.0 <= self.epsilon <= 1.0:
             raise ValueError(f"LearnerOptions.epsilon must lie in [0, 1], got {self.epsilon!r}")
@@ -237,11 +238,6 @@ class LearnerOptions:
         """(tau, theta), sized from kappa where not given."""
         tau, theta = windows_from_kappa(self.kappa)
         return (tau if self.tau is None else self.tau, theta if self.theta is None else self.theta)
-
-
-def _is_real(v: Any) -> bool:
-    """A real number (int, float or numpy scalar), not a bool."""
-    return isinstance(v, numbers.Real) and not isinstance(v, bool)
 
 
 def _nonfinite(obj: Any) -> bool:

@@ -32,6 +32,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
+from curio._checks import is_int, is_real
 import torch
 from torch import Tensor
 
@@ -71,10 +72,6 @@ def _round_half_up(x: float) -> int:
     return int(math.floor(x + 0.5))
 
 
-def _is_int(x: object) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool)
-
-
 def windows_from_kappa(kappa: int) -> tuple[int, int]:
     """Sizes the learning-progress windows from the split threshold.
 
@@ -96,7 +93,7 @@ def windows_from_kappa(kappa: int) -> tuple[int, int]:
         >>> windows_from_kappa(4)
         (2, 3)
     """
-    if not _is_int(kappa) or kappa < 2:
+    if not is_int(kappa) or kappa < 2:
         raise ValueError(f"kappa must be an int >= 2, got {kappa!r}")
     tau = max(1, _round_half_up(WINDOW_FRACTION * kappa))
     theta = max(1, _round_half_up(SMOOTHING_FRACTION * kappa))
@@ -152,9 +149,9 @@ def learning_progress(errors: Sequence[float] | Tensor, tau: int, theta: int) ->
         >>> learning_progress([10, 8], tau=2, theta=3)
         0.0
     """
-    if not _is_int(tau) or tau < 1:
+    if not is_int(tau) or tau < 1:
         raise ValueError(f"tau must be an int >= 1, got {tau!r}")
-    if not _is_int(theta) or theta < 1:
+    if not is_int(theta) or theta < 1:
         raise ValueError(f"theta must be an int >= 1, got {theta!r}")
     values = errors.tolist() if isinstance(errors, Tensor) else list(errors)
     n = len(values)
@@ -211,11 +208,11 @@ class IACOptions:
     pick: Literal["random", "spread"] = "random"
 
     def __post_init__(self) -> None:
-        if not _is_int(self.kappa) or self.kappa < 2:
+        if not is_int(self.kappa) or self.kappa < 2:
             raise ValueError(f"kappa must be an int >= 2, got {self.kappa!r}")
-        if not _is_int(self.tau) or self.tau < 1:
+        if not is_int(self.tau) or self.tau < 1:
             raise ValueError(f"tau must be an int >= 1, got {self.tau!r}")
-        if not _is_int(self.theta) or self.theta < 1:
+        if not is_int(self.theta) or self.theta < 1:
             raise ValueError(f"theta must be an int >= 1, got {self.theta!r}")
         eps = self.epsilon
         if (
@@ -226,7 +223,7 @@ class IACOptions:
         ):
             raise ValueError(f"epsilon must be a number in [0, 1], got {eps!r}")
         object.__setattr__(self, "epsilon", float(eps))
-        if not _is_int(self.n_candidates) or not 1 <= self.n_candidates <= MAX_CANDIDATES:
+        if not is_int(self.n_candidates) or not 1 <= self.n_candidates <= MAX_CANDIDATES:
             raise ValueError(f"n_candidates must be an int in [1, {MAX_CANDIDATES}], got {self.n_candidates!r}")
         if self.histories not in ("inherit", "own"):
             raise ValueError(f"histories must be 'inherit' or 'own', got {self.histories!r}")
@@ -357,10 +354,6 @@ class _Node:
         return node
 
 
-def _is_real(x: object) -> bool:
-    return isinstance(x, numbers.Real) and not isinstance(x, bool)
-
-
 def _route(nodes: Sequence[_Node], commands: Tensor) -> Tensor:
     """Leaf ids ``[n]`` of commands ``[n, d]`` in the tree ``nodes`` (no validation; see :meth:`IAC.region_of`)."""
     n = commands.shape[0]
@@ -401,12 +394,12 @@ def _node_from_state(i: int, s: object, n_samples: int, box_low: Tensor) -> _Nod
     missing = sorted(_NODE_KEYS - set(s))
     if missing:
         raise ValueError(f"{where} lacks the entries {missing}")
-    if not _is_int(s["id"]) or s["id"] != i:
+    if not is_int(s["id"]) or s["id"] != i:
         raise ValueError(f"{where}.id must be {i} (nodes are listed by id), got {s['id']!r}")
     parent = s["parent"]
     if i == 0 and parent is not None:
         raise ValueError(f"{where}.parent must be None (node 0 is the root), got {parent!r}")
-    if i > 0 and (not _is_int(parent) or not 0 <= parent < i):
+    if i > 0 and (not is_int(parent) or not 0 <= parent < i):
         raise ValueError(f"{where}.parent must be the id of an earlier node, an int in [0, {i}), got {parent!r}")
     for key in ("low", "high"):
         t = s[key]
@@ -417,27 +410,27 @@ def _node_from_state(i: int, s: object, n_samples: int, box_low: Tensor) -> _Nod
             raise ValueError(f"{where}.{key} must be a finite real tensor [{d}], got {got}")
     cuts = s["cuts"]
     if not isinstance(cuts, (list, tuple)) or any(
-        not isinstance(c, (list, tuple)) or len(c) != 3 or not _is_int(c[0]) or not _is_real(c[1])
+        not isinstance(c, (list, tuple)) or len(c) != 3 or not is_int(c[0]) or not is_real(c[1])
         or c[2] not in ("left", "right") for c in cuts
     ):
         raise ValueError(f"{where}.cuts must be a list of [dim, value, 'left' | 'right'], got {cuts!r}")
     samples = s["samples"]
-    if not isinstance(samples, (list, tuple)) or any(not _is_int(j) or not 0 <= j < n_samples for j in samples):
+    if not isinstance(samples, (list, tuple)) or any(not is_int(j) or not 0 <= j < n_samples for j in samples):
         raise ValueError(f"state has a malformed region tree (ids, splits or sample ids out of range): "
                          f"{where}.samples must be sample ids, ints in [0, {n_samples})")
     if len(set(samples)) != len(samples):
         raise ValueError(f"{where}.samples holds a sample id twice")
     errors, lp = s["errors"], s["lp"]
-    if not isinstance(errors, (list, tuple)) or any(not _is_real(e) or not math.isfinite(e) or e < 0 for e in errors):
+    if not isinstance(errors, (list, tuple)) or any(not is_real(e) or not math.isfinite(e) or e < 0 for e in errors):
         raise ValueError(f"{where}.errors must be a list of finite numbers >= 0 (prediction errors)")
-    if not isinstance(lp, (list, tuple)) or any(not _is_real(v) or not math.isfinite(v) for v in lp):
+    if not isinstance(lp, (list, tuple)) or any(not is_real(v) or not math.isfinite(v) for v in lp):
         raise ValueError(f"{where}.lp must be a list of finite numbers (learning progress)")
     if len(lp) != len(errors):
         raise ValueError(f"{where}.lp must hold one learning progress per error ({len(errors)}), got {len(lp)}")
     split = s["split"]
     if split is not None:
-        if not isinstance(split, (list, tuple)) or len(split) != 4 or not all(_is_int(x) for x in (split[0], *split[2:])) \
-                or not _is_real(split[1]):
+        if not isinstance(split, (list, tuple)) or len(split) != 4 or not all(is_int(x) for x in (split[0], *split[2:])) \
+                or not is_real(split[1]):
             raise ValueError(f"{where}.split must be None or [dim, value, left id, right id], got {split!r}")
         dim, value, left, right = split
         if not 0 <= dim < d:
@@ -518,18 +511,18 @@ def _event_from_state(k: int, e: object, nodes: list[_Node]) -> SplitEvent:
     if not isinstance(e, dict) or sorted(_EVENT_KEYS - set(e)):
         raise ValueError(f"{where} must be a dict with the entries {sorted(_EVENT_KEYS)}")
     lid, rid = 2 * k + 1, 2 * k + 2
-    if rid >= len(nodes) or e["left"] != lid or e["right"] != rid or not (_is_int(e["left"]) and _is_int(e["right"])):
+    if rid >= len(nodes) or e["left"] != lid or e["right"] != rid or not (is_int(e["left"]) and is_int(e["right"])):
         raise ValueError(f"{where} must name the children of the {k}-th split, left {lid} and right {rid}, "
                          f"got {e['left']!r} and {e['right']!r}")
     parent = nodes[lid].parent
     dim, value = nodes[parent].split[:2]
-    if not _is_int(e["parent"]) or e["parent"] != parent or not _is_int(e["dim"]) or e["dim"] != dim \
-            or not _is_real(e["value"]) or e["value"] != value:
+    if not is_int(e["parent"]) or e["parent"] != parent or not is_int(e["dim"]) or e["dim"] != dim \
+            or not is_real(e["value"]) or e["value"] != value:
         raise ValueError(f"{where} must be the split of nodes[{parent}] (dim {dim}, value {value!r}), got parent "
                          f"{e['parent']!r}, dim {e['dim']!r}, value {e['value']!r}")
     li, ri = e["left_indices"], e["right_indices"]
     n_parent = len(nodes[parent].samples)
-    if not all(isinstance(x, (list, tuple)) and all(_is_int(j) for j in x) for x in (li, ri)) \
+    if not all(isinstance(x, (list, tuple)) and all(is_int(j) for j in x) for x in (li, ri)) \
             or sorted([*li, *ri]) != list(range(n_parent)) or list(li) != sorted(li) or list(ri) != sorted(ri):
         raise ValueError(f"{where}.left_indices and right_indices must divide the positions 0..{n_parent - 1} of "
                          f"nodes[{parent}]'s samples, each increasing")
@@ -538,7 +531,6 @@ def _event_from_state(k: int, e: object, nodes: list[_Node]) -> SplitEvent:
             raise ValueError(f"{where}.{side}_indices must be the positions of the samples nodes[{cid}] received "
                              f"from nodes[{parent}]")
     return SplitEvent(parent, lid, rid, dim, float(value), tuple(li), tuple(ri))
-
 
 
 class InterestModel(abc.ABC):
@@ -680,7 +672,7 @@ class IAC(InterestModel):
                 f"got {type(candidate_sampler).__name__}"
             )
         self._sampler = candidate_sampler
-        if seed is not None and not _is_int(seed):
+        if seed is not None and not is_int(seed):
             raise ValueError(f"seed must be an int or None, got {seed!r}")
         if generator is not None:
             if seed is not None:
@@ -832,7 +824,7 @@ class IAC(InterestModel):
         Raises:
             ValueError: If ``node_id`` is not the id of a node.
         """
-        if not _is_int(node_id) or not 0 <= node_id < len(self._nodes):
+        if not is_int(node_id) or not 0 <= node_id < len(self._nodes):
             raise ValueError(f"node_id must be an int in [0, {len(self._nodes)}), got {node_id!r}")
         return self._snapshot(self._nodes[node_id])
 
@@ -1255,7 +1247,7 @@ class IAC(InterestModel):
             raise ValueError("state has inconsistent numbers of commands, outcomes and errors")
         n = len(raw_errors)
         for i, e in enumerate(raw_errors):
-            if not _is_real(e) or not math.isfinite(e) or e < 0:
+            if not is_real(e) or not math.isfinite(e) or e < 0:
                 raise ValueError(f"state holds non-finite commands or errors, or negative errors: errors[{i}] = {e!r}")
         errors = [float(e) for e in raw_errors]
         if not torch.isfinite(commands).all():
@@ -1266,7 +1258,7 @@ class IAC(InterestModel):
                 f"state's commands[{outside[0]}] = {commands[outside[0]].tolist()} lies outside the box "
                 f"[low, high] = [{low.tolist()}, {high.tolist()}]"
             )
-        if (n == 0 and od is not None) or (n > 0 and not _is_int(od)):
+        if (n == 0 and od is not None) or (n > 0 and not is_int(od)):
             raise ValueError(f"state's outcome_dim must be None before any sample, else the int k of the outcomes, got {od!r}")
         outcomes = []
         for i, o in enumerate(raw_outcomes):
