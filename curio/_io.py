@@ -38,6 +38,7 @@ __all__ = [
     "replace_dir",
     "clean_leftovers",
     "fresh_dir",
+    "check_file_path",
 ]
 
 _LEFTOVER = re.compile(r"^\.(?P<target>.+)\.(?P<kind>tmp|old)-(?P<pid>\d+)-[0-9a-f]{8}(?:\..*)?$")
@@ -284,3 +285,28 @@ def fresh_dir(
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / marker, text)
     return out
+
+
+def check_file_path(path: Any, name: str) -> Path:
+    """``path`` as a :class:`~pathlib.Path` if a file can be written there: not a folder, not under a file.
+
+    For an output a script checks before it starts work; ``name`` (a flag or argument) leads the error.
+
+    Examples:
+        >>> import tempfile
+        >>> check_file_path(tempfile.gettempdir(), "--out")
+        Traceback (most recent call last):
+        ...
+        ValueError: --out must be a file, got the folder '...'
+    """
+    if not isinstance(path, (str, os.PathLike)) or isinstance(os.fspath(path), bytes):
+        raise TypeError(f"{name} must be a file path (str or os.PathLike), got {type(path).__name__}")
+    path = Path(path)
+    if str(path) in ("", ".") or path.is_dir():
+        raise ValueError(f"{name} must be a file, got the folder {str(path)!r}")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"{name}: {str(path)!r} lies under {str(parent)!r}, which is a file, not a folder")
+            break
+    return path

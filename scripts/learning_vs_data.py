@@ -55,8 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from curio._cli import check_fields, parse_config
-from curio._io import atomic_write_json
-from curio.experiments._pool import check_figure_path
+from curio._io import atomic_write_json, check_file_path
 
 
 @dataclasses.dataclass
@@ -381,8 +380,8 @@ def main(argv: list[str] | None = None) -> None:
         if cfg.resamples > 10**7:
             raise ValueError(f"--resamples must be an int >= 1 and <= 10000000, got {cfg.resamples}")
         if cfg.out:
-            check_figure_path(cfg.out, "--out")
-        check_figure_path((Path(cfg.out).parent if cfg.out else Path(cfg.run)) / "gaps.png", "--out (its folder's gaps.png)")
+            check_file_path(cfg.out, "--out")
+        check_file_path((Path(cfg.out).parent if cfg.out else Path(cfg.run)) / "gaps.png", "--out (its folder's gaps.png)")
         result = analyse(cfg)
     except (FileNotFoundError, ValueError, TypeError) as e:
         sys.exit(f"learning_vs_data.py: error: {e}")

@@ -26,9 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from curio._cli import check_fields, parse_config
-from curio._io import atomic_write_json
+from curio._io import atomic_write_json, check_file_path
 from curio.experiments import format_paired, load_config, plot_pooled, pooled_comparison
-from curio.experiments._pool import check_figure_path
 from curio.experiments._stats import MAX_RESAMPLES
 
 
@@ -74,8 +73,8 @@ def main(argv: list[str] | None = None) -> dict:
             raise ValueError("--runs: give at least one run folder")
         if cfg.reference == cfg.rival:
             raise ValueError(f"--rival must differ from --reference, got {cfg.rival!r} for both")
-        out = None if cfg.out is None else check_figure_path(cfg.out, "--out")
-        figure = None if cfg.figure is None else check_figure_path(cfg.figure, "--figure")
+        out = None if cfg.out is None else check_file_path(cfg.out, "--out")
+        figure = None if cfg.figure is None else check_file_path(cfg.figure, "--figure")
         if out is not None and figure is not None and out.resolve() == figure.resolve():
             raise ValueError(f"--out and --figure must be different files, got {cfg.out!r} for both")
         for run in cfg.runs:

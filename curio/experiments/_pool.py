@@ -22,7 +22,7 @@ import torch
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, NullLocator
 
-from curio._io import atomic_write
+from curio._io import atomic_write, check_file_path
 from curio.envs import SECTORS, load_dataset
 from curio.experiments._curiosity import _load_loop, load_config, push_positions
 from curio.experiments._stats import MAX_RESAMPLES, geometric_ratio, paired
@@ -188,21 +188,6 @@ def _checked_pooled(result: Any) -> tuple:
     return ref, rival, rows, geo, paired_, ratios, runs
 
 
-def check_figure_path(path: Any, name: str) -> Path:
-    """``path`` as a :class:`~pathlib.Path` if a file can be written there: not a folder, not under a file."""
-    if not isinstance(path, (str, os.PathLike)) or isinstance(os.fspath(path), bytes):
-        raise TypeError(f"{name} must be a file path (str or os.PathLike), got {type(path).__name__}")
-    path = Path(path)
-    if str(path) in ("", ".") or path.is_dir():
-        raise ValueError(f"{name} must be a file, got the folder {str(path)!r}")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise ValueError(f"{name}: {str(path)!r} lies under {str(parent)!r}, which is a file, not a folder")
-            break
-    return path
-
-
 _RATIO_TICKS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.35, 1.5, 1.75, 2.0, 2.5, 3.0, 4.0, 5.0, 7.0, 10.0)
 
 
@@ -229,7 +214,7 @@ def plot_pooled(result: dict[str, Any], path: str | os.PathLike) -> Path:
         TypeError: ``path`` is not a path.
     """
     ref, rival, rows, geo, pooled, ratios, runs = _checked_pooled(result)
-    path = check_figure_path(path, "path")
+    path = check_file_path(path, "path")
     n = len(rows)
     fig = Figure(figsize=(max(5.0, 0.22 * min(n, PLOT_LABELLED_SEEDS) + 2.0) + 2.6, 3.6), constrained_layout=True)
     ax = fig.subplots()
