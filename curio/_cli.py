@@ -16,6 +16,8 @@ import types
 import typing
 from collections.abc import Sequence
 
+from curio._checks import is_int
+
 __all__ = ["field_docs", "parse_config", "given_fields", "check_fields"]
 
 
@@ -159,7 +161,7 @@ def parse_config(cls: type, argv: Sequence[str] | None = None, description: str 
 def check_fields(config: object, rules: dict[str, str]) -> None:
     """Check fields of a script config by short rules; the error names the flag and what it accepts.
 
-    Rules: ``"int>=N"``, ``"num>0"``, ``"num>=0"``, ``"frac"`` (in (0, 1]), ``"bool"``, ``"str"``,
+    Rules: ``"int>=N"``, ``"int>=N<=M"``, ``"num>0"``, ``"num>=0"``, ``"frac"`` (in (0, 1]), ``"bool"``, ``"str"``,
     ``"choice:a|b"``, ``"ray"`` (a Ray address: ``local``, ``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``);
     a leading ``"?"`` also accepts None.
 
@@ -183,8 +185,10 @@ def check_fields(config: object, rules: dict[str, str]) -> None:
             rule = rule[1:]
         number = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
         if rule.startswith("int>="):
-            low = int(rule[5:])
-            ok, what = isinstance(value, int) and not isinstance(value, bool) and value >= low, f"an int >= {low}"
+            low, _, high = rule[5:].partition("<=")
+            low, high = int(low), (int(high) if high else None)
+            ok = is_int(value) and value >= low and (high is None or value <= high)
+            what = f"an int >= {low}" + (f" and <= {high}" if high is not None else "")
         elif rule == "num>0":
             ok, what = number and value > 0, "a finite number > 0"
         elif rule == "num>=0":

@@ -371,14 +371,14 @@ def _avoidance(cfg: LearningVsDataConfig, run: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> None:
     cfg = parse_config(LearningVsDataConfig, argv, description=__doc__.split("\n")[0])
+    from curio.experiments import MAX_RESAMPLES
+
     try:
-        check_fields(cfg, {"min_pushes": "int>=1", "at": "int>=1", "target": "num>0", "epsilon": "frac", "resamples": "int>=1",
-                           "seed": "int>=0", "sector": "choice:learnable|unlearnable|trivial|all", "avoid_at": "int>=1",
+        check_fields(cfg, {"min_pushes": "int>=1", "at": "int>=1", "target": "num>0", "epsilon": "frac",
+                           "resamples": f"int>=1<={MAX_RESAMPLES}", "seed": "int>=0", "sector": "choice:learnable|unlearnable|trivial|all", "avoid_at": "int>=1",
                            "share_target": "num>0", "avoid_sector": "choice:learnable|unlearnable|trivial"})
         if cfg.baseline == cfg.method:
             raise ValueError(f"--baseline must differ from --method, got {cfg.method!r} for both")
-        if cfg.resamples > 10**7:
-            raise ValueError(f"--resamples must be an int >= 1 and <= 10000000, got {cfg.resamples}")
         if cfg.out:
             check_file_path(cfg.out, "--out")
         check_file_path((Path(cfg.out).parent if cfg.out else Path(cfg.run)) / "gaps.png", "--out (its folder's gaps.png)")

@@ -27,8 +27,7 @@ from typing import Any
 
 from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json, check_file_path
-from curio.experiments import format_paired, load_config, plot_pooled, pooled_comparison
-from curio.experiments._stats import MAX_RESAMPLES
+from curio.experiments import MAX_RESAMPLES, format_paired, load_config, plot_pooled, pooled_comparison
 
 
 @dataclasses.dataclass
@@ -65,10 +64,8 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = parse_config(PoolConfig, argv, description=__doc__.split("\n")[0])
     try:
         check_fields(cfg, {"reference": "str", "rival": "str", "part": "choice:all|learnable|unlearnable|trivial",
-                           "at": "?int>=1", "resamples": "int>=1", "out": "?str",
+                           "at": "?int>=1", "resamples": f"int>=1<={MAX_RESAMPLES}", "out": "?str",
                            "figure": "?str"})
-        if cfg.resamples > MAX_RESAMPLES:
-            raise ValueError(f"--resamples must be an int >= 1 and <= {MAX_RESAMPLES}, got {cfg.resamples}")
         if not cfg.runs:
             raise ValueError("--runs: give at least one run folder")
         if cfg.reference == cfg.rival:

@@ -45,7 +45,7 @@ from curio.experiments._curiosity_plots import (
 from curio.experiments._consolidation import ConsolidationSetting, reconsolidate, tune_consolidation
 from curio.experiments._curves import learning_curves, write_curves
 from curio.experiments._pool import POOL_FREE, plot_pooled, pooled_comparison
-from curio.experiments._stats import IAC_FAMILY, format_paired, geometric_ratio, paired, paired_statistics, write_statistics
+from curio.experiments._stats import IAC_FAMILY, MAX_RESAMPLES, format_paired, geometric_ratio, paired, paired_statistics, write_statistics
 from curio.experiments._push import push_region_learner
 from curio.experiments._replay import ORDERS, REPLAY_LEARNERS, replay_loop, replay_pushes
 from curio.experiments._cv import load_or_collect_pushes, make_logger, run_cv_experiment
@@ -55,6 +55,7 @@ __all__ = [
     "ALL_METHODS",
     "D0_POSITIONS",
     "IAC_FAMILY",
+    "MAX_RESAMPLES",
     "METHODS",
     "ORDERS",
     "POOL_FREE",

@@ -85,9 +85,10 @@ from curio.envs import EPISODE_STEPS, PushCommandSpace, PushSimulator, SceneSpec
 from curio.envs import OBSERVATION_KEYS, SCENARIOS, Scenario, action_to_command, check_scenario, load_dataset_metadata, push_task_of
 from curio.experiments._curiosity_plots import write_figures
 from curio.experiments._curves import learning_curves, write_curves
-from curio.experiments._stats import IAC_FAMILY, format_statistics, paired_statistics, write_statistics
+from curio.experiments._stats import IAC_FAMILY, MAX_RESAMPLES, format_statistics, paired_statistics, write_statistics
 from curio.intrinsic import RIAC, CuriosityPolicy, ErrorMaxInterest, LearnerOptions, RegionLearner
 from curio.intrinsic import IAC, UniformInterest
+from curio.intrinsic._iac import MAX_CANDIDATES
 from curio.world_models import (
     LSTMWorldModel,
     fit,
@@ -114,7 +115,7 @@ _CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_l
 
 # Upper bounds of the sizes (far above any real run; beyond them a run would only exhaust memory or time).
 _UPPER_BOUNDS: dict[str, int] = {"seeds": 10_000, "d0_size": 10**6, "iterations": 10**6, "test_size": 10**6,
-                                 "curve_every": 10**6, "bootstrap_resamples": 10**7, "n_candidates": 10**7,
+                                 "curve_every": 10**6, "bootstrap_resamples": MAX_RESAMPLES, "n_candidates": MAX_CANDIDATES,
                                  "updates_per_push": 10**4, "batch_size": 10**5, "checkpoint_every": 10**6,
                                  "offline_max_epochs": 10**6, "kappa": 10**6}
 
