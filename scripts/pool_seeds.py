@@ -22,7 +22,6 @@ if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.enviro
 
 import dataclasses
 import sys
-from pathlib import Path
 from typing import Any
 
 from curio._cli import check_fields, parse_config
@@ -75,11 +74,10 @@ def main(argv: list[str] | None = None) -> dict:
         if out is not None and figure is not None and out.resolve() == figure.resolve():
             raise ValueError(f"--out and --figure must be different files, got {cfg.out!r} for both")
         for run in cfg.runs:
-            if not Path(run).is_dir():
-                raise ValueError(f"--runs: the run folder {run!r} does not exist")
-            if not (Path(run) / "config.json").is_file():
-                raise ValueError(f"--runs: {run!r} holds no curiosity run (config.json missing)")
-            methods = load_config(run).methods
+            try:
+                methods = load_config(run).methods
+            except FileNotFoundError as e:
+                raise ValueError(f"--runs: {e}") from None
             for flag, m in (("--reference", cfg.reference), ("--rival", cfg.rival)):
                 if m not in methods:
                     raise ValueError(f"{flag}: method {m!r} is not one of the methods {list(methods)} of run {run!r}")

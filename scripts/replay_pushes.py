@@ -138,14 +138,12 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         check_fields(cfg, {"run": "str", "workers": "?int>=1", "resamples": "int>=1", "progress": "bool", "kappa": "?int>=2",
                            "learner": "choice:random_regions|random", "lr": "?frac"})
-        if not Path(cfg.run).is_dir():
-            raise ValueError(f"--run: the run folder {cfg.run!r} does not exist")
-        if not (Path(cfg.run) / "config.json").is_file():
-            raise ValueError(f"--run: {cfg.run!r} holds no curiosity run (config.json missing)")
         result = replay_pushes(cfg.run, methods=list(cfg.methods) or None, orders=tuple(cfg.orders),
                                sectors=tuple(cfg.sectors) or None, kappa=cfg.kappa, learner=cfg.learner, lr=cfg.lr,
                                workers=cfg.workers, resamples=cfg.resamples, progress=cfg.progress)
-    except (FileNotFoundError, ValueError, TypeError) as e:
+    except FileNotFoundError as e:  # the run folder, or a file of it
+        sys.exit(f"replay_pushes.py: error: --run: {e}")
+    except (ValueError, TypeError) as e:
         sys.exit(f"replay_pushes.py: error: {e}")
     learned = f"kappa {result['kappa']}" if result["kappa"] is not None else "one model"
     print(f"replays of {cfg.run} ({result['scenario']} scenario, seeds {result['seeds']}), learned by {result['learner']}'s "

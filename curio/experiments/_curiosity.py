@@ -441,14 +441,16 @@ def load_config(out: str | os.PathLike) -> CuriosityConfig:
     The folder may have been moved or copied: the config never names it.
 
     Raises:
-        FileNotFoundError: no experiment at ``out`` (config.json missing).
+        FileNotFoundError: ``out`` is not a folder, or holds no config.json.
         ValueError: config.json is not a curiosity run's, or a setting in it is malformed (named).
     """
     if not isinstance(out, (str, os.PathLike)):
         raise TypeError(f"out must be a folder path, got {type(out).__name__}")
     path = Path(out) / "config.json"
+    if not Path(out).is_dir():
+        raise FileNotFoundError(f"the run folder {str(out)!r} does not exist (config.json missing)")
     if not path.is_file():
-        raise FileNotFoundError(f"no experiment to resume at out={str(out)!r} (config.json missing)")
+        raise FileNotFoundError(f"{str(out)!r} holds no curiosity run (config.json missing)")
     d = _read_run(Path(out))
     if d is None:
         raise ValueError(f"{str(path)!r} is not the config of a curio curiosity run (format {RUN_FORMAT!r})")
@@ -490,7 +492,7 @@ def load_loop_result(out: str | os.PathLike, method: str, seed: int) -> dict[str
         >>> load_loop_result("no/such/run", "active", 0)
         Traceback (most recent call last):
         ...
-        FileNotFoundError: no experiment to resume at out='no/such/run' (config.json missing)
+        FileNotFoundError: the run folder 'no/such/run' does not exist (config.json missing)
     """
     return _load_loop(out, method, seed)[3]
 
