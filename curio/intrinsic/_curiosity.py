@@ -253,6 +253,16 @@ def _nonfinite(obj: Any) -> bool:
     return False
 
 
+def _layout(pushes: TensorDictBase) -> tuple[int, dict[NestedKey, tuple[torch.Size, torch.dtype]]]:
+    """(steps, {entry: (shape of one step, dtype)}) of pushes ``[n, T]``: what every push a learner holds shares."""
+    return pushes.batch_size[1], {k: (pushes.get(k).shape[2:], pushes.get(k).dtype) for k in pushes.keys(True, True)}
+
+
+def _nonfinite_entries(td: TensorDictBase) -> list:
+    """The floating-point entries of ``td`` that hold a NaN or an infinity."""
+    return [k for k in td.keys(True, True) if td.get(k).is_floating_point() and not torch.isfinite(td.get(k)).all()]
+
+
 def _extra_keys(a: TensorDictBase, b: TensorDictBase) -> list:
     """Keys of ``a`` that ``b`` lacks (so that the two can be concatenated)."""
     keys_b = set(b.keys(True, True))
@@ -425,31 +435,34 @@ class RegionLearner:
         if lacks:
             raise ValueError(f"push lacks the entries {lacks} the learner reads (command_key, outcome_keys, target_key "
                              f"and the model's keys); it has {sorted(map(str, keys))[:16]}")
+        dims = self._model_keys(model)
         for k in read:
             x = push.get(k)
-            dim = self._model_keys(model).get(k)
+            dim = dims.get(k)
             if k != self.command_key and not x.is_floating_point():
                 raise ValueError(f"push[{k!r}] must be floating-point, got {x.dtype}")
             if dim is not None and x.shape[1:] != (dim,):
                 raise ValueError(f"push[{k!r}] must be [{steps}, {dim}] (the model's layout), got {tuple(x.shape)}")
             if k in self.outcome_keys and x.ndim < 2:
                 raise ValueError(f"push[{k!r}] (an outcome key) must be [{steps}, ..., k], got {tuple(x.shape)}")
-        bad = [k for k in keys if push.get(k).is_floating_point() and not torch.isfinite(push.get(k)).all()]
+        bad = _nonfinite_entries(push)
         if bad:
             raise ValueError(f"push has NaN or infinite values in {bad}")
-        reference = next((b.storage[torch.arange(1)] for b in self.buffers.values() if len(b)), None)
-        if reference is not None:
-            ref_keys = set(reference.keys(True, True))
-            if keys != ref_keys:
+        held = next((_layout(b.storage[torch.arange(1)]) for b in self.buffers.values() if len(b)), None)
+        if held is not None:
+            held_steps, held_entries = held
+            entries = _layout(push.unsqueeze(0))[1]
+            if keys != set(held_entries):
                 raise ValueError(f"push must have the entries of the pushes the learner holds: it lacks "
-                                 f"{sorted(map(str, ref_keys - keys))} and has the extra {sorted(map(str, keys - ref_keys))}")
-            if reference.batch_size[1] != steps:
-                raise ValueError(f"push has {steps} steps, but the pushes the learner holds have {reference.batch_size[1]}")
-            other = [k for k in keys if push.get(k).shape[1:] != reference.get(k).shape[2:]
-                     or push.get(k).dtype != reference.get(k).dtype]
+                                 f"{sorted(map(str, set(held_entries) - keys))} and has the extra "
+                                 f"{sorted(map(str, keys - set(held_entries)))}")
+            if held_steps != steps:
+                raise ValueError(f"push has {steps} steps, but the pushes the learner holds have {held_steps}")
+            other = [k for k in keys if entries[k] != held_entries[k]]
             if other:
+                shape, dtype = held_entries[other[0]]
                 raise ValueError(f"push's entries {other} do not have the shapes and dtypes of the pushes the learner holds "
-                                 f"(e.g. {reference.get(other[0]).dtype} {tuple(reference.get(other[0]).shape[2:])} a step)")
+                                 f"(e.g. {dtype} {tuple(shape)} a step)")
         if self.prior is not None and self.prior.batch_size[1] != steps:
             raise ValueError(f"push has {steps} steps, but the prior pushes the learner replays have {self.prior.batch_size[1]}")
 
@@ -721,9 +734,15 @@ class RegionLearner:
             "history": self.history,
         })
 
-    def _check_buffer(self, region: int, pushes: TensorDictBase, n_samples: int, reference: TensorDictBase | None) -> None:
-        """Refuse a saved buffer that is not the region's pushes: the entries the learner reads, finite, one push
-        per sample of the interest model's region, each of ``episode_steps`` steps, the entries of the other buffers."""
+    def _check_buffer(self, region: int, pushes: Any, n_samples: int, reference: TensorDictBase | None) -> None:
+        """Refuse a saved buffer that is not the region's pushes: pushes ``[n, T]`` within the capacity, the entries
+        the learner reads, finite, one push per sample of the interest model's region, each of ``episode_steps``
+        steps, the layout of the other buffers."""
+        if not isinstance(pushes, TensorDictBase) or pushes.batch_dims != 2:
+            raise ValueError(f"region {region}'s buffer must be None or pushes [n, T]")
+        if pushes.batch_size[0] > self.options.buffer_capacity:
+            raise ValueError(f"region {region}'s buffer holds {pushes.batch_size[0]} pushes, more than "
+                             f"LearnerOptions.buffer_capacity ({self.options.buffer_capacity})")
         if pushes.batch_size[0] != n_samples:
             raise ValueError(f"region {region}'s buffer holds {pushes.batch_size[0]} pushes, but its interest-model "
                              f"region holds {n_samples}")
@@ -734,12 +753,10 @@ class RegionLearner:
         lacks = [k for k in (self.command_key, self.target_key, *self.outcome_keys) if k not in keys]
         if lacks:
             raise ValueError(f"region {region}'s buffer lacks the entries {lacks} the learner reads")
-        if reference is not None and (keys != set(reference.keys(True, True)) or pushes.batch_size[1] != reference.batch_size[1] or any(
-                pushes.get(k).shape[2:] != reference.get(k).shape[2:] or pushes.get(k).dtype != reference.get(k).dtype
-                for k in keys)):
+        if reference is not None and _layout(pushes) != _layout(reference):
             raise ValueError(f"region {region}'s buffer does not have the steps, entries, shapes and dtypes of the other "
                              "regions' buffers")
-        bad = [k for k in keys if pushes.get(k).is_floating_point() and not torch.isfinite(pushes.get(k)).all()]
+        bad = _nonfinite_entries(pushes)
         if bad:
             raise ValueError(f"region {region}'s buffer has NaN or infinite values in {bad}")
 
@@ -771,7 +788,12 @@ class RegionLearner:
                                     or not torch.isfinite(pending).all()):
             raise ValueError(f"state's pending command must be None or a finite tensor [{self.space.dim}]")
         low, high = self.space.low.to(torch.float64), self.space.high.to(torch.float64)
-        if pending is not None and not ((pending.to(torch.float64) >= low).all() and (pending.to(torch.float64) <= high).all()):
+
+        def in_box(commands: Tensor) -> bool:
+            c = commands.to(torch.float64)
+            return bool(((c >= low) & (c <= high)).all())
+
+        if pending is not None and not in_box(pending):
             raise ValueError(f"state's pending command {pending.tolist()} must lie in the command space's box "
                              f"[{low.tolist()}, {high.tolist()}]")
         if state["pending_random"] not in (None, True, False) or not isinstance(state["history"], list):
@@ -782,7 +804,7 @@ class RegionLearner:
         if queued is not None and (not isinstance(queued, Tensor) or queued.ndim != 2 or queued.shape[1] != self.space.dim
                                    or not torch.isfinite(queued).all()):
             raise ValueError(f"state's queued commands must be None or a finite tensor [k, {self.space.dim}]")
-        if queued is not None and not ((queued.to(torch.float64) >= low).all() and (queued.to(torch.float64) <= high).all()):
+        if queued is not None and not in_box(queued):
             raise ValueError(f"state's queued commands must lie in the command space's box [{low.tolist()}, {high.tolist()}]")
         # A scratch model of the learner's own interest class (IAC or a rival) checks the state first.
         iac = type(self.iac)(self.space.low, self.space.high, kappa=self.iac.options.kappa, tau=self.iac.options.tau,
@@ -818,11 +840,6 @@ class RegionLearner:
                     raise ValueError(f"region {k}'s optimizer state does not fit its model's optimizer ({e})") from None
                 buffer = _make_buffer(self.options.buffer_capacity)
                 if bufs[k] is not None:
-                    if not isinstance(bufs[k], TensorDictBase) or bufs[k].batch_dims != 2:
-                        raise ValueError(f"region {k}'s buffer must be None or pushes [n, T]")
-                    if bufs[k].batch_size[0] > self.options.buffer_capacity:
-                        raise ValueError(f"region {k}'s buffer holds {bufs[k].batch_size[0]} pushes, more than "
-                                         f"LearnerOptions.buffer_capacity ({self.options.buffer_capacity})")
                     self._check_buffer(k, bufs[k], iac.node(k).n_samples, reference)
                     reference = reference if reference is not None else bufs[k]
                     buffer.extend(bufs[k])
