@@ -20,3 +20,15 @@ def same_state(a, b) -> bool:
     if isinstance(a, (list, tuple)):
         return type(a) is type(b) and len(a) == len(b) and all(same_state(x, y) for x, y in zip(a, b))
     return a == b
+
+
+def assert_load_refused(obj, state, match: str, what: str = ""):
+    """``obj.load_state_dict(state)`` raises a ValueError matching ``match`` and leaves ``obj``'s state as it was;
+    returns that state (what ``obj`` held before the refused load)."""
+    import pytest
+
+    before = obj.state_dict()
+    with pytest.raises(ValueError, match=match):
+        obj.load_state_dict(state)
+    assert same_state(obj.state_dict(), before), what
+    return before

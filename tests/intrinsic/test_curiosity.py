@@ -9,7 +9,7 @@ import pytest
 import torch
 from torchrl.collectors import Collector
 
-from _compare import same_state
+from _compare import assert_load_refused, same_state
 
 from curio.envs import EPISODE_STEPS, PushCommandSpace, collect_pushes, make_push_env
 from curio.experiments import CuriosityConfig, run_loop
@@ -521,12 +521,9 @@ _CORRUPTIONS = [
 def test_a_corrupt_state_is_refused_by_entry_and_leaves_the_learner_as_it_was(model, five_pushes, what, corrupt, match):
     learner = _learner_with_history(model, five_pushes)
     assert len(learner.models) == 2 and all(len(b) for b in learner.buffers.values()) and learner.pending is not None
-    before = learner.state_dict()
     state = learner.state_dict()
     corrupt(state)
-    with pytest.raises(ValueError, match=match):
-        learner.load_state_dict(state)
-    assert same_state(learner.state_dict(), before), what
+    before = assert_load_refused(learner, state, match, what)
     fresh = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=9)
     fresh.load_state_dict(before)  # the uncorrupted state loads: each refusal is the corruption's
     assert same_state(fresh.state_dict(), before)

@@ -8,7 +8,7 @@ import math
 import pytest
 import torch
 
-from _compare import same_state
+from _compare import assert_load_refused, same_state
 
 from curio.intrinsic import IAC, RIAC, UniformInterest
 
@@ -134,10 +134,7 @@ def test_a_corrupt_state_is_refused_by_entry_and_leaves_the_model_as_it_was(grow
     state = copy.deepcopy(good)
     corrupt(state)
     for target in (_iac(seed=5), _grow(_iac(seed=7))):  # an empty model and one with its own tree
-        before = target.state_dict()
-        with pytest.raises(ValueError, match=match):
-            target.load_state_dict(state)
-        assert same_state(target.state_dict(), before), what
+        assert_load_refused(target, state, match, what)
     fresh = _iac(seed=9)
     fresh.load_state_dict(good)  # the uncorrupted state loads: each refusal is the corruption's
     assert same_state(fresh.state_dict(), good)
@@ -217,10 +214,8 @@ def test_uniform_states_must_hold_options_a_uniform_model_holds(corrupt, match):
     state = copy.deepcopy(good)
     corrupt(state)
     target = _uniform(partition=False, seed=2)
-    before = target.state_dict()
-    with pytest.raises(ValueError, match=match):
-        target.load_state_dict(state)
-    assert same_state(target.state_dict(), before) and target.partition is False
+    assert_load_refused(target, state, match)
+    assert target.partition is False
     target.load_state_dict(good)
     assert same_state(target.state_dict(), good) and target.partition is True
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from _compare import same_state
+from _compare import assert_load_refused, same_state
 
 from curio.envs import PushCommandSpace, collect_pushes
 from curio.intrinsic import LearnerOptions, RegionLearner
@@ -186,12 +186,9 @@ def test_a_bad_state_is_refused_and_leaves_the_learner_as_it_was(model, pushes, 
     for p in pushes[:3]:
         _feed(learner, p)
     learner.next_command()
-    before = learner.state_dict()
     state = learner.state_dict()
     corrupt(state)
-    with pytest.raises(ValueError, match=match):
-        learner.load_state_dict(state)
-    assert same_state(learner.state_dict(), before), what
+    before = assert_load_refused(learner, state, match, what)
     twin = _learner(model)
     twin.load_state_dict(before)
     learner.pending = twin.pending = None
