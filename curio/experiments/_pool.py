@@ -154,6 +154,9 @@ def pooled_comparison(
 PLOT_LABELLED_SEEDS = 200
 """The most seeds :func:`plot_pooled` labels one by one; beyond them the figure's width stops growing."""
 
+PLOT_RATIO_LIMIT = 1e6
+"""The log axis of :func:`plot_pooled` spans at most ``[1 / PLOT_RATIO_LIMIT, PLOT_RATIO_LIMIT]``: a ratio beyond is drawn at the edge as a triangle."""
+
 
 def _positive(value: Any, what: str) -> float:
     """``value`` as a float if it is a finite real number > 0 (a point on the log axis), else a ValueError."""
@@ -188,6 +191,11 @@ def _checked_pooled(result: Any) -> tuple:
     return ref, rival, rows, geo, paired_, ratios, runs
 
 
+def _num(v: float) -> str:
+    """Three decimals, or three significant digits for a number too large or small for them."""
+    return f"{v:.3f}" if 1e-3 <= v < 1e4 else f"{v:.3g}"
+
+
 _RATIO_TICKS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.35, 1.5, 1.75, 2.0, 2.5, 3.0, 4.0, 5.0, 7.0, 10.0)
 
 
@@ -205,7 +213,8 @@ def plot_pooled(result: dict[str, Any], path: str | os.PathLike) -> Path:
         ``path`` as a :class:`~pathlib.Path`.
 
     With more than :data:`PLOT_LABELLED_SEEDS` seeds the figure keeps the width of that many and labels
-    only matplotlib's ticks, not every seed.
+    only matplotlib's ticks, not every seed. A ratio beyond :data:`PLOT_RATIO_LIMIT` either way is drawn
+    at the axis's edge as a triangle, and the legend counts them; the legend's numbers are the true ones.
 
     Raises:
         ValueError: ``result`` lacks the per-seed values or the pooled statistics (or a key the title or the
@@ -220,20 +229,34 @@ def plot_pooled(result: dict[str, Any], path: str | os.PathLike) -> Path:
     ax = fig.subplots()
     x = list(range(len(rows)))
     names = list(dict.fromkeys(runs))
+    lim_lo, lim_hi = 1.0 / PLOT_RATIO_LIMIT, PLOT_RATIO_LIMIT
+    clip = lambda v: min(max(v, lim_lo), lim_hi)  # noqa: E731 - beyond the axis, at its edge
     for name in names:
         idx = [k for k in x if runs[k] == name]
-        ax.scatter(idx, [ratios[k] for k in idx], s=14, zorder=3, label=f"{Path(name).name} (seeds {rows[idx[0]]['seed']}-"
-                   f"{rows[idx[-1]]['seed']})")
+        inside = [k for k in idx if lim_lo <= ratios[k] <= lim_hi]
+        dots = ax.scatter(inside, [ratios[k] for k in inside], s=14, zorder=3,
+                          label=f"{Path(name).name} (seeds {rows[idx[0]]['seed']}-{rows[idx[-1]]['seed']})")
+        for side, marker in ((lambda v: v > lim_hi, "^"), (lambda v: v < lim_lo, "v")):
+            out = [k for k in idx if side(ratios[k])]
+            if out:
+                ax.scatter(out, [clip(ratios[k]) for k in out], s=30, marker=marker, zorder=3, color=dots.get_facecolor()[0],
+                           clip_on=False)
+    beyond = sum(not lim_lo <= r <= lim_hi for r in ratios)
+    if beyond:
+        ax.scatter([], [], s=30, marker="^", color="gray", label=f"{beyond} seed(s) beyond {1 / PLOT_RATIO_LIMIT:g} or {PLOT_RATIO_LIMIT:g}, at the edge")
     ax.axhline(1.0, color="black", lw=0.8)
-    ax.axhspan(geo["ci_low"], geo["ci_high"], color="tab:green", alpha=0.15, lw=0)
-    ax.axhline(geo["geometric_mean_ratio"], color="tab:green", lw=1.2,
-               label=f"geometric mean {geo['geometric_mean_ratio']:.3f} [{geo['ci_low']:.3f}, {geo['ci_high']:.3f}]")
-    ax.axhline(pooled["ratio"], color="tab:red", lw=1.2, ls="--", label=f"ratio of means {pooled['ratio']:.3f}")
+    ax.axhspan(clip(geo["ci_low"]), clip(geo["ci_high"]), color="tab:green", alpha=0.15, lw=0)
+    ax.axhline(clip(geo["geometric_mean_ratio"]), color="tab:green", lw=1.2,
+               label=f"geometric mean {_num(geo['geometric_mean_ratio'])} [{_num(geo['ci_low'])}, {_num(geo['ci_high'])}]")
+    ax.axhline(clip(pooled["ratio"]), color="tab:red", lw=1.2, ls="--", label=f"ratio of means {_num(pooled['ratio'])}")
     ax.set_yscale("log")
-    shown = [*ratios, geo["ci_low"], geo["ci_high"], pooled["ratio"], 1.0]
+    shown = [clip(v) for v in (*ratios, geo["ci_low"], geo["ci_high"], pooled["ratio"], 1.0)]
     lo, hi = min(shown) / 1.05, max(shown) * 1.05
     ax.set_ylim(lo, hi)
-    ticks = [t for t in _RATIO_TICKS if lo <= t <= hi]
+    if hi / lo <= 1e3:
+        ticks = [t for t in _RATIO_TICKS if lo <= t <= hi]
+    else:  # a wide range: decades (the ratios' ticks would overlap)
+        ticks = [10.0 ** e for e in range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1) if lo <= 10.0 ** e <= hi]
     ax.yaxis.set_minor_locator(NullLocator())
     ax.set_yticks(ticks, [f"{t:g}" for t in ticks], fontsize=7)
     if n <= PLOT_LABELLED_SEEDS:

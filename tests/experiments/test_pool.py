@@ -252,3 +252,36 @@ def test_the_script_refuses_bad_flags_in_one_line_before_writing(runs, tmp_path)
         with pytest.raises(SystemExit, match=f"pool_seeds.py: error: --runs: .*{match}"):
             main(["--runs", str(a), str(missing)])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "folder"]  # nothing written by a refused call
+
+
+def test_ratios_beyond_the_axis_are_drawn_at_its_edge_and_counted(runs, tmp_path, monkeypatch):
+    # a ratio of 1e300 overflowed matplotlib's log transform (a numpy warning) and squashed every other seed
+    import warnings
+
+    import matplotlib.figure
+
+    from curio.experiments._pool import PLOT_RATIO_LIMIT
+
+    a, b = runs
+    res = pooled_comparison([a, b], "active", "random_regions", resamples=100)
+    rows = [{**r} for r in res["per_seed"]]
+    rows[0]["ratio"], rows[1]["ratio"] = 1e300, 1e-300
+    drawn = []
+    save = matplotlib.figure.Figure.savefig
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda self, *a, **k: (drawn.append(self), save(self, *a, **k))[1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        path = plot_pooled({**res, "per_seed": rows, "pooled": {**res["pooled"], "paired": {**res["pooled"]["paired"], "ratio": 1e300}}},
+                           tmp_path / "wide.png")
+    assert imread(path).ndim == 3
+    ax = drawn[0].axes[0]
+    lo, hi = ax.get_ylim()
+    assert 1 / PLOT_RATIO_LIMIT / 1.06 <= lo < hi <= PLOT_RATIO_LIMIT * 1.06
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "2 seed(s) beyond 1e-06 or 1e+06, at the edge" in labels, labels
+    assert "ratio of means 1e+300" in labels, labels  # the legend gives the true number
+    edge = [pt for c in ax.collections for pt in c.get_offsets().tolist() if pt[0] in (0, 1)]
+    assert sorted(y for _, y in edge) == [1 / PLOT_RATIO_LIMIT, PLOT_RATIO_LIMIT]
+    # within the axis nothing moves: every other seed is drawn at its ratio
+    inside = sorted(y for c in ax.collections for x, y in c.get_offsets().tolist() if x >= 2)
+    assert inside == pytest.approx(sorted(r["ratio"] for r in rows[2:]))
