@@ -263,6 +263,8 @@ def test_non_contiguous_inputs_give_the_torch_results():
 def test_threads_at_once_give_the_results_each_gives_alone_and_a_fork_works():
     # two Python threads with two kernel threads gave wrong results, then SIGSEGV, before
     out = _run("""
+    import faulthandler
+    faulthandler.dump_traceback_later(180, exit=True)  # a hang prints every thread's stack before the 240 s limit
     set_kernel_threads(2)
     models = [LSTMWorldModel(num_models=4, backend="native", generator=torch.Generator().manual_seed(i)) for i in range(3)]
     g = torch.Generator().manual_seed(0)
@@ -280,21 +282,54 @@ def test_threads_at_once_give_the_results_each_gives_alone_and_a_fork_works():
     ts = [threading.Thread(target=worker, args=(i,)) for i in range(3)]
     [t.start() for t in ts]; [t.join() for t in ts]
     assert not bad, bad
-    # fork while another thread is inside the kernel: the child computes the same numbers
+    # fork while another thread is inside the kernel (the pool busy, its worker mid-part): the child
+    # computes the same numbers. The busy thread calls the kernel's forward pass and nothing else of
+    # torch, so what the child inherits mid-call is the kernel's state alone. A child that hangs is
+    # killed after 60 s, and the failure shows where its threads were (gdb's stacks, where gdb is
+    # installed). (The child cannot arm faulthandler itself: re-arming a timer the parent armed
+    # deadlocks in a forked child.)
+    from curio.world_models._functions import lane_forward
+    def hung_child(pid):
+        import shutil, subprocess
+        out = []
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/stat") as f, open(f"/proc/{pid}/task/{tid}/wchan") as w:
+                out.append(f"{tid} {f.read().rsplit(')', 1)[1].split()[0]} {w.read()}")
+        if shutil.which("gdb"):
+            gdb = subprocess.run(["gdb", "-p", str(pid), "-batch", "-ex", "thread apply all bt 25"], capture_output=True, text=True, timeout=60)
+            out.append(gdb.stdout[-6000:])
+        return "\\n".join(out)
+    g = torch.Generator().manual_seed(1)
+    M, B, T, I, H, P = 4, 64, 60, 19, 10, 6
+    args = [torch.randn(*s, generator=g) for s in ((M, B, T, I), (M, 4 * H, I), (M, 4 * H), (M, 4 * H, H), (M, 3, H), (M, B, H), (M, B, H))]
+    head = [torch.randn(M, P, H, generator=g), torch.randn(M, P, generator=g)]
+    calls = [0]
     stop = threading.Event()
     def busy():
         while not stop.is_set():
-            run(0)
-    t = threading.Thread(target=busy); t.start(); time.sleep(0.2)
+            lane_forward(*args, None, *head, None, False, None, 2)
+            calls[0] += 1
+    t = threading.Thread(target=busy); t.start()
+    while calls[0] < 3:
+        time.sleep(0.001)
     codes = []
-    for _ in range(4):
+    for k in range(8):
+        time.sleep(0.0007 * k)  # different points of the busy thread's call
         pid = os.fork()
         if pid == 0:
             ok = all(torch.equal(a, b) for a, b in zip(run(1), alone[1]))
             os._exit(0 if ok else 3)
-        codes.append(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
+        deadline = time.monotonic() + 60
+        while not (done := os.waitpid(pid, os.WNOHANG))[0]:
+            if time.monotonic() > deadline:
+                where = hung_child(pid)
+                os.kill(pid, 9); os.waitpid(pid, 0)
+                raise AssertionError(f"fork {k}: the child hung; its threads:\\n{where}")
+            time.sleep(0.002)
+        codes.append(os.waitstatus_to_exitcode(done[1]))
     stop.set(); t.join()
-    assert codes == [0, 0, 0, 0], codes
+    assert codes == [0] * 8, codes
+    assert calls[0] > 3  # the busy thread kept calling while the parent forked
     # an idle process uses no CPU: the kernel's workers end up asleep (not running, not spinning) between calls
     def running():
         me, out = threading.get_native_id(), []
