@@ -16,7 +16,7 @@ import types
 import typing
 from collections.abc import Sequence
 
-from curio._checks import is_int
+from curio._checks import is_finite_number, is_int
 
 __all__ = ["field_docs", "parse_config", "given_fields", "check_fields"]
 
@@ -174,8 +174,6 @@ def check_fields(config: object, rules: dict[str, str]) -> None:
         ...
         ValueError: --n must be an int >= 1, got 0
     """
-    import math
-
     for name, rule in rules.items():
         value = getattr(config, name)
         flag = "--" + name.replace("_", "-")
@@ -183,7 +181,7 @@ def check_fields(config: object, rules: dict[str, str]) -> None:
             if value is None:
                 continue
             rule = rule[1:]
-        number = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        number = is_finite_number(value)
         if rule.startswith("int>="):
             low, _, high = rule[5:].partition("<=")
             low, high = int(low), (int(high) if high else None)

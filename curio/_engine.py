@@ -32,6 +32,7 @@ import os
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, Literal
 
+from curio._checks import is_int
 from curio._parallel import imap_unordered
 
 __all__ = ["Engine", "LocalEngine", "RayEngine", "make_engine", "ray_available"]
@@ -95,7 +96,7 @@ class LocalEngine(Engine):
     kind = "local"
 
     def __init__(self, workers: int | None = None) -> None:
-        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        if workers is not None and (not is_int(workers) or workers < 1):
             raise ValueError(f"workers must be a positive integer or None (all cores), got {workers!r}")
         self._workers = workers or os.cpu_count() or 1
 
@@ -182,11 +183,11 @@ class RayEngine(Engine):
     ) -> None:
         if address is not None and (not isinstance(address, str) or not address):
             raise ValueError(f"address must be 'HOST:PORT', 'auto' or None (start a local Ray), got {address!r}")
-        if num_cpus is not None and (isinstance(num_cpus, bool) or not isinstance(num_cpus, int) or num_cpus < 1):
+        if num_cpus is not None and (not is_int(num_cpus) or num_cpus < 1):
             raise ValueError(f"num_cpus must be a positive integer or None, got {num_cpus!r}")
         if not (isinstance(cpus_per_job, (int, float)) and not isinstance(cpus_per_job, bool) and cpus_per_job > 0):
             raise ValueError(f"cpus_per_job must be a positive number, got {cpus_per_job!r}")
-        if isinstance(max_retries, bool) or not isinstance(max_retries, int) or max_retries < 0:
+        if not is_int(max_retries) or max_retries < 0:
             raise ValueError(f"max_retries must be a non-negative integer, got {max_retries!r}")
         try:
             import ray
@@ -282,7 +283,6 @@ def _same_cluster(a: str, b: str, node_ip: str | None = None) -> bool:
         here = {socket.gethostbyname(socket.gethostname())}
     except OSError:
         here = set()
-    here.discard(None)
     if node_ip:
         here.add(node_ip)
     local = lambda h: h.startswith("127.") or h in here  # noqa: E731

@@ -28,6 +28,8 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
+from curio._checks import is_int
+
 __all__ = ["process_context", "imap_unordered", "die_with_parent"]
 
 _PR_SET_PDEATHSIG = 1
@@ -114,7 +116,7 @@ def imap_unordered(
         >>> sorted(imap_unordered(abs, [-1, -2], workers=1))
         [(0, 1), (1, 2)]
     """
-    if isinstance(workers, bool) or not isinstance(workers, int):
+    if not is_int(workers):
         raise TypeError(f"workers must be an int, got {workers!r}")
     if workers <= 1:  # in this process: the initializer sets up a worker process, so it is not run here
         for i, item in enumerate(items):

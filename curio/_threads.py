@@ -7,6 +7,8 @@ from collections.abc import Iterator
 
 import torch
 
+from curio._checks import is_int
+
 __all__ = ["torch_threads"]
 
 
@@ -22,7 +24,7 @@ def torch_threads(n: int) -> Iterator[None]:
         >>> torch.get_num_threads() == before
         True
     """
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+    if not is_int(n) or n < 1:
         raise ValueError(f"n must be a positive int, got {n!r}")
     before = torch.get_num_threads()
     torch.set_num_threads(n)

@@ -54,6 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
+from curio._checks import is_int
 from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json, check_file_path
 
@@ -340,7 +341,7 @@ def _avoidance(cfg: LearningVsDataConfig, run: Path) -> dict:
         kappa = json.loads((run / "config.json").read_text())["config"]["kappa"]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ValueError(f"--run: {run / 'config.json'} gives no kappa ({type(e).__name__}: {e})") from None
-    if isinstance(kappa, bool) or not isinstance(kappa, int) or kappa < 2:
+    if not is_int(kappa) or kappa < 2:
         raise ValueError(f"--run: {run / 'config.json'} has kappa {kappa!r}, not an int >= 2")
     counts = _read(run / "sector_shares.csv", cfg.avoid_sector, "cumulative")
     n, k, eps = cfg.avoid_at, kappa + 1, cfg.epsilon

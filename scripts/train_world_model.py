@@ -28,6 +28,7 @@ from typing import Any, Sequence
 import torch
 
 import curio
+from curio._checks import is_int
 from curio._cli import check_fields, parse_config
 from curio._io import fresh_dir, read_json_marker
 from curio.experiments import run_cv_experiment
@@ -95,7 +96,7 @@ class TrainWorldModelConfig:
     def __post_init__(self) -> None:
         if isinstance(self.sizes, (str, bytes)) or not isinstance(self.sizes, (list, tuple)) or not self.sizes:
             raise ValueError(f"--sizes must be one or more ints >= 1, got {self.sizes!r}")
-        if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in self.sizes):
+        if not all(is_int(n) and n >= 1 for n in self.sizes):
             raise ValueError(f"--sizes must be ints >= 1, got {list(self.sizes)!r}")
         check_fields(self, {
             "folds": "int>=2", "out": "str", "data": "?str", "synthetic": "bool", "preset": "choice:default|paper",

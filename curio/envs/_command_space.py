@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from curio._checks import is_int
 from curio.envs._commands import THETA_RANGE_DEG, check_start_positions, command_to_action, start_position_xyz
 from curio.envs._scene import PolyflapSpec
 
@@ -66,7 +67,7 @@ class PushCommandSpace:
 
     def encode(self, position: int, theta_deg: float) -> Tensor:
         """The command vector [4] of (start position, theta in degrees)."""
-        if isinstance(position, bool) or not isinstance(position, int) or position not in self.start_positions:
+        if not is_int(position) or position not in self.start_positions:
             raise ValueError(f"position must be one of {list(self.start_positions)} (an int), got {position!r}")
         i = self.start_positions.index(position)
         theta = command_to_action(position, theta_deg, self.start_positions)  # checks theta_deg

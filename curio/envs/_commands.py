@@ -34,6 +34,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from curio._checks import is_real
 from curio.envs._scene import PolyflapSpec
 
 __all__ = [
@@ -204,7 +205,7 @@ def action_to_command(
             raise ValueError(f"action must be a real array (2,), got dtype {action.dtype}")
         a = action.astype(np.float64)
     elif isinstance(action, (list, tuple)) and all(
-        isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_)) for v in action
+        is_real(v) for v in action
     ):
         a = np.asarray(action, dtype=np.float64)
     else:

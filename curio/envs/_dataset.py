@@ -147,9 +147,9 @@ def collect_pushes(
     allowed = check_start_positions(start_positions)
     actions = actions_for(positions, thetas_deg, allowed)
     scene = scene or SceneSpec()
-    if num_workers is not None and (isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 1):
+    if num_workers is not None and (not is_int(num_workers) or num_workers < 1):
         raise ValueError(f"num_workers must be a positive integer or None (all cores), got {num_workers!r}")
-    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+    if not is_int(chunk_size) or chunk_size < 1:
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     if ray_address is not None and engine != "ray":
         raise ValueError(f"ray_address is only for engine='ray', got engine={engine!r}")

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from curio._checks import is_int
 from curio._io import atomic_write
 from curio.envs._commands import command_to_action
 from curio.envs._scene import SceneSpec
@@ -57,7 +58,7 @@ def render_push(
     if not isinstance(frames, int) or frames < 2:
         raise ValueError(f"frames must be an integer >= 2, got {frames!r}")
     for name, value, top in (("width", width, 640), ("height", height, 480)):
-        if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= top:
+        if not is_int(value) or not 1 <= value <= top:
             raise ValueError(f"{name} must be an int in 1..{top} (the scene's offscreen buffer), got {value!r}")
     if camera not in ("side", "overview"):
         raise ValueError(f"camera must be 'side' or 'overview', got {camera!r}")

@@ -22,12 +22,14 @@ import dataclasses
 import math
 import numbers
 
+from curio._checks import is_real
+
 __all__ = ["ARM_JOINTS", "ArmSpec", "PolyflapSpec", "SceneSpec", "build_mjcf"]
 
 
 def _number(owner: str, name: str, value: object, what: str = "a finite number") -> float:
     """``value`` as a float if it is a finite real number (not a bool or a string), else a ValueError naming it."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+    if not is_real(value) or not math.isfinite(value):
         raise ValueError(f"{owner}.{name} must be {what}, got {value!r}")
     return float(value)
 

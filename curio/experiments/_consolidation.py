@@ -22,6 +22,7 @@ from typing import Any
 
 import torch
 
+from curio._checks import is_finite_number, is_int
 from curio._engine import Engine
 from curio._threads import torch_threads
 from curio.envs import PushCommandSpace, load_dataset
@@ -63,13 +64,13 @@ class ConsolidationSetting:
     min_pushes: int = 1
 
     def __post_init__(self) -> None:
-        if isinstance(self.epochs, bool) or not isinstance(self.epochs, int) or self.epochs < 0:
+        if not is_int(self.epochs) or self.epochs < 0:
             raise ValueError(f"ConsolidationSetting.epochs must be an int >= 0, got {self.epochs!r}")
-        if isinstance(self.min_pushes, bool) or not isinstance(self.min_pushes, int) or self.min_pushes < 1:
+        if not is_int(self.min_pushes) or self.min_pushes < 1:
             raise ValueError(f"ConsolidationSetting.min_pushes must be an int >= 1, got {self.min_pushes!r}")
         for name, low, high in (("lr", 0.0, math.inf), ("lr_decay", 0.0, 1.0), ("holdout", 0.0, 1.0)):
             v = getattr(self, name)
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            ok = is_finite_number(v)
             if not ok or not (low < v <= high if name != "holdout" else low <= v < high):
                 what = "in [0, 1)" if name == "holdout" else ("in (0, 1]" if name == "lr_decay" else "> 0")
                 raise ValueError(f"ConsolidationSetting.{name} must be a finite number {what}, got {v!r}")

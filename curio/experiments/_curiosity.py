@@ -504,7 +504,7 @@ def _load_loop(out: str | os.PathLike, method: str, seed: int, cfg: CuriosityCon
     cfg = load_config(out) if cfg is None else cfg
     if method not in cfg.methods:
         raise ValueError(f"method must be one of the run's methods {list(cfg.methods)}, got {method!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed not in cfg.seed_list:
+    if not is_int(seed) or seed not in cfg.seed_list:
         raise ValueError(f"seed must be one of the run's seeds {cfg.seed_list}, got {seed!r}")
     folder = Path(out) / f"seed_{seed}"
     path = folder / method / "result.pt"
@@ -734,9 +734,9 @@ def run_loop(
         raise TypeError(f"model must be an LSTMWorldModel, got {type(model).__name__}")
     if not isinstance(cfg, CuriosityConfig):
         raise TypeError(f"cfg must be a CuriosityConfig, got {type(cfg).__name__}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+    if not is_int(seed) or seed < 0:
         raise ValueError(f"seed must be an int >= 0, got {seed!r}")
-    if stop_after is not None and (isinstance(stop_after, bool) or not isinstance(stop_after, int) or stop_after < 1):
+    if stop_after is not None and (not is_int(stop_after) or stop_after < 1):
         raise ValueError(f"stop_after must be None or an int >= 1, got {stop_after!r}")
     if test is not None and (not isinstance(test, TensorDictBase) or test.batch_dims != 2):
         raise ValueError(f"test must be None or held-out pushes [N, T], got {type(test).__name__}")
@@ -898,8 +898,7 @@ def _check_loop_content(path: Path, state: dict[str, Any], kind: str) -> None:
     if len(history) != pushes.batch_size[0]:
         raise corrupt("history", f"one dict a push ({pushes.batch_size[0]}), not {len(history)}")
     for i, h in enumerate(history):
-        if not (isinstance(h.get("position"), int) and not isinstance(h.get("position"), bool)
-                and 1 <= h["position"] <= 18 and is_finite_number(h.get("theta_deg"))
+        if not (is_int(h.get("position")) and 1 <= h["position"] <= 18 and is_finite_number(h.get("theta_deg"))
                 and isinstance(h.get("random"), bool) and isinstance(h.get("region"), int)):
             raise corrupt(f"history[{i}]", "a push's {position: 1..18, theta_deg, region, random}")
     before = state["models_before_consolidation"]

@@ -11,6 +11,7 @@ import matplotlib
 import torch
 from matplotlib.figure import Figure
 
+from curio._checks import is_int
 from curio._io import atomic_write
 from curio.envs import classify_outcomes
 from curio.experiments._cv_plots import plot_polyflap_prediction
@@ -34,7 +35,7 @@ def sliding_frequency(flags: Sequence[bool], window: int = 20) -> torch.Tensor:
         >>> sliding_frequency([1, 0, 1, 1], window=2).tolist()
         [1.0, 0.5, 0.5, 1.0]
     """
-    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+    if not is_int(window) or window < 1:
         raise ValueError(f"sliding_frequency: window must be an int >= 1, got {window!r}")
     x = torch.tensor([float(f) for f in flags])
     c = torch.cat([torch.zeros(1), x.cumsum(0)])

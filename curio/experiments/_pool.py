@@ -12,7 +12,6 @@ model and held-out set); the runs' held-out sets may differ.
 from __future__ import annotations
 
 import math
-import numbers
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -22,10 +21,11 @@ import torch
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, NullLocator
 
+from curio._checks import is_int, is_real
 from curio._io import atomic_write, check_file_path
 from curio.envs import SECTORS, load_dataset
 from curio.experiments._curiosity import _load_loop, load_config, push_positions
-from curio.experiments._stats import MAX_RESAMPLES, geometric_ratio, paired
+from curio.experiments._stats import check_resamples, geometric_ratio, paired
 
 __all__ = ["POOL_FREE", "PLOT_LABELLED_SEEDS", "pooled_comparison", "plot_pooled"]
 
@@ -111,8 +111,7 @@ def pooled_comparison(
         raise ValueError(f"rival must differ from reference, got {rival!r} for both")
     if part not in ("all", *SECTORS):
         raise ValueError(f"part must be one of {['all', *SECTORS]}, got {part!r}")
-    if isinstance(resamples, bool) or not isinstance(resamples, int) or not 1 <= resamples <= MAX_RESAMPLES:
-        raise ValueError(f"resamples must be an int >= 1 and <= {MAX_RESAMPLES}, got {resamples!r}")
+    check_resamples(resamples)  # before any run is read
     cfgs = [load_config(f) for f in folders]
     first = {k: v for k, v in cfgs[0].stored().items() if k not in POOL_FREE}
     for f, cfg in zip(folders[1:], cfgs[1:]):
@@ -132,7 +131,7 @@ def pooled_comparison(
             seen[s] = f
     points = cfgs[0].curve_points()
     at = points[-1] if at is None else at
-    if isinstance(at, bool) or not isinstance(at, int) or at not in points:
+    if not is_int(at) or at not in points:
         raise ValueError(f"at must be one of the runs' curve points {points}, got {at!r}")
     out: dict[str, Any] = {"reference": reference, "rival": rival, "part": part, "at": at, "runs": [], "per_seed": []}
     ours: list[float] = []
@@ -160,7 +159,7 @@ PLOT_RATIO_LIMIT = 1e6
 
 def _positive(value: Any, what: str) -> float:
     """``value`` as a float if it is a finite real number > 0 (a point on the log axis), else a ValueError."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or value <= 0:
+    if not is_real(value) or not math.isfinite(value) or value <= 0:
         raise ValueError(f"result: {what} must be a finite number > 0 (drawn on a log axis), got {value!r}")
     return float(value)
 

@@ -25,6 +25,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
+from curio._checks import is_int
 from curio._engine import Engine
 from curio._threads import torch_threads
 from curio.envs import SECTORS, PushCommandSpace, load_dataset
@@ -67,7 +68,7 @@ def _check_scenario_sectors(sectors: tuple[str, ...] | None, scenario: Any) -> N
 
 
 def _check_overrides(kappa: int | None, learner: str, lr: float | None) -> None:
-    if kappa is not None and (isinstance(kappa, bool) or not isinstance(kappa, int) or kappa < 2):
+    if kappa is not None and (not is_int(kappa) or kappa < 2):
         raise ValueError(f"kappa must be None (the run's) or an int >= 2, got {kappa!r}")
     if learner not in REPLAY_LEARNERS:
         raise ValueError(f"learner must be one of {list(REPLAY_LEARNERS)}, got {learner!r}")

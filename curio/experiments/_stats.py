@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torchrl.collectors import paired_comparison
 
+from curio._checks import is_int, is_real
 from curio._io import atomic_write_text, json_safe
 
 __all__ = ["paired", "format_paired", "ratio_interval", "geometric_ratio", "paired_statistics", "write_statistics", "format_statistics"]
@@ -51,7 +52,7 @@ def _values(x: Any, name: str) -> torch.Tensor:
             if ok and isinstance(v, torch.Tensor) and v.device.type == "meta":
                 ok = False
         else:
-            ok = isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+            ok = is_real(v)
         if not ok:
             raise TypeError(f"{name} must hold real numbers (one per seed), got the item {v!r}")
     try:
@@ -70,9 +71,14 @@ def _per_seed_pair(x: Sequence[float], y: Sequence[float], names: tuple[str, str
                          f"and {tuple(b.shape)}")
     if not (torch.isfinite(a).all() and torch.isfinite(b).all()):
         raise ValueError(f"{names[0]} and {names[1]} must be finite numbers")
-    if not isinstance(resamples, int) or isinstance(resamples, bool) or not 1 <= resamples <= MAX_RESAMPLES:
-        raise ValueError(f"resamples must be an int >= 1 and <= {MAX_RESAMPLES}, got {resamples!r}")
+    check_resamples(resamples)
     return a, b
+
+
+def check_resamples(resamples: Any) -> None:
+    """Refuse (ValueError naming ``resamples``) a resample count that is not an int in [1, :data:`MAX_RESAMPLES`]."""
+    if not is_int(resamples) or not 1 <= resamples <= MAX_RESAMPLES:
+        raise ValueError(f"resamples must be an int >= 1 and <= {MAX_RESAMPLES}, got {resamples!r}")
 
 
 def _generator(seed: Any) -> torch.Generator:
@@ -173,7 +179,7 @@ def ratio_interval(numerator: Sequence[float], denominator: Sequence[float], *, 
     a, b = _per_seed_pair(numerator, denominator, ("numerator", "denominator"), resamples)
     if not bool((b > 0).all()):
         raise ValueError("the denominator must be > 0 on every seed")
-    if at_most is not None and (isinstance(at_most, bool) or not isinstance(at_most, numbers.Real)
+    if at_most is not None and (not is_real(at_most)
                                 or not math.isfinite(at_most)):
         raise ValueError(f"at_most must be None or a finite number, got {at_most!r}")
     g = _generator(seed)

@@ -52,6 +52,7 @@ from torchrl.collectors import bootstrap_estimate, paired_comparison
 from tqdm.auto import tqdm
 
 import curio
+from curio._checks import is_int
 from curio._engine import Engine
 from curio._io import atomic_write_json, atomic_write_text, clean_leftovers, fresh_dir, read_json_marker
 from curio._machine import record_machine
@@ -335,9 +336,9 @@ def run_sweep(
         raise TypeError(f"grid must be a mapping of setting names to lists of values, got {type(grid).__name__}")
     if metric not in METRICS:
         raise ValueError(f"metric must be one of {list(METRICS)}, got {metric!r}")
-    if isinstance(n_resamples, bool) or not isinstance(n_resamples, int) or n_resamples < 1:
+    if not is_int(n_resamples) or n_resamples < 1:
         raise ValueError(f"n_resamples must be a positive int, got {n_resamples!r}")
-    if isinstance(ci_seed, bool) or not isinstance(ci_seed, int) or ci_seed < 0:
+    if not is_int(ci_seed) or ci_seed < 0:
         raise ValueError(f"ci_seed must be an int >= 0, got {ci_seed!r}")
     if not isinstance(resume, bool) or not isinstance(overwrite, bool) or (resume and overwrite):
         raise ValueError(f"resume and overwrite are bools that exclude each other, got {resume!r} and {overwrite!r}")

@@ -33,7 +33,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
-from curio._checks import is_real
+from curio._checks import is_int, is_real
 from curio.intrinsic._iac import IAC, InterestModel, SplitEvent, windows_from_kappa
 from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer, open_loop_forecast, pose_errors
 from curio.world_models import sequence_errors as _sequence_errors
@@ -203,13 +203,13 @@ class LearnerOptions:
     def __post_init__(self) -> None:
         for name in ("kappa", "updates_per_push", "batch_size", "n_candidates", "buffer_capacity", "consolidate_min_pushes"):
             v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            if not is_int(v) or v < 1:
                 raise ValueError(f"LearnerOptions.{name} must be a positive int, got {v!r}")
         if self.kappa < 2:
             raise ValueError(f"LearnerOptions.kappa must be >= 2, got {self.kappa!r}")
         for name in ("tau", "theta"):
             v = getattr(self, name)
-            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
+            if v is not None and (not is_int(v) or v < 1):
                 raise ValueError(f"LearnerOptions.{name} must be None (sized from kappa) or a positive int, got {v!r}")
         for name in ("split", "replay_prior"):
             if not isinstance(getattr(self, name), bool):
@@ -223,7 +223,7 @@ class LearnerOptions:
                 raise ValueError(f"LearnerOptions.{name} must be None or a real number, got {v!r}")
         if not 0.0 <= self.epsilon <= 1.0:
             raise ValueError(f"LearnerOptions.epsilon must lie in [0, 1], got {self.epsilon!r}")
-        if not isinstance(self.consolidate_epochs, int) or isinstance(self.consolidate_epochs, bool) or self.consolidate_epochs < 0:
+        if not is_int(self.consolidate_epochs) or self.consolidate_epochs < 0:
             raise ValueError(f"LearnerOptions.consolidate_epochs must be an int >= 0, got {self.consolidate_epochs!r}")
         if self.consolidate_lr is not None and not (math.isfinite(self.consolidate_lr) and self.consolidate_lr > 0):
             raise ValueError(f"LearnerOptions.consolidate_lr must be None or a finite number > 0, got {self.consolidate_lr!r}")
@@ -357,7 +357,7 @@ class RegionLearner:
                 "space must be a CommandSpace (dim, low, high, sampler, action, from_recorded, describe), "
                 f"got {type(space).__name__}"
             )
-        if episode_steps is not None and (isinstance(episode_steps, bool) or not isinstance(episode_steps, int)
+        if episode_steps is not None and (not is_int(episode_steps)
                                           or episode_steps < 2):
             raise ValueError(f"episode_steps must be None or an int >= 2, got {episode_steps!r}")
         outcome_keys = (outcome_keys,) if isinstance(outcome_keys, str) else tuple(outcome_keys)
@@ -513,7 +513,7 @@ class RegionLearner:
         Raises:
             ValueError: ``n`` is not an int >= 1, or the interest model's choice depends on its samples.
         """
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        if not is_int(n) or n < 1:
             raise ValueError(f"n must be an int >= 1, got {n!r}")
         if not self.iac.stateless_choice:
             raise ValueError(f"next_commands needs an interest model whose choice does not depend on its samples "
@@ -677,7 +677,7 @@ class RegionLearner:
         min_pushes = self.options.consolidate_min_pushes if min_pushes is None else min_pushes
         if epochs < 0 or not 0.0 <= holdout < 1.0:
             raise ValueError(f"consolidate: epochs must be >= 0 and holdout in [0, 1), got {epochs!r}, {holdout!r}")
-        if isinstance(min_pushes, bool) or not isinstance(min_pushes, int) or min_pushes < 1:
+        if not is_int(min_pushes) or min_pushes < 1:
             raise ValueError(f"consolidate: min_pushes must be an int >= 1, got {min_pushes!r}")
         stats: dict[int, dict[str, float]] = {}
         if epochs == 0:
@@ -781,7 +781,7 @@ class RegionLearner:
         models, opts, bufs = state["models"], state["optimizers"], state["buffers"]
         if not (isinstance(models, dict) and isinstance(opts, dict) and isinstance(bufs, dict)
                 and set(models) == set(opts) == set(bufs) and models
-                and all(isinstance(k, int) and not isinstance(k, bool) for k in models)):
+                and all(is_int(k) for k in models)):
             raise ValueError("state's models, optimizers and buffers must be dicts over the same region ids")
         pending = state["pending"]
         if pending is not None and (not isinstance(pending, Tensor) or pending.shape != (self.space.dim,)

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import abc
 import math
-import numbers
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
@@ -1019,7 +1018,7 @@ class IAC(InterestModel):
             if error.dtype == torch.bool or error.is_complex():
                 raise ValueError(f"error must be a real number, got a tensor of dtype {error.dtype}")
             value = float(error.detach().reshape(()).item())
-        elif isinstance(error, numbers.Real) and not isinstance(error, bool):
+        elif is_real(error):
             value = float(error)
         else:
             raise ValueError(f"error must be a finite number >= 0 or a one-element tensor, got {error!r}")

@@ -25,6 +25,7 @@ from typing import Literal
 import torch
 from torch._subclasses.fake_tensor import FakeTensor
 
+from curio._checks import is_int
 from . import _native
 
 __all__ = ["BACKENDS", "Backend", "available_backends", "kernel_threads", "resolve_backend", "set_kernel_threads"]
@@ -140,7 +141,7 @@ def set_kernel_threads(n: int | None) -> None:
         >>> set_kernel_threads(None); kernel_threads() >= 1
         True
     """
-    if n is not None and (not isinstance(n, int) or isinstance(n, bool) or n < 1):
+    if n is not None and (not is_int(n) or n < 1):
         raise ValueError(f"set_kernel_threads: n must be a positive int or None, got {n!r}")
     _KERNEL_THREADS[0] = n
 

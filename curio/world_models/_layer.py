@@ -29,6 +29,7 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
+from curio._checks import is_int
 from . import _native
 from ._backends import Backend, check_backend, resolve_backend
 from ._ops import lane_layer, seq_readout, seq_rollout, seq_scan
@@ -293,9 +294,9 @@ class PeepholeLSTM(nn.Module):
     ) -> None:
         super().__init__()
         for name, value in (("input_size", input_size), ("hidden_size", hidden_size)):
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            if not is_int(value) or value < 1:
                 raise ValueError(f"PeepholeLSTM: {name} must be a positive int, got {value!r}")
-        if num_models is not None and (not isinstance(num_models, int) or isinstance(num_models, bool) or num_models < 1):
+        if num_models is not None and (not is_int(num_models) or num_models < 1):
             raise ValueError(f"PeepholeLSTM: num_models must be None or a positive int, got {num_models!r}")
         if init_range is not None and (
             isinstance(init_range, bool) or not isinstance(init_range, (int, float)) or not (math.isfinite(init_range) and init_range > 0)

@@ -22,6 +22,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
+from curio._checks import is_int
 from ._backends import Backend, check_backend
 from ._layer import PeepholeLSTM, lstm_rollout, sequence_sse
 from ._features import FeatureLayout, NormalizationKind, PushFeatures, trajectory_tensors
@@ -74,7 +75,7 @@ def _check_model_args(hidden_size, layout, peephole, normalization, num_models, 
     def positive_int(name: str, v: Any, optional: bool = False) -> None:
         if optional and v is None:
             return
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+        if not is_int(v) or v < 1:
             raise ValueError(f"LSTMWorldModel: {name} must be a positive int{' or None' if optional else ''}, got {v!r}")
 
     positive_int("hidden_size", hidden_size)

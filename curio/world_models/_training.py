@@ -27,6 +27,7 @@ import torch
 from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
+from curio._checks import is_finite_number, is_int
 from ._metrics import sequence_errors
 from ._model import LSTMWorldModel
 from ._threads import single_intraop_thread
@@ -103,7 +104,7 @@ class TrainConfig:
             v = getattr(self, name)
             if optional and v is None:
                 return
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            ok = is_finite_number(v)
             ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
             if not ok:
                 rng = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
@@ -115,7 +116,7 @@ class TrainConfig:
         number("momentum", 0, 1, hi_open=True)
         for name in ("batch_size", "max_epochs", "patience", "hidden_size"):
             v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            if not is_int(v) or v < 1:
                 raise ValueError(f"TrainConfig.{name} must be a positive int, got {v!r}")
         number("grad_clip", 0, math.inf, lo_open=True, hi_open=True, optional=True)
         number("init_range", 0, math.inf, lo_open=True, hi_open=True)
