@@ -83,57 +83,49 @@ def test_the_exponent_and_what_the_target_needs(tmp_path, script_main):
                       ["comparison"]["by_exponent"]["active"]["data_ratio_the_target_needs"])
 
 
-def test_refusals_name_the_flag(tmp_path, script_main):
-    main = script_main("learning_vs_data")
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --run: .*curves.csv is missing"):
-        main(["--run", str(tmp_path / "nothing")])
+def _refused_run(tmp_path: Path, kind: str) -> Path:
+    """A run folder of the given kind for a refusal test (see REFUSALS)."""
     run = tmp_path / "run"
-    _write_run(run, {"active": [0.5, 0.5]}, exponent=-0.3)
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --baseline: 'random_regions' is not in the run"):
-        main(["--run", str(run)])
-    run = tmp_path / "two"
-    _write_run(run, {"active": [0.5, 0.5], "random_regions": [0.5, 0.5]}, exponent=-0.3)
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --epsilon"):
-        main(["--run", str(run), "--epsilon", "1.5"])
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --at: budget 400"):
-        main(["--run", str(run), "--at", "400"])
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --avoid-at: 18 pushes end before the first split"):
-        main(["--run", str(run), "--avoid-at", "18"])
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --avoid-at: budget 150"):
-        main(["--run", str(run), "--avoid-at", "150"])
-    bad = tmp_path / "bad"
-    _write_run(bad, {"active": [0.5, 0.5], "random_regions": [0.5, 0.5]}, exponent=-0.3, kappa=1)
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --run: .*config.json has kappa 1"):
-        main(["--run", str(bad)])
-    (bad / "config.json").write_text("{not json")
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --run: .*config.json gives no kappa"):
-        main(["--run", str(bad)])
-    (run / "curves.csv").write_text("method,sector,pushes,seed_0\nactive,learnable,many,0.1\n")
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --run: .*malformed row"):
-        main(["--run", str(run)])
-    assert not (run / "learning_vs_data.json").exists()  # nothing written by a refused call
-
-
-def test_more_refusals_name_the_flag_in_one_line(tmp_path, script_main, capsys):
-    main = script_main("learning_vs_data")
-    run = tmp_path / "run"
-    _write_run(run, {"active": [0.5, 0.5], "random_regions": [0.4, 0.6]}, exponent=-0.3)
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --min-pushes: 'active' \\(--method\\) has no budget >= 1000"):
-        main(["--run", str(run), "--min-pushes", "1000"])
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --baseline must differ from --method, got 'active'"):
-        main(["--run", str(run), "--baseline", "active"])
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --method: 'banana' is not in the run"):
-        main(["--run", str(run), "--method", "banana"])
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --resamples must be an int >= 1 and <= 10000000"):
-        main(["--run", str(run), "--resamples", "100000000000"])
+    if kind == "missing":
+        return tmp_path / "nothing"
+    if kind == "one method":
+        _write_run(run, {"active": [0.5, 0.5]}, exponent=-0.3)
+        return run
+    _write_run(run, {"active": [0.5, 0.5], "random_regions": [0.4, 0.6]}, exponent=-0.3, kappa=1 if kind == "kappa 1" else 17)
+    if kind == "config not json":
+        (run / "config.json").write_text("{not json")
+    elif kind == "malformed curves":
+        (run / "curves.csv").write_text("method,sector,pushes,seed_0\nactive,learnable,many,0.1\n")
     (tmp_path / "folder").mkdir()
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --out must be a file, got the folder"):
-        main(["--run", str(run), "--out", str(tmp_path / "folder")])
     (tmp_path / "file").write_text("x")
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --out: .* lies under .*which is a file"):
-        main(["--run", str(run), "--out", str(tmp_path / "file" / "x.json")])
-    with pytest.raises(SystemExit, match="learning_vs_data.py: error: --epsilon"):
-        main(["--run", str(run), "--epsilon", "1.5"])
+    return run
+
+
+# (the run folder, the arguments after --run, what the one-line error says after "learning_vs_data.py: error: ")
+REFUSALS = [
+    ("missing", [], "--run: .*curves.csv is missing"),
+    ("one method", [], "--baseline: 'random_regions' is not in the run"),
+    ("kappa 1", [], "--run: .*config.json has kappa 1"),
+    ("config not json", [], "--run: .*config.json gives no kappa"),
+    ("malformed curves", [], "--run: .*malformed row"),
+    ("two methods", ["--epsilon", "1.5"], "--epsilon"),
+    ("two methods", ["--at", "400"], "--at: budget 400"),
+    ("two methods", ["--avoid-at", "18"], "--avoid-at: 18 pushes end before the first split"),
+    ("two methods", ["--avoid-at", "150"], "--avoid-at: budget 150"),
+    ("two methods", ["--min-pushes", "1000"], "--min-pushes: 'active' \\(--method\\) has no budget >= 1000"),
+    ("two methods", ["--baseline", "active"], "--baseline must differ from --method, got 'active'"),
+    ("two methods", ["--method", "banana"], "--method: 'banana' is not in the run"),
+    ("two methods", ["--resamples", "100000000000"], "--resamples must be an int >= 1 and <= 10000000"),
+    ("two methods", ["--out", "{tmp}/folder"], "--out must be a file, got the folder"),
+    ("two methods", ["--out", "{tmp}/file/x.json"], "--out: .* lies under .*which is a file"),
+]
+
+
+@pytest.mark.parametrize(("kind", "args", "message"), REFUSALS, ids=[f"{k}: {' '.join(a) or 'no flag'}" for k, a, _ in REFUSALS])
+def test_a_refusal_names_the_flag_in_one_line_and_writes_nothing(tmp_path, script_main, capsys, kind, args, message):
+    run = _refused_run(tmp_path, kind)
+    with pytest.raises(SystemExit, match="learning_vs_data.py: error: " + message):
+        script_main("learning_vs_data")(["--run", str(run), *(a.format(tmp=tmp_path) for a in args)])
     assert "Traceback" not in capsys.readouterr().err
     assert not (run / "learning_vs_data.json").exists() and not (run / "gaps.png").exists()
 
