@@ -25,12 +25,8 @@ import torch
 from curio._checks import is_finite_number, is_int
 from curio._engine import Engine
 from curio._threads import torch_threads
-from curio.envs import PushCommandSpace, load_dataset
-from curio.experiments._curiosity import (ALL_METHODS, _check_run_methods, _load_loop, _map_jobs, _require_finished,
-                                          interest_factory, load_config)
+from curio.experiments._curiosity import ALL_METHODS, _check_run_methods, _load_loop, _map_jobs, _require_finished, load_config
 from curio.experiments._stats import paired
-from curio.intrinsic import RegionLearner
-from curio.world_models import make_train_config
 
 __all__ = ["ConsolidationSetting", "reconsolidate", "tune_consolidation"]
 
@@ -126,12 +122,8 @@ def reconsolidate(out: str | Path, method: str, seed: int, setting: Consolidatio
     out = Path(out)
     if not isinstance(setting, ConsolidationSetting):
         raise ValueError(f"setting must be a ConsolidationSetting, got {type(setting).__name__}")
-    cfg, model, test, res = _load_loop(out, method, seed)
-    d0 = load_dataset(out / f"seed_{seed}" / "d0")
-    d1 = res["pushes"] if "active" not in cfg.methods or method == "active" else _load_loop(out, "active", seed, cfg)[3]["pushes"]
-    learner = RegionLearner(model, PushCommandSpace(), cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
-                            prior=d0, seed=1000 * seed + ALL_METHODS.index(method), interest=interest_factory(method))
-    learner.load_state_dict(res["learner"])
+    cfg, model, test, res, learner, d0 = _load_loop(out, method, seed, with_d0=True)  # restored once, replaying D_0
+    d1 = res["pushes"] if "active" not in cfg.methods or method == "active" else _load_loop(out, "active", seed, cfg).result["pushes"]
     before = res["models_before_consolidation"]
     if sorted(before) != sorted(learner.models):
         raise ValueError(f"{str(out)!r}: the loop's models before consolidation {sorted(before)} are not its regions")

@@ -66,7 +66,7 @@ import os
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -494,13 +494,26 @@ def load_loop_result(out: str | os.PathLike, method: str, seed: int) -> dict[str
         ...
         FileNotFoundError: the run folder 'no/such/run' does not exist (config.json missing)
     """
-    return _load_loop(out, method, seed)[3]
+    return _load_loop(out, method, seed).result
 
 
-def _load_loop(out: str | os.PathLike, method: str, seed: int, cfg: CuriosityConfig | None = None
-               ) -> tuple[CuriosityConfig, LSTMWorldModel, TensorDictBase, dict[str, Any]]:
-    """(the run's config, the seed's offline model, the held-out set, the finished loop) of one loop of a run,
-    each read once and the loop checked to be that run's (:func:`load_loop_result`'s errors)."""
+class _LoadedLoop(NamedTuple):
+    """One finished loop of a run, read by :func:`_load_loop`."""
+
+    cfg: CuriosityConfig  # the run's config
+    model: LSTMWorldModel  # the seed's offline model
+    test: TensorDictBase  # the run's held-out set
+    result: dict[str, Any]  # the loop (load_loop_result's dict)
+    learner: RegionLearner  # its learner restored, on a copy of the offline model
+    d0: TensorDictBase | None  # the seed's D_0, replayed by the learner as in the loop (with_d0), else None
+
+
+def _load_loop(out: str | os.PathLike, method: str, seed: int, cfg: CuriosityConfig | None = None, *,
+               with_d0: bool = False) -> _LoadedLoop:
+    """One loop of a run, each part read once and checked to be that run's (:func:`load_loop_result`'s errors).
+
+    Restoring the learner is the check that the file's learner entry loads; with ``with_d0`` the seed's D_0 is read
+    too and the learner replays it (see :func:`restore_learner`), for a learner that goes on learning."""
     cfg = load_config(out) if cfg is None else cfg
     if method not in cfg.methods:
         raise ValueError(f"method must be one of the run's methods {list(cfg.methods)}, got {method!r}")
@@ -516,11 +529,12 @@ def _load_loop(out: str | os.PathLike, method: str, seed: int, cfg: CuriosityCon
     owner = {"run": cfg.digest(), "method": method, "seed": seed, "model": _model_digest(model),
              "test": int(test.batch_size[0])}
     result = _read_loop_file(path, _RESULT_KIND, owner, cfg)
+    d0 = load_dataset(folder / "d0") if with_d0 else None
     try:  # the learner state must load (it is what the figures and consumers restore)
-        restore_learner(copy.deepcopy(model), cfg, method, result["learner"])
+        learner = restore_learner(copy.deepcopy(model), cfg, method, result["learner"], prior=d0)
     except ValueError as e:
         raise ValueError(f"{str(path)!r} is corrupt: its learner entry does not load ({e})") from None
-    return cfg, model, test, result
+    return _LoadedLoop(cfg, model, test, result, learner, d0)
 
 
 def _check_run_methods(cfg: CuriosityConfig, methods: Sequence[str]) -> list[str]:
@@ -926,10 +940,14 @@ def _loop_job(args: tuple) -> tuple[str, int]:
     return method, seed
 
 
-def restore_learner(model: LSTMWorldModel, cfg: CuriosityConfig, method: str, state: dict) -> RegionLearner:
-    """A :class:`RegionLearner` holding a loop's saved state (with the method's interest model)."""
+def restore_learner(model: LSTMWorldModel, cfg: CuriosityConfig, method: str, state: dict, *,
+                    prior: TensorDictBase | None = None) -> RegionLearner:
+    """A :class:`RegionLearner` holding a loop's saved state (with the method's interest model).
+
+    ``prior``: the pushes the learner replays beside its own (the seed's D_0, as in the loop), for a learner
+    that goes on learning or consolidates; None (the default) for one that only predicts."""
     learner = RegionLearner(model.to(cfg.device), PushCommandSpace(), cfg.learner_options(method),
-                            make_train_config("default", lr=cfg.lr), interest=interest_factory(method))
+                            make_train_config("default", lr=cfg.lr), prior=prior, interest=interest_factory(method))
     try:
         learner.load_state_dict(state)
     except (ValueError, TypeError, KeyError, RuntimeError, AttributeError) as e:

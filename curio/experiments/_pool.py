@@ -45,7 +45,7 @@ def _part_values(run: Path, cfg: Any, methods: Sequence[str], part: str, at: int
     for m in methods:
         vals = []
         for seed in cfg.seed_list:
-            curve = _load_loop(run, m, seed, cfg)[3]["curve"]  # checked as load_loop_result does; config.json read once
+            curve = _load_loop(run, m, seed, cfg).result["curve"]  # checked as load_loop_result does; config.json read once
             k = curve["pushes"].tolist().index(at)
             vals.append(float(curve["heldout_sse"][k].double()[mask].mean()))
         out[m] = vals

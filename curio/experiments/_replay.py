@@ -129,7 +129,7 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
     _check_overrides(kappa, learner, lr)
     if not isinstance(allow_no_pushes, bool):
         raise TypeError(f"allow_no_pushes must be a bool, got {allow_no_pushes!r}")
-    cfg, model, test, result = _load_loop(out, method, seed)  # the offline model and held-out set, read once
+    cfg, model, test, result, _, _ = _load_loop(out, method, seed)  # the offline model and held-out set, read once
     pushes = result["pushes"]
     k = ALL_METHODS.index(method)
     index = np.arange(int(pushes.batch_size[0]))

@@ -806,16 +806,16 @@ class RegionLearner:
             raise ValueError(f"state's queued commands must be None or a finite tensor [k, {self.space.dim}]")
         if queued is not None and not in_box(queued):
             raise ValueError(f"state's queued commands must lie in the command space's box [{low.tolist()}, {high.tolist()}]")
-        # A scratch model of the learner's own interest class (IAC or a rival) checks the state first.
-        iac = type(self.iac)(self.space.low, self.space.high, kappa=self.iac.options.kappa, tau=self.iac.options.tau,
-                  theta=self.iac.options.theta, epsilon=self.iac.options.epsilon,
-                  n_candidates=self.iac.options.n_candidates, seed=0, candidate_sampler=self.space.sampler)
-        iac.load_state_dict(state["iac"])
-        if not (torch.equal(iac.low, self.space.low.to(iac.low.dtype)) and torch.equal(iac.high, self.space.high.to(iac.high.dtype))):
-            raise ValueError(f"state's interest-model box (low {iac.low.tolist()}, high {iac.high.tolist()}) is not the "
+        # The learner's own interest model (IAC or a rival) checks its state into new objects, once; it changes
+        # only at the end, with the rest, so that its split callbacks and candidate sampler stay.
+        parsed = self.iac._parse_state(state["iac"])
+        iac_low, iac_high = parsed["low"], parsed["high"]
+        if not (torch.equal(iac_low, self.space.low.to(iac_low.dtype)) and torch.equal(iac_high, self.space.high.to(iac_high.dtype))):
+            raise ValueError(f"state's interest-model box (low {iac_low.tolist()}, high {iac_high.tolist()}) is not the "
                              f"learner's command space's [{self.space.low.tolist()}, {self.space.high.tolist()}]")
-        if sorted(r.id for r in iac.regions) != sorted(models):
-            raise ValueError(f"state's region models {sorted(models)} are not its interest model's regions {[r.id for r in iac.regions]}")
+        held = {node.id: len(node.samples) for node in parsed["nodes"] if node.split is None}  # leaf id -> pushes
+        if sorted(held) != sorted(models):
+            raise ValueError(f"state's region models {sorted(models)} are not its interest model's regions {sorted(held)}")
         generator = torch.Generator()
         template = next(iter(self.models.values()))
         new_models, new_opts, new_bufs = {}, {}, {}
@@ -840,16 +840,16 @@ class RegionLearner:
                     raise ValueError(f"region {k}'s optimizer state does not fit its model's optimizer ({e})") from None
                 buffer = _make_buffer(self.options.buffer_capacity)
                 if bufs[k] is not None:
-                    self._check_buffer(k, bufs[k], iac.node(k).n_samples, reference)
+                    self._check_buffer(k, bufs[k], held[k], reference)
                     reference = reference if reference is not None else bufs[k]
                     buffer.extend(bufs[k])
-                elif iac.node(k).n_samples:
+                elif held[k]:
                     raise ValueError(f"region {k}'s buffer is empty, but its interest-model region holds "
-                                     f"{iac.node(k).n_samples} pushes")
+                                     f"{held[k]} pushes")
                 new_models[k], new_opts[k], new_bufs[k] = model, opt, buffer
         except (TypeError, KeyError, RuntimeError, AttributeError, IndexError) as e:
             raise ValueError(f"state is malformed ({type(e).__name__}: {e})") from None
-        self.iac.load_state_dict(state["iac"])
+        self.iac._apply_state(parsed)
         self.generator.set_state(state["generator"])
         self.models, self.optimizers, self.buffers = new_models, new_opts, new_bufs
         self.pending, self.pending_random = pending, state["pending_random"]

@@ -151,10 +151,15 @@ def test_learner_state_dict_round_trip_continues_identically(model):
     a = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=3)
     _run(a, 5)
     b = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=99)
+    own_iac = b.iac
     b.load_state_dict(a.state_dict())
+    splits_at_load = len(b.iac.events)
     _run(a, 3)
     _run(b, 3)
     assert a.history == b.history
+    # the learner's own interest model took the state (its split callback kept): the splits after the load made models
+    assert b.iac is own_iac and len(b.iac.events) > splits_at_load
+    assert sorted(b.models) == sorted(r.id for r in b.iac.regions) == sorted(a.models)
     for k in a.models:
         for (n, va), vb in zip(a.models[k].state_dict().items(), b.models[k].state_dict().values()):
             assert torch.equal(va, vb), n
