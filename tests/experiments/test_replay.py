@@ -215,3 +215,27 @@ def test_a_replay_can_use_one_model_or_another_learning_rate(run):
             replay_loop(run, "active", 0, lr=bad)
     with pytest.raises(ValueError, match="learner must be one of"):
         replay_pushes(run, learner="one", progress=False)
+
+
+def test_a_restored_learner_replays_the_prior_it_is_given_and_only_that(run):
+    """restore_learner(prior=D_0) gives the loop's learner with D_0 among each region's pushes, as in the loop."""
+    from curio.envs import load_dataset
+    from curio.experiments import load_config, restore_learner
+    from curio.world_models import load_checkpoint
+
+    cfg, d0 = load_config(run), load_dataset(run / "seed_0" / "d0")
+    state = load_loop_result(run, "active", 0)["learner"]
+    bare = restore_learner(load_checkpoint(run / "seed_0" / "offline.pt"), cfg, "active", state)
+    replaying = restore_learner(load_checkpoint(run / "seed_0" / "offline.pt"), cfg, "active", state, prior=d0)
+    assert bare.prior is None and replaying.prior is d0
+    assert bare.history == replaying.history and sorted(bare.models) == sorted(replaying.models)
+    d0_regions = replaying.iac.regions_of(replaying.space.from_recorded(d0.get(replaying.command_key)[:, 0]))
+    total = 0
+    for region in replaying.models:
+        own = bare.region_pushes(region)
+        n_own = 0 if own is None else own.batch_size[0]
+        both = replaying.region_pushes(region)
+        n_d0 = int((d0_regions == region).sum())
+        assert (0 if both is None else both.batch_size[0]) == n_own + n_d0
+        total += n_d0
+    assert total == d0.batch_size[0] == 8  # every D_0 push lies in one region
