@@ -87,7 +87,7 @@ from curio.experiments._curiosity_plots import write_figures
 from curio.experiments._curves import learning_curves, write_curves
 from curio.experiments._stats import IAC_FAMILY, MAX_RESAMPLES, format_statistics, paired_statistics, write_statistics
 from curio.intrinsic import RIAC, CuriosityPolicy, ErrorMaxInterest, LearnerOptions, RegionLearner
-from curio.intrinsic import IAC, UniformInterest
+from curio.intrinsic import IAC, OracleInterest, UniformInterest
 from curio.intrinsic._iac import MAX_CANDIDATES
 from curio.world_models import (
     LSTMWorldModel,
@@ -123,7 +123,7 @@ _UPPER_BOUNDS: dict[str, int] = {"seeds": 10_000, "d0_size": 10**6, "iterations"
 # method's index in ALL_METHODS seeds its learner (the first three keep the seeds they always had).
 METHODS: tuple[str, ...] = ("active", "random", "random_regions")
 ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max", "active_own", "active_spread",
-                                 "active_own_spread")
+                                 "active_own_spread", "oracle")
 # D_0's start positions: the front ones and the back-up ones, so that the
 # offline machine sees both slides and flips; the back-down and back-centre
 # positions (10-15: slides away from the arm and tips) are new in D_1.
@@ -165,7 +165,10 @@ class CuriosityConfig:
             ``active_own`` (IAC whose new regions start from their own samples' errors,
             ``IAC(histories="own")``, instead of copies of the parent's) and ``active_spread``
             (IAC whose greedy choice is the candidate of the chosen region farthest from its
-            pushes, ``IAC(pick="spread")``) and ``active_own_spread`` (both); all on the same
+            pushes, ``IAC(pick="spread")``) and ``active_own_spread`` (both) and, outside the
+            paper's scenario, ``oracle`` (told the sectors: its greedy pushes are random ones of
+            the learnable sector, :class:`~curio.intrinsic.OracleInterest`; the bound of what
+            choosing where to push can gain with this epsilon, not curiosity); all on the same
             seeds, D_0s and held-out set.
         curve_every: every this many pushes (and at the last one) each loop scores its
             machine on the held-out pushes: the learning curves (at most 10**6; above ``iterations``
@@ -262,6 +265,9 @@ class CuriosityConfig:
                              f"repeats, got {list(self.methods)}")
         if not isinstance(self.scenario, str) or self.scenario not in SCENARIOS:
             raise fail("scenario", f"one of {list(SCENARIOS)}")
+        if "oracle" in self.methods and self.scenario == "paper":
+            raise ValueError("CuriosityConfig.methods may hold 'oracle' only in a scenario with sectors (scenario "
+                             "'distractor'): it chooses the learnable sector, and in the paper's every push is learnable")
         if self.observation_noise is not None:
             if self.scenario == "paper":
                 raise fail("observation_noise", "None in the paper's scenario (it has no unlearnable sector)")
@@ -399,7 +405,7 @@ class CuriosityConfig:
 
     def learner_options(self, method: str) -> LearnerOptions:
         """The learner of a loop: an interest-driven one, or a random baseline."""
-        greedy = method in (*IAC_FAMILY, "riac", "error_max")
+        greedy = method in (*IAC_FAMILY, "riac", "error_max", "oracle")
         return LearnerOptions(
             kappa=self.kappa, epsilon=self.epsilon if greedy else 1.0, n_candidates=self.n_candidates,
             split=method != "random", updates_per_push=self.updates_per_push, batch_size=self.batch_size,
@@ -410,18 +416,44 @@ class CuriosityConfig:
         )
 
 
-def interest_factory(method: str) -> Any:
+class _InSector:
+    """An oracle's ``worth``: the commands of a :class:`~curio.envs.PushCommandSpace` that start at given positions."""
+
+    def __init__(self, space: PushCommandSpace, positions: Sequence[int]) -> None:
+        self._points = space.points.to(torch.float64)
+        self._keep = torch.tensor([p in set(positions) for p in space.start_positions])
+
+    def __call__(self, commands: torch.Tensor) -> torch.Tensor:
+        nearest = torch.cdist(commands[:, :3].to(torch.float64), self._points).argmin(1)  # as PushCommandSpace.decode
+        return self._keep[nearest]
+
+
+def interest_factory(method: str, scenario: Scenario | str | None = None) -> Any:
     """The :class:`~curio.intrinsic.RegionLearner` ``interest`` of a method (None: IAC, the paper's).
 
+    Args:
+        method: one of :data:`ALL_METHODS`.
+        scenario: the run's scenario; only ``"oracle"`` reads it (its greedy pushes go to the scenario's
+            learnable sector, :class:`~curio.intrinsic.OracleInterest`).
+
     Raises:
-        ValueError: ``method`` is not one of :data:`ALL_METHODS`.
+        ValueError: ``method`` is not one of :data:`ALL_METHODS`, or it is ``"oracle"`` and the scenario has
+            no sectors.
 
     Examples:
         >>> interest_factory("active") is None, interest_factory("riac").__name__
         (True, 'RIAC')
+        >>> interest_factory("oracle", "distractor").func.__name__
+        'OracleInterest'
     """
     if method not in ALL_METHODS:
         raise ValueError(f"method must be one of {list(ALL_METHODS)}, got {method!r}")
+    if method == "oracle":
+        spec = check_scenario(scenario)
+        if spec.is_paper:
+            raise ValueError(f"method 'oracle' needs a scenario with sectors (e.g. 'distractor'), got {spec.name!r}: "
+                             "it chooses the learnable sector, and in the paper's every push is learnable")
+        return functools.partial(OracleInterest, worth=_InSector(PushCommandSpace(), spec.positions("learnable")))
     return {"active": None, "riac": RIAC, "error_max": ErrorMaxInterest,
             "active_own": functools.partial(IAC, histories="own"),
             "active_spread": functools.partial(IAC, pick="spread"),
@@ -763,7 +795,7 @@ def run_loop(
     space = PushCommandSpace()
     model = model.to(cfg.device)
     learner = RegionLearner(model, space, cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
-                            prior=d0, seed=1000 * seed + ALL_METHODS.index(method), interest=interest_factory(method))
+                            prior=d0, seed=1000 * seed + ALL_METHODS.index(method), interest=interest_factory(method, cfg.scenario_spec()))
     pushes: list[TensorDictBase] = []
     env_seed = _loop_env_seed(cfg, method, seed)
     # Uniform choice (the random baselines) draws its commands ahead and runs them on the batch path; the
@@ -947,7 +979,7 @@ def restore_learner(model: LSTMWorldModel, cfg: CuriosityConfig, method: str, st
     ``prior``: the pushes the learner replays beside its own (the seed's D_0, as in the loop), for a learner
     that goes on learning or consolidates; None (the default) for one that only predicts."""
     learner = RegionLearner(model.to(cfg.device), PushCommandSpace(), cfg.learner_options(method),
-                            make_train_config("default", lr=cfg.lr), prior=prior, interest=interest_factory(method))
+                            make_train_config("default", lr=cfg.lr), prior=prior, interest=interest_factory(method, cfg.scenario_spec()))
     try:
         learner.load_state_dict(state)
     except (ValueError, TypeError, KeyError, RuntimeError, AttributeError) as e:

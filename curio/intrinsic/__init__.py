@@ -6,9 +6,10 @@ outcomes, tracks each region's learning progress and picks the next command
 epsilon-greedily by learning progress (:mod:`curio.intrinsic._iac`). Its
 rivals, with the same region tree, are :class:`RIAC` (R-IAC-style: split
 where progress differs most, choice in proportion to progress),
-:class:`ErrorMaxInterest` (the region of highest recent error) and
-:class:`UniformInterest` (uniform choice, with or without the partition)
-(:mod:`curio.intrinsic._interest`).
+:class:`ErrorMaxInterest` (the region of highest recent error),
+:class:`UniformInterest` (uniform choice, with or without the partition) and
+:class:`OracleInterest` (told which commands are worth learning: the bound of
+allocation) (:mod:`curio.intrinsic._interest`).
 :class:`RegionLearner` keeps a world model and a replay buffer per region of
 any :class:`CommandSpace` (the push's is :class:`curio.envs.PushCommandSpace`)
 and :class:`CuriosityPolicy` drives a TorchRL collector with it
@@ -32,7 +33,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from curio.intrinsic._interest import INTEREST_MODELS, RIAC, ErrorMaxInterest, UniformInterest
+from curio.intrinsic._interest import INTEREST_MODELS, RIAC, ErrorMaxInterest, OracleInterest, UniformInterest
 from curio.intrinsic._iac import (
     EMPTY_REGION_SCORE,
     IAC,
@@ -90,6 +91,7 @@ __all__ = [
     "RIAC",
     "ErrorMaxInterest",
     "UniformInterest",
+    "OracleInterest",
     "Region",
     "SplitEvent",
     "learning_progress",

@@ -1,6 +1,6 @@
-"""Rival interest models to IAC: R-IAC-style progress, error maximisation, uniform choice.
+"""Rival interest models to IAC: R-IAC-style progress, error maximisation, uniform choice, an oracle.
 
-All three share :class:`~curio.intrinsic.IAC`'s box, region tree, sample
+All four share :class:`~curio.intrinsic.IAC`'s box, region tree, sample
 bookkeeping, split callbacks (:class:`~curio.intrinsic.SplitEvent`) and
 persistence, so that :class:`~curio.intrinsic.RegionLearner` can grow per-region
 world models under any of them. They differ in how a region is split and how
@@ -13,6 +13,7 @@ model                      split                       choice
 :class:`RIAC`              largest progress difference  region in proportion to abs(progress)
 :class:`ErrorMaxInterest`  variance criterion Γ        epsilon-greedy on recent mean error
 :class:`UniformInterest`   Γ, or none (one region)     uniform in the box
+:class:`OracleInterest`    variance criterion Γ        epsilon-greedy on a given ``worth``
 =========================  ==========================  ==================================
 
 :class:`RIAC` follows Baranes & Oudeyer, "R-IAC: Robust Intrinsically
@@ -21,7 +22,9 @@ explauto's ``interest_model/tree.py`` (``split_mode="best_interest_diff"``,
 ``progress_measure="abs_deriv"``). :class:`ErrorMaxInterest` is the
 "maximise the prediction error" (novelty) drive that Oudeyer, Kaplan & Hafner,
 "Intrinsic Motivation Systems for Autonomous Mental Development", IEEE TEC
-11(2), 2007, compare IAC against.
+11(2), 2007, compare IAC against. :class:`OracleInterest` is no curiosity at all: it is
+told which commands are worth learning, so that its result bounds what any
+interest model with the same epsilon could gain by where it sends its pushes.
 
 Every random draw of every model comes from its one ``torch.Generator``
 (:attr:`IAC.generator`, seeded by ``seed`` or passed as ``generator``), whose
@@ -32,6 +35,7 @@ the same commands, and a restored model continues exactly.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -46,7 +50,10 @@ from curio.intrinsic._iac import (
     learning_progress,
 )
 
-__all__ = ["ErrorMaxInterest", "RIAC", "UniformInterest", "INTEREST_MODELS"]
+__all__ = ["ErrorMaxInterest", "OracleInterest", "RIAC", "UniformInterest", "INTEREST_MODELS"]
+
+# Type of an oracle's knowledge: commands [n, d] -> a bool mask [n] of those worth choosing.
+CommandMask = Callable[[Tensor], Tensor]
 
 # kappa that never splits: "one region" (the same value RegionLearner uses for split=False).
 _NO_SPLIT_KAPPA: int = 2**31 - 1
@@ -500,6 +507,107 @@ class UniformInterest(_Tagged):
 
     def __repr__(self) -> str:
         return super().__repr__().replace("IAC(", "UniformInterest(", 1)[:-1] + f", partition={self._partition})"
+
+
+class OracleInterest(_Tagged):
+    """An oracle told which commands are worth learning: a bound on allocation, not curiosity.
+
+    With probability ``epsilon`` :meth:`sample` returns a random command, as every
+    model of IAC's family does. Otherwise it draws ``n_candidates`` candidates and
+    returns one, uniformly at random, of those that ``worth`` marks. A scenario's
+    learnable sector is one example of such a mask.
+
+    Partition, boundary rule, histories and split callbacks are exactly
+    :class:`IAC`'s, so a :class:`~curio.intrinsic.RegionLearner` grows the same
+    per-region models; only the choice differs. Because of that, the gap between
+    its learnable error and uniform choice's with the same partition is the most
+    that any interest model with this ``epsilon`` could gain by where its pushes
+    go, short of choosing better *within* the worthwhile commands.
+
+    Args:
+        low: Lower corner of the command box, a finite 1-D tensor ``[d]``.
+        high: Upper corner ``[d]``, strictly above ``low`` in every dimension.
+        kappa: Split threshold (an int >= 2).
+        tau: Delay of the recorded learning progress (an int >= 1).
+        theta: Smoothing window of the recorded learning progress (an int >= 1).
+        epsilon: Probability of a random command, in ``[0, 1]``.
+        n_candidates: Candidates drawn per greedy choice (an int >= 1).
+        seed: Seed of a new CPU generator; None seeds it non-deterministically.
+        candidate_sampler: Optional ``fn(n, generator) -> Tensor [n, d]`` (see :class:`IAC`).
+        generator: A CPU ``torch.Generator`` to use instead of ``seed``.
+        worth: ``fn(commands [n, d]) -> bool tensor [n]``, the commands worth
+            choosing (required). Like ``candidate_sampler`` it is not part of
+            :meth:`state_dict`: a restored model uses the one it was built with.
+
+    Raises:
+        ValueError: On a malformed box, option or sampler, or a ``worth`` that is
+            not callable. :meth:`sample` raises it if ``worth`` returns anything
+            but a bool tensor ``[n]``, or marks none of the candidates.
+
+    Examples:
+        >>> import torch
+        >>> from curio.intrinsic import OracleInterest
+        >>> right = OracleInterest(torch.zeros(1), torch.ones(1), kappa=4, tau=1, theta=2, epsilon=0.0, seed=0,
+        ...                        worth=lambda c: c[:, 0] > 0.5)
+        >>> all(bool(right.sample() > 0.5) for _ in range(20)), right.last_sample_random
+        (True, False)
+    """
+
+    _KIND = "oracle"
+
+    def __init__(
+        self,
+        low: Tensor,
+        high: Tensor,
+        *,
+        kappa: int,
+        tau: int,
+        theta: int,
+        epsilon: float = 0.3,
+        n_candidates: int = 1000,
+        seed: int | None = None,
+        candidate_sampler: CandidateSampler | None = None,
+        generator: torch.Generator | None = None,
+        worth: CommandMask | None = None,
+    ) -> None:
+        if worth is None or not callable(worth):
+            raise ValueError("worth must be a callable (commands [n, d]) -> bool tensor [n] marking the commands "
+                             f"worth choosing, got {type(worth).__name__}")
+        self._worth = worth
+        super().__init__(low, high, kappa=kappa, tau=tau, theta=theta, epsilon=epsilon, n_candidates=n_candidates,
+                         seed=seed, candidate_sampler=candidate_sampler, generator=generator)
+
+    def _check_mask(self, mask: object, n: int) -> Tensor:
+        if not isinstance(mask, Tensor) or mask.dtype != torch.bool or mask.shape != (n,):
+            got = f"{mask.dtype} tensor of shape {tuple(mask.shape)}" if isinstance(mask, Tensor) else type(mask).__name__
+            raise ValueError(f"worth must return a bool tensor [{n}] (one entry per candidate), got {got}")
+        if not bool(mask.any()):
+            raise ValueError(f"worth marks none of the {n} candidates: it must mark some of the command space "
+                             "(or raise n_candidates)")
+        return mask
+
+    def sample(self) -> Tensor:
+        """Chooses the next command: random with probability ``epsilon``, else a random worthwhile one.
+
+        Returns:
+            A command ``[d]``; :attr:`last_sample_random` tells whether it was a random pick.
+
+        Raises:
+            ValueError: If the candidate sampler or ``worth`` returns a malformed tensor, or ``worth`` marks no
+                candidate.
+        """
+        is_random = bool(torch.rand((), generator=self._gen).item() < self._options.epsilon)
+        if is_random:
+            command = self._draw(1)[0]
+        else:
+            cands = self._draw(self._options.n_candidates)
+            keep = self._check_mask(self._worth(cands), len(cands)).nonzero().flatten()
+            command = cands[keep[torch.randint(keep.numel(), (1,), generator=self._gen)]][0]
+        self._last_random = is_random
+        return command
+
+    def __repr__(self) -> str:
+        return super().__repr__().replace("IAC(", "OracleInterest(", 1)
 
 
 # Names of the interest models, for options and command lines.

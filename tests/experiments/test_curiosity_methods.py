@@ -469,3 +469,33 @@ def test_the_targets_are_measured_for_a_variant_of_iac_without_iac(tmp_path):
                  curve_every=100, budgets=(100, 300))
     results, test_sectors = _fake_results(other, other.methods, other.seed_list)
     assert paired_statistics(learning_curves(other, results, test_sectors, Scenario.distractor()), other)["targets"] == {}
+
+
+def test_the_oracle_sends_its_greedy_pushes_to_the_learnable_sector_and_needs_sectors(model, tmp_path):
+    from curio.experiments import restore_learner
+    from curio.intrinsic import OracleInterest
+
+    space = PushCommandSpace()
+    commands = torch.stack([space.encode(p, 75.0) for p in space.start_positions])
+    for spec in (Scenario.distractor(),
+                 CuriosityConfig(out=str(tmp_path), scenario="distractor",
+                                 unlearnable_positions=(1, 4, 7, 10, 13, 16, 2, 5, 8)).scenario_spec()):
+        f = interest_factory("oracle", spec)
+        marked = f.keywords["worth"](commands)
+        assert f.func is OracleInterest and marked.dtype == torch.bool
+        assert [p for p, m in zip(space.start_positions, marked.tolist()) if m] == list(spec.positions("learnable"))
+    with pytest.raises(ValueError, match="method 'oracle' needs a scenario with sectors .*got 'paper'"):
+        interest_factory("oracle")
+    with pytest.raises(ValueError, match="CuriosityConfig.methods may hold 'oracle' only in a scenario with sectors"):
+        _cfg(tmp_path, methods=("active", "oracle"))
+    cfg = _cfg(tmp_path, scenario="distractor", iterations=12, methods=("oracle",))
+    res = run_loop(model, cfg, "oracle", 0, tmp_path / "oracle")
+    greedy = [h for h in res["history"] if not h["random"]]
+    assert 3 <= len(greedy) < 12  # epsilon 0.3 of 12
+    assert all(Scenario.distractor().sector(h["position"]) == "learnable" for h in greedy)
+    assert res["history"][-1]["n_regions"] > 1  # it grows IAC's partition
+    restored = restore_learner(model, cfg, "oracle", res["learner"])
+    assert isinstance(restored.iac, OracleInterest) and restored.history == res["history"]
+    for _ in range(20):  # the restored oracle keeps its knowledge (not saved in the state)
+        c = restored.iac.sample()
+        assert restored.iac.last_sample_random or Scenario.distractor().sector(space.decode(c)[0]) == "learnable"

@@ -16,6 +16,7 @@ from curio.intrinsic import (
     RIAC,
     ErrorMaxInterest,
     InterestModel,
+    OracleInterest,
     UniformInterest,
     learning_progress,
     windows_from_kappa,
@@ -321,3 +322,68 @@ def test_a_region_learner_restores_its_rival_interest_models_state_and_refuses_a
             assert torch.equal(again.iac.sample(), learner.iac.sample())
         with pytest.raises(ValueError, match="state dict of IAC"):
             RegionLearner(model, PushCommandSpace(), opts, seed=1).load_state_dict(state)
+
+
+
+def _learnable_third(commands: torch.Tensor) -> torch.Tensor:
+    """The oracle's knowledge of _World: its learnable third (1/3 <= x < 2/3)."""
+    return (commands[:, 0] >= 1 / 3) & (commands[:, 0] < 2 / 3)
+
+
+def test_the_oracle_sends_its_greedy_choices_to_what_it_is_told_and_partitions_like_iac() -> None:
+    oracle = OracleInterest(LOW, HIGH, kappa=KAPPA, tau=TAU, theta=THETA, seed=5, worth=_learnable_third)
+    twin = IAC(LOW, HIGH, kappa=KAPPA, tau=TAU, theta=THETA, seed=5)
+    world, randoms, greedy_in = _World(5), 0, []
+    for _ in range(400):
+        c = oracle.sample()
+        outcome, err = world(c)
+        if oracle.last_sample_random:
+            randoms += 1
+        else:
+            greedy_in.append(_sector(c) == 1)
+        oracle.update(c, outcome, err)
+        twin.update(c, outcome, err)  # the same samples: the same tree
+    assert all(greedy_in) and len(greedy_in) == 400 - randoms
+    assert 0.22 < randoms / 400 < 0.38  # epsilon 0.3 (binomial sd 0.023)
+    assert [(r.id, r.cuts, r.n_samples) for r in oracle.regions] == [(r.id, r.cuts, r.n_samples) for r in twin.regions]
+    assert [(e.parent, e.dim, e.value) for e in oracle.events] == [(e.parent, e.dim, e.value) for e in twin.events]
+
+
+def test_the_oracle_continues_identically_after_a_state_round_trip_and_refuses_other_states() -> None:
+    a = OracleInterest(LOW, HIGH, kappa=4, tau=1, theta=2, seed=3, worth=_learnable_third)
+    for _ in range(9):
+        c = a.sample()
+        a.update(c, c.repeat(2, 1), float(c[0]))
+    buf = io.BytesIO()
+    torch.save(a.state_dict(), buf)
+    buf.seek(0)
+    b = OracleInterest(LOW, HIGH, kappa=4, tau=1, theta=2, seed=99, worth=_learnable_third)
+    b.load_state_dict(torch.load(buf, weights_only=True))
+    assert same_state(a.state_dict(), b.state_dict())
+    assert [a.sample().tolist() for _ in range(10)] == [b.sample().tolist() for _ in range(10)]
+    with pytest.raises(ValueError, match="state dict of OracleInterest .*kind 'oracle'.*got kind 'iac'"):
+        b.load_state_dict(IAC(LOW, HIGH, kappa=4, tau=1, theta=2, seed=0).state_dict())
+    with pytest.raises(ValueError, match="state must be a state dict of IAC, got one of kind 'oracle'"):
+        IAC(LOW, HIGH, kappa=4, tau=1, theta=2, seed=0).load_state_dict(a.state_dict())
+
+
+@pytest.mark.parametrize(("worth", "match"), [
+    (None, "worth must be a callable .* got NoneType"),
+    ("x > 0.5", "worth must be a callable .* got str"),
+])
+def test_an_oracle_without_a_callable_worth_is_refused(worth, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        OracleInterest(LOW, HIGH, kappa=4, tau=1, theta=2, seed=0, worth=worth)
+
+
+@pytest.mark.parametrize(("worth", "match"), [
+    (lambda c: (c[:, 0] > 0.5).float(), r"worth must return a bool tensor \[1000\] .*got torch.float32 tensor of shape \(1000,\)"),
+    (lambda c: c[:, :1] > 0.5, r"worth must return a bool tensor \[1000\] .*shape \(1000, 1\)"),
+    (lambda c: [True] * len(c), r"worth must return a bool tensor \[1000\] .*got list"),
+    (lambda c: c[:, 0] > 2.0, "worth marks none of the 1000 candidates"),
+])
+def test_a_malformed_or_empty_worth_is_refused_when_it_is_asked(worth, match: str) -> None:
+    oracle = OracleInterest(LOW, HIGH, kappa=4, tau=1, theta=2, epsilon=0.0, seed=0, worth=worth)
+    with pytest.raises(ValueError, match=match):
+        oracle.sample()
+    assert oracle.n_samples == 0 and oracle.last_sample_random is None  # nothing was chosen
