@@ -947,19 +947,28 @@ class IAC(InterestModel):
         return self._check_batch(out, "candidate_sampler output").clone()
 
     def sample(self) -> Tensor:
-        """Chooses the next command (epsilon-greedy on learning progress).
+        """Chooses the next command, epsilon-greedily: a random one, else :meth:`_greedy_choice`.
+
+        The one uniform draw that decides comes first, then the random
+        command or the greedy choice (IAC's: the highest learning progress;
+        a rival interest model overrides :meth:`_greedy_choice`, not this).
 
         Returns:
             A command ``[d]`` in the box's dtype; :attr:`last_sample_random`
             tells whether it was a random pick.
 
         Raises:
-            ValueError: If the candidate sampler returns a malformed tensor.
+            ValueError: If the candidate sampler returns a malformed tensor
+                (or a rival's greedy choice refuses what it is given).
         """
         is_random = bool(torch.rand((), generator=self._gen).item() < self._options.epsilon)
-        command = self._draw(1)[0] if is_random else self._greedy_pick(lambda node: node.lp[-1] if node.lp else 0.0)
+        command = self._draw(1)[0] if is_random else self._greedy_choice()
         self._last_random = is_random
         return command
+
+    def _greedy_choice(self) -> Tensor:
+        """The command of a greedy (not random) choice: IAC's ranks the candidates by learning progress."""
+        return self._greedy_pick(lambda node: node.lp[-1] if node.lp else 0.0)
 
     def _greedy_pick(self, score_of: Callable[[_Node], float]) -> Tensor:
         """Among ``n_candidates`` candidates, one of those whose leaf scores highest (see :attr:`IACOptions.pick`)."""

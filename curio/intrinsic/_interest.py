@@ -281,33 +281,20 @@ class RIAC(_Tagged):
             self._own_histories(event.left, event.right)
         return event
 
-    def sample(self) -> Tensor:
-        """Chooses the next command: epsilon random, else a region in proportion to its interest.
-
-        Returns:
-            A command ``[d]`` in the box's dtype; :attr:`last_sample_random`
-            tells whether it was a random (epsilon) pick.
-
-        Raises:
-            ValueError: If the candidate sampler returns a malformed tensor.
-        """
-        is_random = bool(torch.rand((), generator=self._gen).item() < self._options.epsilon)
-        if is_random:
-            command = self._draw(1)[0]
+    def _greedy_choice(self) -> Tensor:
+        """A region in proportion to its interest, then a random candidate in it (all candidates alike if no
+        region has any interest)."""
+        cands = self._draw(self._options.n_candidates)
+        leaves = self._leaves_of(cands)
+        present = leaves.unique()
+        weights = torch.tensor([self._leaf_interest(self._nodes[int(i)]) for i in present], dtype=torch.float64)
+        if float(weights.sum()) > 0.0 and math.isfinite(float(weights.sum())):
+            chosen = present[torch.multinomial(weights, 1, generator=self._gen)]
+            members = torch.nonzero(leaves == chosen).flatten()
         else:
-            cands = self._draw(self._options.n_candidates)
-            leaves = self._leaves_of(cands)
-            present = leaves.unique()
-            weights = torch.tensor([self._leaf_interest(self._nodes[int(i)]) for i in present], dtype=torch.float64)
-            if float(weights.sum()) > 0.0 and math.isfinite(float(weights.sum())):
-                chosen = present[torch.multinomial(weights, 1, generator=self._gen)]
-                members = torch.nonzero(leaves == chosen).flatten()
-            else:
-                members = torch.arange(cands.shape[0])
-            pick = torch.randint(members.numel(), (1,), generator=self._gen)
-            command = cands[members[pick]][0]
-        self._last_random = is_random
-        return command
+            members = torch.arange(cands.shape[0])
+        pick = torch.randint(members.numel(), (1,), generator=self._gen)
+        return cands[members[pick]][0]
 
     def __repr__(self) -> str:
         return super().__repr__().replace("IAC(", "RIAC(", 1)[:-1] + f", absolute={self._absolute})"
@@ -374,19 +361,9 @@ class ErrorMaxInterest(_Tagged):
             return EMPTY_REGION_SCORE
         return self._score(n)
 
-    def sample(self) -> Tensor:
-        """Chooses the next command (epsilon-greedy on the recent mean error).
-
-        Returns:
-            A command ``[d]``; :attr:`last_sample_random` tells whether it was a random pick.
-
-        Raises:
-            ValueError: If the candidate sampler returns a malformed tensor.
-        """
-        is_random = bool(torch.rand((), generator=self._gen).item() < self._options.epsilon)
-        command = self._draw(1)[0] if is_random else self._greedy_pick(self._score)
-        self._last_random = is_random
-        return command
+    def _greedy_choice(self) -> Tensor:
+        """One of the candidates whose leaf has the highest recent mean error."""
+        return self._greedy_pick(self._score)
 
     def __repr__(self) -> str:
         return super().__repr__().replace("IAC(", "ErrorMaxInterest(", 1)
@@ -586,25 +563,12 @@ class OracleInterest(_Tagged):
                              "(or raise n_candidates)")
         return mask
 
-    def sample(self) -> Tensor:
-        """Chooses the next command: random with probability ``epsilon``, else a random worthwhile one.
-
-        Returns:
-            A command ``[d]``; :attr:`last_sample_random` tells whether it was a random pick.
-
-        Raises:
-            ValueError: If the candidate sampler or ``worth`` returns a malformed tensor, or ``worth`` marks no
-                candidate.
-        """
-        is_random = bool(torch.rand((), generator=self._gen).item() < self._options.epsilon)
-        if is_random:
-            command = self._draw(1)[0]
-        else:
-            cands = self._draw(self._options.n_candidates)
-            keep = self._check_mask(self._worth(cands), len(cands)).nonzero().flatten()
-            command = cands[keep[torch.randint(keep.numel(), (1,), generator=self._gen)]][0]
-        self._last_random = is_random
-        return command
+    def _greedy_choice(self) -> Tensor:
+        """A random one of the candidates that ``worth`` marks (a ValueError if it returns a malformed mask or marks
+        none)."""
+        cands = self._draw(self._options.n_candidates)
+        keep = self._check_mask(self._worth(cands), len(cands)).nonzero().flatten()
+        return cands[keep[torch.randint(keep.numel(), (1,), generator=self._gen)]][0]
 
     def __repr__(self) -> str:
         return super().__repr__().replace("IAC(", "OracleInterest(", 1)
