@@ -74,12 +74,17 @@ class PushCommandSpace:
         del theta
         return torch.cat([self.points[i], torch.tensor([math.radians(float(theta_deg))], dtype=torch.float64)])
 
+    def start_indices(self, commands: Tensor) -> Tensor:
+        """The index in ``start_positions`` of each command's nearest start point, ``[n]`` for commands ``[n, 4]``."""
+        c = torch.as_tensor(commands, dtype=torch.float64)
+        return torch.linalg.vector_norm(self.points[None] - c[:, None, :3], dim=-1).argmin(1)
+
     def decode(self, command: Tensor) -> tuple[int, float]:
         """(start position, theta in degrees) of a command vector: the nearest start point."""
         command = torch.as_tensor(command, dtype=torch.float64)
         if command.shape != (4,) or not torch.isfinite(command).all():
             raise ValueError(f"command must be 4 finite numbers [x0, y0, z0, theta], got {command.tolist()}")
-        i = int(torch.linalg.vector_norm(self.points - command[:3], dim=-1).argmin())
+        i = int(self.start_indices(command[None])[0])
         lo, hi = THETA_RANGE_DEG
         theta = min(hi, max(lo, math.degrees(float(command[3]))))
         return self.start_positions[i], round(theta, 6)

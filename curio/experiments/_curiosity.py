@@ -420,12 +420,11 @@ class _InSector:
     """An oracle's ``worth``: the commands of a :class:`~curio.envs.PushCommandSpace` that start at given positions."""
 
     def __init__(self, space: PushCommandSpace, positions: Sequence[int]) -> None:
-        self._points = space.points.to(torch.float64)
+        self._space = space
         self._keep = torch.tensor([p in set(positions) for p in space.start_positions])
 
     def __call__(self, commands: torch.Tensor) -> torch.Tensor:
-        nearest = torch.cdist(commands[:, :3].to(torch.float64), self._points).argmin(1)  # as PushCommandSpace.decode
-        return self._keep[nearest]
+        return self._keep[self._space.start_indices(commands)]
 
 
 def interest_factory(method: str, scenario: Scenario | str | None = None) -> Any:
