@@ -39,6 +39,7 @@ from torchrl.data import Categorical, Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 from torchrl.modules import set_recurrent_mode
 
+from curio._checks import is_real
 from curio.intrinsic._iac import EMPTY_REGION_SCORE
 
 __all__ = ["PredictionErrorReward", "LearningProgressReward"]
@@ -167,6 +168,14 @@ class PredictionErrorReward(_IntrinsicReward):
             still give 0). The running mean, variance and count are buffers
             (``reward_mean``, ``reward_var``, ``reward_count``: in
             ``state_dict()``), updated at every step while ``update_stats``.
+            Until two rewards have been counted the variance is not defined
+            and the reward is returned undivided. The first rewards of a run
+            are divided by the spread of a few alike rewards (those of one
+            push), so they can be large: clip them (``reward_clip``), or fit
+            the statistics on warm-up pushes and freeze them.
+        reward_clip: with ``normalize``, clip the divided reward to
+            ``[-reward_clip, reward_clip]`` (torchrl's ``RNDTransform`` clips
+            at 5); None (default): no clip. A float > 0.
         update_stats: update the running statistics (set the attribute to
             ``False`` to freeze them, e.g. for evaluation). Not tied to
             ``nn.Module.training``: a ``TransformedEnv`` puts its transforms
@@ -215,6 +224,7 @@ class PredictionErrorReward(_IntrinsicReward):
         scale: float = 1.0,
         env_reward_key: NestedKey = "reward",
         normalize: bool = False,
+        reward_clip: float | None = None,
         update_stats: bool = True,
         state_key: NestedKey = "world_model_state",
         state_specs: Mapping[NestedKey, TensorSpec] | None = None,
@@ -252,6 +262,9 @@ class PredictionErrorReward(_IntrinsicReward):
         self.units = units
         self.feature_block = feature_block
         self.normalize = _check_bool(normalize, "normalize")
+        if reward_clip is not None and (not is_real(reward_clip) or not math.isfinite(reward_clip) or reward_clip <= 0):
+            raise ValueError(f"reward_clip must be None or a finite number > 0, got {reward_clip!r}")
+        self.reward_clip = None if reward_clip is None else float(reward_clip)
         self.update_stats = _check_bool(update_stats, "update_stats")
         self.state_key = _as_key(state_key, "state_key")
         self.is_init_key = _as_key(is_init_key, "is_init_key")
@@ -359,9 +372,10 @@ class PredictionErrorReward(_IntrinsicReward):
                 self.reward_mean.copy_(self.reward_mean + delta * n / total)
                 self.reward_var.copy_(m2 / total)
                 self.reward_count.copy_(total)
-        if float(self.reward_count) == 0:
+        if float(self.reward_count) < 2:  # the variance of one reward is not defined (it reads 0)
             return intrinsic
-        return intrinsic / self.reward_var.clamp_min(1e-8).sqrt().to(intrinsic.dtype)
+        out = intrinsic / self.reward_var.clamp_min(1e-8).sqrt().to(intrinsic.dtype)
+        return out if self.reward_clip is None else out.clamp(-self.reward_clip, self.reward_clip)
 
     def _model_input(self, root: TensorDictBase, next_tensordict: TensorDictBase, state: Mapping[NestedKey, Tensor],
                      has_prediction: Tensor) -> TensorDictBase:

@@ -169,6 +169,20 @@ def test_normalize_keeps_running_stats_as_buffers(model):
     assert other.reward_count.item() == T - 1
 
 
+def test_normalize_leaves_the_first_reward_undivided_and_clips(model):
+    """One reward has no variance (it reads 0): it is not divided by sqrt(1e-8); reward_clip bounds the rest."""
+    raw = _rollout(PredictionErrorReward(model))["next", "intrinsic_reward"][1:, 0]
+    r = _rollout(PredictionErrorReward(model, normalize=True))["next", "intrinsic_reward"][1:, 0]
+    assert r[0].item() == pytest.approx(raw[0].item(), rel=1e-6)  # was raw[0] * 1e4
+    # from the second reward on: divided by the running std of the rewards so far
+    std2 = raw[:2].var(unbiased=False).sqrt()
+    torch.testing.assert_close(r[1], raw[1] / std2, rtol=1e-4, atol=1e-6)
+    clipped = _rollout(PredictionErrorReward(model, normalize=True, reward_clip=5.0))["next", "intrinsic_reward"][1:, 0]
+    assert clipped.abs().max().item() <= 5.0
+    torch.testing.assert_close(clipped, r.clamp(-5.0, 5.0))
+    assert (r.abs() > 5.0).any()  # the clip did something here
+
+
 def test_batched_serial_env_matches_single_envs(model):
     env = TransformedEnv(SerialEnv(2, make_push_env), PredictionErrorReward(model))
     try:
@@ -324,6 +338,9 @@ def test_learning_progress_command_outside_box_raises():
         ({"scale": "1"}, "scale"),
         ({"add_to_reward": 1}, "add_to_reward"),
         ({"normalize": "yes"}, "normalize"),
+        ({"normalize": True, "reward_clip": 0.0}, "reward_clip"),
+        ({"normalize": True, "reward_clip": float("inf")}, "reward_clip"),
+        ({"normalize": True, "reward_clip": "5"}, "reward_clip"),
         ({"update_stats": None}, "update_stats"),
         ({"reward_key": ""}, "reward_key"),
         ({"reward_key": "reward"}, "reward_key"),
