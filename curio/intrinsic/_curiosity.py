@@ -303,7 +303,8 @@ class RegionLearner:
             ``(space.low, space.high, kappa=, tau=, theta=, epsilon=,
             n_candidates=, seed=2 * seed + 1, candidate_sampler=space.sampler)``
             from ``options``. An instance (an :class:`~curio.intrinsic.IAC` or
-            subclass over ``space``'s box, with no sample yet) is used as it
+            subclass over ``space``'s box, with no sample yet, that draws with
+            a ``candidate_sampler``, e.g. ``space.sampler``) is used as it
             is: ``options``' kappa, windows, epsilon and n_candidates are then
             its own business. Either way it is :attr:`iac`.
         command_key: where an episode records the command it was made with
@@ -488,6 +489,10 @@ class RegionLearner:
         if not (torch.equal(interest.low, space.low.to(interest.low.dtype))
                 and torch.equal(interest.high, space.high.to(interest.high.dtype))):
             raise ValueError("interest must be over the command space's box [space.low, space.high]")
+        if interest.candidate_sampler is None:
+            # it would draw anywhere in the box, and the space executes only its own commands (e.g. start points)
+            raise ValueError("interest has no candidate_sampler, so it draws commands anywhere in the box, not the "
+                             "space's own commands: build it with candidate_sampler=space.sampler")
         return interest
 
     # ------------------------------------------------------------------ choice
@@ -553,9 +558,14 @@ class RegionLearner:
         """Learn from one finished push (a trajectory [T], or [1, T] from a collector).
 
         Returns:
+            ``iteration``, the entries of ``space.describe(command)`` (for
+            :class:`curio.envs.PushCommandSpace`: ``position`` and
+            ``theta_deg``; for a :class:`BoxCommandSpace`: ``command``),
             ``region`` (the leaf that now holds it), ``error``, ``random``
             (whether its command was a random pick), ``split`` (a
-            :class:`SplitEvent` or ``None``), ``position`` and ``theta_deg``.
+            :class:`SplitEvent` or ``None``), ``n_regions`` and
+            ``learning_progress`` (the region's, after this push). The same
+            record, with ``split`` a bool, is appended to :attr:`history`.
         """
         if not isinstance(push, TensorDictBase):
             raise ValueError(f"push must be a TensorDict trajectory [T] (or [1, T]), got {type(push).__name__}")
@@ -668,17 +678,24 @@ class RegionLearner:
             SSE), ``best_epoch``. The regions left as they were are not in it.
 
         Raises:
-            ValueError: ``epochs`` < 0, ``holdout`` outside [0, 1) or ``min_pushes`` not an int >= 1.
+            ValueError: ``epochs`` is not an int >= 0, ``holdout`` not a number in [0, 1),
+                ``lr`` or ``lr_decay`` not a finite number > 0 (``lr_decay`` above 1 is refused by
+                :class:`~curio.world_models.TrainConfig`), or ``min_pushes`` not an int >= 1.
         """
-        epochs = self.options.consolidate_epochs if epochs is None else int(epochs)
+        if epochs is not None and (not is_int(epochs) or epochs < 0):
+            raise ValueError(f"consolidate: epochs must be None or an int >= 0, got {epochs!r}")
+        if holdout is not None and (not is_real(holdout) or not 0.0 <= holdout < 1.0):
+            raise ValueError(f"consolidate: holdout must be None or a number in [0, 1), got {holdout!r}")
+        for name, value in (("lr", lr), ("lr_decay", lr_decay)):
+            if value is not None and (not is_real(value) or not math.isfinite(value) or value <= 0):
+                raise ValueError(f"consolidate: {name} must be None or a finite number > 0, got {value!r}")
+        if min_pushes is not None and (not is_int(min_pushes) or min_pushes < 1):
+            raise ValueError(f"consolidate: min_pushes must be None or an int >= 1, got {min_pushes!r}")
+        epochs = self.options.consolidate_epochs if epochs is None else epochs
         lr = lr if lr is not None else (self.options.consolidate_lr or self.train_config.lr)
         lr_decay = lr_decay if lr_decay is not None else (self.options.consolidate_lr_decay or self.train_config.lr_decay)
         holdout = self.options.consolidate_holdout if holdout is None else float(holdout)
         min_pushes = self.options.consolidate_min_pushes if min_pushes is None else min_pushes
-        if epochs < 0 or not 0.0 <= holdout < 1.0:
-            raise ValueError(f"consolidate: epochs must be >= 0 and holdout in [0, 1), got {epochs!r}, {holdout!r}")
-        if not is_int(min_pushes) or min_pushes < 1:
-            raise ValueError(f"consolidate: min_pushes must be an int >= 1, got {min_pushes!r}")
         stats: dict[int, dict[str, float]] = {}
         if epochs == 0:
             return stats
@@ -922,6 +939,14 @@ class RegionEnsemble(TensorDictModuleBase):
         return self.route(batch.get(self.motor_key)[:, 0])
 
     def member(self, region: int) -> LSTMWorldModel:
+        """The model of region ``region`` (one of the ids of ``models``).
+
+        Raises:
+            ValueError: ``region`` is not an int, or no member models it.
+        """
+        if not is_int(region) or str(region) not in self.members:
+            raise ValueError(f"region must be one of the ensemble's regions {sorted(int(k) for k in self.members)}, "
+                             f"got {region!r}")
         return self.members[str(region)]
 
     def map(self, fn: Callable[[LSTMWorldModel, TensorDictBase], Tensor], batch: TensorDictBase) -> Tensor:

@@ -140,7 +140,8 @@ def learning_progress(errors: Sequence[float] | Tensor, tau: int, theta: int) ->
         The learning progress as a float.
 
     Raises:
-        ValueError: If ``tau`` or ``theta`` is not an int >= 1.
+        ValueError: If ``tau`` or ``theta`` is not an int >= 1, or ``errors``
+            is not a 1-D sequence (or tensor) of finite real numbers.
 
     Examples:
         >>> round(learning_progress([10, 8, 7, 4], tau=2, theta=3), 6)
@@ -152,7 +153,17 @@ def learning_progress(errors: Sequence[float] | Tensor, tau: int, theta: int) ->
         raise ValueError(f"tau must be an int >= 1, got {tau!r}")
     if not is_int(theta) or theta < 1:
         raise ValueError(f"theta must be an int >= 1, got {theta!r}")
-    values = errors.tolist() if isinstance(errors, Tensor) else list(errors)
+    if isinstance(errors, Tensor):
+        if errors.ndim != 1 or errors.dtype == torch.bool or errors.is_complex():
+            raise ValueError(f"errors must be a 1-D real tensor or a sequence of numbers, got a {errors.dtype} "
+                             f"tensor of shape {tuple(errors.shape)}")
+        values = errors.tolist()
+    elif isinstance(errors, (str, bytes)) or not hasattr(errors, "__iter__"):
+        raise ValueError(f"errors must be a 1-D real tensor or a sequence of numbers, got {type(errors).__name__}")
+    else:
+        values = list(errors)
+    if not all(is_real(v) and math.isfinite(v) for v in values):
+        raise ValueError("errors must be finite real numbers (no NaN, inf, bool or nested sequence)")
     n = len(values)
     if n <= tau:
         return 0.0
@@ -613,7 +624,8 @@ class IAC(InterestModel):
         theta: Smoothing window of the learning progress (an int >= 1).
         epsilon: Probability of a random command, in ``[0, 1]``.
         n_candidates: Candidates ranked per greedy choice (an int in ``[1, 10**7]``).
-        seed: Seed of a new CPU generator; None seeds it non-deterministically.
+        seed: Seed of a new CPU generator, an int in [0, 2**64); None seeds
+            it non-deterministically.
         candidate_sampler: Optional ``fn(n, generator) -> Tensor [n, d]``
             drawing candidate commands inside the box (e.g. discrete start
             positions and theta in a range); used for both the greedy
@@ -671,8 +683,8 @@ class IAC(InterestModel):
                 f"got {type(candidate_sampler).__name__}"
             )
         self._sampler = candidate_sampler
-        if seed is not None and not is_int(seed):
-            raise ValueError(f"seed must be an int or None, got {seed!r}")
+        if seed is not None and (not is_int(seed) or not 0 <= seed < 2**64):
+            raise ValueError(f"seed must be None or an int in [0, 2**64), got {seed!r}")
         if generator is not None:
             if seed is not None:
                 raise ValueError("seed and generator are exclusive: pass one of them, not both")
@@ -779,6 +791,11 @@ class IAC(InterestModel):
     def generator(self) -> torch.Generator:
         """The generator all randomness comes from."""
         return self._gen
+
+    @property
+    def candidate_sampler(self) -> CandidateSampler | None:
+        """The ``candidate_sampler`` it draws its commands with; None: uniformly in the box."""
+        return self._sampler
 
     @property
     def last_sample_random(self) -> bool | None:

@@ -378,14 +378,14 @@ class UniformInterest(_Tagged):
     them (criterion Γ, ``kappa``), so a :class:`~curio.intrinsic.RegionLearner`
     keeps one model per region: "random with the partition". Its draws are
     those of an :class:`IAC` with ``epsilon=1`` and the same seed. With
-    ``partition=False`` there is one region (id 0) for ever, ``kappa`` is not
-    used: "random, one model".
+    ``partition=False`` there is one region (id 0) for ever and ``kappa``,
+    if given, is not used: "random, one model".
 
     Args:
         low: Lower corner of the command box, a finite 1-D tensor ``[d]``.
         high: Upper corner ``[d]``, strictly above ``low`` in every dimension.
-        kappa: Split threshold (an int >= 2); required with the partition,
-            not used without it.
+        kappa: Split threshold (an int >= 2); required with the partition.
+            Without it, None or any int >= 2 (checked, then not used).
         tau: Delay of the recorded learning progress (an int >= 1).
         theta: Smoothing window of the recorded learning progress (an int >= 1).
         epsilon: Not used (every choice is random); accepted so that the class

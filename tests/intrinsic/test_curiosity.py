@@ -292,6 +292,19 @@ def test_a_state_saved_before_consolidate_min_pushes_existed_still_loads(model):
         other.load_state_dict(state)  # an old state meant min_pushes 1
 
 
+@pytest.mark.parametrize("kwargs, match", [
+    ({"epochs": 1.7}, "epochs must be None or an int >= 0"), ({"epochs": "2"}, "epochs"), ({"epochs": -1}, "epochs"),
+    ({"epochs": float("nan")}, "epochs"), ({"holdout": "a"}, "holdout must be None or a number in"),
+    ({"holdout": float("nan")}, "holdout"), ({"holdout": 1.0}, "holdout"), ({"lr": 0.0}, "lr must be None or a finite"),
+    ({"lr": "0.1"}, "lr"), ({"lr_decay": float("inf")}, "lr_decay"), ({"min_pushes": 0}, "min_pushes"),
+    ({"min_pushes": 2.0}, "min_pushes"),
+])
+def test_consolidate_refuses_arguments_it_would_otherwise_coerce(model, kwargs, match):
+    learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=4), seed=0)
+    with pytest.raises(ValueError, match="consolidate: " + match):
+        learner.consolidate(**kwargs)
+
+
 def test_consolidation_with_a_holdout_keeps_the_best_epoch_on_the_held_out_share(model, monkeypatch):
     import curio.intrinsic._curiosity as curiosity
 
@@ -384,6 +397,10 @@ def test_region_learner_takes_any_interest_model(model):
         RegionLearner(model, space, options, interest=used)
     with pytest.raises(ValueError, match="box"):
         RegionLearner(model, space, options, interest=RIAC(torch.zeros(4), torch.ones(4), kappa=5, tau=2, theta=3))
+    # without the space's sampler it would draw off the start points, and its pushes would not be its commands
+    with pytest.raises(ValueError, match="interest has no candidate_sampler.*space.sampler"):
+        RegionLearner(model, space, options, interest=IAC(space.low, space.high, kappa=5, tau=2, theta=3, seed=0))
+    assert riac.candidate_sampler == space.sampler
 
 
 def _observe_pushes(learner: RegionLearner, n: int) -> list:
@@ -549,6 +566,10 @@ def test_region_ensemble_refuses_no_models_unknown_regions_and_non_trajectories(
         ensemble.sequence_errors(five_pushes[0])
     with pytest.raises(ValueError, match=r"batch must be trajectories \[N, T\]"):
         ensemble.map(lambda m, b: sequence_errors(m, b), five_pushes[0])
+    assert ensemble.member(0) is ensemble.members["0"]
+    for bad in (7, "0", 0.0):
+        with pytest.raises(ValueError, match=r"region must be one of the ensemble's regions \[0\]"):
+            ensemble.member(bad)
 
 
 def test_policy_and_learner_refuse_batches_and_bad_arguments(model, five_pushes):

@@ -305,6 +305,22 @@ def test_learning_progress_hand_computed() -> None:
     assert learning_progress(errs, tau=4, theta=7) == pytest.approx(4.0)
 
 
+@pytest.mark.parametrize("errors", [
+    [1.0, float("nan"), 0.5], [1.0, float("inf")], torch.zeros(2, 3), "123", 5, [True, 0.5], [[1.0], [2.0]],
+    torch.tensor([True, False]),
+])
+def test_learning_progress_refuses_what_is_no_history_of_finite_errors(errors) -> None:
+    with pytest.raises(ValueError, match="errors must be"):
+        learning_progress(errors, tau=1, theta=1)
+
+
+def test_learning_progress_takes_any_flat_sequence_of_numbers() -> None:
+    import numpy as np
+    assert learning_progress(np.array([3.0, 2.0, 1.0]), tau=1, theta=1) == pytest.approx(1.0)
+    assert learning_progress((3, 2, 1), tau=1, theta=1) == pytest.approx(1.0)
+    assert learning_progress([], tau=1, theta=1) == 0.0
+
+
 def test_windows_from_kappa() -> None:
     assert windows_from_kappa(11) == (4, 7)
     assert windows_from_kappa(27) == (10, 17)
@@ -428,6 +444,9 @@ def test_constructor_validation() -> None:
     _raises("n_candidates", IAC, lo, hi, n_candidates=0, **ok)
     _raises("candidate_sampler", IAC, lo, hi, candidate_sampler=3, **ok)
     _raises("seed", IAC, lo, hi, seed=1.5, **ok)
+    _raises("seed", IAC, lo, hi, seed=-1, **ok)
+    _raises("seed", IAC, lo, hi, seed=2**64, **ok)
+    _raises("seed", IAC, lo, hi, seed=True, **ok)
     _raises("seed and generator", IAC, lo, hi, seed=1, generator=torch.Generator(), **ok)
     _raises("generator", IAC, lo, hi, generator="g", **ok)
     with pytest.raises(ValueError, match="kappa"):
