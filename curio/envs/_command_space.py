@@ -75,8 +75,19 @@ class PushCommandSpace:
         return torch.cat([self.points[i], torch.tensor([math.radians(float(theta_deg))], dtype=torch.float64)])
 
     def start_indices(self, commands: Tensor) -> Tensor:
-        """The index in ``start_positions`` of each command's nearest start point, ``[n]`` for commands ``[n, 4]``."""
-        c = torch.as_tensor(commands, dtype=torch.float64)
+        """The index in ``start_positions`` of each command's nearest start point, ``[n]`` for commands ``[n, 4]``.
+
+        Raises:
+            ValueError: ``commands`` is not a finite real tensor ``[n, 4]``.
+        """
+        if not isinstance(commands, Tensor) or commands.dtype == torch.bool or commands.is_complex():
+            raise ValueError(f"commands must be a real tensor [n, 4], got {type(commands).__name__}"
+                             + (f" of dtype {commands.dtype}" if isinstance(commands, Tensor) else ""))
+        if commands.ndim != 2 or commands.shape[1] != 4:
+            raise ValueError(f"commands must have shape [n, 4] ([x0, y0, z0, theta] each), got {tuple(commands.shape)}")
+        c = commands.detach().to("cpu", torch.float64)
+        if not torch.isfinite(c).all():
+            raise ValueError("commands must be finite (no NaN or inf)")
         return torch.linalg.vector_norm(self.points[None] - c[:, None, :3], dim=-1).argmin(1)
 
     def decode(self, command: Tensor) -> tuple[int, float]:

@@ -166,6 +166,11 @@ def command_to_action(
 ) -> torch.Tensor:
     """Encode (start position, theta in degrees) as a TorchRL action in [-1, 1]^2.
 
+    The first entry is an index among ``start_positions``, so an environment
+    made with other start positions reads it as another position: pass that
+    environment's (or use its ``command_action``,
+    :meth:`curio.envs.PushWrapper.command_action`).
+
     Args:
         position: the start position, 1-18; it must be among ``start_positions``.
         theta_deg: the direction angle in degrees, in [60, 120].

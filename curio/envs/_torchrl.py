@@ -13,6 +13,7 @@ from tensordict import TensorDict
 from torchrl.data import Categorical
 from torchrl.envs import DMControlWrapper, EnvBase, TransformedEnv
 
+from curio._checks import is_int
 from curio.envs import push as push_task
 from curio.envs._commands import command_to_action, check_start_positions
 from curio.envs._scenario import Scenario
@@ -33,7 +34,36 @@ class PushWrapper(DMControlWrapper):
     observation a reset returns, False after a step), as ``InitTracker``
     would, without a transform's per-step cost. Everything else (specs,
     seeding, reset, pixels) is ``DMControlWrapper``'s.
+
+    The action's first entry picks among the environment's own start
+    positions (:attr:`start_positions`), so an action encoded for all 18 means
+    another position here when the environment allows fewer:
+    :meth:`command_action` encodes for this environment.
+
+    Examples:
+        >>> env = make_push_env(start_positions=[1, 2, 3])
+        >>> env.start_positions
+        (1, 2, 3)
+        >>> env.command_action(2, 90.0)
+        tensor([0., 0.])
+        >>> env.command_action(17, 90.0)
+        Traceback (most recent call last):
+        ...
+        ValueError: position must be one of the allowed start positions [1, 2, 3] (an int), got 17
     """
+
+    @property
+    def start_positions(self) -> tuple[int, ...]:
+        """The start positions the action's first entry chooses among."""
+        return self._env.task.start_positions
+
+    def command_action(self, position: int, theta_deg: float) -> torch.Tensor:
+        """The action ``[2]`` of a push from ``position`` (one of :attr:`start_positions`) at ``theta_deg`` degrees.
+
+        :func:`curio.envs.command_to_action` with this environment's start
+        positions: a position it does not allow raises ``ValueError``.
+        """
+        return command_to_action(position, theta_deg, self.start_positions)
 
     def _make_specs(self, env) -> None:
         super()._make_specs(env)
@@ -92,8 +122,9 @@ def make_push_env(
         polyflap: the polyflap alone (a :class:`PolyflapSpec` or its fields
             as a dict), replacing ``scene.polyflap``.
         device: the device of the TorchRL tensors.
-        seed: seed of the environment (in the paper's scenario the task
-            draws nothing; in another, the perturbations are drawn from it).
+        seed: seed of the environment, an int in [0, 2**32) (in the paper's
+            scenario the task draws nothing; in another, the perturbations
+            are drawn from it).
         scenario: a :class:`~curio.envs.Scenario` or a name (``"paper"``,
             ``"distractor"``); None is the paper's scenario, unchanged. See
             :mod:`curio.envs._scenario` for what the distractor scenario does
@@ -108,6 +139,10 @@ def make_push_env(
         >>> bool(td["next", "terminated"][-1])
         True
     """
+    if scene is not None and not isinstance(scene, SceneSpec):
+        raise ValueError(f"scene must be None or a SceneSpec, got {type(scene).__name__}")
+    if seed is not None and (not is_int(seed) or not 0 <= seed < 2**32):
+        raise ValueError(f"seed must be None or an int in [0, 2**32), got {seed!r}")
     scene = scene or SceneSpec()
     if polyflap is not None:
         if isinstance(polyflap, dict):
@@ -183,8 +218,8 @@ class CommandSchedule(TensorDictModuleBase):
     def __init__(self, actions: torch.Tensor, action_key: str = "action", is_init_key: str = "is_init") -> None:
         super().__init__()
         actions = _check_action(actions, "actions")
-        if actions.ndim != 2:
-            raise ValueError(f"actions must have shape [n, 2], got {tuple(actions.shape)}")
+        if actions.ndim != 2 or not len(actions):
+            raise ValueError(f"actions must have shape [n, 2] with n >= 1, got {tuple(actions.shape)}")
         self.in_keys = [is_init_key]
         self.out_keys = [action_key]
         self.action_key, self.is_init_key = action_key, is_init_key
@@ -208,6 +243,15 @@ class CommandSchedule(TensorDictModuleBase):
 def actions_for(
     positions: Sequence[int], thetas_deg: Sequence[float], start_positions: Sequence[int] | None = None
 ) -> torch.Tensor:
-    """Encode lists of (position, theta) as actions [n, 2]."""
+    """Encode lists of (position, theta) as actions [n, 2].
+
+    Raises:
+        ValueError: the lists are empty or of different lengths, or an entry is
+            refused by :func:`curio.envs.command_to_action`.
+    """
     allowed = check_start_positions(start_positions)
+    positions, thetas_deg = list(positions), list(thetas_deg)
+    if len(positions) != len(thetas_deg) or not positions:
+        raise ValueError(f"positions and thetas_deg must be non-empty and of one length, got {len(positions)} "
+                         f"and {len(thetas_deg)}")
     return torch.stack([command_to_action(p, t, allowed) for p, t in zip(positions, thetas_deg)])

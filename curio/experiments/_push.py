@@ -46,7 +46,8 @@ def push_region_learner(
             normalisation is fitted to one probe push (the first start
             position, theta = 90 degrees).
         seed: the learner's seed (and the untrained model's).
-        space: the command space (default: the env's start positions).
+        space: the command space (default: the env's start positions; a given
+            one must have the env's start positions).
         **kwargs: the other arguments of :class:`~curio.intrinsic.RegionLearner`
             (``options``, ``train_config``, ``prior``, ``interest``).
 
@@ -57,7 +58,13 @@ def push_region_learner(
         >>> learner.space.start_positions, learner.episode_steps
         ((17,), 91)
     """
-    space = space or PushCommandSpace(push_task_of(env).start_positions)
+    allowed = push_task_of(env).start_positions
+    space = space or PushCommandSpace(allowed)
+    if not isinstance(space, PushCommandSpace):
+        raise ValueError(f"space must be None or a PushCommandSpace, got {type(space).__name__}")
+    if tuple(space.start_positions) != tuple(allowed):
+        # the action's first entry is an index among the env's positions: another list would push from elsewhere
+        raise ValueError(f"space's start positions {list(space.start_positions)} must be the env's {list(allowed)}")
     if model is None:
         model = LSTMWorldModel(generator=torch.Generator().manual_seed(seed))
         probe = env.rollout(EPISODE_STEPS, HoldCommand(space.action(space.encode(space.start_positions[0], 90.0))))

@@ -10,8 +10,8 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from curio.envs import (ArmSpec, PolyflapSpec, SceneSpec, action_to_command, check_start_positions, command_to_action,
-                        start_position_name, start_position_xyz)
+from curio.envs import (ArmSpec, CommandSchedule, PolyflapSpec, PushCommandSpace, SceneSpec, action_to_command, actions_for,
+                        check_start_positions, command_to_action, make_push_env, start_position_name, start_position_xyz)
 
 subsets = st.lists(st.integers(1, 18), min_size=1, max_size=18, unique=True)
 
@@ -92,3 +92,50 @@ def test_scene_from_dict_names_missing_and_unknown_fields():
         SceneSpec.from_dict(d)
     with pytest.raises(ValueError, match="scene"):
         SceneSpec.from_dict("not a dict")
+
+
+def test_an_env_encodes_its_own_start_positions_and_refuses_others():
+    """The action's first entry is an index among the env's positions: command_action encodes for the env."""
+    env = make_push_env(start_positions=[1, 2, 3])
+    assert env.start_positions == (1, 2, 3)
+    assert torch.equal(env.command_action(2, 90.0), command_to_action(2, 90.0, [1, 2, 3]))
+    assert action_to_command(env.command_action(3, 75.0), env.start_positions) == (3, 75.0)
+    # the same action means another position here than in an env of all 18: the default encoding is not this env's
+    assert action_to_command(command_to_action(2, 90.0), env.start_positions) == (1, 90.0)
+    with pytest.raises(ValueError, match=r"position must be one of the allowed start positions \[1, 2, 3\]"):
+        env.command_action(17, 90.0)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"seed": -1}, r"seed must be None or an int in \[0, 2\*\*32\)"), ({"seed": 2**32}, "seed"),
+    ({"seed": 1.5}, "seed"), ({"seed": True}, "seed"), ({"scene": "x"}, "scene must be None or a SceneSpec"),
+])
+def test_make_push_env_refuses_a_bad_seed_or_scene(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_push_env(**kwargs)
+
+
+def test_lists_of_commands_must_match_and_a_schedule_must_hold_one():
+    assert actions_for([1, 2], [90.0, 80.0]).shape == (2, 2)
+    with pytest.raises(ValueError, match="positions and thetas_deg must be non-empty and of one length, got 3 and 1"):
+        actions_for([1, 2, 3], [90.0])
+    with pytest.raises(ValueError, match="positions and thetas_deg"):
+        actions_for([], [])
+    with pytest.raises(ValueError, match=r"actions must have shape \[n, 2\] with n >= 1"):
+        CommandSchedule(torch.zeros(0, 2))
+
+
+@pytest.mark.parametrize("bad, match", [
+    (torch.zeros(4), r"shape \[n, 4\]"), (torch.zeros(2, 3), r"shape \[n, 4\]"),
+    (torch.full((1, 4), math.nan), "finite"), (torch.zeros(1, 4, dtype=torch.bool), "real tensor"),
+    ([[0.0] * 4], "real tensor"),
+])
+def test_start_indices_refuses_what_is_no_batch_of_commands(bad, match):
+    with pytest.raises(ValueError, match=match):
+        PushCommandSpace().start_indices(bad)
+
+
+def test_start_indices_finds_each_commands_own_start_point():
+    space = PushCommandSpace([4, 9, 17])
+    commands = torch.stack([space.encode(p, 70.0) for p in (17, 4, 9, 9)])
+    assert space.start_indices(commands).tolist() == [2, 0, 1, 1]

@@ -211,3 +211,17 @@ def test_pushes_with_entries_the_prior_lacks_replay_the_prior_all_the_same(model
         assert a["error"] == b["error"]
     for k in plain.models:
         assert all(torch.equal(p, q) for p, q in zip(with_extra.models[k].parameters(), plain.models[k].parameters()))
+
+
+def test_push_region_learner_refuses_a_space_of_other_start_positions(model):
+    """The action's first entry is an index among the env's positions: another list would push from elsewhere."""
+    from curio.envs import make_push_env
+    from curio.experiments import push_region_learner
+
+    env = make_push_env(start_positions=[10, 17])
+    assert push_region_learner(env, model, seed=0, space=PushCommandSpace([10, 17])).space.start_positions == (10, 17)
+    for other in ([17], [1, 10, 17]):
+        with pytest.raises(ValueError, match=r"space's start positions .* must be the env's \[10, 17\]"):
+            push_region_learner(env, model, seed=0, space=PushCommandSpace(other))
+    with pytest.raises(ValueError, match="space must be None or a PushCommandSpace"):
+        push_region_learner(env, model, seed=0, space="all")
