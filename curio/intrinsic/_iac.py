@@ -164,6 +164,11 @@ def learning_progress(errors: Sequence[float] | Tensor, tau: int, theta: int) ->
         values = list(errors)
     if not all(is_real(v) and math.isfinite(v) for v in values):
         raise ValueError("errors must be finite real numbers (no NaN, inf, bool or nested sequence)")
+    return _progress(values, tau, theta)
+
+
+def _progress(values: Sequence[float], tau: int, theta: int) -> float:
+    """:func:`learning_progress` of errors already checked (the interest models' own histories)."""
     n = len(values)
     if n <= tau:
         return 0.0
@@ -1097,7 +1102,7 @@ class IAC(InterestModel):
                     pending.extend([event.left, event.right])
         holder = self._nodes[int(self._leaves_of(c.unsqueeze(0))[0])]
         holder.errors.append(err)
-        holder.lp.append(learning_progress(holder.errors, self._options.tau, self._options.theta))
+        holder.lp.append(_progress(holder.errors, self._options.tau, self._options.theta))
         self._events.extend(new_events)
         for event in new_events:
             for fn in self._callbacks:
@@ -1182,7 +1187,7 @@ class IAC(InterestModel):
         for cid in ids:
             node = self._nodes[cid]
             node.errors = [self._errors[i] for i in node.samples if i != current]
-            node.lp = [learning_progress(node.errors[: k + 1], tau, theta) for k in range(len(node.errors))]
+            node.lp = [_progress(node.errors[: k + 1], tau, theta) for k in range(len(node.errors))]
 
     # ------------------------------------------------------------ persistence
 

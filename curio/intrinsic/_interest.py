@@ -47,7 +47,7 @@ from curio.intrinsic._iac import (
     CandidateSampler,
     IACOptions,
     _Node,
-    learning_progress,
+    _progress,
 )
 
 __all__ = ["ErrorMaxInterest", "OracleInterest", "RIAC", "UniformInterest", "INTEREST_MODELS"]
@@ -228,7 +228,7 @@ class RIAC(_Tagged):
         self._absolute = extra["absolute"]
 
     def _progress_interest(self, errors: list[float]) -> float:
-        lp = learning_progress(errors, self._options.tau, self._options.theta)
+        lp = _progress(errors, self._options.tau, self._options.theta)
         return abs(lp) if self._absolute else max(lp, 0.0)
 
     def _leaf_interest(self, node: _Node) -> float:
