@@ -139,3 +139,11 @@ def test_start_indices_finds_each_commands_own_start_point():
     space = PushCommandSpace([4, 9, 17])
     commands = torch.stack([space.encode(p, 70.0) for p in (17, 4, 9, 9)])
     assert space.start_indices(commands).tolist() == [2, 0, 1, 1]
+
+
+def test_a_perturbed_scenario_refuses_unequal_frictions_when_the_env_is_made():
+    scene = SceneSpec(table_friction=0.4)  # the polyflap keeps its own coefficient
+    assert scene.table_friction != scene.polyflap.friction
+    with pytest.raises(ValueError, match="scene must have equal table and polyflap friction in a perturbed scenario"):
+        make_push_env(scene=scene, scenario="distractor", seed=0)
+    assert make_push_env(scene=scene).start_positions == tuple(range(1, 19))  # the paper's scenario draws nothing
