@@ -266,7 +266,8 @@ def plot_pooled(result: dict[str, Any], path: str | os.PathLike) -> Path:
         ax.tick_params(axis="x", labelsize=6, labelrotation=90)
     ax.set_xlabel("seed")
     ax.set_ylabel("ratio (log axis)")
-    ax.set_title(f"held-out Avg SSE, {result['part']} part, at {result['at']} pushes: {ref} / {rival}, per seed", fontsize=9)
+    # over the whole figure, legend included: an axes title this long ran off the figure's left edge
+    fig.suptitle(f"held-out Avg SSE, {result['part']} part, at {result['at']} pushes: {ref} / {rival}, per seed", fontsize=9)
     ax.grid(alpha=0.3, which="both", axis="y")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside: it hides no seed
     return atomic_write(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
