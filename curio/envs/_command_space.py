@@ -88,14 +88,18 @@ class PushCommandSpace:
         c = commands.detach().to("cpu", torch.float64)
         if not torch.isfinite(c).all():
             raise ValueError("commands must be finite (no NaN or inf)")
-        return torch.linalg.vector_norm(self.points[None] - c[:, None, :3], dim=-1).argmin(1)
+        return self._nearest(c)
+
+    def _nearest(self, commands: Tensor) -> Tensor:
+        """:meth:`start_indices` of commands already checked (finite float64 ``[n, 4]`` on the CPU)."""
+        return torch.linalg.vector_norm(self.points[None] - commands[:, None, :3], dim=-1).argmin(1)
 
     def decode(self, command: Tensor) -> tuple[int, float]:
         """(start position, theta in degrees) of a command vector: the nearest start point."""
         command = torch.as_tensor(command, dtype=torch.float64)
         if command.shape != (4,) or not torch.isfinite(command).all():
             raise ValueError(f"command must be 4 finite numbers [x0, y0, z0, theta], got {command.tolist()}")
-        i = int(self.start_indices(command[None])[0])
+        i = int(self._nearest(command[None])[0])
         lo, hi = THETA_RANGE_DEG
         theta = min(hi, max(lo, math.degrees(float(command[3]))))
         return self.start_positions[i], round(theta, 6)

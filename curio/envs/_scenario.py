@@ -351,11 +351,7 @@ class Scenario:
         rest = _check_qpos("rest_qpos", rest_qpos)
         if not isinstance(rng, np.random.RandomState):
             raise ValueError(f"rng must be a np.random.RandomState, got {type(rng).__name__}")
-        if scene.table_friction != scene.polyflap.friction:
-            raise ValueError(
-                "scene must have equal table and polyflap friction in a perturbed scenario "
-                f"(one coefficient is set for both), got {scene.table_friction} and {scene.polyflap.friction}"
-            )
+        _check_one_friction(scene)
         qpos = rest.copy()
         if sector == "unlearnable":
             friction = float(rng.uniform(*self.friction_range))
@@ -382,6 +378,15 @@ class Scenario:
     def to_dict(self) -> dict:
         """A JSON-ready description (for run metadata)."""
         return dataclasses.asdict(self)
+
+
+def _check_one_friction(scene: SceneSpec) -> None:
+    """A perturbed scenario draws one coefficient for the table and the polyflap: ``scene`` must give them equal."""
+    if scene.table_friction != scene.polyflap.friction:
+        raise ValueError(
+            "scene must have equal table and polyflap friction in a perturbed scenario "
+            f"(one coefficient is set for both), got {scene.table_friction} and {scene.polyflap.friction}"
+        )
 
 
 def check_scenario(scenario: Scenario | str | None) -> Scenario:

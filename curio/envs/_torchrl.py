@@ -16,7 +16,7 @@ from torchrl.envs import DMControlWrapper, EnvBase, TransformedEnv
 from curio._checks import is_int
 from curio.envs import push as push_task
 from curio.envs._commands import command_to_action, check_start_positions
-from curio.envs._scenario import Scenario, check_scenario
+from curio.envs._scenario import Scenario, _check_one_friction, check_scenario
 from curio.envs._scene import PolyflapSpec, SceneSpec
 
 __all__ = ["PushWrapper", "make_push_env", "push_task_of", "HoldCommand", "CommandSchedule", "EPISODE_STEPS", "OBSERVATION_KEYS"]
@@ -151,12 +151,8 @@ def make_push_env(
             raise ValueError(f"polyflap must be a PolyflapSpec or a dict of its fields, got {type(polyflap).__name__}")
         scene = SceneSpec(polyflap=polyflap, arm=scene.arm, table_friction=scene.table_friction,
                           physics_timestep=scene.physics_timestep)
-    if not check_scenario(scenario).is_paper and scene.table_friction != scene.polyflap.friction:
-        # refused here, not at the first push's perturbation (Scenario.perturb checks it again)
-        raise ValueError(
-            "scene must have equal table and polyflap friction in a perturbed scenario (one coefficient is set for "
-            f"both), got {scene.table_friction} and {scene.polyflap.friction}"
-        )
+    if not check_scenario(scenario).is_paper:
+        _check_one_friction(scene)  # here, not first at the first push's perturbation (Scenario.perturb's check)
     dm_env = push_task.load(start_positions=start_positions, scene=scene, random=seed, scenario=scenario)
     env = PushWrapper(dm_env, device=device)
     if seed is not None:
