@@ -177,6 +177,15 @@ def _progress(values: Sequence[float], tau: int, theta: int) -> float:
     return float(sum(then) / len(then) - sum(now) / len(now))
 
 
+def _region_progress(values: Sequence[float], options: IACOptions) -> float:
+    """A region's learning progress under ``options``: :func:`_progress`, or with ``young="halved"`` the delay cut
+    to half a history of 2 to ``tau`` errors."""
+    n = len(values)
+    if options.young == "halved" and 2 <= n <= options.tau:
+        return _progress(values, n // 2, options.theta)
+    return _progress(values, options.tau, options.theta)
+
+
 @dataclass(frozen=True)
 class IACOptions:
     """Validated hyper-parameters of :class:`IAC`.
@@ -204,6 +213,15 @@ class IACOptions:
             command space, from the samples already in their region, so that a
             region chosen again and again is covered evenly, not bunched where
             chance first put its samples; beyond the paper).
+        young: How the progress of a history of at most ``tau`` errors,
+            which has no earlier window, is read: ``"zero"`` (the paper's and
+            the original code's: 0) or ``"halved"`` (a history of 2 to
+            ``tau`` errors is read with the delay cut to half its length,
+            ``n // 2``, so that it has a sign; beyond the paper). With
+            ``histories="own"`` every region a split creates starts from its
+            own few samples, and with ``"zero"`` a young region of a learnable
+            sector scores 0 until it holds ``tau + 1`` samples, below any
+            region whose errors still fall by a little.
 
     Examples:
         >>> IACOptions(kappa=11, tau=4, theta=7).epsilon
@@ -221,6 +239,9 @@ class IACOptions:
     n_candidates: int = 1000
     histories: Literal["inherit", "own"] = "inherit"
     pick: Literal["random", "spread"] = "random"
+    young: Literal["zero", "halved"] = "zero"
+    split: Literal["outcomes", "errors"] = "outcomes"
+    floor: float | None = None
 
     def __post_init__(self) -> None:
         if not is_int(self.kappa) or self.kappa < 2:
@@ -244,6 +265,15 @@ class IACOptions:
             raise ValueError(f"histories must be 'inherit' or 'own', got {self.histories!r}")
         if self.pick not in ("random", "spread"):
             raise ValueError(f"pick must be 'random' or 'spread', got {self.pick!r}")
+        if self.young not in ("zero", "halved"):
+            raise ValueError(f"young must be 'zero' or 'halved', got {self.young!r}")
+        if self.split not in ("outcomes", "errors"):
+            raise ValueError(f"split must be 'outcomes' or 'errors', got {self.split!r}")
+        if self.floor is not None:
+            f = self.floor
+            if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or not 0.0 <= f <= 1.0:
+                raise ValueError(f"floor must be None or a number in [0, 1], got {f!r}")
+            object.__setattr__(self, "floor", float(f))
 
 
 @dataclass(frozen=True)
@@ -591,7 +621,8 @@ class IAC(InterestModel):
     outcome rows of those samples and ``sigma(S)`` the mean squared distance of
     the rows of ``S`` to their mean. A leaf whose samples all have the same
     command cannot be cut and is left whole. Ties between cuts go to the
-    lowest dimension, then the lowest value.
+    lowest dimension, then the lowest value. With ``split="errors"`` the rows
+    are the samples' prediction errors instead (one a sample).
 
     Each split creates two children (the next two ids) that hold the parent's
     samples divided by the cut (``< v`` left, ``>= v`` right) and inherit
@@ -600,13 +631,16 @@ class IAC(InterestModel):
     sample being recorded is then appended to the leaf that holds it, after
     the split (the paper's Algorithm 2 splits before computing the error),
     and that leaf's learning progress is recomputed with
-    :func:`learning_progress`; other regions keep their last values.
+    :func:`learning_progress` (with ``young="halved"``, a history of 2 to
+    ``tau`` errors with the delay cut to half its length); other regions keep
+    their last values.
 
     :meth:`sample` returns, with probability ``epsilon``, a random command
     (uniform in the box, or one draw of ``candidate_sampler``); otherwise it
     draws ``n_candidates`` candidates and returns one, chosen uniformly at
     random, among those whose region has the highest score: the region's
-    learning progress, or :data:`EMPTY_REGION_SCORE` (-1e5) for a region with
+    learning progress (with ``floor``: 0 where it is at or below the floor),
+    or :data:`EMPTY_REGION_SCORE` (-1e5) for a region with
     no sample (with ``pick="spread"``: among those of them farthest from the
     samples already in their region). Before the first update every region is empty, so the greedy
     pick is a uniformly random candidate (it still counts as greedy in
@@ -641,6 +675,13 @@ class IAC(InterestModel):
             :attr:`IACOptions.histories`.
         pick: ``"random"`` (the paper's) or ``"spread"``: see
             :attr:`IACOptions.pick`.
+        young: ``"zero"`` (the paper's) or ``"halved"``: how a history of at
+            most ``tau`` errors is read, see :attr:`IACOptions.young`.
+        split: ``"outcomes"`` (the paper's) or ``"errors"``: what criterion Γ
+            divides, see :attr:`IACOptions.split`.
+        floor: None (the paper's) or a number in ``[0, 1]``: progress at or
+            below this fraction of the mean error counts as 0, see
+            :attr:`IACOptions.floor`.
 
     Raises:
         ValueError: On a malformed box, option or sampler; the message names
@@ -676,11 +717,14 @@ class IAC(InterestModel):
         generator: torch.Generator | None = None,
         histories: Literal["inherit", "own"] = "inherit",
         pick: Literal["random", "spread"] = "random",
+        young: Literal["zero", "halved"] = "zero",
+        split: Literal["outcomes", "errors"] = "outcomes",
+        floor: float | None = None,
     ) -> None:
         self._low, self._high = self._check_box(low, high)
         self._options = IACOptions(
             kappa=kappa, tau=tau, theta=theta, epsilon=epsilon, n_candidates=n_candidates, histories=histories,
-            pick=pick,
+            pick=pick, young=young, split=split, floor=floor,
         )
         if candidate_sampler is not None and not callable(candidate_sampler):
             raise ValueError(
@@ -944,9 +988,10 @@ class IAC(InterestModel):
     def interest(self, node_id: int) -> float:
         """Score of a node as ranked by :meth:`sample`.
 
-        The region's current learning progress, or :data:`EMPTY_REGION_SCORE`
-        (-1e5) if it holds no sample or is an inner node (no candidate can land
-        in an inner node).
+        The region's current learning progress (with a ``floor``, 0 where it
+        is at or below the floor, see :attr:`IACOptions.floor`), or
+        :data:`EMPTY_REGION_SCORE` (-1e5) if it holds no sample or is an inner
+        node (no candidate can land in an inner node).
 
         Raises:
             ValueError: If ``node_id`` is not the id of a node.
@@ -954,7 +999,20 @@ class IAC(InterestModel):
         n = self._nodes[self.node(node_id).id]  # validates node_id
         if n.split is not None or not n.samples:
             return EMPTY_REGION_SCORE
-        return n.lp[-1] if n.lp else 0.0
+        return self._lp_score(n, self._floor_bar())
+
+    def _floor_bar(self) -> float | None:
+        """The progress at or below which a leaf scores 0 (:attr:`IACOptions.floor`), or None without a floor."""
+        floor = self._options.floor
+        if floor is None:
+            return None
+        return floor * sum(self._errors) / len(self._errors) if self._errors else 0.0
+
+    @staticmethod
+    def _lp_score(node: _Node, bar: float | None) -> float:
+        """A leaf's learning progress as a greedy choice ranks it, given :meth:`_floor_bar`."""
+        lp = node.lp[-1] if node.lp else 0.0
+        return lp if bar is None or lp > bar else 0.0
 
     # --------------------------------------------------------------- sampling
 
@@ -990,7 +1048,8 @@ class IAC(InterestModel):
 
     def _greedy_choice(self) -> Tensor:
         """The command of a greedy (not random) choice: IAC's ranks the candidates by learning progress."""
-        return self._greedy_pick(lambda node: node.lp[-1] if node.lp else 0.0)
+        bar = self._floor_bar()
+        return self._greedy_pick(lambda node: self._lp_score(node, bar))
 
     def _greedy_pick(self, score_of: Callable[[_Node], float]) -> Tensor:
         """Among ``n_candidates`` candidates, one of those whose leaf scores highest (see :attr:`IACOptions.pick`)."""
@@ -1102,7 +1161,7 @@ class IAC(InterestModel):
                     pending.extend([event.left, event.right])
         holder = self._nodes[int(self._leaves_of(c.unsqueeze(0))[0])]
         holder.errors.append(err)
-        holder.lp.append(_progress(holder.errors, self._options.tau, self._options.theta))
+        holder.lp.append(_region_progress(holder.errors, self._options))
         self._events.extend(new_events)
         for event in new_events:
             for fn in self._callbacks:
@@ -1119,7 +1178,10 @@ class IAC(InterestModel):
         """
         n = len(sample_ids)
         x = torch.stack([self._command_list[i] for i in sample_ids])  # [n, d]
-        outs = [self._outcomes[i] for i in sample_ids]
+        if self._options.split == "errors":
+            outs = [torch.tensor([[self._errors[i]]], dtype=torch.float64) for i in sample_ids]
+        else:
+            outs = [self._outcomes[i] for i in sample_ids]
         # Centre the rows on the node's mean to keep the sums of squares well
         # conditioned; variances do not depend on the centre.
         mu = torch.cat(outs).mean(0)
@@ -1183,11 +1245,10 @@ class IAC(InterestModel):
         so it is left out here.
         """
         current = len(self._errors) - 1
-        tau, theta = self._options.tau, self._options.theta
         for cid in ids:
             node = self._nodes[cid]
             node.errors = [self._errors[i] for i in node.samples if i != current]
-            node.lp = [_progress(node.errors[: k + 1], tau, theta) for k in range(len(node.errors))]
+            node.lp = [_region_progress(node.errors[: k + 1], self._options) for k in range(len(node.errors))]
 
     # ------------------------------------------------------------ persistence
 
@@ -1340,6 +1401,8 @@ class IAC(InterestModel):
         o = self._options
         return (
             f"IAC(dim={self.dim}, kappa={o.kappa}, tau={o.tau}, theta={o.theta}, epsilon={o.epsilon}, "
-            f"n_candidates={o.n_candidates}{'' if o.pick == 'random' else f', pick={o.pick!r}'}, "
+            f"n_candidates={o.n_candidates}{'' if o.pick == 'random' else f', pick={o.pick!r}'}"
+            f"{'' if o.young == 'zero' else f', young={o.young!r}'}{'' if o.split == 'outcomes' else f', split={o.split!r}'}"
+            f"{'' if o.floor is None else f', floor={o.floor!r}'}, "
             f"n_samples={self.n_samples}, n_regions={len(self.regions)})"
         )

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 import torch
 from torch import Tensor
@@ -344,6 +344,17 @@ class ErrorMaxInterest(_Tagged):
 
     _KIND = "error_max"
 
+    def __init__(self, low: Tensor, high: Tensor, **kwargs: Any) -> None:
+        if kwargs.get("floor") is not None:
+            raise ValueError(f"floor must be None for an ErrorMaxInterest (it ranks errors, not learning progress), "
+                             f"got {kwargs['floor']!r}")
+        super().__init__(low, high, **kwargs)
+
+    def _check_state_options(self, options: IACOptions, extra: dict[str, Any], n_nodes: int) -> None:
+        if options.floor is not None:
+            raise ValueError(f"state's options.floor must be None for an ErrorMaxInterest (it ranks errors), "
+                             f"got {options.floor!r}")
+
     def _score(self, node: _Node) -> float:
         recent = node.errors[-self._options.theta :]
         return float(sum(recent) / len(recent)) if recent else 0.0
@@ -397,9 +408,12 @@ class UniformInterest(_Tagged):
         candidate_sampler: Optional ``fn(n, generator) -> Tensor [n, d]`` (see :class:`IAC`).
         generator: A CPU ``torch.Generator`` to use instead of ``seed``.
         partition: Grow IAC's regions (True) or keep one region (False).
+        split: What criterion Γ divides as the regions grow: ``"outcomes"``
+            (IAC's) or ``"errors"`` (the partition of ``IAC(split="errors")``,
+            see :attr:`~curio.intrinsic.IACOptions.split`).
 
     Raises:
-        ValueError: On a malformed box, option, sampler or ``partition``.
+        ValueError: On a malformed box, option, sampler, ``partition`` or ``split``.
 
     Examples:
         >>> import torch
@@ -429,6 +443,7 @@ class UniformInterest(_Tagged):
         candidate_sampler: CandidateSampler | None = None,
         generator: torch.Generator | None = None,
         partition: bool = True,
+        split: Literal["outcomes", "errors"] = "outcomes",
     ) -> None:
         if not isinstance(partition, bool):
             raise ValueError(f"partition must be a bool, got {partition!r}")
@@ -437,7 +452,7 @@ class UniformInterest(_Tagged):
             raise ValueError("kappa must be an int >= 2 with partition=True (it is not used without the partition)")
         super().__init__(
             low, high, kappa=_NO_SPLIT_KAPPA if kappa is None else kappa, tau=tau, theta=theta, epsilon=epsilon, n_candidates=n_candidates,
-            seed=seed, candidate_sampler=candidate_sampler, generator=generator,
+            seed=seed, candidate_sampler=candidate_sampler, generator=generator, split=split,
         )
         self._set_split_threshold()
 
@@ -449,7 +464,7 @@ class UniformInterest(_Tagged):
         kappa = self._options.kappa if self._partition else _NO_SPLIT_KAPPA
         self._options = type(self._options)(
             kappa=kappa, tau=self._options.tau, theta=self._options.theta, epsilon=1.0,
-            n_candidates=self._options.n_candidates,
+            n_candidates=self._options.n_candidates, split=self._options.split,
         )
 
     @property

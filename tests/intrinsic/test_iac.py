@@ -591,3 +591,117 @@ def test_spread_pick_keeps_the_choice_of_region_and_its_state() -> None:
     assert clone.options.pick == "random"
     for bad in ("farthest", None, 1):
         _raises("pick", IAC, lo, hi, kappa=4, tau=1, theta=1, pick=bad)
+
+
+def test_young_halved_reads_short_histories_with_half_the_delay() -> None:
+    """``young="halved"``: a history of 2 to tau errors has a signed progress (delay n // 2); longer ones and the
+    one-error history read as the paper's."""
+    from curio.intrinsic._iac import _region_progress
+
+    errs = [10.0, 8.0, 7.0, 4.0, 4.0, 1.0, 3.0, 2.0]
+    halved, paper = IACOptions(kappa=8, tau=4, theta=3, young="halved"), IACOptions(kappa=8, tau=4, theta=3)
+    got = [_region_progress(errs[:n], halved) for n in range(1, 9)]
+    assert got[0] == 0.0
+    assert got[1] == pytest.approx(10.0 - 9.0)  # n=2, delay 1: mean(10) - mean(10, 8)
+    assert got[2] == pytest.approx(9.0 - 25.0 / 3)  # n=3, delay 1: mean(10, 8) - mean(10, 8, 7)
+    assert got[3] == pytest.approx(9.0 - 19.0 / 3)  # n=4, delay 2: mean(10, 8) - mean(8, 7, 4)
+    assert got[4:] == [pytest.approx(learning_progress(errs[:n], tau=4, theta=3)) for n in range(5, 9)]
+    assert [_region_progress(errs[:n], paper) for n in range(1, 5)] == [0.0] * 4
+
+
+def test_young_halved_gives_a_new_own_region_a_signed_progress() -> None:
+    """With own histories a region split off with a few samples has progress 0 in the paper's reading; halved, the
+    fall of its own errors shows, and the option survives a state round trip (older states read "zero")."""
+    lo, hi = _box(2)
+    xs = [0.1, 0.8, 0.2, 0.9, 0.85, 0.95, 0.82]
+    errs = [0.9, 0.05, 0.5, 0.05, 0.05, 0.05, 0.05]  # left (2 samples): falling; right: flat
+    models = {}
+    for young in ("zero", "halved"):
+        iac = IAC(lo, hi, kappa=6, tau=3, theta=3, seed=0, histories="own", young=young)
+        for x, e in zip(xs, errs):
+            out = torch.full((3, 2), 0.0 if x < 0.5 else 10.0, dtype=torch.float64)
+            iac.update(torch.tensor([x, 0.5], dtype=torch.float64), out, e)
+        models[young] = iac
+    zero, halved = models["zero"], models["halved"]
+    assert [r.id for r in halved.regions] == [1, 2] and halved.events[0].dim == 0
+    assert halved.node(1).errors == (0.9, 0.5) and zero.node(1).learning_progress == 0.0
+    assert halved.node(1).learning_progress == pytest.approx(0.9 - 0.7)
+    assert halved.node(1).lp_history == (0.0, pytest.approx(0.2))
+    assert halved.node(2).learning_progress == pytest.approx(0.0)  # flat errors: no progress either way
+    assert "young='halved'" in repr(halved) and "young" not in repr(zero)
+    clone = _check_option_state(halved, "young", "zero", ("half", None, 2))
+    assert clone.node(1).lp_history == halved.node(1).lp_history
+
+
+def test_split_on_errors_cuts_where_the_predictions_differ() -> None:
+    """``split="errors"``: Γ divides the prediction errors, not the outcomes. Outcomes that vary along dim 1 alike on
+    both halves of dim 0, and errors high on the left half only: the paper's Γ cuts dim 1, the errors' cuts dim 0."""
+    lo, hi = _box(2)
+    rng = torch.Generator().manual_seed(0)
+    pts = torch.rand(9, 2, generator=rng, dtype=torch.float64)
+    pts[:, 0] = torch.tensor([0.1, 0.9, 0.2, 0.8, 0.3, 0.7, 0.15, 0.85, 0.25], dtype=torch.float64)
+    models = {}
+    for split in ("outcomes", "errors"):
+        iac = IAC(lo, hi, kappa=8, tau=1, theta=1, seed=0, split=split)
+        for p in pts:
+            out = torch.full((3, 2), 10.0 * float(p[1]), dtype=torch.float64)
+            iac.update(p, out, 1.0 if p[0] < 0.5 else 0.01)
+        models[split] = iac
+    assert models["outcomes"].events[0].dim == 1
+    ev = models["errors"].events[0]
+    assert ev.dim == 0 and 0.3 < ev.value < 0.7
+    assert "split='errors'" in repr(models["errors"]) and "split" not in repr(models["outcomes"])
+    _check_option_state(models["errors"], "split", "outcomes", ("error", None, 0))
+
+
+def test_floor_counts_tiny_and_negative_progress_as_zero() -> None:
+    """``floor``: a region whose tiny errors still fall by a little no longer outranks one whose progress is
+    negative; both score 0 and a greedy choice draws among their candidates."""
+    lo, hi = _box(1)
+    models = {}
+    for floor in (None, 0.01):
+        iac = IAC(lo, hi, kappa=6, tau=1, theta=1, seed=0, histories="own", floor=floor, n_candidates=200)
+        # left: errors rise (1.0, 1.1, ...); right: a region already predicted, errors 1e-6 falling slowly
+        for k in range(4):
+            iac.update(torch.tensor([0.1 + 0.05 * k], dtype=torch.float64), torch.zeros(2, 1, dtype=torch.float64),
+                       1.0 + 0.1 * k)
+            iac.update(torch.tensor([0.9 - 0.05 * k], dtype=torch.float64), torch.ones(2, 1, dtype=torch.float64),
+                       1e-6 * (4 - k))
+        models[floor] = iac
+    paper, floored = models[None], models[0.01]
+    assert [r.id for r in paper.regions] == [1, 2] and paper.events[0].dim == 0
+    assert paper.interest(1) == pytest.approx(-0.1) and paper.interest(2) == pytest.approx(1e-6)
+    assert floored.interest(1) == 0.0 and floored.interest(2) == 0.0
+    assert floored.node(2).learning_progress == pytest.approx(1e-6)  # the history itself is the paper's
+    side = {}
+    for name, model in models.items():
+        greedy = []
+        for _ in range(200):
+            c = model.sample()
+            if not model.last_sample_random:
+                greedy.append(float(c[0]) < 0.5)
+        side[name] = sum(greedy) / len(greedy)
+    assert side[None] == 0.0 and 0.3 < side[0.01] < 0.7  # the paper's goes right only; floored, both
+    # A progress above the bar keeps its rank.
+    floored.update(torch.tensor([0.05], dtype=torch.float64), torch.zeros(2, 1, dtype=torch.float64), 0.5)
+    assert floored.interest(1) == pytest.approx(1.3 - 0.5) and floored.interest(1) > floored.interest(2)
+    assert "floor=0.01" in repr(floored) and "floor" not in repr(paper)
+    _check_option_state(floored, "floor", None, (-0.1, 1.5, float("nan"), True, "0.1"))
+
+
+def _check_option_state(model: IAC, name: str, default: object, bad: tuple) -> IAC:
+    """Option ``name`` of ``model`` survives a state round trip, a state written before the option reads
+    ``default``, and each of ``bad`` is refused by name. Returns the restored clone (before the old state)."""
+    value, o = getattr(model.options, name), model.options
+    state = model.state_dict()
+    assert state["options"][name] == value
+    clone = IAC(model.low, model.high, kappa=o.kappa, tau=o.tau, theta=o.theta, seed=1)
+    clone.load_state_dict(state)
+    assert getattr(clone.options, name) == value
+    old = IAC(model.low, model.high, kappa=o.kappa, tau=o.tau, theta=o.theta, seed=1)
+    del state["options"][name]  # a state written before the option
+    old.load_state_dict(state)
+    assert getattr(old.options, name) == default
+    for b in bad:
+        _raises(name, IAC, model.low, model.high, kappa=4, tau=1, theta=1, **{name: b})
+    return clone

@@ -105,6 +105,26 @@ def test_uniform_with_partition_draws_like_iac_with_epsilon_one() -> None:
     assert [r.id for r in uni.regions] == [r.id for r in iac.regions] and len(uni.regions) > 2
 
 
+def test_uniform_with_the_errors_partition_grows_it_like_iac_split_errors() -> None:
+    """``UniformInterest(split="errors")``: the same draws, and the tree of ``IAC(split="errors", epsilon=1)``, which
+    is not the tree of Γ on the outcomes."""
+    uni = UniformInterest(LOW, HIGH, kappa=5, tau=2, theta=3, seed=3, split="errors")
+    iac = IAC(LOW, HIGH, kappa=5, tau=2, theta=3, epsilon=1.0, seed=3, split="errors")
+    paper = UniformInterest(LOW, HIGH, kappa=5, tau=2, theta=3, seed=3)
+    worlds = [_World(0), _World(0), _World(0)]
+    for _ in range(40):
+        a, b, c = uni.sample(), iac.sample(), paper.sample()
+        assert torch.equal(a, b) and torch.equal(a, c)
+        assert uni.update(a, *worlds[0](a)) == iac.update(b, *worlds[1](b))
+        paper.update(c, *worlds[2](c))
+    cuts = [(e.dim, e.value) for e in uni.events]
+    assert cuts == [(e.dim, e.value) for e in iac.events] and cuts != [(e.dim, e.value) for e in paper.events]
+    assert uni.options.split == "errors" and "split='errors'" in repr(uni)
+    again = UniformInterest(LOW, HIGH, kappa=5, seed=0)
+    again.load_state_dict(uni.state_dict())
+    assert again.options.split == "errors" and again.options.epsilon == 1.0
+
+
 def test_uniform_without_partition_keeps_one_region() -> None:
     flat = _make("uniform_flat", 0)
     world = _World(0)
@@ -269,6 +289,8 @@ def test_same_seed_same_commands_and_all_are_interest_models() -> None:
         (lambda: UniformInterest(LOW, HIGH, partition="yes"), "partition"),
         (lambda: UniformInterest(LOW, HIGH), "kappa"),
         (lambda: UniformInterest(LOW, HIGH, kappa=4, seed=1.5), "seed"),
+        (lambda: UniformInterest(LOW, HIGH, kappa=4, split="outcome"), "split"),
+        (lambda: ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, floor=0.01), "floor must be None"),
     ],
 )
 def test_bad_arguments_raise_naming_them(build, match: str) -> None:
@@ -387,3 +409,14 @@ def test_a_malformed_or_empty_worth_is_refused_when_it_is_asked(worth, match: st
     with pytest.raises(ValueError, match=match):
         oracle.sample()
     assert oracle.n_samples == 0 and oracle.last_sample_random is None  # nothing was chosen
+
+
+def test_an_error_max_state_with_a_floor_is_refused() -> None:
+    """A floor ranks learning progress; an ErrorMaxInterest state that holds one is refused, not silently kept."""
+    model = ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, seed=0)
+    state = model.state_dict()
+    state["options"]["floor"] = 0.01
+    with pytest.raises(ValueError, match="floor must be None"):
+        ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, seed=1).load_state_dict(state)
+    split = ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, seed=0, split="errors")  # a partition option is its
+    assert split.options.split == "errors"
