@@ -12,7 +12,9 @@ seed D_0 (seed_k/d0), the offline model and each loop's pushes and final
 state. --scenario distractor adds unlearnable and trivial sectors
 (--observation-noise POS YAW sets its unlearnable pushes' observation noise);
 --methods picks any of active, riac, error_max, random_regions, random,
-active_own, active_spread, active_own_spread and, with sectors, oracle (told
+active_own, active_spread, active_own_spread, active_own_spread_young,
+active_esplit, active_own_spread_esplit, active_own_spread_floor,
+active_own_spread_esplit_floor, random_regions_esplit and, with sectors, oracle (told
 the learnable sector: the bound of what allocation can gain). A killed run goes
 on where it stopped with --resume OUT, wherever OUT was moved or copied; with
 --resume only --progress/--no-progress, --workers, --device and --ray may be

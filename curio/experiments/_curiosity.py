@@ -17,6 +17,18 @@ method (:data:`ALL_METHODS`, each an interest model of
   progress, is the candidate farthest from that region's pushes
   (``IAC(pick="spread")``) instead of a random one;
 - ``active_own_spread``: both (``IAC(histories="own", pick="spread")``);
+- ``active_own_spread_young``: ``active_own_spread`` whose young regions (at
+  most tau samples) read their progress with the delay halved
+  (``IAC(histories="own", pick="spread", young="halved")``) instead of 0;
+- ``active_esplit`` and ``active_own_spread_esplit``: ``active`` and
+  ``active_own_spread`` whose criterion Γ divides the prediction errors, not
+  the outcomes (``IAC(split="errors")``);
+- ``active_own_spread_floor`` and ``active_own_spread_esplit_floor``: those
+  two whose greedy choice counts progress at or below 1 % of the mean error
+  (and negative progress) as 0 (``IAC(floor=0.01)``);
+- ``random_regions_esplit``: ``random_regions`` with the partition of
+  ``split="errors"`` (``UniformInterest(split="errors")``), the rival that
+  tells the choice of the ``esplit`` methods from their partition;
 
 in the scenario ``cfg.scenario`` (the paper's, or ``"distractor"`` with
 unlearnable and trivial sectors, :class:`curio.envs.Scenario`). Every
@@ -123,7 +135,9 @@ _UPPER_BOUNDS: dict[str, int] = {"seeds": 10_000, "d0_size": 10**6, "iterations"
 # method's index in ALL_METHODS seeds its learner (the first three keep the seeds they always had).
 METHODS: tuple[str, ...] = ("active", "random", "random_regions")
 ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max", "active_own", "active_spread",
-                                 "active_own_spread", "oracle")
+                                 "active_own_spread", "oracle", "active_own_spread_young", "active_esplit",
+                                 "active_own_spread_esplit", "active_own_spread_floor", "active_own_spread_esplit_floor",
+                                 "random_regions_esplit")
 # D_0's start positions: the front ones and the back-up ones, so that the
 # offline machine sees both slides and flips; the back-down and back-centre
 # positions (10-15: slides away from the arm and tips) are new in D_1.
@@ -165,7 +179,15 @@ class CuriosityConfig:
             ``active_own`` (IAC whose new regions start from their own samples' errors,
             ``IAC(histories="own")``, instead of copies of the parent's) and ``active_spread``
             (IAC whose greedy choice is the candidate of the chosen region farthest from its
-            pushes, ``IAC(pick="spread")``) and ``active_own_spread`` (both) and, outside the
+            pushes, ``IAC(pick="spread")``) and ``active_own_spread`` (both) and
+            ``active_own_spread_young`` (both, and a region of at most tau samples reads its progress
+            with the delay halved, ``IAC(young="halved")``, instead of 0) and ``active_esplit`` and
+            ``active_own_spread_esplit`` (``active`` and ``active_own_spread`` whose criterion Γ divides
+            the prediction errors, ``IAC(split="errors")``) and ``active_own_spread_floor`` and
+            ``active_own_spread_esplit_floor`` (those two whose greedy choice counts progress at or below
+            1 % of the mean error, and negative progress, as 0, ``IAC(floor=0.01)``) and
+            ``random_regions_esplit`` (``random_regions`` with the partition of ``split="errors"``) and,
+            outside the
             paper's scenario, ``oracle`` (told the sectors: its greedy pushes are random ones of
             the learnable sector, :class:`~curio.intrinsic.OracleInterest`; the bound of what
             choosing where to push can gain with this epsilon, not curiosity); all on the same
@@ -457,7 +479,14 @@ def interest_factory(method: str, scenario: Scenario | str | None = None) -> Any
             "active_own": functools.partial(IAC, histories="own"),
             "active_spread": functools.partial(IAC, pick="spread"),
             "active_own_spread": functools.partial(IAC, histories="own", pick="spread"),
+            "active_own_spread_young": functools.partial(IAC, histories="own", pick="spread", young="halved"),
+            "active_esplit": functools.partial(IAC, split="errors"),
+            "active_own_spread_esplit": functools.partial(IAC, histories="own", pick="spread", split="errors"),
+            "active_own_spread_floor": functools.partial(IAC, histories="own", pick="spread", floor=0.01),
+            "active_own_spread_esplit_floor": functools.partial(IAC, histories="own", pick="spread", split="errors",
+                                                                floor=0.01),
             "random_regions": functools.partial(UniformInterest, partition=True),
+            "random_regions_esplit": functools.partial(UniformInterest, partition=True, split="errors"),
             "random": functools.partial(UniformInterest, partition=False)}[method]
 
 
