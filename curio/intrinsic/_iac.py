@@ -700,6 +700,17 @@ class IAC(InterestModel):
         (0, 1, 2, 5)
         >>> iac.region_of(iac.commands[-1]) == rid
         True
+
+        With a ``floor``, progress at or below that fraction of the mean
+        error (here 0.1, below 0.2 x 0.95) scores 0:
+
+        >>> for floor in (None, 0.2):
+        ...     quiet = IAC(torch.zeros(1), torch.ones(1), kappa=10, tau=1, theta=1, floor=floor, seed=0)
+        ...     for error in (1.0, 0.9):
+        ...         _ = quiet.update(torch.tensor([0.5]), outcome=torch.zeros(1, 3), error=error)
+        ...     print(round(quiet.interest(0), 6))
+        0.1
+        0.0
     """
 
     def __init__(
