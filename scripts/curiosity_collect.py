@@ -14,7 +14,8 @@ state. --scenario distractor adds unlearnable and trivial sectors
 --methods picks any of active, riac, error_max, random_regions, random,
 active_own, active_spread, active_own_spread, active_own_spread_young,
 active_esplit, active_own_spread_esplit, active_own_spread_floor,
-active_own_spread_esplit_floor, random_regions_esplit and, with sectors, oracle (told
+active_own_spread_esplit_floor, random_regions_esplit,
+active_own_spread_esplit_floor_rel and, with sectors, oracle (told
 the learnable sector: the bound of what allocation can gain). A killed run goes
 on where it stopped with --resume OUT, wherever OUT was moved or copied; with
 --resume only --progress/--no-progress, --workers, --device and --ray may be

@@ -29,6 +29,9 @@ method (:data:`ALL_METHODS`, each an interest model of
 - ``random_regions_esplit``: ``random_regions`` with the partition of
   ``split="errors"`` (``UniformInterest(split="errors")``), the rival that
   tells the choice of the ``esplit`` methods from their partition;
+- ``active_own_spread_esplit_floor_rel``: ``active_own_spread_esplit_floor``
+  whose greedy choice ranks the progress that clears the floor by the fraction
+  by which the region's error fell (``IAC(progress="relative")``);
 
 in the scenario ``cfg.scenario`` (the paper's, or ``"distractor"`` with
 unlearnable and trivial sectors, :class:`curio.envs.Scenario`). Every
@@ -137,7 +140,7 @@ METHODS: tuple[str, ...] = ("active", "random", "random_regions")
 ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max", "active_own", "active_spread",
                                  "active_own_spread", "oracle", "active_own_spread_young", "active_esplit",
                                  "active_own_spread_esplit", "active_own_spread_floor", "active_own_spread_esplit_floor",
-                                 "random_regions_esplit")
+                                 "random_regions_esplit", "active_own_spread_esplit_floor_rel")
 # D_0's start positions: the front ones and the back-up ones, so that the
 # offline machine sees both slides and flips; the back-down and back-centre
 # positions (10-15: slides away from the arm and tips) are new in D_1.
@@ -186,7 +189,9 @@ class CuriosityConfig:
             the prediction errors, ``IAC(split="errors")``) and ``active_own_spread_floor`` and
             ``active_own_spread_esplit_floor`` (those two whose greedy choice counts progress at or below
             1 % of the mean error, and negative progress, as 0, ``IAC(floor=0.01)``) and
-            ``random_regions_esplit`` (``random_regions`` with the partition of ``split="errors"``) and,
+            ``random_regions_esplit`` (``random_regions`` with the partition of ``split="errors"``) and
+            ``active_own_spread_esplit_floor_rel`` (``active_own_spread_esplit_floor`` ranking the progress
+            that clears the floor by the fraction by which the error fell, ``IAC(progress="relative")``) and,
             outside the
             paper's scenario, ``oracle`` (told the sectors: its greedy pushes are random ones of
             the learnable sector, :class:`~curio.intrinsic.OracleInterest`; the bound of what
@@ -485,6 +490,8 @@ def interest_factory(method: str, scenario: Scenario | str | None = None) -> Any
             "active_own_spread_floor": functools.partial(IAC, histories="own", pick="spread", floor=0.01),
             "active_own_spread_esplit_floor": functools.partial(IAC, histories="own", pick="spread", split="errors",
                                                                 floor=0.01),
+            "active_own_spread_esplit_floor_rel": functools.partial(IAC, histories="own", pick="spread",
+                                                                    split="errors", floor=0.01, progress="relative"),
             "random_regions": functools.partial(UniformInterest, partition=True),
             "random_regions_esplit": functools.partial(UniformInterest, partition=True, split="errors"),
             "random": functools.partial(UniformInterest, partition=False)}[method]

@@ -177,13 +177,26 @@ def _progress(values: Sequence[float], tau: int, theta: int) -> float:
     return float(sum(then) / len(then) - sum(now) / len(now))
 
 
+def _delay(n: int, options: IACOptions) -> int:
+    """The delay with which a history of ``n`` errors is read: ``tau``, or half the history when it is young and
+    ``young="halved"``."""
+    return n // 2 if options.young == "halved" and 2 <= n <= options.tau else options.tau
+
+
 def _region_progress(values: Sequence[float], options: IACOptions) -> float:
     """A region's learning progress under ``options``: :func:`_progress`, or with ``young="halved"`` the delay cut
     to half a history of 2 to ``tau`` errors."""
+    return _progress(values, _delay(len(values), options), options.theta)
+
+
+def _earlier_mean(values: Sequence[float], options: IACOptions) -> float:
+    """The mean of the earlier ("then") window that :func:`_region_progress` reads, or 0.0 if there is none."""
     n = len(values)
-    if options.young == "halved" and 2 <= n <= options.tau:
-        return _progress(values, n // 2, options.theta)
-    return _progress(values, options.tau, options.theta)
+    delay = _delay(n, options)
+    if n <= delay:
+        return 0.0
+    then = values[max(0, n - delay - options.theta) : n - delay]
+    return float(sum(then) / len(then))
 
 
 @dataclass(frozen=True)
@@ -222,6 +235,24 @@ class IACOptions:
             own few samples, and with ``"zero"`` a young region of a learnable
             sector scores 0 until it holds ``tau + 1`` samples, below any
             region whose errors still fall by a little.
+        split: What criterion Γ divides: ``"outcomes"`` (the paper's and the
+            original code's: the samples' outcome rows) or ``"errors"`` (the
+            samples' prediction errors, one number a sample, so that a cut
+            falls where the machine predicts unalike; beyond the paper).
+        floor: None (the paper's: progress ranked as it is) or a number in
+            ``[0, 1]``: a greedy choice scores a region's progress as 0 where
+            it is at or below ``floor`` times the mean of all errors so far,
+            negative progress included, so that regions where nothing is
+            learned tie instead of the one whose tiny errors still fall by a
+            little winning (beyond the paper).
+        progress: How a greedy choice ranks the progress that clears the
+            floor: ``"absolute"`` (the paper's: the fall in error) or
+            ``"relative"`` (the fall divided by the mean error of the earlier
+            window that it is read from: the fraction by which the region's
+            error fell, so that a region whose large errors move by noise does
+            not outrank one whose small errors fall steadily; beyond the
+            paper). A region whose earlier window is all 0 keeps its
+            progress, which is then at most 0.
 
     Examples:
         >>> IACOptions(kappa=11, tau=4, theta=7).epsilon
@@ -242,6 +273,7 @@ class IACOptions:
     young: Literal["zero", "halved"] = "zero"
     split: Literal["outcomes", "errors"] = "outcomes"
     floor: float | None = None
+    progress: Literal["absolute", "relative"] = "absolute"
 
     def __post_init__(self) -> None:
         if not is_int(self.kappa) or self.kappa < 2:
@@ -274,6 +306,8 @@ class IACOptions:
             if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or not 0.0 <= f <= 1.0:
                 raise ValueError(f"floor must be None or a number in [0, 1], got {f!r}")
             object.__setattr__(self, "floor", float(f))
+        if self.progress not in ("absolute", "relative"):
+            raise ValueError(f"progress must be 'absolute' or 'relative', got {self.progress!r}")
 
 
 @dataclass(frozen=True)
@@ -639,7 +673,8 @@ class IAC(InterestModel):
     (uniform in the box, or one draw of ``candidate_sampler``); otherwise it
     draws ``n_candidates`` candidates and returns one, chosen uniformly at
     random, among those whose region has the highest score: the region's
-    learning progress (with ``floor``: 0 where it is at or below the floor),
+    learning progress (with ``floor``: 0 where it is at or below the floor;
+    with ``progress="relative"``: divided by the mean error it fell from),
     or :data:`EMPTY_REGION_SCORE` (-1e5) for a region with
     no sample (with ``pick="spread"``: among those of them farthest from the
     samples already in their region). Before the first update every region is empty, so the greedy
@@ -682,6 +717,8 @@ class IAC(InterestModel):
         floor: None (the paper's) or a number in ``[0, 1]``: progress at or
             below this fraction of the mean error counts as 0, see
             :attr:`IACOptions.floor`.
+        progress: ``"absolute"`` (the paper's) or ``"relative"``: how a
+            greedy choice ranks progress, see :attr:`IACOptions.progress`.
 
     Raises:
         ValueError: On a malformed box, option or sampler; the message names
@@ -731,11 +768,12 @@ class IAC(InterestModel):
         young: Literal["zero", "halved"] = "zero",
         split: Literal["outcomes", "errors"] = "outcomes",
         floor: float | None = None,
+        progress: Literal["absolute", "relative"] = "absolute",
     ) -> None:
         self._low, self._high = self._check_box(low, high)
         self._options = IACOptions(
             kappa=kappa, tau=tau, theta=theta, epsilon=epsilon, n_candidates=n_candidates, histories=histories,
-            pick=pick, young=young, split=split, floor=floor,
+            pick=pick, young=young, split=split, floor=floor, progress=progress,
         )
         if candidate_sampler is not None and not callable(candidate_sampler):
             raise ValueError(
@@ -1000,7 +1038,9 @@ class IAC(InterestModel):
         """Score of a node as ranked by :meth:`sample`.
 
         The region's current learning progress (with a ``floor``, 0 where it
-        is at or below the floor, see :attr:`IACOptions.floor`), or
+        is at or below the floor, see :attr:`IACOptions.floor`; with
+        ``progress="relative"``, divided by the mean error it fell from, see
+        :attr:`IACOptions.progress`), or
         :data:`EMPTY_REGION_SCORE` (-1e5) if it holds no sample or is an inner
         node (no candidate can land in an inner node).
 
@@ -1019,11 +1059,15 @@ class IAC(InterestModel):
             return None
         return floor * sum(self._errors) / len(self._errors) if self._errors else 0.0
 
-    @staticmethod
-    def _lp_score(node: _Node, bar: float | None) -> float:
+    def _lp_score(self, node: _Node, bar: float | None) -> float:
         """A leaf's learning progress as a greedy choice ranks it, given :meth:`_floor_bar`."""
         lp = node.lp[-1] if node.lp else 0.0
-        return lp if bar is None or lp > bar else 0.0
+        if bar is not None and lp <= bar:
+            return 0.0
+        if self._options.progress == "relative" and lp != 0.0:
+            then = _earlier_mean(node.errors, self._options)
+            return lp / then if then > 0.0 else lp
+        return lp
 
     # --------------------------------------------------------------- sampling
 
@@ -1414,6 +1458,6 @@ class IAC(InterestModel):
             f"IAC(dim={self.dim}, kappa={o.kappa}, tau={o.tau}, theta={o.theta}, epsilon={o.epsilon}, "
             f"n_candidates={o.n_candidates}{'' if o.pick == 'random' else f', pick={o.pick!r}'}"
             f"{'' if o.young == 'zero' else f', young={o.young!r}'}{'' if o.split == 'outcomes' else f', split={o.split!r}'}"
-            f"{'' if o.floor is None else f', floor={o.floor!r}'}, "
+            f"{'' if o.floor is None else f', floor={o.floor!r}'}{'' if o.progress == 'absolute' else f', progress={o.progress!r}'}, "
             f"n_samples={self.n_samples}, n_regions={len(self.regions)})"
         )

@@ -348,12 +348,18 @@ class ErrorMaxInterest(_Tagged):
         if kwargs.get("floor") is not None:
             raise ValueError(f"floor must be None for an ErrorMaxInterest (it ranks errors, not learning progress), "
                              f"got {kwargs['floor']!r}")
+        if kwargs.get("progress", "absolute") != "absolute":
+            raise ValueError(f"progress must be 'absolute' for an ErrorMaxInterest (it ranks errors, not learning "
+                             f"progress), got {kwargs['progress']!r}")
         super().__init__(low, high, **kwargs)
 
     def _check_state_options(self, options: IACOptions, extra: dict[str, Any], n_nodes: int) -> None:
         if options.floor is not None:
             raise ValueError(f"state's options.floor must be None for an ErrorMaxInterest (it ranks errors), "
                              f"got {options.floor!r}")
+        if options.progress != "absolute":
+            raise ValueError(f"state's options.progress must be 'absolute' for an ErrorMaxInterest (it ranks "
+                             f"errors), got {options.progress!r}")
 
     def _score(self, node: _Node) -> float:
         recent = node.errors[-self._options.theta :]

@@ -70,6 +70,8 @@ def test_the_new_settings_and_their_defaults(tmp_path):
     assert interest_factory("active_own_spread_floor").keywords == {"histories": "own", "pick": "spread", "floor": 0.01}
     assert interest_factory("active_own_spread_esplit_floor").keywords == {"histories": "own", "pick": "spread",
                                                                          "split": "errors", "floor": 0.01}
+    assert interest_factory("active_own_spread_esplit_floor_rel").keywords == {
+        "histories": "own", "pick": "spread", "split": "errors", "floor": 0.01, "progress": "relative"}
     rre = interest_factory("random_regions_esplit")
     assert rre.func is UniformInterest and rre.keywords == {"partition": True, "split": "errors"}
     assert not tuned.learner_options("random_regions_esplit").epsilon < 1.0  # uniform: every choice random
@@ -81,7 +83,8 @@ def test_the_new_settings_and_their_defaults(tmp_path):
         assert interest_factory(m) is None or interest_factory(m).func is IAC
     assert ALL_METHODS[:5] == ("active", "random", "random_regions", "riac", "error_max")  # the seeds they had
     assert ALL_METHODS.index("oracle") == 8 and ALL_METHODS.index("active_own_spread_esplit") == 11
-    assert ALL_METHODS[12:] == ("active_own_spread_floor", "active_own_spread_esplit_floor", "random_regions_esplit")
+    assert ALL_METHODS[12:] == ("active_own_spread_floor", "active_own_spread_esplit_floor", "random_regions_esplit",
+                                "active_own_spread_esplit_floor_rel")
 
 
 def test_observation_noise_overrides_the_scenarios_and_keeps_old_digests(tmp_path):

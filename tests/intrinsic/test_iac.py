@@ -689,6 +689,36 @@ def test_floor_counts_tiny_and_negative_progress_as_zero() -> None:
     _check_option_state(floored, "floor", None, (-0.1, 1.5, float("nan"), True, "0.1"))
 
 
+def test_relative_progress_ranks_the_fraction_by_which_errors_fell() -> None:
+    """``progress="relative"``: a region whose large errors fell by 0.3 from 1.0 (30 %) no longer outranks one whose
+    small errors fell by 0.05 from 0.1 (50 %); the histories stay the paper's, and the floor still applies first."""
+    lo, hi = _box(1)
+    models = {}
+    for progress, floor in (("absolute", None), ("relative", None), ("relative", 0.5)):
+        iac = IAC(lo, hi, kappa=6, tau=1, theta=1, seed=0, histories="own", progress=progress, floor=floor,
+                  n_candidates=200, epsilon=0.0)
+        for k, (big, small) in enumerate(zip((1.0, 1.0, 1.0, 0.7), (0.1, 0.1, 0.1, 0.05))):
+            iac.update(torch.tensor([0.1 + 0.05 * k], dtype=torch.float64), torch.zeros(2, 1, dtype=torch.float64), big)
+            iac.update(torch.tensor([0.9 - 0.05 * k], dtype=torch.float64), torch.ones(2, 1, dtype=torch.float64),
+                       small)
+        models[(progress, floor)] = iac
+    paper, rel, floored = models[("absolute", None)], models[("relative", None)], models[("relative", 0.5)]
+    assert [r.id for r in rel.regions] == [1, 2] and rel.node(1).errors == (1.0, 1.0, 1.0, 0.7)
+    assert paper.interest(1) == pytest.approx(0.3) and paper.interest(2) == pytest.approx(0.05)
+    assert rel.interest(1) == pytest.approx(0.3) and rel.interest(2) == pytest.approx(0.5)
+    assert rel.node(2).learning_progress == pytest.approx(0.05)  # the history itself is the paper's
+    assert float(paper.sample()[0]) < 0.5 and float(rel.sample()[0]) > 0.5  # greedy: left, then right
+    # the floor reads the fall itself: 0.5 x the mean error (4.05 / 8) is 0.253, above the small region's 0.05 only
+    assert floored.interest(1) == pytest.approx(0.3) and floored.interest(2) == 0.0
+    # a region whose earlier window is all 0 keeps its progress (at most 0)
+    zero = IAC(lo, hi, kappa=6, tau=1, theta=1, seed=0, progress="relative")
+    zero.update(torch.tensor([0.5], dtype=torch.float64), torch.zeros(2, 1, dtype=torch.float64), 0.0)
+    zero.update(torch.tensor([0.4], dtype=torch.float64), torch.zeros(2, 1, dtype=torch.float64), 0.2)
+    assert zero.interest(0) == pytest.approx(-0.2)
+    assert "progress='relative'" in repr(rel) and "progress" not in repr(paper)
+    _check_option_state(rel, "progress", "absolute", ("fraction", None, 1))
+
+
 def _check_option_state(model: IAC, name: str, default: object, bad: tuple) -> IAC:
     """Option ``name`` of ``model`` survives a state round trip, a state written before the option reads
     ``default``, and each of ``bad`` is refused by name. Returns the restored clone (before the old state)."""

@@ -291,6 +291,8 @@ def test_same_seed_same_commands_and_all_are_interest_models() -> None:
         (lambda: UniformInterest(LOW, HIGH, kappa=4, seed=1.5), "seed"),
         (lambda: UniformInterest(LOW, HIGH, kappa=4, split="outcome"), "split"),
         (lambda: ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, floor=0.01), "floor must be None"),
+        (lambda: ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, progress="relative"),
+         "progress must be 'absolute'"),
     ],
 )
 def test_bad_arguments_raise_naming_them(build, match: str) -> None:
@@ -417,6 +419,10 @@ def test_an_error_max_state_with_a_floor_is_refused() -> None:
     state = model.state_dict()
     state["options"]["floor"] = 0.01
     with pytest.raises(ValueError, match="floor must be None"):
+        ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, seed=1).load_state_dict(state)
+    state = model.state_dict()
+    state["options"]["progress"] = "relative"
+    with pytest.raises(ValueError, match="progress must be 'absolute'"):
         ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, seed=1).load_state_dict(state)
     split = ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, seed=0, split="errors")  # a partition option is its
     assert split.options.split == "errors"
