@@ -28,7 +28,7 @@ from __future__ import annotations
 import abc
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
 from curio._checks import is_int, is_real
@@ -173,8 +173,15 @@ def _progress(values: Sequence[float], tau: int, theta: int) -> float:
     if n <= tau:
         return 0.0
     now = values[max(0, n - theta) : n]
+    return _then_mean(values, tau, theta) - sum(now) / len(now)
+
+
+def _then_mean(values: Sequence[float], tau: int, theta: int) -> float:
+    """The mean of the earlier ("then") window of :func:`_progress`: up to ``theta`` errors, ``tau`` before the
+    last; ``values`` must hold more than ``tau``."""
+    n = len(values)
     then = values[max(0, n - tau - theta) : n - tau]
-    return float(sum(then) / len(then) - sum(now) / len(now))
+    return float(sum(then) / len(then))
 
 
 def _delay(n: int, options: IACOptions) -> int:
@@ -191,12 +198,8 @@ def _region_progress(values: Sequence[float], options: IACOptions) -> float:
 
 def _earlier_mean(values: Sequence[float], options: IACOptions) -> float:
     """The mean of the earlier ("then") window that :func:`_region_progress` reads, or 0.0 if there is none."""
-    n = len(values)
-    delay = _delay(n, options)
-    if n <= delay:
-        return 0.0
-    then = values[max(0, n - delay - options.theta) : n - delay]
-    return float(sum(then) / len(then))
+    delay = _delay(len(values), options)
+    return _then_mean(values, delay, options.theta) if len(values) > delay else 0.0
 
 
 @dataclass(frozen=True)
@@ -308,6 +311,11 @@ class IACOptions:
             object.__setattr__(self, "floor", float(f))
         if self.progress not in ("absolute", "relative"):
             raise ValueError(f"progress must be 'absolute' or 'relative', got {self.progress!r}")
+
+
+# The options beyond the paper that IAC's repr shows where they differ from their defaults.
+_REPR_OPTIONS: tuple[str, ...] = ("pick", "young", "split", "floor", "progress")
+_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(IACOptions)}
 
 
 @dataclass(frozen=True)
@@ -1454,10 +1462,8 @@ class IAC(InterestModel):
 
     def __repr__(self) -> str:
         o = self._options
+        shown = "".join(f", {name}={getattr(o, name)!r}" for name in _REPR_OPTIONS if getattr(o, name) != _DEFAULTS[name])
         return (
             f"IAC(dim={self.dim}, kappa={o.kappa}, tau={o.tau}, theta={o.theta}, epsilon={o.epsilon}, "
-            f"n_candidates={o.n_candidates}{'' if o.pick == 'random' else f', pick={o.pick!r}'}"
-            f"{'' if o.young == 'zero' else f', young={o.young!r}'}{'' if o.split == 'outcomes' else f', split={o.split!r}'}"
-            f"{'' if o.floor is None else f', floor={o.floor!r}'}{'' if o.progress == 'absolute' else f', progress={o.progress!r}'}, "
-            f"n_samples={self.n_samples}, n_regions={len(self.regions)})"
+            f"n_candidates={o.n_candidates}{shown}, n_samples={self.n_samples}, n_regions={len(self.regions)})"
         )

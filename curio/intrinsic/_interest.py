@@ -34,6 +34,7 @@ the same commands, and a restored model continues exactly.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import Any, Literal
@@ -345,21 +346,11 @@ class ErrorMaxInterest(_Tagged):
     _KIND = "error_max"
 
     def __init__(self, low: Tensor, high: Tensor, **kwargs: Any) -> None:
-        if kwargs.get("floor") is not None:
-            raise ValueError(f"floor must be None for an ErrorMaxInterest (it ranks errors, not learning progress), "
-                             f"got {kwargs['floor']!r}")
-        if kwargs.get("progress", "absolute") != "absolute":
-            raise ValueError(f"progress must be 'absolute' for an ErrorMaxInterest (it ranks errors, not learning "
-                             f"progress), got {kwargs['progress']!r}")
+        _refuse_progress_ranking(kwargs.get("floor"), kwargs.get("progress", "absolute"), "")
         super().__init__(low, high, **kwargs)
 
     def _check_state_options(self, options: IACOptions, extra: dict[str, Any], n_nodes: int) -> None:
-        if options.floor is not None:
-            raise ValueError(f"state's options.floor must be None for an ErrorMaxInterest (it ranks errors), "
-                             f"got {options.floor!r}")
-        if options.progress != "absolute":
-            raise ValueError(f"state's options.progress must be 'absolute' for an ErrorMaxInterest (it ranks "
-                             f"errors), got {options.progress!r}")
+        _refuse_progress_ranking(options.floor, options.progress, "state's options.")
 
     def _score(self, node: _Node) -> float:
         recent = node.errors[-self._options.theta :]
@@ -384,6 +375,17 @@ class ErrorMaxInterest(_Tagged):
 
     def __repr__(self) -> str:
         return super().__repr__().replace("IAC(", "ErrorMaxInterest(", 1)
+
+
+def _refuse_progress_ranking(floor: float | None, progress: str, where: str) -> None:
+    """Refuses the options that rank learning progress (:attr:`IACOptions.floor`, :attr:`IACOptions.progress`) for an
+    :class:`ErrorMaxInterest`, which ranks errors; ``where`` prefixes the option's name in the message."""
+    if floor is not None:
+        raise ValueError(f"{where}floor must be None for an ErrorMaxInterest (it ranks errors, not learning progress), "
+                         f"got {floor!r}")
+    if progress != "absolute":
+        raise ValueError(f"{where}progress must be 'absolute' for an ErrorMaxInterest (it ranks errors, not learning "
+                         f"progress), got {progress!r}")
 
 
 class UniformInterest(_Tagged):
@@ -468,10 +470,7 @@ class UniformInterest(_Tagged):
     def _set_split_threshold(self) -> None:
         # epsilon 1: IAC.sample's one uniform draw then the random command, as an IAC(epsilon=1).
         kappa = self._options.kappa if self._partition else _NO_SPLIT_KAPPA
-        self._options = type(self._options)(
-            kappa=kappa, tau=self._options.tau, theta=self._options.theta, epsilon=1.0,
-            n_candidates=self._options.n_candidates, split=self._options.split,
-        )
+        self._options = dataclasses.replace(self._options, kappa=kappa, epsilon=1.0)
 
     @property
     def partition(self) -> bool:
