@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from curio.experiments._curiosity import (
     ALL_METHODS,
+    FLOOR_METHODS,
     D0_POSITIONS,
     METHODS,
     RESUME_FREE,
@@ -53,6 +54,7 @@ from curio.experiments._cv_plots import euler_to_matrix, plot_polyflap_predictio
 
 __all__ = [
     "ALL_METHODS",
+    "FLOOR_METHODS",
     "D0_POSITIONS",
     "IAC_FAMILY",
     "MAX_RESAMPLES",

@@ -32,6 +32,12 @@ method (:data:`ALL_METHODS`, each an interest model of
 - ``active_own_spread_esplit_floor_rel``: ``active_own_spread_esplit_floor``
   whose greedy choice ranks the progress that clears the floor by the fraction
   by which the region's error fell (``IAC(progress="relative")``);
+- ``active_own_spread_esplit_floor_std``: ``active_own_spread_esplit_floor``
+  whose greedy choice ranks the progress that clears the floor in units of the
+  spread of the errors it is read from (``IAC(progress="standardized")``);
+- ``active_esplit_floor``: the paper's IAC (inherited histories, a random
+  candidate of the best region) with the errors' partition and the floor
+  (``IAC(split="errors", floor=0.01)``);
 
 in the scenario ``cfg.scenario`` (the paper's, or ``"distractor"`` with
 unlearnable and trivial sectors, :class:`curio.envs.Scenario`). Every
@@ -114,7 +120,7 @@ from curio.world_models import (
     sequence_errors,
 )
 
-__all__ = ["METHODS", "ALL_METHODS", "D0_POSITIONS", "RESUME_FREE", "RUN_FORMAT", "CuriosityConfig", "run_loop", "run_curiosity_experiment",
+__all__ = ["METHODS", "ALL_METHODS", "FLOOR_METHODS", "D0_POSITIONS", "RESUME_FREE", "RUN_FORMAT", "CuriosityConfig", "run_loop", "run_curiosity_experiment",
            "load_config", "load_loop_result", "restore_learner", "format_table", "interest_factory", "push_positions"]
 
 log = logging.getLogger("curio")
@@ -125,7 +131,7 @@ _RUN_VERSION = 1
 RESUME_FREE: tuple[str, ...] = ("out", "progress", "workers", "device")
 # Settings stored only when set (not None), so that runs written before they existed keep their digest.
 _STORED_IF_SET: tuple[str, ...] = ("observation_noise", "unlearnable_positions", "trivial_positions",
-                                    "consolidate_min_pushes", "hidden_size")
+                                    "consolidate_min_pushes", "hidden_size", "floor")
 _CKPT_KIND, _RESULT_KIND = "curio.curiosity_loop_checkpoint", "curio.curiosity_loop_result"
 
 # Upper bounds of the sizes (far above any real run; beyond them a run would only exhaust memory or time).
@@ -140,7 +146,10 @@ METHODS: tuple[str, ...] = ("active", "random", "random_regions")
 ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max", "active_own", "active_spread",
                                  "active_own_spread", "oracle", "active_own_spread_young", "active_esplit",
                                  "active_own_spread_esplit", "active_own_spread_floor", "active_own_spread_esplit_floor",
-                                 "random_regions_esplit", "active_own_spread_esplit_floor_rel")
+                                 "random_regions_esplit", "active_own_spread_esplit_floor_rel",
+                                 "active_own_spread_esplit_floor_std", "active_esplit_floor")
+# The methods whose greedy choice has a floor (IACOptions.floor, 0.01 unless CuriosityConfig.floor says otherwise).
+FLOOR_METHODS: tuple[str, ...] = tuple(m for m in ALL_METHODS if "floor" in m)
 # D_0's start positions: the front ones and the back-up ones, so that the
 # offline machine sees both slides and flips; the back-down and back-centre
 # positions (10-15: slides away from the arm and tips) are new in D_1.
@@ -191,7 +200,10 @@ class CuriosityConfig:
             1 % of the mean error, and negative progress, as 0, ``IAC(floor=0.01)``) and
             ``random_regions_esplit`` (``random_regions`` with the partition of ``split="errors"``) and
             ``active_own_spread_esplit_floor_rel`` (``active_own_spread_esplit_floor`` ranking the progress
-            that clears the floor by the fraction by which the error fell, ``IAC(progress="relative")``) and,
+            that clears the floor by the fraction by which the error fell, ``IAC(progress="relative")``) and
+            ``active_own_spread_esplit_floor_std`` (ranking it in units of the spread of the errors it is
+            read from, ``IAC(progress="standardized")``) and ``active_esplit_floor`` (the paper's IAC with
+            the errors' partition and the floor, ``IAC(split="errors", floor=0.01)``) and,
             outside the
             paper's scenario, ``oracle`` (told the sectors: its greedy pushes are random ones of
             the learnable sector, :class:`~curio.intrinsic.OracleInterest`; the bound of what
@@ -206,6 +218,10 @@ class CuriosityConfig:
         bootstrap_resamples: resamples of the bootstrap confidence intervals (seeded; at most 10**7).
         kappa: split threshold (the original: pushes / 18, at least 4; here 2 to 10**6).
         epsilon: probability of a random command in the active loop.
+        floor: the floor of the methods that have one (those whose name holds ``floor``:
+            :attr:`curio.intrinsic.IACOptions.floor`, a number in [0, 1]) instead of their 0.01
+            (None: 0.01; stored only when set, so that runs written before it keep their digest).
+            Only with such a method in ``methods``.
         n_candidates: random candidates ranked by learning progress (at most 10**7).
         updates_per_push: gradient updates of a region's model per push (at most 10**4).
         batch_size: pushes per update (the new one plus replayed ones; at most 10**5).
@@ -259,6 +275,7 @@ class CuriosityConfig:
     bootstrap_resamples: int = 10_000
     kappa: int = 17
     epsilon: float = 0.3
+    floor: float | None = None
     n_candidates: int = 1000
     updates_per_push: int = 32
     batch_size: int = 16
@@ -352,6 +369,12 @@ class CuriosityConfig:
             raise fail("consolidate_epochs", "an int >= 0")
         if not is_finite_number(self.epsilon) or not 0.0 <= self.epsilon <= 1.0:
             raise fail("epsilon", "a number in [0, 1]")
+        if self.floor is not None:
+            if not is_finite_number(self.floor) or not 0.0 <= self.floor <= 1.0:
+                raise fail("floor", "None or a number in [0, 1]")
+            if not any(m in FLOOR_METHODS for m in self.methods):
+                raise fail("floor", f"None when no method has a floor (those are {list(FLOOR_METHODS)})")
+            self.floor = float(self.floor)
         if not is_finite_number(self.lr) or self.lr <= 0:
             raise fail("lr", "a finite number > 0")
         if self.consolidate_lr is not None and (not is_finite_number(self.consolidate_lr) or self.consolidate_lr <= 0):
@@ -388,7 +411,7 @@ class CuriosityConfig:
         """The settings that shape the results (what ``config.json`` holds): all but :data:`RESUME_FREE`.
 
         ``observation_noise``, ``unlearnable_positions``, ``trivial_positions``,
-        ``consolidate_min_pushes`` and ``hidden_size`` are left out while they are
+        ``consolidate_min_pushes``, ``hidden_size`` and ``floor`` are left out while they are
         None (the runs written before they existed keep their digest).
         """
         return {k: v for k, v in dataclasses.asdict(self).items()
@@ -454,13 +477,15 @@ class _InSector:
         return self._keep[self._space.start_indices(commands)]
 
 
-def interest_factory(method: str, scenario: Scenario | str | None = None) -> Any:
+def interest_factory(method: str, scenario: Scenario | str | None = None, floor: float | None = None) -> Any:
     """The :class:`~curio.intrinsic.RegionLearner` ``interest`` of a method (None: IAC, the paper's).
 
     Args:
         method: one of :data:`ALL_METHODS`.
         scenario: the run's scenario; only ``"oracle"`` reads it (its greedy pushes go to the scenario's
             learnable sector, :class:`~curio.intrinsic.OracleInterest`).
+        floor: the floor of a method of :data:`FLOOR_METHODS` instead of its 0.01 (None: 0.01); the other
+            methods ignore it (:attr:`CuriosityConfig.floor` refuses a run without such a method).
 
     Raises:
         ValueError: ``method`` is not one of :data:`ALL_METHODS`, or it is ``"oracle"`` and the scenario has
@@ -471,9 +496,13 @@ def interest_factory(method: str, scenario: Scenario | str | None = None) -> Any
         (True, 'RIAC')
         >>> interest_factory("oracle", "distractor").func.__name__
         'OracleInterest'
+        >>> interest_factory("active_own_spread_esplit_floor", floor=0.003).keywords["floor"]
+        0.003
     """
     if method not in ALL_METHODS:
         raise ValueError(f"method must be one of {list(ALL_METHODS)}, got {method!r}")
+    if floor is not None and method in FLOOR_METHODS:
+        return functools.partial(interest_factory(method), floor=floor)
     if method == "oracle":
         spec = check_scenario(scenario)
         if spec.is_paper:
@@ -492,6 +521,10 @@ def interest_factory(method: str, scenario: Scenario | str | None = None) -> Any
                                                                 floor=0.01),
             "active_own_spread_esplit_floor_rel": functools.partial(IAC, histories="own", pick="spread",
                                                                     split="errors", floor=0.01, progress="relative"),
+            "active_own_spread_esplit_floor_std": functools.partial(IAC, histories="own", pick="spread",
+                                                                    split="errors", floor=0.01,
+                                                                    progress="standardized"),
+            "active_esplit_floor": functools.partial(IAC, split="errors", floor=0.01),
             "random_regions": functools.partial(UniformInterest, partition=True),
             "random_regions_esplit": functools.partial(UniformInterest, partition=True, split="errors"),
             "random": functools.partial(UniformInterest, partition=False)}[method]
@@ -830,7 +863,7 @@ def run_loop(
     space = PushCommandSpace()
     model = model.to(cfg.device)
     learner = RegionLearner(model, space, cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
-                            prior=d0, seed=1000 * seed + ALL_METHODS.index(method), interest=interest_factory(method, cfg.scenario_spec()))
+                            prior=d0, seed=1000 * seed + ALL_METHODS.index(method), interest=interest_factory(method, cfg.scenario_spec(), cfg.floor))
     pushes: list[TensorDictBase] = []
     env_seed = _loop_env_seed(cfg, method, seed)
     # Uniform choice (the random baselines) draws its commands ahead and runs them on the batch path; the
@@ -1014,7 +1047,7 @@ def restore_learner(model: LSTMWorldModel, cfg: CuriosityConfig, method: str, st
     ``prior``: the pushes the learner replays beside its own (the seed's D_0, as in the loop), for a learner
     that goes on learning or consolidates; None (the default) for one that only predicts."""
     learner = RegionLearner(model.to(cfg.device), PushCommandSpace(), cfg.learner_options(method),
-                            make_train_config("default", lr=cfg.lr), prior=prior, interest=interest_factory(method, cfg.scenario_spec()))
+                            make_train_config("default", lr=cfg.lr), prior=prior, interest=interest_factory(method, cfg.scenario_spec(), cfg.floor))
     try:
         learner.load_state_dict(state)
     except (ValueError, TypeError, KeyError, RuntimeError, AttributeError) as e:

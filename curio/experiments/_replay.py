@@ -149,7 +149,7 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
         options = dataclasses.replace(options, kappa=kappa)
     lr_used = cfg.lr if lr is None else float(lr)
     replayer = RegionLearner(model, PushCommandSpace(), options, make_train_config("default", lr=lr_used),
-                             prior=d0, seed=41_000 + 1000 * seed + k, interest=interest_factory(learner))
+                             prior=d0, seed=41_000 + 1000 * seed + k, interest=interest_factory(learner, floor=cfg.floor))
     for i in index:
         replayer.observe(pushes[int(i)])
     ensemble = replayer.ensemble()

@@ -184,6 +184,14 @@ def _then_mean(values: Sequence[float], tau: int, theta: int) -> float:
     return float(sum(then) / len(then))
 
 
+def _spread(values: Sequence[float], tau: int, theta: int) -> float:
+    """The standard deviation (over ``n``, not ``n - 1``) of the errors that both windows of :func:`_progress`
+    span: the last ``tau + theta``; ``values`` must hold more than ``tau``."""
+    span = values[max(0, len(values) - tau - theta) :]
+    mean = sum(span) / len(span)
+    return math.sqrt(sum((v - mean) ** 2 for v in span) / len(span))
+
+
 def _delay(n: int, options: IACOptions) -> int:
     """The delay with which a history of ``n`` errors is read: ``tau``, or half the history when it is young and
     ``young="halved"``."""
@@ -200,6 +208,12 @@ def _earlier_mean(values: Sequence[float], options: IACOptions) -> float:
     """The mean of the earlier ("then") window that :func:`_region_progress` reads, or 0.0 if there is none."""
     delay = _delay(len(values), options)
     return _then_mean(values, delay, options.theta) if len(values) > delay else 0.0
+
+
+def _region_spread(values: Sequence[float], options: IACOptions) -> float:
+    """The spread (:func:`_spread`) of the errors that :func:`_region_progress` reads, or 0.0 if it reads none."""
+    delay = _delay(len(values), options)
+    return _spread(values, delay, options.theta) if len(values) > delay else 0.0
 
 
 @dataclass(frozen=True)
@@ -255,7 +269,12 @@ class IACOptions:
             error fell, so that a region whose large errors move by noise does
             not outrank one whose small errors fall steadily; beyond the
             paper). A region whose earlier window is all 0 keeps its
-            progress, which is then at most 0.
+            progress, which is then at most 0. Or ``"standardized"`` (the fall
+            divided by the standard deviation of the errors that the two
+            windows span: progress in units of the errors' own scatter, so
+            that a fall that noise of that size could give often ranks low;
+            beyond the paper). A region whose errors there are all equal
+            keeps its progress, which is then 0.
 
     Examples:
         >>> IACOptions(kappa=11, tau=4, theta=7).epsilon
@@ -276,7 +295,7 @@ class IACOptions:
     young: Literal["zero", "halved"] = "zero"
     split: Literal["outcomes", "errors"] = "outcomes"
     floor: float | None = None
-    progress: Literal["absolute", "relative"] = "absolute"
+    progress: Literal["absolute", "relative", "standardized"] = "absolute"
 
     def __post_init__(self) -> None:
         if not is_int(self.kappa) or self.kappa < 2:
@@ -309,8 +328,8 @@ class IACOptions:
             if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or not 0.0 <= f <= 1.0:
                 raise ValueError(f"floor must be None or a number in [0, 1], got {f!r}")
             object.__setattr__(self, "floor", float(f))
-        if self.progress not in ("absolute", "relative"):
-            raise ValueError(f"progress must be 'absolute' or 'relative', got {self.progress!r}")
+        if self.progress not in ("absolute", "relative", "standardized"):
+            raise ValueError(f"progress must be 'absolute', 'relative' or 'standardized', got {self.progress!r}")
 
 
 # The options beyond the paper that IAC's repr shows where they differ from their defaults.
@@ -682,7 +701,9 @@ class IAC(InterestModel):
     draws ``n_candidates`` candidates and returns one, chosen uniformly at
     random, among those whose region has the highest score: the region's
     learning progress (with ``floor``: 0 where it is at or below the floor;
-    with ``progress="relative"``: divided by the mean error it fell from),
+    with ``progress="relative"``: divided by the mean error it fell from;
+    with ``progress="standardized"``: divided by the spread of the errors it
+    is read from),
     or :data:`EMPTY_REGION_SCORE` (-1e5) for a region with
     no sample (with ``pick="spread"``: among those of them farthest from the
     samples already in their region). Before the first update every region is empty, so the greedy
@@ -725,8 +746,9 @@ class IAC(InterestModel):
         floor: None (the paper's) or a number in ``[0, 1]``: progress at or
             below this fraction of the mean error counts as 0, see
             :attr:`IACOptions.floor`.
-        progress: ``"absolute"`` (the paper's) or ``"relative"``: how a
-            greedy choice ranks progress, see :attr:`IACOptions.progress`.
+        progress: ``"absolute"`` (the paper's), ``"relative"`` or
+            ``"standardized"``: how a greedy choice ranks progress, see
+            :attr:`IACOptions.progress`.
 
     Raises:
         ValueError: On a malformed box, option or sampler; the message names
@@ -776,7 +798,7 @@ class IAC(InterestModel):
         young: Literal["zero", "halved"] = "zero",
         split: Literal["outcomes", "errors"] = "outcomes",
         floor: float | None = None,
-        progress: Literal["absolute", "relative"] = "absolute",
+        progress: Literal["absolute", "relative", "standardized"] = "absolute",
     ) -> None:
         self._low, self._high = self._check_box(low, high)
         self._options = IACOptions(
@@ -1047,8 +1069,9 @@ class IAC(InterestModel):
 
         The region's current learning progress (with a ``floor``, 0 where it
         is at or below the floor, see :attr:`IACOptions.floor`; with
-        ``progress="relative"``, divided by the mean error it fell from, see
-        :attr:`IACOptions.progress`), or
+        ``progress="relative"``, divided by the mean error it fell from, with
+        ``progress="standardized"``, by the spread of the errors it is read
+        from, see :attr:`IACOptions.progress`), or
         :data:`EMPTY_REGION_SCORE` (-1e5) if it holds no sample or is an inner
         node (no candidate can land in an inner node).
 
@@ -1075,6 +1098,9 @@ class IAC(InterestModel):
         if self._options.progress == "relative" and lp != 0.0:
             then = _earlier_mean(node.errors, self._options)
             return lp / then if then > 0.0 else lp
+        if self._options.progress == "standardized" and lp != 0.0:
+            spread = _region_spread(node.errors, self._options)
+            return lp / spread if spread > 0.0 else lp
         return lp
 
     # --------------------------------------------------------------- sampling

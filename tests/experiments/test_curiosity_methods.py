@@ -72,6 +72,9 @@ def test_the_new_settings_and_their_defaults(tmp_path):
                                                                          "split": "errors", "floor": 0.01}
     assert interest_factory("active_own_spread_esplit_floor_rel").keywords == {
         "histories": "own", "pick": "spread", "split": "errors", "floor": 0.01, "progress": "relative"}
+    assert interest_factory("active_own_spread_esplit_floor_std").keywords == {
+        "histories": "own", "pick": "spread", "split": "errors", "floor": 0.01, "progress": "standardized"}
+    assert interest_factory("active_esplit_floor").keywords == {"split": "errors", "floor": 0.01}
     rre = interest_factory("random_regions_esplit")
     assert rre.func is UniformInterest and rre.keywords == {"partition": True, "split": "errors"}
     assert not tuned.learner_options("random_regions_esplit").epsilon < 1.0  # uniform: every choice random
@@ -84,7 +87,8 @@ def test_the_new_settings_and_their_defaults(tmp_path):
     assert ALL_METHODS[:5] == ("active", "random", "random_regions", "riac", "error_max")  # the seeds they had
     assert ALL_METHODS.index("oracle") == 8 and ALL_METHODS.index("active_own_spread_esplit") == 11
     assert ALL_METHODS[12:] == ("active_own_spread_floor", "active_own_spread_esplit_floor", "random_regions_esplit",
-                                "active_own_spread_esplit_floor_rel")
+                                "active_own_spread_esplit_floor_rel", "active_own_spread_esplit_floor_std",
+                                "active_esplit_floor")
 
 
 def test_observation_noise_overrides_the_scenarios_and_keeps_old_digests(tmp_path):
@@ -177,6 +181,35 @@ def test_sector_positions_override_the_scenarios_and_keep_old_digests(model, tmp
         _cfg(tmp_path, scenario="distractor", unlearnable_positions=(1, 2), trivial_positions=(2, 3))
     with pytest.raises(ValueError, match="at least one start position learnable"):
         _cfg(tmp_path, scenario="distractor", unlearnable_positions=tuple(range(1, 10)), trivial_positions=tuple(range(10, 19)))
+
+
+def test_floor_reaches_the_floor_methods_learner_and_keeps_old_digests(model, tmp_path):
+    from curio.experiments import FLOOR_METHODS, load_config
+    from curio.experiments._curiosity import _start_run_folder
+
+    assert FLOOR_METHODS == tuple(m for m in ALL_METHODS if m != "oracle"
+                                  and getattr(interest_factory(m), "keywords", {}).get("floor") == 0.01)
+    assert len(FLOOR_METHODS) == 5
+    default = _cfg(tmp_path, methods=("active_own_spread_esplit_floor", "random_regions"))
+    assert default.floor is None and "floor" not in default.stored()  # runs from before the setting keep their digest
+    low = dataclasses.replace(default, floor=0.003)
+    assert low.stored()["floor"] == 0.003 and low.digest() != default.digest()
+    cfg = dataclasses.replace(low, out=str(tmp_path / "f"))
+    _start_run_folder(cfg, resume=False, overwrite=False)
+    assert load_config(tmp_path / "f").floor == 0.003
+    esf = interest_factory("active_own_spread_esplit_floor", floor=0.003)
+    assert esf.func is IAC and esf.keywords == {"histories": "own", "pick": "spread", "split": "errors", "floor": 0.003}
+    assert interest_factory("riac", floor=0.003) is RIAC and interest_factory("active", floor=0.003) is None
+    # The loop's learner has it (a state round trip of the finished loop's interest model).
+    test = collect_dataset(4, seed=5, num_workers=1, progress=False)
+    res = run_loop(model, dataclasses.replace(low, iterations=4, curve_every=4), "active_own_spread_esplit_floor", 0,
+                   tmp_path / "loop", test=test)
+    assert res["learner"]["iac"]["options"]["floor"] == 0.003 and res["learner"]["iac"]["options"]["split"] == "errors"
+    for bad in (-0.1, 1.5, float("nan"), True, "0.01"):
+        with pytest.raises(ValueError, match="floor must be None or a number in"):
+            dataclasses.replace(default, floor=bad)
+    with pytest.raises(ValueError, match="floor must be None when no method has a floor"):
+        _cfg(tmp_path, floor=0.01)  # the default methods: active, random, random_regions
 
 
 @pytest.mark.parametrize("field, value", [("scenario", "maze"), ("scenario", None), ("seed_offset", -1), ("seed_offset", 1.5),

@@ -719,6 +719,39 @@ def test_relative_progress_ranks_the_fraction_by_which_errors_fell() -> None:
     _check_option_state(rel, "progress", "absolute", ("fraction", None, 1))
 
 
+def test_standardized_progress_ranks_the_fall_in_units_of_the_errors_scatter() -> None:
+    """``progress="standardized"``: a region whose scattered errors (0.2, 1.4, 0.3, 0.7) fell by 0.3 no longer
+    outranks one whose errors (0.10 .. 0.07) fell steadily by 0.02: 0.3 / 0.472 = 0.636 against 0.02 / 0.0112 =
+    1.79 (tau = theta = 2: the spread of the last 4 errors, over n)."""
+    lo, hi = _box(1)
+    models = {}
+    for progress in ("absolute", "standardized"):
+        iac = IAC(lo, hi, kappa=6, tau=2, theta=2, seed=0, histories="own", progress=progress, floor=0.01,
+                  n_candidates=200, epsilon=0.0)
+        for k, (noisy, steady) in enumerate(zip((0.2, 1.4, 0.3, 0.7), (0.10, 0.09, 0.08, 0.07))):
+            iac.update(torch.tensor([0.1 + 0.05 * k], dtype=torch.float64), torch.zeros(2, 1, dtype=torch.float64),
+                       noisy)
+            iac.update(torch.tensor([0.9 - 0.05 * k], dtype=torch.float64), torch.ones(2, 1, dtype=torch.float64),
+                       steady)
+        models[progress] = iac
+    paper, std = models["absolute"], models["standardized"]
+    assert [r.id for r in std.regions] == [1, 2] and std.node(1).errors == (0.2, 1.4, 0.3, 0.7)
+    assert paper.interest(1) == pytest.approx(0.3) and paper.interest(2) == pytest.approx(0.02)
+    noisy_spread = math.sqrt(sum((v - 0.65) ** 2 for v in (0.2, 1.4, 0.3, 0.7)) / 4)
+    steady_spread = math.sqrt(sum((v - 0.085) ** 2 for v in (0.10, 0.09, 0.08, 0.07)) / 4)
+    assert std.interest(1) == pytest.approx(0.3 / noisy_spread) and std.interest(2) == pytest.approx(0.02 / steady_spread)
+    assert std.interest(2) > 2 * std.interest(1)
+    assert std.node(2).learning_progress == pytest.approx(0.02)  # the history itself is the paper's
+    assert float(paper.sample()[0]) < 0.5 and float(std.sample()[0]) > 0.5  # greedy: left, then right
+    # errors all equal: no progress, no spread, a score of 0 (not NaN)
+    flat = IAC(lo, hi, kappa=6, tau=1, theta=1, seed=0, progress="standardized")
+    for _ in range(3):
+        flat.update(torch.tensor([0.5], dtype=torch.float64), torch.zeros(2, 1, dtype=torch.float64), 0.25)
+    assert flat.interest(0) == 0.0
+    assert "progress='standardized'" in repr(std) and "progress" not in repr(paper)
+    _check_option_state(std, "progress", "absolute", ("z-score", None, 2))
+
+
 def _check_option_state(model: IAC, name: str, default: object, bad: tuple) -> IAC:
     """Option ``name`` of ``model`` survives a state round trip, a state written before the option reads
     ``default``, and each of ``bad`` is refused by name. Returns the restored clone (before the old state)."""

@@ -293,6 +293,8 @@ def test_same_seed_same_commands_and_all_are_interest_models() -> None:
         (lambda: ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, floor=0.01), "floor must be None"),
         (lambda: ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, progress="relative"),
          "progress must be 'absolute'"),
+        (lambda: ErrorMaxInterest(LOW, HIGH, kappa=4, tau=1, theta=1, progress="standardized"),
+         "progress must be 'absolute'"),
     ],
 )
 def test_bad_arguments_raise_naming_them(build, match: str) -> None:
