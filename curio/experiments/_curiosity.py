@@ -37,7 +37,9 @@ method (:data:`ALL_METHODS`, each an interest model of
   spread of the errors it is read from (``IAC(progress="standardized")``);
 - ``active_esplit_floor``: the paper's IAC (inherited histories, a random
   candidate of the best region) with the errors' partition and the floor
-  (``IAC(split="errors", floor=0.01)``);
+  (``IAC(split="errors", floor=0.01)``), and ``active_spread_esplit_floor``,
+  the same with the spread choice (``IAC(pick="spread", split="errors",
+  floor=0.01)``);
 
 in the scenario ``cfg.scenario`` (the paper's, or ``"distractor"`` with
 unlearnable and trivial sectors, :class:`curio.envs.Scenario`). Every
@@ -147,7 +149,7 @@ ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "e
                                  "active_own_spread", "oracle", "active_own_spread_young", "active_esplit",
                                  "active_own_spread_esplit", "active_own_spread_floor", "active_own_spread_esplit_floor",
                                  "random_regions_esplit", "active_own_spread_esplit_floor_rel",
-                                 "active_own_spread_esplit_floor_std", "active_esplit_floor")
+                                 "active_own_spread_esplit_floor_std", "active_esplit_floor", "active_spread_esplit_floor")
 # The methods whose greedy choice has a floor (IACOptions.floor, 0.01 unless CuriosityConfig.floor says otherwise).
 FLOOR_METHODS: tuple[str, ...] = tuple(m for m in ALL_METHODS if "floor" in m)
 # D_0's start positions: the front ones and the back-up ones, so that the
@@ -203,7 +205,8 @@ class CuriosityConfig:
             that clears the floor by the fraction by which the error fell, ``IAC(progress="relative")``) and
             ``active_own_spread_esplit_floor_std`` (ranking it in units of the spread of the errors it is
             read from, ``IAC(progress="standardized")``) and ``active_esplit_floor`` (the paper's IAC with
-            the errors' partition and the floor, ``IAC(split="errors", floor=0.01)``) and,
+            the errors' partition and the floor, ``IAC(split="errors", floor=0.01)``) and
+            ``active_spread_esplit_floor`` (the same with the spread choice) and,
             outside the
             paper's scenario, ``oracle`` (told the sectors: its greedy pushes are random ones of
             the learnable sector, :class:`~curio.intrinsic.OracleInterest`; the bound of what
@@ -525,6 +528,7 @@ def interest_factory(method: str, scenario: Scenario | str | None = None, floor:
                                                                     split="errors", floor=0.01,
                                                                     progress="standardized"),
             "active_esplit_floor": functools.partial(IAC, split="errors", floor=0.01),
+            "active_spread_esplit_floor": functools.partial(IAC, pick="spread", split="errors", floor=0.01),
             "random_regions": functools.partial(UniformInterest, partition=True),
             "random_regions_esplit": functools.partial(UniformInterest, partition=True, split="errors"),
             "random": functools.partial(UniformInterest, partition=False)}[method]

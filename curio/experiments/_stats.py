@@ -243,7 +243,8 @@ def geometric_ratio(reference: Sequence[float], rival: Sequence[float], *, resam
 IAC_FAMILY: tuple[str, ...] = ("active", "active_own", "active_spread", "active_own_spread", "active_own_spread_young",
                               "active_esplit", "active_own_spread_esplit", "active_own_spread_floor",
                               "active_own_spread_esplit_floor", "active_own_spread_esplit_floor_rel",
-                              "active_own_spread_esplit_floor_std", "active_esplit_floor")
+                              "active_own_spread_esplit_floor_std", "active_esplit_floor",
+                              "active_spread_esplit_floor")
 """The methods that are IAC or a variant of it: the issue's targets are measured for the reference if it is one."""
 
 

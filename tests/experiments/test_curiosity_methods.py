@@ -75,6 +75,7 @@ def test_the_new_settings_and_their_defaults(tmp_path):
     assert interest_factory("active_own_spread_esplit_floor_std").keywords == {
         "histories": "own", "pick": "spread", "split": "errors", "floor": 0.01, "progress": "standardized"}
     assert interest_factory("active_esplit_floor").keywords == {"split": "errors", "floor": 0.01}
+    assert interest_factory("active_spread_esplit_floor").keywords == {"pick": "spread", "split": "errors", "floor": 0.01}
     rre = interest_factory("random_regions_esplit")
     assert rre.func is UniformInterest and rre.keywords == {"partition": True, "split": "errors"}
     assert not tuned.learner_options("random_regions_esplit").epsilon < 1.0  # uniform: every choice random
@@ -88,7 +89,7 @@ def test_the_new_settings_and_their_defaults(tmp_path):
     assert ALL_METHODS.index("oracle") == 8 and ALL_METHODS.index("active_own_spread_esplit") == 11
     assert ALL_METHODS[12:] == ("active_own_spread_floor", "active_own_spread_esplit_floor", "random_regions_esplit",
                                 "active_own_spread_esplit_floor_rel", "active_own_spread_esplit_floor_std",
-                                "active_esplit_floor")
+                                "active_esplit_floor", "active_spread_esplit_floor")
 
 
 def test_observation_noise_overrides_the_scenarios_and_keeps_old_digests(tmp_path):
@@ -189,7 +190,7 @@ def test_floor_reaches_the_floor_methods_learner_and_keeps_old_digests(model, tm
 
     assert FLOOR_METHODS == tuple(m for m in ALL_METHODS if m != "oracle"
                                   and getattr(interest_factory(m), "keywords", {}).get("floor") == 0.01)
-    assert len(FLOOR_METHODS) == 5
+    assert len(FLOOR_METHODS) == 6
     default = _cfg(tmp_path, methods=("active_own_spread_esplit_floor", "random_regions"))
     assert default.floor is None and "floor" not in default.stored()  # runs from before the setting keep their digest
     low = dataclasses.replace(default, floor=0.003)
