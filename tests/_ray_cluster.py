@@ -80,7 +80,8 @@ def kill_sessions(sessions: set[int]) -> list[tuple[int, str]]:
         victims = signal_sessions(sessions, signal.SIGKILL)
         if not victims:
             return sorted(killed.items())
-        killed.update(victims)
+        for pid, cmd in victims.items():  # the first command line seen: a dying process's reads empty
+            killed.setdefault(pid, cmd)
         time.sleep(0.1)
     raise RuntimeError(f"processes of sessions {sorted(sessions)} outlived SIGKILL: {victims}")
 

@@ -180,7 +180,7 @@ def test_the_experiment_finishes_on_the_head_after_node_2_is_killed(ray_cluster,
     # The whole node was killed (its raylet and the worker running the loop), and Ray saw it die.
     assert killed, "node 2 never ran a loop once every running loop had checkpointed (nothing was killed)"
     commands = [cmd for _, cmd in killed]
-    assert any("/raylet/raylet " in cmd for cmd in commands) and any(c.startswith("ray::_ray_job") for c in commands)
+    assert any("/raylet/raylet " in cmd for cmd in commands) and any(c.startswith("ray::_ray_job") for c in commands), commands
     assert all(not n["Alive"] for n in ray.nodes() if n["NodeID"] in node2_id) and len(node2_id) == 1
     # (d) The killed loop resumed, on the head, from the checkpoint it had at the kill, and no other loop resumed.
     resumed = [m for m in map(_RESUMED.match, worker_log_lines(ray_cluster["temp_dir"])) if m and str(out) in m["path"]]
