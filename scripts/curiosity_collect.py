@@ -18,11 +18,11 @@ active_own_spread_esplit_floor, random_regions_esplit,
 active_own_spread_esplit_floor_rel, active_own_spread_esplit_floor_std,
 active_esplit_floor, active_spread_esplit_floor and, with sectors, oracle
 (told the learnable sector: the bound of what allocation can gain). A killed
-run goes on where it stopped with --resume OUT, wherever OUT was moved or copied; with
---resume only --progress/--no-progress, --workers, --device and --ray may be
-given (the other settings are the run's own, in OUT/config.json). A folder that
-holds a run is never replaced without --overwrite, and --overwrite replaces
-only a run folder that curio wrote.
+run goes on where it stopped with --resume OUT, wherever OUT was moved or
+copied; with --resume only --progress/--no-progress, --workers, --device and
+--ray may be given (the other settings are the run's own, in OUT/config.json).
+A folder that holds a run is never replaced without --overwrite, and
+--overwrite replaces only a run folder that curio wrote.
 
 With --ray each (seed, method) loop is a Ray task (and D_0 is collected in Ray
 tasks): --ray alone starts a local Ray instance, --ray HOST:PORT joins a

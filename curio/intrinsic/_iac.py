@@ -204,16 +204,17 @@ def _region_progress(values: Sequence[float], options: IACOptions) -> float:
     return _progress(values, _delay(len(values), options), options.theta)
 
 
-def _earlier_mean(values: Sequence[float], options: IACOptions) -> float:
-    """The mean of the earlier ("then") window that :func:`_region_progress` reads, or 0.0 if there is none."""
-    delay = _delay(len(values), options)
-    return _then_mean(values, delay, options.theta) if len(values) > delay else 0.0
+# What a greedy choice divides the progress that clears the floor by, for each ``progress`` but the paper's
+# (:attr:`IACOptions.progress`): a statistic of the windows it is read from, called as ``f(values, tau, theta)``.
+_PROGRESS_SCALE: dict[str, Callable[[Sequence[float], int, int], float]] = {"relative": _then_mean,
+                                                                            "standardized": _spread}
 
 
-def _region_spread(values: Sequence[float], options: IACOptions) -> float:
-    """The spread (:func:`_spread`) of the errors that :func:`_region_progress` reads, or 0.0 if it reads none."""
+def _region_scale(values: Sequence[float], options: IACOptions) -> float:
+    """:data:`_PROGRESS_SCALE`'s statistic of the windows that :func:`_region_progress` reads (the earlier
+    window's mean, or the spread of both), or 0.0 if it reads none."""
     delay = _delay(len(values), options)
-    return _spread(values, delay, options.theta) if len(values) > delay else 0.0
+    return _PROGRESS_SCALE[options.progress](values, delay, options.theta) if len(values) > delay else 0.0
 
 
 @dataclass(frozen=True)
@@ -1095,12 +1096,9 @@ class IAC(InterestModel):
         lp = node.lp[-1] if node.lp else 0.0
         if bar is not None and lp <= bar:
             return 0.0
-        if self._options.progress == "relative" and lp != 0.0:
-            then = _earlier_mean(node.errors, self._options)
-            return lp / then if then > 0.0 else lp
-        if self._options.progress == "standardized" and lp != 0.0:
-            spread = _region_spread(node.errors, self._options)
-            return lp / spread if spread > 0.0 else lp
+        if self._options.progress in _PROGRESS_SCALE and lp != 0.0:
+            scale = _region_scale(node.errors, self._options)
+            return lp / scale if scale > 0.0 else lp
         return lp
 
     # --------------------------------------------------------------- sampling
