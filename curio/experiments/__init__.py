@@ -19,10 +19,7 @@ strategies in a pushing scenario", DFKI GmbH.
 from __future__ import annotations
 
 from curio.experiments._curiosity import (
-    ALL_METHODS,
-    FLOOR_METHODS,
     D0_POSITIONS,
-    METHODS,
     RESUME_FREE,
     RUN_FORMAT,
     CuriosityConfig,
@@ -46,7 +43,8 @@ from curio.experiments._curiosity_plots import (
 from curio.experiments._consolidation import ConsolidationSetting, reconsolidate, tune_consolidation
 from curio.experiments._curves import learning_curves, write_curves
 from curio.experiments._pool import POOL_FREE, plot_pooled, pooled_comparison
-from curio.experiments._stats import IAC_FAMILY, MAX_RESAMPLES, format_paired, geometric_ratio, paired, paired_statistics, write_statistics
+from curio.experiments._methods import ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, METHODS
+from curio.experiments._stats import MAX_RESAMPLES, format_paired, geometric_ratio, paired, paired_statistics, write_statistics
 from curio.experiments._push import push_region_learner
 from curio.experiments._replay import ORDERS, REPLAY_LEARNERS, replay_loop, replay_pushes
 from curio.experiments._cv import load_or_collect_pushes, make_logger, run_cv_experiment

@@ -108,7 +108,8 @@ from curio.envs import EPISODE_STEPS, PushCommandSpace, PushSimulator, SceneSpec
 from curio.envs import OBSERVATION_KEYS, SCENARIOS, Scenario, action_to_command, check_scenario, load_dataset_metadata, push_task_of
 from curio.experiments._curiosity_plots import write_figures
 from curio.experiments._curves import learning_curves, write_curves
-from curio.experiments._stats import IAC_FAMILY, MAX_RESAMPLES, format_statistics, paired_statistics, write_statistics
+from curio.experiments._methods import ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, METHODS
+from curio.experiments._stats import MAX_RESAMPLES, format_statistics, paired_statistics, write_statistics
 from curio.intrinsic import RIAC, CuriosityPolicy, ErrorMaxInterest, LearnerOptions, RegionLearner
 from curio.intrinsic import IAC, OracleInterest, UniformInterest
 from curio.intrinsic._iac import MAX_CANDIDATES
@@ -142,16 +143,6 @@ _UPPER_BOUNDS: dict[str, int] = {"seeds": 10_000, "d0_size": 10**6, "iterations"
                                  "updates_per_push": 10**4, "batch_size": 10**5, "checkpoint_every": 10**6,
                                  "offline_max_epochs": 10**6, "kappa": 10**6}
 
-# The default methods (the paper's Table 1 and its baselines) and every method a run may hold; a
-# method's index in ALL_METHODS seeds its learner (the first three keep the seeds they always had).
-METHODS: tuple[str, ...] = ("active", "random", "random_regions")
-ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max", "active_own", "active_spread",
-                                 "active_own_spread", "oracle", "active_own_spread_young", "active_esplit",
-                                 "active_own_spread_esplit", "active_own_spread_floor", "active_own_spread_esplit_floor",
-                                 "random_regions_esplit", "active_own_spread_esplit_floor_rel",
-                                 "active_own_spread_esplit_floor_std", "active_esplit_floor", "active_spread_esplit_floor")
-# The methods whose greedy choice has a floor (IACOptions.floor, 0.01 unless CuriosityConfig.floor says otherwise).
-FLOOR_METHODS: tuple[str, ...] = tuple(m for m in ALL_METHODS if "floor" in m)
 # D_0's start positions: the front ones and the back-up ones, so that the
 # offline machine sees both slides and flips; the back-down and back-centre
 # positions (10-15: slides away from the arm and tips) are new in D_1.

@@ -28,6 +28,7 @@ from torchrl.collectors import paired_comparison
 
 from curio._checks import is_int, is_real
 from curio._io import atomic_write_text, json_safe
+from curio.experiments._methods import IAC_FAMILY
 
 __all__ = ["paired", "format_paired", "ratio_interval", "geometric_ratio", "paired_statistics", "write_statistics", "format_statistics"]
 
@@ -238,14 +239,6 @@ def geometric_ratio(reference: Sequence[float], rival: Sequence[float], *, resam
     return {"n": len(a), "geometric_mean_ratio": geometric, "ci_low": lo, "ci_high": hi,
             "ci_excludes_one": bool(lo > 1.0 or hi < 1.0), "median_ratio": median,
             "reference_lower": int((ratios < 1).sum())}
-
-
-IAC_FAMILY: tuple[str, ...] = ("active", "active_own", "active_spread", "active_own_spread", "active_own_spread_young",
-                              "active_esplit", "active_own_spread_esplit", "active_own_spread_floor",
-                              "active_own_spread_esplit_floor", "active_own_spread_esplit_floor_rel",
-                              "active_own_spread_esplit_floor_std", "active_esplit_floor",
-                              "active_spread_esplit_floor")
-"""The methods that are IAC or a variant of it: the issue's targets are measured for the reference if it is one."""
 
 
 def _reference(methods: Sequence[str]) -> str:

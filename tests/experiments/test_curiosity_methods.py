@@ -82,6 +82,11 @@ def test_the_new_settings_and_their_defaults(tmp_path):
     from curio.experiments import IAC_FAMILY
 
     assert set(IAC_FAMILY) <= set(ALL_METHODS) and IAC_FAMILY[0] == "active"
+    # the family (named active...) is every method whose interest model is IAC itself; the oracle, an
+    # OracleInterest, needs a scenario to be built
+    factories = {m: interest_factory(m) for m in ALL_METHODS if m != "oracle"}
+    iac = [m for m, f in factories.items() if f is None or getattr(f, "func", None) is IAC]
+    assert IAC_FAMILY == tuple(iac)
     for m in IAC_FAMILY:  # greedy, as IAC; each a partial of IAC itself (None: IAC)
         assert tuned.learner_options(m).epsilon == tuned.epsilon
         assert interest_factory(m) is None or interest_factory(m).func is IAC
