@@ -81,7 +81,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import hashlib
 import json
 import logging
@@ -108,10 +107,9 @@ from curio.envs import EPISODE_STEPS, PushCommandSpace, PushSimulator, SceneSpec
 from curio.envs import OBSERVATION_KEYS, SCENARIOS, Scenario, action_to_command, check_scenario, load_dataset_metadata, push_task_of
 from curio.experiments._curiosity_plots import write_figures
 from curio.experiments._curves import learning_curves, write_curves
-from curio.experiments._methods import ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, METHODS
+from curio.experiments._methods import ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, METHODS, interest_factory
 from curio.experiments._stats import MAX_RESAMPLES, format_statistics, paired_statistics, write_statistics
-from curio.intrinsic import RIAC, CuriosityPolicy, ErrorMaxInterest, LearnerOptions, RegionLearner
-from curio.intrinsic import IAC, OracleInterest, UniformInterest
+from curio.intrinsic import CuriosityPolicy, LearnerOptions, RegionLearner
 from curio.intrinsic._iac import MAX_CANDIDATES
 from curio.world_models import (
     LSTMWorldModel,
@@ -458,71 +456,6 @@ class CuriosityConfig:
             consolidate_lr=self.consolidate_lr, consolidate_lr_decay=self.consolidate_lr_decay,
             consolidate_holdout=self.consolidate_holdout, consolidate_min_pushes=self.consolidate_min_pushes or 1,
         )
-
-
-class _InSector:
-    """An oracle's ``worth``: the commands of a :class:`~curio.envs.PushCommandSpace` that start at given positions."""
-
-    def __init__(self, space: PushCommandSpace, positions: Sequence[int]) -> None:
-        self._space = space
-        self._keep = torch.tensor([p in set(positions) for p in space.start_positions])
-
-    def __call__(self, commands: torch.Tensor) -> torch.Tensor:
-        return self._keep[self._space.start_indices(commands)]
-
-
-def interest_factory(method: str, scenario: Scenario | str | None = None, floor: float | None = None) -> Any:
-    """The :class:`~curio.intrinsic.RegionLearner` ``interest`` of a method (None: IAC, the paper's).
-
-    Args:
-        method: one of :data:`ALL_METHODS`.
-        scenario: the run's scenario; only ``"oracle"`` reads it (its greedy pushes go to the scenario's
-            learnable sector, :class:`~curio.intrinsic.OracleInterest`).
-        floor: the floor of a method of :data:`FLOOR_METHODS` instead of its 0.01 (None: 0.01); the other
-            methods ignore it (:attr:`CuriosityConfig.floor` refuses a run without such a method).
-
-    Raises:
-        ValueError: ``method`` is not one of :data:`ALL_METHODS`, or it is ``"oracle"`` and the scenario has
-            no sectors.
-
-    Examples:
-        >>> interest_factory("active") is None, interest_factory("riac").__name__
-        (True, 'RIAC')
-        >>> interest_factory("oracle", "distractor").func.__name__
-        'OracleInterest'
-        >>> interest_factory("active_own_spread_esplit_floor", floor=0.003).keywords["floor"]
-        0.003
-    """
-    if method not in ALL_METHODS:
-        raise ValueError(f"method must be one of {list(ALL_METHODS)}, got {method!r}")
-    if floor is not None and method in FLOOR_METHODS:
-        return functools.partial(interest_factory(method), floor=floor)
-    if method == "oracle":
-        spec = check_scenario(scenario)
-        if spec.is_paper:
-            raise ValueError(f"method 'oracle' needs a scenario with sectors (e.g. 'distractor'), got {spec.name!r}: "
-                             "it chooses the learnable sector, and in the paper's every push is learnable")
-        return functools.partial(OracleInterest, worth=_InSector(PushCommandSpace(), spec.positions("learnable")))
-    return {"active": None, "riac": RIAC, "error_max": ErrorMaxInterest,
-            "active_own": functools.partial(IAC, histories="own"),
-            "active_spread": functools.partial(IAC, pick="spread"),
-            "active_own_spread": functools.partial(IAC, histories="own", pick="spread"),
-            "active_own_spread_young": functools.partial(IAC, histories="own", pick="spread", young="halved"),
-            "active_esplit": functools.partial(IAC, split="errors"),
-            "active_own_spread_esplit": functools.partial(IAC, histories="own", pick="spread", split="errors"),
-            "active_own_spread_floor": functools.partial(IAC, histories="own", pick="spread", floor=0.01),
-            "active_own_spread_esplit_floor": functools.partial(IAC, histories="own", pick="spread", split="errors",
-                                                                floor=0.01),
-            "active_own_spread_esplit_floor_rel": functools.partial(IAC, histories="own", pick="spread",
-                                                                    split="errors", floor=0.01, progress="relative"),
-            "active_own_spread_esplit_floor_std": functools.partial(IAC, histories="own", pick="spread",
-                                                                    split="errors", floor=0.01,
-                                                                    progress="standardized"),
-            "active_esplit_floor": functools.partial(IAC, split="errors", floor=0.01),
-            "active_spread_esplit_floor": functools.partial(IAC, pick="spread", split="errors", floor=0.01),
-            "random_regions": functools.partial(UniformInterest, partition=True),
-            "random_regions_esplit": functools.partial(UniformInterest, partition=True, split="errors"),
-            "random": functools.partial(UniformInterest, partition=False)}[method]
 
 
 def _read_run(out: Path) -> dict[str, Any] | None:
