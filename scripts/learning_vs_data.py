@@ -73,7 +73,7 @@ class LearningVsDataConfig:
         target: the error ratio (method / baseline) the comparison asks about.
         epsilon: the interest models' share of random choices (the bound on what any of them could send).
         avoid_sector: the sector of the avoidance bound.
-        avoid_at: the budget of the avoidance bound (the issue's: the first 100 pushes).
+        avoid_at: the budget of the avoidance bound (by default the first 100 pushes).
         share_target: the share ratio (method / baseline) the avoidance target asks for.
         resamples: bootstrap resamples over seeds for the exponents' intervals.
         seed: seed of the bootstrap.

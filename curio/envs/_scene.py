@@ -72,8 +72,8 @@ class PolyflapSpec:
         friction: sliding friction coefficient of the polyflap's surfaces.
             MuJoCo has one Coulomb coefficient where the original's PhysX
             scene had 0.4 static / 0.2 dynamic; 0.5 is the value at which
-            both affordances are common (with 0.4, flips are 9.5 % of 200 random
-            pushes; at 0.5, 21 % of 500: ``scripts/collect_dataset.py`` prints the rates).
+            both affordances are common (``scripts/collect_dataset.py`` prints
+            the outcome rates).
         position: p_0, the fold's middle on the table, in the arm's frame (m).
         yaw_deg: rotation of the polyflap about the vertical at p_0 (degrees).
     """

@@ -53,9 +53,8 @@ by a torchrl ``Collector`` driving a :class:`~curio.intrinsic.CuriosityPolicy`
 (each push is chosen after the last); the uniform ones, whose commands do not
 depend on their pushes, draw them ahead and simulate them on the batch path
 (:class:`~curio.envs.PushSimulator`, bit-identical to the environment). A
-consolidation pass after the loop (beyond the paper; on by default since stop
-20, when a region must hold 32 pushes to take part: so tuned, it helped a little
-on held-out pushes) trains each region model on all the pushes of its region, D_0's included
+consolidation pass after the loop (beyond the paper; on by default, for
+regions that hold at least 32 pushes) trains each region model on all the pushes of its region, D_0's included
 (:meth:`~curio.intrinsic.RegionLearner.consolidate`). Each machine is tested on
 D_0 u D_1 of the active run (the paper's Table 1 protocol; D_1 is the data the
 active loop made) and on a common held-out set of uniformly random pushes
@@ -225,10 +224,9 @@ class CuriosityConfig:
             ``replay_d0`` (beyond the paper; the same pass for every method:
             the one-model baseline trains on D_0 plus its D_1). 0: none. The
             default, 150 epochs at lr 0.03 and decay 0.99 with
-            ``consolidate_min_pushes`` 32, was tuned on seeds 100-105
-            (``scripts/tune_consolidation.py``): it lowers the active machine's
-            error on D_0 u D_1 by 15 % and its held-out error a little (5 of 6
-            seeds). Without the minimum it raised the held-out error.
+            ``consolidate_min_pushes`` 32, is the setting that
+            ``scripts/tune_consolidation.py`` chooses on seeds 100-105 (its
+            measurements: docs/results.md).
         consolidate_lr: learning rate of that pass (None: ``lr``).
         consolidate_lr_decay: factor on that pass's learning rate after each
             epoch (None: the region models' 0.98).

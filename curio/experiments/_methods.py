@@ -30,8 +30,8 @@ ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "e
 # The methods whose greedy choice has a floor (IACOptions.floor, 0.01 unless CuriosityConfig.floor says otherwise).
 FLOOR_METHODS: tuple[str, ...] = tuple(m for m in ALL_METHODS if "floor" in m)
 IAC_FAMILY: tuple[str, ...] = tuple(m for m in ALL_METHODS if m.startswith("active"))
-"""The methods that are IAC or a variant of it (in the order of :data:`ALL_METHODS`): the issue's targets are
-measured for the reference if it is one."""
+"""The methods that are IAC or a variant of it (in the order of :data:`ALL_METHODS`): the paired
+statistics' thresholds (:func:`~curio.experiments.paired_statistics`) are checked for the reference if it is one."""
 
 
 class _InSector:

@@ -9,7 +9,7 @@ better), its 95% percentile-bootstrap interval
 the reference wins. :func:`paired_statistics` applies it to the learning
 curves (:mod:`curio.experiments._curves`) at the run's budgets, per sector of
 the held-out set, compares the sector shares of the pushes, and checks the
-issue's targets; :func:`write_statistics` writes ``statistics.json`` and
+thresholds a reference is held to; :func:`write_statistics` writes ``statistics.json`` and
 ``statistics.md``.
 """
 
@@ -306,7 +306,7 @@ def _consolidation(table: Mapping[str, Any], methods: Sequence[str], n_res: int)
 
 
 def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping[str, Any] | None, cfg: Any) -> dict[str, Any]:
-    """The issue's targets, measured for the reference where it is IAC or a variant of it (:data:`IAC_FAMILY`;
+    """The thresholds of the comparison (avoidance share, learnable error, Table 1's ratio), measured for the reference where it is IAC or a variant of it (:data:`IAC_FAMILY`;
     each target names it under ``"method"``); None where the run lacks what one needs."""
     t: dict[str, Any] = {}
     ref, points = stats["reference"], list(curves["points"])

@@ -178,9 +178,8 @@ class LearnerOptions:
             all the region's pushes).
         consolidate_min_pushes: a region with fewer pushes than this keeps its
             model as the loop left it (1: every region is consolidated). Many
-            epochs on a handful of pushes overfit them: at stop 20 a region of
-            4 pushes, trained 150 epochs, raised the held-out error of its
-            part of the command space from 0.0038 to 0.12.
+            epochs on a handful of pushes overfit them and raise the held-out
+            error of their part of the command space.
     """
 
     kappa: int = 17

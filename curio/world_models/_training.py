@@ -140,10 +140,8 @@ PRESETS: dict[str, TrainConfig] = {
     # Algorithm 1 as published: steepest descent, one update per sequence.
     "paper": TrainConfig(optimizer="sgd", lr=1e-4, momentum=0.9, batch_size=1, max_epochs=2000, patience=20, grad_clip=None, residual=False),
     # Adam, residual head, plus a small free-running loss and a decaying learning rate:
-    # on real pushes (3 held-out folds of 50 at 500 sequences) the open-loop affordance
-    # accuracy rose from 30 % to 93 % (final pose 200 mm / 41 deg -> 10 mm / 3 deg) with
-    # the one-step error at 0.47 of the nothing-moves baseline (teacher forcing only: 0.39).
-    # Larger weights forecast as well but cost one-step accuracy (0.01: 0.54, 0.1: 0.84).
+    # the free-running term makes open-loop forecasts keep the affordance at a small cost
+    # in one-step accuracy (measured in docs/world_model.md).
     "default": TrainConfig(open_loop_weight=0.003, lr_decay=0.98),
 }
 

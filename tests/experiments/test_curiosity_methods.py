@@ -1,4 +1,4 @@
-"""Issue 13 phase 2: the experiment's scenarios, methods, learning curves and paired statistics."""
+"""The experiment's scenarios, methods, learning curves and paired statistics."""
 
 from __future__ import annotations
 
@@ -505,7 +505,7 @@ def test_a_custom_sector_run_and_its_loops_read_back(tmp_path):
 
 
 def test_the_targets_are_measured_for_a_variant_of_iac_without_iac(tmp_path):
-    """A run of ``active_spread`` (no ``active``) gets the issue's targets for it, named; a run whose reference is
+    """A run of ``active_spread`` (no ``active``) gets the thresholds measured for it, named; a run whose reference is
     no IAC variant gets none."""
     cfg = _cfg(tmp_path, scenario="distractor", methods=("active_spread", "random_regions"), seeds=2, iterations=300,
                curve_every=100, budgets=(100, 300))

@@ -282,7 +282,7 @@ def test_a_state_saved_before_consolidate_min_pushes_existed_still_loads(model):
     learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=2)
     _run(learner, 2)
     state = learner.state_dict()
-    del state["options"]["consolidate_min_pushes"]  # what stop 19's files hold
+    del state["options"]["consolidate_min_pushes"]  # what files written before that option hold
     fresh = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2), seed=2)
     fresh.load_state_dict(state)
     assert fresh.history == learner.history
