@@ -53,10 +53,10 @@ def test_the_readme_and_docs_have_no_broken_links() -> None:
 
 
 def test_a_missing_file_and_a_missing_heading_are_found(tmp_path: Path) -> None:
-    (tmp_path / "b.md").write_text("# Stop 30: Table 1's target\n\n```\n# not a heading\n```\n", encoding="utf-8")
+    (tmp_path / "b.md").write_text("# Table 1: the paper's ratio\n\n```\n# not a heading\n```\n", encoding="utf-8")
     page = tmp_path / "a.md"
     page.write_text(
-        "[ok](b.md#stop-30-table-1s-target) [gone](c.png) [bad](b.md#not-a-heading) "
+        "[ok](b.md#table-1-the-papers-ratio) [gone](c.png) [bad](b.md#not-a-heading) "
         "[web](https://example.org/x#y) [self](#top)\n\n# Top\n",
         encoding="utf-8",
     )
@@ -66,8 +66,9 @@ def test_a_missing_file_and_a_missing_heading_are_found(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("heading", "slug"),
     [
-        ("Where each of issue 13's targets stands", "where-each-of-issue-13s-targets-stands"),
-        ("`pool_seeds.py` (issue 13)", "pool_seedspy-issue-13"),
+        ("Twice the paper's memory blocks", "twice-the-papers-memory-blocks"),
+        ("`pool_seeds.py` (10 seeds)", "pool_seedspy-10-seeds"),
+        ("Where curiosity matters: the distractor scenario", "where-curiosity-matters-the-distractor-scenario"),
     ],
 )
 def test_slugs_follow_github(heading: str, slug: str) -> None:

@@ -425,7 +425,7 @@ def format_statistics(stats: Mapping[str, Any]) -> str:
                 body += (f", half of the rival's share - the reference's: {h['mean_difference']:+.4f} "
                          f"[{h['ci_low']:+.4f}, {h['ci_high']:+.4f}]{' *' if h['ci_excludes_zero'] else ''}, "
                          f"below half on {h['reference_wins']}/{t['n']} seeds")
-            lines.append(f"- {name}: {'MET' if t['met'] else 'NOT met'} ({body})")
+            lines.append(f"- {name}: {'holds' if t['met'] else 'does not hold'} ({body})")
     return "\n".join(lines)
 
 

@@ -357,7 +357,7 @@ def test_the_unlearnable_share_target_is_measured_on_the_first_100_pushes_and_on
     half = after["margin_to_half"]  # 0.155 - 0.0525 per seed on average; both seeds below half of uniform's share
     assert half["mean_difference"] == pytest.approx(0.155 - 0.0525) and half["reference_wins"] == 2
     md = format_statistics(paired_statistics(curves, cfg))
-    assert "- unlearnable_share_after_100: MET" in md and "- unlearnable_share_at_100: NOT met" in md
+    assert "- unlearnable_share_after_100: holds" in md and "- unlearnable_share_at_100: does not hold" in md
     # a run that stops at 100 pushes has no pushes after the first 100
     short = dataclasses.replace(cfg, iterations=100, budgets=(100,))
     for k in results:
@@ -437,7 +437,7 @@ def test_paired_statistics_check_the_paper_targets(tmp_path):
     assert c["mean_difference"] == pytest.approx(0.000075) and c["reference_wins"] == 3 and c["ties"] == 1
     assert "unlearnable_share_at_100" not in t and "random" not in stats["consolidation"]
     md = format_statistics(stats)
-    line = next(x for x in md.splitlines() if x.startswith("- paper_active_over_offline: MET (method=active, ratio=0.4437"))
+    line = next(x for x in md.splitlines() if x.startswith("- paper_active_over_offline: holds (method=active, ratio=0.4437"))
     assert "ci_low=0.4" in line and "seeds_at_most=2" in line
 
 
