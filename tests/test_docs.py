@@ -3,7 +3,11 @@
 
 from __future__ import annotations
 
+import importlib.util
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -73,3 +77,16 @@ def test_a_missing_file_and_a_missing_heading_are_found(tmp_path: Path) -> None:
 )
 def test_slugs_follow_github(heading: str, slug: str) -> None:
     assert _slug(heading) == slug
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("mkdocs") is None, reason="needs the docs extra")
+def test_the_site_builds_strictly(tmp_path: Path) -> None:
+    """mkdocs.yml's site, with the API reference from the docstrings, builds with every warning an error."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_MKDOCS_2_WARNING": "1"}
+    done = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--quiet", "--site-dir", str(tmp_path / "site")],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    api = (tmp_path / "site" / "api" / "world_models" / "index.html").read_text(encoding="utf-8")
+    assert "LSTMWorldModel" in api and "open_loop_forecast" in api  # the reference is generated from the docstrings
+    assert (tmp_path / "site" / "artefacts" / "push" / "flip.gif").exists()

@@ -73,17 +73,17 @@ def learning_curves(
     Args:
         cfg: the experiment's :class:`~curio.experiments.CuriosityConfig`.
         results: each loop's result by (method, seed): its ``curve``
-            (``pushes`` [K], ``heldout_sse`` [K, N_test]), its ``history``
+            (``pushes`` ``[K]``, ``heldout_sse`` ``[K, N_test]``), its ``history``
             (one dict with ``"position"`` per push) and, optionally,
-            ``heldout_final`` [N_test] (the consolidated machine's errors).
+            ``heldout_final`` ``[N_test]`` (the consolidated machine's errors).
         test_sectors: the sector of each held-out push.
         scenario: the run's scenario (the sectors of the command space).
 
     Returns:
-        ``{"points", "methods", "seeds", "sectors", "heldout": {method: {sector:
-        {"per_seed": [S][K], "mean", "ci_low", "ci_high"}}}, "final": {method:
-        {sector: [S]}}, "shares": {method: {sector: {"cumulative": {...},
-        "window": {...}}}}}``; ``sectors`` are ``"all"`` and the scenario's
+        A dict with ``"points"``, ``"methods"``, ``"seeds"``, ``"sectors"``,
+        ``"heldout"`` (``{method: {sector: {"per_seed": [S][K], "mean", "ci_low", "ci_high"}}}``),
+        ``"final"`` (``{method: {sector: [S]}}``) and ``"shares"``
+        (``{method: {sector: {"cumulative": {...}, "window": {...}}}}``); ``sectors`` are ``"all"`` and the scenario's
         sectors present in the held-out set (none but ``"all"`` in the paper's).
     """
     methods, seeds = list(cfg.methods), list(cfg.seed_list)
