@@ -45,7 +45,7 @@ def test_region_learner_and_world_models_load_no_push_code():
 
 
 def test_importing_curio_changes_no_environment_variable():
-    # MUJOCO_GL unset (as _run arranges): curio.envs used to set it to egl for the whole process
+    # MUJOCO_GL unset (as _run arranges): curio.envs must not set it for the whole process
     got = _run(
         "import os, json\n"
         "import torch, tensordict, torchrl.envs, torchrl.collectors, torchrl.data, dm_control.suite, matplotlib.figure\n"

@@ -306,8 +306,9 @@ def _consolidation(table: Mapping[str, Any], methods: Sequence[str], n_res: int)
 
 
 def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping[str, Any] | None, cfg: Any) -> dict[str, Any]:
-    """The thresholds of the comparison (avoidance share, learnable error, Table 1's ratio), measured for the reference where it is IAC or a variant of it (:data:`IAC_FAMILY`;
-    each target names it under ``"method"``); None where the run lacks what one needs."""
+    """The thresholds of the comparison (avoidance share, learnable error, Table 1's ratio), measured for the
+    reference where it is IAC or a variant of it (:data:`IAC_FAMILY`; each target names it under ``"method"``);
+    None where the run lacks what one needs."""
     t: dict[str, Any] = {}
     ref, points = stats["reference"], list(curves["points"])
     if ref not in IAC_FAMILY:

@@ -141,7 +141,7 @@ PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(optimizer="sgd", lr=1e-4, momentum=0.9, batch_size=1, max_epochs=2000, patience=20, grad_clip=None, residual=False),
     # Adam, residual head, plus a small free-running loss and a decaying learning rate:
     # the free-running term makes open-loop forecasts keep the affordance at a small cost
-    # in one-step accuracy (measured in docs/world_model.md).
+    # in one-step accuracy (measured in docs/results.md, "The world model").
     "default": TrainConfig(open_loop_weight=0.003, lr_decay=0.98),
 }
 
