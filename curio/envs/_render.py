@@ -87,6 +87,8 @@ def render_push(
         (2, 48, 64, 3)
     """
     suffix = _check_out(out)
+    if suffix == ".mp4":
+        _check_video()  # before the push is simulated
     if frames is None:
         frames = ANIMATION_FRAMES if suffix in (".gif", ".mp4") else 6
     if not is_int(frames) or frames < 2:
@@ -151,8 +153,8 @@ def save_frames(frames: np.ndarray, out: str | os.PathLike, *, frame_ms: int = 1
         raise ValueError(f"frames must be uint8 [F, H, W, 3] with F >= 1, got {frames.dtype} {frames.shape}")
     if not is_int(frame_ms) or frame_ms < 10:
         raise ValueError(f"frame_ms must be an int >= 10 (milliseconds), got {frame_ms!r}")
-    if suffix == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
-        raise ImportError("save_frames: writing .mp4 needs imageio-ffmpeg; install it with pip install 'curio[video]'")
+    if suffix == ".mp4":
+        _check_video()
 
     def write(tmp: str) -> None:
         import imageio.v3 as iio
@@ -178,6 +180,11 @@ def _check_out(out: str | os.PathLike | None) -> str | None:
     if suffix not in _SUFFIXES:
         raise ValueError(f"out must end in .png, .gif or .mp4, got {str(out)!r}")
     return suffix
+
+
+def _check_video() -> None:
+    if importlib.util.find_spec("imageio_ffmpeg") is None:
+        raise ImportError("writing .mp4 needs imageio-ffmpeg; install it with pip install 'curio[video]'")
 
 
 def _check_ghost(ghost: np.ndarray | Sequence, rgba: Sequence[float]) -> np.ndarray:

@@ -98,6 +98,8 @@ def test_an_mp4_needs_the_video_extra_or_is_written(tmp_path):
     if importlib.util.find_spec("imageio_ffmpeg") is None:
         with pytest.raises(ImportError, match=r"imageio-ffmpeg.*curio\[video\]"):
             save_frames(_frames(), tmp_path / "x.mp4")
+        with pytest.raises(ImportError, match=r"imageio-ffmpeg.*curio\[video\]"):
+            render_push(17, 90.0, tmp_path / "x.mp4")  # refused before the push is simulated
         assert not list(tmp_path.iterdir())
     else:
         path = save_frames(np.zeros((4, 16, 16, 3), np.uint8), tmp_path / "x.mp4")
