@@ -114,10 +114,8 @@ def render_pushes(out: Path, seed: int = 0) -> None:
     """The slide and the flip as GIFs and PNG strips, and a world model's open-loop forecast of the flip as a ghost.
 
     The model is the ``default`` preset trained on ``collect_dataset(200, seed=seed)`` (160 pushes to train,
-    40 to stop early); its initial weights and batch order come from streams of ``seed``.
+    40 to stop early); its initial weights and batch order come from streams of ``seed`` named by their use.
     """
-    import numpy as np
-    import torch
 
     from curio.envs import HoldCommand, collect_dataset, command_to_action, make_push_env, render_push
     from curio.world_models import fit, make_train_config, make_world_model, open_loop_forecast
@@ -127,8 +125,7 @@ def render_pushes(out: Path, seed: int = 0) -> None:
     for name, position in (("slide", 5), ("flip", 17)):
         render_push(position, 90.0, push / f"{name}.gif")
         render_push(position, 90.0, push / f"{name}.png")
-    init, order = (torch.Generator().manual_seed(int(s.generate_state(1)[0]))
-                   for s in np.random.SeedSequence(seed, spawn_key=(0,)).spawn(2))
+    init, order = _stream(seed, "forecast model weights"), _stream(seed, "forecast model batches")
     data = collect_dataset(200, seed=seed, progress=False)
     config = make_train_config("default")
     model = make_world_model(config, generator=init)
@@ -136,6 +133,15 @@ def render_pushes(out: Path, seed: int = 0) -> None:
     pushed = make_push_env().rollout(91, HoldCommand(command_to_action(17, 90.0)))
     forecast = open_loop_forecast(model, pushed.unsqueeze(0))[0]
     render_push(17, 90.0, push / "forecast_flip.gif", ghost=forecast)
+
+
+def _stream(seed: int, purpose: str):
+    """A torch generator seeded from ``seed`` and what the stream is for (``numpy.random.SeedSequence``)."""
+    import numpy as np
+    import torch
+
+    state = np.random.SeedSequence(seed, spawn_key=tuple(purpose.encode("utf-8"))).generate_state(2, np.uint64)
+    return torch.Generator().manual_seed(int(state[0] >> np.uint64(1)))
 
 
 def plan(target: str, out: Path, seeds: int) -> dict:
