@@ -9,7 +9,7 @@ better), its 95% percentile-bootstrap interval
 the reference wins. :func:`paired_statistics` applies it to the learning
 curves (:mod:`curio.experiments._curves`) at the run's budgets, per sector of
 the held-out set, compares the sector shares of the pushes, and checks the
-issue's targets; :func:`write_statistics` writes ``statistics.json`` and
+thresholds a reference is held to; :func:`write_statistics` writes ``statistics.json`` and
 ``statistics.md``.
 """
 
@@ -306,8 +306,9 @@ def _consolidation(table: Mapping[str, Any], methods: Sequence[str], n_res: int)
 
 
 def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping[str, Any] | None, cfg: Any) -> dict[str, Any]:
-    """The issue's targets, measured for the reference where it is IAC or a variant of it (:data:`IAC_FAMILY`;
-    each target names it under ``"method"``); None where the run lacks what one needs."""
+    """The thresholds of the comparison (avoidance share, learnable error, Table 1's ratio), measured for the
+    reference where it is IAC or a variant of it (:data:`IAC_FAMILY`; each target names it under ``"method"``);
+    None where the run lacks what one needs."""
     t: dict[str, Any] = {}
     ref, points = stats["reference"], list(curves["points"])
     if ref not in IAC_FAMILY:
@@ -425,7 +426,7 @@ def format_statistics(stats: Mapping[str, Any]) -> str:
                 body += (f", half of the rival's share - the reference's: {h['mean_difference']:+.4f} "
                          f"[{h['ci_low']:+.4f}, {h['ci_high']:+.4f}]{' *' if h['ci_excludes_zero'] else ''}, "
                          f"below half on {h['reference_wins']}/{t['n']} seeds")
-            lines.append(f"- {name}: {'MET' if t['met'] else 'NOT met'} ({body})")
+            lines.append(f"- {name}: {'holds' if t['met'] else 'does not hold'} ({body})")
     return "\n".join(lines)
 
 

@@ -1,4 +1,4 @@
-"""Issue 13 phase 2: the experiment's scenarios, methods, learning curves and paired statistics."""
+"""The experiment's scenarios, methods, learning curves and paired statistics."""
 
 from __future__ import annotations
 
@@ -357,7 +357,7 @@ def test_the_unlearnable_share_target_is_measured_on_the_first_100_pushes_and_on
     half = after["margin_to_half"]  # 0.155 - 0.0525 per seed on average; both seeds below half of uniform's share
     assert half["mean_difference"] == pytest.approx(0.155 - 0.0525) and half["reference_wins"] == 2
     md = format_statistics(paired_statistics(curves, cfg))
-    assert "- unlearnable_share_after_100: MET" in md and "- unlearnable_share_at_100: NOT met" in md
+    assert "- unlearnable_share_after_100: holds" in md and "- unlearnable_share_at_100: does not hold" in md
     # a run that stops at 100 pushes has no pushes after the first 100
     short = dataclasses.replace(cfg, iterations=100, budgets=(100,))
     for k in results:
@@ -437,7 +437,7 @@ def test_paired_statistics_check_the_paper_targets(tmp_path):
     assert c["mean_difference"] == pytest.approx(0.000075) and c["reference_wins"] == 3 and c["ties"] == 1
     assert "unlearnable_share_at_100" not in t and "random" not in stats["consolidation"]
     md = format_statistics(stats)
-    line = next(x for x in md.splitlines() if x.startswith("- paper_active_over_offline: MET (method=active, ratio=0.4437"))
+    line = next(x for x in md.splitlines() if x.startswith("- paper_active_over_offline: holds (method=active, ratio=0.4437"))
     assert "ci_low=0.4" in line and "seeds_at_most=2" in line
 
 
@@ -505,7 +505,7 @@ def test_a_custom_sector_run_and_its_loops_read_back(tmp_path):
 
 
 def test_the_targets_are_measured_for_a_variant_of_iac_without_iac(tmp_path):
-    """A run of ``active_spread`` (no ``active``) gets the issue's targets for it, named; a run whose reference is
+    """A run of ``active_spread`` (no ``active``) gets the thresholds measured for it, named; a run whose reference is
     no IAC variant gets none."""
     cfg = _cfg(tmp_path, scenario="distractor", methods=("active_spread", "random_regions"), seeds=2, iterations=300,
                curve_every=100, budgets=(100, 300))
