@@ -357,9 +357,19 @@ class LSTMWorldModel(TensorDictModuleBase):
         state: tuple[torch.Tensor, torch.Tensor] | None = None,
         is_init: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
-        """Normalised features ``[(M,) B, L, 19]`` to normalised predictions ``[(M,) B, L, 6]``."""
+        """Normalised features ``[(M,) B, L, 19]`` to normalised predictions ``[(M,) B, L, 6]``.
+
+        The one forward of the model: :meth:`forward`, :meth:`sequence_sse_features`,
+        :meth:`free_run_features` and everything built on them (training, errors,
+        forecasts, ensembles) compute what this computes. A subclass that overrides it
+        changes all of them; the fused kernels of the LSTM then step aside.
+        """
         y, state = self.lstm(x, state, is_init, readout=(self.head.weight, self.head.bias))
         return self._residual(y, x), state
+
+    def _own_forward(self) -> bool:
+        """Whether :meth:`forward_features` is this class's LSTM (so that the fused paths compute the same)."""
+        return type(self).forward_features is LSTMWorldModel.forward_features
 
     def _residual(self, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         if self.residual:
@@ -438,6 +448,8 @@ class LSTMWorldModel(TensorDictModuleBase):
         M = 1 if squeeze else self.num_models
         P = self.layout.polyflap_dim
         k = self.layout.motor_dim + self.layout.effector_dim
+        if not self._own_forward():
+            return None  # a subclass's forward_features
         if not isinstance(x, torch.Tensor) or not isinstance(y, torch.Tensor) or (p0 is not None and not isinstance(p0, torch.Tensor)):
             return None  # the unfused path says what is wrong
         if squeeze:
@@ -492,6 +504,8 @@ class LSTMWorldModel(TensorDictModuleBase):
             raise ValueError(
                 f"LSTMWorldModel.free_run_features: p0 must be [{lead}B, {P}] = {[*x_ctrl.shape[:-2], P]}, got {tuple(p0.shape)}"
             )
+        if not self._own_forward():
+            return self._free_run_by_steps(x_ctrl, p0)
         if squeeze:
             x_ctrl, p0 = x_ctrl.unsqueeze(0), p0.unsqueeze(0)
         w_ih, w_hh, b, w_p = self.lstm.stacked_parameters()
@@ -502,6 +516,17 @@ class LSTMWorldModel(TensorDictModuleBase):
         backend = "torch" if self.lstm.compile or (squeeze and not self.lstm.peephole) else self.lstm.backend
         out = lstm_rollout(x_ctrl, p0, w_ih, w_hh, b, w_p, hw, hb, self.residual, backend=backend)
         return out[0] if squeeze else out
+
+    def _free_run_by_steps(self, x_ctrl: torch.Tensor, p0: torch.Tensor) -> torch.Tensor:
+        """:meth:`free_run_features` through :meth:`forward_features`, one step at a time."""
+        state, pose, out = None, p0, []
+        first = torch.ones(x_ctrl.shape[:-2] + (1,), dtype=torch.bool, device=x_ctrl.device)
+        for t in range(x_ctrl.shape[-2]):
+            x = torch.cat([x_ctrl[..., t : t + 1, :], pose.unsqueeze(-2)], -1)
+            y, state = self.forward_features(x, state, first if t == 0 else torch.zeros_like(first))
+            pose = y[..., 0, :]
+            out.append(pose)
+        return torch.stack(out, -2)
 
     def open_loop_pairs(
         self, data: TensorDictBase, effector_key: NestedKey | None = ("next", "effector_target")
@@ -578,13 +603,20 @@ class LSTMWorldModel(TensorDictModuleBase):
         if state is not None:
             state = (state[0].to(dev, dt), state[1].to(dev, dt))
         x = self.features.inputs(motor, effector, polyflap, is_init)
-        if self.lstm.peephole or M is not None or (is_init.shape[-1] > 1 and bool(is_init[..., 1:].any())):
+        if not self._own_forward():
+            # a subclass's forward_features gives the last state only: zeros before it (as torch.lstm's cell state below)
+            y_norm, last = self.forward_features(x, state, is_init)
+            hs, cs = (torch.cat([v.new_zeros(*y_norm.shape[:-2], y_norm.shape[-2] - 1, v.shape[-1]), v.unsqueeze(-2)], -2)
+                      for v in last)
+            y = self.features.denormalize("polyflap", y_norm)
+        elif self.lstm.peephole or M is not None or (is_init.shape[-1] > 1 and bool(is_init[..., 1:].any())):
             hs, cs, _ = self.lstm(x, state, is_init, return_cells=True)
         else:
             # torch.lstm (cuDNN / MKL-DNN): the cell state of the last step only, zeros before it (as torchrl's LSTMModule)
             hs, (_, cn) = self.lstm(x, state, is_init)
             cs = torch.cat([torch.zeros_like(hs[..., :-1, :]), cn.unsqueeze(-2)], -2)
-        y = self.features.denormalize("polyflap", self._residual(self.head(hs), x))
+        if self._own_forward():
+            y = self.features.denormalize("polyflap", self._residual(self.head(hs), x))
         out = flat.empty()
         out.set(self.out_key, y)
         out.set(("next", self.recurrent_state_h), hs)
