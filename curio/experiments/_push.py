@@ -23,15 +23,19 @@ from curio.envs import (
     PushCommandSpace,
     push_task_of,
 )
+from curio._seeds import stream_seed
 from curio.intrinsic import RegionLearner
 from curio.world_models import LSTMWorldModel
 
-__all__ = ["push_region_learner"]
+__all__ = ["NORMALISATION_PUSHES", "push_region_learner"]
+
+NORMALISATION_PUSHES: int = 32
+"""Pushes the untrained model of :func:`push_region_learner` fits its normalisation on."""
 
 
 def push_region_learner(
     env: EnvBase,
-    model: LSTMWorldModel | None = None,
+    model: Any = None,
     *,
     seed: int = 0,
     space: PushCommandSpace | None = None,
@@ -41,10 +45,12 @@ def push_region_learner(
 
     Args:
         env: a push environment (:func:`curio.envs.make_push_env`).
-        model: the initial machine M_0; None: an untrained
+        model: the initial machine M_0 (an :class:`~curio.world_models.LSTMWorldModel`
+            or any :class:`~curio.intrinsic.WorldModel`); None: an untrained
             :class:`~curio.world_models.LSTMWorldModel` (seeded by ``seed``) whose
-            normalisation is fitted to one probe push (the first start
-            position, theta = 90 degrees).
+            normalisation is fitted to :data:`NORMALISATION_PUSHES` pushes of
+            commands drawn from ``space`` (their stream derived from ``seed``),
+            so that its errors start on the scale of the pushes' own spread.
         seed: the learner's seed (and the untrained model's).
         space: the command space (default: the env's start positions; a given
             one must have the env's start positions).
@@ -67,7 +73,8 @@ def push_region_learner(
         raise ValueError(f"space's start positions {list(space.start_positions)} must be the env's {list(allowed)}")
     if model is None:
         model = LSTMWorldModel(generator=torch.Generator().manual_seed(seed))
-        probe = env.rollout(EPISODE_STEPS, HoldCommand(space.action(space.encode(space.start_positions[0], 90.0))))
-        model.fit_normalization(probe.unsqueeze(0))
+        draws = torch.Generator().manual_seed(stream_seed(seed, "normalisation"))
+        model.fit_normalization(torch.stack([env.rollout(EPISODE_STEPS, HoldCommand(space.action(c)))
+                                             for c in space.sampler(NORMALISATION_PUSHES, draws)]))
     return RegionLearner(model, space, seed=seed, command_key=MOTOR_KEY, outcome_keys=OUTCOME_KEYS,
                          target_key=TARGET_KEY, episode_steps=EPISODE_STEPS, **kwargs)

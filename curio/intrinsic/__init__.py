@@ -9,12 +9,16 @@ where progress differs most, choice in proportion to progress),
 :class:`ErrorMaxInterest` (the region of highest recent error),
 :class:`UniformInterest` (uniform choice, with or without the partition) and
 :class:`OracleInterest` (told which commands are worth learning: the bound of
-allocation) (:mod:`curio.intrinsic._interest`).
+allocation) (:mod:`curio.intrinsic._interest`). Each of them is two parts
+at once, a region tree and a choice over its regions; a :class:`Chooser` of
+any other kind (one that knows no regions) pairs with a :class:`RegionTree`
+(:mod:`curio.intrinsic._parts`).
 :class:`RegionLearner` keeps a world model and a replay buffer per region of
 any :class:`CommandSpace` (the push's is :class:`curio.envs.PushCommandSpace`)
 and :class:`CuriosityPolicy` drives a TorchRL collector with it
 (:mod:`curio.intrinsic._curiosity`); :class:`RegionEnsemble` routes sequences
-to their region's model. :class:`PredictionErrorReward` and
+to their region's model. The region models are
+:class:`~curio.world_models.LSTMWorldModel` models or any :class:`WorldModel`. :class:`PredictionErrorReward` and
 :class:`LearningProgressReward` are TorchRL transforms that write curiosity
 rewards for other experiments (:mod:`curio.intrinsic._reward`).
 
@@ -34,6 +38,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 from curio.intrinsic._interest import INTEREST_MODELS, RIAC, ErrorMaxInterest, OracleInterest, UniformInterest
+from curio.intrinsic._parts import Chooser, RegionTree
 from curio.intrinsic._iac import (
     EMPTY_REGION_SCORE,
     IAC,
@@ -52,12 +57,14 @@ _LAZY = {
     "LearnerOptions": "curio.intrinsic._curiosity",
     "RegionEnsemble": "curio.intrinsic._curiosity",
     "RegionLearner": "curio.intrinsic._curiosity",
+    "WorldModel": "curio.intrinsic._curiosity",
     "LearningProgressReward": "curio.intrinsic._reward",
     "PredictionErrorReward": "curio.intrinsic._reward",
 }
 
 if TYPE_CHECKING:
-    from curio.intrinsic._curiosity import BoxCommandSpace, CommandSpace, CuriosityPolicy, LearnerOptions, RegionEnsemble, RegionLearner
+    from curio.intrinsic._curiosity import (BoxCommandSpace, CommandSpace, CuriosityPolicy, LearnerOptions, RegionEnsemble,
+                                            RegionLearner, WorldModel)
     from curio.intrinsic._reward import LearningProgressReward, PredictionErrorReward
 
 
@@ -83,6 +90,9 @@ __all__ = [
     "LearnerOptions",
     "RegionEnsemble",
     "RegionLearner",
+    "WorldModel",
+    "Chooser",
+    "RegionTree",
     "EMPTY_REGION_SCORE",
     "IAC",
     "IACOptions",

@@ -34,7 +34,8 @@ from torch import Tensor
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from curio._checks import is_int, is_real
-from curio.intrinsic._iac import IAC, InterestModel, SplitEvent, windows_from_kappa
+from curio.intrinsic._iac import IAC, SplitEvent, windows_from_kappa
+from curio.intrinsic._parts import Chooser, RegionTree
 from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer, open_loop_forecast, pose_errors
 from curio.world_models import sequence_errors as _sequence_errors
 from curio.world_models import fit, train_on_sequences
@@ -45,6 +46,76 @@ NestedKey = str | tuple[str, ...]
 MOTOR_KEY = ("next", "motor_command")  # the push's keys: the learner's defaults
 OUTCOME_KEYS = (("next", "effector_pose"), ("next", "polyflap_pose"))
 TARGET_KEY = ("next", "polyflap_pose")
+
+
+@runtime_checkable
+class WorldModel(Protocol):
+    """What :class:`RegionLearner` needs of a region's world model, beyond being a ``torch.nn.Module``.
+
+    The module's ``parameters()`` are what each region's optimiser updates and
+    its ``state_dict()`` / ``load_state_dict()`` what the learner's state holds.
+    Beyond those:
+
+    * ``in_keys``: the entries it reads of a push ``[N, T]`` (the learner
+      refuses pushes that lack one); ``out_keys[0]``: where its TensorDict
+      forward writes its prediction of the target's *next* value at each step
+      (``[N, T, k]``, read by :class:`RegionEnsemble`).
+    * ``clone()``: an independent deep copy (a split gives each child one).
+    * ``loss(batch)``: a differentiable scalar on pushes ``[N, T]``; one
+      update of a region's model is one optimiser step on it.
+    * ``sequence_errors(batch)``: one error per push ``[N]`` (>= 0), the
+      prediction error the chooser and the partition are told.
+
+    :class:`~curio.world_models.LSTMWorldModel` is trained and scored by
+    :func:`~curio.world_models.train_on_sequences` and
+    :func:`~curio.world_models.sequence_errors` instead, and is the only model
+    :meth:`RegionLearner.consolidate` trains. ``examples/curiosity_gru.py``
+    runs the loop with a GRU.
+    """
+
+    in_keys: list
+    out_keys: list
+
+    def clone(self) -> WorldModel:
+        """A deep copy."""
+        ...
+
+    def loss(self, batch: TensorDictBase) -> Tensor:
+        """A differentiable scalar on pushes ``[N, T]``."""
+        ...
+
+    def sequence_errors(self, batch: TensorDictBase) -> Tensor:
+        """One error per push ``[N]``."""
+        ...
+
+
+def _check_world_model(model: Any) -> None:
+    """Refuses a model that is neither an :class:`~curio.world_models.LSTMWorldModel` nor a :class:`WorldModel` module."""
+    if isinstance(model, LSTMWorldModel):
+        model.features.check_fitted()
+    elif not (isinstance(model, torch.nn.Module) and isinstance(model, WorldModel)):
+        raise ValueError("model must be an LSTMWorldModel or a torch.nn.Module with in_keys, out_keys, clone(), "
+                         f"loss(batch) and sequence_errors(batch) (curio.intrinsic.WorldModel), got {type(model).__name__}")
+
+
+def _model_update(model: Any, optimizer: torch.optim.Optimizer, batch: TensorDictBase, grad_clip: float | None) -> None:
+    """One update of a region's model on pushes ``[N, T]``."""
+    if isinstance(model, LSTMWorldModel):
+        train_on_sequences(model, optimizer, batch, grad_clip=grad_clip)
+        return
+    optimizer.zero_grad()
+    model.loss(batch).backward()
+    if grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+    optimizer.step()
+
+
+def _model_errors(model: Any, batch: TensorDictBase) -> Tensor:
+    """The per-push errors ``[N]`` of a region's model on pushes ``[N, T]``."""
+    if isinstance(model, LSTMWorldModel):
+        return _sequence_errors(model, batch)
+    with torch.no_grad():
+        return model.sequence_errors(batch).detach()
 
 
 @runtime_checkable
@@ -269,6 +340,11 @@ def _extra_keys(a: TensorDictBase, b: TensorDictBase) -> list:
     return [k for k in a.keys(True, True) if k not in keys_b]
 
 
+def _is_factory(obj: Any) -> bool:
+    """Whether ``obj`` is a factory of a chooser or partition (a class or a callable), not one already made."""
+    return isinstance(obj, type) or (callable(obj) and not isinstance(obj, Chooser))
+
+
 def _make_buffer(capacity: int) -> ReplayBuffer:
     return ReplayBuffer(storage=LazyTensorStorage(capacity))
 
@@ -294,19 +370,26 @@ class RegionLearner:
             ``options.replay_prior`` a region's updates replay those that lie
             in it alongside its own. They do not count as the region's samples.
         seed: seed of every random draw (command choice and replay sampling).
-        interest: the interest model that chooses the commands and grows the
-            regions. None (default): :class:`~curio.intrinsic.IAC` as in the
-            paper. A factory (e.g. the class :class:`~curio.intrinsic.RIAC`,
-            :class:`~curio.intrinsic.ErrorMaxInterest`,
-            :class:`~curio.intrinsic.UniformInterest`, or a
-            ``functools.partial`` of one) is called as IAC is, with
-            ``(space.low, space.high, kappa=, tau=, theta=, epsilon=,
-            n_candidates=, seed=2 * seed + 1, candidate_sampler=space.sampler)``
-            from ``options``. An instance (an :class:`~curio.intrinsic.IAC` or
-            subclass over ``space``'s box, with no sample yet, that draws with
-            a ``candidate_sampler``, e.g. ``space.sampler``) is used as it
-            is: ``options``' kappa, windows, epsilon and n_candidates are then
-            its own business. Either way it is :attr:`iac`.
+        interest: the chooser of the commands (:class:`~curio.intrinsic.Chooser`).
+            None (default): :class:`~curio.intrinsic.IAC` as in the paper. A
+            factory (e.g. the class :class:`~curio.intrinsic.RIAC`, a
+            ``functools.partial`` of :class:`~curio.intrinsic.IAC`, or what
+            :func:`~curio.intrinsic.interest_from_spec` returns) is called as
+            IAC is, with ``(space.low, space.high, kappa=, tau=, theta=,
+            epsilon=, n_candidates=, seed=2 * seed + 1,
+            candidate_sampler=space.sampler)`` from ``options``. An instance
+            is used as it is: ``options``' kappa, windows, epsilon and
+            n_candidates are then its own business. A model of IAC's family
+            (an :class:`~curio.intrinsic.IAC` or subclass over ``space``'s
+            box, with no sample yet, drawing with a ``candidate_sampler``) is
+            its own partition. Any other chooser is :attr:`chooser` beside the
+            ``partition``.
+        partition: the region tree of a chooser that is not of IAC's family
+            (None: a :class:`~curio.intrinsic.RegionTree` with ``options``'
+            kappa, or one region when ``options.split`` is False); an
+            instance with no sample yet over ``space``'s box, or a factory
+            called as ``interest``'s is. Must be None for a chooser of IAC's
+            family, which grows its own.
         command_key: where an episode records the command it was made with
             (its first step is read; default the push's motor command).
         outcome_keys: the sensory outcome IAC splits regions by: these
@@ -329,21 +412,21 @@ class RegionLearner:
 
     def __init__(
         self,
-        model: LSTMWorldModel,
+        model: LSTMWorldModel | WorldModel,
         space: CommandSpace,
         options: LearnerOptions | None = None,
         train_config: TrainConfig | None = None,
         *,
         prior: TensorDictBase | None = None,
         seed: int = 0,
-        interest: IAC | Callable[..., IAC] | None = None,
+        interest: Chooser | Callable[..., Chooser] | None = None,
+        partition: IAC | Callable[..., IAC] | None = None,
         command_key: NestedKey = MOTOR_KEY,
         outcome_keys: Sequence[NestedKey] = OUTCOME_KEYS,
         target_key: NestedKey = TARGET_KEY,
         episode_steps: int | None = None,
     ) -> None:
-        if not isinstance(model, LSTMWorldModel):
-            raise ValueError(f"model must be an LSTMWorldModel, got {type(model).__name__}")
+        _check_world_model(model)
         if options is not None and not isinstance(options, LearnerOptions):
             raise ValueError(f"options must be None or a LearnerOptions, got {type(options).__name__}")
         if train_config is not None and not isinstance(train_config, TrainConfig):
@@ -352,7 +435,6 @@ class RegionLearner:
             raise ValueError(f"prior must be None or a TensorDict of pushes [P, T], got {type(prior).__name__}")
         if not isinstance(seed, numbers.Integral) or isinstance(seed, bool) or not 0 <= seed < 2**63:
             raise ValueError(f"seed must be an int in [0, 2**63), got {seed!r}")
-        model.features.check_fitted()
         if not isinstance(space, CommandSpace):
             raise ValueError(
                 "space must be a CommandSpace (dim, low, high, sampler, action, from_recorded, describe), "
@@ -378,7 +460,7 @@ class RegionLearner:
         self.options = options or LearnerOptions()
         self.train_config = train_config or TrainConfig()
         self.seed = int(seed)
-        self.iac = self._make_interest(interest, space)
+        self.iac, self.chooser = self._make_parts(interest, partition, space)
         if self._prior_commands is not None:
             try:
                 self.iac.regions_of(self._prior_commands)
@@ -386,7 +468,7 @@ class RegionLearner:
                 raise ValueError(f"prior's commands (at command_key {command_key!r}) must lie in the command space's box: {e}") from None
         self.iac.add_split_callback(self._on_split)
         self.generator = torch.Generator().manual_seed(2 * self.seed)
-        self.models: dict[int, LSTMWorldModel] = {0: model.clone()}
+        self.models: dict[int, LSTMWorldModel | WorldModel] = {0: model.clone()}
         self.optimizers: dict[int, torch.optim.Optimizer] = {0: make_optimizer(self.models[0], self.train_config)}
         self.buffers: dict[int, ReplayBuffer] = {0: _make_buffer(self.options.buffer_capacity)}
         self.pending: Tensor | None = None
@@ -394,8 +476,10 @@ class RegionLearner:
         self._queued: list[Tensor] = []  # commands drawn ahead by next_commands, after pending
         self.history: list[dict[str, Any]] = []
 
-    def _model_keys(self, model: LSTMWorldModel) -> dict[NestedKey, int]:
-        """The entries the world model reads, with their last dims."""
+    def _model_keys(self, model: LSTMWorldModel | WorldModel) -> dict[NestedKey, int | None]:
+        """The entries the world model reads, with their last dims (None: any)."""
+        if not isinstance(model, LSTMWorldModel):
+            return {k: None for k in model.in_keys}
         return {model.motor_key: model.layout.motor_dim, model.effector_key: model.layout.effector_dim,
                 model.polyflap_key: model.layout.polyflap_dim}
 
@@ -467,33 +551,49 @@ class RegionLearner:
         if self.prior is not None and self.prior.batch_size[1] != steps:
             raise ValueError(f"push has {steps} steps, but the prior pushes the learner replays have {self.prior.batch_size[1]}")
 
-    def _make_interest(self, interest: IAC | Callable[..., IAC] | None, space: CommandSpace) -> IAC:
-        """The interest model: IAC by default, a factory's product, or a fresh instance (checked)."""
-        if interest is None or (callable(interest) and not isinstance(interest, InterestModel)):
+    def _build(self, factory: Callable[..., Any], space: CommandSpace) -> Any:
+        """What a factory of a chooser or partition makes, called with the learner's options."""
+        tau, theta = self.options.windows()
+        kappa = self.options.kappa if self.options.split else 2**31 - 1
+        return factory(space.low, space.high, kappa=kappa, tau=tau, theta=theta, epsilon=self.options.epsilon,
+                       n_candidates=self.options.n_candidates, seed=2 * self.seed + 1, candidate_sampler=space.sampler)
+
+    def _make_parts(self, interest: Any, partition: Any, space: CommandSpace) -> tuple[IAC, Chooser]:
+        """(the partition, the chooser): an IAC-family model is both; another chooser gets ``partition``'s tree."""
+        made = self._build(interest or IAC, space) if interest is None or _is_factory(interest) else interest
+        if isinstance(made, IAC):
+            if partition is not None:
+                raise ValueError(f"partition must be None for an interest model of IAC's family ({type(made).__name__}): "
+                                 "it grows its own regions")
+            return (made if made is not interest else self._check_tree(made, "interest", space, chooses=True)), made
+        if not isinstance(made, Chooser):
+            what = "interest factory returned" if made is not interest else "interest must be None, a factory or"
+            raise ValueError(f"{what} a Chooser (sample, update, state_dict, load_state_dict), "
+                             f"got {type(made).__name__}")
+        if partition is None:
             tau, theta = self.options.windows()
-            kappa = self.options.kappa if self.options.split else 2**31 - 1
-            made = (interest or IAC)(
-                space.low, space.high, kappa=kappa, tau=tau, theta=theta, epsilon=self.options.epsilon,
-                n_candidates=self.options.n_candidates, seed=2 * self.seed + 1, candidate_sampler=space.sampler,
-            )
-            if not isinstance(made, IAC):
-                raise ValueError(f"interest factory must return an IAC (or subclass), got {type(made).__name__}")
-            return made
-        if not isinstance(interest, IAC):
-            raise ValueError(
-                "interest must be None, an IAC (or subclass) instance or a factory called like IAC, "
-                f"got {type(interest).__name__}"
-            )
-        if interest.n_samples:
-            raise ValueError(f"interest must have no samples yet, got one with {interest.n_samples}")
-        if not (torch.equal(interest.low, space.low.to(interest.low.dtype))
-                and torch.equal(interest.high, space.high.to(interest.high.dtype))):
-            raise ValueError("interest must be over the command space's box [space.low, space.high]")
-        if interest.candidate_sampler is None:
+            tree = RegionTree(space.low, space.high, kappa=self.options.kappa if self.options.split else None,
+                              tau=tau, theta=theta)
+        else:
+            tree = self._build(partition, space) if _is_factory(partition) else partition
+            if not isinstance(tree, IAC):
+                raise ValueError(f"partition must be None, a RegionTree (or a model of IAC's family) or a factory "
+                                 f"of one, got {type(tree).__name__}")
+            self._check_tree(tree, "partition", space, chooses=False)
+        return tree, made
+
+    @staticmethod
+    def _check_tree(tree: IAC, name: str, space: CommandSpace, chooses: bool) -> IAC:
+        """Refuses a region tree the learner cannot grow its models along (``name`` is its argument)."""
+        if tree.n_samples:
+            raise ValueError(f"{name} must have no samples yet, got one with {tree.n_samples}")
+        if not (torch.equal(tree.low, space.low.to(tree.low.dtype)) and torch.equal(tree.high, space.high.to(tree.high.dtype))):
+            raise ValueError(f"{name} must be over the command space's box [space.low, space.high]")
+        if chooses and tree.candidate_sampler is None:
             # it would draw anywhere in the box, and the space executes only its own commands (e.g. start points)
-            raise ValueError("interest has no candidate_sampler, so it draws commands anywhere in the box, not the "
+            raise ValueError(f"{name} has no candidate_sampler, so it draws commands anywhere in the box, not the "
                              "space's own commands: build it with candidate_sampler=space.sampler")
-        return interest
+        return tree
 
     # ------------------------------------------------------------------ choice
     def next_command(self) -> Tensor:
@@ -502,9 +602,19 @@ class RegionLearner:
             if self._queued:
                 self.pending, self.pending_random = self._queued.pop(0), True
             else:
-                self.pending = self.iac.sample()
-                self.pending_random = self.iac.last_sample_random
+                self.pending = self.chooser.sample()
+                self.pending_random = getattr(self.chooser, "last_sample_random", None)
         return self.pending
+
+    @property
+    def partition(self) -> IAC:
+        """The region tree the region models follow (:attr:`iac`; the chooser itself for a model of IAC's family)."""
+        return self.iac
+
+    @property
+    def stateless_choice(self) -> bool:
+        """Whether the chooser's draws do not depend on what it was told, so that :meth:`next_commands` may draw ahead."""
+        return bool(getattr(self.chooser, "stateless_choice", False))
 
     def next_commands(self, n: int) -> Tensor:
         """The commands of the next ``n`` pushes ``[n, d]``, drawn now (the first is :meth:`next_command`).
@@ -520,12 +630,12 @@ class RegionLearner:
         """
         if not is_int(n) or n < 1:
             raise ValueError(f"n must be an int >= 1, got {n!r}")
-        if not self.iac.stateless_choice:
+        if not self.stateless_choice:
             raise ValueError(f"next_commands needs an interest model whose choice does not depend on its samples "
-                             f"(stateless_choice); {type(self.iac).__name__}'s does: draw one command per push")
+                             f"(stateless_choice); {type(self.chooser).__name__}'s does: draw one command per push")
         self.next_command()
         while len(self._queued) < n - 1:
-            self._queued.append(self.iac.sample())
+            self._queued.append(self.chooser.sample())
         return torch.stack([self.pending, *self._queued[: n - 1]])
 
     def next_action(self) -> Tensor:
@@ -549,10 +659,10 @@ class RegionLearner:
                 # the entries both hold (the model's are in both: _check_push, _check_prior); the others are not read
                 batch = torch.cat([batch.exclude(*_extra_keys(batch, self.prior)),
                                    self.prior[prior_idx[from_prior]].exclude(*_extra_keys(self.prior, batch))], 0)
-            train_on_sequences(model, opt, batch, grad_clip=self.train_config.grad_clip)
+            _model_update(model, opt, batch, self.train_config.grad_clip)
 
     def _error(self, region: int, push: TensorDictBase) -> float:
-        return float(_sequence_errors(self.models[region], push.unsqueeze(0))[0])
+        return float(_model_errors(self.models[region], push.unsqueeze(0))[0])
 
     def observe(self, push: TensorDictBase) -> dict[str, Any]:
         """Learn from one finished push (a trajectory [T], or [1, T] from a collector).
@@ -598,6 +708,8 @@ class RegionLearner:
         outcome = torch.cat([push.get(k)[1:] for k in self.outcome_keys], dim=-1)
         n_events = len(self.iac.events)
         leaf = self.iac.update(command, outcome, error)
+        if self.chooser is not self.iac:
+            self.chooser.update(command, outcome, error)
         if self.options.error_timing == "before":
             self._train(leaf)
         split = self.iac.events[-1] if len(self.iac.events) > n_events else None
@@ -699,6 +811,9 @@ class RegionLearner:
         stats: dict[int, dict[str, float]] = {}
         if epochs == 0:
             return stats
+        if not isinstance(next(iter(self.models.values())), LSTMWorldModel):
+            raise ValueError(f"consolidate trains LSTMWorldModels (curio.world_models.fit); this learner's region models "
+                             f"are {type(next(iter(self.models.values()))).__name__}: pass epochs=0")
         base = dataclasses.replace(self.train_config, lr=float(lr), lr_decay=float(lr_decay), max_epochs=epochs,
                                    batch_size=self.options.batch_size, open_loop_weight=0.0, input_noise=0.0)
         for region in sorted(self.models):
@@ -741,6 +856,7 @@ class RegionLearner:
             "version": 1,
             "options": dataclasses.asdict(self.options),
             "iac": self.iac.state_dict(),
+            "chooser": None if self.chooser is self.iac else self.chooser.state_dict(),
             "generator": self.generator.get_state(),
             "models": {k: m.state_dict() for k, m in self.models.items()},
             "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
@@ -866,6 +982,13 @@ class RegionLearner:
                 new_models[k], new_opts[k], new_bufs[k] = model, opt, buffer
         except (TypeError, KeyError, RuntimeError, AttributeError, IndexError) as e:
             raise ValueError(f"state is malformed ({type(e).__name__}: {e})") from None
+        chooser_state = state.get("chooser")  # absent in states saved before a chooser could stand beside the tree
+        if (chooser_state is None) != (self.chooser is self.iac):
+            raise ValueError(f"state's chooser must be {'None' if self.chooser is self.iac else 'a state of '}"
+                             f"{'' if self.chooser is self.iac else type(self.chooser).__name__}: the state was saved by "
+                             "a learner with another chooser")
+        if chooser_state is not None:
+            self.chooser.load_state_dict(chooser_state)  # a chooser refuses a malformed state and then changes nothing
         self.iac._apply_state(parsed)
         self.generator.set_state(state["generator"])
         self.models, self.optimizers, self.buffers = new_models, new_opts, new_bufs
@@ -991,10 +1114,12 @@ class RegionEnsemble(TensorDictModuleBase):
 
     def sequence_errors(self, batch: TensorDictBase) -> Tensor:
         """One-step error E_i [N] of each sequence by its region's model (normalised units)."""
-        return self._stacked(_sequence_errors, batch)
+        return self._stacked(_model_errors, batch)
 
     def open_loop_forecast(self, batch: TensorDictBase, **kwargs) -> Tensor:
-        """Open-loop polyflap forecasts [N, T, 6] by each sequence's region model."""
+        """Open-loop polyflap forecasts [N, T, 6] by each sequence's region model (LSTMWorldModels only)."""
+        if not all(isinstance(m, LSTMWorldModel) for m in self.members.values()):
+            raise ValueError("open_loop_forecast needs LSTMWorldModel members (curio.world_models.open_loop_forecast)")
         return self._stacked(lambda m, b: open_loop_forecast(m, b, **kwargs), batch)
 
     def predict(self, batch: TensorDictBase) -> Tensor:
@@ -1002,13 +1127,13 @@ class RegionEnsemble(TensorDictModuleBase):
 
         def one(model: LSTMWorldModel, sub: TensorDictBase) -> Tensor:
             with torch.no_grad():
-                return model(sub.clone()).get(model.out_key)
+                return model(sub.clone()).get(model.out_keys[0])
 
         return self._stacked(one, batch)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         first = next(iter(self.members.values()))
-        tensordict.set(first.out_key, self.predict(tensordict))
+        tensordict.set(first.out_keys[0], self.predict(tensordict))
         return tensordict
 
     def evaluate(self, batch: TensorDictBase) -> dict[str, float]:

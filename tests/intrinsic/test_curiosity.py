@@ -607,3 +607,67 @@ def test_box_command_space_refuses_a_recorded_command_of_another_size():
     assert space.from_recorded(torch.zeros(5, 2)).dtype == torch.float64
     with pytest.raises(ValueError, match=r"recorded command must have last dim 2, got shape \(5, 3\)"):
         space.from_recorded(torch.zeros(5, 3))
+
+
+class _CountingUniform:
+    """A chooser that knows no regions: uniform draws from a space's sampler, and a count of what it was told."""
+
+    def __init__(self, space, seed: int) -> None:
+        self.space, self.generator, self.told = space, torch.Generator().manual_seed(seed), 0
+
+    def sample(self):
+        return self.space.sampler(1, self.generator)[0]
+
+    def update(self, command, outcome, error) -> None:
+        assert command.shape == (self.space.dim,) and outcome.ndim == 2 and error >= 0
+        self.told += 1
+
+    def state_dict(self):
+        return {"generator": self.generator.get_state(), "told": self.told}
+
+    def load_state_dict(self, state) -> None:
+        if set(state) != {"generator", "told"}:
+            raise ValueError("state must be a _CountingUniform state")
+        self.generator.set_state(state["generator"])
+        self.told = state["told"]
+
+
+def test_a_chooser_that_knows_no_regions_pairs_with_a_region_tree(model):
+    import functools
+
+    from curio.intrinsic import RegionTree
+
+    space = PushCommandSpace()
+    options = LearnerOptions(kappa=3, updates_per_push=1, batch_size=2)
+    chooser = _CountingUniform(space, seed=5)
+    learner = RegionLearner(model, space, options, seed=1, interest=chooser)
+    assert learner.chooser is chooser and type(learner.partition) is RegionTree
+    results = _observe_pushes(learner, 6)
+    # the default partition is IAC's tree with the learner's kappa: it splits, and the models follow its leaves
+    assert chooser.told == 6 and len(learner.partition.events) >= 1
+    assert sorted(learner.models) == sorted(r.id for r in learner.partition.regions)
+    assert all(r["random"] is None for r in results)
+    ref = _CountingUniform(space, seed=5)
+    assert torch.allclose(learner.partition.commands, torch.stack([ref.sample() for _ in range(6)]), atol=1e-4)
+    # a state round trip restores the chooser beside the tree, and the two learners go on alike
+    twin = RegionLearner(model, space, options, seed=1, interest=_CountingUniform(space, seed=99))
+    twin.load_state_dict(learner.state_dict())
+    assert twin.chooser.told == 6 and torch.equal(twin.next_command(), learner.next_command())
+    with pytest.raises(ValueError, match="state must be a state dict of IAC, got one of kind 'tree'"):
+        RegionLearner(model, space, options, seed=1).load_state_dict(learner.state_dict())
+    # one region: a tree that never splits
+    flat = RegionLearner(model, space, options, interest=_CountingUniform(space, 0),
+                         partition=RegionTree(space.low, space.high))
+    _observe_pushes(flat, 5)
+    assert list(flat.models) == [0] and flat.partition.n_samples == 5
+    with pytest.raises(ValueError, match="partition must be None for an interest model of IAC's family"):
+        RegionLearner(model, space, options, partition=RegionTree(space.low, space.high))
+    with pytest.raises(ValueError, match="partition must be None, a RegionTree"):
+        RegionLearner(model, space, options, interest=_CountingUniform(space, 0), partition="tree")
+    with pytest.raises(ValueError, match="interest factory returned a Chooser"):
+        RegionLearner(model, space, options, interest=lambda *a, **k: object())
+    with pytest.raises(ValueError, match="a RegionTree partitions the commands and chooses none"):
+        RegionLearner(model, space, options, interest=RegionTree).next_command()
+    by_factory = RegionLearner(model, space, options, interest=_CountingUniform(space, 0),
+                               partition=functools.partial(RegionTree, split="errors"))
+    assert by_factory.partition.options.split == "errors" and by_factory.partition.options.kappa == 3

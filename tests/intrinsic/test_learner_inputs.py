@@ -7,7 +7,7 @@ import torch
 
 from _compare import assert_load_refused, same_state
 
-from curio.envs import PushCommandSpace, collect_pushes
+from curio.envs import EPISODE_STEPS, PushCommandSpace, collect_pushes, make_push_env
 from curio.intrinsic import LearnerOptions, RegionLearner
 from curio.world_models import LSTMWorldModel
 
@@ -135,7 +135,7 @@ def test_region_learner_refuses_bad_arguments_by_name(model, kwargs, match):
 
 
 def test_region_learner_refuses_no_model_and_bad_prior_pushes_at_construction(model, pushes):
-    with pytest.raises(ValueError, match="model must be an LSTMWorldModel, got NoneType"):
+    with pytest.raises(ValueError, match=r"model must be an LSTMWorldModel or a torch.nn.Module .*\(curio.intrinsic.WorldModel\), got NoneType"):
         RegionLearner(None, PushCommandSpace())
     out = pushes.clone()
     out["next", "motor_command"][0, :, 0] = 99.0
@@ -225,3 +225,20 @@ def test_push_region_learner_refuses_a_space_of_other_start_positions(model):
             push_region_learner(env, model, seed=0, space=PushCommandSpace(other))
     with pytest.raises(ValueError, match="space must be None or a PushCommandSpace"):
         push_region_learner(env, model, seed=0, space="all")
+
+
+def test_push_region_learner_without_a_model_starts_with_errors_on_the_pushes_scale():
+    """Its untrained model's normalisation is fitted on a seeded batch of pushes, not on one probe push."""
+    from curio.envs import HoldCommand
+    from curio.experiments import push_region_learner
+
+    env = make_push_env()
+    learner = push_region_learner(env, seed=0)
+    fresh = {k: v.clone() for k, v in learner.models[0].state_dict().items()}
+    errors = [learner.observe(env.rollout(EPISODE_STEPS, HoldCommand(learner.next_action())))["error"] for _ in range(12)]
+    # normalised units: an untrained model errs by a few units a push (one probe push gave 1,500-5,900)
+    assert max(errors) < 20.0 and sum(errors) / len(errors) < 5.0
+    again = push_region_learner(env, seed=0).models[0].state_dict()
+    assert fresh.keys() == again.keys() and all(torch.equal(v, again[k]) for k, v in fresh.items())
+    other = push_region_learner(env, seed=1).models[0].state_dict()
+    assert any(not torch.equal(v, other[k]) for k, v in fresh.items() if k.startswith("features"))
