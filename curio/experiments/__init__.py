@@ -43,7 +43,7 @@ from curio.experiments._curiosity_plots import (
 from curio.experiments._consolidation import ConsolidationSetting, reconsolidate, tune_consolidation
 from curio.experiments._curves import learning_curves, write_curves
 from curio.experiments._pool import POOL_FREE, plot_pooled, pooled_comparison
-from curio.experiments._methods import ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, METHODS
+from curio.experiments._methods import ALIASES, ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, METHODS, check_methods, describe_methods, method_spec
 from curio.experiments._stats import MAX_RESAMPLES, format_paired, geometric_ratio, paired, paired_statistics, write_statistics
 from curio.experiments._push import push_region_learner
 from curio.experiments._replay import ORDERS, REPLAY_LEARNERS, replay_loop, replay_pushes
@@ -51,6 +51,10 @@ from curio.experiments._cv import load_or_collect_pushes, make_logger, run_cv_ex
 from curio.experiments._cv_plots import euler_to_matrix, plot_polyflap_prediction, plot_sse_vs_size, polyflap_corners
 
 __all__ = [
+    "ALIASES",
+    "check_methods",
+    "describe_methods",
+    "method_spec",
     "ALL_METHODS",
     "FLOOR_METHODS",
     "D0_POSITIONS",

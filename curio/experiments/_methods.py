@@ -1,37 +1,113 @@
-"""The curiosity experiment's methods: their names, the families they fall in, and their interest models.
+"""The curiosity experiment's methods: interest-model specs, read through the registry of :mod:`curio.intrinsic`.
 
-One place for every list of methods, so that a method appended to
-:data:`ALL_METHODS` joins its families by its name: :data:`IAC_FAMILY` (named
-``active...``) and :data:`FLOOR_METHODS` (names holding ``floor``). What each
-method is: :func:`curio.experiments.interest_factory`.
+A method is a spec (``iac``, ``iac(split=errors, floor=0.01)``, ``uniform(partition=iac)``, a preset such as
+``iac_esf``, or any model a user registered with :func:`curio.intrinsic.register`). The names the experiment
+used before specs existed (``active``, ``random``, ``active_own_spread_esplit_floor``, ...) are *aliases*:
+each is read as the spec :data:`ALIASES` gives it, so run folders and code written with them keep working
+and keep their names (a run's files are named by the method as it was written). :data:`ALL_METHODS`,
+:data:`METHODS`, :data:`FLOOR_METHODS` and :data:`IAC_FAMILY` list those old names, their families read from
+the registry's tags and options, not from the names.
 """
 
 from __future__ import annotations
 
-import functools
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
 import torch
 
 from curio.envs import PushCommandSpace, Scenario, check_scenario
-from curio.intrinsic import IAC, RIAC, ErrorMaxInterest, OracleInterest, UniformInterest
+from curio.intrinsic import canonical_spec, describe_registry, interest_entry, interest_from_spec, resolve_spec
 
-__all__ = ["METHODS", "ALL_METHODS", "FLOOR_METHODS", "IAC_FAMILY", "interest_factory"]
+__all__ = ["ALIASES", "METHODS", "ALL_METHODS", "FLOOR_METHODS", "IAC_FAMILY", "check_methods", "describe_methods",
+           "interest_factory", "method_spec"]
 
-# The default methods (the paper's Table 1 and its baselines) and every method a run may hold; a
-# method's index in ALL_METHODS seeds its learner (the first three keep the seeds they always had).
+ALIASES: dict[str, str] = {
+    "active": "iac",
+    "random": "uniform",
+    "random_regions": "uniform(partition=iac)",
+    "riac": "riac",
+    "error_max": "error_max",
+    "active_own": "iac(histories=own)",
+    "active_spread": "iac(pick=spread)",
+    "active_own_spread": "iac(histories=own, pick=spread)",
+    "oracle": "oracle",
+    "active_own_spread_young": "iac(histories=own, pick=spread, young=halved)",
+    "active_esplit": "iac(split=errors)",
+    "active_own_spread_esplit": "iac(histories=own, pick=spread, split=errors)",
+    "active_own_spread_floor": "iac(floor=0.01, histories=own, pick=spread)",
+    "active_own_spread_esplit_floor": "iac_esf",
+    "random_regions_esplit": "uniform(partition=iac, split=errors)",
+    "active_own_spread_esplit_floor_rel": "iac_esf(progress=relative)",
+    "active_own_spread_esplit_floor_std": "iac_esf(progress=standardized)",
+    "active_esplit_floor": "iac(floor=0.01, split=errors)",
+    "active_spread_esplit_floor": "iac(floor=0.01, pick=spread, split=errors)",
+}
+"""The experiment's older method names and the specs they are read as (in the order the names were added)."""
+
+# The default methods (the paper's Table 1 and its baselines) and every older name a run may hold.
 METHODS: tuple[str, ...] = ("active", "random", "random_regions")
-ALL_METHODS: tuple[str, ...] = ("active", "random", "random_regions", "riac", "error_max", "active_own", "active_spread",
-                                 "active_own_spread", "oracle", "active_own_spread_young", "active_esplit",
-                                 "active_own_spread_esplit", "active_own_spread_floor", "active_own_spread_esplit_floor",
-                                 "random_regions_esplit", "active_own_spread_esplit_floor_rel",
-                                 "active_own_spread_esplit_floor_std", "active_esplit_floor", "active_spread_esplit_floor")
+ALL_METHODS: tuple[str, ...] = tuple(ALIASES)
+
+
+def method_spec(method: str) -> str:
+    """The canonical spec of a method: an alias's spec, or the method itself, resolved.
+
+    Raises:
+        ValueError: ``method`` is neither an alias nor a spec that resolves.
+
+    Examples:
+        >>> method_spec("random_regions"), method_spec("iac(pick=random)")
+        ('uniform(partition=iac)', 'iac')
+    """
+    if not isinstance(method, str):
+        raise ValueError(f"method must be a spec (a string like 'iac' or 'iac(floor=0.01)'), got {type(method).__name__}")
+    return canonical_spec(ALIASES.get(method, method))
+
+
+def _floor_of(method: str) -> float | None:
+    return dict(resolve_spec(method_spec(method)).options).get("floor")
+
+
 # The methods whose greedy choice has a floor (IACOptions.floor, 0.01 unless CuriosityConfig.floor says otherwise).
-FLOOR_METHODS: tuple[str, ...] = tuple(m for m in ALL_METHODS if "floor" in m)
-IAC_FAMILY: tuple[str, ...] = tuple(m for m in ALL_METHODS if m.startswith("active"))
-"""The methods that are IAC or a variant of it (in the order of :data:`ALL_METHODS`): the issue's targets are
-measured for the reference if it is one."""
+FLOOR_METHODS: tuple[str, ...] = tuple(m for m in ALL_METHODS if _floor_of(m) is not None)
+IAC_FAMILY: tuple[str, ...] = tuple(m for m in ALL_METHODS if "iac" in interest_entry(method_spec(m)).tags)
+"""The methods whose interest model is IAC or a variant of it (the registry's tag ``"iac"``), in the order of
+:data:`ALL_METHODS`."""
+
+
+def check_methods(methods: Sequence[str]) -> tuple[str, ...]:
+    """Checks a list of methods (specs or aliases) and returns it as a tuple, as written.
+
+    Raises:
+        ValueError: ``methods`` is empty or not a sequence of strings, a method does not resolve (the message
+            names it and what is accepted), or two methods are the same model (the same canonical spec).
+
+    Examples:
+        >>> check_methods(["active", "iac(floor=0.01)"])
+        ('active', 'iac(floor=0.01)')
+        >>> check_methods(["active", "iac"])
+        Traceback (most recent call last):
+        ...
+        ValueError: methods 'active' and 'iac' are the same interest model, iac
+    """
+    if isinstance(methods, str) or not isinstance(methods, Sequence) or not methods:
+        raise ValueError(f"methods must be a non-empty list of specs (e.g. ['iac', 'uniform']), got {methods!r}")
+    seen: dict[str, str] = {}
+    for method in methods:
+        spec = method_spec(method)
+        if spec in seen:
+            raise ValueError(f"methods {seen[spec]!r} and {method!r} are the same interest model, {spec}")
+        seen[spec] = method
+    return tuple(methods)
+
+
+def describe_methods() -> str:
+    """What ``--list-methods`` prints: the registry's models and presets, then the older names' specs."""
+    width = max(map(len, ALIASES))
+    aliases = "\n".join(f"  {name:<{width}} = {spec}" for name, spec in ALIASES.items())
+    return f"{describe_registry()}\nOlder names, read as these specs:\n{aliases}"
 
 
 class _InSector:
@@ -46,54 +122,35 @@ class _InSector:
 
 
 def interest_factory(method: str, scenario: Scenario | str | None = None, floor: float | None = None) -> Any:
-    """The :class:`~curio.intrinsic.RegionLearner` ``interest`` of a method (None: IAC, the paper's).
+    """The :class:`~curio.intrinsic.RegionLearner` ``interest`` of a method (a spec or an older name).
 
     Args:
-        method: one of :data:`ALL_METHODS`.
-        scenario: the run's scenario; only ``"oracle"`` reads it (its greedy pushes go to the scenario's
+        method: a spec (see :func:`curio.intrinsic.resolve_spec`) or a name of :data:`ALIASES`.
+        scenario: the run's scenario; only the oracle reads it (its greedy pushes go to the scenario's
             learnable sector, :class:`~curio.intrinsic.OracleInterest`).
-        floor: the floor of a method of :data:`FLOOR_METHODS` instead of its 0.01 (None: 0.01); the other
-            methods ignore it (:attr:`CuriosityConfig.floor` refuses a run without such a method).
+        floor: the floor of a method whose spec sets one, instead of the spec's (None: the spec's); a method
+            without a floor ignores it (:attr:`CuriosityConfig.floor` refuses a run without such a method).
 
     Raises:
-        ValueError: ``method`` is not one of :data:`ALL_METHODS`, or it is ``"oracle"`` and the scenario has
-            no sectors.
+        ValueError: ``method`` does not resolve, or it is the oracle and the scenario has no sectors.
 
     Examples:
-        >>> interest_factory("active") is None, interest_factory("riac").__name__
-        (True, 'RIAC')
+        >>> interest_factory("active").__name__, interest_factory("riac").__name__
+        ('IAC', 'RIAC')
         >>> interest_factory("oracle", "distractor").func.__name__
         'OracleInterest'
         >>> interest_factory("active_own_spread_esplit_floor", floor=0.003).keywords["floor"]
         0.003
     """
-    if method not in ALL_METHODS:
-        raise ValueError(f"method must be one of {list(ALL_METHODS)}, got {method!r}")
-    if floor is not None and method in FLOOR_METHODS:
-        return functools.partial(interest_factory(method), floor=floor)
-    if method == "oracle":
-        spec = check_scenario(scenario)
-        if spec.is_paper:
-            raise ValueError(f"method 'oracle' needs a scenario with sectors (e.g. 'distractor'), got {spec.name!r}: "
-                             "it chooses the learnable sector, and in the paper's every push is learnable")
-        return functools.partial(OracleInterest, worth=_InSector(PushCommandSpace(), spec.positions("learnable")))
-    return {"active": None, "riac": RIAC, "error_max": ErrorMaxInterest,
-            "active_own": functools.partial(IAC, histories="own"),
-            "active_spread": functools.partial(IAC, pick="spread"),
-            "active_own_spread": functools.partial(IAC, histories="own", pick="spread"),
-            "active_own_spread_young": functools.partial(IAC, histories="own", pick="spread", young="halved"),
-            "active_esplit": functools.partial(IAC, split="errors"),
-            "active_own_spread_esplit": functools.partial(IAC, histories="own", pick="spread", split="errors"),
-            "active_own_spread_floor": functools.partial(IAC, histories="own", pick="spread", floor=0.01),
-            "active_own_spread_esplit_floor": functools.partial(IAC, histories="own", pick="spread", split="errors",
-                                                                floor=0.01),
-            "active_own_spread_esplit_floor_rel": functools.partial(IAC, histories="own", pick="spread",
-                                                                    split="errors", floor=0.01, progress="relative"),
-            "active_own_spread_esplit_floor_std": functools.partial(IAC, histories="own", pick="spread",
-                                                                    split="errors", floor=0.01,
-                                                                    progress="standardized"),
-            "active_esplit_floor": functools.partial(IAC, split="errors", floor=0.01),
-            "active_spread_esplit_floor": functools.partial(IAC, pick="spread", split="errors", floor=0.01),
-            "random_regions": functools.partial(UniformInterest, partition=True),
-            "random_regions_esplit": functools.partial(UniformInterest, partition=True, split="errors"),
-            "random": functools.partial(UniformInterest, partition=False)}[method]
+    spec = resolve_spec(method_spec(method))
+    if floor is not None and dict(spec.options).get("floor") is not None:
+        spec = dataclasses.replace(spec, options=tuple(sorted({**dict(spec.options), "floor": float(floor)}.items())))
+    context: dict[str, Any] = {}
+    if spec.name == "oracle":
+        scene = check_scenario(scenario)
+        if scene.is_paper:
+            raise ValueError(f"method {method!r} needs a scenario with sectors (e.g. 'distractor'), got "
+                             f"{scene.name!r}: it chooses the learnable sector, and in the paper's every push is learnable")
+        context["worth"] = _InSector(PushCommandSpace(), scene.positions("learnable"))
+    return interest_from_spec(spec, **context)
+

@@ -12,7 +12,10 @@ where progress differs most, choice in proportion to progress),
 allocation) (:mod:`curio.intrinsic._interest`). Each of them is two parts
 at once, a region tree and a choice over its regions; a :class:`Chooser` of
 any other kind (one that knows no regions) pairs with a :class:`RegionTree`
-(:mod:`curio.intrinsic._parts`).
+(:mod:`curio.intrinsic._parts`). Every model has a spec name in one
+registry (:func:`register`, :func:`interest_from_spec`,
+:mod:`curio.intrinsic._registry`): ``iac(split=errors, floor=0.01)``,
+``uniform(partition=iac)``, ...
 :class:`RegionLearner` keeps a world model and a replay buffer per region of
 any :class:`CommandSpace` (the push's is :class:`curio.envs.PushCommandSpace`)
 and :class:`CuriosityPolicy` drives a TorchRL collector with it
@@ -39,6 +42,21 @@ from typing import TYPE_CHECKING, Any
 
 from curio.intrinsic._interest import INTEREST_MODELS, RIAC, ErrorMaxInterest, OracleInterest, UniformInterest
 from curio.intrinsic._parts import Chooser, RegionTree
+from curio.intrinsic._registry import (
+    InterestEntry,
+    InterestSpec,
+    Option,
+    canonical_spec,
+    describe_registry,
+    interest_entry,
+    interest_from_spec,
+    parse_spec,
+    register,
+    register_preset,
+    registered_names,
+    resolve_spec,
+    unregister,
+)
 from curio.intrinsic._iac import (
     EMPTY_REGION_SCORE,
     IAC,
@@ -93,6 +111,19 @@ __all__ = [
     "WorldModel",
     "Chooser",
     "RegionTree",
+    "InterestEntry",
+    "InterestSpec",
+    "Option",
+    "canonical_spec",
+    "describe_registry",
+    "interest_entry",
+    "interest_from_spec",
+    "parse_spec",
+    "register",
+    "register_preset",
+    "registered_names",
+    "resolve_spec",
+    "unregister",
     "EMPTY_REGION_SCORE",
     "IAC",
     "IACOptions",

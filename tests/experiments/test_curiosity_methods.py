@@ -50,7 +50,7 @@ def test_the_new_settings_and_their_defaults(tmp_path):
     tuned = _cfg(tmp_path, seeds=2, seed_offset=100, budgets=(4, 3, 1), scenario="distractor", methods=list(ALL_METHODS))
     assert tuned.seed_list == [100, 101] and tuned.curve_points() == [0, 2, 4, 5]
     assert tuned.stat_budgets() == [4, 5] and tuned.budgets == (1, 3, 4)  # 1 and 3 are no curve points
-    assert interest_factory("active") is None and interest_factory("riac") is RIAC
+    assert interest_factory("active") is IAC and interest_factory("riac") is RIAC
     assert interest_factory("error_max") is ErrorMaxInterest
     for method, partition in (("random_regions", True), ("random", False)):
         f = interest_factory(method)
@@ -85,11 +85,11 @@ def test_the_new_settings_and_their_defaults(tmp_path):
     # the family (named active...) is every method whose interest model is IAC itself; the oracle, an
     # OracleInterest, needs a scenario to be built
     factories = {m: interest_factory(m) for m in ALL_METHODS if m != "oracle"}
-    iac = [m for m, f in factories.items() if f is None or getattr(f, "func", None) is IAC]
+    iac = [m for m, f in factories.items() if f is IAC or getattr(f, "func", None) is IAC]
     assert IAC_FAMILY == tuple(iac)
-    for m in IAC_FAMILY:  # greedy, as IAC; each a partial of IAC itself (None: IAC)
+    for m in IAC_FAMILY:  # greedy, as IAC; each IAC itself or a partial of it
         assert tuned.learner_options(m).epsilon == tuned.epsilon
-        assert interest_factory(m) is None or interest_factory(m).func is IAC
+        assert interest_factory(m) is IAC or interest_factory(m).func is IAC
     assert ALL_METHODS[:5] == ("active", "random", "random_regions", "riac", "error_max")  # the seeds they had
     assert ALL_METHODS.index("oracle") == 8 and ALL_METHODS.index("active_own_spread_esplit") == 11
     assert ALL_METHODS[12:] == ("active_own_spread_floor", "active_own_spread_esplit_floor", "random_regions_esplit",
@@ -205,7 +205,7 @@ def test_floor_reaches_the_floor_methods_learner_and_keeps_old_digests(model, tm
     assert load_config(tmp_path / "f").floor == 0.003
     esf = interest_factory("active_own_spread_esplit_floor", floor=0.003)
     assert esf.func is IAC and esf.keywords == {"histories": "own", "pick": "spread", "split": "errors", "floor": 0.003}
-    assert interest_factory("riac", floor=0.003) is RIAC and interest_factory("active", floor=0.003) is None
+    assert interest_factory("riac", floor=0.003) is RIAC and interest_factory("active", floor=0.003) is IAC
     # The loop's learner has it (a state round trip of the finished loop's interest model).
     test = collect_dataset(4, seed=5, num_workers=1, progress=False)
     res = run_loop(model, dataclasses.replace(low, iterations=4, curve_every=4), "active_own_spread_esplit_floor", 0,
@@ -231,7 +231,7 @@ def test_floor_reaches_the_floor_methods_learner_and_keeps_old_digests(model, tm
 def test_bad_new_settings_are_refused_by_name(tmp_path, field, value):
     with pytest.raises(ValueError, match=field):
         _cfg(tmp_path, **{field: value})
-    with pytest.raises(ValueError, match="method must be one of"):
+    with pytest.raises(ValueError, match="no interest model is named .greedy.; the names are iac, riac, error_max, uniform, oracle"):
         interest_factory("greedy")
 
 
