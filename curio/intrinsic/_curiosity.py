@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import logging
 import math
 import numbers
 from collections.abc import Callable, Sequence
@@ -347,6 +348,24 @@ def _is_factory(obj: Any) -> bool:
 
 def _make_buffer(capacity: int) -> ReplayBuffer:
     return ReplayBuffer(storage=LazyTensorStorage(capacity))
+
+
+class _StorageInitFilter(logging.Filter):
+    """Drops torchrl's INFO line for each lazy storage it initialises (one per region buffer a learner fills)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.levelno == logging.INFO and record.getMessage().startswith("Initialized LazyTensorStorage"))
+
+
+def _extend(buffer: ReplayBuffer, pushes: TensorDictBase) -> None:
+    """``buffer.extend(pushes)``, without torchrl's line for the storage it initialises: the filter sits on
+    torchrl's logger for this call only, so that the caller's logging is as it was."""
+    logger, quiet = logging.getLogger("torchrl"), _StorageInitFilter()
+    logger.addFilter(quiet)
+    try:
+        buffer.extend(pushes)
+    finally:
+        logger.removeFilter(quiet)
 
 
 def _buffer_contents(buffer: ReplayBuffer) -> TensorDictBase | None:
@@ -701,7 +720,7 @@ class RegionLearner:
             )
         if self.pending is None and self._queued:
             self.next_command()
-        self.buffers[region].extend(push.unsqueeze(0).clone())
+        _extend(self.buffers[region], push.unsqueeze(0).clone())
         if self.options.error_timing == "after":
             self._train(region)
         error = self._error(region, push)
@@ -732,7 +751,7 @@ class RegionLearner:
             opt.load_state_dict(copy.deepcopy(parent_opt.state_dict()))
             buffer = _make_buffer(self.options.buffer_capacity)
             if indices:
-                buffer.extend(contents[torch.tensor(list(indices))])
+                _extend(buffer, contents[torch.tensor(list(indices))])
             self.models[child], self.optimizers[child], self.buffers[child] = model, opt, buffer
 
     # ---------------------------------------------------------- consolidation
@@ -975,7 +994,7 @@ class RegionLearner:
                 if bufs[k] is not None:
                     self._check_buffer(k, bufs[k], held[k], reference)
                     reference = reference if reference is not None else bufs[k]
-                    buffer.extend(bufs[k])
+                    _extend(buffer, bufs[k])
                 elif held[k]:
                     raise ValueError(f"region {k}'s buffer is empty, but its interest-model region holds "
                                      f"{held[k]} pushes")

@@ -671,3 +671,37 @@ def test_a_chooser_that_knows_no_regions_pairs_with_a_region_tree(model):
     by_factory = RegionLearner(model, space, options, interest=_CountingUniform(space, 0),
                                partition=functools.partial(RegionTree, split="errors"))
     assert by_factory.partition.options.split == "errors" and by_factory.partition.options.kappa == 3
+
+
+def test_a_learner_logs_no_storage_lines_and_leaves_torchrl_logging_as_it_was(model):
+    import logging
+
+    from tensordict import TensorDict
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+
+    class Recorder(logging.Handler):
+        def __init__(self) -> None:
+            super().__init__(logging.DEBUG)
+            self.messages: list[str] = []
+
+        def emit(self, record: logging.LogRecord) -> None:
+            self.messages.append(record.getMessage())
+
+    torchrl_logger, recorder = logging.getLogger("torchrl"), Recorder()
+    filters, level = list(torchrl_logger.filters), torchrl_logger.level
+    torchrl_logger.addHandler(recorder)
+    torchrl_logger.setLevel(logging.INFO)
+    try:
+        options = LearnerOptions(kappa=2, updates_per_push=1, batch_size=2)
+        learner = RegionLearner(model, PushCommandSpace(), options, seed=0)
+        _observe_pushes(learner, 4)
+        assert len(learner.iac.events) >= 1  # every split filled two new buffers
+        RegionLearner(model, PushCommandSpace(), options, seed=0).load_state_dict(learner.state_dict())
+        assert not [m for m in recorder.messages if "LazyTensorStorage" in m]
+        assert torchrl_logger.filters == filters
+        # a storage of the caller's own still logs what torchrl logs
+        ReplayBuffer(storage=LazyTensorStorage(4)).extend(TensorDict(x=torch.zeros(2, 3), batch_size=[2]))
+        assert [m for m in recorder.messages if m.startswith("Initialized LazyTensorStorage")]
+    finally:
+        torchrl_logger.removeHandler(recorder)
+        torchrl_logger.setLevel(level)
