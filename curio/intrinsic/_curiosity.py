@@ -1116,7 +1116,7 @@ class RegionEnsemble(TensorDictModuleBase):
         missing = [r for r in present if str(r) not in self.members]
         if missing:
             raise ValueError(f"no model for region {missing[0]}")
-        if len(present) == 1:
+        if len(present) == 1 or not all(isinstance(self.member(r), LSTMWorldModel) for r in present):
             return self.map(fn, batch)
         idx = [(regions == r).nonzero().reshape(-1) for r in present]
         n_max = max(len(i) for i in idx)
