@@ -15,7 +15,8 @@ any other kind (one that knows no regions) pairs with a :class:`RegionTree`
 (:mod:`curio.intrinsic._parts`). Every model has a spec name in one
 registry (:func:`register`, :func:`interest_from_spec`,
 :mod:`curio.intrinsic._registry`): ``iac(split=errors, floor=0.01)``,
-``uniform(partition=iac)``, ...
+``uniform(partition=iac)``, ``alp_gmm`` (:class:`AlpGmm`, a chooser with no
+regions of its own, :mod:`curio.intrinsic._alp_gmm`), ...
 :class:`RegionLearner` keeps a world model and a replay buffer per region of
 any :class:`CommandSpace` (the push's is :class:`curio.envs.PushCommandSpace`)
 and :class:`CuriosityPolicy` drives a TorchRL collector with it
@@ -42,6 +43,7 @@ from typing import TYPE_CHECKING, Any
 
 from curio.intrinsic._interest import INTEREST_MODELS, RIAC, ErrorMaxInterest, OracleInterest, UniformInterest
 from curio.intrinsic._parts import Chooser, RegionTree
+from curio.intrinsic._alp_gmm import AlpGmm, AlpGmmOptions
 from curio.intrinsic._registry import (
     InterestEntry,
     InterestSpec,
@@ -111,6 +113,8 @@ __all__ = [
     "WorldModel",
     "Chooser",
     "RegionTree",
+    "AlpGmm",
+    "AlpGmmOptions",
     "InterestEntry",
     "InterestSpec",
     "Option",

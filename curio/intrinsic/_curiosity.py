@@ -404,7 +404,8 @@ class RegionLearner:
             its own partition. Any other chooser is :attr:`chooser` beside the
             ``partition``.
         partition: the region tree of a chooser that is not of IAC's family
-            (None: a :class:`~curio.intrinsic.RegionTree` with ``options``'
+            (None: the chooser's own ``partition`` attribute where it has one,
+            else a :class:`~curio.intrinsic.RegionTree` with ``options``'
             kappa, or one region when ``options.split`` is False); an
             instance with no sample yet over ``space``'s box, or a factory
             called as ``interest``'s is. Must be None for a chooser of IAC's
@@ -589,6 +590,7 @@ class RegionLearner:
             what = "interest factory returned" if made is not interest else "interest must be None, a factory or"
             raise ValueError(f"{what} a Chooser (sample, update, state_dict, load_state_dict), "
                              f"got {type(made).__name__}")
+        partition = partition if partition is not None else getattr(made, "partition", None)
         if partition is None:
             tau, theta = self.options.windows()
             tree = RegionTree(space.low, space.high, kappa=self.options.kappa if self.options.split else None,

@@ -337,9 +337,9 @@ def resolve_spec(spec: str | InterestSpec) -> InterestSpec:
             raise ValueError(f"spec {str(spec)!r}: {name!r} has no option {key!r}; its options are {accepted}")
         if not opt.accepts(value):
             raise ValueError(f"spec {str(spec)!r}: option {key} of {name!r} takes {opt.describe()}, got {_format(value)}")
-    kept = tuple(sorted((k, float(v) if isinstance(v, int) and not isinstance(v, bool) else v)
-                        for k, v in options.items() if v != entry.options[k].default
-                        or type(v) is not type(entry.options[k].default)))
+    numbers = {k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v for k, v in options.items()}
+    kept = tuple(sorted((k, v) for k, v in numbers.items()
+                        if v != entry.options[k].default or type(v) is not type(entry.options[k].default)))
     return InterestSpec(name, kept)
 
 
@@ -434,7 +434,7 @@ register(
 
 
 def _uniform(options: Mapping[str, Value], context: Mapping[str, Any]) -> Any:
-    if options["partition"] == "none" and options["split"] != "outcomes":
+    if options["partition"] is None and options["split"] != "outcomes":
         raise ValueError("uniform: split=errors needs partition=iac (one region is never split)")
     return functools.partial(UniformInterest, partition=options["partition"] == "iac",
                              **({"split": options["split"]} if options["split"] != "outcomes" else {}))
@@ -443,7 +443,7 @@ def _uniform(options: Mapping[str, Value], context: Mapping[str, Any]) -> Any:
 register(
     "uniform",
     _uniform,
-    options={"partition": Option("none", words=("none", "iac"), doc="one model, or IAC's regions' models"),
+    options={"partition": Option(None, words=(None, "iac"), doc="one model, or IAC's regions' models"),
              "split": _SPLIT},
     description="uniform random choice, with one model or with IAC's partition (the paper's baselines)",
     tags=("uniform", "baseline"),

@@ -32,6 +32,7 @@ def test_specs_written_differently_have_one_canonical_form() -> None:
     assert canonical_spec("iac(floor=0)") == "iac(floor=0.0)"  # a floor of 0 is not the default (no floor)
     assert canonical_spec("riac(absolute=false)") == "riac(absolute=false)"
     assert parse_spec("uniform(partition=iac)").options == (("partition", "iac"),)
+    assert canonical_spec("uniform(partition=none)") == "uniform"
 
 
 @pytest.mark.parametrize("spec, match", [
