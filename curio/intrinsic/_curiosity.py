@@ -917,7 +917,9 @@ class RegionLearner:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a :meth:`state_dict` (into a learner built with the same model config and options).
 
-        The state is checked before anything changes: a malformed one raises
+        The state is checked before anything changes: a malformed one, or one
+        of a learner with other options, another interest model or interest
+        options (e.g. another floor), or another chooser's, raises
         ``ValueError`` and leaves the learner as it was.
         """
         if not isinstance(state, dict) or state.get("version") != 1:
@@ -967,6 +969,11 @@ class RegionLearner:
         if not (torch.equal(iac_low, self.space.low.to(iac_low.dtype)) and torch.equal(iac_high, self.space.high.to(iac_high.dtype))):
             raise ValueError(f"state's interest-model box (low {iac_low.tolist()}, high {iac_high.tolist()}) is not the "
                              f"learner's command space's [{self.space.low.tolist()}, {self.space.high.tolist()}]")
+        own = (self.iac.options, getattr(self.iac, "_extra_options", dict)())
+        if (parsed["options"], parsed.get("extra_options", {})) != own:
+            # an interest model's own load_state_dict adopts the options it is given; a learner's is built with them
+            raise ValueError(f"state's interest model has other options ({parsed['options']}, "
+                             f"{parsed.get('extra_options', {})}) than this learner's ({own[0]}, {own[1]})")
         held = {node.id: len(node.samples) for node in parsed["nodes"] if node.split is None}  # leaf id -> pushes
         if sorted(held) != sorted(models):
             raise ValueError(f"state's region models {sorted(models)} are not its interest model's regions {sorted(held)}")

@@ -705,3 +705,19 @@ def test_a_learner_logs_no_storage_lines_and_leaves_torchrl_logging_as_it_was(mo
     finally:
         torchrl_logger.removeHandler(recorder)
         torchrl_logger.setLevel(level)
+
+
+def test_a_state_of_a_learner_with_other_interest_options_is_refused(model):
+    import functools
+
+    from curio.intrinsic import IAC
+
+    space, options = PushCommandSpace(), LearnerOptions(kappa=3, updates_per_push=1, batch_size=2)
+    plain = RegionLearner(model, space, options, seed=0)
+    _observe_pushes(plain, 2)
+    floored = RegionLearner(model, space, options, seed=0, interest=functools.partial(IAC, floor=0.01))
+    before = floored.state_dict()
+    with pytest.raises(ValueError, match="state's interest model has other options .*floor=None.* than this learner's "
+                                         r"\(.*floor=0.01"):
+        floored.load_state_dict(plain.state_dict())
+    assert same_state(floored.state_dict(), before)
