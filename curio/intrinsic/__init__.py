@@ -41,7 +41,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from curio.intrinsic._interest import INTEREST_MODELS, RIAC, ErrorMaxInterest, OracleInterest, UniformInterest
+from curio.intrinsic._interest import RIAC, ErrorMaxInterest, OracleInterest, UniformInterest
 from curio.intrinsic._parts import Chooser, RegionTree
 from curio.intrinsic._alp_gmm import AlpGmm, AlpGmmOptions
 from curio.intrinsic._registry import (
@@ -131,7 +131,6 @@ __all__ = [
     "EMPTY_REGION_SCORE",
     "IAC",
     "IACOptions",
-    "INTEREST_MODELS",
     "InterestModel",
     "RIAC",
     "ErrorMaxInterest",

@@ -51,7 +51,7 @@ from curio.intrinsic._iac import (
     _progress,
 )
 
-__all__ = ["ErrorMaxInterest", "OracleInterest", "RIAC", "UniformInterest", "INTEREST_MODELS"]
+__all__ = ["ErrorMaxInterest", "OracleInterest", "RIAC", "UniformInterest"]
 
 # Type of an oracle's knowledge: commands [n, d] -> a bool mask [n] of those worth choosing.
 CommandMask = Callable[[Tensor], Tensor]
@@ -592,12 +592,3 @@ class OracleInterest(_Tagged):
 
     def __repr__(self) -> str:
         return super().__repr__().replace("IAC(", "OracleInterest(", 1)
-
-
-# Names of the interest models, for options and command lines.
-INTEREST_MODELS: dict[str, type[IAC]] = {
-    "iac": IAC,
-    "riac": RIAC,
-    "error_max": ErrorMaxInterest,
-    "uniform": UniformInterest,
-}

@@ -12,12 +12,12 @@ from _compare import same_state
 
 from curio.intrinsic import (
     IAC,
-    INTEREST_MODELS,
     RIAC,
     ErrorMaxInterest,
     InterestModel,
     OracleInterest,
     UniformInterest,
+    interest_from_spec,
     learning_progress,
     windows_from_kappa,
 )
@@ -59,7 +59,7 @@ class _World:
 
 
 def _make(name: str, seed: int) -> IAC:
-    cls = {"uniform_flat": functools.partial(UniformInterest, partition=False)}.get(name, INTEREST_MODELS.get(name))
+    cls = interest_from_spec({"uniform_flat": "uniform", "uniform": "uniform(partition=iac)"}.get(name, name))
     return cls(LOW, HIGH, kappa=KAPPA, tau=TAU, theta=THETA, seed=seed)
 
 
