@@ -43,7 +43,7 @@ from curio.experiments._curiosity_plots import (
 from curio.experiments._consolidation import ConsolidationSetting, reconsolidate, tune_consolidation
 from curio.experiments._curves import learning_curves, write_curves
 from curio.experiments._pool import POOL_FREE, plot_pooled, pooled_comparison
-from curio.experiments._methods import ALIASES, ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, METHODS, check_methods, describe_methods, method_spec
+from curio.experiments._methods import ALIASES, ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, METHODS, check_methods, describe_methods, method_options, method_spec, method_tags
 from curio.experiments._stats import MAX_RESAMPLES, format_paired, geometric_ratio, paired, paired_statistics, write_statistics
 from curio.experiments._push import push_region_learner
 from curio.experiments._replay import ORDERS, REPLAY_LEARNERS, replay_loop, replay_pushes
@@ -54,7 +54,9 @@ __all__ = [
     "ALIASES",
     "check_methods",
     "describe_methods",
+    "method_options",
     "method_spec",
+    "method_tags",
     "ALL_METHODS",
     "FLOOR_METHODS",
     "D0_POSITIONS",

@@ -21,7 +21,7 @@ from curio.envs import PushCommandSpace, Scenario, check_scenario
 from curio.intrinsic import canonical_spec, describe_registry, interest_entry, interest_from_spec, resolve_spec
 
 __all__ = ["ALIASES", "METHODS", "ALL_METHODS", "FLOOR_METHODS", "IAC_FAMILY", "check_methods", "describe_methods",
-           "interest_factory", "method_spec"]
+           "interest_factory", "method_options", "method_spec", "method_tags"]
 
 ALIASES: dict[str, str] = {
     "active": "iac",
@@ -66,13 +66,29 @@ def method_spec(method: str) -> str:
     return canonical_spec(ALIASES.get(method, method))
 
 
-def _floor_of(method: str) -> float | None:
-    return dict(resolve_spec(method_spec(method)).options).get("floor")
+def method_tags(method: str) -> frozenset[str]:
+    """The families of a method's interest model (the registry's tags), e.g. ``"iac"`` for IAC and its variants.
+
+    Examples:
+        >>> sorted(method_tags("active_own_spread_esplit_floor"))
+        ['iac', 'learning_progress', 'regions']
+    """
+    return interest_entry(method_spec(method)).tags
+
+
+def method_options(method: str) -> dict[str, Any]:
+    """The options a method's spec sets (the defaults left out), e.g. ``{"floor": 0.01}``.
+
+    Examples:
+        >>> method_options("active_esplit_floor")
+        {'floor': 0.01, 'split': 'errors'}
+    """
+    return dict(resolve_spec(method_spec(method)).options)
 
 
 # The methods whose greedy choice has a floor (IACOptions.floor, 0.01 unless CuriosityConfig.floor says otherwise).
-FLOOR_METHODS: tuple[str, ...] = tuple(m for m in ALL_METHODS if _floor_of(m) is not None)
-IAC_FAMILY: tuple[str, ...] = tuple(m for m in ALL_METHODS if "iac" in interest_entry(method_spec(m)).tags)
+FLOOR_METHODS: tuple[str, ...] = tuple(m for m in ALL_METHODS if method_options(m).get("floor") is not None)
+IAC_FAMILY: tuple[str, ...] = tuple(m for m in ALL_METHODS if "iac" in method_tags(m))
 """The methods whose interest model is IAC or a variant of it (the registry's tag ``"iac"``), in the order of
 :data:`ALL_METHODS`."""
 
@@ -143,7 +159,7 @@ def interest_factory(method: str, scenario: Scenario | str | None = None, floor:
         0.003
     """
     spec = resolve_spec(method_spec(method))
-    if floor is not None and dict(spec.options).get("floor") is not None:
+    if floor is not None and method_options(method).get("floor") is not None:
         spec = dataclasses.replace(spec, options=tuple(sorted({**dict(spec.options), "floor": float(floor)}.items())))
     context: dict[str, Any] = {}
     if spec.name == "oracle":

@@ -590,18 +590,13 @@ class RegionLearner:
             what = "interest factory returned" if made is not interest else "interest must be None, a factory or"
             raise ValueError(f"{what} a Chooser (sample, update, state_dict, load_state_dict), "
                              f"got {type(made).__name__}")
-        partition = partition if partition is not None else getattr(made, "partition", None)
         if partition is None:
-            tau, theta = self.options.windows()
-            tree = RegionTree(space.low, space.high, kappa=self.options.kappa if self.options.split else None,
-                              tau=tau, theta=theta)
-        else:
-            tree = self._build(partition, space) if _is_factory(partition) else partition
-            if not isinstance(tree, IAC):
-                raise ValueError(f"partition must be None, a RegionTree (or a model of IAC's family) or a factory "
-                                 f"of one, got {type(tree).__name__}")
-            self._check_tree(tree, "partition", space, chooses=False)
-        return tree, made
+            partition = getattr(made, "partition", None) or RegionTree
+        tree = self._build(partition, space) if _is_factory(partition) else partition
+        if not isinstance(tree, IAC):
+            raise ValueError(f"partition must be None, a RegionTree (or a model of IAC's family) or a factory "
+                             f"of one, got {type(tree).__name__}")
+        return self._check_tree(tree, "partition", space, chooses=False), made
 
     @staticmethod
     def _check_tree(tree: IAC, name: str, space: CommandSpace, chooses: bool) -> IAC:

@@ -6,7 +6,8 @@ import functools
 
 import pytest
 
-from curio.experiments import ALIASES, ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, check_methods, describe_methods, method_spec
+from curio.experiments import (ALIASES, ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, check_methods, describe_methods,
+                               method_options, method_spec, method_tags)
 from curio.intrinsic import (
     IAC,
     Option,
@@ -74,6 +75,8 @@ def test_the_older_names_read_as_specs_and_their_families_come_from_tags_and_opt
     assert IAC_FAMILY == tuple(m for m in ALL_METHODS if interest_entry(method_spec(m)).name == "iac")
     assert FLOOR_METHODS == tuple(m for m in ALL_METHODS if "floor=" in method_spec(m))
     assert "iac" in interest_entry("iac_esf").tags and "baseline" in interest_entry("uniform").tags
+    assert "iac" in method_tags("iac(pick=spread)") and "iac" not in method_tags("riac")
+    assert method_options("iac_esf(floor=0.02)")["floor"] == 0.02 and method_options("random") == {}
 
 
 def test_a_list_of_methods_is_checked_once_and_refuses_the_same_model_twice() -> None:
