@@ -27,7 +27,6 @@ from __future__ import annotations
 
 from typing import Any, Literal, Protocol, runtime_checkable
 
-import torch
 from torch import Tensor
 
 from curio.intrinsic._interest import _NO_SPLIT_KAPPA, _Tagged

@@ -9,8 +9,7 @@ import torch
 
 pytest.importorskip("sklearn")
 
-from curio.intrinsic import AlpGmm, AlpGmmOptions, Chooser, RegionTree, canonical_spec, interest_from_spec  # noqa: E402
-from curio.intrinsic import _alp_gmm  # noqa: E402
+from curio.intrinsic import AlpGmm, AlpGmmOptions, Chooser, RegionTree, _alp_gmm, canonical_spec, interest_from_spec
 
 LOW, HIGH = torch.zeros(2), torch.ones(2)
 OPTIONS = AlpGmmOptions(warmup=10, fit_every=10, random=0.2, n_candidates=200)

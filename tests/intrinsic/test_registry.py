@@ -6,8 +6,17 @@ import functools
 
 import pytest
 
-from curio.experiments import (ALIASES, ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, check_methods, describe_methods,
-                               method_options, method_spec, method_tags)
+from curio.experiments import (
+    ALIASES,
+    ALL_METHODS,
+    FLOOR_METHODS,
+    IAC_FAMILY,
+    check_methods,
+    describe_methods,
+    method_options,
+    method_spec,
+    method_tags,
+)
 from curio.intrinsic import (
     IAC,
     Option,
@@ -101,7 +110,7 @@ def test_the_listing_holds_every_name_with_its_description_once() -> None:
 
 
 def test_a_user_registers_a_model_and_a_preset_and_can_remove_them() -> None:
-    build = lambda options, context: functools.partial(UniformInterest, partition=options["regions"])  # noqa: E731
+    build = lambda options, context: functools.partial(UniformInterest, partition=options["regions"])
     register("coin_flip", build, options={"regions": Option(False, words=(True, False))},
              description="uniform choice, with or without regions", tags=("baseline",))
     try:
