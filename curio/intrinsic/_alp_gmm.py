@@ -98,6 +98,13 @@ class AlpGmm:
         candidate_sampler: ``fn(n, generator) -> Tensor [n, d]``, the command space's own commands (e.g.
             ``space.sampler``); None: uniform in the box.
 
+    Attributes:
+        partition: the region tree the learner's models should follow, as a factory
+            (:class:`~curio.intrinsic.RegionLearner` reads it when given no ``partition``;
+            the spec ``alp_gmm(partition=...)`` sets it), or None: the learner's default tree.
+        alps: the absolute learning progress of every push so far, in order.
+        n_fits: how many times the mixture was fitted.
+
     Raises:
         ValueError: a malformed box, options or seed, or scikit-learn is not installed.
 
@@ -139,6 +146,7 @@ class AlpGmm:
         self._mixture: dict[str, Tensor] | None = None  # weights [k], means [k, d + 1], covariances [k, d + 1, d + 1]
         self.n_fits = 0
         self.last_sample_random: bool | None = None
+        self.partition: Callable[..., Any] | None = None
 
     @property
     def dim(self) -> int:
