@@ -1120,8 +1120,8 @@ class RegionEnsemble(TensorDictModuleBase):
         missing = [r for r in present if str(r) not in self.members]
         if missing:
             raise ValueError(f"no model for region {missing[0]}")
-        if len(present) == 1 or not all(isinstance(self.member(r), LSTMWorldModel) for r in present):
-            return self.map(fn, batch)
+        if len(present) == 1 or not all(type(self.member(r)) is LSTMWorldModel for r in present):
+            return self.map(fn, batch)  # a stack is an LSTMWorldModel: a subclass's members keep their own forward
         idx = [(regions == r).nonzero().reshape(-1) for r in present]
         n_max = max(len(i) for i in idx)
         padded = torch.stack([torch.cat([i, i[:1].expand(n_max - len(i))]) for i in idx])  # [R, n_max]
