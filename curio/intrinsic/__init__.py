@@ -9,12 +9,20 @@ where progress differs most, choice in proportion to progress),
 :class:`ErrorMaxInterest` (the region of highest recent error),
 :class:`UniformInterest` (uniform choice, with or without the partition) and
 :class:`OracleInterest` (told which commands are worth learning: the bound of
-allocation) (:mod:`curio.intrinsic._interest`).
+allocation) (:mod:`curio.intrinsic._interest`). Each of them is two parts
+at once, a region tree and a choice over its regions; a :class:`Chooser` of
+any other kind (one that knows no regions) pairs with a :class:`RegionTree`
+(:mod:`curio.intrinsic._parts`). Every model has a spec name in one
+registry (:func:`register`, :func:`interest_from_spec`,
+:mod:`curio.intrinsic._registry`): ``iac(split=errors, floor=0.01)``,
+``uniform(partition=iac)``, ``alp_gmm`` (:class:`AlpGmm`, a chooser with no
+regions of its own, :mod:`curio.intrinsic._alp_gmm`), ...
 :class:`RegionLearner` keeps a world model and a replay buffer per region of
 any :class:`CommandSpace` (the push's is :class:`curio.envs.PushCommandSpace`)
 and :class:`CuriosityPolicy` drives a TorchRL collector with it
 (:mod:`curio.intrinsic._curiosity`); :class:`RegionEnsemble` routes sequences
-to their region's model. :class:`PredictionErrorReward` and
+to their region's model. The region models are
+:class:`~curio.world_models.LSTMWorldModel` models or any :class:`WorldModel`. :class:`PredictionErrorReward` and
 :class:`LearningProgressReward` are TorchRL transforms that write curiosity
 rewards for other experiments (:mod:`curio.intrinsic._reward`).
 
@@ -33,7 +41,24 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from curio.intrinsic._interest import INTEREST_MODELS, RIAC, ErrorMaxInterest, OracleInterest, UniformInterest
+from curio.intrinsic._interest import RIAC, ErrorMaxInterest, OracleInterest, UniformInterest
+from curio.intrinsic._parts import Chooser, RegionTree
+from curio.intrinsic._alp_gmm import AlpGmm, AlpGmmOptions
+from curio.intrinsic._registry import (
+    InterestEntry,
+    InterestSpec,
+    Option,
+    canonical_spec,
+    describe_registry,
+    interest_entry,
+    interest_from_spec,
+    parse_spec,
+    register,
+    register_preset,
+    registered_names,
+    resolve_spec,
+    unregister,
+)
 from curio.intrinsic._iac import (
     EMPTY_REGION_SCORE,
     IAC,
@@ -52,12 +77,14 @@ _LAZY = {
     "LearnerOptions": "curio.intrinsic._curiosity",
     "RegionEnsemble": "curio.intrinsic._curiosity",
     "RegionLearner": "curio.intrinsic._curiosity",
+    "WorldModel": "curio.intrinsic._curiosity",
     "LearningProgressReward": "curio.intrinsic._reward",
     "PredictionErrorReward": "curio.intrinsic._reward",
 }
 
 if TYPE_CHECKING:
-    from curio.intrinsic._curiosity import BoxCommandSpace, CommandSpace, CuriosityPolicy, LearnerOptions, RegionEnsemble, RegionLearner
+    from curio.intrinsic._curiosity import (BoxCommandSpace, CommandSpace, CuriosityPolicy, LearnerOptions, RegionEnsemble,
+                                            RegionLearner, WorldModel)
     from curio.intrinsic._reward import LearningProgressReward, PredictionErrorReward
 
 
@@ -83,10 +110,27 @@ __all__ = [
     "LearnerOptions",
     "RegionEnsemble",
     "RegionLearner",
+    "WorldModel",
+    "Chooser",
+    "RegionTree",
+    "AlpGmm",
+    "AlpGmmOptions",
+    "InterestEntry",
+    "InterestSpec",
+    "Option",
+    "canonical_spec",
+    "describe_registry",
+    "interest_entry",
+    "interest_from_spec",
+    "parse_spec",
+    "register",
+    "register_preset",
+    "registered_names",
+    "resolve_spec",
+    "unregister",
     "EMPTY_REGION_SCORE",
     "IAC",
     "IACOptions",
-    "INTEREST_MODELS",
     "InterestModel",
     "RIAC",
     "ErrorMaxInterest",
