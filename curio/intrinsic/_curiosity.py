@@ -37,7 +37,7 @@ from curio._checks import is_int, is_real
 from curio.intrinsic._iac import IAC, InterestModel, SplitEvent, windows_from_kappa
 from curio.world_models import LSTMWorldModel, TrainConfig, make_optimizer, open_loop_forecast, pose_errors
 from curio.world_models import sequence_errors as _sequence_errors
-from curio.world_models import fit, train_on_sequences
+from curio.world_models import fit, train_on_batches
 
 __all__ = ["CommandSpace", "BoxCommandSpace", "LearnerOptions", "RegionLearner", "CuriosityPolicy", "RegionEnsemble"]
 
@@ -540,16 +540,19 @@ class RegionLearner:
         if self.prior is not None:
             prior_idx = (self.iac.regions_of(self._prior_commands) == region).nonzero().reshape(-1)
         pool = n - 1 + len(prior_idx)  # replayable: the region's older pushes, then its prior pushes
+        # Each update's batch: the new push, then its picks among the older pushes, then among the prior's
+        # (pool rows: buffer 0..n-1, prior n..); the features of the pushes picked are built once for all updates.
+        rows = []
         for _ in range(self.options.updates_per_push):
             picks = torch.randperm(pool, generator=self.generator)[: self.options.batch_size - 1] if pool else torch.zeros(0, dtype=torch.long)
-            own = torch.cat([torch.tensor([n - 1]), picks[picks < n - 1]])
-            batch = buffer.storage[own]
-            from_prior = picks[picks >= n - 1] - (n - 1)
-            if len(from_prior):
-                # the entries both hold (the model's are in both: _check_push, _check_prior); the others are not read
-                batch = torch.cat([batch.exclude(*_extra_keys(batch, self.prior)),
-                                   self.prior[prior_idx[from_prior]].exclude(*_extra_keys(self.prior, batch))], 0)
-            train_on_sequences(model, opt, batch, grad_clip=self.train_config.grad_clip)
+            rows.append(torch.cat([torch.tensor([n - 1]), picks[picks < n - 1], picks[picks >= n - 1] + 1]))
+        picked, batches = torch.stack(rows).unique(return_inverse=True)
+        own, from_prior = picked[picked < n], picked[picked >= n] - n
+        x, y = model.training_pairs(buffer.storage[own])
+        if len(from_prior):
+            xp, yp = model.training_pairs(self.prior[prior_idx[from_prior]])
+            x, y = torch.cat([x, xp]), torch.cat([y, yp])
+        train_on_batches(model, opt, x, y, batches, grad_clip=self.train_config.grad_clip)
 
     def _error(self, region: int, push: TensorDictBase) -> float:
         return float(_sequence_errors(self.models[region], push.unsqueeze(0))[0])

@@ -49,6 +49,7 @@ from ._training import (
     make_train_config,
     make_world_model,
     train_on_features,
+    train_on_batches,
     train_on_sequences,
 )
 
@@ -85,5 +86,6 @@ __all__ = [
     "synthetic_classify_outcomes",
     "train_on_features",
     "train_on_sequences",
+    "train_on_batches",
     "trajectory_tensors",
 ]

@@ -40,6 +40,7 @@ __all__ = [
     "make_optimizer",
     "train_on_features",
     "train_on_sequences",
+    "train_on_batches",
     "WorldModelTrainer",
     "FitResult",
     "fit",
@@ -194,11 +195,16 @@ def make_world_model(
 
 
 def make_optimizer(model: torch.nn.Module, config: TrainConfig | None = None) -> torch.optim.Optimizer:
-    """The optimiser a :class:`TrainConfig` names, over ``model``'s parameters."""
+    """The optimiser a :class:`TrainConfig` names, over ``model``'s parameters.
+
+    It updates all parameters at once (``foreach=True``: one multi-tensor
+    kernel per operation instead of a Python loop over the parameters), with
+    the same numbers, bit for bit, as the per-parameter loop.
+    """
     config = config or TrainConfig()
     if config.optimizer == "sgd":
-        return torch.optim.SGD(model.parameters(), lr=config.lr, momentum=config.momentum)
-    return torch.optim.Adam(model.parameters(), lr=config.lr)
+        return torch.optim.SGD(model.parameters(), lr=config.lr, momentum=config.momentum, foreach=True)
+    return torch.optim.Adam(model.parameters(), lr=config.lr, foreach=True)
 
 
 def _clip_per_model(model: LSTMWorldModel, max_norm: float) -> None:
@@ -206,7 +212,7 @@ def _clip_per_model(model: LSTMWorldModel, max_norm: float) -> None:
     if not grads:
         return
     if model.num_models is None:
-        torch.nn.utils.clip_grad_norm_(model.parameters(), max_norm)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), max_norm, foreach=True)
         return
     sq = sum(g.pow(2).flatten(1).sum(1) for g in grads)
     scale = (max_norm / (sq.sqrt() + 1e-6)).clamp(max=1.0)
@@ -325,6 +331,83 @@ def train_on_sequences(
         x_ctrl, p0, _ = model.open_loop_pairs(batch)
         ol = (x_ctrl, p0, float(open_loop_weight))
     return train_on_features(model, optimizer, x, y, grad_clip=grad_clip, open_loop=ol)
+
+
+def train_on_batches(
+    model: LSTMWorldModel,
+    optimizer: torch.optim.Optimizer,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    batches: torch.Tensor,
+    *,
+    grad_clip: float | None = None,
+) -> torch.Tensor:
+    """``k`` updates in a row, update ``i`` on the feature rows ``batches[i]``: ``k`` calls of :func:`train_on_features`.
+
+    The numbers are those of ``train_on_features(model, optimizer, x[batches[i]],
+    y[batches[i]], grad_clip=grad_clip)`` for ``i = 0 .. k-1``, bit for bit;
+    what does not change between updates is done once: the ``k`` batches are
+    gathered into one tensor, the arguments checked and the torch intra-op
+    thread set once. A replayed push's features are built once however many
+    of the ``k`` batches hold it (index ``x`` and ``y`` by the rows of the
+    pushes the batches pick).
+
+    Args:
+        model: a single model (not a stack).
+        optimizer: over ``model``'s parameters.
+        x: normalised inputs ``[N, L, 19]`` of the pushes the batches pick from
+            (see :meth:`LSTMWorldModel.training_pairs`).
+        y: normalised targets ``[N, L, 6]``.
+        batches: row indices into ``x`` and ``y``, ``[k, B]`` (an integer tensor).
+        grad_clip: clip the gradient norm to this.
+
+    Returns:
+        each batch's teacher-forced mean error ``E_i`` before its update, ``[k]``.
+
+    Raises:
+        ValueError: ``model`` is a stack, ``x`` and ``y`` do not hold the same
+            ``N`` sequences of ``L`` steps, or ``batches`` is not ``[k, B]``
+            integer row indices in ``[0, N)``.
+
+    Examples:
+        >>> from curio.world_models import make_synthetic_pushes
+        >>> data = make_synthetic_pushes(6, T=11)
+        >>> model = LSTMWorldModel(); model.fit_normalization(data)
+        >>> opt = make_optimizer(model)
+        >>> x, y = model.training_pairs(data)
+        >>> train_on_batches(model, opt, x, y, torch.tensor([[5, 0, 1], [5, 2, 3]]), grad_clip=1.0).shape
+        torch.Size([2])
+    """
+    if model.num_models is not None:
+        raise ValueError(f"train_on_batches: model must be a single model, got a stack of {model.num_models}")
+    if not isinstance(x, torch.Tensor) or not isinstance(y, torch.Tensor) or x.dim() != 3 or y.dim() != 3 \
+            or x.shape[:2] != y.shape[:2]:
+        raise ValueError(f"train_on_batches: x and y must be [N, L, F] tensors of the same N and L, got "
+                         f"{tuple(getattr(x, 'shape', ()))} and {tuple(getattr(y, 'shape', ()))}")
+    if not isinstance(batches, torch.Tensor) or batches.dim() != 2 or batches.dtype.is_floating_point \
+            or batches.dtype == torch.bool or batches.numel() == 0:
+        raise ValueError(f"train_on_batches: batches must be integer row indices [k, B] (k, B >= 1), got "
+                         f"{getattr(batches, 'dtype', type(batches).__name__)} of shape {tuple(getattr(batches, 'shape', ()))}")
+    if int(batches.min()) < 0 or int(batches.max()) >= x.shape[0]:
+        raise ValueError(f"train_on_batches: batches must index rows in [0, {x.shape[0]}), got values in "
+                         f"[{int(batches.min())}, {int(batches.max())}]")
+    k, b = batches.shape
+    flat = batches.reshape(-1).to(x.device)
+    xs = x.index_select(0, flat).view(k, b, *x.shape[1:])
+    ys = y.index_select(0, flat).view(k, b, *y.shape[1:])
+    steps = y.shape[-2]
+    errors = torch.empty(k, dtype=x.dtype, device=x.device)
+    with single_intraop_thread(model.parameters()):
+        for i in range(k):
+            per_seq = model.sequence_sse_features(xs[i], ys[i])
+            loss = (per_seq * steps).mean(-1)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if grad_clip is not None:
+                _clip_per_model(model, grad_clip)
+            optimizer.step()
+            errors[i] = per_seq.detach().mean(-1)
+    return errors
 
 
 class WorldModelTrainer:

@@ -175,3 +175,62 @@ def test_config_validation():
         make_train_config("fast")
     p = make_train_config("paper")
     assert (p.optimizer, p.lr, p.momentum, p.batch_size, p.patience, p.init_range) == ("sgd", 1e-4, 0.9, 1, 20, 0.1)
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "sgd"])
+def test_train_on_batches_is_k_train_on_features_steps_bit_for_bit(optimizer):
+    from curio.world_models import make_optimizer, train_on_batches, train_on_features
+
+    data = make_synthetic_pushes(7, T=12, seed=3)
+    cfg = make_train_config(optimizer=optimizer)
+    first = make_world_model(cfg, generator=_g(1))
+    first.fit_normalization(data)
+    second = first.clone()
+    x, y = first.training_pairs(data)
+    batches = torch.tensor([[6, 0, 2], [6, 3, 3], [1, 5, 4]])
+    opt = make_optimizer(first, cfg)
+    looped = torch.stack([train_on_features(first, opt, x[b], y[b], grad_clip=0.05) for b in batches])
+    at_once = train_on_batches(second, make_optimizer(second, cfg), x, y, batches, grad_clip=0.05)
+    assert torch.equal(at_once, looped)
+    for p, q in zip(first.parameters(), second.parameters()):
+        assert torch.equal(p, q)
+    assert not torch.equal(first.head.weight, make_world_model(cfg, generator=_g(1)).head.weight)  # it trained
+
+
+def test_make_optimizer_updates_all_parameters_at_once_with_the_per_parameter_numbers():
+    from curio.world_models import make_optimizer
+
+    for optimizer in ("adam", "sgd"):
+        cfg = make_train_config(optimizer=optimizer, lr=1e-2)
+        models = [make_world_model(cfg, generator=_g(2)) for _ in range(2)]
+        fast = make_optimizer(models[0], cfg)
+        opts = [fast, type(fast)(models[1].parameters(), **{**fast.defaults, "foreach": False})]
+        assert fast.param_groups[0]["foreach"] is True
+        for _ in range(3):
+            for m, o in zip(models, opts):
+                for k, p in enumerate(m.parameters()):
+                    p.grad = torch.full_like(p, 0.1 * (k + 1)).sin()
+                o.step()
+        for p, q in zip(models[0].parameters(), models[1].parameters()):
+            assert torch.equal(p, q)
+
+
+def test_train_on_batches_refuses_bad_arguments():
+    from curio.world_models import LSTMWorldModel, make_optimizer, train_on_batches
+
+    data = make_synthetic_pushes(4, T=6)
+    model = make_world_model(generator=_g())
+    model.fit_normalization(data)
+    x, y = model.training_pairs(data)
+    opt = make_optimizer(model)
+    with pytest.raises(ValueError, match=r"batches must index rows in \[0, 4\), got values in \[0, 4\]"):
+        train_on_batches(model, opt, x, y, torch.tensor([[0, 4]]))
+    with pytest.raises(ValueError, match=r"batches must be integer row indices \[k, B\]"):
+        train_on_batches(model, opt, x, y, torch.tensor([0, 1]))
+    with pytest.raises(ValueError, match=r"batches must be integer row indices \[k, B\]"):
+        train_on_batches(model, opt, x, y, torch.tensor([[0.0, 1.0]]))
+    with pytest.raises(ValueError, match=r"x and y must be \[N, L, F\] tensors of the same N and L"):
+        train_on_batches(model, opt, x, y[:3], torch.tensor([[0, 1]]))
+    stack = LSTMWorldModel(num_models=2)
+    with pytest.raises(ValueError, match="model must be a single model, got a stack of 2"):
+        train_on_batches(stack, make_optimizer(stack), x, y, torch.tensor([[0, 1]]))
