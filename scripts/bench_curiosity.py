@@ -1,10 +1,20 @@
-"""Benchmark: the cost of one active-loop iteration, part by part.
+"""Benchmark: one active-loop iteration against the cost of its physics and its arithmetic.
 
 Runs the active loop (a torchrl Collector driving CuriosityPolicy, one
-push per batch) from a world model fitted on a few pushes, and times each
-iteration's parts side by side: the push itself (collector), the learner's
-observe (buffer, error, IAC update and split search, the region model's
-updates) and, within it, the model updates alone. Ratios are to the push.
+push per batch) from a world model fitted on a few pushes, at the
+experiment's settings (32 updates of 16 pushes per push), and times each
+iteration's parts side by side in one process:
+
+- the push through the collector, and its physics alone: the same command's
+  planned servo targets run by ``mujoco.rollout`` from the same initial state
+  (:meth:`curio.envs.PushSimulator.simulate`, no planning, no reading);
+- the learner's observe, and within it the region model's updates, and
+  their pure arithmetic: the kernel's forward and backward passes of the
+  same batches (no sampling, no features, no optimiser), on a copy of the
+  model.
+
+Ratios: the push to its physics, the updates to their arithmetic, and the
+iteration to physics plus arithmetic.
 
     python scripts/bench_curiosity.py --iterations 40
 """
@@ -17,18 +27,22 @@ if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.enviro
     os.environ["MUJOCO_GL"] = "egl"  # headless: dm_control would otherwise try GLFW (set before curio.envs loads it)
 
 import dataclasses
-import os
 import sys
 import time
 
+import numpy as np
 import torch
 from torchrl.collectors import Collector
 
 from curio._cli import check_fields, parse_config
 from curio._io import atomic_write_json
-from curio.envs import EPISODE_STEPS, PushCommandSpace, collect_dataset, make_push_env
+from curio.envs import EPISODE_STEPS, PushCommandSpace, PushSimulator, collect_dataset, make_push_env
 from curio.intrinsic import CuriosityPolicy, LearnerOptions, RegionLearner
+from curio.intrinsic import _curiosity
 from curio.world_models import make_world_model
+
+ROWS = ("push (collector)", "  its physics alone", "observe (all)", "  of which model updates", "    their arithmetic",
+        "  of which error + IAC", "iteration", "physics + arithmetic")
 
 
 @dataclasses.dataclass
@@ -38,18 +52,38 @@ class BenchCuriosityConfig:
     Attributes:
         iterations: active iterations to time.
         kappa: split threshold.
-        updates_per_push: gradient updates per push.
-        batch_size: pushes per update.
+        updates_per_push: gradient updates per push (the experiment's 32).
+        batch_size: pushes per update (the experiment's 16).
         seed: seed of the learner.
         out: JSON file for the results ('' to skip).
     """
 
     iterations: int = 40
     kappa: int = 17
-    updates_per_push: int = 4
-    batch_size: int = 8
+    updates_per_push: int = 32
+    batch_size: int = 16
     seed: int = 0
     out: str = "runs/bench_curiosity.json"
+
+
+class _Arithmetic:
+    """Times the region-model updates and, beside them, the kernel's forward and backward passes of the same batches."""
+
+    def __init__(self) -> None:
+        self.updates = self.arithmetic = 0.0
+        self._train = _curiosity.train_on_batches
+
+    def __call__(self, model, optimizer, x, y, batches, **kwargs):
+        t = time.perf_counter()
+        out = self._train(model, optimizer, x, y, batches, **kwargs)
+        self.updates += time.perf_counter() - t
+        copy = model.clone()
+        xs, ys = x[batches.reshape(-1)].view(*batches.shape, *x.shape[1:]), y[batches.reshape(-1)].view(*batches.shape, *y.shape[1:])
+        t = time.perf_counter()
+        for xb, yb in zip(xs, ys):
+            copy.sequence_sse_features(xb, yb).mean().backward()
+        self.arithmetic += time.perf_counter() - t
+        return out
 
 
 def run(cfg: BenchCuriosityConfig) -> dict:
@@ -58,38 +92,48 @@ def run(cfg: BenchCuriosityConfig) -> dict:
     model.fit_normalization(collect_dataset(8, seed=cfg.seed, num_workers=1, progress=False))
     learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=cfg.kappa, updates_per_push=cfg.updates_per_push,
                             batch_size=cfg.batch_size), seed=cfg.seed)
-    train = learner._train
-    t_train = [0.0]
-
-    def timed_train(region: int) -> None:
-        t = time.perf_counter()
-        train(region)
-        t_train[0] += time.perf_counter() - t
-
-    learner._train = timed_train  # type: ignore[method-assign]
+    timer = _Arithmetic()
+    _curiosity.train_on_batches = timer  # the learner's updates, timed with their arithmetic beside them
+    sim = PushSimulator()
     collector = Collector(make_push_env(), CuriosityPolicy(learner), frames_per_batch=EPISODE_STEPS,
                           total_frames=EPISODE_STEPS * cfg.iterations)
-    t_push = t_observe = 0.0
+    per: dict[str, list[float]] = {name: [] for name in ROWS}
     t = time.perf_counter()
     try:
         for batch in collector:
-            t_push += time.perf_counter() - t
+            push = time.perf_counter() - t
+            before = (timer.updates, timer.arithmetic)
             t = time.perf_counter()
             learner.observe(batch.reshape(-1).exclude("collector"))
-            t_observe += time.perf_counter() - t
+            observe = time.perf_counter() - t
+            updates, arithmetic = timer.updates - before[0], timer.arithmetic - before[1]
+            plans = sim.plans(batch["action"][:1])
+            state0, control = sim.initial_states(plans), sim.controls(plans)
+            t = time.perf_counter()
+            sim.simulate(state0, control)
+            physics = time.perf_counter() - t
+            for name, sec in zip(ROWS, (push, physics, observe, updates, arithmetic, observe - updates, push + observe,
+                                        physics + arithmetic)):
+                per[name].append(sec)
             t = time.perf_counter()
     finally:
         collector.shutdown()
+        sim.close()
+        _curiosity.train_on_batches = timer._train
     n = cfg.iterations
-    rows = {"push (collector)": t_push / n, "observe (all)": t_observe / n, "  of which model updates": t_train[0] / n,
-            "  of which error + IAC": (t_observe - t_train[0]) / n, "iteration": (t_push + t_observe) / n}
+    rows = {name: float(np.mean(v)) for name, v in per.items()}
+    ratios = {"push / its physics": rows["push (collector)"] / rows["  its physics alone"],
+              "updates / their arithmetic": rows["  of which model updates"] / rows["    their arithmetic"],
+              "iteration / (physics + arithmetic)": rows["iteration"] / rows["physics + arithmetic"]}
     print(f"active loop, {n} iterations, kappa {cfg.kappa}, {cfg.updates_per_push} updates x batch {cfg.batch_size}; "
           f"{len(learner.models)} regions at the end")
     print(f"{'part':<28}{'ms/iteration':>14}{'ratio to push':>15}")
     for name, sec in rows.items():
         print(f"{name:<28}{sec * 1000:>14.1f}{sec / rows['push (collector)']:>15.2f}")
-    summary = {"config": dataclasses.asdict(cfg), "seconds_per_iteration": rows, "regions": len(learner.models),
-               "cores": os.cpu_count()}
+    for name, r in ratios.items():
+        print(f"{name:<36}{r:>8.2f}")
+    summary = {"config": dataclasses.asdict(cfg), "seconds_per_iteration": rows, "ratios": ratios,
+               "per_iteration_seconds": per, "regions": len(learner.models), "cores": os.cpu_count()}
     if cfg.out:
         atomic_write_json(cfg.out, summary)
     return summary

@@ -11,10 +11,14 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-ROWS = ["push (collector)", "observe (all)", "  of which model updates", "  of which error + IAC", "iteration"]
+ROWS = ["push (collector)", "  its physics alone", "observe (all)", "  of which model updates", "    their arithmetic",
+        "  of which error + IAC", "iteration", "physics + arithmetic"]
+RATIOS = {"push / its physics": ("push (collector)", "  its physics alone"),
+          "updates / their arithmetic": ("  of which model updates", "    their arithmetic"),
+          "iteration / (physics + arithmetic)": ("iteration", "physics + arithmetic")}
 
 
-def test_bench_curiosity_times_each_part_of_the_loop(tmp_path):
+def test_bench_curiosity_times_each_part_of_the_loop_beside_its_physics_and_arithmetic(tmp_path):
     out = tmp_path / "bench.json"
     proc = subprocess.run([sys.executable, str(REPO / "scripts" / "bench_curiosity.py"), "--iterations", "3", "--kappa", "2",
                            "--updates-per-push", "1", "--batch-size", "1", "--out", str(out)],
@@ -22,6 +26,8 @@ def test_bench_curiosity_times_each_part_of_the_loop(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(out.read_text())
     assert r["config"] == {"iterations": 3, "kappa": 2, "updates_per_push": 1, "batch_size": 1, "seed": 0, "out": str(out)}
+    per = r["per_iteration_seconds"]
+    assert list(per) == ROWS and all(len(v) == 3 for v in per.values())
     rows = r["seconds_per_iteration"]
     assert list(rows) == ROWS
     assert all(math.isfinite(v) and v > 0 for v in rows.values()), rows
@@ -30,17 +36,23 @@ def test_bench_curiosity_times_each_part_of_the_loop(tmp_path):
     # the parts add up: observe = model updates + the rest, an iteration = push + observe
     assert rows["  of which model updates"] + rows["  of which error + IAC"] == pytest.approx(rows["observe (all)"])
     assert rows["push (collector)"] + rows["observe (all)"] == pytest.approx(rows["iteration"])
+    assert rows["  its physics alone"] + rows["    their arithmetic"] == pytest.approx(rows["physics + arithmetic"])
+    for name in ROWS:
+        assert rows[name] == pytest.approx(sum(per[name]) / 3)
+    assert {name: r["ratios"][name] for name in RATIOS} == {name: pytest.approx(rows[a] / rows[b]) for name, (a, b) in RATIOS.items()}
     assert isinstance(r["regions"], int) and r["regions"] >= 2  # kappa 2: the third push splits the one region
     assert isinstance(r["cores"], int) and r["cores"] >= 1
     # the printed table: each part's ms and its ratio to the push, from the same numbers
     lines = proc.stdout.splitlines()
     assert lines[0].startswith("active loop, 3 iterations, kappa 2, 1 updates x batch 1;")
     assert lines[0].endswith(f"{r['regions']} regions at the end")
-    printed = {line[:28].rstrip(): line[28:].split() for line in lines[2:7]}
+    printed = {line[:28].rstrip(): line[28:].split() for line in lines[2:10]}
     assert list(printed) == [name.rstrip() for name in ROWS]
     for name in ROWS:
         ms, ratio = map(float, printed[name.rstrip()])
         assert ms == pytest.approx(rows[name] * 1000, abs=0.051) and ratio == pytest.approx(ratios[name], abs=0.0051)
+    for line, name in zip(lines[10:13], RATIOS):
+        assert line.startswith(name) and float(line[len(name):]) == pytest.approx(r["ratios"][name], abs=0.0051)
 
 
 @pytest.mark.parametrize(("flag", "value", "what"), [("--iterations", "0", "an int >= 1"), ("--kappa", "1", "an int >= 2"),
@@ -48,3 +60,11 @@ def test_bench_curiosity_times_each_part_of_the_loop(tmp_path):
 def test_bench_curiosity_refuses_settings_out_of_range(script_main, flag, value, what):
     with pytest.raises(SystemExit, match=rf"bench_curiosity.py: error: {flag} must be {what}, got {value}"):
         script_main("bench_curiosity")([flag, value, "--out", ""])
+
+
+def test_bench_curiosity_defaults_to_the_experiments_settings(script_main):
+    from curio.experiments._curiosity import CuriosityConfig
+
+    script_main("bench_curiosity")
+    cfg = sys.modules["_curio_script_bench_curiosity"].BenchCuriosityConfig()
+    assert (cfg.updates_per_push, cfg.batch_size) == (CuriosityConfig().updates_per_push, CuriosityConfig().batch_size)
