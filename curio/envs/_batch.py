@@ -411,6 +411,12 @@ class PushSimulator:
                      "terminated": false.clone(), "truncated": false.clone(), "is_init": is_init, "next": nxt})
         return TensorDict(root, batch_size=[n, steps], device="cpu")
 
+    def blank_trajectory(self) -> TensorDict:
+        """A trajectory [91] with :meth:`rollout`'s keys, shapes and dtypes, every entry zero."""
+        steps = push_task.EPISODE_STEPS
+        obs = {k: np.zeros((1, steps, *v.shape), v.dtype) for k, v in self._reset_obs.items()}
+        return self._trajectories(torch.zeros(1, 2), obs)[0].zero_()
+
     # ------------------------------------------------------------------ all of it
     def rollout(
         self, actions, *, progress: bool = False, perturbations: Sequence[PushPerturbation] | None = None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 import torch
@@ -10,16 +11,17 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from dm_env import StepType
 from tensordict import TensorDict
-from torchrl.data import Categorical
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import DMControlWrapper, EnvBase, TransformedEnv
 
 from curio._checks import is_int
 from curio.envs import push as push_task
+from curio.envs._batch import PushSimulator
 from curio.envs._commands import command_to_action, check_start_positions
 from curio.envs._scenario import Scenario, _check_one_friction, check_scenario
 from curio.envs._scene import PolyflapSpec, SceneSpec
 
-__all__ = ["PushWrapper", "make_push_env", "push_task_of", "HoldCommand", "CommandSchedule", "EPISODE_STEPS", "OBSERVATION_KEYS"]
+__all__ = ["PushWrapper", "WholePushEnv", "make_push_env", "push_task_of", "HoldCommand", "CommandSchedule", "EPISODE_STEPS", "OBSERVATION_KEYS"]
 
 EPISODE_STEPS = push_task.EPISODE_STEPS
 OBSERVATION_KEYS: tuple[str, ...] = ("effector_pose", "polyflap_pose", "joint_angles", "motor_command", "effector_target")
@@ -92,6 +94,93 @@ class PushWrapper(DMControlWrapper):
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
 
+class WholePushEnv(EnvBase):
+    """The pushing task with one step per push: the action in, the push's whole trajectory out.
+
+    A step simulates the push the action encodes in MuJoCo's C code
+    (:class:`curio.envs.PushSimulator`, ``mujoco.rollout``: no Python per
+    control step) and returns its trajectory at ``"push"``: the TensorDict
+    ``[91]`` that ``make_push_env().rollout(91, HoldCommand(action))`` gives
+    for it, bit for bit (the same keys, shapes, dtypes and numbers). Each
+    episode is one step: a reset (``"is_init"`` True, ``"push"`` zeros), then
+    the push, which terminates it. A ``Collector`` (``frames_per_batch=1``)
+    and :class:`curio.intrinsic.CuriosityPolicy` drive it as they drive the
+    per-step environment; ``batch["next", "push"][0]`` is the push.
+
+    Build it with ``make_push_env(level="push", ...)``. Outside the paper's
+    scenario a push's perturbation is drawn at its step from the
+    environment's seed, in push order, as the per-step environment draws it.
+
+    Examples:
+        >>> from curio.envs import make_push_env, command_to_action, HoldCommand
+        >>> env = make_push_env(level="push")
+        >>> td = env.rollout(1, HoldCommand(command_to_action(5, 90.0)))
+        >>> td["next", "push"].shape, td["next", "push", "next", "polyflap_pose"].shape
+        (torch.Size([1, 91]), torch.Size([1, 91, 6]))
+        >>> bool(td["next", "terminated"][0])
+        True
+        >>> env.close()
+    """
+
+    def __init__(
+        self,
+        *,
+        start_positions: Sequence[int] | None = None,
+        scene: SceneSpec | None = None,
+        device: str | torch.device = "cpu",
+        seed: int | None = None,
+        scenario: Scenario | str | None = None,
+    ) -> None:
+        super().__init__(device=device, batch_size=())
+        self.scenario = check_scenario(scenario)
+        self._sim = PushSimulator(start_positions=start_positions, scene=scene, nthread=1, chunk_size=1)
+        self._random = np.random.RandomState(seed)
+        blank = self._sim.blank_trajectory()
+        self._blank = blank.to(self.device)
+        push_spec = Composite(
+            {key: Unbounded(shape=blank.get(key).shape, dtype=blank.get(key).dtype, device=self.device)
+             for key in blank.keys(True, True)}, shape=blank.batch_size, device=self.device)
+        self.observation_spec = Composite(
+            push=push_spec, is_init=Categorical(2, shape=(1,), dtype=torch.bool, device=self.device), shape=())
+        self.action_spec = Bounded(-1.0, 1.0, shape=(2,), dtype=torch.float32, device=self.device)
+        self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32, device=self.device)
+        flag = Categorical(2, shape=(1,), dtype=torch.bool, device=self.device)
+        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=())
+        self._true, self._false = torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool)
+
+    @property
+    def start_positions(self) -> tuple[int, ...]:
+        """The start positions the action's first entry chooses among."""
+        return self._sim.start_positions
+
+    def command_action(self, position: int, theta_deg: float) -> torch.Tensor:
+        """The action ``[2]`` of a push from ``position`` at ``theta_deg`` degrees (see :meth:`PushWrapper.command_action`)."""
+        return command_to_action(position, theta_deg, self.start_positions)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        return TensorDict._new_unsafe(
+            {"push": self._blank.clone(), "is_init": self._true.clone(), "done": self._false.clone(),
+             "terminated": self._false.clone(), "truncated": self._false.clone()}, batch_size=torch.Size([]), device=self.device)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self.action_key).detach().reshape(1, 2).cpu()
+        perturbations = self._sim.perturbations(action, self.scenario, self._random)
+        push = self._sim.rollout(action, perturbations=perturbations)[0]
+        return TensorDict._new_unsafe(
+            {"push": push.to(self.device), "is_init": self._false.clone(), "reward": torch.zeros(1),
+             "done": self._true.clone(), "terminated": self._true.clone(), "truncated": self._false.clone()},
+            batch_size=torch.Size([]), device=self.device)
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is not None:
+            self._random = np.random.RandomState(seed)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        """Stops the simulator's thread (idempotent)."""
+        self._sim.close()
+        super().close(raise_if_closed=False)
+
+
 def make_push_env(
     *,
     start_positions: Sequence[int] | None = None,
@@ -100,7 +189,8 @@ def make_push_env(
     device: str | torch.device = "cpu",
     seed: int | None = None,
     scenario: Scenario | str | None = None,
-) -> PushWrapper:
+    level: Literal["step", "push"] = "step",
+) -> PushWrapper | WholePushEnv:
     """The polyflap pushing task as a TorchRL environment.
 
     The suite-style task (:mod:`curio.envs.push`) wrapped by
@@ -129,6 +219,10 @@ def make_push_env(
             ``"distractor"``); None is the paper's scenario, unchanged. See
             :mod:`curio.envs._scenario` for what the distractor scenario does
             to the unlearnable and trivial start positions.
+        level: ``"step"`` (one step per control step, 30 Hz: this
+            :class:`PushWrapper`) or ``"push"`` (one step per whole push, simulated
+            in C: a :class:`WholePushEnv`, whose ``"push"`` is the per-step
+            episode, the same numbers).
 
     Examples:
         >>> from curio.envs import make_push_env, command_to_action, HoldCommand
@@ -153,6 +247,10 @@ def make_push_env(
                           physics_timestep=scene.physics_timestep)
     if not check_scenario(scenario).is_paper:
         _check_one_friction(scene)  # here, not first at the first push's perturbation (Scenario.perturb's check)
+    if level == "push":
+        return WholePushEnv(start_positions=start_positions, scene=scene, device=device, seed=seed, scenario=scenario)
+    if level != "step":
+        raise ValueError(f"level must be 'step' or 'push', got {level!r}")
     dm_env = push_task.load(start_positions=start_positions, scene=scene, random=seed, scenario=scenario)
     env = PushWrapper(dm_env, device=device)
     if seed is not None:

@@ -268,3 +268,78 @@ def test_command_schedule_takes_the_next_command_at_each_start_and_then_repeats_
     assert torch.equal(step(True, True), three[[0, 1]])
     assert torch.equal(step(False, True), three[[0, 2]])
     assert torch.equal(step(True, False), three[[2, 2]])
+
+
+def _assert_same_push(ref, out) -> None:
+    assert set(ref.keys(True, True)) == set(out.keys(True, True)) and ref.batch_size == out.batch_size
+    for key in ref.keys(True, True):
+        a, b = ref.get(key), out.get(key)
+        assert a.dtype == b.dtype and torch.equal(a, b), key
+
+
+@pytest.fixture(scope="module")
+def whole_push_env():
+    env = make_push_env(level="push")
+    yield env
+    env.close()
+
+
+def test_whole_push_env_specs_and_episode(whole_push_env):
+    check_env_specs(whole_push_env)
+    td = whole_push_env.rollout(5, HoldCommand(command_to_action(5, 90.0)))
+    assert td.batch_size == (1,)  # one step is the whole push, which ends the episode
+    assert bool(td["is_init"][0]) and not bool(td["next", "is_init"][0])
+    assert bool(td["next", "terminated"][0]) and not bool(td["next", "truncated"][0])
+    assert td["next", "push"].batch_size == (1, EPISODE_STEPS)
+    assert classify_outcome(td["next", "push"][0]) == "slide"
+
+
+def test_whole_push_env_gives_the_per_step_envs_trajectory_bit_for_bit(whole_push_env, push_env):
+    for position, theta in [(17, 90.0), (5, 90.0), (9, 63.25)]:
+        action = command_to_action(position, theta)
+        ref = push_env.rollout(EPISODE_STEPS, HoldCommand(action))
+        _assert_same_push(ref, whole_push_env.rollout(1, HoldCommand(action))["next", "push"][0])
+
+
+def test_whole_push_env_draws_the_distractor_perturbations_as_the_per_step_env():
+    actions = actions_for([1, 16, 5, 1], [90.0, 110.0, 95.0, 90.0])
+    step_env = make_push_env(seed=7, scenario="distractor")
+    env = make_push_env(seed=7, scenario="distractor", level="push")
+    outs = [env.rollout(1, HoldCommand(a))["next", "push"][0] for a in actions]
+    env.close()
+    refs = [step_env.rollout(EPISODE_STEPS, HoldCommand(a)) for a in actions]
+    for ref, out in zip(refs, outs):
+        _assert_same_push(ref, out)
+    assert not torch.equal(outs[0]["next", "polyflap_pose"], outs[3]["next", "polyflap_pose"])  # the same command, drawn anew
+
+
+def test_collector_and_curiosity_policy_drive_the_whole_push_env_as_the_per_step_env():
+    from torchrl.collectors import Collector
+
+    from curio.envs import PushCommandSpace, collect_pushes
+    from curio.intrinsic import CuriosityPolicy, LearnerOptions, RegionLearner
+    from curio.world_models import make_world_model
+
+    prior = collect_pushes([5, 17], [90.0, 90.0], num_workers=1, progress=False)
+    pushes = {}
+    for level, frames in (("step", EPISODE_STEPS), ("push", 1)):
+        model = make_world_model(generator=torch.Generator().manual_seed(0))
+        model.fit_normalization(prior)
+        learner = RegionLearner(model, PushCommandSpace(), LearnerOptions(kappa=2, updates_per_push=1, batch_size=2), seed=0)
+        collector = Collector(make_push_env(level=level), CuriosityPolicy(learner), frames_per_batch=frames,
+                              total_frames=3 * frames)
+        pushes[level] = []
+        for batch in collector:
+            push = batch["next", "push"][0] if level == "push" else batch.reshape(-1).exclude("collector")
+            learner.observe(push)
+            pushes[level].append(push)
+        collector.shutdown()
+    assert len(pushes["push"]) == 3
+    assert len({tuple(p["action"][0].tolist()) for p in pushes["push"]}) == 3  # a new command each push
+    for ref, out in zip(pushes["step"], pushes["push"]):
+        _assert_same_push(ref, out)
+
+
+def test_make_push_env_refuses_an_unknown_level():
+    with pytest.raises(ValueError, match="level must be 'step' or 'push', got 'episode'"):
+        make_push_env(level="episode")
