@@ -14,9 +14,12 @@ iteration's parts side by side in one process:
   model.
 
 Ratios: the push to its physics, the updates to their arithmetic, and the
-iteration to physics plus arithmetic.
+iteration to physics plus arithmetic. ``--level push`` drives the environment
+with one step per whole push (``make_push_env(level="push")``) instead of the
+per-step one: the same pushes, the same numbers.
 
     python scripts/bench_curiosity.py --iterations 40
+    python scripts/bench_curiosity.py --iterations 40 --level push
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ class BenchCuriosityConfig:
         updates_per_push: gradient updates per push (the experiment's 32).
         batch_size: pushes per update (the experiment's 16).
         seed: seed of the learner.
+        level: the environment's step: 'step' (a control step, 30 Hz) or 'push' (a whole push).
         out: JSON file for the results ('' to skip).
     """
 
@@ -63,6 +67,7 @@ class BenchCuriosityConfig:
     updates_per_push: int = 32
     batch_size: int = 16
     seed: int = 0
+    level: str = "step"
     out: str = "runs/bench_curiosity.json"
 
 
@@ -95,8 +100,9 @@ def run(cfg: BenchCuriosityConfig) -> dict:
     timer = _Arithmetic()
     _curiosity.train_on_batches = timer  # the learner's updates, timed with their arithmetic beside them
     sim = PushSimulator()
-    collector = Collector(make_push_env(), CuriosityPolicy(learner), frames_per_batch=EPISODE_STEPS,
-                          total_frames=EPISODE_STEPS * cfg.iterations)
+    frames = EPISODE_STEPS if cfg.level == "step" else 1
+    collector = Collector(make_push_env(level=cfg.level), CuriosityPolicy(learner), frames_per_batch=frames,
+                          total_frames=frames * cfg.iterations)
     per: dict[str, list[float]] = {name: [] for name in ROWS}
     t = time.perf_counter()
     try:
@@ -104,7 +110,7 @@ def run(cfg: BenchCuriosityConfig) -> dict:
             push = time.perf_counter() - t
             before = (timer.updates, timer.arithmetic)
             t = time.perf_counter()
-            learner.observe(batch.reshape(-1).exclude("collector"))
+            learner.observe(batch.reshape(-1).exclude("collector") if cfg.level == "step" else batch["next", "push"][0])
             observe = time.perf_counter() - t
             updates, arithmetic = timer.updates - before[0], timer.arithmetic - before[1]
             plans = sim.plans(batch["action"][:1])
@@ -125,7 +131,7 @@ def run(cfg: BenchCuriosityConfig) -> dict:
     ratios = {"push / its physics": rows["push (collector)"] / rows["  its physics alone"],
               "updates / their arithmetic": rows["  of which model updates"] / rows["    their arithmetic"],
               "iteration / (physics + arithmetic)": rows["iteration"] / rows["physics + arithmetic"]}
-    print(f"active loop, {n} iterations, kappa {cfg.kappa}, {cfg.updates_per_push} updates x batch {cfg.batch_size}; "
+    print(f"active loop ({cfg.level} env), {n} iterations, kappa {cfg.kappa}, {cfg.updates_per_push} updates x batch {cfg.batch_size}; "
           f"{len(learner.models)} regions at the end")
     print(f"{'part':<28}{'ms/iteration':>14}{'ratio to push':>15}")
     for name, sec in rows.items():
@@ -144,6 +150,8 @@ def main(argv: list[str] | None = None) -> None:
         cfg = parse_config(BenchCuriosityConfig, argv, description=__doc__.split("\n")[0])
         check_fields(cfg, {"iterations": "int>=1", "kappa": "int>=2", "updates_per_push": "int>=1", "batch_size": "int>=1",
                            "seed": "int>=0"})
+        if cfg.level not in ("step", "push"):
+            raise ValueError(f"--level must be 'step' or 'push', got {cfg.level}")
     except (TypeError, ValueError) as e:
         sys.exit(f"bench_curiosity.py: error: {e}")
     run(cfg)

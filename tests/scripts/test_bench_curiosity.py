@@ -18,14 +18,16 @@ RATIOS = {"push / its physics": ("push (collector)", "  its physics alone"),
           "iteration / (physics + arithmetic)": ("iteration", "physics + arithmetic")}
 
 
-def test_bench_curiosity_times_each_part_of_the_loop_beside_its_physics_and_arithmetic(tmp_path):
+@pytest.mark.parametrize("level", ["step", "push"])
+def test_bench_curiosity_times_each_part_of_the_loop_beside_its_physics_and_arithmetic(tmp_path, level):
     out = tmp_path / "bench.json"
     proc = subprocess.run([sys.executable, str(REPO / "scripts" / "bench_curiosity.py"), "--iterations", "3", "--kappa", "2",
-                           "--updates-per-push", "1", "--batch-size", "1", "--out", str(out)],
+                           "--updates-per-push", "1", "--batch-size", "1", "--level", level, "--out", str(out)],
                           capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(out.read_text())
-    assert r["config"] == {"iterations": 3, "kappa": 2, "updates_per_push": 1, "batch_size": 1, "seed": 0, "out": str(out)}
+    assert r["config"] == {"iterations": 3, "kappa": 2, "updates_per_push": 1, "batch_size": 1, "seed": 0, "level": level,
+                           "out": str(out)}
     per = r["per_iteration_seconds"]
     assert list(per) == ROWS and all(len(v) == 3 for v in per.values())
     rows = r["seconds_per_iteration"]
@@ -44,7 +46,7 @@ def test_bench_curiosity_times_each_part_of_the_loop_beside_its_physics_and_arit
     assert isinstance(r["cores"], int) and r["cores"] >= 1
     # the printed table: each part's ms and its ratio to the push, from the same numbers
     lines = proc.stdout.splitlines()
-    assert lines[0].startswith("active loop, 3 iterations, kappa 2, 1 updates x batch 1;")
+    assert lines[0].startswith(f"active loop ({level} env), 3 iterations, kappa 2, 1 updates x batch 1;")
     assert lines[0].endswith(f"{r['regions']} regions at the end")
     printed = {line[:28].rstrip(): line[28:].split() for line in lines[2:10]}
     assert list(printed) == [name.rstrip() for name in ROWS]
@@ -56,7 +58,7 @@ def test_bench_curiosity_times_each_part_of_the_loop_beside_its_physics_and_arit
 
 
 @pytest.mark.parametrize(("flag", "value", "what"), [("--iterations", "0", "an int >= 1"), ("--kappa", "1", "an int >= 2"),
-                                                     ("--batch-size", "0", "an int >= 1")])
+                                                     ("--batch-size", "0", "an int >= 1"), ("--level", "episode", "'step' or 'push'")])
 def test_bench_curiosity_refuses_settings_out_of_range(script_main, flag, value, what):
     with pytest.raises(SystemExit, match=rf"bench_curiosity.py: error: {flag} must be {what}, got {value}"):
         script_main("bench_curiosity")([flag, value, "--out", ""])
