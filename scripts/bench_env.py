@@ -4,7 +4,12 @@ Every per-step variant runs the same model, the same commands and the same
 controller (the task's cached joint-space plan: differential IK along the
 line, fed to the position servos each 1/30 s), so the ratios show what each
 layer costs. The raw loop also reads the two poses at 30 Hz, as any data
-collector must.
+collector must. Beside them, the same pushes through the whole-push
+environment (``make_push_env(level="push")``: one TorchRL step per push,
+simulated by ``mujoco.rollout``), alone and as a 2-worker ``ParallelEnv``,
+and their physics alone (``physics_only``: ``mujoco.rollout`` of each push's
+precomputed initial state and controls on the calling thread, one push at a
+time); the last column is each row's time over that.
 
 The batch rows (``--batch-pushes``) time whole pushes in ``mujoco.rollout``'s
 threads against the physics-only ceiling: ``mujoco.rollout`` of the same
@@ -39,6 +44,7 @@ if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.enviro
     os.environ["MUJOCO_GL"] = "egl"  # headless: dm_control would otherwise try GLFW (set before curio.envs loads it)
 
 import dataclasses
+import functools
 import os
 import sys
 import time
@@ -322,26 +328,52 @@ def run_per_step(cfg: BenchConfig) -> dict:
             env.rollout(EPISODE_STEPS, HoldCommand(a))
 
     penv = ParallelEnv(2, make_push_env)
+    whole = make_push_env(level="push")
+    pwhole = ParallelEnv(2, functools.partial(make_push_env, level="push"))
+    sim = PushSimulator()
+    one_push = []
+    for plan in sim.plans(actions):
+        state0, control = sim.initial_states([plan]), sim.controls([plan])
+        one_push.append((state0, control, sim.simulate(state0, control)))
 
     def parallel() -> None:
         for pair in actions.split(2):
             penv.rollout(EPISODE_STEPS, HoldCommand(pair))
 
+    def whole_push() -> None:
+        for a in actions:
+            whole.rollout(1, HoldCommand(a))
+
+    def parallel_whole_push() -> None:
+        for pair in actions.split(2):
+            pwhole.rollout(1, HoldCommand(pair))
+
+    def physics_only() -> None:
+        for state0, control, out in one_push:
+            sim.simulate(state0, control, out)
+
     results = {}
     try:
-        for name, fn in (("raw_mujoco", raw), ("dm_control", dmc), ("torchrl", torchrl_env), ("parallel_env_2", parallel)):
+        for name, fn in (("raw_mujoco", raw), ("dm_control", dmc), ("torchrl", torchrl_env), ("parallel_env_2", parallel),
+                         ("physics_only", physics_only), ("torchrl_whole_push", whole_push),
+                         ("parallel_whole_push_2", parallel_whole_push)):
             seconds = _best(fn, cfg.repeats)
             results[name] = {"seconds": seconds, "pushes_per_s": cfg.pushes / seconds,
                              "steps_per_s": cfg.pushes * EPISODE_STEPS / seconds}
     finally:
         penv.close()
-    base = results["raw_mujoco"]["seconds"]
+        pwhole.close()
+        whole.close()
+        sim.close()
+    base, physics = results["raw_mujoco"]["seconds"], results["physics_only"]["seconds"]
     for r in results.values():
         r["time_ratio_to_raw"] = r["seconds"] / base
+        r["time_ratio_to_physics"] = r["seconds"] / physics
     print(f"{cfg.pushes} pushes of {EPISODE_STEPS} control steps ({n_sub} physics steps each), {os.cpu_count()} cores")
-    print(f"{'variant':<16}{'pushes/s':>10}{'steps/s':>10}{'time / raw':>12}")
+    print(f"{'variant':<24}{'pushes/s':>10}{'steps/s':>10}{'time / raw':>12}{'/ physics':>11}")
     for name, r in results.items():
-        print(f"{name:<16}{r['pushes_per_s']:>10.1f}{r['steps_per_s']:>10.0f}{r['time_ratio_to_raw']:>12.2f}")
+        print(f"{name:<24}{r['pushes_per_s']:>10.1f}{r['steps_per_s']:>10.0f}{r['time_ratio_to_raw']:>12.2f}"
+              f"{r['time_ratio_to_physics']:>11.2f}")
     return {"pushes": cfg.pushes, "episode_steps": EPISODE_STEPS, "physics_steps_per_control_step": n_sub,
             "results": results}
 

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}  # this checkout's curio
 
@@ -42,3 +44,23 @@ def test_bench_env_batch_rows(tmp_path):
     assert prof["plan"] > 0 and prof["read"] > 0 and prof["rollout"] > 1.0
     assert prof["python_share"] == (prof["plan"] + prof["setup"] + prof["read"] + prof["assemble"]) / prof["rollout"]
     assert "Python work / rollout threads' work" in proc.stdout
+
+
+@pytest.mark.slow
+def test_bench_env_per_step_rows_beside_the_whole_push_env_and_its_physics(tmp_path):
+    out = tmp_path / "bench.json"
+    cmd = [sys.executable, str(REPO / "scripts" / "bench_env.py"), "--pushes", "2", "--batch-pushes", "0",
+           "--repeats", "1", "--no-ray", "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=ENV)
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads(out.read_text())["results"]
+    names = ["raw_mujoco", "dm_control", "torchrl", "parallel_env_2", "physics_only", "torchrl_whole_push",
+             "parallel_whole_push_2"]
+    assert list(rows) == names
+    for r in rows.values():
+        assert r["pushes_per_s"] == pytest.approx(2 / r["seconds"])
+        assert r["time_ratio_to_raw"] == pytest.approx(r["seconds"] / rows["raw_mujoco"]["seconds"])
+        assert r["time_ratio_to_physics"] == pytest.approx(r["seconds"] / rows["physics_only"]["seconds"])
+    printed = {line.split()[0]: line.split()[1:] for line in proc.stdout.splitlines()[2:9]}
+    assert list(printed) == names
+    assert float(printed["torchrl_whole_push"][-1]) == pytest.approx(rows["torchrl_whole_push"]["time_ratio_to_physics"], abs=0.006)
