@@ -54,6 +54,8 @@ class PushWrapper(DMControlWrapper):
         ValueError: position must be one of the allowed start positions [1, 2, 3] (an int), got 17
     """
 
+    _flags: tuple[torch.Tensor, torch.Tensor] | None = None
+
     @property
     def start_positions(self) -> tuple[int, ...]:
         """The start positions the action's first entry chooses among."""
@@ -84,11 +86,16 @@ class PushWrapper(DMControlWrapper):
         out = {key: torch.from_numpy(np.asarray(value)) for key, value in timestep.observation.items()}
         last = timestep.step_type == StepType.LAST
         terminated = last and timestep.discount is not None and not np.isclose(timestep.discount, 1.0)
-        out[self.reward_key] = torch.tensor([timestep.reward or 0.0], dtype=torch.float32)
-        out["done"] = torch.tensor([last])
-        out["terminated"] = torch.tensor([terminated])
-        out["truncated"] = torch.tensor([last and not terminated])
-        out["is_init"] = torch.zeros(1, dtype=torch.bool)
+        flags = self._flags
+        if flags is None:  # the four flags of a step, made once (a clone costs a fraction of torch.tensor)
+            flags = self._flags = (torch.zeros(1, dtype=torch.bool), torch.ones(1, dtype=torch.bool))
+        reward = timestep.reward
+        out[self.reward_key] = (torch.from_numpy(np.array([reward], dtype=np.float32)) if reward
+                                else torch.zeros(1, dtype=torch.float32))
+        out["done"] = flags[last].clone()
+        out["terminated"] = flags[terminated].clone()
+        out["truncated"] = flags[last and not terminated].clone()
+        out["is_init"] = flags[0].clone()
         if self.device is not None and self.device.type != "cpu":
             return TensorDict(out, batch_size=self.batch_size).to(self.device)
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)

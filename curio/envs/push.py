@@ -255,6 +255,7 @@ class Push(base.Task):
         self._planner: PushPlanner | None = None
         self._rest: tuple[np.ndarray, np.ndarray] | None = None
         self._plan: PushPlan | None = None
+        self._command32 = self._targets32 = np.zeros(0, np.float32)
         self._step = 0
         self._prev_effector: np.ndarray | None = None
         self._prev_polyflap: np.ndarray | None = None
@@ -312,6 +313,10 @@ class Push(base.Task):
         if self._step == 0:
             position, theta = action_to_command(np.asarray(action), self.start_positions)
             self._plan = self.planner.plan(position, theta)
+            # The observations the plan fixes, as emitted (float32), made once per push.
+            self._command32 = self._plan.motor_command.astype(np.float32)
+            self._targets32 = np.concatenate(
+                [self._plan.path, np.broadcast_to(self._plan.start_pose[3:], (len(self._plan.path), 3))], -1).astype(np.float32)
             physics.set_arm(self._plan.start_q)
             physics.set_polyflap_state(*self._rest)
             if not self.scenario.is_paper:
@@ -337,9 +342,8 @@ class Push(base.Task):
             obs["motor_command"] = np.zeros(7, np.float32)
             obs["effector_target"] = obs["effector_pose"].copy()
         else:
-            obs["motor_command"] = self._plan.motor_command.astype(np.float32)
-            k = min(self._step - 1, PUSH_STEPS)
-            obs["effector_target"] = np.concatenate([self._plan.path[k], self._plan.start_pose[3:]]).astype(np.float32)
+            obs["motor_command"] = self._command32.copy()
+            obs["effector_target"] = self._targets32[min(self._step - 1, PUSH_STEPS)].copy()
         return obs
 
     def get_reward(self, physics: Physics) -> np.float32:
