@@ -11,7 +11,8 @@ iteration's parts side by side in one process:
 - the learner's observe, and within it the region model's updates, and
   their pure arithmetic: the kernel's forward and backward passes of the
   same batches (no sampling, no features, no optimiser), on a copy of the
-  model.
+  model, run after the updates (its time, and the physics-only run's, are
+  kept out of the iteration's).
 
 Ratios: the push to its physics, the updates to their arithmetic, and the
 iteration to physics plus arithmetic. ``--level push`` drives the environment
@@ -75,19 +76,21 @@ class _Arithmetic:
     """Times the region-model updates and, beside them, the kernel's forward and backward passes of the same batches."""
 
     def __init__(self) -> None:
-        self.updates = self.arithmetic = 0.0
+        self.updates = self.arithmetic = self.aside = 0.0
         self._train = _curiosity.train_on_batches
 
     def __call__(self, model, optimizer, x, y, batches, **kwargs):
         t = time.perf_counter()
         out = self._train(model, optimizer, x, y, batches, **kwargs)
-        self.updates += time.perf_counter() - t
+        start = time.perf_counter()
+        self.updates += start - t
         copy = model.clone()
         xs, ys = x[batches.reshape(-1)].view(*batches.shape, *x.shape[1:]), y[batches.reshape(-1)].view(*batches.shape, *y.shape[1:])
         t = time.perf_counter()
         for xb, yb in zip(xs, ys):
             copy.sequence_sse_features(xb, yb).mean().backward()
         self.arithmetic += time.perf_counter() - t
+        self.aside += time.perf_counter() - start  # the measuring's own time, kept out of observe's
         return out
 
 
@@ -108,10 +111,10 @@ def run(cfg: BenchCuriosityConfig) -> dict:
     try:
         for batch in collector:
             push = time.perf_counter() - t
-            before = (timer.updates, timer.arithmetic)
+            before = (timer.updates, timer.arithmetic, timer.aside)
             t = time.perf_counter()
             learner.observe(batch.reshape(-1).exclude("collector") if cfg.level == "step" else batch["next", "push"][0])
-            observe = time.perf_counter() - t
+            observe = time.perf_counter() - t - (timer.aside - before[2])
             updates, arithmetic = timer.updates - before[0], timer.arithmetic - before[1]
             plans = sim.plans(batch["action"][:1])
             state0, control = sim.initial_states(plans), sim.controls(plans)
