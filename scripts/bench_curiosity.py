@@ -7,7 +7,10 @@ iteration's parts side by side in one process:
 
 - the push through the collector, and its physics alone: the same command's
   planned servo targets run by ``mujoco.rollout`` from the same initial state
-  (:meth:`curio.envs.PushSimulator.simulate`, no planning, no reading);
+  (:meth:`curio.envs.PushSimulator.simulate`, no planning, no reading); and
+  two parts of the push that are not physics: the policy's choice of the
+  command (the interest model's ``next_action``, within the push's time) and
+  the command's planning (the joint-space plan, made again beside the loop);
 - the learner's observe, and within it the region model's updates, and
   their pure arithmetic: the kernel's forward and backward passes of the
   same batches (no sampling, no features, no optimiser), on a copy of the
@@ -45,7 +48,7 @@ from curio.intrinsic import CuriosityPolicy, LearnerOptions, RegionLearner
 from curio.intrinsic import _curiosity
 from curio.world_models import make_world_model
 
-ROWS = ("push (collector)", "  its physics alone", "observe (all)", "  of which model updates", "    their arithmetic",
+ROWS = ("push (collector)", "  its physics alone", "  its command's choice", "  its planning (IK)", "observe (all)", "  of which model updates", "    their arithmetic",
         "  of which error + IAC", "iteration", "physics + arithmetic")
 
 
@@ -102,26 +105,40 @@ def run(cfg: BenchCuriosityConfig) -> dict:
                             batch_size=cfg.batch_size), seed=cfg.seed)
     timer = _Arithmetic()
     _curiosity.train_on_batches = timer  # the learner's updates, timed with their arithmetic beside them
+    choosing = [0.0]
+    next_action = learner.next_action
+
+    def timed_next_action() -> torch.Tensor:
+        t = time.perf_counter()
+        out = next_action()
+        choosing[0] += time.perf_counter() - t
+        return out
+
+    learner.next_action = timed_next_action  # type: ignore[method-assign]
     sim = PushSimulator()
     frames = EPISODE_STEPS if cfg.level == "step" else 1
     collector = Collector(make_push_env(level=cfg.level), CuriosityPolicy(learner), frames_per_batch=frames,
                           total_frames=frames * cfg.iterations)
     per: dict[str, list[float]] = {name: [] for name in ROWS}
+    choosing[0] = 0.0  # (the collector's probe call while it was built is not an iteration's)
     t = time.perf_counter()
     try:
         for batch in collector:
             push = time.perf_counter() - t
+            choice, choosing[0] = choosing[0], 0.0
             before = (timer.updates, timer.arithmetic, timer.aside)
             t = time.perf_counter()
             learner.observe(batch.reshape(-1).exclude("collector") if cfg.level == "step" else batch["next", "push"][0])
             observe = time.perf_counter() - t - (timer.aside - before[2])
             updates, arithmetic = timer.updates - before[0], timer.arithmetic - before[1]
+            t = time.perf_counter()
             plans = sim.plans(batch["action"][:1])
+            planning = time.perf_counter() - t
             state0, control = sim.initial_states(plans), sim.controls(plans)
             t = time.perf_counter()
             sim.simulate(state0, control)
             physics = time.perf_counter() - t
-            for name, sec in zip(ROWS, (push, physics, observe, updates, arithmetic, observe - updates, push + observe,
+            for name, sec in zip(ROWS, (push, physics, choice, planning, observe, updates, arithmetic, observe - updates, push + observe,
                                         physics + arithmetic)):
                 per[name].append(sec)
             t = time.perf_counter()

@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-ROWS = ["push (collector)", "  its physics alone", "observe (all)", "  of which model updates", "    their arithmetic",
+ROWS = ["push (collector)", "  its physics alone", "  its command's choice", "  its planning (IK)", "observe (all)",
+        "  of which model updates", "    their arithmetic",
         "  of which error + IAC", "iteration", "physics + arithmetic"]
 RATIOS = {"push / its physics": ("push (collector)", "  its physics alone"),
           "updates / their arithmetic": ("  of which model updates", "    their arithmetic"),
@@ -39,6 +40,7 @@ def test_bench_curiosity_times_each_part_of_the_loop_beside_its_physics_and_arit
     assert rows["  of which model updates"] + rows["  of which error + IAC"] == pytest.approx(rows["observe (all)"])
     assert rows["push (collector)"] + rows["observe (all)"] == pytest.approx(rows["iteration"])
     assert rows["  its physics alone"] + rows["    their arithmetic"] == pytest.approx(rows["physics + arithmetic"])
+    assert rows["  its command's choice"] < rows["push (collector)"]  # the policy's call is a part of the push
     for name in ROWS:
         assert rows[name] == pytest.approx(sum(per[name]) / 3)
     assert {name: r["ratios"][name] for name in RATIOS} == {name: pytest.approx(rows[a] / rows[b]) for name, (a, b) in RATIOS.items()}
@@ -48,12 +50,12 @@ def test_bench_curiosity_times_each_part_of_the_loop_beside_its_physics_and_arit
     lines = proc.stdout.splitlines()
     assert lines[0].startswith(f"active loop ({level} env), 3 iterations, kappa 2, 1 updates x batch 1;")
     assert lines[0].endswith(f"{r['regions']} regions at the end")
-    printed = {line[:28].rstrip(): line[28:].split() for line in lines[2:10]}
+    printed = {line[:28].rstrip(): line[28:].split() for line in lines[2:12]}
     assert list(printed) == [name.rstrip() for name in ROWS]
     for name in ROWS:
         ms, ratio = map(float, printed[name.rstrip()])
         assert ms == pytest.approx(rows[name] * 1000, abs=0.051) and ratio == pytest.approx(ratios[name], abs=0.0051)
-    for line, name in zip(lines[10:13], RATIOS):
+    for line, name in zip(lines[12:15], RATIOS):
         assert line.startswith(name) and float(line[len(name):]) == pytest.approx(r["ratios"][name], abs=0.0051)
 
 
