@@ -426,6 +426,8 @@ class PushSimulator:
         Planning the next chunks and reading the previous one overlap the
         current chunk's rollout (which releases the GIL). New pushes are
         planned about 64 at a time (each thread's first call alone), ahead of their rollouts.
+        A batch of one rollout call (at most ``ceil(chunk_size / nthread)`` pushes)
+        has nothing to overlap and runs on the calling thread.
 
         Args:
             actions: the pushes' actions [N, 2].
@@ -496,11 +498,29 @@ class PushSimulator:
                 pipe["next"] = k + 1
                 pipe["ready"] = prepare(k + 1) if k + 1 < len(units) else None
 
+        def read(k: int, plans: list, outputs: tuple, seconds: float) -> None:
+            cpu["rollout"] += seconds
+            t = time.thread_time()
+            try:
+                results[k] = self.read(plans, *outputs)
+            except _Diverged as e:
+                raise _Diverged(e.pushes, offset=units[k][0]) from None
+            cpu["read"] += time.thread_time() - t
+            cpu["pushes"] += len(plans)
+            bar.update(len(plans))
+
+        inline = len(units) == 1  # one rollout call, nothing to overlap it with: on this thread (no hand-over to wait for)
+        if inline:
+            plans, state0, ctrl, models = prepare(0)
+            try:
+                read(0, plans, *simulate(0, state0, ctrl, buffers[0], models))
+            finally:
+                bar.close()
         # Each of the nthread threads runs one rollout call (size pushes) after another, not one call spread over
         # all threads: a call ends with its slowest push, and pushes differ 3x in cost (contacts), so a shared call
         # leaves threads idle at its end; here a thread idles only at the end of the whole batch.
         try:
-            pipe["ready"] = prepare(0)
+            pipe["ready"] = None if inline else prepare(0)
             launch()
             while running:
                 done, _ = concurrent.futures.wait(running, return_when=concurrent.futures.FIRST_COMPLETED)
@@ -508,17 +528,8 @@ class PushSimulator:
                 free_streams.extend(info[1] for info, _ in finished)
                 launch()  # the idle threads first (a spare buffer is free), then read
                 for (k, _, b, plans), f in finished:
-                    outputs, seconds = f.result()
-                    cpu["rollout"] += seconds
-                    t = time.thread_time()
-                    try:
-                        results[k] = self.read(plans, *outputs)  # overlaps the running rollouts
-                    except _Diverged as e:
-                        raise _Diverged(e.pushes, offset=units[k][0]) from None
-                    cpu["read"] += time.thread_time() - t
-                    cpu["pushes"] += len(plans)
+                    read(k, plans, *f.result())  # overlaps the running rollouts
                     free_buffers.append(b)
-                    bar.update(len(plans))
                 launch()
         finally:
             concurrent.futures.wait(running)  # no rollout is left writing into this call's buffers

@@ -330,3 +330,29 @@ def test_a_push_whose_physics_diverges_is_reported_by_its_index_and_the_simulato
             sim.rollout(actions)
         monkeypatch.undo()
         _assert_identical(good, sim.rollout(actions))
+
+
+def test_one_rollout_call_runs_on_the_calling_thread_with_the_same_numbers_and_errors(monkeypatch):
+    """A batch of one rollout call (here one push) is simulated on the calling thread, not handed to the pool;
+    the numbers and a divergence's report are those of the pooled path."""
+    actions = actions_for([5], [90.0])
+    with PushSimulator(nthread=2, chunk_size=4) as pooled:
+        ref = pooled.rollout(actions_for([5, 17, 9], [90.0, 90.0, 70.0]))[:1]
+    with PushSimulator() as sim:
+        def refuse(*args, **kwargs):
+            raise AssertionError("handed to the thread pool")
+
+        monkeypatch.setattr(sim._executor, "submit", refuse)
+        _assert_identical(ref, sim.rollout(actions))
+        honest = sim.initial_states
+
+        def hostile(plans, perturbations=None):
+            out = honest(plans, perturbations)
+            out[:, 1 + sim._model.nq] = 1e12
+            return out
+
+        monkeypatch.setattr(sim, "initial_states", hostile)
+        with pytest.raises(RuntimeError, match=r"pushes \[0\] of this batch"):
+            sim.rollout(actions)
+        monkeypatch.setattr(sim, "initial_states", honest)
+        _assert_identical(ref, sim.rollout(actions))
