@@ -9,7 +9,9 @@ environment (``make_push_env(level="push")``: one TorchRL step per push,
 simulated by ``mujoco.rollout``), alone and as a 2-worker ``ParallelEnv``,
 and their physics alone (``physics_only``: ``mujoco.rollout`` of each push's
 precomputed initial state and controls on the calling thread, one push at a
-time); the last column is each row's time over that.
+time); the last column is each row's time over that. The per-step rows are
+timed in turn, one repetition of each after another, so that a change in the
+machine's load falls on all of them alike.
 
 The batch rows (``--batch-pushes``) time whole pushes in ``mujoco.rollout``'s
 threads against the physics-only ceiling: ``mujoco.rollout`` of the same
@@ -108,6 +110,20 @@ def _best(fn, repeats: int, cpu: list | None = None) -> float:
     if cpu is not None:
         cpu.append(best[1])
     return best[0]
+
+
+def _best_interleaved(fns: list, repeats: int) -> list[float]:
+    """Best wall time of each of ``fns`` over repetitions taken in turn (one of each, then again), after a warm-up:
+    a change in the machine's load during the run falls on every variant alike."""
+    for fn in fns:
+        fn()
+    times: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeats):
+        for fn, ts in zip(fns, times):
+            t = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t)
+    return [min(ts) for ts in times]
 
 
 def _best_fresh(fn, make_input, repeats: int) -> float:
@@ -352,12 +368,11 @@ def run_per_step(cfg: BenchConfig) -> dict:
         for state0, control, out in one_push:
             sim.simulate(state0, control, out)
 
+    variants = {"raw_mujoco": raw, "dm_control": dmc, "torchrl": torchrl_env, "parallel_env_2": parallel,
+                "physics_only": physics_only, "torchrl_whole_push": whole_push, "parallel_whole_push_2": parallel_whole_push}
     results = {}
     try:
-        for name, fn in (("raw_mujoco", raw), ("dm_control", dmc), ("torchrl", torchrl_env), ("parallel_env_2", parallel),
-                         ("physics_only", physics_only), ("torchrl_whole_push", whole_push),
-                         ("parallel_whole_push_2", parallel_whole_push)):
-            seconds = _best(fn, cfg.repeats)
+        for seconds, name in zip(_best_interleaved(list(variants.values()), cfg.repeats), variants):
             results[name] = {"seconds": seconds, "pushes_per_s": cfg.pushes / seconds,
                              "steps_per_s": cfg.pushes * EPISODE_STEPS / seconds}
     finally:

@@ -343,3 +343,18 @@ def test_collector_and_curiosity_policy_drive_the_whole_push_env_as_the_per_step
 def test_make_push_env_refuses_an_unknown_level():
     with pytest.raises(ValueError, match="level must be 'step' or 'push', got 'episode'"):
         make_push_env(level="episode")
+
+
+@pytest.mark.slow
+def test_a_parallel_env_of_whole_push_envs_gives_each_workers_push_bit_for_bit(whole_push_env):
+    import functools
+
+    actions = actions_for([2, 17], [90.0, 90.0])
+    penv = ParallelEnv(2, functools.partial(make_push_env, level="push"))
+    try:
+        td = penv.rollout(1, HoldCommand(actions))
+    finally:
+        penv.close()
+    assert td["next", "push"].batch_size == (2, 1, EPISODE_STEPS)
+    for k, a in enumerate(actions):
+        _assert_same_push(whole_push_env.rollout(1, HoldCommand(a))["next", "push"][0], td["next", "push"][k, 0])
