@@ -45,6 +45,7 @@ from curio.intrinsic._iac import EMPTY_REGION_SCORE
 __all__ = ["PredictionErrorReward", "LearningProgressReward"]
 
 Units = Literal["normalized", "physical"]
+Mode = Literal["held", "forward"]
 
 
 def _as_key(key: Any, name: str) -> NestedKey:
@@ -81,15 +82,20 @@ class _IntrinsicReward(Transform):
         add_to_reward: bool,
         scale: float,
         env_reward_key: NestedKey,
+        extrinsic_key: NestedKey | None = "extrinsic_reward",
     ) -> None:
         reward_key = _as_key(reward_key, "reward_key")
-        super().__init__(in_keys=in_keys, out_keys=[reward_key])
+        self.extrinsic_key = None if extrinsic_key is None else _as_key(extrinsic_key, "extrinsic_key")
+        out_keys = [reward_key] if self.extrinsic_key is None or not add_to_reward else [reward_key, self.extrinsic_key]
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
         self.reward_key = reward_key
         self.add_to_reward = _check_bool(add_to_reward, "add_to_reward")
         self.scale = _check_scale(scale)
         self.env_reward_key = _as_key(env_reward_key, "env_reward_key")
         if _as_tuple(self.env_reward_key) == _as_tuple(reward_key):
             raise ValueError(f"reward_key must differ from env_reward_key, both are {reward_key!r}")
+        if self.extrinsic_key is not None and _as_tuple(self.extrinsic_key) in (_as_tuple(reward_key), _as_tuple(self.env_reward_key)):
+            raise ValueError(f"extrinsic_key must differ from reward_key and env_reward_key, got {self.extrinsic_key!r}")
 
     def _write_reward(self, next_tensordict: TensorDictBase, intrinsic: Tensor) -> None:
         next_tensordict.set(self.reward_key, intrinsic)
@@ -97,6 +103,9 @@ class _IntrinsicReward(Transform):
             reward = next_tensordict.get(self.env_reward_key, None)
             if reward is None:
                 raise ValueError(f"add_to_reward=True but the step holds no env_reward_key {self.env_reward_key!r} entry")
+            if self.extrinsic_key is not None and next_tensordict.get(self.extrinsic_key, None) is None:
+                # the environment's own reward, kept before any intrinsic reward is added (the first transform's copy stays)
+                next_tensordict.set(self.extrinsic_key, reward.clone())
             next_tensordict.set(self.env_reward_key, reward + self.scale * intrinsic.to(reward.dtype).reshape(reward.shape))
 
     def transform_reward_spec(self, reward_spec: Composite) -> Composite:
@@ -105,6 +114,8 @@ class _IntrinsicReward(Transform):
         if self.env_reward_key in reward_spec.keys(True, True):
             ref = reward_spec[self.env_reward_key]
             shape, device = tuple(ref.shape), ref.device
+            if self.add_to_reward and self.extrinsic_key is not None and self.extrinsic_key not in reward_spec.keys(True, True):
+                reward_spec[self.extrinsic_key] = ref.clone()
         reward_spec[self.reward_key] = Unbounded(shape=shape, device=device, dtype=torch.float32)
         return reward_spec
 
@@ -162,6 +173,18 @@ class PredictionErrorReward(_IntrinsicReward):
         add_to_reward: also add ``scale * intrinsic`` to ``env_reward_key``.
         scale: the factor of that addition.
         env_reward_key: the environment's reward.
+        extrinsic_key: with ``add_to_reward``, where the environment's own
+            reward is kept (under ``"next"``) before the addition (None: not
+            kept). Of several transforms that add to the reward, the first one's copy stays.
+        mode: ``"held"`` (above: the model reads the observation just received
+            and its prediction of the one after is scored at the next step,
+            right where the action is held through the episode, as the push's
+            command) or ``"forward"`` (the forward model of ICM and of
+            torchrl's RND recipe, for an agent that acts at every step: the
+            model reads the step's input, the observation ``s_t`` and action
+            ``a_t`` at the root, and its prediction of ``s_{t+1}`` is scored
+            at once against ``("next", target_key)``: every step is rewarded,
+            the first included; the recurrent state is carried as in ``"held"``).
         normalize: divide the intrinsic reward by the running standard
             deviation of the rewards seen so far (RND's reward normalisation;
             no mean is subtracted, so a perfect prediction and the first step
@@ -223,6 +246,8 @@ class PredictionErrorReward(_IntrinsicReward):
         add_to_reward: bool = False,
         scale: float = 1.0,
         env_reward_key: NestedKey = "reward",
+        extrinsic_key: NestedKey | None = "extrinsic_reward",
+        mode: Mode = "held",
         normalize: bool = False,
         reward_clip: float | None = None,
         update_stats: bool = True,
@@ -246,8 +271,11 @@ class PredictionErrorReward(_IntrinsicReward):
             if prediction_key is None:
                 raise ValueError("prediction_key must be given for a model without an out_key attribute")
         self.prediction_key = _as_key(prediction_key, "prediction_key")
-        super().__init__([target_key], reward_key, add_to_reward, scale, env_reward_key)
+        super().__init__([target_key], reward_key, add_to_reward, scale, env_reward_key, extrinsic_key)
         self.target_key = target_key
+        if mode not in ("held", "forward"):
+            raise ValueError(f"mode must be 'held' or 'forward', got {mode!r}")
+        self.mode = mode
         if units not in ("normalized", "physical"):
             raise ValueError(f"units must be 'normalized' or 'physical', got {units!r}")
         if units == "normalized":
@@ -394,6 +422,8 @@ class PredictionErrorReward(_IntrinsicReward):
         has = tensordict.get(self._state_leaf("has_prediction"), None)
         if has is None or prediction is None:
             has = torch.zeros(*batch, 1, dtype=torch.bool, device=target.device)
+        if self.mode == "forward":
+            return self._forward_step(tensordict, next_tensordict, target, has)
         with torch.no_grad():
             if prediction is None:
                 intrinsic = torch.zeros(*batch, 1, dtype=torch.float32, device=target.device)
@@ -421,6 +451,41 @@ class PredictionErrorReward(_IntrinsicReward):
             next_tensordict.set(self._state_leaf(key), value.reshape(*batch, *self._model_state_specs[key].shape))
         return next_tensordict
 
+    def _carried_model_state(self, tensordict: TensorDictBase, batch: torch.Size, device: torch.device) -> dict[NestedKey, Tensor]:
+        state = {}
+        for key, spec in self._model_state_specs.items():
+            value = tensordict.get(self._state_leaf(key), None)
+            if value is None:
+                value = torch.zeros(*batch, *spec.shape, dtype=spec.dtype, device=device)
+            state[key] = value
+        return state
+
+    def _forward_step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase, target: Tensor,
+                      has: Tensor) -> TensorDictBase:
+        """``mode="forward"``: the model's prediction of ``s_{t+1}`` from the step's input, scored at once."""
+        batch = next_tensordict.batch_size
+        with torch.no_grad():
+            state = self._carried_model_state(tensordict, batch, target.device)
+            td_in = tensordict.exclude("next", self.state_key)
+            for key, value in state.items():
+                td_in.set(key, value)
+            if self.is_init_key not in td_in.keys(True, True):
+                td_in.set(self.is_init_key, ~has.reshape(*batch, 1))
+            with set_recurrent_mode(False):
+                td_out = self.model(td_in)
+            if td_out is None:
+                td_out = td_in
+            prediction = td_out.get(self.prediction_key).reshape(target.shape).to(target.dtype)
+            intrinsic = self.squared_error(prediction, target).float()
+            intrinsic = self._normalize_reward(intrinsic, torch.ones_like(intrinsic, dtype=torch.bool))
+            new_state = {key: td_out.get(("next", *_as_tuple(key))) for key in self._model_state_specs}
+        self._write_reward(next_tensordict, intrinsic)
+        next_tensordict.set(self._state_leaf("prediction"), prediction)
+        next_tensordict.set(self._state_leaf("has_prediction"), torch.ones(*batch, 1, dtype=torch.bool, device=target.device))
+        for key, value in new_state.items():
+            next_tensordict.set(self._state_leaf(key), value.reshape(*batch, *self._model_state_specs[key].shape))
+        return next_tensordict
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Recomputes the intrinsic reward of stored trajectories ``[..., T]`` with the current model.
 
@@ -430,6 +495,8 @@ class PredictionErrorReward(_IntrinsicReward):
         prediction made at ``t - 1`` against ``("next", target_key)`` at
         ``t``, 0 where an episode starts, as the environment transform gives
         (the running statistics are used, not updated; ``add_to_reward`` applies).
+        With ``mode="forward"``: at step ``t`` the squared error of the
+        prediction made from step ``t``'s input against ``("next", target_key)``.
         """
         if tensordict.batch_dims < 1:
             raise ValueError("PredictionErrorReward.forward needs trajectories with a time dimension [..., T]")
@@ -444,11 +511,14 @@ class PredictionErrorReward(_IntrinsicReward):
             if td_out is None:
                 td_out = td_in
             prediction = td_out.get(self.prediction_key)
-            err = self.squared_error(prediction[..., :-1, :], target[..., 1:, :]).float()
-            intrinsic = torch.cat([torch.zeros_like(err[..., :1, :]), err], -2)
-            is_init = tensordict.get(self.is_init_key, None)
-            if is_init is not None:
-                intrinsic = torch.where(is_init.reshape(intrinsic.shape), torch.zeros_like(intrinsic), intrinsic)
+            if self.mode == "forward":
+                intrinsic = self.squared_error(prediction.reshape(target.shape).to(target.dtype), target).float()
+            else:
+                err = self.squared_error(prediction[..., :-1, :], target[..., 1:, :]).float()
+                intrinsic = torch.cat([torch.zeros_like(err[..., :1, :]), err], -2)
+                is_init = tensordict.get(self.is_init_key, None)
+                if is_init is not None:
+                    intrinsic = torch.where(is_init.reshape(intrinsic.shape), torch.zeros_like(intrinsic), intrinsic)
             if self.normalize and float(self.reward_count) > 0:
                 intrinsic = intrinsic / self.reward_var.clamp_min(1e-8).sqrt()
         self._write_reward(tensordict.get("next"), intrinsic)
@@ -456,7 +526,7 @@ class PredictionErrorReward(_IntrinsicReward):
 
     def __repr__(self) -> str:
         return (
-            f"{type(self).__name__}(model={type(self.model).__name__}, target_key={self.target_key!r}, "
+            f"{type(self).__name__}(model={type(self.model).__name__}, mode={self.mode!r}, target_key={self.target_key!r}, "
             f"reward_key={self.reward_key!r}, units={self.units!r}, normalize={self.normalize}, "
             f"add_to_reward={self.add_to_reward}, scale={self.scale})"
         )
@@ -500,6 +570,9 @@ class LearningProgressReward(_IntrinsicReward):
         add_to_reward: also add ``scale * intrinsic`` to ``env_reward_key``.
         scale: the factor of that addition.
         env_reward_key: the environment's reward.
+        extrinsic_key: with ``add_to_reward``, where the environment's own
+            reward is kept (under ``"next"``) before the addition (None: not
+            kept). Of several transforms that add to the reward, the first one's copy stays.
 
     Raises:
         ValueError: a malformed argument (the message names it); at a step, a
@@ -537,6 +610,7 @@ class LearningProgressReward(_IntrinsicReward):
         add_to_reward: bool = False,
         scale: float = 1.0,
         env_reward_key: NestedKey = "reward",
+        extrinsic_key: NestedKey | None = "extrinsic_reward",
     ) -> None:
         if not (callable(getattr(iac, "region_of", None)) and callable(getattr(iac, "interest", None))):
             raise ValueError(f"iac must be an interest model with region_of() and interest() (an IAC), got {type(iac).__name__}")
@@ -547,7 +621,7 @@ class LearningProgressReward(_IntrinsicReward):
             isinstance(empty_reward, bool) or not isinstance(empty_reward, (int, float)) or not math.isfinite(empty_reward)
         ):
             raise ValueError(f"empty_reward must be None or a finite number, got {empty_reward!r}")
-        super().__init__([command_key], reward_key, add_to_reward, scale, env_reward_key)
+        super().__init__([command_key], reward_key, add_to_reward, scale, env_reward_key, extrinsic_key)
         self.iac = iac
         self.command_key = command_key
         self.command_fn = command_fn

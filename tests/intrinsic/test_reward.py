@@ -327,6 +327,72 @@ def test_learning_progress_command_outside_box_raises():
         env.rollout(2, HoldCommand(_action(0)))
 
 
+class _LinearForwardModel(torch.nn.Module):
+    """f(s_t, a_t) = W [p_t, a_t] + b: a stateless forward model of the polyflap pose (ICM's kind)."""
+
+    def __init__(self):
+        super().__init__()
+        self.linear = torch.nn.Linear(8, 6)
+        with torch.no_grad():
+            self.linear.weight.copy_(torch.linspace(-0.5, 0.5, 48).reshape(6, 8))
+            self.linear.bias.copy_(torch.linspace(0.0, 0.1, 6))
+
+    def forward(self, pose, action):
+        return self.linear(torch.cat([pose, action], -1))
+
+
+def _forward_model():
+    from tensordict.nn import TensorDictModule
+
+    return TensorDictModule(_LinearForwardModel(), in_keys=["polyflap_pose", "action"], out_keys=["pose_pred"])
+
+
+def test_forward_mode_scores_f_of_s_t_and_a_t_against_s_t_plus_1():
+    module = _forward_model()
+    transform = PredictionErrorReward(module, mode="forward", target_key="polyflap_pose", prediction_key="pose_pred",
+                                      units="physical", state_specs={})
+    td = _rollout(transform)
+    r = td["next", "intrinsic_reward"][:, 0]
+    with torch.no_grad():
+        want = (module.module(td["polyflap_pose"], td["action"]) - td["next", "polyflap_pose"]).pow(2).sum(-1)
+    torch.testing.assert_close(r, want, atol=1e-6, rtol=1e-5)
+    assert r[0].item() > 0  # the first step is scored too
+    relabelled = transform.forward(td.clone())["next", "intrinsic_reward"]
+    torch.testing.assert_close(relabelled, td["next", "intrinsic_reward"], atol=1e-6, rtol=1e-5)
+
+
+def test_forward_mode_carries_a_recurrent_models_state(pushes):
+    keys = {"motor_key": "motor_command", "effector_key": "effector_pose", "polyflap_key": "polyflap_pose"}
+    model = LSTMWorldModel(generator=torch.Generator().manual_seed(1), **keys)
+    model.fit_normalization(pushes)  # read at the root: the step's input s_t
+    td = _rollout(PredictionErrorReward(model, mode="forward"))
+    with torch.no_grad():
+        pred = model(td.select("motor_command", "effector_pose", "polyflap_pose", "is_init").clone())["next", "polyflap_pose_pred"]
+    want = ((pred - td["next", "polyflap_pose"]) / model.features.polyflap_scale).pow(2).sum(-1)
+    torch.testing.assert_close(td["next", "intrinsic_reward"][:, 0], want, atol=1e-5, rtol=1e-5)
+
+
+def test_added_rewards_keep_the_extrinsic_reward_under_its_key(model):
+    from torchrl.envs import RewardScaling
+
+    iac = _theta_iac()
+    for error in (1.0, 0.5, 0.2):
+        iac.update(torch.tensor([math.pi / 2]), torch.zeros(1, 1), error)
+    env = TransformedEnv(make_push_env(), Compose(
+        RewardScaling(loc=1.0, scale=1.0),  # an extrinsic reward of 1 per step
+        PredictionErrorReward(model, add_to_reward=True, scale=0.25),
+        LearningProgressReward(iac, command_fn=_theta, add_to_reward=True, scale=2.0, reward_key="progress_reward"),
+    ))
+    check_env_specs(env)
+    td = env.rollout(T, HoldCommand(_action(0)))
+    nxt = td["next"]
+    assert torch.equal(nxt["extrinsic_reward"], torch.ones(T, 1))
+    assert nxt["progress_reward"][0].item() > 0 and nxt["intrinsic_reward"][1].item() > 0
+    torch.testing.assert_close(nxt["reward"], 1 + 0.25 * nxt["intrinsic_reward"] + 2.0 * nxt["progress_reward"])
+    plain = _rollout(PredictionErrorReward(model, add_to_reward=False))
+    assert "extrinsic_reward" not in plain["next"].keys()
+
+
 # ---------------------------------------------------------------- bad arguments
 
 
@@ -349,6 +415,9 @@ def test_learning_progress_command_outside_box_raises():
         ({"state_key": None}, "state_key"),
         ({"state_specs": {"h": 3}}, "state_specs"),
         ({"feature_block": 1}, "feature_block"),
+        ({"mode": "next"}, "mode"),
+        ({"add_to_reward": True, "extrinsic_key": "intrinsic_reward"}, "extrinsic_key"),
+        ({"extrinsic_key": ""}, "extrinsic_key"),
     ],
 )
 def test_prediction_error_bad_arguments(model, kwargs, name):
