@@ -27,6 +27,7 @@ nav:
       - curio.envs: api/envs.md
       - curio.world_models: api/world_models.md
       - curio.intrinsic: api/intrinsic.md
+      - curio.planning: api/planning.md
       - curio.experiments: api/experiments.md
 markdown_extensions:
   - admonition
