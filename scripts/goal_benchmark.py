@@ -24,7 +24,8 @@ Success rates and final errors are pooled over the goals of all seeds, with
 95 % bootstrap intervals over goals (``torchrl.collectors.bootstrap_estimate``);
 per-seed values are kept too. The planning time per goal with
 ``--timing-candidates`` candidates (1,000) is measured in the run (the median over ``--timed-goals`` goals,
-one goal at a time). Writes OUT/goal_benchmark.json, OUT/goal_benchmark.csv and
+one goal at a time): wall-clock and the process's CPU time (robust to other processes' load; it counts every
+torch thread). Writes OUT/goal_benchmark.json, OUT/goal_benchmark.csv and
 OUT/goal_benchmark.png (the first seed's goals, the planner's predicted and
 achieved outcomes).
 
@@ -228,12 +229,14 @@ def _run_seed(seed: int, cfg: GoalBenchmarkConfig, space, checkpoint_model) -> d
                        ("cem", dataclasses.replace(options, population=n // cfg.cem_iterations))):
         p = GoalPlanner(outcome, space, cost, opts)
         p.plan(goals[:1])  # warm-up
-        times = []
+        wall, cpu = [], []
         for g in goals[: cfg.timed_goals]:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             p.plan(g[None])
-            times.append(1000 * (time.perf_counter() - t))
-        timing[name] = statistics.median(times)
+            wall.append(1000 * (time.perf_counter() - t))
+            cpu.append(1000 * (time.process_time() - c))
+        timing[name] = statistics.median(wall)
+        timing[name + "_cpu"] = statistics.median(cpu)
     return {"scores": scores, "goals": goals, "goal_labels": goal_labels, "planned": plan.outcome, "achieved": cem_true,
             "timing_ms": timing, "start": start}
 
@@ -290,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
         methods[m] = entry
     oracle = methods["oracle"]["success"]["mean"]
     ratios = {m: (methods[m]["success"]["mean"] / oracle if oracle > 0 else None) for m in METHODS}
-    timing = {k: statistics.median(r["timing_ms"][k] for r in runs) for k in ("random", "cem")}
+    timing = {k: statistics.median(r["timing_ms"][k] for r in runs) for k in ("random", "cem", "random_cpu", "cem_cpu")}
     result = {
         "format": "curio.goal_benchmark",
         "config": dataclasses.asdict(cfg),
@@ -300,8 +303,10 @@ def main(argv: list[str] | None = None) -> int:
         "methods": methods,
         "success_ratio_to_oracle": ratios,
         "planning_ms_per_goal": {"candidates": cfg.timing_candidates, "random_shooting": timing["random"], "cem": timing["cem"],
+                                 "random_shooting_cpu": timing["random_cpu"], "cem_cpu": timing["cem_cpu"],
                                  "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count()},
         "wall_seconds": wall,
+        "load_average": os.getloadavg()[0],
     }
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -322,8 +327,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{m:<18} {s['mean']:6.3f} [{s['ci_low']:.3f}, {s['ci_high']:.3f}] {entry['affordance_right']['mean']:10.3f} "
               f"{entry['final_position_mm']['mean']:8.1f} {entry['final_yaw_deg']['mean']:8.1f} "
               f"{'-' if ratio is None else f'{ratio:8.2f}'}")
-    print(f"planning per goal, {cfg.timing_candidates} candidates: random shooting {timing['random']:.1f} ms, "
-          f"CEM {timing['cem']:.1f} ms (torch threads {torch.get_num_threads()}); {wall:.0f} s in all")
+    print(f"planning per goal, {cfg.timing_candidates} candidates (median wall / CPU of the process): random shooting "
+          f"{timing['random']:.1f} / {timing['random_cpu']:.1f} ms, CEM {timing['cem']:.1f} / {timing['cem_cpu']:.1f} ms "
+          f"(torch threads {torch.get_num_threads()}, load average {os.getloadavg()[0]:.1f}); {wall:.0f} s in all")
     return 0
 
 
