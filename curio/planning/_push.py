@@ -71,6 +71,7 @@ class PushOutcomeModel:
         self.model, self.space = model, space
         self.start_poses, self.polyflap_start = start_poses, polyflap_start
         self._keys = (first.motor_key, first.effector_key, first.polyflap_key)
+        self._route_key = getattr(model, "motor_key", first.motor_key)  # where an ensemble reads the command it routes by
         # the push's direction at theta = 90 degrees from each start position (others turn it about z)
         self._straight = torch.from_numpy(np.stack([push_direction(p, 90.0) for p in space.start_positions]))
 
@@ -101,8 +102,8 @@ class PushOutcomeModel:
         motor = torch.cat([e0, theta[:, None]], -1).float()[:, None].expand(k, T, 7)
         flap = self.polyflap_start.float().expand(k, T, 6)
         motor_key, effector_key, polyflap_key = self._keys
-        return TensorDict({motor_key: motor, effector_key: target, polyflap_key: flap, _TARGET_KEY: target},
-                          batch_size=[k, T])
+        return TensorDict({motor_key: motor, self._route_key: motor, effector_key: target, polyflap_key: flap,
+                           _TARGET_KEY: target}, batch_size=[k, T])
 
     def forecast(self, commands: Tensor) -> Tensor:
         """Forecast polyflap trajectories ``[K, 91, 6]`` (a stack's: ``[M, K, 91, 6]``) of ``commands [K, 4]``."""
