@@ -264,10 +264,10 @@ def _figure(first: dict[str, Any], path: Path) -> Path:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title("Goals, the CEM planner's predicted and achieved final positions (first seed)")
+    ax.set_title("Goals and the CEM planner's final positions (first seed)", fontsize=10)
     ax.legend(fontsize=8)
     buf = io.BytesIO()
-    fig.savefig(buf, dpi=110, format="png")
+    fig.savefig(buf, dpi=110, format="png", bbox_inches="tight")
     return atomic_write_bytes(path, buf.getvalue())
 
 
