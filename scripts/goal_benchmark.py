@@ -10,7 +10,8 @@ as reached when the polyflap ends within ``--position-tol`` (2 cm) and
 
 - ``planner_cem``: :class:`curio.planning.GoalPlanner` (the cross-entropy
   method, ``--candidates`` in all) with the world model (trained on the
-  seed's training pushes for ``--epochs``, or loaded from ``--checkpoint``);
+  seed's training pushes for ``--epochs``, a stack of ``--members`` models
+  averaged, or loaded from ``--checkpoint``);
 - ``planner_random``: the same model's best of the seed's candidate set
   (random shooting over ``--candidates`` commands);
 - ``oracle``: the same candidate set simulated, the truly best one taken
@@ -72,6 +73,8 @@ class GoalBenchmarkConfig:
         candidates: candidate commands per goal (the planners' and the oracle's).
         cem_iterations: CEM rounds (``candidates / cem_iterations`` per round).
         epochs: training epochs of the world model (at most; early stopping on a held-out fifth).
+        members: models trained together as one stack (``LSTMWorldModel(num_models=members)``, each from its own
+            initial weights), their forecasts averaged; 1: a single model.
         checkpoint: a world-model checkpoint to plan with instead of training one per seed.
         positions: the start positions the commands may use (default all 18).
         position_tol: metres within which a final position reaches its goal.
@@ -90,6 +93,7 @@ class GoalBenchmarkConfig:
     candidates: int = 1000
     cem_iterations: int = 4
     epochs: int = 60
+    members: int = 1
     checkpoint: str | None = None
     positions: tuple[int, ...] | None = None
     position_tol: float = 0.02
@@ -116,7 +120,7 @@ def parse_args(argv: list[str] | None) -> GoalBenchmarkConfig:
         else:
             p.add_argument(flag, type=type(default), default=default)
     cfg = GoalBenchmarkConfig(**vars(p.parse_args(argv)))
-    for name in ("goals", "seeds", "train", "candidates", "cem_iterations", "epochs", "timed_goals", "timing_candidates",
+    for name in ("goals", "seeds", "train", "candidates", "cem_iterations", "epochs", "members", "timed_goals", "timing_candidates",
                  "resamples"):
         if getattr(cfg, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be a positive int, got {getattr(cfg, name)}")
@@ -152,9 +156,14 @@ def _train_model(train, cfg: GoalBenchmarkConfig, seed: int):
     from curio.world_models import fit, make_train_config, make_world_model
 
     config = make_train_config("default", max_epochs=cfg.epochs, patience=max(5, cfg.epochs // 5))
-    model = make_world_model(config, generator=torch.Generator().manual_seed(_int_seed(seed, "world model weights")))
+    stack = None if cfg.members == 1 else cfg.members
+    model = make_world_model(config, num_models=stack,
+                             generator=torch.Generator().manual_seed(_int_seed(seed, "world model weights")))
     n_test = max(1, len(train) // 5)
-    fit(model, train[n_test:], train[:n_test], config, generator=torch.Generator().manual_seed(_int_seed(seed, "training")),
+    fit_train, fit_test = train[n_test:], train[:n_test]
+    if stack is not None:  # every member learns from the same pushes
+        fit_train, fit_test = (d.expand(stack, *d.batch_size).clone() for d in (fit_train, fit_test))
+    fit(model, fit_train, fit_test, config, generator=torch.Generator().manual_seed(_int_seed(seed, "training")),
         progress=cfg.progress)
     return model
 

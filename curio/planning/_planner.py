@@ -10,6 +10,9 @@ region ensemble behind it). Random shooting is one round of
 ``population`` commands drawn by the command space's sampler; the
 cross-entropy method (CEM) then refits a Gaussian to each goal's elite
 commands and draws the next rounds from it, clipped to the space's box.
+
+A ``Collector`` calls its policy at every step: on the push, whose command is
+read at the first step of an episode and held, only that first plan acts.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ METHODS = {"planner_cem", "planner_random", "oracle", "nearest_neighbour", "rand
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("goals")
     cmd = [sys.executable, str(REPO / "scripts" / "goal_benchmark.py"), "--goals", "5", "--train", "20", "--candidates", "24",
-           "--seeds", "2", "--epochs", "2", "--timed-goals", "2", "--timing-candidates", "40", "--resamples", "100",
+           "--seeds", "2", "--epochs", "2", "--members", "2", "--timed-goals", "2", "--timing-candidates", "40", "--resamples", "100",
            "--positions", "5", "17", "--no-progress", "--out", str(out)]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
@@ -30,6 +30,7 @@ def run(tmp_path_factory):
 def test_outputs_hold_every_method_with_intervals(run):
     out, result, stdout = run
     assert result["format"] == "curio.goal_benchmark" and result["seeds"] == [0, 1]
+    assert result["config"]["members"] == 2  # the planner's model: a stack of two, averaged
     assert set(result["methods"]) == METHODS and sum(result["goal_labels"].values()) == 10
     for entry in result["methods"].values():
         for metric in ("success", "affordance_right", "final_position_mm", "final_yaw_deg", "final_cost"):
