@@ -25,7 +25,8 @@ import torch
 from curio._checks import is_finite_number, is_int
 from curio._engine import Engine
 from curio._threads import torch_threads
-from curio.experiments._curiosity import ALL_METHODS, _check_run_methods, _load_loop, _map_jobs, _require_finished, load_config
+from curio.experiments._curiosity import _check_run_methods, _load_loop, _map_jobs, _require_finished, load_config
+from curio.experiments._seeds import stream_seed
 from curio.experiments._stats import paired
 
 __all__ = ["ConsolidationSetting", "reconsolidate", "tune_consolidation"]
@@ -129,7 +130,7 @@ def reconsolidate(out: str | Path, method: str, seed: int, setting: Consolidatio
         raise ValueError(f"{str(out)!r}: the loop's models before consolidation {sorted(before)} are not its regions")
     for k, sd in before.items():
         learner.models[k].load_state_dict(sd)
-    learner.generator.manual_seed(31_000 + 1000 * seed + ALL_METHODS.index(method))
+    learner.generator.manual_seed(stream_seed(seed, "reconsolidation", method))
     learner.consolidate(setting.epochs, lr=setting.lr, lr_decay=setting.lr_decay, holdout=setting.holdout,
                         min_pushes=setting.min_pushes)
     ens = learner.ensemble()

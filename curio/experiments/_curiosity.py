@@ -108,6 +108,7 @@ from curio.envs import OBSERVATION_KEYS, SCENARIOS, Scenario, action_to_command,
 from curio.experiments._curiosity_plots import write_figures
 from curio.experiments._curves import learning_curves, write_curves
 from curio.experiments._methods import ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, METHODS, interest_factory
+from curio.experiments._seeds import stream_seed, torch_generator
 from curio.experiments._stats import MAX_RESAMPLES, format_statistics, paired_statistics, write_statistics
 from curio.intrinsic import CuriosityPolicy, LearnerOptions, RegionLearner
 from curio.intrinsic._iac import MAX_CANDIDATES
@@ -127,7 +128,9 @@ __all__ = ["METHODS", "ALL_METHODS", "FLOOR_METHODS", "D0_POSITIONS", "RESUME_FR
 log = logging.getLogger("curio")
 
 RUN_FORMAT = "curio.curiosity_run"
-_RUN_VERSION = 1
+_RUN_VERSION = 2
+# What each format version was (for the message that refuses an older run folder).
+_OLD_VERSIONS: dict[int, str] = {1: "its random streams were seeded by list positions and offsets"}
 # Settings that cannot change a run's results: they are not stored, may differ on resume.
 RESUME_FREE: tuple[str, ...] = ("out", "progress", "workers", "device")
 # Settings stored only when set (not None), so that runs written before they existed keep their digest.
@@ -156,8 +159,13 @@ class CuriosityConfig:
         seeds: number of seeds (``seed_offset``, ``seed_offset + 1``, ...); each has its own D_0,
             offline model and loops. At most 10000.
         seed_offset: the first seed. Settings tuned on some seeds are reported on others:
-            e.g. tune with ``seed_offset=100`` and report with the default 0. It also picks
-            the held-out set (seed ``999 + seed_offset``), so tuning never sees the reported one.
+            e.g. tune with ``seed_offset=100`` and report with the default 0. Each random
+            stream of a seed (its D_0, offline model, each loop's learner, environment and
+            consolidation) is derived from the seed, what the stream is for and the method
+            (:mod:`curio.experiments._seeds`), so seed 3 gives the same results in every run
+            that holds it, whatever the other seeds and methods beside it.
+        heldout_seed: the seed of the held-out set (one set for every seed of the run): a
+            tuning run may take another so that it never scores on the reported set.
         scenario: the push scenario (``"paper"``: the paper's; ``"distractor"``: unlearnable,
             learnable and trivial sectors, :meth:`curio.envs.Scenario.distractor`). D_0, the
             held-out set and every loop's pushes come from it.
@@ -253,6 +261,7 @@ class CuriosityConfig:
     out: str = "runs/curiosity"
     seeds: int = 3
     seed_offset: int = 0
+    heldout_seed: int = 0
     scenario: str = "paper"
     observation_noise: tuple[float, ...] | None = None
     unlearnable_positions: tuple[int, ...] | None = None
@@ -335,8 +344,9 @@ class CuriosityConfig:
                 raise ValueError("CuriosityConfig.unlearnable_positions and trivial_positions must leave at least one "
                                  f"start position learnable, got unlearnable {list(spec.unlearnable_positions)} and "
                                  f"trivial {list(spec.trivial_positions)}")
-        if not is_int(self.seed_offset) or not 0 <= self.seed_offset <= 10**6:
-            raise fail("seed_offset", "an int in [0, 1000000]")
+        for name in ("seed_offset", "heldout_seed"):
+            if not is_int(getattr(self, name)) or not 0 <= getattr(self, name) <= 10**6:
+                raise fail(name, "an int in [0, 1000000]")
         if (isinstance(self.budgets, str) or not isinstance(self.budgets, (tuple, list)) or not self.budgets
                 or not all(is_int(b) and b >= 1 for b in self.budgets) or len(set(self.budgets)) != len(self.budgets)):
             raise fail("budgets", "a non-empty list of distinct ints >= 1")
@@ -463,6 +473,17 @@ def _read_run(out: Path) -> dict[str, Any] | None:
     return read_json_marker(out / "config.json", RUN_FORMAT)
 
 
+def _check_version(d: dict[str, Any], path: Path) -> None:
+    """Refuse a run description of another format version, saying how to re-run it."""
+    version = d.get("format_version")
+    if version == _RUN_VERSION:
+        return
+    why = f" ({_OLD_VERSIONS[version]})" if version in _OLD_VERSIONS else ""
+    raise ValueError(f"{str(path)!r} has format_version {version!r}{why}; this curio reads {_RUN_VERSION} only: "
+                     "re-run the experiment in a new folder with the same settings (curiosity_collect.py "
+                     f"--config {str(path)!r} --out NEW_FOLDER)")
+
+
 def load_config(out: str | os.PathLike) -> CuriosityConfig:
     """The config saved in an experiment folder (for ``--resume``), with ``out`` set to that folder.
 
@@ -482,8 +503,9 @@ def load_config(out: str | os.PathLike) -> CuriosityConfig:
     d = _read_run(Path(out))
     if d is None:
         raise ValueError(f"{str(path)!r} is not the config of a curio curiosity run (format {RUN_FORMAT!r})")
-    if d.get("format_version") != _RUN_VERSION or not isinstance(d.get("config"), dict):
-        raise ValueError(f"{str(path)!r} has format_version {d.get('format_version')!r}; this curio reads {_RUN_VERSION}")
+    _check_version(d, path)
+    if not isinstance(d.get("config"), dict):
+        raise ValueError(f"{str(path)!r} is corrupt: it holds no config")
     stored = d["config"]
     fields = {f.name for f in dataclasses.fields(CuriosityConfig)} - set(RESUME_FREE)
     # Settings stored only when set (CuriosityConfig.stored): absent means None.
@@ -633,14 +655,13 @@ def _model_digest(model: LSTMWorldModel) -> str:
 
 
 def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Path,
-                    seeds: Sequence[int] | None = None) -> list[LSTMWorldModel]:
-    """The offline machine of every seed, trained on its D_0 as one batched (stacked) computation.
+                    seeds: Sequence[int]) -> list[LSTMWorldModel]:
+    """The offline machine of every seed, each trained on its D_0 from its seed's streams alone (:func:`_train_offline`).
 
-    A tenth of each D_0 is held out for Algorithm 1's early stopping. Models
-    already saved (``seed_k/offline.pt``) are loaded instead; ``cfg.offline``
-    replaces the training by a given checkpoint.
+    Models already saved (``seed_k/offline.pt``) are loaded instead;
+    ``cfg.offline`` replaces the training by a given checkpoint.
     """
-    seeds = list(range(len(d0s))) if seeds is None else list(seeds)
+    seeds = list(seeds)
     paths = [out / f"seed_{s}" / "offline.pt" for s in seeds]
     owners = [{"seed": s, "d0_size": int(d.batch_size[0]), "run": cfg.digest(),
                "d0": _dataset_digest(out / f"seed_{s}" / "d0")} for s, d in zip(seeds, d0s)]
@@ -656,19 +677,26 @@ def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Pa
     if cfg.offline is not None:
         models = [load_checkpoint(cfg.offline).to(cfg.device) for _ in d0s]
     else:
-        g = torch.Generator().manual_seed(10_000)
-        n = min(int(d.batch_size[0]) for d in d0s)
-        n_test = max(1, n // 10)
-        perms = [torch.randperm(n, generator=g) for _ in d0s]
-        train = torch.stack([d[:n][p[n_test:]] for d, p in zip(d0s, perms)])
-        test = torch.stack([d[:n][p[:n_test]] for d, p in zip(d0s, perms)])
-        config = make_train_config("default", max_epochs=cfg.offline_max_epochs, hidden_size=cfg.hidden_size)
-        stack = make_world_model(config, num_models=len(d0s), generator=g, device=cfg.device)
-        fit(stack, train, test, config, generator=g, progress=cfg.progress)
-        models = [stack.member(k) for k in range(len(d0s))]
+        models = [_train_offline(cfg, d0, seed) for d0, seed in zip(d0s, seeds)]
     for model, path, owner in zip(models, paths, owners):
         save_checkpoint(model, path, extra=owner)
     return models
+
+
+def _train_offline(cfg: CuriosityConfig, d0: TensorDictBase, seed: int) -> LSTMWorldModel:
+    """A seed's offline machine, trained on its D_0 (Algorithm 1): a tenth held out for early stopping.
+
+    The initial weights, the held-out tenth and the shuffles each come from a stream of the seed
+    (``offline_init``, ``offline_split``, ``offline_fit``), so the model is the seed's alone.
+    """
+    n = int(d0.batch_size[0])
+    n_test = max(1, n // 10)
+    perm = torch.randperm(n, generator=torch_generator(seed, "offline_split"))
+    config = make_train_config("default", max_epochs=cfg.offline_max_epochs, hidden_size=cfg.hidden_size)
+    model = make_world_model(config, generator=torch_generator(seed, "offline_init"), device=cfg.device)
+    fit(model, d0[perm[n_test:]], d0[perm[:n_test]], config, generator=torch_generator(seed, "offline_fit"),
+        progress=cfg.progress)
+    return model
 
 
 # ---------------------------------------------------------------------------- one loop
@@ -704,7 +732,7 @@ def _score(learner: RegionLearner, test: TensorDictBase | None) -> torch.Tensor:
 
 def _loop_env_seed(cfg: CuriosityConfig, method: str, seed: int) -> int | None:
     """The seed of a loop's environment: its scenario's draws (None in the paper's scenario, which draws nothing)."""
-    return None if cfg.scenario == "paper" else 7_000_000 + 1000 * seed + ALL_METHODS.index(method)
+    return None if cfg.scenario == "paper" else stream_seed(seed, "environment", method, bits=32)
 
 
 def _uniform_pushes(learner: RegionLearner, scenario: Any, rng: np.random.RandomState, done: int, total: int,
@@ -791,7 +819,7 @@ def run_loop(
     space = PushCommandSpace()
     model = model.to(cfg.device)
     learner = RegionLearner(model, space, cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
-                            prior=d0, seed=1000 * seed + ALL_METHODS.index(method), interest=interest_factory(method, cfg.scenario_spec(), cfg.floor))
+                            prior=d0, seed=stream_seed(seed, "learner", method), interest=interest_factory(method, cfg.scenario_spec(), cfg.floor))
     pushes: list[TensorDictBase] = []
     env_seed = _loop_env_seed(cfg, method, seed)
     # Uniform choice (the random baselines) draws its commands ahead and runs them on the batch path; the
@@ -860,6 +888,7 @@ def run_loop(
             else:
                 stream.close()
     before = {k: copy.deepcopy(m.state_dict()) for k, m in learner.models.items()}
+    learner.generator.manual_seed(stream_seed(seed, "consolidation", method))
     start = time.perf_counter()
     consolidation = learner.consolidate()
     result = {"pushes": torch.stack(pushes), "learner": learner.state_dict(), "history": learner.history,
@@ -998,6 +1027,7 @@ def _start_run_folder(cfg: CuriosityConfig, resume: bool, overwrite: bool) -> Pa
     if resume:
         if existing is None:
             raise FileNotFoundError(f"no experiment to resume at out={str(out)!r} (config.json missing)")
+        _check_version(existing, out / "config.json")
         if existing.get("config") != json.loads(json.dumps(cfg.stored())):
             raise ValueError(f"out={str(out)!r} holds an experiment with another config than the one resumed")
         return out
@@ -1015,11 +1045,11 @@ def _prepare_data(cfg: CuriosityConfig, out: Path, engine: Engine | None = None
     seeds = cfg.seed_list
     data: dict[int, dict[str, TensorDictBase]] = {}
     # One held-out set for every seed and machine: uniformly random pushes over all 18 positions, from the scenario.
-    test = _dataset(out / "heldout", cfg.test_size, 999 + cfg.seed_offset, None, cfg.progress, cfg.workers, scenario,
-                    engine)
+    test = _dataset(out / "heldout", cfg.test_size, stream_seed(cfg.heldout_seed, "heldout"), None, cfg.progress,
+                    cfg.workers, scenario, engine)
     for seed in seeds:
-        d0 = _dataset(out / f"seed_{seed}" / "d0", cfg.d0_size, 100 + seed, cfg.d0_positions, cfg.progress, cfg.workers,
-                      scenario, engine)
+        d0 = _dataset(out / f"seed_{seed}" / "d0", cfg.d0_size, stream_seed(seed, "d0"), cfg.d0_positions, cfg.progress,
+                      cfg.workers, scenario, engine)
         data[seed] = {"d0": d0, "test": test}
     models = dict(zip(seeds, _offline_models(cfg, [data[s]["d0"] for s in seeds], out, seeds)))
     return data, models

@@ -29,8 +29,9 @@ from curio._checks import is_int
 from curio._engine import Engine
 from curio._threads import torch_threads
 from curio.envs import SECTORS, PushCommandSpace, load_dataset
-from curio.experiments._curiosity import (ALL_METHODS, _check_run_methods, _load_loop, _map_jobs, _require_finished,
+from curio.experiments._curiosity import (_check_run_methods, _load_loop, _map_jobs, _require_finished,
                                           interest_factory, load_config, push_positions)
+from curio.experiments._seeds import stream_seed
 from curio.experiments._stats import paired
 from curio.intrinsic import RegionLearner
 from curio.world_models import make_train_config
@@ -131,7 +132,6 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
         raise TypeError(f"allow_no_pushes must be a bool, got {allow_no_pushes!r}")
     cfg, model, test, result, _, _ = _load_loop(out, method, seed)  # the offline model and held-out set, read once
     pushes = result["pushes"]
-    k = ALL_METHODS.index(method)
     index = np.arange(int(pushes.batch_size[0]))
     if sectors is not None:
         scenario = cfg.scenario_spec()
@@ -141,7 +141,7 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
             raise ValueError(f"sectors {list(sectors)!r} hold none of the pushes of the {method} loop of seed {seed} in "
                              f"out={str(out)!r}: nothing to replay")
     if order == "shuffled":
-        index = index[np.random.RandomState(51_000 + 1000 * seed + k).permutation(len(index))]
+        index = index[np.random.RandomState(stream_seed(seed, "replay_order", method, bits=32)).permutation(len(index))]
     model = model.to(cfg.device)
     d0 = load_dataset(out / f"seed_{seed}" / "d0")
     options = cfg.learner_options(learner)
@@ -149,7 +149,7 @@ def replay_loop(out: str | Path, method: str, seed: int, *, order: str = "record
         options = dataclasses.replace(options, kappa=kappa)
     lr_used = cfg.lr if lr is None else float(lr)
     replayer = RegionLearner(model, PushCommandSpace(), options, make_train_config("default", lr=lr_used),
-                             prior=d0, seed=41_000 + 1000 * seed + k, interest=interest_factory(learner, floor=cfg.floor))
+                             prior=d0, seed=stream_seed(seed, "replay_learner", method), interest=interest_factory(learner, floor=cfg.floor))
     for i in index:
         replayer.observe(pushes[int(i)])
     ensemble = replayer.ensemble()

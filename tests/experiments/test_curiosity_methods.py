@@ -448,6 +448,7 @@ def test_uniform_loops_on_the_batch_path_equal_a_collector_driving_the_env(model
 
     from curio.envs import EPISODE_STEPS, PushCommandSpace, make_push_env
     from curio.experiments._curiosity import _loop_env_seed
+    from curio.experiments._seeds import stream_seed
     from curio.intrinsic import CuriosityPolicy, RegionLearner
     from curio.world_models import make_train_config
 
@@ -455,7 +456,7 @@ def test_uniform_loops_on_the_batch_path_equal_a_collector_driving_the_env(model
     method, seed = "random_regions", 0
     res = run_loop(model, cfg, method, seed, tmp_path / "batched")
     learner = RegionLearner(model, PushCommandSpace(), cfg.learner_options(method), make_train_config("default", lr=cfg.lr),
-                            seed=1000 * seed + ALL_METHODS.index(method), interest=interest_factory(method))
+                            seed=stream_seed(seed, "learner", method), interest=interest_factory(method))
     env = make_push_env(scenario="distractor", seed=_loop_env_seed(cfg, method, seed))
     collector = Collector(env, CuriosityPolicy(learner), frames_per_batch=EPISODE_STEPS, total_frames=EPISODE_STEPS * 5)
     pushes = []

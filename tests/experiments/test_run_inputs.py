@@ -39,7 +39,7 @@ def test_sizes_have_upper_bounds_named_in_the_error(tmp_path, field, value, mess
 def test_a_hostile_config_json_goes_through_the_same_checks(tmp_path):
     stored = CuriosityConfig(out=str(tmp_path)).stored()
     stored["seeds"] = 10**9
-    (tmp_path / "config.json").write_text(json.dumps({"format": RUN_FORMAT, "format_version": 1,
+    (tmp_path / "config.json").write_text(json.dumps({"format": RUN_FORMAT, "format_version": 2,
                                                       "curio_version": curio.__version__, "config": stored}))
     with pytest.raises(ValueError, match=r"config.json' holds a bad setting: CuriosityConfig.seeds must be an int in"):
         load_config(tmp_path)

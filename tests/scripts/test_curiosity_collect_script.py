@@ -17,6 +17,7 @@ from matplotlib.image import imread
 
 from curio.envs import load_dataset
 from curio.experiments import load_config, load_loop_result, restore_learner
+from curio.experiments._seeds import stream_seed
 from curio.world_models import load_checkpoint, sequence_errors
 
 REPO = Path(__file__).resolve().parents[2]
@@ -161,7 +162,7 @@ def test_curiosity_collect_script_runs_the_distractor_scenario_with_rival_method
     assert table["config"]["scenario"] == "distractor" and table["config"]["seed_list"] == [3]
     assert set(table) >= {"offline", "active", "riac", "error_max", "random_regions"} and "random" not in table
     meta = json.loads((out / "heldout" / "metadata.json").read_text())
-    assert meta["scenario"]["name"] == "distractor" and meta["seed"] == 999 + 3
+    assert meta["scenario"]["name"] == "distractor" and meta["seed"] == stream_seed(0, "heldout")
     curves = json.loads((out / "curves.json").read_text())
     assert curves["points"] == [0, 2, 4] and curves["sectors"][0] == "all" and curves["seeds"] == [3]
     stats = json.loads((out / "statistics.json").read_text())
