@@ -4,8 +4,8 @@ Each pair (the reference's and the rival's held-out error on one part of the
 held-out set at one budget) stays within its run, so it shares that run's
 D_0, offline model and held-out set; the pairs of all the runs are pooled.
 Prints, per run and pooled, the ratio of the means with the paired
-difference's bootstrap 95% CI and the reference's wins (what the issue's
-targets are stated in), and the geometric mean of the per-seed ratios with
+difference's bootstrap 95% CI and the reference's wins, and the geometric
+mean of the per-seed ratios with
 its CI and the median ratio (statistics that one seed with a heavy-tailed
 error cannot carry). Writes the figures to --out as JSON, and a plot of every
 seed's ratio to --figure as PNG, if given.

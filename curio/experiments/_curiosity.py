@@ -108,6 +108,7 @@ from curio.envs import OBSERVATION_KEYS, SCENARIOS, Scenario, action_to_command,
 from curio.experiments._curiosity_plots import write_figures
 from curio.experiments._curves import learning_curves, write_curves
 from curio.experiments._methods import ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, METHODS, interest_factory
+from curio.experiments._publish import finite_json
 from curio.experiments._seeds import stream_seed, torch_generator
 from curio.experiments._stats import MAX_RESAMPLES, format_statistics, paired_statistics, write_statistics
 from curio.intrinsic import CuriosityPolicy, LearnerOptions, RegionLearner
@@ -1212,7 +1213,7 @@ def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, over
                        "test_set": "D_0 u D_1 of the active run (Table 1); heldout: uniform pushes over all 18 positions",
                        "loops_seconds": loops_seconds}
     table["per_seed"] = per_seed
-    atomic_write_text(out / "table1.json", json.dumps(table, indent=1))
+    atomic_write_text(out / "table1.json", finite_json(table, str(out / "table1.json")))
 
     # Learning curves, sector shares and the paired statistics (curio.experiments._curves / _stats).
     scenario = cfg.scenario_spec()

@@ -11,15 +11,12 @@ each point and the mean over seeds with a 95% percentile-bootstrap band
 each loop's pushes so far (and in the window since the last point) in each
 sector of the command space. :func:`write_curves` writes ``curves.json``,
 ``curves.csv``, ``sector_shares.csv``, ``learning_curves.png`` and
-``sector_shares.png``.
+``sector_shares.png`` (finite numbers only: :mod:`curio.experiments._publish`;
+the shares at 0 pushes, which have no value, are None).
 """
 
 from __future__ import annotations
 
-import csv
-import io
-import json
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -28,7 +25,8 @@ import torch
 from matplotlib.figure import Figure
 from torchrl.collectors import bootstrap_estimate
 
-from curio._io import atomic_write, atomic_write_text, json_safe
+from curio._io import atomic_write, atomic_write_text
+from curio.experiments._publish import finite_csv, finite_json
 from curio.envs import SECTORS, Scenario
 
 __all__ = ["learning_curves", "write_curves", "band", "plot_learning_curves", "plot_sector_shares"]
@@ -118,13 +116,13 @@ def learning_curves(
             for s in space_sectors:
                 hits = torch.tensor([x == s for x in sec], dtype=torch.float64)
                 c = torch.cat([torch.zeros(1, dtype=torch.float64), hits.cumsum(0)])
-                cum[s].append([float(c[p] / p) if p else math.nan for p in points])
-                win[s].append([float((c[p] - c[q]) / (p - q)) if p > q else math.nan for q, p in zip([0, *points[:-1]], points)])
+                cum[s].append([float(c[p] / p) if p else None for p in points])
+                win[s].append([float((c[p] - c[q]) / (p - q)) if p > q else None for q, p in zip([0, *points[:-1]], points)])
         for s in space_sectors:
             shares[method][s] = {}
             for name, table in (("cumulative", cum[s]), ("window", win[s])):
-                t = torch.tensor(table, dtype=torch.float64)[:, 1:]  # point 0 has no pushes
-                shares[method][s][name] = {"per_seed": table, **{k: [math.nan, *v] for k, v in band(t, resamples=resamples).items()}}
+                t = torch.tensor([row[1:] for row in table], dtype=torch.float64)  # point 0 has no pushes: None
+                shares[method][s][name] = {"per_seed": table, **{k: [None, *v] for k, v in band(t, resamples=resamples).items()}}
     return {"points": points, "methods": methods, "seeds": seeds, "sectors": sectors, "space_sectors": space_sectors,
             "scenario": scenario.name, "heldout": heldout, "final": final, "shares": shares,
             "note": "heldout: mean one-step error (Avg SSE, normalised units) of the machine before consolidation on the "
@@ -132,12 +130,6 @@ def learning_curves(
                     "of the loop's pushes in each sector of the command space, so far (cumulative) or since the last "
                     "point (window); bands: 95% percentile bootstrap over seeds"}
 
-
-
-def _csv(rows: list[list[Any]]) -> str:
-    buf = io.StringIO()
-    csv.writer(buf, lineterminator="\n").writerows(rows)
-    return buf.getvalue()
 
 
 def _banded_panels(path: str | Path, curves: Mapping[str, Any], panels: Sequence[str], x: Sequence[int], band_of: Any,
@@ -185,9 +177,13 @@ def plot_sector_shares(curves: Mapping[str, Any], path: str | Path) -> Path:
 
 
 def write_curves(curves: Mapping[str, Any], out: str | Path) -> list[Path]:
-    """Write ``curves.json``, ``curves.csv``, ``sector_shares.csv`` and the two figures to ``out`` (atomically)."""
+    """Write ``curves.json``, ``curves.csv``, ``sector_shares.csv`` and the two figures to ``out`` (atomically).
+
+    Raises:
+        ValueError: a number of ``curves`` is not finite (named, with the file; nothing more is written).
+    """
     out = Path(out)
-    atomic_write_text(out / "curves.json", json.dumps(json_safe(dict(curves)), indent=1))
+    atomic_write_text(out / "curves.json", finite_json(dict(curves), str(out / "curves.json")))
     rows: list[list[Any]] = [["method", "sector", "pushes", "mean", "ci_low", "ci_high",
                               *[f"seed_{s}" for s in curves["seeds"]]]]
     for method in curves["methods"]:
@@ -195,7 +191,7 @@ def write_curves(curves: Mapping[str, Any], out: str | Path) -> list[Path]:
             c = curves["heldout"][method][s]
             for k, p in enumerate(curves["points"]):
                 rows.append([method, s, p, c["mean"][k], c["ci_low"][k], c["ci_high"][k], *[v[k] for v in c["per_seed"]]])
-    atomic_write_text(out / "curves.csv", _csv(rows))
+    atomic_write_text(out / "curves.csv", finite_csv(rows, str(out / "curves.csv")))
     rows = [["method", "sector", "pushes", "kind", "mean", "ci_low", "ci_high", *[f"seed_{s}" for s in curves["seeds"]]]]
     for method in curves["methods"]:
         for s in curves["space_sectors"]:
@@ -204,6 +200,6 @@ def write_curves(curves: Mapping[str, Any], out: str | Path) -> list[Path]:
                 for k, p in enumerate(curves["points"][1:], start=1):
                     rows.append([method, s, p, kind, c["mean"][k], c["ci_low"][k], c["ci_high"][k],
                                  *[v[k] for v in c["per_seed"]]])
-    atomic_write_text(out / "sector_shares.csv", _csv(rows))
+    atomic_write_text(out / "sector_shares.csv", finite_csv(rows, str(out / "sector_shares.csv")))
     return [out / "curves.json", out / "curves.csv", out / "sector_shares.csv",
             plot_learning_curves(curves, out / "learning_curves.png"), plot_sector_shares(curves, out / "sector_shares.png")]

@@ -45,7 +45,7 @@ PURPOSES: dict[str, str] = {
 """What each stream is for, by name (the ``purpose`` of :func:`stream_seed`)."""
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _word(text: str) -> int:
     """A stable 256-bit integer of ``text`` (SHA-256: the same in every process and on every machine)."""
     return int.from_bytes(hashlib.sha256(text.encode("utf-8")).digest(), "little")
@@ -63,8 +63,9 @@ def stream_seed(seed: int, purpose: str, method: str = "", *, bits: int = 63) ->
             tasks, 63 for torch generators and curio's learners).
 
     Raises:
-        ValueError: ``seed`` is not an int >= 0, ``purpose`` is not one of :data:`PURPOSES`, ``method`` is not
-            a string, or ``bits`` is not an int in [1, 64].
+        ValueError: ``seed`` is not an int >= 0, ``purpose`` is not one of :data:`PURPOSES`, or ``bits`` is
+            not an int in [1, 64].
+        TypeError: ``method`` is not a string.
 
     Examples:
         >>> stream_seed(0, "d0") != stream_seed(0, "heldout")
@@ -80,7 +81,7 @@ def stream_seed(seed: int, purpose: str, method: str = "", *, bits: int = 63) ->
     if purpose not in PURPOSES:
         raise ValueError(f"purpose must be one of {list(PURPOSES)}, got {purpose!r}")
     if not isinstance(method, str):
-        raise ValueError(f"method must be a string, got {type(method).__name__}")
+        raise TypeError(f"method must be a string, got {type(method).__name__}")
     if not is_int(bits) or not 1 <= bits <= 64:
         raise ValueError(f"bits must be an int in [1, 64], got {bits!r}")
     sequence = np.random.SeedSequence(int(seed), spawn_key=(_word(purpose), _word(method)))

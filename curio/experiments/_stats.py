@@ -8,14 +8,14 @@ better), its 95% percentile-bootstrap interval
 (:func:`torchrl.collectors.paired_comparison`, seeded) and the seeds where
 the reference wins. :func:`paired_statistics` applies it to the learning
 curves (:mod:`curio.experiments._curves`) at the run's budgets, per sector of
-the held-out set, compares the sector shares of the pushes, and checks the
-issue's targets; :func:`write_statistics` writes ``statistics.json`` and
-``statistics.md``.
+the held-out set, compares the sector shares of the pushes and gives the
+reference's error over the offline machine's; :func:`write_statistics` writes
+``statistics.json`` and ``statistics.md`` (finite numbers only:
+:mod:`curio.experiments._publish`).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import numbers
 from collections.abc import Iterable, Mapping, Sequence
@@ -27,8 +27,8 @@ import torch
 from torchrl.collectors import paired_comparison
 
 from curio._checks import is_int, is_real
-from curio._io import atomic_write_text, json_safe
-from curio.experiments._methods import IAC_FAMILY
+from curio._io import atomic_write_text
+from curio.experiments._publish import finite_json
 
 __all__ = ["paired", "format_paired", "ratio_interval", "geometric_ratio", "paired_statistics", "write_statistics", "format_statistics"]
 
@@ -119,7 +119,8 @@ def paired(reference: Sequence[float], rival: Sequence[float], *, resamples: int
         lower_is_better: whether a lower value wins (errors; False for, e.g., scores).
 
     Returns:
-        ``{"n": seeds, "reference_mean", "rival_mean", "ratio" (reference / rival means),
+        ``{"n": seeds, "reference_mean", "rival_mean", "ratio" (reference / rival means; None where the
+        rival's mean is 0),
         "mean_difference" (rival - reference), "ci_low", "ci_high", "ci_excludes_zero",
         "reference_wins" (seeds where the reference is better), "ties"}``.
 
@@ -142,8 +143,8 @@ def paired(reference: Sequence[float], rival: Sequence[float], *, resamples: int
     wins = int(((a < b) if lower_is_better else (a > b)).sum())
     ties = int((a == b).sum())
     lo, hi = float(res["ci_low"]), float(res["ci_high"])
-    ratio = float(a.mean() / b.mean()) if float(b.mean()) != 0 else math.nan
-    if not math.isnan(ratio):
+    ratio = float(a.mean() / b.mean()) if float(b.mean()) != 0 else None
+    if ratio is not None:
         _finite("ratio of means", ratio, "the")
     for name, v in (("reference mean", float(a.mean())), ("rival mean", float(b.mean())), ("mean difference", diff),
                     ("CI bound", lo), ("CI bound", hi)):
@@ -154,7 +155,7 @@ def paired(reference: Sequence[float], rival: Sequence[float], *, resamples: int
 
 
 def ratio_interval(numerator: Sequence[float], denominator: Sequence[float], *, resamples: int = 10_000,
-                   seed: int = _STATS_SEED, at_most: float | None = None) -> dict[str, Any]:
+                   seed: int = _STATS_SEED) -> dict[str, Any]:
     """A percentile bootstrap 95% interval, over seeds, of a ratio of means (e.g. active / offline).
 
     Seeds are resampled in pairs, so each resample keeps a seed's two values together.
@@ -164,35 +165,30 @@ def ratio_interval(numerator: Sequence[float], denominator: Sequence[float], *, 
         denominator: the same seeds' values, in the same order (positive).
         resamples: bootstrap resamples.
         seed: seed of the resampling.
-        at_most: a target; the result then counts the seeds whose own ratio is at most it.
 
     Returns:
-        ``{"ci_low", "ci_high"}``, and ``"seeds_at_most"`` with ``at_most``.
+        ``{"ratio", "ci_low", "ci_high", "numerator_lower"}`` (the ratio of the means, its interval, and the
+        seeds whose own ratio is below 1).
 
     Raises:
         ValueError: on sequences of different lengths, empty, non-finite, or a denominator <= 0.
 
     Examples:
-        >>> r = ratio_interval([1.0, 2.0, 3.0], [2.0, 4.0, 6.0], resamples=200, at_most=0.5)
-        >>> r["ci_low"], r["ci_high"], r["seeds_at_most"]
-        (0.5, 0.5, 3)
+        >>> r = ratio_interval([1.0, 2.0, 3.0], [2.0, 4.0, 6.0], resamples=200)
+        >>> r["ratio"], r["ci_low"], r["ci_high"], r["numerator_lower"]
+        (0.5, 0.5, 0.5, 3)
     """
     a, b = _per_seed_pair(numerator, denominator, ("numerator", "denominator"), resamples)
     if not bool((b > 0).all()):
         raise ValueError("the denominator must be > 0 on every seed")
-    if at_most is not None and (not is_real(at_most)
-                                or not math.isfinite(at_most)):
-        raise ValueError(f"at_most must be None or a finite number, got {at_most!r}")
     g = _generator(seed)
     idx = torch.randint(0, len(a), (resamples, len(a)), generator=g)
     r = a[idx].mean(1) / b[idx].mean(1)
     lo, hi = torch.quantile(r, torch.tensor([0.025, 0.975], dtype=torch.float64)).tolist()
     _finite("CI bound", lo, "the ratio's")
     _finite("CI bound", hi, "the ratio's")
-    out: dict[str, Any] = {"ci_low": lo, "ci_high": hi}
-    if at_most is not None:
-        out["seeds_at_most"] = int((a / b <= at_most).sum())
-    return out
+    ratio = _finite("ratio of means", float(a.mean() / b.mean()), "the")
+    return {"ratio": ratio, "ci_low": lo, "ci_high": hi, "numerator_lower": int((a / b < 1).sum())}
 
 
 def geometric_ratio(reference: Sequence[float], rival: Sequence[float], *, resamples: int = 10_000,
@@ -251,14 +247,15 @@ def paired_statistics(curves: Mapping[str, Any], cfg: Any, table: Mapping[str, A
     Args:
         curves: :func:`curio.experiments._curves.learning_curves`' output.
         cfg: the experiment's config (its :meth:`stat_budgets`, ``bootstrap_resamples``).
-        table: the run's Table 1 (``table1.json``'s dict) for the paper's ratio and the
-            consolidation's effect; None leaves those out.
+        table: the run's Table 1 (``table1.json``'s dict) for the reference's error over the offline
+            machine's and the consolidation's effect; None leaves those out.
 
     Returns:
         A JSON-ready dict: ``heldout`` (per budget, sector and rival: :func:`paired` of the
         curve's errors), ``final`` (the consolidated machines at the last push), ``shares``
         (per budget and sector of the command space: the cumulative share of the reference
-        and of each rival, paired), ``consolidation`` and ``targets``.
+        and of each rival, paired), ``consolidation`` and ``over_offline`` (the reference's Avg SSE on
+        D_0 u D_1 over the offline machine's: :func:`ratio_interval` over seeds).
     """
     methods = list(curves["methods"])
     ref = _reference(methods)
@@ -288,7 +285,10 @@ def paired_statistics(curves: Mapping[str, Any], cfg: Any, table: Mapping[str, A
                         for s in curves["sectors"]}
     if table is not None:
         out["consolidation"] = _consolidation(table, methods, n_res)
-    out["targets"] = _targets(out, curves, table, cfg)
+        rows = table.get("per_seed") or []
+        if rows and all(ref in r and "offline" in r for r in rows):
+            out["over_offline"] = {"method": ref, **ratio_interval(
+                [r[ref]["avg_sse"] for r in rows], [r["offline"]["avg_sse"] for r in rows], resamples=n_res)}
     return out
 
 
@@ -305,69 +305,6 @@ def _consolidation(table: Mapping[str, Any], methods: Sequence[str], n_res: int)
     return res
 
 
-def _targets(stats: Mapping[str, Any], curves: Mapping[str, Any], table: Mapping[str, Any] | None, cfg: Any) -> dict[str, Any]:
-    """The issue's targets, measured for the reference where it is IAC or a variant of it (:data:`IAC_FAMILY`;
-    each target names it under ``"method"``); None where the run lacks what one needs."""
-    t: dict[str, Any] = {}
-    ref, points = stats["reference"], list(curves["points"])
-    if ref not in IAC_FAMILY:
-        return t
-    uniform = next((m for m in ("random_regions", "random") if m in curves["methods"]), None)
-    if curves["scenario"] != "paper" and uniform is not None:
-        if 100 in points:
-            k = points.index(100)
-            a = curves["shares"][ref]["unlearnable"]["cumulative"]["mean"][k]
-            u = curves["shares"][uniform]["unlearnable"]["cumulative"]["mean"][k]
-            t["unlearnable_share_at_100"] = {"method": ref, ref: a, uniform: u, "ratio": a / u if u else math.nan,
-                                             "target": "ratio <= 0.5", "met": bool(u and a / u <= 0.5),
-                                             "reading": "the share of the first 100 pushes"}
-            last = points[-1]
-            if last > 100:
-                # The other reading of "after the first 100 pushes": the pushes 101..last, per seed from the
-                # cumulative shares at 100 and at the last point, paired by seed.
-                def after(m: str) -> list[float]:
-                    c = curves["shares"][m]["unlearnable"]["cumulative"]["per_seed"]
-                    return [(last * v[-1] - 100 * v[k]) / (last - 100) for v in c]
-                ours, theirs = after(ref), after(uniform)
-                p = paired(ours, theirs, resamples=int(cfg.bootstrap_resamples))
-                # the margin: half of uniform choice's share - IAC's, per seed (a CI above 0: met with confidence)
-                half = paired(ours, [0.5 * x for x in theirs], resamples=int(cfg.bootstrap_resamples))
-                t["unlearnable_share_after_100"] = {
-                    **p, "method": ref, ref: p["reference_mean"], uniform: p["rival_mean"],
-                    "target": "ratio <= 0.5", "met": bool(p["rival_mean"] and p["ratio"] <= 0.5),
-                    "margin_to_half": {f: half[f] for f in ("mean_difference", "ci_low", "ci_high", "ci_excludes_zero",
-                                                            "reference_wins")},
-                    "reading": f"the share of the pushes after the first 100 (101-{last})"}
-        if 300 in points and "learnable" in curves["sectors"] and "random_regions" in curves["methods"]:
-            p = stats["heldout"].get("300", {}).get("learnable", {}).get("random_regions")
-            if p is not None:
-                k = points.index(300)
-                ours, theirs = ([v[k] for v in curves["heldout"][m]["learnable"]["per_seed"]] for m in (ref, "random_regions"))
-                t["learnable_error_at_300"] = {**p, "method": ref, "target": "ratio <= 0.85 and CI of the difference excludes 0",
-                                               "met": bool(p["ratio"] <= 0.85 and p["ci_excludes_zero"])}
-                if all(x > 0 for x in ours + theirs):
-                    # for information (the target is the ratio of means): a statistic that one heavy-tailed seed cannot carry
-                    t["learnable_error_at_300"]["geometric"] = geometric_ratio(ours, theirs, resamples=int(cfg.bootstrap_resamples))
-    if curves["scenario"] == "paper" and table is not None and ref in table and "offline" in table:
-        ratio = table[ref]["avg_sse"] / table["offline"]["avg_sse"]
-        held = table[ref]["heldout_avg_sse"]
-        before = table[ref].get("before_consolidation", {}).get("heldout_avg_sse")
-        t["paper_active_over_offline"] = {"method": ref, "ratio": ratio, "target": "<= 0.45", "met": bool(ratio <= 0.45)}
-        rows = table.get("per_seed") or []
-        if rows and all(ref in r and "offline" in r for r in rows):
-            t["paper_active_over_offline"].update(
-                ratio_interval([r[ref]["avg_sse"] for r in rows], [r["offline"]["avg_sse"] for r in rows],
-                               resamples=int(cfg.bootstrap_resamples), at_most=0.45))
-        if before is not None:
-            t["paper_heldout_no_worse_than_unconsolidated"] = {"method": ref, "consolidated": held, "unconsolidated": before,
-                                                               "met": bool(held <= before)}
-        elif not getattr(cfg, "consolidate_epochs", 0):
-            t["paper_heldout_no_worse_than_unconsolidated"] = {"method": ref, "consolidated": None, "unconsolidated": held,
-                                                               "met": True,
-                                                               "note": "no consolidation pass (consolidate_epochs 0)"}
-    return t
-
-
 def format_paired(p: Mapping[str, Any]) -> str:
     """One :func:`paired` comparison on a line: the two means, their ratio, the difference with its 95% CI
     (``*``: it excludes 0) and the reference's wins.
@@ -376,7 +313,8 @@ def format_paired(p: Mapping[str, Any]) -> str:
         >>> print(format_paired(paired([1.0, 2.0, 3.0, 4.0], [2.0, 3.0, 4.0, 5.5], resamples=500)))
         2.50000 vs 3.62500 (ratio 0.690); diff +1.12500 [+1.00000, +1.37500] *; wins 4/4
     """
-    return (f"{p['reference_mean']:.5f} vs {p['rival_mean']:.5f} (ratio {p['ratio']:.3f}); diff {p['mean_difference']:+.5f} "
+    ratio = "undefined" if p["ratio"] is None else f"{p['ratio']:.3f}"
+    return (f"{p['reference_mean']:.5f} vs {p['rival_mean']:.5f} (ratio {ratio}); diff {p['mean_difference']:+.5f} "
             f"[{p['ci_low']:+.5f}, {p['ci_high']:+.5f}]{' *' if p['ci_excludes_zero'] else ''}; wins {p['reference_wins']}/{p['n']}")
 
 
@@ -409,29 +347,21 @@ def format_statistics(stats: Mapping[str, Any]) -> str:
                   "| machine | consolidated vs not; diff [95% CI]; wins |", "| --- | --- |"]
         for m, p in stats["consolidation"].items():
             lines.append(f"| {m} | {format_paired(p)} |")
-    if stats.get("targets"):
-        lines += ["", "Targets:", ""]
-        for name, t in stats["targets"].items():
-            body = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in t.items()
-                             if k in ("method", "ratio", *IAC_FAMILY, "random_regions", "random", "consolidated", "unconsolidated",
-                                      "ci_low", "ci_high", "ci_excludes_zero", "reference_wins", "seeds_at_most",
-                                      "target", "reading"))
-            if "geometric" in t:
-                gm = t["geometric"]
-                body += (f", geometric mean of the per-seed ratios {gm['geometric_mean_ratio']:.3f} [{gm['ci_low']:.3f}, "
-                         f"{gm['ci_high']:.3f}]{' *' if gm['ci_excludes_one'] else ''}, median {gm['median_ratio']:.3f}")
-            if "margin_to_half" in t:
-                h = t["margin_to_half"]
-                body += (f", half of the rival's share - the reference's: {h['mean_difference']:+.4f} "
-                         f"[{h['ci_low']:+.4f}, {h['ci_high']:+.4f}]{' *' if h['ci_excludes_zero'] else ''}, "
-                         f"below half on {h['reference_wins']}/{t['n']} seeds")
-            lines.append(f"- {name}: {'MET' if t['met'] else 'NOT met'} ({body})")
+    if stats.get("over_offline"):
+        r = stats["over_offline"]
+        lines += ["", f"{r['method']} / offline, Avg SSE on D0 u D1: {r['ratio']:.3f} [95% CI {r['ci_low']:.3f}, "
+                  f"{r['ci_high']:.3f}]; {r['method']} lower on {r['numerator_lower']}/{len(stats['seeds'])} seeds"]
     return "\n".join(lines)
 
 
 
 def write_statistics(stats: Mapping[str, Any], out: str | Path) -> list[Path]:
-    """Write ``statistics.json`` and ``statistics.md`` (the table of :func:`format_statistics`) to ``out``."""
+    """Write ``statistics.json`` and ``statistics.md`` (the table of :func:`format_statistics`) to ``out``.
+
+    Raises:
+        ValueError: a number in ``stats`` is not finite (named; nothing is written).
+    """
     out = Path(out)
-    return [atomic_write_text(out / "statistics.json", json.dumps(json_safe(dict(stats)), indent=1)),
+    text = finite_json(dict(stats), str(out / "statistics.json"))
+    return [atomic_write_text(out / "statistics.json", text),
             atomic_write_text(out / "statistics.md", format_statistics(stats) + "\n")]

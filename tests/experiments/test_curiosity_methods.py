@@ -258,7 +258,7 @@ def test_curves_are_recorded_at_their_points_and_a_killed_distractor_loop_resume
         again = run_loop(model, cfg, method, 0, tmp_path / f"{method}_whole", test=test)  # read back from result.pt
         assert torch.equal(again["curve"]["heldout_sse"], curve["heldout_sse"])
     # The loop's environment is the scenario's: its unlearnable pushes are perturbed (start pose moved or turned).
-    res = run_loop(model, dataclasses.replace(cfg, iterations=4, curve_every=4), "random_regions", 1, tmp_path / "x", test=test)
+    res = run_loop(model, dataclasses.replace(cfg, iterations=4, curve_every=4), "random_regions", 3, tmp_path / "x", test=test)
     first = res["pushes"]["next", "polyflap_pose"][:, 0]  # the pose after the first step, where the perturbation is
     sectors = [Scenario.distractor().sector(h["position"]) for h in res["history"]]
     assert len(sectors) == 4 and "unlearnable" in sectors  # (the trivial sector: the custom-sector test)
@@ -338,41 +338,27 @@ def test_learning_curves_statistics_and_their_files(tmp_path):
         learning_curves(dataclasses.replace(cfg, curve_every=1), results, test_sectors, Scenario.distractor())
 
 
-def test_the_unlearnable_share_target_is_measured_on_the_first_100_pushes_and_on_those_after(tmp_path):
+def test_the_statistics_state_comparisons_and_judge_against_no_threshold(tmp_path):
     cfg = _cfg(tmp_path, scenario="distractor", methods=("active", "random_regions"), seeds=2, iterations=300,
                curve_every=100, budgets=(100, 300))
     results, test_sectors = _fake_results(cfg, cfg.methods, cfg.seed_list)
-    for s in cfg.seed_list:  # position 1 lies in the unlearnable sector, 2 in the learnable one
-        # active: 30 of its first 100 pushes in the unlearnable sector, then 10 + s of the 200 after them
-        results[("active", s)]["history"] = [{"position": 1 if (i < 30 or 100 <= i < 110 + s) else 2} for i in range(300)]
-        # uniform choice: 31 of every 100
-        results[("random_regions", s)]["history"] = [{"position": 1 if i % 100 < 31 else 2} for i in range(300)]
-    curves = learning_curves(cfg, results, test_sectors, Scenario.distractor())
-    t = paired_statistics(curves, cfg)["targets"]
-    first, after = t["unlearnable_share_at_100"], t["unlearnable_share_after_100"]
-    assert first["active"] == pytest.approx(0.30) and first["random_regions"] == pytest.approx(0.31) and not first["met"]
-    assert after["active"] == pytest.approx(0.0525) and after["random_regions"] == pytest.approx(0.31)
-    assert after["ratio"] == pytest.approx(0.0525 / 0.31) and after["met"] and after["reference_wins"] == 2
-    assert after["ci_excludes_zero"] and after["reading"] == "the share of the pushes after the first 100 (101-300)"
-    half = after["margin_to_half"]  # 0.155 - 0.0525 per seed on average; both seeds below half of uniform's share
-    assert half["mean_difference"] == pytest.approx(0.155 - 0.0525) and half["reference_wins"] == 2
-    md = format_statistics(paired_statistics(curves, cfg))
-    assert "- unlearnable_share_after_100: MET" in md and "- unlearnable_share_at_100: NOT met" in md
-    # a run that stops at 100 pushes has no pushes after the first 100
-    short = dataclasses.replace(cfg, iterations=100, budgets=(100,))
-    for k in results:
-        results[k]["history"] = results[k]["history"][:100]
-        results[k]["curve"] = {"pushes": torch.tensor([0, 100]), "heldout_sse": results[k]["curve"]["heldout_sse"][:2]}
-    assert "unlearnable_share_after_100" not in paired_statistics(
-        learning_curves(short, results, test_sectors, Scenario.distractor()), short)["targets"]
+    stats = paired_statistics(learning_curves(cfg, results, test_sectors, Scenario.distractor()), cfg)
+    assert "targets" not in stats and set(stats["shares"]) == {"100", "300"}
+    # the share of the first 100 pushes in the unlearnable sector: active none, uniform choice all of them
+    share = stats["shares"]["100"]["unlearnable"]["random_regions"]
+    assert share["reference_mean"] == 0.0 and share["rival_mean"] == 1.0 and share["reference_wins"] == 2
+    trivial = stats["shares"]["100"]["trivial"]["random_regions"]
+    assert trivial["rival_mean"] == 0.0 and trivial["ratio"] is None  # no ratio of a mean of 0: undefined, not NaN
+    md = format_statistics(stats)
+    assert "ratio undefined" in md and "target" not in md.lower() and "met" not in md.lower().split()
 
 
-def test_the_paper_targets_carry_an_interval_over_seeds():
+def test_the_ratio_over_the_offline_machine_carries_an_interval_over_seeds():
     off = [0.004, 0.004, 0.004, 0.004]
     act = [0.0016, 0.0016, 0.0020, 0.0020]  # per seed 0.40, 0.40, 0.50, 0.50: the ratio of means is 0.45
-    r = ratio_interval(act, off, resamples=2000, at_most=0.45)
-    assert 0.40 <= r["ci_low"] < 0.45 < r["ci_high"] <= 0.50 and r["seeds_at_most"] == 2
-    assert ratio_interval(act, off, resamples=2000) == {k: r[k] for k in ("ci_low", "ci_high")}  # seeded
+    r = ratio_interval(act, off, resamples=2000)
+    assert r["ratio"] == pytest.approx(0.45) and 0.40 <= r["ci_low"] < 0.45 < r["ci_high"] <= 0.50
+    assert r["numerator_lower"] == 4 and ratio_interval(act, off, resamples=2000) == r  # seeded
     for bad, match in (((act, off[:3]), "equally long"), (([math.nan], [1.0]), "finite"), (([1.0], [0.0]), "> 0")):
         with pytest.raises(ValueError, match=match):
             ratio_interval(*bad)
@@ -400,20 +386,7 @@ def test_the_geometric_ratio_weighs_every_seed_alike():
             geometric_ratio(*bad)
 
 
-def test_the_learnable_target_carries_the_geometric_ratio(tmp_path):
-    cfg = _cfg(tmp_path, scenario="distractor", methods=("active", "random_regions"), seeds=3, iterations=300,
-               curve_every=100, budgets=(100, 300))
-    results, test_sectors = _fake_results(cfg, cfg.methods, cfg.seed_list)
-    stats = paired_statistics(learning_curves(cfg, results, test_sectors, Scenario.distractor()), cfg)
-    t = stats["targets"]["learnable_error_at_300"]
-    # at 300 pushes (k = 3) active's learnable error is 0.7 - 0.1 * seed, random_regions' 0.7
-    want = math.exp(sum(math.log((0.7 - 0.1 * s) / 0.7) for s in range(3)) / 3)
-    assert t["geometric"]["geometric_mean_ratio"] == pytest.approx(want) and t["geometric"]["reference_lower"] == 2
-    assert t["ratio"] == pytest.approx(0.6 / 0.7)  # the target's ratio of means is unchanged
-    assert f"geometric mean of the per-seed ratios {want:.3f}" in format_statistics(stats)
-
-
-def test_paired_statistics_check_the_paper_targets(tmp_path):
+def test_paired_statistics_give_the_ratio_over_offline_and_the_consolidation(tmp_path):
     cfg = _cfg(tmp_path, methods=("active", "random"), seeds=4, iterations=4, budgets=(2, 4), consolidate_epochs=2)
     results, test_sectors = _fake_results(cfg, cfg.methods, cfg.seed_list)
     curves = learning_curves(cfg, results, test_sectors, Scenario.paper())
@@ -428,17 +401,14 @@ def test_paired_statistics_check_the_paper_targets(tmp_path):
                         "before_consolidation": {"avg_sse": 0.002, "heldout_avg_sse": sum(held_before) / 4}},
              "random": {"avg_sse": 0.003, "heldout_avg_sse": 0.003}}
     stats = paired_statistics(curves, cfg, table)
-    t = stats["targets"]
-    assert t["paper_active_over_offline"]["ratio"] == pytest.approx(0.44375) and t["paper_active_over_offline"]["met"]
-    assert t["paper_active_over_offline"]["seeds_at_most"] == 2
-    assert t["paper_active_over_offline"]["ci_low"] < 0.45 < t["paper_active_over_offline"]["ci_high"]
-    assert t["paper_heldout_no_worse_than_unconsolidated"]["met"]  # 0.0030 against 0.003075
+    r = stats["over_offline"]
+    assert r["method"] == "active" and r["ratio"] == pytest.approx(0.44375) and r["numerator_lower"] == 4
+    assert r["ci_low"] < 0.44375 < r["ci_high"] and "targets" not in stats
     c = stats["consolidation"]["active"]
     assert c["mean_difference"] == pytest.approx(0.000075) and c["reference_wins"] == 3 and c["ties"] == 1
-    assert "unlearnable_share_at_100" not in t and "random" not in stats["consolidation"]
-    md = format_statistics(stats)
-    line = next(x for x in md.splitlines() if x.startswith("- paper_active_over_offline: MET (method=active, ratio=0.4437"))
-    assert "ci_low=0.4" in line and "seeds_at_most=2" in line
+    assert "random" not in stats["consolidation"]
+    assert f"active / offline, Avg SSE on D0 u D1: 0.444 [95% CI {r['ci_low']:.3f}, {r['ci_high']:.3f}]; " \
+           "active lower on 4/4 seeds" in format_statistics(stats)
 
 
 def test_uniform_loops_on_the_batch_path_equal_a_collector_driving_the_env(model, tmp_path):
@@ -503,28 +473,6 @@ def test_a_custom_sector_run_and_its_loops_read_back(tmp_path):
     (out / "seed_0" / "active" / "result.pt").unlink()
     with pytest.raises(FileNotFoundError, match="has not finished"):
         load_loop_result(out, "active", 0)
-
-
-def test_the_targets_are_measured_for_a_variant_of_iac_without_iac(tmp_path):
-    """A run of ``active_spread`` (no ``active``) gets the issue's targets for it, named; a run whose reference is
-    no IAC variant gets none."""
-    cfg = _cfg(tmp_path, scenario="distractor", methods=("active_spread", "random_regions"), seeds=2, iterations=300,
-               curve_every=100, budgets=(100, 300))
-    results, test_sectors = _fake_results(cfg, cfg.methods, cfg.seed_list)
-    for s in cfg.seed_list:
-        results[("active_spread", s)]["history"] = [{"position": 1 if i < 10 else 2} for i in range(300)]
-        results[("random_regions", s)]["history"] = [{"position": 1 if i % 100 < 31 else 2} for i in range(300)]
-    curves = learning_curves(cfg, results, test_sectors, Scenario.distractor())
-    stats = paired_statistics(curves, cfg)
-    t = stats["targets"]
-    assert stats["reference"] == "active_spread" and t["unlearnable_share_at_100"]["method"] == "active_spread"
-    assert t["unlearnable_share_at_100"]["active_spread"] == pytest.approx(0.10) and t["unlearnable_share_at_100"]["met"]
-    assert t["learnable_error_at_300"]["method"] == "active_spread"
-    assert "method=active_spread" in format_statistics(stats)
-    other = _cfg(tmp_path, scenario="distractor", methods=("riac", "random_regions"), seeds=2, iterations=300,
-                 curve_every=100, budgets=(100, 300))
-    results, test_sectors = _fake_results(other, other.methods, other.seed_list)
-    assert paired_statistics(learning_curves(other, results, test_sectors, Scenario.distractor()), other)["targets"] == {}
 
 
 def test_the_oracle_sends_its_greedy_pushes_to_the_learnable_sector_and_needs_sectors(model, tmp_path):

@@ -61,3 +61,14 @@ def test_valid_inputs_give_the_same_numbers_as_before():
     for same in (tuple(vals), (v for v in vals), torch.tensor(vals), np.array(vals)):
         assert geometric_ratio(same, other, resamples=500) == want
     assert paired(vals, other, resamples=500, seed=-1)["n"] == 4  # a negative seed stays accepted
+
+
+def test_a_non_finite_number_is_never_published(tmp_path):
+    from curio.experiments import write_statistics
+
+    stats = {"reference": "active", "seeds": [0], "scenario": "paper", "heldout": {}, "final": {}, "shares": {},
+             "over_offline": {"method": "active", "ratio": float("inf"), "ci_low": 0.4, "ci_high": 0.5,
+                              "numerator_lower": 1}}
+    with pytest.raises(ValueError, match=r"statistics.json: \['over_offline'\]\['ratio'\] is inf, not a finite number"):
+        write_statistics(stats, tmp_path)
+    assert not (tmp_path / "statistics.json").exists() and not (tmp_path / "statistics.md").exists()

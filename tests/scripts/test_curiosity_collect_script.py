@@ -167,7 +167,7 @@ def test_curiosity_collect_script_runs_the_distractor_scenario_with_rival_method
     assert curves["points"] == [0, 2, 4] and curves["sectors"][0] == "all" and curves["seeds"] == [3]
     stats = json.loads((out / "statistics.json").read_text())
     assert stats["reference"] == "active" and stats["rivals"] == ["riac", "error_max", "random_regions"]
-    assert set(stats["heldout"]) == {"2", "4"} and "unlearnable_share_at_100" not in stats["targets"]
+    assert set(stats["heldout"]) == {"2", "4"}  and "targets" not in stats
     assert "| 4 | all | riac |" in proc.stdout and (out / "statistics.md").read_text().startswith("### Paired")
     for name in ("curves.csv", "sector_shares.csv", "learning_curves.png", "sector_shares.png"):
         assert (out / name).stat().st_size > 100, name
