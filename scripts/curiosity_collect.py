@@ -11,13 +11,10 @@ sector_shares.png), the paired statistics of active against each rival
 seed D_0 (seed_k/d0), the offline model and each loop's pushes and final
 state. --scenario distractor adds unlearnable and trivial sectors
 (--observation-noise POS YAW sets its unlearnable pushes' observation noise);
---methods picks any of active, riac, error_max, random_regions, random,
-active_own, active_spread, active_own_spread, active_own_spread_young,
-active_esplit, active_own_spread_esplit, active_own_spread_floor,
-active_own_spread_esplit_floor, random_regions_esplit,
-active_own_spread_esplit_floor_rel, active_own_spread_esplit_floor_std,
-active_esplit_floor, active_spread_esplit_floor and, with sectors, oracle
-(told the learnable sector: the bound of what allocation can gain). A killed
+--methods picks the loops (curio.experiments.ALL_METHODS). --config FILE reads
+the settings from a TOML, YAML or JSON file, a section per group of --help (or
+flat); the flags given beside it override the file, and a run folder's
+config.json is such a file: --config OLD/config.json --out NEW runs it again. A killed
 run goes on where it stopped with --resume OUT, wherever OUT was moved or
 copied; with --resume only --progress/--no-progress, --workers, --device and
 --ray may be given (the other settings are the run's own, in OUT/config.json).
@@ -31,6 +28,7 @@ and resumes from the loop's last checkpoint in OUT, so every node must see OUT
 at the same path (a shared filesystem).
 
     python scripts/curiosity_collect.py --out runs/curiosity
+    python scripts/curiosity_collect.py --config distractor.toml --out runs/distractor --seeds 10
     python scripts/curiosity_collect.py --resume runs/curiosity
     python scripts/curiosity_collect.py --out runs/distractor --scenario distractor \
         --methods active riac error_max random_regions --seeds 10
@@ -51,6 +49,7 @@ import sys
 
 from curio._cli import check_fields, given_fields, parse_config
 from curio.experiments import RESUME_FREE, CuriosityConfig, load_config, run_curiosity_experiment
+from curio.experiments._curiosity import CuriosityConfig as _Base
 
 
 @dataclasses.dataclass
@@ -64,6 +63,32 @@ class CuriosityCollectConfig(CuriosityConfig):
         ray: run the loops as Ray tasks: --ray alone starts a local Ray instance, --ray HOST:PORT
             joins that cluster (its nodes must see OUT at the same path); unset: the local process pool.
     """
+
+    GROUPS = {**_Base.GROUPS, "run": (*_Base.GROUPS["run"], "resume", "overwrite", "ray")}
+    HIDDEN = ("d0_positions", "error_timing", "replay_d0", "consolidate_lr_decay", "consolidate_holdout", "heldout_seed",
+              "checkpoint_every", "device")
+
+    HELP = {"scenario": "paper or distractor",
+            "observation_noise": "unlearnable sector's noise: SD of position, yaw",
+            "unlearnable_positions": "unlearnable sector (distractor: 1 4 7 10 13 16)",
+            "trivial_positions": "trivial sector (distractor: 3 6 9 12 15 18)",
+            "d0_size": "pushes in D_0", "test_size": "held-out pushes (one set for all seeds)",
+            "offline": "checkpoint of the offline machine (unset: train)",
+            "offline_max_epochs": "epoch cap of the offline training",
+            "hidden_size": "LSTM memory blocks (unset: 10, the paper's)", "iterations": "pushes of each loop",
+            "kappa": "split threshold", "epsilon": "probability of a random push",
+            "n_candidates": "candidates ranked by learning progress", "lr": "region models' learning rate (Adam)",
+            "updates_per_push": "gradient updates per push (library: 4)",
+            "batch_size": "pushes per update (library: 8)", "methods": "loops (curio.experiments.ALL_METHODS)",
+            "floor": "floor of the methods with one (unset: 0.01)",
+            "consolidate_epochs": "epochs of the pass after a loop (library: 0)",
+            "consolidate_lr": "its learning rate (unset: --lr)",
+            "consolidate_min_pushes": "smaller regions keep their models (unset: none)",
+            "curve_every": "held-out score every this many pushes",
+            "budgets": "pushes the paired statistics compare at", "bootstrap_resamples": "bootstrap resamples",
+            "out": "the run folder", "seeds": "number of seeds", "seed_offset": "the first seed",
+            "workers": "processes for the loops (unset: all cores)", "resume": "continue the run in this folder",
+            "overwrite": "replace the curio run in OUT", "ray": "loops on Ray (alone: local; or HOST:PORT)"}
 
     resume: str | None = None
     overwrite: bool = False

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from curio._cli import _parser, field_docs, parse_config
+from curio._cli import _brief, _parser, config_values, field_docs, given_fields, parse_config, read_config_file
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -64,6 +64,8 @@ for path in sorted(Path(sys.argv[1]).glob("*.py")):
                 "help": _parser(obj, None, suppress=False).format_help(),
                 "docs": field_docs(obj),
                 "fields": [f.name for f in dataclasses.fields(obj)],
+                "grouped": hasattr(obj, "GROUPS"), "hidden": list(getattr(obj, "HIDDEN", ())),
+                "help_entries": dict(getattr(obj, "HELP", {})),
             }
 print(json.dumps(out))
 """
@@ -84,7 +86,13 @@ def test_every_script_config_renders_each_field_doc_in_its_help():
         for field in entry["fields"]:
             doc = entry["docs"].get(field)
             assert doc, f"{key}: field {field!r} has no documentation"
-            assert "".join(doc.split()) in help_text, f"{key}: --{field.replace('_', '-')}'s help is not its doc"
+            if entry["grouped"]:  # one short line a flag: its HELP entry or its doc's first sentence; rare ones named
+                flag = "--" + field.replace("_", "-")
+                short = entry["help_entries"].get(field) or _brief(doc)
+                assert "".join(short.split()) in help_text or field in entry["hidden"], f"{key}: {flag}'s help"
+                assert "".join(flag.split()) in help_text, f"{key}: {flag} is not named in --help"
+            else:
+                assert "".join(doc.split()) in help_text, f"{key}: --{field.replace('_', '-')}'s help is not its doc"
 
 
 def _headless_env() -> dict[str, str]:
@@ -111,3 +119,50 @@ def test_a_script_is_quiet_on_a_headless_machine():
                           text=True, timeout=120, cwd=ROOT, env=_headless_env())
     assert proc.returncode == 0 and "--learner" in proc.stdout
     assert "GLFW" not in proc.stderr and "DISPLAY" not in proc.stderr, proc.stderr[-2000:]
+
+
+@dataclasses.dataclass
+class _GroupedConfig:
+    """A config in groups.
+
+    Attributes:
+        n: how many. At least 1.
+        names: which ones.
+        rare: a rarely changed setting.
+    """
+
+    GROUPS = {"size": ("n", "rare"), "what": ("names",)}
+    HIDDEN = ("rare",)
+    n: int = 1
+    names: tuple[str, ...] = ("a",)
+    rare: float = 0.5
+
+
+def test_a_config_file_in_sections_or_flat_and_the_flags_beside_it(tmp_path):
+    (tmp_path / "c.toml").write_text('names = ["x", "y"]\n[size]\nn = 3\n')
+    (tmp_path / "c.yaml").write_text("size:\n  n: 4\nrare: 0.25\n")
+    (tmp_path / "c.json").write_text(json.dumps({"format": "some.run", "config": {"n": 5}}))  # a run folder's
+    assert parse_config(_GroupedConfig, ["--config", str(tmp_path / "c.toml")]) == _GroupedConfig(3, ("x", "y"))
+    assert parse_config(_GroupedConfig, ["--config", str(tmp_path / "c.toml"), "--n", "7"]) == _GroupedConfig(7, ("x", "y"))
+    assert parse_config(_GroupedConfig, ["--config", str(tmp_path / "c.yaml")]) == _GroupedConfig(4, rare=0.25)
+    assert parse_config(_GroupedConfig, ["--config", str(tmp_path / "c.json")]).n == 5
+    assert given_fields(_GroupedConfig, ["--config", str(tmp_path / "c.toml"), "--rare", "1"]) == {"n", "names", "rare"}
+    for data, says in (({"m": 1}, "'m' is not a setting"), ({"size": {"names": ["a"]}}, r"\[size\] 'names' is not a setting "
+                       "of that section"), ({"size": 3}, "the section 'size' must be a table"),
+                       ({"n": 1, "size": {"n": 2}}, "'n' is set twice")):
+        with pytest.raises(ValueError, match=says):
+            config_values(_GroupedConfig, data)
+    (tmp_path / "bad.toml").write_text("n = = 1")
+    with pytest.raises(ValueError, match="does not parse as TOML"):
+        read_config_file(tmp_path / "bad.toml")
+    (tmp_path / "list.yaml").write_text("- 1\n")
+    with pytest.raises(ValueError, match="must hold a mapping of settings, got list"):
+        read_config_file(tmp_path / "list.yaml")
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        read_config_file(tmp_path / "none.toml")
+
+
+def test_a_grouped_help_is_one_section_a_group_and_names_the_rare_settings():
+    text = _parser(_GroupedConfig, None, suppress=False).format_help()
+    assert "size:" in text and "what:" in text and "--names TEXT...  " in text and "which ones [a]" in text
+    assert "how many [1]" in text and "--rare X" not in text and "Rarer settings (flags too): --rare." in _squash(text)

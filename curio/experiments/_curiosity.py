@@ -88,7 +88,7 @@ import os
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import torch
@@ -224,8 +224,10 @@ class CuriosityConfig:
             (None: 0.01; stored only when set, so that runs written before it keep their digest).
             Only with such a method in ``methods``.
         n_candidates: random candidates ranked by learning progress (at most 10**7).
-        updates_per_push: gradient updates of a region's model per push (at most 10**4).
-        batch_size: pushes per update (the new one plus replayed ones; at most 10**5).
+        updates_per_push: gradient updates of a region's model per push (at most 10**4). The
+            experiment's 32 differs from :class:`~curio.intrinsic.LearnerOptions`' 4.
+        batch_size: pushes per update (the new one plus replayed ones; at most 10**5). The
+            experiment's 16 differs from :class:`~curio.intrinsic.LearnerOptions`' 8.
         error_timing: record errors before or after the update (before/after).
         lr: learning rate of the region models (Adam).
         replay_d0: region models also replay the D_0 pushes that lie in their region.
@@ -237,7 +239,9 @@ class CuriosityConfig:
             ``consolidate_min_pushes`` 32, was tuned on seeds 100-105
             (``scripts/tune_consolidation.py``): it lowers the active machine's
             error on D_0 u D_1 by 15 % and its held-out error a little (5 of 6
-            seeds). Without the minimum it raised the held-out error.
+            seeds). Without the minimum it raised the held-out error. The library's
+            :class:`~curio.intrinsic.LearnerOptions` has no pass by default (0 epochs, at
+            the region models' lr and decay, every region).
         consolidate_lr: learning rate of that pass (None: ``lr``).
         consolidate_lr_decay: factor on that pass's learning rate after each
             epoch (None: the region models' 0.98).
@@ -258,6 +262,20 @@ class CuriosityConfig:
             off the CPU the loops run one after another in this process.
         progress: show progress bars.
     """
+
+    GROUPS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "scenario": ("scenario", "observation_noise", "unlearnable_positions", "trivial_positions"),
+        "data": ("d0_size", "d0_positions", "test_size", "heldout_seed"),
+        "world_model": ("offline", "offline_max_epochs", "hidden_size"),
+        "learner": ("iterations", "kappa", "epsilon", "n_candidates", "updates_per_push", "batch_size", "error_timing",
+                    "lr", "replay_d0"),
+        "methods": ("methods", "floor"),
+        "consolidation": ("consolidate_epochs", "consolidate_lr", "consolidate_lr_decay", "consolidate_holdout",
+                          "consolidate_min_pushes"),
+        "statistics": ("curve_every", "budgets", "bootstrap_resamples"),
+        "run": ("out", "seeds", "seed_offset", "checkpoint_every", "workers", "device", "progress"),
+    }
+    """The settings by group: the sections of a config file (:func:`curio._cli.config_values`) and of ``--help``."""
 
     out: str = "runs/curiosity"
     seeds: int = 3

@@ -236,3 +236,46 @@ def test_curiosity_collect_refuses_an_unreachable_ray_cluster_by_name(tmp_path):
     last = proc.stderr.strip().splitlines()[-1]
     assert "error: --ray 'notahost:1': cannot start or join Ray" in last and "Traceback" not in proc.stderr, proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_run_starts_from_a_config_file_and_its_saved_config_reproduces_it(tmp_path, script_main):
+    """--config FILE (TOML, in sections) with a flag beside it; the run folder's config.json, given as --config,
+    runs the same experiment in another folder: the same Table 1 rows."""
+    (tmp_path / "tiny.toml").write_text("""
+methods = ["random"]
+[data]
+d0_size = 8
+test_size = 3
+[world_model]
+offline_max_epochs = 1
+[learner]
+iterations = 2
+kappa = 3
+n_candidates = 5
+updates_per_push = 1
+batch_size = 2
+[consolidation]
+consolidate_epochs = 0
+[statistics]
+curve_every = 1
+budgets = [2]
+bootstrap_resamples = 10
+[run]
+seeds = 1
+workers = 1
+progress = false
+""")
+    curiosity_collect = script_main("curiosity_collect")
+    first, second = tmp_path / "first", tmp_path / "second"
+    curiosity_collect(["--config", str(tmp_path / "tiny.toml"), "--out", str(first), "--seed-offset", "2"])
+    cfg = load_config(first)
+    assert (cfg.iterations, cfg.methods, cfg.seed_list, cfg.budgets) == (2, ("random",), [2], (2,))
+    curiosity_collect(["--config", str(first / "config.json"), "--out", str(second), "--no-progress"])
+    assert json.loads((second / "config.json").read_text())["config"] == json.loads((first / "config.json").read_text())["config"]
+    rows = [json.loads((out / "table1.json").read_text())["per_seed"] for out in (first, second)]
+    assert rows[0] == rows[1] and rows[0][0]["seed"] == 2
+    with pytest.raises(SystemExit, match="--iterations, --kappa, .*cannot be given with --resume"):
+        curiosity_collect(["--resume", str(first), "--config", str(tmp_path / "tiny.toml")])
+    with pytest.raises(SystemExit, match="'itertions' is not a setting"):
+        (tmp_path / "typo.toml").write_text("itertions = 3\n")
+        curiosity_collect(["--config", str(tmp_path / "typo.toml"), "--out", str(tmp_path / "third")])
