@@ -225,8 +225,9 @@ def read_config_file(path: str | os.PathLike) -> dict[str, Any]:
 def config_values(cls: type, data: Mapping[str, Any], what: str = "--config") -> dict[str, Any]:
     """The fields of ``cls`` set by a config mapping: its sections (``cls.GROUPS``' names) and flat entries.
 
-    Lists become tuples where the field is a tuple. An unknown name, a section that is not a mapping, or a
-    field set twice is refused by name.
+    A key that names a group and holds a mapping is that group's section (a group may be named like one of
+    its fields: ``[scenario] scenario = "distractor"``). Lists become tuples where the field is a tuple. An
+    unknown name, a section that is not a mapping, or a field set twice is refused by name.
 
     Examples:
         >>> @dataclasses.dataclass
@@ -253,7 +254,7 @@ def config_values(cls: type, data: Mapping[str, Any], what: str = "--config") ->
         values[name] = value
 
     for key, value in data.items():
-        if key in groups and key not in fields:
+        if key in groups and (key not in fields or isinstance(value, dict)):  # a section (a group may share a name)
             if not isinstance(value, dict):
                 raise ValueError(f"{what}: the section {key!r} must be a table of settings, got {value!r}")
             for name, v in value.items():

@@ -7,6 +7,10 @@ Examples:
 
 Callable as a function too: ``main(["--synthetic", ...])`` or ``run(TrainWorldModelConfig(...))``.
 
+--config FILE reads the settings from a TOML, YAML or JSON file (sections data,
+training, run, or flat); flags override it. A run folder's run.json is such a
+file: ``--config OLD/run.json --out NEW`` runs it again.
+
 OUT is this run's alone: a folder that holds a run (finished or not) is refused
 without --overwrite, and --overwrite replaces only a run folder that curio wrote
 (its run.json says so), all at once, so old fold curves never mix with new ones.
@@ -68,6 +72,11 @@ class TrainWorldModelConfig:
         figures: write the figures.
         overwrite: replace the run in OUT (only a run folder that curio wrote).
     """
+
+    GROUPS = {"data": ("sizes", "folds", "data", "synthetic", "seed"),
+              "training": ("preset", "max_epochs", "patience", "batch_size", "lr", "normalization", "hidden_size",
+                           "open_loop_weight", "lr_decay", "backend"),
+              "run": ("out", "logger", "threads", "kernel_threads", "device", "progress", "figures", "overwrite")}
 
     sizes: list[int] = dataclasses.field(default_factory=lambda: [100, 200, 500])
     folds: int = 10

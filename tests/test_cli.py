@@ -131,7 +131,7 @@ class _GroupedConfig:
         rare: a rarely changed setting.
     """
 
-    GROUPS = {"size": ("n", "rare"), "what": ("names",)}
+    GROUPS = {"size": ("n", "rare"), "names": ("names",)}
     HIDDEN = ("rare",)
     n: int = 1
     names: tuple[str, ...] = ("a",)
@@ -146,6 +146,7 @@ def test_a_config_file_in_sections_or_flat_and_the_flags_beside_it(tmp_path):
     assert parse_config(_GroupedConfig, ["--config", str(tmp_path / "c.toml"), "--n", "7"]) == _GroupedConfig(7, ("x", "y"))
     assert parse_config(_GroupedConfig, ["--config", str(tmp_path / "c.yaml")]) == _GroupedConfig(4, rare=0.25)
     assert parse_config(_GroupedConfig, ["--config", str(tmp_path / "c.json")]).n == 5
+    assert config_values(_GroupedConfig, {"n": 2, "names": {"names": ["b"]}}) == {"n": 2, "names": ("b",)}  # a section
     assert given_fields(_GroupedConfig, ["--config", str(tmp_path / "c.toml"), "--rare", "1"]) == {"n", "names", "rare"}
     for data, says in (({"m": 1}, "'m' is not a setting"), ({"size": {"names": ["a"]}}, r"\[size\] 'names' is not a setting "
                        "of that section"), ({"size": 3}, "the section 'size' must be a table"),
@@ -164,5 +165,5 @@ def test_a_config_file_in_sections_or_flat_and_the_flags_beside_it(tmp_path):
 
 def test_a_grouped_help_is_one_section_a_group_and_names_the_rare_settings():
     text = _parser(_GroupedConfig, None, suppress=False).format_help()
-    assert "size:" in text and "what:" in text and "--names TEXT...  " in text and "which ones [a]" in text
+    assert "size:" in text and "names:" in text and "--names TEXT...  " in text and "which ones [a]" in text
     assert "how many [1]" in text and "--rare X" not in text and "Rarer settings (flags too): --rare." in _squash(text)

@@ -38,3 +38,17 @@ def test_script_main_is_callable(tmp_path):
     summary = train_world_model.main(["--sizes", "10", "--folds", "2", "--max-epochs", "1", "--synthetic",
                                       "--out", str(tmp_path), "--no-progress", "--no-figures", "--logger", "none"])
     assert list(summary["sizes"]) == ["10"]
+
+
+def test_a_run_from_a_config_file_and_its_run_json_runs_again(tmp_path):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import train_world_model
+    finally:
+        sys.path.pop(0)
+    (tmp_path / "wm.toml").write_text("[data]\nsizes = [10]\nfolds = 2\nsynthetic = true\n[training]\nmax_epochs = 1\n"
+                                      "[run]\nprogress = false\nfigures = false\nlogger = \"none\"\n")
+    first = train_world_model.main(["--config", str(tmp_path / "wm.toml"), "--out", str(tmp_path / "a"), "--seed", "4"])
+    assert first["config"]["folds"] == 2 and first["config"]["seed"] == 4
+    again = train_world_model.main(["--config", str(tmp_path / "a" / "run.json"), "--out", str(tmp_path / "b")])
+    assert again["sizes"]["10"]["mean_sse"] == first["sizes"]["10"]["mean_sse"]
