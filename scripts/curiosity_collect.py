@@ -9,7 +9,9 @@ fig8_flip_ensemble.png, fig9_slide_ensemble.png, the learning curves
 sector_shares.png), the paired statistics of active against each rival
 (statistics.json, statistics.md), the held-out pushes (heldout/), and per
 seed D_0 (seed_k/d0), the offline model and each loop's pushes and final
-state. --scenario distractor adds unlearnable and trivial sectors
+state; the metrics as they happen (held-out error, regions, sector shares,
+training losses) go to --logger (CSV by default: OUT/metrics and each loop's
+metrics/ folder). --scenario distractor adds unlearnable and trivial sectors
 (--observation-noise POS YAW sets its unlearnable pushes' observation noise);
 --methods picks the loops (curio.experiments.ALL_METHODS). --config FILE reads
 the settings from a TOML, YAML or JSON file, a section per group of --help (or
@@ -88,7 +90,8 @@ class CuriosityCollectConfig(CuriosityConfig):
             "budgets": "pushes the paired statistics compare at", "bootstrap_resamples": "bootstrap resamples",
             "out": "the run folder", "seeds": "number of seeds", "seed_offset": "the first seed",
             "workers": "processes for the loops (unset: all cores)", "resume": "continue the run in this folder",
-            "overwrite": "replace the curio run in OUT", "ray": "loops on Ray (alone: local; or HOST:PORT)"}
+            "overwrite": "replace the curio run in OUT", "ray": "loops on Ray (alone: local; or HOST:PORT)",
+            "logger": "metrics as they happen: csv, tensorboard, wandb, mlflow, none"}
 
     resume: str | None = None
     overwrite: bool = False

@@ -62,7 +62,9 @@ active loop made) and on a common held-out set of uniformly random pushes
 over all positions (the same for every machine, so the comparison is fair).
 
 Each loop checkpoints its whole state every few pushes; ``resume`` continues a
-killed run to the same result as an uninterrupted one.
+killed run to the same result as an uninterrupted one. Each loop and each
+offline training logs its metrics as they happen through a torchrl logger
+(``cfg.logger``; one stream each: :mod:`curio.experiments._metrics`).
 
 A run folder means what it says: ``config.json`` holds the settings that
 shape the results (not the folder, the progress bar, the workers), so a run
@@ -104,10 +106,11 @@ from curio._engine import Engine, make_engine
 from curio._tensorfile import load_tensors, save_tensors
 from curio._threads import torch_threads
 from curio.envs import EPISODE_STEPS, PushCommandSpace, PushSimulator, SceneSpec, check_start_positions, collect_dataset, load_dataset, make_push_env
-from curio.envs import OBSERVATION_KEYS, SCENARIOS, Scenario, action_to_command, check_scenario, load_dataset_metadata, push_task_of
+from curio.envs import OBSERVATION_KEYS, SCENARIOS, SECTORS, Scenario, action_to_command, check_scenario, load_dataset_metadata, push_task_of
 from curio.experiments._curiosity_plots import write_figures
 from curio.experiments._curves import learning_curves, write_curves
 from curio.experiments._methods import ALL_METHODS, FLOOR_METHODS, IAC_FAMILY, METHODS, interest_factory
+from curio.experiments._metrics import check_logger, stream_logger
 from curio.experiments._publish import finite_json
 from curio.experiments._seeds import stream_seed, torch_generator
 from curio.experiments._stats import MAX_RESAMPLES, format_statistics, paired_statistics, write_statistics
@@ -133,7 +136,7 @@ _RUN_VERSION = 2
 # What each format version was (for the message that refuses an older run folder).
 _OLD_VERSIONS: dict[int, str] = {1: "its random streams were seeded by list positions and offsets"}
 # Settings that cannot change a run's results: they are not stored, may differ on resume.
-RESUME_FREE: tuple[str, ...] = ("out", "progress", "workers", "device")
+RESUME_FREE: tuple[str, ...] = ("out", "progress", "workers", "device", "logger")
 # Settings stored only when set (not None), so that runs written before they existed keep their digest.
 _STORED_IF_SET: tuple[str, ...] = ("observation_noise", "unlearnable_positions", "trivial_positions",
                                     "consolidate_min_pushes", "hidden_size", "floor")
@@ -261,6 +264,9 @@ class CuriosityConfig:
         device: where the world models train and are evaluated (cpu, cuda, cuda:1, ...);
             off the CPU the loops run one after another in this process.
         progress: show progress bars.
+        logger: where the metrics go as they happen (:mod:`curio.experiments._metrics`): ``csv``
+            (into ``metrics/`` folders of the run), ``tensorboard``, ``wandb`` or ``mlflow`` (each
+            when its package is installed), or ``none``. It cannot change the results.
     """
 
     GROUPS: ClassVar[dict[str, tuple[str, ...]]] = {
@@ -273,7 +279,7 @@ class CuriosityConfig:
         "consolidation": ("consolidate_epochs", "consolidate_lr", "consolidate_lr_decay", "consolidate_holdout",
                           "consolidate_min_pushes"),
         "statistics": ("curve_every", "budgets", "bootstrap_resamples"),
-        "run": ("out", "seeds", "seed_offset", "checkpoint_every", "workers", "device", "progress"),
+        "run": ("out", "seeds", "seed_offset", "checkpoint_every", "workers", "device", "progress", "logger"),
     }
     """The settings by group: the sections of a config file (:func:`curio._cli.config_values`) and of ``--help``."""
 
@@ -314,6 +320,7 @@ class CuriosityConfig:
     workers: int | None = None
     device: str = "cpu"
     progress: bool = True
+    logger: str = "csv"
 
     def __post_init__(self) -> None:
         def fail(name: str, what: str) -> ValueError:
@@ -427,6 +434,10 @@ class CuriosityConfig:
         if len(self.d0_positions) != len(set(self.d0_positions)):
             raise fail("d0_positions", "distinct start positions")
         self.methods = tuple(self.methods)
+        try:
+            check_logger(self.logger)
+        except ValueError:
+            raise fail("logger", "one of 'csv', 'tensorboard', 'wandb', 'mlflow' or 'none'") from None
 
     def stored(self) -> dict[str, Any]:
         """The settings that shape the results (what ``config.json`` holds): all but :data:`RESUME_FREE`.
@@ -696,17 +707,18 @@ def _offline_models(cfg: CuriosityConfig, d0s: Sequence[TensorDictBase], out: Pa
     if cfg.offline is not None:
         models = [load_checkpoint(cfg.offline).to(cfg.device) for _ in d0s]
     else:
-        models = [_train_offline(cfg, d0, seed) for d0, seed in zip(d0s, seeds)]
+        models = [_train_offline(cfg, d0, seed, out / "metrics") for d0, seed in zip(d0s, seeds)]
     for model, path, owner in zip(models, paths, owners):
         save_checkpoint(model, path, extra=owner)
     return models
 
 
-def _train_offline(cfg: CuriosityConfig, d0: TensorDictBase, seed: int) -> LSTMWorldModel:
+def _train_offline(cfg: CuriosityConfig, d0: TensorDictBase, seed: int, metrics: Path) -> LSTMWorldModel:
     """A seed's offline machine, trained on its D_0 (Algorithm 1): a tenth held out for early stopping.
 
     The initial weights, the held-out tenth and the shuffles each come from a stream of the seed
-    (``offline_init``, ``offline_split``, ``offline_fit``), so the model is the seed's alone.
+    (``offline_init``, ``offline_split``, ``offline_fit``), so the model is the seed's alone. Its losses
+    are logged per epoch to the stream ``offline_seed<seed>`` under ``metrics`` (``cfg.logger``).
     """
     n = int(d0.batch_size[0])
     n_test = max(1, n // 10)
@@ -714,7 +726,7 @@ def _train_offline(cfg: CuriosityConfig, d0: TensorDictBase, seed: int) -> LSTMW
     config = make_train_config("default", max_epochs=cfg.offline_max_epochs, hidden_size=cfg.hidden_size)
     model = make_world_model(config, generator=torch_generator(seed, "offline_init"), device=cfg.device)
     fit(model, d0[perm[n_test:]], d0[perm[:n_test]], config, generator=torch_generator(seed, "offline_fit"),
-        progress=cfg.progress)
+        progress=cfg.progress, logger=stream_logger(cfg.logger, metrics, f"offline_seed{seed}"))
     return model
 
 
@@ -747,6 +759,30 @@ def _score(learner: RegionLearner, test: TensorDictBase | None) -> torch.Tensor:
     if test is None:
         return torch.zeros(0)
     return learner.ensemble().sequence_errors(test).detach().to("cpu", torch.float64)
+
+
+class _PointLogger:
+    """What a loop logs at each point of its curve (:mod:`curio.experiments._metrics`), to its own stream."""
+
+    def __init__(self, logger: Any, scenario: Scenario, test: TensorDictBase | None) -> None:
+        self.logger, self.scenario = logger, scenario
+        self.masks: dict[str, torch.Tensor] = {}
+        if test is not None and not scenario.is_paper:
+            sectors = [scenario.sector(p) for p in push_positions(test)]
+            self.masks = {s: torch.tensor([x == s for x in sectors]) for s in SECTORS if s in sectors}
+
+    def __call__(self, done: int, learner: RegionLearner, scores: torch.Tensor | None) -> None:
+        if self.logger is None:
+            return
+        if scores is not None and scores.numel():
+            self.logger.log_scalar("heldout_avg_sse", float(scores.mean()), step=done)
+            for s, mask in self.masks.items():
+                self.logger.log_scalar(f"heldout_avg_sse/{s}", float(scores[mask].mean()), step=done)
+        self.logger.log_scalar("regions", len(learner.models), step=done)
+        if done and not self.scenario.is_paper:
+            sectors = [self.scenario.sector(int(h["position"])) for h in learner.history]
+            for s in SECTORS:
+                self.logger.log_scalar(f"share/{s}", sectors.count(s) / len(sectors), step=done)
 
 
 def _loop_env_seed(cfg: CuriosityConfig, method: str, seed: int) -> int | None:
@@ -866,8 +902,13 @@ def run_loop(
             raise ValueError(f"{str(ckpt_path)!r} is corrupt: its curve points {curve_at} do not fit its {len(pushes)} pushes")
         log.info("%s seed %d resumes from checkpoint %s at %d of %d pushes", method, seed, ckpt_path, len(pushes),
                  cfg.iterations)
-    elif test is not None:
-        curve_at, curve = [0], [_score(learner, test)]
+    metrics = _PointLogger(stream_logger(cfg.logger, folder / "metrics", f"{method}_seed{seed}",
+                                         resumed_at=len(pushes) if ckpt_path.exists() else None),
+                           cfg.scenario_spec(), test)
+    if not ckpt_path.exists():
+        if test is not None:
+            curve_at, curve = [0], [_score(learner, test)]
+        metrics(0, learner, curve[0] if curve else None)
 
     def curve_state() -> dict[str, torch.Tensor]:
         n_test = 0 if test is None else int(test.batch_size[0])
@@ -892,9 +933,11 @@ def run_loop(
                 pushes.append(push.clone())
                 bar.update(1)
                 done = len(pushes)
-                if test is not None and done in points:
-                    curve_at.append(done)
-                    curve.append(_score(learner, test))
+                if done in points:
+                    if test is not None:
+                        curve_at.append(done)
+                        curve.append(_score(learner, test))
+                    metrics(done, learner, curve[-1] if test is not None else None)
                 if done % cfg.checkpoint_every == 0 and done < cfg.iterations:
                     save_tensors(ckpt_path, {"owner": owner, "learner": learner.state_dict(), "pushes": torch.stack(pushes),
                                              "env_rng": _rng_state(rng), "curve": curve_state()}, kind=_CKPT_KIND)

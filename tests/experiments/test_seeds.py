@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -98,3 +99,14 @@ def test_a_run_folder_of_the_old_format_is_refused_with_how_to_re_run(tmp_path):
         load_config(tmp_path)
     with pytest.raises(ValueError, match="format_version 1"):
         run_curiosity_experiment(CuriosityConfig(**{**stored, "out": str(tmp_path)}), resume=True)
+
+
+def test_each_loop_and_offline_training_of_a_run_is_its_own_metrics_stream(two_runs):
+    _, (inside, _) = two_runs
+    out = Path(inside.out)
+    for seed in inside.seed_list:
+        offline = out / "metrics" / f"offline_seed{seed}" / "scalars"
+        assert (offline / "train_avg_sse.csv").read_text().startswith("1,")  # epoch 1 first
+        for method in inside.methods:
+            regions = out / f"seed_{seed}" / method / "metrics" / f"{method}_seed{seed}" / "scalars" / "regions.csv"
+            assert [line.split(",")[0] for line in regions.read_text().splitlines()] == ["0", "1", "2", "3"]
