@@ -34,7 +34,8 @@ from curio._engine import make_engine
 from curio._io import atomic_write_json
 from curio._tensorfile import load_tensors
 from curio.experiments import METHODS, CuriosityConfig
-from curio.experiments._curiosity import _loop_job, _prepare_data
+from curio.experiments._data import _prepare_data
+from curio.experiments._loop import _loop_job
 
 
 @dataclasses.dataclass

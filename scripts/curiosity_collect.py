@@ -51,7 +51,7 @@ import sys
 
 from curio._cli import check_fields, given_fields, parse_config
 from curio.experiments import RESUME_FREE, CuriosityConfig, load_config, run_curiosity_experiment
-from curio.experiments._curiosity import CuriosityConfig as _Base
+from curio.experiments._config import CuriosityConfig as _Base
 
 
 @dataclasses.dataclass

@@ -25,7 +25,7 @@ import torch
 from curio._checks import is_finite_number, is_int
 from curio._engine import Engine
 from curio._threads import torch_threads
-from curio.experiments._curiosity import _check_run_methods, _load_loop, _map_jobs, _require_finished, load_config
+from curio.experiments._run_folder import _check_run_methods, _load_loop, _map_jobs, _require_finished, load_config
 from curio.experiments._seeds import stream_seed
 from curio.experiments._stats import paired
 

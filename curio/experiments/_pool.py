@@ -24,7 +24,8 @@ from matplotlib.ticker import FuncFormatter, NullLocator
 from curio._checks import is_int, is_real
 from curio._io import atomic_write, check_file_path
 from curio.envs import SECTORS, load_dataset
-from curio.experiments._curiosity import _load_loop, load_config, push_positions
+from curio.experiments._data import push_positions
+from curio.experiments._run_folder import _load_loop, load_config
 from curio.experiments._stats import check_resamples, geometric_ratio, paired
 
 __all__ = ["POOL_FREE", "PLOT_LABELLED_SEEDS", "pooled_comparison", "plot_pooled"]

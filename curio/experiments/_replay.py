@@ -29,8 +29,9 @@ from curio._checks import is_int
 from curio._engine import Engine
 from curio._threads import torch_threads
 from curio.envs import SECTORS, PushCommandSpace, load_dataset
-from curio.experiments._curiosity import (_check_run_methods, _load_loop, _map_jobs, _require_finished,
-                                          interest_factory, load_config, push_positions)
+from curio.experiments._data import push_positions
+from curio.experiments._methods import interest_factory
+from curio.experiments._run_folder import _check_run_methods, _load_loop, _map_jobs, _require_finished, load_config
 from curio.experiments._seeds import stream_seed
 from curio.experiments._stats import paired
 from curio.intrinsic import RegionLearner

@@ -57,16 +57,11 @@ from curio._engine import Engine
 from curio._io import atomic_write_json, atomic_write_text, clean_leftovers, fresh_dir, read_json_marker
 from curio._machine import record_machine
 from curio.envs import load_dataset
-from curio.experiments._curiosity import (
-    METHODS,
-    RESUME_FREE,
-    CuriosityConfig,
-    _loop_engine,
-    _model_digest,
-    _prepare_data,
-    restore_learner,
-    run_loop,
-)
+from curio.experiments._config import RESUME_FREE, CuriosityConfig
+from curio.experiments._curiosity import _loop_engine
+from curio.experiments._data import _model_digest, _prepare_data
+from curio.experiments._loop import restore_learner, run_loop
+from curio.experiments._methods import METHODS
 from curio.world_models import load_checkpoint
 
 __all__ = ["SWEEP_FORMAT", "METRICS", "LOOP_FIELDS", "parse_grid", "parse_assignment", "sweep_settings",

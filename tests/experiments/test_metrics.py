@@ -15,7 +15,7 @@ from curio.experiments._metrics import check_logger, stream_logger
 _LOOP = textwrap.dedent("""
     import os, signal, sys
     import torch
-    import curio.experiments._curiosity as loop
+    import curio.experiments._loop as loop
     from curio.envs import collect_dataset, collect_pushes
     from curio.experiments import CuriosityConfig, run_loop
     from curio.world_models import LSTMWorldModel

@@ -1,0 +1,394 @@
+"""The curiosity experiment's settings: :class:`CuriosityConfig`, checked once where it is made."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from typing import Any, ClassVar
+
+import torch
+
+from curio._checks import is_finite_number, is_int
+from curio.envs import (
+    SCENARIOS,
+    Scenario,
+    check_scenario,
+    check_start_positions,
+)
+from curio.experiments._methods import (
+    ALL_METHODS,
+    FLOOR_METHODS,
+    IAC_FAMILY,
+    METHODS,
+)
+from curio.experiments._metrics import check_logger
+from curio.experiments._stats import (
+    MAX_RESAMPLES,
+)
+from curio.intrinsic import LearnerOptions
+from curio.intrinsic._iac import MAX_CANDIDATES
+
+
+# Settings that cannot change a run's results: they are not stored, may differ on resume.
+RESUME_FREE: tuple[str, ...] = ("out", "progress", "workers", "device", "logger")
+# Settings stored only when set (not None), so that runs written before they existed keep their digest.
+_STORED_IF_SET: tuple[str, ...] = ("observation_noise", "unlearnable_positions", "trivial_positions",
+                                    "consolidate_min_pushes", "hidden_size", "floor")
+
+
+# Upper bounds of the sizes (far above any real run; beyond them a run would only exhaust memory or time).
+_UPPER_BOUNDS: dict[str, int] = {"seeds": 10_000, "d0_size": 10**6, "iterations": 10**6, "test_size": 10**6,
+                                 "curve_every": 10**6, "bootstrap_resamples": MAX_RESAMPLES, "n_candidates": MAX_CANDIDATES,
+                                 "updates_per_push": 10**4, "batch_size": 10**5, "checkpoint_every": 10**6,
+                                 "offline_max_epochs": 10**6, "kappa": 10**6}
+
+# D_0's start positions: the front ones and the back-up ones, so that the
+# offline machine sees both slides and flips; the back-down and back-centre
+# positions (10-15: slides away from the arm and tips) are new in D_1.
+D0_POSITIONS: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 7, 8, 9, 16, 17, 18)
+
+
+@dataclasses.dataclass
+class CuriosityConfig:
+    """Settings of the curiosity experiment.
+
+    Attributes:
+        out: folder for everything the experiment writes.
+        seeds: number of seeds (``seed_offset``, ``seed_offset + 1``, ...); each has its own D_0,
+            offline model and loops. At most 10000.
+        seed_offset: the first seed. Settings tuned on some seeds are reported on others:
+            e.g. tune with ``seed_offset=100`` and report with the default 0. Each random
+            stream of a seed (its D_0, offline model, each loop's learner, environment and
+            consolidation) is derived from the seed, what the stream is for and the method
+            (:mod:`curio.experiments._seeds`), so seed 3 gives the same results in every run
+            that holds it, whatever the other seeds and methods beside it.
+        heldout_seed: the seed of the held-out set (one set for every seed of the run): a
+            tuning run may take another so that it never scores on the reported set.
+        scenario: the push scenario (``"paper"``: the paper's; ``"distractor"``: unlearnable,
+            learnable and trivial sectors, :meth:`curio.envs.Scenario.distractor`). D_0, the
+            held-out set and every loop's pushes come from it.
+        observation_noise: the unlearnable sector's observation noise (position SD in m,
+            yaw SD in rad; :attr:`curio.envs.Scenario.observation_noise`) instead of the
+            scenario's own; None: the scenario's. Only outside the paper's scenario.
+        unlearnable_positions: the start positions of the unlearnable sector instead of the
+            scenario's (the distractor's left column, 1 4 7 10 13 16); None: the scenario's.
+            Only outside the paper's scenario; disjoint from the trivial sector's, and at
+            least one position must stay learnable. With this or ``trivial_positions`` the
+            scenario's name becomes ``"<scenario>-custom"``.
+        trivial_positions: the start positions of the trivial sector instead of the
+            scenario's (the distractor's right column, 3 6 9 12 15 18); None: the scenario's.
+            Only outside the paper's scenario.
+        d0_size: pushes in D_0 (4 to 10**6).
+        d0_positions: start positions of D_0 (the offline machine's subset).
+        iterations: active iterations I (pushes in D_1; at most 10**6).
+        test_size: held-out uniformly random pushes over all positions (one set for all seeds; at most 10**6).
+        methods: loops to run, any subset of ``active`` (IAC, the paper's), ``riac``
+            (R-IAC-style), ``error_max`` (error maximisation), ``random_regions`` (uniform
+            random commands with IAC's partition), ``random`` (uniform, one model) and
+            ``active_own`` (IAC whose new regions start from their own samples' errors,
+            ``IAC(histories="own")``, instead of copies of the parent's) and ``active_spread``
+            (IAC whose greedy choice is the candidate of the chosen region farthest from its
+            pushes, ``IAC(pick="spread")``) and ``active_own_spread`` (both) and
+            ``active_own_spread_young`` (both, and a region of at most tau samples reads its progress
+            with the delay halved, ``IAC(young="halved")``, instead of 0) and ``active_esplit`` and
+            ``active_own_spread_esplit`` (``active`` and ``active_own_spread`` whose criterion Γ divides
+            the prediction errors, ``IAC(split="errors")``) and ``active_own_spread_floor`` and
+            ``active_own_spread_esplit_floor`` (those two whose greedy choice counts progress at or below
+            1 % of the mean error, and negative progress, as 0, ``IAC(floor=0.01)``) and
+            ``random_regions_esplit`` (``random_regions`` with the partition of ``split="errors"``) and
+            ``active_own_spread_esplit_floor_rel`` (``active_own_spread_esplit_floor`` ranking the progress
+            that clears the floor by the fraction by which the error fell, ``IAC(progress="relative")``) and
+            ``active_own_spread_esplit_floor_std`` (ranking it in units of the spread of the errors it is
+            read from, ``IAC(progress="standardized")``) and ``active_esplit_floor`` (the paper's IAC with
+            the errors' partition and the floor, ``IAC(split="errors", floor=0.01)``) and
+            ``active_spread_esplit_floor`` (the same with the spread choice) and,
+            outside the
+            paper's scenario, ``oracle`` (told the sectors: its greedy pushes are random ones of
+            the learnable sector, :class:`~curio.intrinsic.OracleInterest`; the bound of what
+            choosing where to push can gain with this epsilon, not curiosity); all on the same
+            seeds, D_0s and held-out set.
+        curve_every: every this many pushes (and at the last one) each loop scores its
+            machine on the held-out pushes: the learning curves (at most 10**6; above ``iterations``
+            the curve has only its first and last points).
+        budgets: the push counts at which the paired statistics compare the methods (those
+            that are points of the curves, i.e. multiples of ``curve_every`` up to
+            ``iterations``; the last push is always one).
+        bootstrap_resamples: resamples of the bootstrap confidence intervals (seeded; at most 10**7).
+        kappa: split threshold (the original: pushes / 18, at least 4; here 2 to 10**6).
+        epsilon: probability of a random command in the active loop.
+        floor: the floor of the methods that have one (those whose name holds ``floor``:
+            :attr:`curio.intrinsic.IACOptions.floor`, a number in [0, 1]) instead of their 0.01
+            (None: 0.01; stored only when set, so that runs written before it keep their digest).
+            Only with such a method in ``methods``.
+        n_candidates: random candidates ranked by learning progress (at most 10**7).
+        updates_per_push: gradient updates of a region's model per push (at most 10**4). The
+            experiment's 32 differs from :class:`~curio.intrinsic.LearnerOptions`' 4.
+        batch_size: pushes per update (the new one plus replayed ones; at most 10**5). The
+            experiment's 16 differs from :class:`~curio.intrinsic.LearnerOptions`' 8.
+        error_timing: record errors before or after the update (before/after).
+        lr: learning rate of the region models (Adam).
+        replay_d0: region models also replay the D_0 pushes that lie in their region.
+        consolidate_epochs: after the loop, train each region model this many
+            epochs on all the pushes of its region, D_0's included with
+            ``replay_d0`` (beyond the paper; the same pass for every method:
+            the one-model baseline trains on D_0 plus its D_1). 0: none. The
+            default, 150 epochs at lr 0.03 and decay 0.99 with
+            ``consolidate_min_pushes`` 32, was tuned on seeds 100-105
+            (``scripts/tune_consolidation.py``): it lowers the active machine's
+            error on D_0 u D_1 by 15 % and its held-out error a little (5 of 6
+            seeds). Without the minimum it raised the held-out error. The library's
+            :class:`~curio.intrinsic.LearnerOptions` has no pass by default (0 epochs, at
+            the region models' lr and decay, every region).
+        consolidate_lr: learning rate of that pass (None: ``lr``).
+        consolidate_lr_decay: factor on that pass's learning rate after each
+            epoch (None: the region models' 0.98).
+        consolidate_holdout: share of a region's pushes held out to pick the
+            pass's best epoch (0: the epoch with the lowest error on all of them).
+        consolidate_min_pushes: regions with fewer pushes (D_0's included) keep
+            their models through that pass (None: every region is consolidated,
+            as in runs written before this setting existed).
+        offline: a world-model checkpoint to use as the offline machine (default: train one on D_0).
+        offline_max_epochs: epoch cap of the offline training (at most 10**6).
+        hidden_size: LSTM memory blocks of the offline machine, and so of every
+            region model and one-model baseline, which start as its copies (None:
+            the world model's default, 10, the paper's). Not with ``offline``
+            (a checkpoint has its own).
+        checkpoint_every: save a loop's state every this many pushes (at most 10**6).
+        workers: processes for the loops (default: all cores).
+        device: where the world models train and are evaluated (cpu, cuda, cuda:1, ...);
+            off the CPU the loops run one after another in this process.
+        progress: show progress bars.
+        logger: where the metrics go as they happen (:mod:`curio.experiments._metrics`): ``csv``
+            (into ``metrics/`` folders of the run), ``tensorboard``, ``wandb`` or ``mlflow`` (each
+            when its package is installed), or ``none``. It cannot change the results.
+    """
+
+    GROUPS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "scenario": ("scenario", "observation_noise", "unlearnable_positions", "trivial_positions"),
+        "data": ("d0_size", "d0_positions", "test_size", "heldout_seed"),
+        "world_model": ("offline", "offline_max_epochs", "hidden_size"),
+        "learner": ("iterations", "kappa", "epsilon", "n_candidates", "updates_per_push", "batch_size", "error_timing",
+                    "lr", "replay_d0"),
+        "methods": ("methods", "floor"),
+        "consolidation": ("consolidate_epochs", "consolidate_lr", "consolidate_lr_decay", "consolidate_holdout",
+                          "consolidate_min_pushes"),
+        "statistics": ("curve_every", "budgets", "bootstrap_resamples"),
+        "run": ("out", "seeds", "seed_offset", "checkpoint_every", "workers", "device", "progress", "logger"),
+    }
+    """The settings by group: the sections of a config file (:func:`curio._cli.config_values`) and of ``--help``."""
+
+    out: str = "runs/curiosity"
+    seeds: int = 3
+    seed_offset: int = 0
+    heldout_seed: int = 0
+    scenario: str = "paper"
+    observation_noise: tuple[float, ...] | None = None
+    unlearnable_positions: tuple[int, ...] | None = None
+    trivial_positions: tuple[int, ...] | None = None
+    d0_size: int = 500
+    d0_positions: tuple[int, ...] = D0_POSITIONS
+    iterations: int = 300
+    test_size: int = 200
+    methods: tuple[str, ...] = METHODS
+    curve_every: int = 25
+    budgets: tuple[int, ...] = (100, 200, 300)
+    bootstrap_resamples: int = 10_000
+    kappa: int = 17
+    epsilon: float = 0.3
+    floor: float | None = None
+    n_candidates: int = 1000
+    updates_per_push: int = 32
+    batch_size: int = 16
+    error_timing: str = "before"
+    lr: float = 1e-2
+    replay_d0: bool = True
+    consolidate_epochs: int = 150
+    consolidate_lr: float | None = 0.03
+    consolidate_lr_decay: float | None = 0.99
+    consolidate_holdout: float = 0.0
+    consolidate_min_pushes: int | None = 32
+    offline: str | None = None
+    offline_max_epochs: int = 150
+    hidden_size: int | None = None
+    checkpoint_every: int = 20
+    workers: int | None = None
+    device: str = "cpu"
+    progress: bool = True
+    logger: str = "csv"
+
+    def __post_init__(self) -> None:
+        def fail(name: str, what: str) -> ValueError:
+            return ValueError(f"CuriosityConfig.{name} must be {what}, got {getattr(self, name)!r}")
+
+        if not isinstance(self.out, (str, os.PathLike)) or not str(self.out):
+            raise fail("out", "a folder path")
+        if isinstance(self.methods, str) or not isinstance(self.methods, (tuple, list)):
+            raise fail("methods", f"a non-empty subset of {list(ALL_METHODS)}")
+        bad = [m for m in self.methods if m not in ALL_METHODS]
+        if bad or not self.methods or len(set(self.methods)) != len(self.methods):
+            raise ValueError(f"CuriosityConfig.methods must be a non-empty subset of {list(ALL_METHODS)} without "
+                             f"repeats, got {list(self.methods)}")
+        if not isinstance(self.scenario, str) or self.scenario not in SCENARIOS:
+            raise fail("scenario", f"one of {list(SCENARIOS)}")
+        if "oracle" in self.methods and self.scenario == "paper":
+            raise ValueError("CuriosityConfig.methods may hold 'oracle' only in a scenario with sectors (scenario "
+                             "'distractor'): it chooses the learnable sector, and in the paper's every push is learnable")
+        if self.observation_noise is not None:
+            if self.scenario == "paper":
+                raise fail("observation_noise", "None in the paper's scenario (it has no unlearnable sector)")
+            try:
+                self.observation_noise = Scenario.distractor(observation_noise=tuple(self.observation_noise)).observation_noise
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"CuriosityConfig.observation_noise: {e}") from None
+        for name in ("unlearnable_positions", "trivial_positions"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if self.scenario == "paper":
+                raise fail(name, "None in the paper's scenario (it has no sectors; use scenario='distractor')")
+            if isinstance(value, (str, bytes)) or not isinstance(value, (tuple, list)) or not value:
+                raise fail(name, "None or a non-empty list of start positions in 1..18")
+            try:
+                positions = tuple(int(p) for p in check_start_positions(value))
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"CuriosityConfig.{name}: {e}") from None
+            if len(set(positions)) != len(positions):
+                raise fail(name, "distinct start positions")
+            setattr(self, name, tuple(sorted(positions)))
+        if self.unlearnable_positions is not None or self.trivial_positions is not None:
+            try:
+                spec = self.scenario_spec()
+            except ValueError as e:
+                raise ValueError(f"CuriosityConfig.unlearnable_positions / trivial_positions: {e}") from None
+            if not spec.positions("learnable"):
+                raise ValueError("CuriosityConfig.unlearnable_positions and trivial_positions must leave at least one "
+                                 f"start position learnable, got unlearnable {list(spec.unlearnable_positions)} and "
+                                 f"trivial {list(spec.trivial_positions)}")
+        for name in ("seed_offset", "heldout_seed"):
+            if not is_int(getattr(self, name)) or not 0 <= getattr(self, name) <= 10**6:
+                raise fail(name, "an int in [0, 1000000]")
+        if (isinstance(self.budgets, str) or not isinstance(self.budgets, (tuple, list)) or not self.budgets
+                or not all(is_int(b) and b >= 1 for b in self.budgets) or len(set(self.budgets)) != len(self.budgets)):
+            raise fail("budgets", "a non-empty list of distinct ints >= 1")
+        self.budgets = tuple(sorted(self.budgets))
+        for name in ("seeds", "d0_size", "iterations", "test_size", "checkpoint_every", "kappa", "n_candidates",
+                     "updates_per_push", "batch_size", "offline_max_epochs", "curve_every", "bootstrap_resamples"):
+            v = getattr(self, name)
+            if not is_int(v) or v < 1:
+                raise ValueError(f"CuriosityConfig.{name} must be a positive int, got {v!r}")
+            if name in _UPPER_BOUNDS and v > _UPPER_BOUNDS[name]:
+                low = {"kappa": 2, "d0_size": 4}.get(name, 1)
+                raise ValueError(f"CuriosityConfig.{name} must be an int in [{low}, {_UPPER_BOUNDS[name]}], got {v!r}")
+        if self.d0_size < 4:
+            raise ValueError(f"CuriosityConfig.d0_size must be >= 4 (a tenth is held out for early stopping), got {self.d0_size}")
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError) as err:
+            raise ValueError(f"CuriosityConfig.device must be a device string like 'cpu' or 'cuda', got {self.device!r}") from err
+        if self.kappa < 2:
+            raise fail("kappa", "an int >= 2")
+        if not is_int(self.consolidate_epochs) or self.consolidate_epochs < 0:
+            raise fail("consolidate_epochs", "an int >= 0")
+        if not is_finite_number(self.epsilon) or not 0.0 <= self.epsilon <= 1.0:
+            raise fail("epsilon", "a number in [0, 1]")
+        if self.floor is not None:
+            if not is_finite_number(self.floor) or not 0.0 <= self.floor <= 1.0:
+                raise fail("floor", "None or a number in [0, 1]")
+            if not any(m in FLOOR_METHODS for m in self.methods):
+                raise fail("floor", f"None when no method has a floor (those are {list(FLOOR_METHODS)})")
+            self.floor = float(self.floor)
+        if not is_finite_number(self.lr) or self.lr <= 0:
+            raise fail("lr", "a finite number > 0")
+        if self.consolidate_lr is not None and (not is_finite_number(self.consolidate_lr) or self.consolidate_lr <= 0):
+            raise fail("consolidate_lr", "None or a finite number > 0")
+        if self.consolidate_lr_decay is not None and (not is_finite_number(self.consolidate_lr_decay) or not 0 < self.consolidate_lr_decay <= 1):
+            raise fail("consolidate_lr_decay", "None or a number in (0, 1]")
+        if not is_finite_number(self.consolidate_holdout) or not 0.0 <= self.consolidate_holdout < 1.0:
+            raise fail("consolidate_holdout", "a number in [0, 1)")
+        if self.consolidate_min_pushes is not None and (not is_int(self.consolidate_min_pushes) or self.consolidate_min_pushes < 1):
+            raise fail("consolidate_min_pushes", "None or an int >= 1")
+        if self.error_timing not in ("before", "after"):
+            raise fail("error_timing", "'before' or 'after'")
+        for name in ("replay_d0", "progress"):
+            if not isinstance(getattr(self, name), bool):
+                raise fail(name, "a bool")
+        if self.workers is not None and (not is_int(self.workers) or self.workers < 1):
+            raise fail("workers", "None (all cores) or an int >= 1")
+        if self.offline is not None and (not isinstance(self.offline, str) or not self.offline):
+            raise fail("offline", "None or the path of a world-model checkpoint")
+        if self.hidden_size is not None:
+            if not is_int(self.hidden_size) or not 1 <= self.hidden_size <= 1024:
+                raise fail("hidden_size", "None (the world model's 10) or an int in [1, 1024]")
+            if self.offline is not None:
+                raise fail("hidden_size", "None when offline is given (the checkpoint has its own size)")
+        try:
+            self.d0_positions = tuple(int(p) for p in check_start_positions(self.d0_positions))
+        except ValueError as e:
+            raise ValueError(f"CuriosityConfig.d0_positions: {e}") from None
+        if len(self.d0_positions) != len(set(self.d0_positions)):
+            raise fail("d0_positions", "distinct start positions")
+        self.methods = tuple(self.methods)
+        try:
+            check_logger(self.logger)
+        except ValueError:
+            raise fail("logger", "one of 'csv', 'tensorboard', 'wandb', 'mlflow' or 'none'") from None
+
+    def stored(self) -> dict[str, Any]:
+        """The settings that shape the results (what ``config.json`` holds): all but :data:`RESUME_FREE`.
+
+        ``observation_noise``, ``unlearnable_positions``, ``trivial_positions``,
+        ``consolidate_min_pushes``, ``hidden_size`` and ``floor`` are left out while they are
+        None (the runs written before they existed keep their digest).
+        """
+        return {k: v for k, v in dataclasses.asdict(self).items()
+                if k not in RESUME_FREE and not (k in _STORED_IF_SET and v is None)}
+
+    def scenario_spec(self) -> Scenario:
+        """The run's :class:`curio.envs.Scenario`: ``scenario`` with ``observation_noise`` and the sectors' positions if given.
+
+        Examples:
+            >>> cfg = CuriosityConfig(scenario="distractor", unlearnable_positions=(1, 4, 7, 10, 13, 16, 2, 5, 8))
+            >>> spec = cfg.scenario_spec()
+            >>> spec.name, spec.positions("learnable")
+            ('distractor-custom', (11, 14, 17))
+        """
+        spec = check_scenario(self.scenario)
+        if self.observation_noise is not None:
+            spec = dataclasses.replace(spec, observation_noise=tuple(self.observation_noise))
+        sectors = {name: tuple(getattr(self, name)) for name in ("unlearnable_positions", "trivial_positions")
+                   if getattr(self, name) is not None}
+        if sectors:
+            spec = dataclasses.replace(spec, name=f"{spec.name}-custom", **sectors)
+        return spec
+
+    def digest(self) -> str:
+        """SHA-256 of :meth:`stored`, recorded in every file the run writes."""
+        return hashlib.sha256(json.dumps(self.stored(), sort_keys=True).encode()).hexdigest()
+
+    @property
+    def seed_list(self) -> list[int]:
+        """The seeds of the run: ``seed_offset, ..., seed_offset + seeds - 1``."""
+        return list(range(self.seed_offset, self.seed_offset + self.seeds))
+
+    def curve_points(self) -> list[int]:
+        """The push counts at which a loop scores its machine on the held-out set (0 and the last included)."""
+        return sorted({0, *range(self.curve_every, self.iterations + 1, self.curve_every), self.iterations})
+
+    def stat_budgets(self) -> list[int]:
+        """The budgets of the paired statistics: those of ``budgets`` that are curve points, and the last push."""
+        points = set(self.curve_points())
+        return sorted({b for b in self.budgets if b in points} | {self.iterations})
+
+    def learner_options(self, method: str) -> LearnerOptions:
+        """The learner of a loop: an interest-driven one, or a random baseline."""
+        greedy = method in (*IAC_FAMILY, "riac", "error_max", "oracle")
+        return LearnerOptions(
+            kappa=self.kappa, epsilon=self.epsilon if greedy else 1.0, n_candidates=self.n_candidates,
+            split=method != "random", updates_per_push=self.updates_per_push, batch_size=self.batch_size,
+            error_timing=self.error_timing,  # type: ignore[arg-type]
+            replay_prior=self.replay_d0, consolidate_epochs=self.consolidate_epochs,
+            consolidate_lr=self.consolidate_lr, consolidate_lr_decay=self.consolidate_lr_decay,
+            consolidate_holdout=self.consolidate_holdout, consolidate_min_pushes=self.consolidate_min_pushes or 1,
+        )
