@@ -90,7 +90,6 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-import curio
 from curio._engine import Engine, make_engine
 from curio._io import atomic_write_text
 from curio._machine import record_machine
@@ -109,7 +108,8 @@ from curio.experiments._methods import (
     interest_factory,
 )
 from curio.experiments._publish import finite_json
-from curio.experiments._report import _mean_std, format_table
+from curio.experiments._report import format_table
+from curio.experiments._scoring import score_seed, table1
 from curio.experiments._run_folder import (
     RUN_FORMAT,
     _start_run_folder,
@@ -124,7 +124,6 @@ from curio.experiments._stats import (
 from curio.intrinsic import RegionLearner
 from curio.world_models import (
     load_checkpoint,
-    sequence_errors,
 )
 
 # Where the experiment's other modules, scripts and tests found these names before the split by job.
@@ -252,48 +251,13 @@ def run_curiosity_experiment(cfg: CuriosityConfig, *, resume: bool = False, over
     for seed in seeds:
         folder = out / f"seed_{seed}"
         d0, test = data[seed]["d0"], data[seed]["test"]
-        row: dict[str, Any] = {"seed": seed}
         for method in cfg.methods:
             res = run_loop(models[seed], cfg, method, seed, folder / method, d0=d0, test=test)
             results[(method, seed)] = res
             learners[(method, seed)] = restore_learner(models[seed], cfg, method, res["learner"])
-        d1 = results[("active", seed)]["pushes"] if "active" in cfg.methods else results[(cfg.methods[0], seed)]["pushes"]
-        union = torch.cat([d0, d1], 0)
-        row["offline"] = {"avg_sse": float(sequence_errors(models[seed], union).mean()),
-                          "heldout_avg_sse": float(sequence_errors(models[seed], test).mean())}
-        for method in cfg.methods:
-            ens = learners[(method, seed)].ensemble()
-            own = torch.cat([d0, results[(method, seed)]["pushes"]], 0)
-            held = ens.sequence_errors(test).detach()  # its float32 mean is Table 1's number, as it always was
-            row[method] = {"avg_sse": float(ens.sequence_errors(union).mean()),
-                           "own_d0_d1_avg_sse": float(ens.sequence_errors(own).mean()),
-                           "heldout_avg_sse": float(held.mean()),
-                           "n_regions": len(ens.members)}
-            results[(method, seed)]["heldout_final"] = held.double()
-            before = results[(method, seed)].get("models_before_consolidation")
-            if cfg.consolidate_epochs and before is not None:
-                for k, sd in before.items():
-                    ens.member(k).load_state_dict(sd)
-                row[method]["before_consolidation"] = {"avg_sse": float(ens.sequence_errors(union).mean()),
-                                                       "heldout_avg_sse": float(ens.sequence_errors(test).mean()),
-                                                       "consolidation_seconds": results[(method, seed)].get("consolidation_seconds")}
-        per_seed.append(row)
+        per_seed.append(score_seed(cfg, seed, d0, test, models[seed], results, learners))
 
-    table: dict[str, Any] = {}
-    for name in ("offline", *cfg.methods):
-        sse = [r[name]["avg_sse"] for r in per_seed]
-        held = [r[name]["heldout_avg_sse"] for r in per_seed]
-        mean, std = _mean_std(sse)
-        hmean, hstd = _mean_std(held)
-        table[name] = {"avg_sse": mean, "std": std, "heldout_avg_sse": hmean, "heldout_std": hstd, "per_seed": sse}
-        if all("before_consolidation" in r[name] for r in per_seed):
-            b = [r[name]["before_consolidation"] for r in per_seed]
-            (bm, bs), (bhm, bhs) = _mean_std([x["avg_sse"] for x in b]), _mean_std([x["heldout_avg_sse"] for x in b])
-            table[name]["before_consolidation"] = {"avg_sse": bm, "std": bs, "heldout_avg_sse": bhm, "heldout_std": bhs}
-    table["config"] = {**cfg.stored(), "curio_version": curio.__version__, "seed_list": seeds,
-                       "test_set": "D_0 u D_1 of the active run (Table 1); heldout: uniform pushes over all 18 positions",
-                       "loops_seconds": loops_seconds}
-    table["per_seed"] = per_seed
+    table = table1(cfg, per_seed, loops_seconds)
     atomic_write_text(out / "table1.json", finite_json(table, str(out / "table1.json")))
 
     # Learning curves, sector shares and the paired statistics (curio.experiments._curves / _stats).
