@@ -6,6 +6,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import re
 from typing import Any, ClassVar
 
 import torch
@@ -38,11 +39,42 @@ _STORED_IF_SET: tuple[str, ...] = ("observation_noise", "unlearnable_positions",
                                     "consolidate_min_pushes", "hidden_size", "floor")
 
 
-# Upper bounds of the sizes (far above any real run; beyond them a run would only exhaust memory or time).
-_UPPER_BOUNDS: dict[str, int] = {"seeds": 10_000, "d0_size": 10**6, "iterations": 10**6, "test_size": 10**6,
-                                 "curve_every": 10**6, "bootstrap_resamples": MAX_RESAMPLES, "n_candidates": MAX_CANDIDATES,
-                                 "updates_per_push": 10**4, "batch_size": 10**5, "checkpoint_every": 10**6,
-                                 "offline_max_epochs": 10**6, "kappa": 10**6}
+# The rule of each scalar setting: "int" or "num" (a finite number) in an interval (a bound left out: none), "bool";
+# a leading "?" also accepts None. The upper bounds of the sizes are far above any real run: beyond them a run
+# would only exhaust memory or time; D_0 needs 4 pushes (a tenth is held out for early stopping).
+_SCALAR_RULES: dict[str, str] = {
+    "seeds": "int[1,10000]", "seed_offset": f"int[0,{10**6}]", "heldout_seed": f"int[0,{10**6}]",
+    "d0_size": f"int[4,{10**6}]", "iterations": f"int[1,{10**6}]", "test_size": f"int[1,{10**6}]",
+    "curve_every": f"int[1,{10**6}]", "checkpoint_every": f"int[1,{10**6}]", "offline_max_epochs": f"int[1,{10**6}]",
+    "bootstrap_resamples": f"int[1,{MAX_RESAMPLES}]", "n_candidates": f"int[1,{MAX_CANDIDATES}]",
+    "updates_per_push": "int[1,10000]", "batch_size": "int[1,100000]", "kappa": f"int[2,{10**6}]",
+    "hidden_size": "?int[1,1024]", "workers": "?int[1,]", "consolidate_epochs": "int[0,]",
+    "consolidate_min_pushes": "?int[1,]", "epsilon": "num[0,1]", "floor": "?num[0,1]", "lr": "num(0,]",
+    "consolidate_lr": "?num(0,]", "consolidate_lr_decay": "?num(0,1]", "consolidate_holdout": "num[0,1)",
+    "replay_d0": "bool", "progress": "bool",
+}
+_RULE = re.compile(r"(int|num)([\[(])(\d+),(\d*)([\])])")
+
+
+def _check_scalar(cfg: Any, name: str, rule: str) -> None:
+    """Refuse (ValueError naming ``CuriosityConfig.<name>`` and what it accepts) a value outside its rule."""
+    value, optional = getattr(cfg, name), rule.startswith("?")
+    if optional and value is None:
+        return
+    if rule == "bool":
+        ok, what = isinstance(value, bool), "a bool"
+    else:
+        kind, low_bracket, low, high, high_bracket = _RULE.fullmatch(rule.lstrip("?")).groups()  # type: ignore[union-attr]
+        lo, hi = int(low), int(high) if high else None
+        ok = ((is_int(value) if kind == "int" else is_finite_number(value))
+              and (value > lo if low_bracket == "(" else value >= lo)
+              and (hi is None or (value < hi if high_bracket == ")" else value <= hi)))
+        noun = "an int" if kind == "int" else "a number" if hi is not None else "a finite number"
+        what = (f"{noun} {'>' if low_bracket == '(' else '>='} {lo}" if hi is None
+                else f"{noun} in {low_bracket}{lo}, {hi}{high_bracket}")
+    if not ok:
+        raise ValueError(f"CuriosityConfig.{name} must be {'None or ' if optional else ''}{what}, got {value!r}")
+
 
 # D_0's start positions: the front ones and the back-up ones, so that the
 # offline machine sees both slides and flips; the back-down and back-centre
@@ -266,63 +298,26 @@ class CuriosityConfig:
                 raise ValueError("CuriosityConfig.unlearnable_positions and trivial_positions must leave at least one "
                                  f"start position learnable, got unlearnable {list(spec.unlearnable_positions)} and "
                                  f"trivial {list(spec.trivial_positions)}")
-        for name in ("seed_offset", "heldout_seed"):
-            if not is_int(getattr(self, name)) or not 0 <= getattr(self, name) <= 10**6:
-                raise fail(name, "an int in [0, 1000000]")
+        for name, rule in _SCALAR_RULES.items():
+            _check_scalar(self, name, rule)
         if (isinstance(self.budgets, str) or not isinstance(self.budgets, (tuple, list)) or not self.budgets
                 or not all(is_int(b) and b >= 1 for b in self.budgets) or len(set(self.budgets)) != len(self.budgets)):
             raise fail("budgets", "a non-empty list of distinct ints >= 1")
         self.budgets = tuple(sorted(self.budgets))
-        for name in ("seeds", "d0_size", "iterations", "test_size", "checkpoint_every", "kappa", "n_candidates",
-                     "updates_per_push", "batch_size", "offline_max_epochs", "curve_every", "bootstrap_resamples"):
-            v = getattr(self, name)
-            if not is_int(v) or v < 1:
-                raise ValueError(f"CuriosityConfig.{name} must be a positive int, got {v!r}")
-            if name in _UPPER_BOUNDS and v > _UPPER_BOUNDS[name]:
-                low = {"kappa": 2, "d0_size": 4}.get(name, 1)
-                raise ValueError(f"CuriosityConfig.{name} must be an int in [{low}, {_UPPER_BOUNDS[name]}], got {v!r}")
-        if self.d0_size < 4:
-            raise ValueError(f"CuriosityConfig.d0_size must be >= 4 (a tenth is held out for early stopping), got {self.d0_size}")
         try:
             torch.device(self.device)
         except (RuntimeError, TypeError) as err:
             raise ValueError(f"CuriosityConfig.device must be a device string like 'cpu' or 'cuda', got {self.device!r}") from err
-        if self.kappa < 2:
-            raise fail("kappa", "an int >= 2")
-        if not is_int(self.consolidate_epochs) or self.consolidate_epochs < 0:
-            raise fail("consolidate_epochs", "an int >= 0")
-        if not is_finite_number(self.epsilon) or not 0.0 <= self.epsilon <= 1.0:
-            raise fail("epsilon", "a number in [0, 1]")
         if self.floor is not None:
-            if not is_finite_number(self.floor) or not 0.0 <= self.floor <= 1.0:
-                raise fail("floor", "None or a number in [0, 1]")
             if not any(m in FLOOR_METHODS for m in self.methods):
                 raise fail("floor", f"None when no method has a floor (those are {list(FLOOR_METHODS)})")
             self.floor = float(self.floor)
-        if not is_finite_number(self.lr) or self.lr <= 0:
-            raise fail("lr", "a finite number > 0")
-        if self.consolidate_lr is not None and (not is_finite_number(self.consolidate_lr) or self.consolidate_lr <= 0):
-            raise fail("consolidate_lr", "None or a finite number > 0")
-        if self.consolidate_lr_decay is not None and (not is_finite_number(self.consolidate_lr_decay) or not 0 < self.consolidate_lr_decay <= 1):
-            raise fail("consolidate_lr_decay", "None or a number in (0, 1]")
-        if not is_finite_number(self.consolidate_holdout) or not 0.0 <= self.consolidate_holdout < 1.0:
-            raise fail("consolidate_holdout", "a number in [0, 1)")
-        if self.consolidate_min_pushes is not None and (not is_int(self.consolidate_min_pushes) or self.consolidate_min_pushes < 1):
-            raise fail("consolidate_min_pushes", "None or an int >= 1")
         if self.error_timing not in ("before", "after"):
             raise fail("error_timing", "'before' or 'after'")
-        for name in ("replay_d0", "progress"):
-            if not isinstance(getattr(self, name), bool):
-                raise fail(name, "a bool")
-        if self.workers is not None and (not is_int(self.workers) or self.workers < 1):
-            raise fail("workers", "None (all cores) or an int >= 1")
         if self.offline is not None and (not isinstance(self.offline, str) or not self.offline):
             raise fail("offline", "None or the path of a world-model checkpoint")
-        if self.hidden_size is not None:
-            if not is_int(self.hidden_size) or not 1 <= self.hidden_size <= 1024:
-                raise fail("hidden_size", "None (the world model's 10) or an int in [1, 1024]")
-            if self.offline is not None:
-                raise fail("hidden_size", "None when offline is given (the checkpoint has its own size)")
+        if self.hidden_size is not None and self.offline is not None:
+            raise fail("hidden_size", "None when offline is given (the checkpoint has its own size)")
         try:
             self.d0_positions = tuple(int(p) for p in check_start_positions(self.d0_positions))
         except ValueError as e:
