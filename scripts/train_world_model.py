@@ -36,6 +36,7 @@ from curio._checks import is_int
 from curio._cli import check_fields, parse_config
 from curio._io import fresh_dir, read_json_marker
 from curio.experiments import run_cv_experiment
+from curio.experiments._metrics import check_logger
 from curio.world_models import set_kernel_threads
 
 RUN_FORMAT = "curio.world_model_cv_run"
@@ -62,7 +63,7 @@ class TrainWorldModelConfig:
             preset's; 0: teacher forcing only).
         lr_decay: learning-rate factor per epoch (default: the preset's).
         seed: seed of data, folds, weights and shuffles.
-        logger: metrics logger: csv, tensorboard or none.
+        logger: metrics logger: csv, tensorboard, wandb, mlflow (each when installed) or none.
         threads: torch CPU threads.
         kernel_threads: threads of the native kernel over the folds trained as one
             stack (default: the cores this process may use, at most 8).
@@ -111,10 +112,11 @@ class TrainWorldModelConfig:
             "folds": "int>=2", "out": "str", "data": "?str", "synthetic": "bool", "preset": "choice:default|paper",
             "max_epochs": "?int>=1", "patience": "?int>=1", "batch_size": "?int>=1", "lr": "?num>0",
             "normalization": "?choice:standard|minmax", "hidden_size": "?int>=1", "open_loop_weight": "?num>=0",
-            "lr_decay": "?frac", "seed": "int>=0", "logger": "choice:csv|tensorboard|none", "threads": "int>=1",
+            "lr_decay": "?frac", "seed": "int>=0", "logger": "choice:csv|tensorboard|wandb|mlflow|none", "threads": "int>=1",
             "kernel_threads": "?int>=1", "progress": "bool", "figures": "bool", "overwrite": "bool",
             "device": "str", "backend": "choice:auto|torch|native",
         })
+        check_logger(self.logger)  # its package installed (ImportError before anything is written)
         if min(self.sizes) < self.folds:
             raise ValueError(f"--sizes must all be >= --folds ({self.folds}), got {list(self.sizes)}")
         if self.data is not None and self.overwrite and Path(self.data).resolve().is_relative_to(Path(self.out).resolve()):
@@ -168,7 +170,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     try:
         config = parse_config(TrainWorldModelConfig, argv, description=__doc__.splitlines()[1])
         summary = run(config)
-    except (FileExistsError, FileNotFoundError, ValueError, TypeError) as e:
+    except (FileExistsError, FileNotFoundError, ValueError, TypeError, ImportError) as e:
         sys.exit(f"train_world_model.py: error: {e}")
     for n, s in summary["sizes"].items():
         print(f"size {n:>5}: Avg SSE {s['mean_sse']:.5f} +- {s['std_sse']:.5f} over {len(s['folds'])} folds")

@@ -4,7 +4,7 @@
 writes to ``out``:
 
 - ``curves/size{n}_fold{k}.csv``: the learning curve of every fold;
-- ``logs/``: the same metrics through a torchrl logger (CSV, or TensorBoard);
+- ``logs/``: the same metrics through a torchrl logger (CSV, TensorBoard, W&B or MLflow);
 - ``cv_summary.json``: ``{"sizes": {"100": {"mean_sse", "std_sse", "folds", ..}}, "config": {..}, "best_model": {..}}``;
 - ``fig4_sse_vs_size.png``: Avg SSE (mean, std) against dataset size;
 - ``fig8_flip.png`` / ``fig9_slide.png``: one-step and open-loop predictions of a
@@ -24,9 +24,9 @@ from typing import Any, Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.record.loggers import CSVLogger, TensorboardLogger
 
 from curio._io import atomic_write, atomic_write_text
+from curio.experiments._metrics import LOGGERS, stream_logger
 from curio._machine import record_machine
 from curio.envs import classify_outcomes, collect_dataset, load_dataset
 from curio.experiments._cv_plots import plot_polyflap_prediction, plot_sse_vs_size
@@ -80,14 +80,16 @@ def load_or_collect_pushes(
 
 
 def make_logger(kind: str, out: str | os.PathLike, exp_name: str = "logs"):
-    """A torchrl logger writing under ``out``: ``"csv"``, ``"tensorboard"`` or ``"none"`` (``None``)."""
-    if kind == "none":
-        return None
-    if kind == "csv":
-        return CSVLogger(exp_name, log_dir=str(out))
-    if kind == "tensorboard":
-        return TensorboardLogger(exp_name, log_dir=str(out))
-    raise ValueError(f"make_logger: kind must be 'csv', 'tensorboard' or 'none', got {kind!r}")
+    """A torchrl logger writing under ``out``: one of :data:`curio.experiments._metrics.LOGGERS` (``"none"``: None).
+
+    Raises:
+        ValueError: ``kind`` is not one of them.
+        ImportError: its package (tensorboard, wandb, mlflow) is not installed.
+    """
+    try:
+        return stream_logger(kind, out, exp_name)
+    except ValueError:
+        raise ValueError(f"make_logger: kind must be one of {list(LOGGERS)}, got {kind!r}") from None
 
 
 def _pick(labels: Sequence[str], wanted: str) -> int | None:
@@ -122,7 +124,7 @@ def run_cv_experiment(
         synthetic: use :func:`make_synthetic_pushes` instead of the simulator.
         preset: training preset (``"default"`` or ``"paper"``).
         seed: seed of the data, the folds, the initial weights and the shuffles.
-        logger: ``"csv"``, ``"tensorboard"`` or ``"none"``.
+        logger: ``"csv"``, ``"tensorboard"``, ``"wandb"``, ``"mlflow"`` or ``"none"``.
         progress: progress bars.
         figures: write the figures.
         device: where the models train and are evaluated (``None``: the default device).

@@ -52,3 +52,22 @@ def test_a_run_from_a_config_file_and_its_run_json_runs_again(tmp_path):
     assert first["config"]["folds"] == 2 and first["config"]["seed"] == 4
     again = train_world_model.main(["--config", str(tmp_path / "a" / "run.json"), "--out", str(tmp_path / "b")])
     assert again["sizes"]["10"]["mean_sse"] == first["sizes"]["10"]["mean_sse"]
+
+
+def test_a_logger_whose_package_is_missing_is_refused_by_name(tmp_path):
+    import importlib.util
+
+    import pytest
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import train_world_model
+    finally:
+        sys.path.pop(0)
+    missing = next((m for m in ("mlflow", "wandb", "tensorboard") if importlib.util.find_spec(m) is None), None)
+    if missing is None:
+        pytest.skip("every optional logger is installed here")
+    with pytest.raises(SystemExit, match=f"logger '{missing}' needs the {missing} package"):
+        train_world_model.main(["--sizes", "10", "--folds", "2", "--synthetic", "--out", str(tmp_path / "x"),
+                                "--logger", missing, "--no-progress"])
+    assert not (tmp_path / "x").exists()  # refused before anything is written
