@@ -17,6 +17,7 @@ from matplotlib.image import imread
 
 from curio.envs import load_dataset
 from curio.experiments import load_config, load_loop_result, restore_learner
+from curio.experiments._seeds import stream_seed
 from curio.world_models import load_checkpoint, sequence_errors
 
 REPO = Path(__file__).resolve().parents[2]
@@ -161,12 +162,12 @@ def test_curiosity_collect_script_runs_the_distractor_scenario_with_rival_method
     assert table["config"]["scenario"] == "distractor" and table["config"]["seed_list"] == [3]
     assert set(table) >= {"offline", "active", "riac", "error_max", "random_regions"} and "random" not in table
     meta = json.loads((out / "heldout" / "metadata.json").read_text())
-    assert meta["scenario"]["name"] == "distractor" and meta["seed"] == 999 + 3
+    assert meta["scenario"]["name"] == "distractor" and meta["seed"] == stream_seed(0, "heldout")
     curves = json.loads((out / "curves.json").read_text())
     assert curves["points"] == [0, 2, 4] and curves["sectors"][0] == "all" and curves["seeds"] == [3]
     stats = json.loads((out / "statistics.json").read_text())
     assert stats["reference"] == "active" and stats["rivals"] == ["riac", "error_max", "random_regions"]
-    assert set(stats["heldout"]) == {"2", "4"} and "unlearnable_share_at_100" not in stats["targets"]
+    assert set(stats["heldout"]) == {"2", "4"}  and "targets" not in stats
     assert "| 4 | all | riac |" in proc.stdout and (out / "statistics.md").read_text().startswith("### Paired")
     for name in ("curves.csv", "sector_shares.csv", "learning_curves.png", "sector_shares.png"):
         assert (out / name).stat().st_size > 100, name
@@ -196,7 +197,7 @@ _TINY = ["--seeds", "1", "--d0-size", "12", "--iterations", "4", "--test-size", 
     (["--iterations", str(10**6 + 1)], r"--iterations must be an int in \[1, 1000000\]"),
     (["--test-size", str(10**7)], "--test-size"),
     (["--bootstrap-resamples", str(10**8)], "--bootstrap-resamples"),
-    (["--d0-size", "3"], "--d0-size must be >= 4"),
+    (["--d0-size", "3"], r"--d0-size must be an int in \[4, 1000000\]"),
     (["--curve-every", "0"], "--curve-every"),
     (["--curve-every", "9"], r"--curve-every must be at most --iterations \(4\)"),
     (["--budgets", "999"], r"--budgets must be points of the learning curves.*\[999\]"),
@@ -235,3 +236,46 @@ def test_curiosity_collect_refuses_an_unreachable_ray_cluster_by_name(tmp_path):
     last = proc.stderr.strip().splitlines()[-1]
     assert "error: --ray 'notahost:1': cannot start or join Ray" in last and "Traceback" not in proc.stderr, proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_run_starts_from_a_config_file_and_its_saved_config_reproduces_it(tmp_path, script_main):
+    """--config FILE (TOML, in sections) with a flag beside it; the run folder's config.json, given as --config,
+    runs the same experiment in another folder: the same Table 1 rows."""
+    (tmp_path / "tiny.toml").write_text("""
+methods = ["random"]
+[data]
+d0_size = 8
+test_size = 3
+[world_model]
+offline_max_epochs = 1
+[learner]
+iterations = 2
+kappa = 3
+n_candidates = 5
+updates_per_push = 1
+batch_size = 2
+[consolidation]
+consolidate_epochs = 0
+[statistics]
+curve_every = 1
+budgets = [2]
+bootstrap_resamples = 10
+[run]
+seeds = 1
+workers = 1
+progress = false
+""")
+    curiosity_collect = script_main("curiosity_collect")
+    first, second = tmp_path / "first", tmp_path / "second"
+    curiosity_collect(["--config", str(tmp_path / "tiny.toml"), "--out", str(first), "--seed-offset", "2"])
+    cfg = load_config(first)
+    assert (cfg.iterations, cfg.methods, cfg.seed_list, cfg.budgets) == (2, ("random",), [2], (2,))
+    curiosity_collect(["--config", str(first / "config.json"), "--out", str(second), "--no-progress"])
+    assert json.loads((second / "config.json").read_text())["config"] == json.loads((first / "config.json").read_text())["config"]
+    rows = [json.loads((out / "table1.json").read_text())["per_seed"] for out in (first, second)]
+    assert rows[0] == rows[1] and rows[0][0]["seed"] == 2
+    with pytest.raises(SystemExit, match="--iterations, --kappa, .*cannot be given with --resume"):
+        curiosity_collect(["--resume", str(first), "--config", str(tmp_path / "tiny.toml")])
+    with pytest.raises(SystemExit, match="'itertions' is not a setting"):
+        (tmp_path / "typo.toml").write_text("itertions = 3\n")
+        curiosity_collect(["--config", str(tmp_path / "typo.toml"), "--out", str(tmp_path / "third")])
