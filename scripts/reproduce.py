@@ -17,7 +17,6 @@ The times are those of a 2-core x86-64 machine without a GPU (``docs/results.md`
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 import os
@@ -26,6 +25,7 @@ import subprocess
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = ("push", "paper", "distractor", "all")
@@ -35,8 +35,7 @@ MINUTES = {"push": 3, "paper": 15, "distractor": 50}
 log = logging.getLogger("reproduce")
 
 
-@dataclasses.dataclass(frozen=True)
-class Step:
+class Step(NamedTuple):
     """One run of a script (``argv``, or ``action`` for work done in this process) and the files it yields.
 
     ``copies`` maps a file the run writes (relative to ``run``) to its name under OUT; ``writes`` lists the

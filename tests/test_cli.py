@@ -108,8 +108,11 @@ def test_every_script_picks_a_headless_renderer_before_it_imports_curio():
 
     for path in sorted((ROOT / "scripts").glob("*.py")):
         body = ast.parse(path.read_text()).body
-        first_curio = next(i for i, node in enumerate(body) if isinstance(node, (ast.Import, ast.ImportFrom)) and any(
-            (getattr(node, "module", None) or alias.name).startswith("curio") for alias in node.names))
+        first_curio = next((i for i, node in enumerate(body) if isinstance(node, (ast.Import, ast.ImportFrom)) and any(
+            (getattr(node, "module", None) or alias.name).startswith("curio") for alias in node.names)), None)
+        if first_curio is None:  # curio imported only inside a function: that function's process sets it (main)
+            assert "MUJOCO_GL" in path.read_text(), path.name
+            continue
         guard = [i for i, node in enumerate(body) if isinstance(node, ast.If) and "MUJOCO_GL" in ast.unparse(node.test)]
         assert guard and guard[0] < first_curio, path.name
 
