@@ -6,7 +6,7 @@ import math
 import numbers
 from typing import Any
 
-__all__ = ["is_int", "is_real", "is_finite_number"]
+__all__ = ["is_int", "is_real", "is_finite_number", "first_non_finite"]
 
 
 def is_int(v: Any) -> bool:
@@ -38,3 +38,58 @@ def is_finite_number(v: Any) -> bool:
         (True, False, False)
     """
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def first_non_finite(obj: Any, max_depth: int = 200) -> tuple[str, Any] | None:
+    """Where ``obj`` (nested dicts, lists and tuples of numbers) holds a NaN or infinity first, as ``(place, value)``; None if nowhere.
+
+    The numbers looked at are Python floats, numpy floating scalars and the
+    elements of floating tensors and numpy arrays (a tensor is reported by its
+    place, with its first bad element). The place reads like a subscript:
+    ``"['active']['avg_sse']"``, ``"[2]"`` (``""`` for ``obj`` itself). Nesting
+    deeper than ``max_depth`` is reported as ``(place, "too deep")``.
+
+    Examples:
+        >>> first_non_finite({"a": [1.0, 2]}) is None
+        True
+        >>> first_non_finite({"a": [1.0, float("inf")]})
+        ("['a'][1]", inf)
+    """
+    stack: list[tuple[str, Any, int]] = [("", obj, 0)]
+    while stack:
+        place, x, depth = stack.pop()
+        if isinstance(x, float):
+            if not math.isfinite(x):
+                return place, x
+            continue
+        if hasattr(x, "dtype") and hasattr(x, "ndim"):  # a tensor, a numpy array or scalar
+            bad = _first_bad_element(x) if _is_float_dtype(x) else None
+            if bad is not None:
+                return place, bad
+            continue
+        if isinstance(x, (dict, list, tuple)):
+            if depth >= max_depth:
+                return place, "too deep"
+            items = x.items() if isinstance(x, dict) else enumerate(x)
+            for k, v in reversed(list(items)):
+                stack.append((f"{place}[{k!r}]", v, depth + 1))
+    return None
+
+
+def _is_float_dtype(x: Any) -> bool:
+    dt = x.dtype
+    if hasattr(dt, "is_floating_point"):  # torch
+        return bool(dt.is_floating_point or dt.is_complex)
+    return getattr(dt, "kind", "") in "fc" and getattr(dt, "kind", "") != ""
+
+
+def _first_bad_element(x: Any) -> float | None:
+    import numpy as np
+
+    if hasattr(x, "detach"):  # a torch tensor
+        t = x.detach()
+        mask = ~t.isfinite()
+        return float(t[mask].reshape(-1)[0].real if t.is_complex() else t[mask].reshape(-1)[0]) if bool(mask.any()) else None
+    a = np.asarray(x)
+    mask = ~np.isfinite(a)
+    return float(np.real(a[mask].reshape(-1)[0])) if bool(mask.any()) else None

@@ -32,6 +32,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_write_json",
+    "strict_json",
     "json_safe",
     "read_json_marker",
     "temp_path",
@@ -39,6 +40,8 @@ __all__ = [
     "clean_leftovers",
     "fresh_dir",
     "check_file_path",
+    "child_path",
+    "check_closed",
 ]
 
 _LEFTOVER = re.compile(r"^\.(?P<target>.+)\.(?P<kind>tmp|old)-(?P<pid>\d+)-[0-9a-f]{8}(?:\..*)?$")
@@ -147,9 +150,34 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
+def strict_json(obj: Any, where: str | os.PathLike) -> str:
+    """``obj`` as indented, strict JSON (no NaN or infinity); a non-finite number is refused naming ``where`` and its place.
+
+    Examples:
+        >>> json.loads(strict_json({"a": [1.5, None]}, "t.json"))
+        {'a': [1.5, None]}
+        >>> strict_json({"a": {"sse": float("nan")}}, "t.json")
+        Traceback (most recent call last):
+        ...
+        ValueError: 't.json' would hold the non-finite number nan at ['a']['sse']; strict JSON holds finite numbers only
+    """
+    from curio._checks import first_non_finite  # here: curio._checks is a leaf module, kept free of I/O
+
+    bad = first_non_finite(obj)
+    if bad is not None:
+        place, value = bad
+        raise ValueError(f"{str(where)!r} would hold the non-finite number {value!r} at {place or 'its top'}; "
+                         "strict JSON holds finite numbers only")
+    return json.dumps(obj, indent=1, allow_nan=False)
+
+
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
-    """Write ``obj`` as indented JSON to ``path`` atomically."""
-    return atomic_write_text(path, json.dumps(obj, indent=1))
+    """Write ``obj`` as indented, strict JSON to ``path`` atomically (:func:`strict_json`: a NaN or inf is refused).
+
+    Raises:
+        ValueError: ``obj`` holds a non-finite number (the error names the file and where); nothing is written.
+    """
+    return atomic_write_text(path, strict_json(obj, path))
 
 
 def json_safe(x: Any) -> Any:
@@ -265,7 +293,7 @@ def fresh_dir(
     """
     out = Path(out)
     clean_leftovers(out)
-    text = json.dumps(content, indent=1)
+    text = strict_json(content, out / marker)
     empty = out.is_dir() and not out.is_symlink() and not any(out.iterdir())
     if os.path.lexists(out) and not empty:
         if not (out.is_dir() and not out.is_symlink() and ours(out)):
@@ -310,3 +338,72 @@ def check_file_path(path: Any, name: str) -> Path:
                 raise ValueError(f"{name}: {str(path)!r} lies under {str(parent)!r}, which is a file, not a folder")
             break
     return path
+
+
+def _plain_name(part: Any, what: str) -> str:
+    if not isinstance(part, str) or part in ("", ".", "..") or "/" in part or "\\" in part or "\0" in part:
+        raise ValueError(f"{what}: {part!r} is not a plain file or folder name (no '/', '..', '.' or empty names)")
+    return part
+
+
+def child_path(root: str | os.PathLike, *parts: str, what: str = "folder") -> Path:
+    """``root / parts...``, refused when a part is not a plain name or an existing step below ``root`` is a symlink.
+
+    The rule of curio's folders (datasets, run folders): a path read or written
+    inside one never leaves it, neither by ``..`` nor by a symlink. ``root``
+    itself is the caller's choice and may be reached through links; nothing
+    below it is. Missing steps are fine (they are about to be written).
+
+    Raises:
+        ValueError: a part is not a plain name, or a step below ``root`` is a symlink (named).
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp())
+        >>> child_path(d, "seed_0", "active", "result.pt").relative_to(d).as_posix()
+        'seed_0/active/result.pt'
+        >>> (d / "link").symlink_to(tempfile.gettempdir())
+        >>> child_path(d, "link", "result.pt", what="run folder")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: run folder '...': 'link' is a symlink; curio never follows one inside its folders
+    """
+    root = Path(root)
+    path = root
+    for part in parts:
+        path = path / _plain_name(part, f"{what} {str(root)!r}")
+        if path.is_symlink():
+            raise ValueError(f"{what} {str(root)!r}: {path.relative_to(root).as_posix()!r} is a symlink; "
+                             "curio never follows one inside its folders")
+    return path
+
+
+def check_closed(root: str | os.PathLike, *, what: str = "folder") -> Path:
+    """``root`` if nothing below it is a symlink (files and folders, at any depth); else a ValueError naming the first.
+
+    A folder whose entries are links could be made to read, write or delete
+    files elsewhere (a loop's folder replaced by a link to another place, say):
+    curio refuses such a folder before it reads or writes anything in it.
+    A missing ``root`` passes (it is about to be made).
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp()); (d / "seed_0").mkdir()
+        >>> check_closed(d) == d
+        True
+        >>> (d / "seed_0" / "active").symlink_to(tempfile.gettempdir())
+        >>> check_closed(d, what="run folder")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: run folder '...': 'seed_0/active' is a symlink; curio never follows one inside its folders
+    """
+    root = Path(root)
+    if not root.is_dir():
+        return root
+    for here, dirs, files in os.walk(root, followlinks=False, onerror=None):
+        for name in sorted(dirs + files):
+            p = Path(here, name)
+            if p.is_symlink():
+                raise ValueError(f"{what} {str(root)!r}: {p.relative_to(root).as_posix()!r} is a symlink; "
+                                 "curio never follows one inside its folders")
+    return root

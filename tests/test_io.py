@@ -4,16 +4,20 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+import torch
 
 from curio import _io
-from curio._io import atomic_write_text, clean_leftovers, fresh_dir, replace_dir, temp_path
+from curio._io import (atomic_write_json, atomic_write_text, check_closed, child_path, clean_leftovers, fresh_dir,
+                      replace_dir, strict_json, temp_path)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -140,3 +144,56 @@ def test_json_markers_are_read_only_when_they_are_curio_files(tmp_path):
     (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)  # under max_bytes, but too deep for json
     assert read_json_marker(tmp_path / "deep.json", "curio.x") is None
     assert json_safe({"a": [1.0, math.nan, (math.inf, 2)], "b": -math.inf, "c": "x"}) == {"a": [1.0, None, [None, 2]], "b": None, "c": "x"}
+
+
+@pytest.mark.parametrize("bad, place", [
+    ({"table": {"active": {"avg_sse": float("nan")}}}, "['table']['active']['avg_sse']"),
+    ([1.0, float("inf")], "[1]"),
+    ({"curve": torch.tensor([0.5, float("-inf")])}, "['curve']"),
+    ({"x": np.float32("nan")}, "['x']"),
+])
+def test_json_is_written_strictly_and_the_old_file_stays(tmp_path, bad, place):
+    target = tmp_path / "table1.json"
+    atomic_write_json(target, {"good": 1.0})
+    with pytest.raises(ValueError, match=re.escape(place)) as err:
+        atomic_write_json(target, bad)
+    assert "table1.json" in str(err.value) and "non-finite" in str(err.value)
+    assert json.loads(target.read_text()) == {"good": 1.0}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["table1.json"]
+
+
+def test_strict_json_takes_finite_numbers_and_refuses_deep_nesting():
+    assert json.loads(strict_json({"a": [1, 2.5, None, "nan"], "b": torch.ones(2, dtype=torch.int64).tolist()}, "x")) == \
+        {"a": [1, 2.5, None, "nan"], "b": [1, 1]}
+    deep: list = []
+    node = deep
+    for _ in range(300):
+        node.append([])
+        node = node[0]
+    with pytest.raises(ValueError, match="too deep"):
+        strict_json(deep, "x.json")
+
+
+def test_child_path_refuses_escapes_and_links_below_the_root(tmp_path):
+    root = tmp_path / "run"
+    (root / "seed_0").mkdir(parents=True)
+    assert child_path(root, "seed_0", "active", "result.pt") == root / "seed_0" / "active" / "result.pt"
+    for part in ("..", ".", "", "a/b", "a\0b"):
+        with pytest.raises(ValueError, match="plain"):
+            child_path(root, "seed_0", part)
+    (root / "seed_0" / "active").symlink_to(tmp_path)
+    with pytest.raises(ValueError, match="'seed_0/active' is a symlink"):
+        child_path(root, "seed_0", "active", "result.pt", what="run folder")
+    linked_root = tmp_path / "alias"
+    linked_root.symlink_to(root)  # the root itself is the caller's choice
+    assert child_path(linked_root, "seed_0") == linked_root / "seed_0"
+
+
+def test_check_closed_finds_a_link_at_any_depth(tmp_path):
+    root = tmp_path / "run"
+    (root / "seed_0" / "active").mkdir(parents=True)
+    (root / "seed_0" / "active" / "result.pt").write_bytes(b"x")
+    assert check_closed(root) == root and check_closed(tmp_path / "missing") == tmp_path / "missing"
+    (root / "seed_0" / "active" / "checkpoint.pt").symlink_to(tmp_path / "elsewhere.pt")  # dangling: still refused
+    with pytest.raises(ValueError, match="'seed_0/active/checkpoint.pt' is a symlink"):
+        check_closed(root, what="run folder")
