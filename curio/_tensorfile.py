@@ -36,6 +36,9 @@ MAGIC = b"CURIOTNS"
 _VERSION = 1
 _ALIGN = 64
 _MAX_HEADER = 256 * 2**20
+_MAX_DEPTH = 64  # nesting of the tree (dicts, lists, tuples, TensorDicts) a file may hold
+_MAX_DIMS = 32  # dimensions of a stored tensor
+_MAX_TENSORS = 2**20  # tensors in one file
 _DTYPES: dict[str, torch.dtype] = {
     name: getattr(torch, name)
     for name in ("float16", "bfloat16", "float32", "float64", "complex64", "complex128", "uint8", "int8", "int16",
@@ -55,30 +58,34 @@ def _dtype_name(dtype: torch.dtype) -> str:
     return name
 
 
-def _encode(obj: Any, tensors: list[torch.Tensor], where: str) -> Any:
+def _encode(obj: Any, tensors: list[torch.Tensor], where: str, depth: int = 0) -> Any:
+    if depth > _MAX_DEPTH:
+        raise ValueError(f"cannot store {where}: nested deeper than {_MAX_DEPTH} levels")
     if obj is None or isinstance(obj, (bool, int, str)):
         return obj
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else {"__float__": repr(obj)}
     if isinstance(obj, torch.Tensor):
         _dtype_name(obj.dtype)
+        if obj.dim() > _MAX_DIMS:
+            raise ValueError(f"cannot store {where}: a tensor of {obj.dim()} dimensions (at most {_MAX_DIMS})")
         tensors.append(obj.detach().to("cpu").contiguous())
         return {"__tensor__": len(tensors) - 1}
     if isinstance(obj, TensorDictBase):
         return {"__tensordict__": {
             "batch_size": list(obj.batch_size),
             "names": list(obj.names) if obj._has_names() else None,
-            "items": _encode(obj.to_dict(), tensors, where),
+            "items": _encode(obj.to_dict(), tensors, where, depth + 1),
         }}
     if isinstance(obj, (list, tuple)):
-        items = [_encode(v, tensors, f"{where}[{i}]") for i, v in enumerate(obj)]
+        items = [_encode(v, tensors, f"{where}[{i}]", depth + 1) for i, v in enumerate(obj)]
         return {"__tuple__": items} if isinstance(obj, tuple) else items
     if isinstance(obj, dict):
         pairs = []
         for k, v in obj.items():
             if not isinstance(k, _KEY_TYPES):
                 raise TypeError(f"cannot store the dict key {k!r} at {where} (keys must be str, int, float, bool or None)")
-            pairs.append([k, _encode(v, tensors, f"{where}[{k!r}]")])
+            pairs.append([k, _encode(v, tensors, f"{where}[{k!r}]", depth + 1)])
         return {"__dict__": pairs}
     raise TypeError(f"cannot store {type(obj).__name__} at {where}: only tensors, TensorDicts, dicts, lists, tuples, "
                     "str, int, float, bool and None")
@@ -138,60 +145,97 @@ def _digest(kind: str, tree: Any, specs: list, blob_digest: Any) -> str:
     return h.hexdigest()
 
 
-def _decode(node: Any, tensors: list[torch.Tensor], path: str) -> Any:
-    if node is None or isinstance(node, (bool, int, float, str)):
-        return node
-    if isinstance(node, list):
-        return [_decode(v, tensors, path) for v in node]
-    if not isinstance(node, dict) or len(node) != 1:
-        raise TensorFileError(f"{path!r} is corrupt: unexpected JSON node {str(node)[:80]}")
-    (tag, value), = node.items()
-    if tag == "__tensor__":
-        if not is_int(value) or not 0 <= value < len(tensors):
-            raise TensorFileError(f"{path!r} is corrupt: tensor reference {value!r} out of range")
-        return tensors[value]
-    if tag == "__float__":
-        if value not in ("nan", "inf", "-inf"):
-            raise TensorFileError(f"{path!r} is corrupt: bad float {value!r}")
-        return float(value)
-    if tag == "__tuple__" and isinstance(value, list):
-        return tuple(_decode(v, tensors, path) for v in value)
-    if tag == "__dict__" and isinstance(value, list):
-        out = {}
-        for pair in value:
-            if not (isinstance(pair, list) and len(pair) == 2 and isinstance(pair[0], _KEY_TYPES)):
-                raise TensorFileError(f"{path!r} is corrupt: bad dict entry {str(pair)[:80]}")
-            out[pair[0]] = _decode(pair[1], tensors, path)
-        return out
-    if tag == "__tensordict__" and isinstance(value, dict) and set(value) == {"batch_size", "names", "items"}:
-        bs, names = value["batch_size"], value["names"]
-        if not (isinstance(bs, list) and all(is_int(b) and b >= 0 for b in bs)):
-            raise TensorFileError(f"{path!r} is corrupt: bad TensorDict batch size {bs!r}")
-        if names is not None and not (isinstance(names, list) and len(names) == len(bs)
-                                      and all(n is None or isinstance(n, str) for n in names)):
-            raise TensorFileError(f"{path!r} is corrupt: bad TensorDict names {names!r}")
-        items = _decode(value["items"], tensors, path)
-        if not isinstance(items, dict) or not all(isinstance(k, str) for k in items):
-            raise TensorFileError(f"{path!r} is corrupt: a TensorDict's items must be a dict with string keys")
-        try:
-            return TensorDict(items, batch_size=bs, names=names if names and any(names) else None)
-        except (RuntimeError, ValueError, TypeError) as e:
-            raise TensorFileError(f"{path!r} is corrupt: a TensorDict does not fit its batch size ({e})") from None
-    raise TensorFileError(f"{path!r} is corrupt: unknown JSON node {tag!r}")
+class _Reader:
+    """Turns a file's tree back into objects, checking each node; errors name the file and the node's place."""
+
+    def __init__(self, path: str, tensors: list[torch.Tensor], finite: bool) -> None:
+        self.path, self.tensors, self.finite = path, tensors, finite
+
+    def fail(self, what: str) -> TensorFileError:
+        return TensorFileError(f"{self.path!r} is corrupt: {what}")
+
+    def decode(self, node: Any, where: str = "", depth: int = 0) -> Any:
+        if depth > _MAX_DEPTH:
+            raise self.fail(f"its tree is nested deeper than {_MAX_DEPTH} levels (at {where or 'the top'})")
+        if node is None or isinstance(node, (bool, int, float, str)):
+            return node
+        if isinstance(node, list):
+            return [self.decode(v, f"{where}[{i}]", depth + 1) for i, v in enumerate(node)]
+        if not isinstance(node, dict) or len(node) != 1:
+            raise self.fail(f"unexpected JSON node {str(node)[:80]}")
+        (tag, value), = node.items()
+        if tag == "__tensor__":
+            if not is_int(value) or not 0 <= value < len(self.tensors):
+                raise self.fail(f"tensor reference {value!r} out of range")
+            t = self.tensors[value]
+            if self.finite and (t.is_floating_point() or t.is_complex()) and t.numel() and not bool(torch.isfinite(t).all()):
+                raise TensorFileError(f"{self.path!r} is corrupt: its entry {where or 'obj'} holds NaN or inf")
+            return t
+        if tag == "__float__":
+            if value not in ("nan", "inf", "-inf"):
+                raise self.fail(f"bad float {value!r}")
+            if self.finite:
+                raise TensorFileError(f"{self.path!r} is corrupt: its entry {where or 'obj'} is {value}")
+            return float(value)
+        if tag == "__tuple__" and isinstance(value, list):
+            return tuple(self.decode(v, f"{where}[{i}]", depth + 1) for i, v in enumerate(value))
+        if tag == "__dict__" and isinstance(value, list):
+            out = {}
+            for pair in value:
+                if not (isinstance(pair, list) and len(pair) == 2 and isinstance(pair[0], _KEY_TYPES)):
+                    raise self.fail(f"bad dict entry {str(pair)[:80]}")
+                if pair[0] in out:
+                    raise self.fail(f"the dict at {where or 'the top'} holds the key {pair[0]!r} twice")
+                out[pair[0]] = self.decode(pair[1], f"{where}[{pair[0]!r}]", depth + 1)
+            return out
+        if tag == "__tensordict__" and isinstance(value, dict) and set(value) == {"batch_size", "names", "items"}:
+            bs, names = value["batch_size"], value["names"]
+            if not (isinstance(bs, list) and len(bs) <= _MAX_DIMS and all(is_int(b) and b >= 0 for b in bs)
+                    and math.prod(max(b, 1) for b in bs) < 2**48):
+                raise self.fail(f"bad TensorDict batch size {str(bs)[:80]}")
+            if names is not None and not (isinstance(names, list) and len(names) == len(bs)
+                                          and all(n is None or isinstance(n, str) for n in names)):
+                raise self.fail(f"bad TensorDict names {str(names)[:80]}")
+            items = self.decode(value["items"], where, depth + 1)
+            if not isinstance(items, dict) or not all(isinstance(k, str) for k in items):
+                raise self.fail("a TensorDict's items must be a dict with string keys")
+            try:
+                return TensorDict(items, batch_size=bs, names=names if names and any(names) else None)
+            except (RuntimeError, ValueError, TypeError, IndexError) as e:
+                raise self.fail(f"a TensorDict does not fit its batch size ({str(e)[:200]})") from None
+        raise self.fail(f"unknown JSON node {str(tag)[:80]!r}")
 
 
-def load_tensors(path: str | os.PathLike, *, kind: str, verify: bool = True) -> Any:
+def load_tensors(path: str | os.PathLike, *, kind: str, verify: bool = True, finite: bool = False) -> Any:
     """Read a file written by :func:`save_tensors` whose kind is ``kind``.
+
+    What the file says is bounded before anything is allocated: the header
+    must fit the file, each tensor's bytes must lie inside the file's data
+    (so no tensor is larger than the file on disk), and a file holds at most
+    2**20 tensors of at most 32 dimensions in a tree at most 64 levels deep.
 
     Args:
         path: the file.
         kind: the kind the caller expects; a file of another kind is refused.
         verify: check the SHA-256 of the tensor bytes.
+        finite: refuse a file whose floating tensors or floats hold a NaN or an infinity (for states that
+            must be finite: model weights, normalisation, statistics); the error names the entry.
 
     Raises:
         FileNotFoundError: no file at ``path``.
-        TensorFileError: (a ``ValueError``) not a curio tensor file, another kind, truncated, grown or corrupt.
+        TensorFileError: (a ``ValueError``) not a curio tensor file, another kind, truncated, grown or corrupt,
+            or (``finite``) holding a non-finite value; the message names the file.
+
+    Examples:
+        >>> import tempfile, os
+        >>> p = save_tensors(os.path.join(tempfile.mkdtemp(), "s.ct"), {"mean": torch.tensor([float("nan")])}, kind="demo")
+        >>> load_tensors(p, kind="demo", finite=True)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        curio._tensorfile.TensorFileError: '...s.ct' is corrupt: its entry ['mean'] holds NaN or inf
     """
+    if not isinstance(finite, bool) or not isinstance(verify, bool):
+        raise TypeError(f"verify and finite must be bools, got {verify!r} and {finite!r}")
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no file at path={str(path)!r}")
@@ -218,10 +262,14 @@ def load_tensors(path: str | os.PathLike, *, kind: str, verify: bool = True) -> 
         data_bytes, specs = header.get("data_bytes"), header.get("tensors")
         if not is_int(data_bytes) or data_bytes != size - 16 - n or not isinstance(specs, list):
             raise TensorFileError(f"{str(path)!r} is truncated or grown: {size - 16 - n} data bytes, "
-                                  f"its header says {data_bytes!r}")
+                                  f"its header says {str(data_bytes)[:40]}")
+        if len(specs) > _MAX_TENSORS:
+            raise TensorFileError(f"{str(path)!r} is corrupt: its header lists {len(specs)} tensors (at most {_MAX_TENSORS})")
         for i, s in enumerate(specs):
-            ok = (isinstance(s, dict) and isinstance(s.get("dtype"), str) and s["dtype"] in _DTYPES and isinstance(s.get("shape"), list)
-                  and all(is_int(d) and d >= 0 for d in s["shape"]) and is_int(s.get("offset")) and is_int(s.get("nbytes")))
+            ok = (isinstance(s, dict) and set(s) == {"dtype", "shape", "offset", "nbytes"} and isinstance(s["dtype"], str)
+                  and s["dtype"] in _DTYPES and isinstance(s["shape"], list) and len(s["shape"]) <= _MAX_DIMS
+                  and all(is_int(d) and d >= 0 for d in s["shape"]) and math.prod(max(d, 1) for d in s["shape"]) < 2**48
+                  and is_int(s["offset"]) and is_int(s["nbytes"]))
             if not ok:
                 raise TensorFileError(f"{str(path)!r} is corrupt: bad description of tensor {i}")
             itemsize = torch.empty((), dtype=_DTYPES[s["dtype"]]).element_size()
@@ -244,4 +292,4 @@ def load_tensors(path: str | os.PathLike, *, kind: str, verify: bool = True) -> 
             tensors.append(torch.empty(shape, dtype=dtype))
         else:
             tensors.append(torch.frombuffer(blob, dtype=dtype, count=math.prod(shape), offset=s["offset"]).reshape(shape))
-    return _decode(header.get("tree"), tensors, str(path))
+    return _Reader(str(path), tensors, finite).decode(header.get("tree"))

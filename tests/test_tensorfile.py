@@ -128,3 +128,103 @@ def test_any_single_byte_change_is_refused_or_harmless(good, at, value):
         return
     # A change the checks let through (e.g. in JSON whitespace) must not change the data.
     assert torch.equal(out["w"], torch.arange(100.0)) and out["m"] == {"k": 1} or not changed
+
+
+def _write_raw(path: Path, header: dict, data: bytes) -> Path:
+    """A file with ``header`` as it stands and a checksum that matches it, so the loader's later checks are reached."""
+    import hashlib
+    import json
+
+    from curio._tensorfile import MAGIC, _digest
+
+    try:
+        header = {**header, "sha256": _digest(header["kind"], header["tree"], header["tensors"], hashlib.sha256(data))}
+    except (TypeError, ValueError):
+        pass
+    raw = json.dumps(header).encode()
+    path.write_bytes(MAGIC + len(raw).to_bytes(8, "little") + raw + data)
+    return path
+
+
+_dims = st.one_of(st.integers(0, 6), st.integers(-3, 2**70), st.floats(allow_nan=False), st.text(max_size=2))
+_specs = st.fixed_dictionaries({
+    "dtype": st.one_of(st.sampled_from(["float32", "int64", "bool", "float64"]), st.text(max_size=4), st.lists(st.none(), max_size=1)),
+    "shape": st.one_of(st.lists(_dims, max_size=4), st.lists(st.integers(0, 3), min_size=30, max_size=40), st.integers()),
+    "offset": st.one_of(st.sampled_from([0, 64, 128]), st.integers(-100, 10**20), st.none()),
+    "nbytes": st.one_of(st.sampled_from([0, 4, 8, 16, 48]), st.integers(-5, 10**20), st.text(max_size=2)),
+})
+_tags = st.sampled_from(["__tensor__", "__float__", "__tuple__", "__dict__", "__tensordict__", "__other__"])
+_json_leaf = st.one_of(st.none(), st.booleans(), st.integers(-3, 3), st.text(max_size=3), st.floats(allow_nan=False))
+_nodes = st.recursive(_json_leaf, lambda kids: st.one_of(
+    st.lists(kids, max_size=3),
+    st.builds(lambda t, v: {t: v}, _tags, kids),
+    st.builds(lambda ps: {"__dict__": ps}, st.lists(st.lists(kids, min_size=2, max_size=2), max_size=3)),
+    st.builds(lambda bs, it: {"__tensordict__": {"batch_size": bs, "names": None, "items": it}},
+              st.one_of(st.lists(st.integers(-1, 3), max_size=2), st.lists(st.integers(0, 2**62), max_size=3)), kids),
+), max_leaves=10)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(specs=st.lists(_specs, max_size=3), tree=_nodes, data=st.binary(max_size=200))
+def test_any_header_of_the_grammar_loads_or_is_refused_by_name(tmp_path, specs, tree, data):
+    header = {"format": "curio.tensors", "version": 1, "kind": "k", "byteorder": "little", "tensors": specs,
+              "data_bytes": len(data), "sha256": "", "tree": tree}
+    path = _write_raw(tmp_path / "h.ct", header, data)
+    try:
+        load_tensors(path, kind="k", finite=True)
+    except TensorFileError as e:
+        assert "h.ct" in str(e)
+
+
+@pytest.mark.parametrize("node, match", [
+    ({"__dict__": [["w", {"__tensor__": 0}]]}, None),
+    ("deep", "deeper than 64"),
+    ({"__dict__": [["a", 1], ["a", 2]]}, "key 'a' twice"),
+    ({"__tensordict__": {"batch_size": [0, 2**62, 2**62], "names": None, "items": {"__dict__": []}}}, "batch size"),
+])
+def test_absurd_trees_are_refused_naming_the_file(tmp_path, node, match):
+    if node == "deep":
+        node = 1
+        for _ in range(500):
+            node = [node]
+    spec = [{"dtype": "float32", "shape": [2], "offset": 0, "nbytes": 8}]
+    header = {"format": "curio.tensors", "version": 1, "kind": "k", "byteorder": "little", "tensors": spec,
+              "data_bytes": 8, "sha256": "", "tree": node}
+    path = _write_raw(tmp_path / "a.ct", header, torch.ones(2).numpy().tobytes())
+    if match is None:
+        assert torch.equal(load_tensors(path, kind="k")["w"], torch.ones(2))
+        return
+    with pytest.raises(TensorFileError, match=match) as err:
+        load_tensors(path, kind="k")
+    assert "a.ct" in str(err.value)
+
+
+@pytest.mark.parametrize("shape", [[0, 2**62, 2**62], [0] * 40, [2**40, 2**40]])
+def test_absurd_shapes_are_refused_before_any_allocation(tmp_path, shape):
+    spec = [{"dtype": "float32", "shape": shape, "offset": 0, "nbytes": 0}]
+    header = {"format": "curio.tensors", "version": 1, "kind": "k", "byteorder": "little", "tensors": spec,
+              "data_bytes": 0, "sha256": "", "tree": {"__tensor__": 0}}
+    with pytest.raises(TensorFileError, match="s.ct.*tensor 0"):
+        load_tensors(_write_raw(tmp_path / "s.ct", header, b""), kind="k")
+
+
+def test_finite_refuses_nan_states_naming_the_entry(tmp_path):
+    state = {"stats": {"reward_var": torch.tensor(float("nan"))}, "w": torch.ones(2), "n": torch.arange(3)}
+    path = save_tensors(tmp_path / "r.ct", state, kind="k")
+    assert torch.isnan(load_tensors(path, kind="k")["stats"]["reward_var"])  # stored as it was
+    with pytest.raises(TensorFileError, match=r"r.ct.*\['stats'\]\['reward_var'\] holds NaN or inf"):
+        load_tensors(path, kind="k", finite=True)
+    path = save_tensors(tmp_path / "f.ct", {"best": (1.0, float("inf"))}, kind="k")
+    with pytest.raises(TensorFileError, match=r"\['best'\]\[1\] is inf"):
+        load_tensors(path, kind="k", finite=True)
+    ok = save_tensors(tmp_path / "ok.ct", {"w": torch.ones(2), "n": torch.arange(3), "e": torch.empty(0)}, kind="k")
+    assert torch.equal(load_tensors(ok, kind="k", finite=True)["w"], torch.ones(2))
+
+
+def test_too_deep_trees_are_refused_at_save(tmp_path):
+    node: list = []
+    for _ in range(100):
+        node = [node]
+    with pytest.raises(ValueError, match="deeper than 64"):
+        save_tensors(tmp_path / "d.ct", node, kind="k")
+    assert not list(tmp_path.iterdir())
