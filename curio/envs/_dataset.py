@@ -15,6 +15,7 @@ never reads anything but the listed raw arrays (no pickle).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -40,7 +41,7 @@ from curio._io import atomic_write_json, clean_leftovers, read_json_marker, repl
 from curio.envs._commands import THETA_RANGE_DEG, check_start_positions
 from curio.envs._outcome import OUTCOMES, classify_outcomes
 from curio.envs._scene import SceneSpec
-from curio.envs._torchrl import EPISODE_STEPS, OBSERVATION_KEYS, actions_for
+from curio.envs._torchrl import EPISODE_STEPS, OBSERVATION_KEYS, actions_for, make_push_env
 
 __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "sample_commands", "collect_pushes", "collect_dataset",
            "save_dataset", "load_dataset", "load_dataset_metadata"]
@@ -224,6 +225,33 @@ _FIELDS = ("format", "format_version", "curio_version", "n", "episode_steps", "s
 
 def _entry_key(key) -> str:
     return "/".join((key,) if isinstance(key, str) else key)
+
+
+@functools.cache
+def _push_entries() -> dict[str, tuple[str, tuple[int, ...]]]:
+    """The entries of a dataset: each key a push holds, with its dtype and shape per step, read from the push env's specs.
+
+    Observations and done flags at the step's root and under ``next/``, the
+    action at the root, the reward under ``next/``: exactly what
+    ``make_push_env().rollout(...)`` returns. A dataset holds these entries,
+    each ``[n, T, *shape]`` of this dtype, and nothing else.
+
+    Examples:
+        >>> _push_entries()["action"], _push_entries()["next/polyflap_pose"]
+        (('float32', (2,)), ('float32', (6,)))
+    """
+    env = make_push_env()
+    try:
+        out = {}
+        for spec, places in ((env.full_observation_spec, ("", "next/")), (env.full_done_spec, ("", "next/")),
+                             (env.full_action_spec, ("",)), (env.full_reward_spec, ("next/",))):
+            for key in spec.keys(True, True):
+                leaf = spec[key]
+                for place in places:
+                    out[place + _entry_key(key)] = (str(leaf.dtype).removeprefix("torch."), tuple(leaf.shape))
+    finally:
+        env.close()
+    return dict(sorted(out.items()))
 
 
 def _entries(data: TensorDict) -> dict[str, dict]:
@@ -453,6 +481,7 @@ def _check_metadata(meta: dict, where: str) -> dict:
     entries = meta["entries"]
     if not isinstance(entries, dict) or not entries:
         raise _fail(where, "entries", "a non-empty dict of key -> {dtype, shape, sha256}", entries)
+    expected = _push_entries()
     for key, spec in entries.items():
         field = f"entries[{key!r}]"
         if not isinstance(key, str) or not _KEY_RE.match(key):
@@ -467,6 +496,16 @@ def _check_metadata(meta: dict, where: str) -> dict:
             raise _fail(where, f"{field}.shape", f"a list of ints starting [n={n}, {EPISODE_STEPS}]", shape)
         if not (isinstance(spec["sha256"], str) and re.fullmatch(r"[0-9a-f]{64}", spec["sha256"])):
             raise _fail(where, f"{field}.sha256", "64 hex digits", spec["sha256"])
+        if key not in expected:
+            raise _fail(where, field, f"one of a push's entries {sorted(expected)}", key)
+        dtype, tail = expected[key]
+        if spec["dtype"] != dtype:
+            raise _fail(where, f"{field}.dtype", f"{dtype!r}, the dtype of a push's {key}", spec["dtype"])
+        if shape != [n, EPISODE_STEPS, *tail]:
+            raise _fail(where, f"{field}.shape", f"[n={n}, {EPISODE_STEPS}, *{list(tail)}], the shape of {n} pushes' {key}", shape)
+    lost = sorted(set(expected) - set(entries))
+    if lost:
+        raise _fail(where, "entries", f"every entry of a push; {lost} are missing", sorted(entries))
     for k in obs:
         for name in (k, f"next/{k}"):
             spec = entries.get(name)
@@ -505,6 +544,9 @@ def load_dataset_metadata(path: str | os.PathLike) -> dict:
     return _check_metadata(meta, str(path))
 
 
+_SPARSE_MIN = 2**20  # files above this size must have at least half their bytes on disk (small ones may be inlined)
+
+
 def _check_files(path: Path, meta: dict, where: str) -> dict[str, int]:
     """The data folder holds exactly the listed entries as plain files of the right sizes; returns their sizes."""
     data_dir = path / "data"
@@ -534,6 +576,9 @@ def _check_files(path: Path, meta: dict, where: str) -> dict[str, int]:
         if st.st_size != want:
             raise ValueError(f"dataset at {where!r} is corrupt: data/{key}.memmap has {st.st_size} bytes, its metadata "
                              f"({spec['dtype']} {spec['shape']}) needs {want} (truncated, emptied or grown)")
+        if want > _SPARSE_MIN and st.st_blocks * 512 < want // 2:
+            raise ValueError(f"dataset at {where!r} is corrupt: data/{key}.memmap is a sparse file ({want} bytes, of "
+                             f"which {st.st_blocks * 512} are on disk); curio writes every byte of a dataset's files")
         sizes[key] = want
     return sizes
 

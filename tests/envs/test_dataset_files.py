@@ -241,3 +241,83 @@ def test_overwrite_replaces_a_curio_dataset_whole(source, tmp_path):
     collect_dataset(2, seed=9, out=out, num_workers=1, progress=False, overwrite=True)
     assert load_dataset(out).batch_size == (2, 91) and load_dataset_metadata(out)["seed"] == 9
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+
+
+@pytest.mark.parametrize("key, shape, match", [
+    ("action", [3, 91, 1], r"entries\['action'\].shape"),
+    ("action", [3, 91, 0], r"entries\['action'\].shape"),
+    ("next/motor_command", [3, 91, 6], r"entries\['next/motor_command'\].shape"),
+    ("next/done", [3, 91], r"entries\['next/done'\].shape"),
+    ("reward", [3, 91, 1], r"entries\['reward'\]: one of a push's entries"),
+])
+def test_every_entry_has_the_shape_of_a_push(ds, key, shape, match):
+    def edit(m):
+        spec = m["entries"].get(key) or dict(m["entries"]["next/reward"])
+        m["entries"][key] = {**spec, "shape": shape}
+    _edit(ds, edit)
+    with pytest.raises(ValueError, match=match):
+        load_dataset(ds)
+
+
+def test_a_missing_or_retyped_entry_is_refused(ds):
+    meta = json.loads((ds / "metadata.json").read_text())
+    _edit(ds, lambda m: m["entries"].pop("next/truncated"))
+    with pytest.raises(ValueError, match=r"\['next/truncated'\] are missing"):
+        load_dataset(ds)
+    (ds / "metadata.json").write_text(json.dumps(meta))
+    _edit(ds, lambda m: m["entries"]["next/done"].update(dtype="uint8"))
+    with pytest.raises(ValueError, match=r"entries\['next/done'\].dtype: 'bool'"):
+        load_dataset(ds)
+
+
+def test_a_sparse_file_claiming_many_pushes_is_refused_before_allocation(ds):
+    import tracemalloc
+
+    n = 3000
+    def many(m):
+        m["n"] = n
+        for k in ("positions", "thetas_deg", "outcomes"):
+            m[k] = (m[k] * n)[:n]
+        m["outcome_rates"] = {k: m["outcomes"].count(k) / n for k in m["outcome_rates"]}
+        for e in m["entries"].values():
+            e["shape"][0] = n
+    _edit(ds, many)
+    claimed = 0
+    for f in (ds / "data").rglob("*.memmap"):
+        size = f.stat().st_size // 3 * n
+        os.truncate(f, size)  # a hole: no disk blocks
+        claimed += size
+    tracemalloc.start()
+    try:
+        with pytest.raises(ValueError, match="sparse file"):
+            load_dataset(ds)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < claimed // 20
+
+
+_entry_values = st.fixed_dictionaries({
+    "dtype": st.one_of(st.sampled_from(["float32", "float64", "bool", "int64", "uint8"]), st.text(max_size=3), st.none()),
+    "shape": st.one_of(st.lists(st.one_of(st.integers(-2, 8), st.sampled_from([3, 91]), st.integers(0, 2**62)), max_size=4),
+                       st.text(max_size=2)),
+})
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(key=st.sampled_from(["action", "done", "next/reward", "next/polyflap_pose", "is_init", "motor_command", "x/y"]),
+       value=_entry_values)
+def test_any_entry_description_loads_the_same_data_or_is_refused_by_name(source, tmp_path_factory, key, value):
+    src, data = source
+    meta = json.loads((src / "metadata.json").read_text())
+    old = meta["entries"].get(key, {"sha256": "0" * 64})
+    meta["entries"][key] = {**old, **value}
+    ds = tmp_path_factory.mktemp("entries") / "ds"
+    shutil.copytree(src, ds)
+    (ds / "metadata.json").write_text(json.dumps(meta))
+    try:
+        loaded = load_dataset(ds)
+    except ValueError as e:
+        assert f"entries[{key!r}]" in str(e) or key in str(e)
+        return
+    assert (loaded == data).all()
