@@ -36,6 +36,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 from torchrl.data import Categorical, Composite, TensorSpec, Unbounded
+from torchrl.envs import EnvBase
 from torchrl.envs.transforms import Transform
 from torchrl.modules import set_recurrent_mode
 
@@ -57,6 +58,10 @@ def _as_key(key: Any, name: str) -> NestedKey:
 
 def _as_tuple(key: NestedKey) -> tuple[str, ...]:
     return (key,) if isinstance(key, str) else tuple(key)
+
+
+def _keys(spec: Composite) -> list[str]:
+    return sorted(str(k) for k in spec.keys(True, True))
 
 
 def _check_scale(scale: Any) -> float:
@@ -90,6 +95,23 @@ class _IntrinsicReward(Transform):
         self.env_reward_key = _as_key(env_reward_key, "env_reward_key")
         if _as_tuple(self.env_reward_key) == _as_tuple(reward_key):
             raise ValueError(f"reward_key must differ from env_reward_key, both are {reward_key!r}")
+
+    def set_container(self, container: Transform | EnvBase) -> None:
+        """Attach to ``container``; once the environment before this transform is known, check the keys read from it.
+
+        Raises:
+            ValueError: the environment has no entry at a key this transform reads (the message names the key
+                and the entries it has).
+        """
+        super().set_container(container)
+        parent = self.parent
+        if parent is not None:
+            self._check_env(parent)
+
+    def _check_env(self, env: EnvBase) -> None:
+        if self.add_to_reward and self.env_reward_key not in env.full_reward_spec.keys(True, True):
+            raise ValueError(f"env_reward_key {self.env_reward_key!r} is not a reward of the environment "
+                             f"(add_to_reward=True); it has {_keys(env.full_reward_spec)}")
 
     def _write_reward(self, next_tensordict: TensorDictBase, intrinsic: Tensor) -> None:
         next_tensordict.set(self.reward_key, intrinsic)
@@ -190,8 +212,19 @@ class PredictionErrorReward(_IntrinsicReward):
             :class:`~torchrl.envs.InitTracker`); when missing, the transform
             passes ``True`` at steps without a carried prediction.
 
+    ``state_dict()`` holds the running statistics, the model's state and the
+    transform's settings (target, prediction and state keys, units, feature
+    block, ``normalize``); :meth:`load_state_dict` refuses a state of a
+    transform with other settings, or statistics that are not finite (a
+    variance or count < 0, a count that is not whole), before anything is
+    copied.
+
     Raises:
-        ValueError: a malformed argument (the message names it).
+        ValueError: a malformed argument (the message names it); when the
+            transform is attached to an environment (``TransformedEnv``,
+            ``append_transform``), a ``target_key`` that is not one of its
+            observations, or with ``add_to_reward`` an ``env_reward_key``
+            that is not one of its rewards.
 
     Examples:
         >>> import torch
@@ -275,7 +308,56 @@ class PredictionErrorReward(_IntrinsicReward):
         self.register_buffer("reward_count", torch.zeros(()))
         self._carried: Composite | None = None
 
+    def _check_env(self, env: EnvBase) -> None:
+        super()._check_env(env)
+        if self.target_key not in env.full_observation_spec.keys(True, True):
+            raise ValueError(f"target_key {self.target_key!r} is not an observation of the environment; it has "
+                             f"{_keys(env.full_observation_spec)}")
+
     # ------------------------------------------------------------------ state
+    _STATS = ("reward_mean", "reward_var", "reward_count")
+
+    def _options(self) -> dict[str, Any]:
+        """The settings a saved state belongs to (what the running statistics and the carried state mean)."""
+        return {"target_key": list(_as_tuple(self.target_key)), "prediction_key": list(_as_tuple(self.prediction_key)),
+                "units": self.units, "feature_block": self.feature_block, "normalize": self.normalize,
+                "state_key": list(_as_tuple(self.state_key))}
+
+    def get_extra_state(self) -> dict[str, Any]:
+        """The transform's settings, saved in ``state_dict()`` so that a state only loads into a transform like it."""
+        return self._options()
+
+    def set_extra_state(self, state: Any) -> None:
+        """Refuse (ValueError naming the settings) the state of a transform with other settings."""
+        own = self._options()
+        if not isinstance(state, dict) or set(state) != set(own):
+            raise ValueError(f"PredictionErrorReward.load_state_dict: the state's settings must be a dict of {sorted(own)}, "
+                             f"got {str(state)[:200]}")
+        other = {k: state[k] for k in own if state[k] != own[k]}
+        if other:
+            raise ValueError(f"PredictionErrorReward.load_state_dict: the state is of a transform with other settings "
+                             f"({', '.join(f'{k}={v!r}, here {own[k]!r}' for k, v in other.items())})")
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs) -> None:
+        """Check the settings and running statistics before anything is copied (finite, a variance and a count >= 0,
+        a whole count)."""
+        extra = prefix + "_extra_state"  # where nn.Module keeps get_extra_state()
+        if extra in state_dict:
+            self.set_extra_state(state_dict[extra])
+        for name in self._STATS:
+            value = state_dict.get(prefix + name)
+            if value is None:
+                continue
+            if not isinstance(value, Tensor) or value.shape != () or not (value.is_floating_point() or value.dtype == torch.int64):
+                raise ValueError(f"PredictionErrorReward.load_state_dict: {prefix + name} must be a scalar tensor, got "
+                                 f"{type(value).__name__} {tuple(getattr(value, 'shape', ()))}")
+            v = float(value)
+            if not math.isfinite(v) or (name != "reward_mean" and v < 0) or (name == "reward_count" and v != int(v)):
+                what = "a finite number" + ({"reward_var": " >= 0", "reward_count": ", a whole number >= 0"}.get(name, ""))
+                raise ValueError(f"PredictionErrorReward.load_state_dict: {prefix + name} must be {what}, got {v}")
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs)
+
     @staticmethod
     def _collect_state_specs(model: nn.Module, state_specs: Mapping[NestedKey, TensorSpec] | None) -> dict[NestedKey, TensorSpec]:
         if state_specs is not None:
@@ -502,10 +584,12 @@ class LearningProgressReward(_IntrinsicReward):
         env_reward_key: the environment's reward.
 
     Raises:
-        ValueError: a malformed argument (the message names it); at a step, a
-            command that ``command_fn`` maps outside the interest model's box,
-            or no entry at ``command_key`` (or, with ``add_to_reward``, at
-            ``env_reward_key``).
+        ValueError: a malformed argument (the message names it); when the
+            transform is attached to an environment, a ``command_key`` that
+            is none of its observations (a ``("next", ...)`` key) or step
+            inputs (observations, state or action), or with ``add_to_reward``
+            an ``env_reward_key`` that is none of its rewards; at a step, a
+            command that ``command_fn`` maps outside the interest model's box.
 
     Examples:
         >>> import math, torch
@@ -552,6 +636,20 @@ class LearningProgressReward(_IntrinsicReward):
         self.command_key = command_key
         self.command_fn = command_fn
         self.empty_reward = None if empty_reward is None else float(empty_reward)
+
+    def _check_env(self, env: EnvBase) -> None:
+        super()._check_env(env)
+        key = _as_tuple(self.command_key)
+        if key[0] == "next":
+            inner = key[1] if len(key) == 2 else key[1:]
+            if inner not in env.full_observation_spec.keys(True, True):
+                raise ValueError(f"command_key {self.command_key!r} is not an observation of the environment; it has "
+                                 f"{_keys(env.full_observation_spec)} (under 'next')")
+            return
+        specs = (env.full_observation_spec, env.full_state_spec, env.full_action_spec)
+        if not any(self.command_key in spec.keys(True, True) for spec in specs):
+            raise ValueError(f"command_key {self.command_key!r} is not an entry of the environment's step input; it has "
+                             f"{sorted(set().union(*map(_keys, specs)))}")
 
     def _interest_of(self, command: Tensor) -> float:
         c = command if self.command_fn is None else self.command_fn(command)

@@ -385,3 +385,63 @@ def test_learning_progress_bad_arguments(kwargs, name):
 def test_learning_progress_bad_iac():
     with pytest.raises(ValueError, match="iac"):
         LearningProgressReward(object())
+
+
+# ---------------------------------------------------------------- misconfiguration and states
+
+
+@pytest.mark.parametrize("make, key", [
+    (lambda model: PredictionErrorReward(model, target_key="polyflap_posse", units="physical", prediction_key="p",
+                                         state_specs={}), "polyflap_posse"),
+    (lambda model: PredictionErrorReward(model, add_to_reward=True, env_reward_key="bonus"), "bonus"),
+    (lambda model: LearningProgressReward(_theta_iac(), command_key=("next", "motor_comand")), "motor_comand"),
+    (lambda model: LearningProgressReward(_theta_iac(), command_key="chosen_command"), "chosen_command"),
+])
+def test_a_key_the_env_lacks_fails_when_the_transform_is_attached(model, make, key):
+    with pytest.raises(ValueError, match=f"{key}.*(not an observation|not a reward|not an entry).*it has") as err:
+        TransformedEnv(make_push_env(), make(model))
+    assert "polyflap_pose" in str(err.value) or "reward" in str(err.value)
+    env = make_push_env()
+    with pytest.raises(ValueError, match=key):  # inside a Compose, checked once the Compose is attached
+        TransformedEnv(env, Compose(make(model)))
+
+
+def test_keys_the_env_has_attach_and_a_root_command_key_may_be_an_action(model):
+    env = TransformedEnv(make_push_env(), LearningProgressReward(_theta_iac(), command_key="action",
+                                                                 command_fn=lambda a: a[-1:].double() * 0 + 1.5))
+    assert env.rollout(2, HoldCommand(_action(0)))["next", "intrinsic_reward"].shape == (2, 1)
+
+
+def _normalized(model, **kwargs) -> PredictionErrorReward:
+    return PredictionErrorReward(model, normalize=True, **kwargs)
+
+
+@pytest.mark.parametrize("entry, value, match", [
+    ("reward_var", float("nan"), "reward_var must be a finite number >= 0, got nan"),
+    ("reward_mean", float("inf"), "reward_mean must be a finite number, got inf"),
+    ("reward_var", -1.0, "reward_var must be a finite number >= 0"),
+    ("reward_count", 2.5, "reward_count must be a finite number, a whole number >= 0"),
+    ("reward_count", torch.ones(3), "reward_count must be a scalar tensor"),
+])
+def test_a_state_with_bad_statistics_is_refused_and_the_old_one_kept(model, entry, value, match):
+    t = _normalized(model)
+    good = {k: v.clone() for k, v in t.state_dict().items() if isinstance(v, torch.Tensor)}
+    state = t.state_dict()
+    state[entry] = value if isinstance(value, torch.Tensor) else torch.tensor(value)
+    with pytest.raises(ValueError, match=match):
+        t.load_state_dict(state)
+    assert all(torch.equal(v, t.state_dict()[k]) for k, v in good.items())
+
+
+def test_a_state_loads_only_into_a_transform_of_the_same_settings(model):
+    src = _normalized(model)
+    src.reward_mean.fill_(0.3), src.reward_var.fill_(2.0), src.reward_count.fill_(10)
+    same = _normalized(model)
+    same.load_state_dict(src.state_dict())
+    assert float(same.reward_var) == 2.0 and float(same.reward_count) == 10
+    for other, named in ((PredictionErrorReward(model), "normalize=True, here False"),
+                         (_normalized(model, units="physical"), "units='normalized', here 'physical'")):
+        before = other.reward_var.clone()
+        with pytest.raises(ValueError, match=f"other settings.*{named}"):
+            other.load_state_dict(src.state_dict())
+        assert torch.equal(other.reward_var, before)
