@@ -10,6 +10,16 @@ loads the library only when the manifest matches this source and this CPU and th
 file's checksum is intact; :func:`build_kernel` rebuilds whenever any of source,
 flags, compiler version or CPU changed, or the library is missing or corrupt.
 
+The cache holds code this process runs: whoever can write the cache folder can
+run code as its user. It is trusted only when only its owner can change it:
+the library and its manifest must be plain files (not links) owned by this user
+(or root) that no group or other user can write, and the folder and every
+folder above it must not be writable by others (unless, like ``/tmp``, it has
+the sticky bit, so that others cannot replace what is in it). A cache that
+fails this is refused with the reason (:func:`kernel_status`); the checksum in
+the manifest only finds corruption, not a deliberate change, since whoever can
+change the library can change the manifest too.
+
 Every call into C goes through one of the ``*_call`` functions below: each
 checks every tensor it passes (device CPU, one dtype for all, contiguity or
 the strides the kernel reads, exact shapes) and raises a ``ValueError`` naming
@@ -27,6 +37,7 @@ import logging
 import os
 import platform
 import shutil
+import stat
 import subprocess
 import tempfile
 import threading
@@ -105,10 +116,41 @@ def _read_manifest(manifest: Path) -> dict | None:
     return data if isinstance(data, dict) else None
 
 
+def _untrusted_folder(folder: Path) -> str:
+    """Why code in ``folder`` cannot be trusted (a folder on its path that others can write), or ``""``."""
+    folder = folder.resolve()
+    for f in (folder, *folder.parents):
+        try:
+            st = os.stat(f)
+        except FileNotFoundError:
+            continue
+        if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not st.st_mode & stat.S_ISVTX:
+            return (f"the kernel cache {str(folder)!r} is not trusted: {str(f)!r} can be written by other users "
+                    f"(mode {stat.S_IMODE(st.st_mode):o}), who could replace the compiled library with their code; "
+                    "make it writable by its owner only (chmod go-w) or set CURIO_KERNEL_CACHE to a private folder")
+    return ""
+
+
+def _untrusted_file(path: Path) -> str:
+    """Why the cached ``path`` cannot be trusted (a link, another owner, writable by others), or ``""``."""
+    st = os.lstat(path)
+    if not stat.S_ISREG(st.st_mode):
+        return f"the cached {str(path)!r} is not trusted: it is not a plain file (a link?)"
+    if st.st_uid not in (os.geteuid(), 0):
+        return f"the cached {str(path)!r} is not trusted: it belongs to user {st.st_uid}, not to this user or root"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return (f"the cached {str(path)!r} is not trusted: other users can write it (mode {stat.S_IMODE(st.st_mode):o}); "
+                "rebuild it (`python -m curio.world_models.build_kernel --force`) or chmod go-w it")
+    return ""
+
+
 def _check_slot(library: Path, manifest: Path) -> tuple[dict | None, str]:
     """The manifest of a usable cached library, or ``(None, why not)``."""
     if not manifest.is_file() or not library.is_file():
         return None, "it is not built (run `python -m curio.world_models.build_kernel`)"
+    why = _untrusted_folder(library.parent) or _untrusted_file(library) or _untrusted_file(manifest)
+    if why:
+        return None, why
     data = _read_manifest(manifest)
     if data is None:
         return None, f"its manifest {str(manifest)!r} is corrupt (rebuild: `python -m curio.world_models.build_kernel`)"
@@ -168,7 +210,10 @@ def build_kernel(
     ):
         return library
     errors = []
-    library.parent.mkdir(parents=True, exist_ok=True)
+    library.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    why = _untrusted_folder(library.parent)
+    if why:
+        raise KernelBuildError(why)
     for fl in flag_sets:
         full = (*fl, *WARNING_FLAGS, *FIXED_FLAGS)
         with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as tmp:
@@ -193,6 +238,8 @@ def build_kernel(
             }
             mtmp = Path(tmp) / "manifest.json"
             mtmp.write_text(json.dumps(data, indent=1))
+            os.chmod(so, 0o755)  # whatever the umask: only the owner may change code that will run
+            os.chmod(mtmp, 0o644)
             # the library first, then the manifest that vouches for it: a kill in between leaves a
             # manifest that does not match, which load_kernel refuses and the next build replaces
             os.replace(so, library)

@@ -466,3 +466,48 @@ def test_kernel_is_clean_under_address_and_undefined_behaviour_sanitizers(tmp_pa
     print("sanitized ok")
     """, env={**env, "LD_PRELOAD": ":".join(libs), "ASAN_OPTIONS": "detect_leaks=0:abort_on_error=1"}, timeout=600)
     assert "sanitized ok" in out
+
+
+@needs_kernel
+def test_a_cache_that_others_can_write_is_not_trusted(tmp_path):
+    # the cache holds code this process runs: a folder, library or manifest that another user could change is refused
+    import shutil
+    import stat
+
+    from curio.world_models import _native
+
+    lib, manifest = _native._slot()
+    cache = tmp_path / "kernels"
+    cache.mkdir(mode=0o700)
+    mine_lib, mine_manifest = _native._slot(cache)
+    shutil.copy2(lib, mine_lib), shutil.copy2(manifest, mine_manifest)
+    os.chmod(mine_lib, 0o755), os.chmod(mine_manifest, 0o644)
+    assert _native._check_slot(mine_lib, mine_manifest)[0] is not None
+    for path, mode, word in ((cache, 0o777, "can be written by other users"), (cache, 0o720, "can be written"),
+                             (mine_lib, 0o757, "other users can write it"), (mine_manifest, 0o664, "other users can write it")):
+        before = stat.S_IMODE(path.stat().st_mode)
+        os.chmod(path, mode)
+        data, why = _native._check_slot(mine_lib, mine_manifest)
+        assert data is None and word in why and str(path.name) in why, why
+        os.chmod(path, before)
+    os.chmod(cache, 0o1777)  # sticky, like /tmp: others cannot replace what is in it
+    assert _native._check_slot(mine_lib, mine_manifest)[0] is not None
+    os.chmod(cache, 0o700)
+    mine_lib.unlink()
+    mine_lib.symlink_to(lib)
+    assert "not a plain file" in _native._check_slot(mine_lib, mine_manifest)[1]
+    mine_lib.unlink()
+    shutil.copy2(lib, mine_lib)
+    os.chmod(cache, 0o777)
+    _run("""
+    ok, why = _native.kernel_status()
+    assert not ok and "not trusted" in why and "chmod go-w" in why, why
+    try:
+        PeepholeLSTM(3, 4, backend="native")(torch.randn(2, 5, 3))
+        raise AssertionError("native ran from an untrusted cache")
+    except RuntimeError as e:
+        assert "not trusted" in str(e), e
+    from curio.world_models import build_kernel
+    assert build_kernel.main(["--cflags=-O1"]) == 1  # nor is anything compiled into it
+    print("ok")
+    """, env={"CURIO_KERNEL_CACHE": str(cache)})
