@@ -86,7 +86,8 @@ def load_checkpoint(
     Raises:
         FileNotFoundError: no file at ``path``.
         ValueError: not a curio world-model checkpoint (a pickle is refused unread), truncated,
-            corrupt (checksum, non-finite weights, weights that do not fit the config),
+            corrupt (checksum, non-finite weights, normalisation scales <= 0, weights that do not fit the config:
+            checked before the model is built, so a config claiming a huge model allocates nothing),
             or its layout does not fit.
     """
     if not isinstance(path, (str, os.PathLike)):
@@ -125,12 +126,13 @@ def load_checkpoint(
             f"but layout {layout.to_dict()} is required"
         )
     try:
-        model = LSTMWorldModel.from_config(dict(config))
+        with torch.device("meta"):  # the shapes the config needs, with nothing allocated (a config may claim any size)
+            shell = LSTMWorldModel.from_config(dict(config))
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         raise ValueError(f"load_checkpoint: {str(path)!r} has a corrupt config ({type(err).__name__}: {err})") from None
-    if model.layout != stored:
+    if shell.layout != stored:
         raise ValueError(f"load_checkpoint: {str(path)!r} is corrupt: its config's layout is not its layout")
-    own = model.state_dict()
+    own = shell.state_dict()
     if set(own) != set(state):
         raise ValueError(f"load_checkpoint: the weights in {str(path)!r} do not fit its config: "
                          f"missing {sorted(set(own) - set(state))}, unexpected {sorted(set(state) - set(own))}")
@@ -138,6 +140,10 @@ def load_checkpoint(
         if state[k].shape != v.shape or state[k].dtype != v.dtype:
             raise ValueError(f"load_checkpoint: the weights in {str(path)!r} do not fit its config: {k} is "
                              f"{state[k].dtype} {tuple(state[k].shape)}, the model needs {v.dtype} {tuple(v.shape)}")
+    bad = [k for k, v in state.items() if k.endswith("_scale") and k.startswith("features.") and not bool((v > 0).all())]
+    if bad:
+        raise ValueError(f"load_checkpoint: {str(path)!r} is corrupt: its normalisation scales {bad} must be > 0")
+    model = LSTMWorldModel.from_config(dict(config))  # now of the size of the weights the file holds
     model.load_state_dict(state)
     model.eval()
     if return_extra:

@@ -76,3 +76,40 @@ def test_non_finite_weights_and_bad_arguments_are_refused(tmp_path):
     with pytest.raises(TypeError, match="path"):
         load_checkpoint(3)
     assert not (tmp_path / "x.pt").exists()
+
+
+def _resaved(path, edit) -> None:
+    """The checkpoint at ``path`` rewritten with ``edit`` applied to its payload (a valid file of another content)."""
+    from curio._tensorfile import load_tensors, save_tensors
+
+    payload = load_tensors(path, kind="curio.world_model")
+    edit(payload)
+    save_tensors(path, payload, kind="curio.world_model")
+
+
+def test_a_config_claiming_a_huge_model_is_refused_before_it_is_built(saved):
+    import tracemalloc
+
+    _resaved(saved, lambda p: p["config"].update(hidden_size=10**6))
+    tracemalloc.start()
+    try:
+        with pytest.raises(ValueError, match=r"do not fit its config: lstm.weight_ih is torch.float32 \(40, 19\)"):
+            load_checkpoint(saved)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 2**26  # a model of that size would need 16 TB
+
+
+@pytest.mark.parametrize("entry, value", [("features.polyflap_scale", 0.0), ("features.motor_scale", -1.0)])
+def test_normalisation_scales_must_be_positive(saved, entry, value):
+    _resaved(saved, lambda p: p["state_dict"][entry].fill_(value))
+    with pytest.raises(ValueError, match=f"normalisation scales \\['{entry}'\\] must be > 0"):
+        load_checkpoint(saved)
+
+
+def test_weights_of_another_configuration_are_refused(saved):
+    other = LSTMWorldModel(hidden_size=12).state_dict()
+    _resaved(saved, lambda p: p["state_dict"].update(other))
+    with pytest.raises(ValueError, match=r"do not fit its config: lstm.weight_ih is torch.float32 \(48, 19\), the model needs torch.float32 \(40, 19\)"):
+        load_checkpoint(saved)
