@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         cfg = parse_config(CollectConfig, argv, description=__doc__.split("\n")[0])
         run(cfg)
-    except (FileExistsError, FileNotFoundError, ValueError, TypeError, ImportError) as e:
+    except (OSError, ValueError, TypeError, ImportError) as e:
         sys.exit(f"collect_dataset.py: error: {e}")
 
 

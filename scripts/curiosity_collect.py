@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> None:
             cfg = CuriosityConfig(**{k: v for k, v in dataclasses.asdict(cli).items() if k in fields})
             check_flags(cfg, given_fields(CuriosityCollectConfig, argv))
             run_curiosity_experiment(cfg, overwrite=cli.overwrite, **engine_of(cli.ray))
-    except (FileNotFoundError, FileExistsError, ValueError, TypeError, ImportError, ConnectionError) as e:
+    except (OSError, ValueError, TypeError, ImportError, ConnectionError) as e:
         sys.exit(f"curiosity_collect.py: error: {flag_message(e)}")
 
 

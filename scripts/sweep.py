@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> None:
                 baseline[name] = values[0]
             run_sweep(base, parse_grid(cli.grid), baseline=baseline or None, metric=cli.metric, overwrite=cli.overwrite,
                       n_resamples=cli.n_resamples, ci_seed=cli.ci_seed, **engine)
-    except (FileNotFoundError, FileExistsError, ValueError, TypeError, ImportError) as e:
+    except (OSError, ValueError, TypeError, ImportError) as e:
         sys.exit(f"sweep.py: error: {e}")
 
 

@@ -159,7 +159,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     try:
         config = parse_config(TrainWorldModelConfig, argv, description=__doc__.splitlines()[1])
         summary = run(config)
-    except (FileExistsError, FileNotFoundError, ValueError, TypeError) as e:
+    except (OSError, ValueError, TypeError) as e:
         sys.exit(f"train_world_model.py: error: {e}")
     for n, s in summary["sizes"].items():
         print(f"size {n:>5}: Avg SSE {s['mean_sse']:.5f} +- {s['std_sse']:.5f} over {len(s['folds'])} folds")

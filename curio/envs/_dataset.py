@@ -308,6 +308,30 @@ def check_replaceable(out: str | os.PathLike, overwrite: bool) -> None:
                               f"{DATASET_FORMAT!r}); curio only replaces folders it wrote, remove it yourself")
 
 
+def _write_data(data: TensorDictBase, folder: Path) -> None:
+    """``data`` as memory-mapped files in ``folder``, every file's blocks taken on disk before a byte is written.
+
+    A write through a memory map to a file whose blocks the disk cannot give ends the process (SIGBUS); with
+    the blocks taken first, a full disk is an ``OSError`` (ENOSPC) before any write.
+
+    Raises:
+        OSError: a file cannot be made or sized (a full disk, a file size limit, no permission).
+    """
+    try:
+        mapped = data.memmap_like(prefix=folder)
+        for file in folder.rglob("*.memmap"):
+            fd = os.open(file, os.O_RDWR)
+            try:
+                size = os.fstat(fd).st_size
+                if size:
+                    os.posix_fallocate(fd, 0, size)
+            finally:
+                os.close(fd)
+        mapped.update_(data)
+    except RuntimeError as e:  # tensordict's own error when a file cannot be made or sized
+        raise OSError(f"cannot write the dataset's files in {str(folder.parent)!r}: {e}") from None
+
+
 def save_dataset(data: TensorDict, metadata: dict, out: str | os.PathLike, *, overwrite: bool = False) -> Path:
     """Write a dataset folder atomically: a temporary folder beside ``out``, swapped into place.
 
@@ -320,6 +344,7 @@ def save_dataset(data: TensorDict, metadata: dict, out: str | os.PathLike, *, ov
     Raises:
         FileExistsError: ``out`` exists (without ``overwrite``) or is not a curio dataset.
         ValueError: ``data`` or ``metadata`` is malformed (the field is named).
+        OSError: the files cannot be written (a full disk, no permission); what was at ``out`` stays.
     """
     if not isinstance(data, TensorDictBase):
         raise TypeError(f"data must be a TensorDict [N, T], got {type(data).__name__}")
@@ -338,7 +363,7 @@ def save_dataset(data: TensorDict, metadata: dict, out: str | os.PathLike, *, ov
     tmp = temp_path(out)
     tmp.mkdir()
     try:
-        data.memmap(prefix=tmp / "data")
+        _write_data(data, tmp / "data")
         for name in entries:
             meta["entries"][name]["sha256"] = _sha256_file(tmp / "data" / f"{name}.memmap")
         _check_files(tmp, meta, str(out))

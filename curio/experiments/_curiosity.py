@@ -98,7 +98,7 @@ from tqdm.auto import tqdm
 
 import curio
 from curio._checks import is_finite_number, is_int
-from curio._io import atomic_write_text, clean_leftovers, fresh_dir, read_json_marker
+from curio._io import atomic_write_text, check_closed, clean_leftovers, fresh_dir, read_json_marker
 from curio._machine import record_machine
 from curio._engine import Engine, make_engine
 from curio._tensorfile import load_tensors, save_tensors
@@ -470,7 +470,8 @@ def load_config(out: str | os.PathLike) -> CuriosityConfig:
 
     Raises:
         FileNotFoundError: ``out`` is not a folder, or holds no config.json.
-        ValueError: config.json is not a curiosity run's, or a setting in it is malformed (named).
+        ValueError: config.json is not a curiosity run's, or a setting in it is malformed (named), or something in
+            the folder is a symlink (:func:`curio._io.check_closed`).
     """
     if not isinstance(out, (str, os.PathLike)):
         raise TypeError(f"out must be a folder path, got {type(out).__name__}")
@@ -479,6 +480,7 @@ def load_config(out: str | os.PathLike) -> CuriosityConfig:
         raise FileNotFoundError(f"the run folder {str(out)!r} does not exist (config.json missing)")
     if not path.is_file():
         raise FileNotFoundError(f"{str(out)!r} holds no curiosity run (config.json missing)")
+    check_closed(out, what="run folder")
     d = _read_run(Path(out))
     if d is None:
         raise ValueError(f"{str(path)!r} is not the config of a curio curiosity run (format {RUN_FORMAT!r})")
@@ -543,6 +545,7 @@ def _load_loop(out: str | os.PathLike, method: str, seed: int, cfg: CuriosityCon
     Restoring the learner is the check that the file's learner entry loads; with ``with_d0`` the seed's D_0 is read
     too and the learner replays it (see :func:`restore_learner`), for a learner that goes on learning."""
     cfg = load_config(out) if cfg is None else cfg
+    check_closed(out, what="run folder")  # nothing below it is a link (read through one, a result could be another run's)
     if method not in cfg.methods:
         raise ValueError(f"method must be one of the run's methods {list(cfg.methods)}, got {method!r}")
     if not is_int(seed) or seed not in cfg.seed_list:
@@ -873,7 +876,7 @@ def run_loop(
 def _read_loop_file(path: Path, kind: str, owner: dict[str, Any], cfg: CuriosityConfig) -> dict[str, Any]:
     """A loop's checkpoint or result, checked to be this loop's and well-formed (no pickle is ever read)."""
     try:
-        state = load_tensors(path, kind=kind)
+        state = load_tensors(path, kind=kind, finite=True)
     except ValueError as e:
         raise ValueError(f"cannot resume from {str(path)!r}: {e}") from None
     keys = {"owner", "learner", "pushes", "curve"} | ({"history", "models_before_consolidation", "consolidation",
@@ -991,7 +994,7 @@ def _mean_std(values: Sequence[float]) -> tuple[float, float]:
 
 def _start_run_folder(cfg: CuriosityConfig, resume: bool, overwrite: bool) -> Path:
     """Make ``cfg.out`` this run's folder: new, resumed, or (``overwrite``) a curio run replaced, safe against a kill."""
-    out = Path(cfg.out)
+    out = check_closed(cfg.out, what="run folder")
     clean_leftovers(out)
     desc = {"format": RUN_FORMAT, "format_version": _RUN_VERSION, "curio_version": curio.__version__, "config": cfg.stored()}
     existing = _read_run(out) if out.is_dir() else None
