@@ -35,6 +35,7 @@ __all__ = [
     "strict_json",
     "json_safe",
     "read_json_marker",
+    "parse_json",
     "temp_path",
     "replace_dir",
     "clean_leftovers",
@@ -191,19 +192,52 @@ def json_safe(x: Any) -> Any:
     return x
 
 
+def _unique_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"an object holds the key {key!r} twice")
+        out[key] = value
+    return out
+
+
+def parse_json(text: str | bytes, where: str | os.PathLike) -> Any:
+    """The JSON value in ``text``, refusing an object that holds a key twice (which value would count is a guess).
+
+    Raises:
+        ValueError: ``text`` is not JSON, nests too deep, or repeats a key; the message names ``where``.
+
+    Examples:
+        >>> parse_json('{"n": 4}', "metadata.json")
+        {'n': 4}
+        >>> parse_json('{"n": 4, "n": 40}', "metadata.json")
+        Traceback (most recent call last):
+        ...
+        ValueError: 'metadata.json' does not parse as JSON: an object holds the key 'n' twice
+    """
+    try:
+        if isinstance(text, (bytes, bytearray)):
+            text = text.decode("utf-8")
+        return json.loads(text, object_pairs_hook=_unique_pairs)
+    except RecursionError:
+        raise ValueError(f"{str(where)!r} does not parse as JSON: nested too deep") from None
+    except (ValueError, UnicodeDecodeError) as e:  # json.JSONDecodeError is a ValueError
+        raise ValueError(f"{str(where)!r} does not parse as JSON: {e}") from None
+
+
 def read_json_marker(path: str | os.PathLike, fmt: str, *, max_bytes: int | None = 2**20) -> dict[str, Any] | None:
     """The JSON object in ``path`` if it is one whose ``"format"`` is ``fmt``, else None (never raises on bad files).
 
     A file that is missing, not a regular file, larger than ``max_bytes``
-    (None: any size), unreadable or not JSON gives None: this says whether
+    (None: any size), unreadable or not JSON (or JSON that repeats a key) gives None: this says whether
     curio wrote a folder, it does not validate the rest of it.
     """
     path = Path(path)
     try:
         if not path.is_file() or (max_bytes is not None and path.stat().st_size > max_bytes):
             return None
-        d = json.loads(path.read_text())
-    except (OSError, ValueError, RecursionError):  # RecursionError: JSON nested too deep
+        d = parse_json(path.read_bytes(), path)
+    except (OSError, ValueError):
         return None
     return d if isinstance(d, dict) and d.get("format") == fmt else None
 

@@ -28,7 +28,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from curio._checks import is_int
-from curio._io import atomic_write
+from curio._io import atomic_write, parse_json
 
 __all__ = ["MAGIC", "save_tensors", "load_tensors", "TensorFileError"]
 
@@ -249,9 +249,9 @@ def load_tensors(path: str | os.PathLike, *, kind: str, verify: bool = True, fin
         if n > min(size - 16, _MAX_HEADER):
             raise TensorFileError(f"{str(path)!r} is truncated or corrupt: its header claims {n} bytes, the file has {size}")
         try:
-            header = json.loads(f.read(n).decode())
-        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
-            raise TensorFileError(f"{str(path)!r} is corrupt: its header does not parse ({type(e).__name__})") from None
+            header = parse_json(f.read(n), "its header")
+        except ValueError as e:
+            raise TensorFileError(f"{str(path)!r} is corrupt: its header does not parse ({str(e).partition(': ')[2]})") from None
         if (not isinstance(header, dict) or header.get("format") != "curio.tensors" or header.get("version") != _VERSION
                 or set(header) != _HEADER_KEYS):
             raise TensorFileError(f"{str(path)!r} is not a curio tensor file of version {_VERSION} (or its header is corrupt)")

@@ -197,3 +197,19 @@ def test_check_closed_finds_a_link_at_any_depth(tmp_path):
     (root / "seed_0" / "active" / "checkpoint.pt").symlink_to(tmp_path / "elsewhere.pt")  # dangling: still refused
     with pytest.raises(ValueError, match="'seed_0/active/checkpoint.pt' is a symlink"):
         check_closed(root, what="run folder")
+
+
+def test_json_that_repeats_a_key_is_refused(tmp_path):
+    from curio._io import parse_json, read_json_marker
+
+    with pytest.raises(ValueError, match=r"'run/config.json' does not parse as JSON: an object holds the key 'seeds' twice"):
+        parse_json('{"format": "x", "config": {"seeds": 1, "seeds": 5}}', "run/config.json")
+    with pytest.raises(ValueError, match="nested too deep"):
+        parse_json("[" * 100_000 + "]" * 100_000, "x.json")
+    with pytest.raises(ValueError, match="x.json"):
+        parse_json(b"\xff{}", "x.json")
+    marker = tmp_path / "config.json"
+    marker.write_text('{"format": "curio.run", "format": "curio.run"}')
+    assert read_json_marker(marker, "curio.run") is None
+    marker.write_text('{"format": "curio.run", "n": 1}')
+    assert read_json_marker(marker, "curio.run") == {"format": "curio.run", "n": 1}

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import json
 import math
 import os
 import re
@@ -37,7 +36,7 @@ from curio._checks import is_finite_number, is_int
 from curio._engine import Engine, make_engine
 from curio.envs._batch import _cached_simulator, rollout_pushes
 from curio.envs._scenario import Scenario, check_scenario
-from curio._io import atomic_write_json, clean_leftovers, read_json_marker, replace_dir, temp_path
+from curio._io import atomic_write_json, clean_leftovers, parse_json, read_json_marker, replace_dir, temp_path
 from curio.envs._commands import THETA_RANGE_DEG, check_start_positions
 from curio.envs._outcome import OUTCOMES, classify_outcomes
 from curio.envs._scene import SceneSpec
@@ -561,9 +560,9 @@ def load_dataset_metadata(path: str | os.PathLike) -> dict:
     if meta_file.stat().st_size > 256 * 2**20:
         raise ValueError(f"dataset at {str(path)!r} is corrupt: metadata.json is larger than 256 MiB")
     try:
-        meta = json.loads(meta_file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
-        raise ValueError(f"dataset at {str(path)!r} is corrupt: metadata.json does not parse ({e})") from None
+        meta = parse_json(meta_file.read_bytes(), "metadata.json")
+    except ValueError as e:
+        raise ValueError(f"dataset at {str(path)!r} is corrupt: {e}") from None
     if not isinstance(meta, dict):
         raise ValueError(f"dataset at {str(path)!r} is corrupt: metadata.json is not a JSON object")
     return _check_metadata(meta, str(path))

@@ -321,3 +321,11 @@ def test_any_entry_description_loads_the_same_data_or_is_refused_by_name(source,
         assert f"entries[{key!r}]" in str(e) or key in str(e)
         return
     assert (loaded == data).all()
+
+
+def test_metadata_that_repeats_a_key_is_refused(ds):
+    text = (ds / "metadata.json").read_text()
+    assert '"seed": 0,' in text
+    (ds / "metadata.json").write_text(text.replace('"seed": 0,', '"seed": 0, "seed": 7,', 1))
+    with pytest.raises(ValueError, match="metadata.json' does not parse as JSON: an object holds the key 'seed' twice"):
+        load_dataset(ds)
