@@ -80,7 +80,7 @@ def _is_float_dtype(x: Any) -> bool:
     dt = x.dtype
     if hasattr(dt, "is_floating_point"):  # torch
         return bool(dt.is_floating_point or dt.is_complex)
-    return getattr(dt, "kind", "") in "fc" and getattr(dt, "kind", "") != ""
+    return getattr(dt, "kind", "") in ("f", "c")  # numpy
 
 
 def _first_bad_element(x: Any) -> float | None:

@@ -167,6 +167,8 @@ def strict_json(obj: Any, where: str | os.PathLike) -> str:
     bad = first_non_finite(obj)
     if bad is not None:
         place, value = bad
+        if value == "too deep":
+            raise ValueError(f"{str(where)!r} would nest deeper than JSON is read back, at {place}")
         raise ValueError(f"{str(where)!r} would hold the non-finite number {value!r} at {place or 'its top'}; "
                          "strict JSON holds finite numbers only")
     return json.dumps(obj, indent=1, allow_nan=False)

@@ -108,6 +108,56 @@ def expect_script_error(proc, names):
 
 def flip_byte(path, at=100):
     b = bytearray(Path(path).read_bytes()); b[at] ^= 0x40; Path(path).write_bytes(bytes(b))
+
+def tf_header(path):
+    raw = Path(path).read_bytes()
+    return json.loads(raw[16:16 + int.from_bytes(raw[8:16], "little")])
+
+def resave(path, edit):
+    """Rewrite the tensor file at path with edit(obj) applied: a well-formed file of another content."""
+    from curio._tensorfile import load_tensors, save_tensors
+    kind = tf_header(path)["kind"]
+    obj = load_tensors(path, kind=kind)
+    edit(obj)
+    save_tensors(path, obj, kind=kind)
+
+def raw_tensorfile(path, tree, specs, data=b"", kind="k"):
+    """A tensor file with this tree and these tensor descriptions, its checksum right (the later checks are reached)."""
+    import hashlib as _h
+    from curio._tensorfile import MAGIC, _digest
+    header = {"format": "curio.tensors", "version": 1, "kind": kind, "byteorder": "little", "tensors": specs,
+              "data_bytes": len(data), "sha256": _digest(kind, tree, specs, _h.sha256(data)), "tree": tree}
+    raw = json.dumps(header).encode()
+    Path(path).write_bytes(MAGIC + len(raw).to_bytes(8, "little") + raw + data)
+    return Path(path)
+
+def set_entry(ds, key, shape=None, dtype=None, data=None):
+    """Give a dataset's entry another shape/dtype (and file contents), its checksum made to match."""
+    f = ds / "data" / f"{key}.memmap"
+    f.parent.mkdir(parents=True, exist_ok=True)
+    if data is not None:
+        f.write_bytes(data)
+    digest = hashlib.sha256(f.read_bytes()).hexdigest()
+    def edit(m):
+        e = m["entries"].setdefault(key, {"dtype": "float32", "shape": [], "sha256": ""})
+        e["sha256"] = digest
+        if shape is not None: e["shape"] = shape
+        if dtype is not None: e["dtype"] = dtype
+    meta_edit(ds, edit)
+
+def unwritable():
+    """A folder path even root cannot create (sysfs refuses new folders; chmod does not stop root)."""
+    p = Path("/sys/curio-audit-unwritable")
+    try:
+        p.mkdir()
+    except PermissionError:
+        return p
+    p.rmdir()
+    raise SystemExit("UNCLEAR no unwritable folder on this machine")
+
+def peak_rss_mib():
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 '''
 
 RUNNER = r'''
@@ -485,6 +535,298 @@ CASES += [
     C("cli.curiosity_positions_str", "expect_script_error(script('curiosity_collect.py', '--d0-positions', 'x', '--out', WORK / 'c'), 'd0-positions')", "d0-positions", CLI),
 ]
 
+# ------------------------------------------------------------------------------------ second look: new classes
+TF = "tensor file"
+ST = "states"
+CASES += [
+    # --- datasets: allocation bounded, every entry's shape and dtype
+    C("t2.ds.sparse_file_claims_100k_pushes", """
+        import tracemalloc
+        from curio.envs import load_dataset
+        ds = copy('ds'); n = 100_000
+        def many(m):
+            m['n'] = n; m['positions'] = (m['positions'] * n)[:n]; m['thetas_deg'] = (m['thetas_deg'] * n)[:n]
+            m['outcomes'] = (m['outcomes'] * n)[:n]; m['outcome_rates'] = {k: m['outcomes'].count(k) / n for k in m['outcome_rates']}
+            for e in m['entries'].values(): e['shape'][0] = n
+        meta_edit(ds, many)
+        for f in (ds / 'data').rglob('*.memmap'):
+            os.truncate(f, f.stat().st_size // 4 * n)  # a hole of the claimed size: no disk blocks
+        tracemalloc.start()
+        try:
+            load_dataset(ds)
+        finally:
+            peak = tracemalloc.get_traced_memory()[1] / 2**20
+            assert peak < 16, f'the load allocated {peak:.0f} MiB for a sparse file before refusing it'
+    """, "sparse", DS),
+    C("t2.ds.action_width_1", """
+        import numpy as np
+        from curio.envs import load_dataset
+        ds = copy('ds'); a = np.fromfile(ds / 'data' / 'action.memmap', dtype=np.float32).reshape(4, 91, 2)
+        set_entry(ds, 'action', shape=[4, 91, 1], data=np.ascontiguousarray(a[..., :1]).tobytes())
+        load_dataset(ds)
+    """, "action", DS),
+    C("t2.ds.action_width_0", """
+        from curio.envs import load_dataset
+        ds = copy('ds'); set_entry(ds, 'action', shape=[4, 91, 0], data=b'')
+        load_dataset(ds)
+    """, "action", DS),
+    C("t2.ds.motor_command_width_6", """
+        import numpy as np
+        from curio.envs import load_dataset
+        ds = copy('ds')
+        for key in ('motor_command', 'next/motor_command'):
+            a = np.fromfile(ds / 'data' / f'{key}.memmap', dtype=np.float32).reshape(4, 91, 7)
+            set_entry(ds, key, shape=[4, 91, 6], data=np.ascontiguousarray(a[..., :6]).tobytes())
+        load_dataset(ds)
+    """, "motor_command", DS),
+    C("t2.ds.done_stored_as_float", """
+        import numpy as np
+        from curio.envs import load_dataset
+        ds = copy('ds'); d = np.fromfile(ds / 'data' / 'next' / 'done.memmap', dtype=np.bool_)
+        set_entry(ds, 'next/done', dtype='float32', data=d.astype(np.float32).tobytes())
+        load_dataset(ds)
+    """, "done", DS),
+    C("t2.ds.action_stored_as_int", """
+        import numpy as np
+        from curio.envs import load_dataset
+        ds = copy('ds'); a = np.fromfile(ds / 'data' / 'action.memmap', dtype=np.float32)
+        set_entry(ds, 'action', dtype='int32', data=a.astype(np.int32).tobytes())
+        load_dataset(ds)
+    """, "action", DS),
+    C("t2.ds.entry_a_push_never_holds", """
+        from curio.envs import load_dataset
+        ds = copy('ds'); set_entry(ds, 'extra', shape=[4, 91, 1], data=b'\\0' * (4 * 91 * 4))
+        load_dataset(ds)
+    """, "extra", DS),
+    C("t2.ds.reward_entry_missing", """
+        from curio.envs import load_dataset
+        ds = copy('ds'); (ds / 'data' / 'next' / 'reward.memmap').unlink()
+        meta_edit(ds, lambda m: m['entries'].pop('next/reward'))
+        load_dataset(ds)
+    """, "reward", DS),
+    C("t2.ds.metadata_repeats_a_key", """
+        from curio.envs import load_dataset
+        ds = copy('ds'); text = (ds / 'metadata.json').read_text()
+        assert text.count('"seed": 0') == 1
+        (ds / 'metadata.json').write_text(text.replace('"seed": 0', '"seed": 0, "seed": 7'))
+        load_dataset(ds)
+    """, "seed", DS),
+    C("t2.ds.metadata_nan_theta", """
+        from curio.envs import load_dataset
+        ds = copy('ds'); text = (ds / 'metadata.json').read_text()
+        m = json.loads(text); m['thetas_deg'][0] = float('nan'); (ds / 'metadata.json').write_text(json.dumps(m))
+        load_dataset(ds)
+    """, "thetas_deg", DS),
+    C("t2.ds.unicode_folder_round_trip", """
+        from curio.envs import collect_dataset, load_dataset
+        out = WORK / 'poussées_ü_日本'
+        d = collect_dataset(2, seed=3, out=out, num_workers=1, progress=False)
+        assert (load_dataset(out) == d).all()
+    """, None, DS),
+    C("t2.ds.unicode_entry_key", """
+        from curio.envs import load_dataset
+        ds = copy('ds'); set_entry(ds, 'açtion', shape=[4, 91, 2], data=(ds / 'data' / 'action.memmap').read_bytes())
+        load_dataset(ds)
+    """, "açtion", DS),
+    # --- tensor files: shapes, counts and nesting that name the file
+    C("t2.tf.tree_nested_5000_deep", """
+        from curio._tensorfile import load_tensors
+        node = 1
+        for _ in range(5000):
+            node = [node]
+        load_tensors(raw_tensorfile(WORK / 'deep.ct', node, []), kind='k')
+    """, "deep.ct", TF),
+    C("t2.tf.empty_tensor_of_absurd_shape", """
+        from curio._tensorfile import load_tensors
+        spec = [{'dtype': 'float32', 'shape': [0, 2**62, 2**62], 'offset': 0, 'nbytes': 0}]
+        load_tensors(raw_tensorfile(WORK / 'shape.ct', {'__tensor__': 0}, spec), kind='k')
+    """, "shape.ct", TF),
+    C("t2.tf.tensor_of_40_dimensions", """
+        from curio._tensorfile import load_tensors
+        spec = [{'dtype': 'float32', 'shape': [0] * 40, 'offset': 0, 'nbytes': 0}]
+        load_tensors(raw_tensorfile(WORK / 'dims.ct', {'__tensor__': 0}, spec), kind='k')
+    """, "dims.ct", TF),
+    C("t2.tf.tensordict_of_absurd_batch", """
+        from curio._tensorfile import load_tensors
+        tree = {'__tensordict__': {'batch_size': [0, 2**62, 2**62], 'names': None, 'items': {'__dict__': []}}}
+        load_tensors(raw_tensorfile(WORK / 'td.ct', tree, []), kind='k')
+    """, "td.ct", TF),
+    C("t2.tf.dict_repeats_a_key", """
+        from curio._tensorfile import load_tensors
+        load_tensors(raw_tensorfile(WORK / 'dup.ct', {'__dict__': [['lr', 0.1], ['lr', 10.0]]}, []), kind='k')
+    """, "dup.ct", TF),
+    C("t2.tf.header_repeats_a_key", """
+        from curio._tensorfile import load_tensors, MAGIC
+        good = (FIX / 'wm.pt').read_bytes(); n = int.from_bytes(good[8:16], 'little')
+        head = good[16:16 + n].replace(b'"kind":', b'"kind":"x","kind":', 1)
+        p = WORK / 'hdup.pt'; p.write_bytes(MAGIC + len(head).to_bytes(8, 'little') + head + good[16 + n:])
+        load_tensors(p, kind='curio.world_model')
+    """, "hdup.pt", TF),
+    C("t2.tf.bad_tensor_spec_fields", """
+        from curio._tensorfile import load_tensors
+        spec = [{'dtype': 'float32', 'shape': [2], 'offset': 0, 'nbytes': 8, 'extra': 1}]
+        load_tensors(raw_tensorfile(WORK / 'spec.ct', {'__tensor__': 0}, spec, b'\\0' * 8), kind='k')
+    """, "spec.ct", TF),
+    # --- checkpoints and states: another configuration, non-finite values
+    C("t2.ck.config_claims_a_huge_model", """
+        from curio.world_models import load_checkpoint
+        p = WORK / 'huge.pt'; shutil.copy(FIX / 'wm.pt', p)
+        resave(p, lambda o: o['config'].update(hidden_size=4000))
+        rss = peak_rss_mib()
+        try:
+            load_checkpoint(p)
+        finally:
+            grew = peak_rss_mib() - rss
+            assert grew < 100, f'the load built a {grew:.0f} MiB model before refusing the weights'
+    """, "huge.pt", CK),
+    C("t2.ck.zero_normalisation_scale", """
+        from curio.world_models import load_checkpoint
+        p = WORK / 'scale.pt'; shutil.copy(FIX / 'wm.pt', p)
+        resave(p, lambda o: o['state_dict']['features.polyflap_scale'].zero_())
+        load_checkpoint(p)
+    """, "scale", CK),
+    C("t2.ck.weights_of_another_size", """
+        from curio.world_models import load_checkpoint, LSTMWorldModel
+        p = WORK / 'other.pt'; shutil.copy(FIX / 'wm.pt', p)
+        resave(p, lambda o: o['state_dict'].update(LSTMWorldModel(hidden_size=12).state_dict()))
+        load_checkpoint(p)
+    """, "other.pt", CK),
+    C("t2.st.reward_nan_statistics", """
+        import torch
+        from curio.intrinsic import PredictionErrorReward
+        from curio.world_models import LSTMWorldModel
+        t = PredictionErrorReward(LSTMWorldModel(), normalize=True)
+        s = t.state_dict(); s['reward_var'] = torch.tensor(float('nan')); t.load_state_dict(s)
+        assert not torch.isnan(t.reward_var), 'the NaN statistics loaded'
+    """, "reward_var", ST),
+    C("t2.st.reward_negative_count", """
+        import torch
+        from curio.intrinsic import PredictionErrorReward
+        from curio.world_models import LSTMWorldModel
+        t = PredictionErrorReward(LSTMWorldModel(), normalize=True)
+        s = t.state_dict(); s['reward_count'] = torch.tensor(-3.0); t.load_state_dict(s)
+    """, "reward_count", ST),
+    C("t2.st.reward_state_of_other_units", """
+        from curio.intrinsic import PredictionErrorReward
+        from curio.world_models import LSTMWorldModel
+        m = LSTMWorldModel()
+        PredictionErrorReward(m, units='physical').load_state_dict(PredictionErrorReward(m).state_dict())
+    """, "units", ST),
+    C("t2.st.reward_transform_target_key_missing", """
+        from torchrl.envs import TransformedEnv
+        from curio.envs import make_push_env
+        from curio.intrinsic import PredictionErrorReward
+        from curio.world_models import LSTMWorldModel
+        TransformedEnv(make_push_env(), PredictionErrorReward(LSTMWorldModel(), target_key='polyflap_posse',
+                                                              units='physical'))
+    """, "polyflap_posse", ST),
+    C("t2.st.progress_reward_command_key_missing", """
+        import torch
+        from torchrl.envs import TransformedEnv
+        from curio.envs import make_push_env
+        from curio.intrinsic import IAC, LearningProgressReward
+        iac = IAC(torch.zeros(1), torch.ones(1), kappa=4, tau=1, theta=2, seed=0)
+        TransformedEnv(make_push_env(), LearningProgressReward(iac, command_key=('next', 'motor_comand')))
+    """, "motor_comand", ST),
+    C("t2.st.reward_add_to_a_missing_reward", """
+        from torchrl.envs import TransformedEnv
+        from curio.envs import make_push_env
+        from curio.intrinsic import PredictionErrorReward
+        from curio.world_models import LSTMWorldModel
+        TransformedEnv(make_push_env(), PredictionErrorReward(LSTMWorldModel(), add_to_reward=True, env_reward_key='bonus'))
+    """, "bonus", ST),
+    C("t2.st.kernel_cache_others_can_write", """
+        from curio.world_models import _native
+        lib, manifest = _native._slot()
+        if not lib.is_file():
+            raise SystemExit('UNCLEAR no built kernel to copy')
+        cache = WORK / 'kernels'; cache.mkdir(); shutil.copy(lib, cache / lib.name); shutil.copy(manifest, cache / manifest.name)
+        os.chmod(cache, 0o777)
+        code = "from curio.world_models import _native; ok, why = _native.kernel_status(); print('OK' if ok else 'REFUSED ' + why)"
+        p = subprocess.run([PY, '-c', code], capture_output=True, text=True, timeout=120,
+                           env={**os.environ, 'CURIO_KERNEL_CACHE': str(cache), 'PYTHONPATH': str(ROOT)})
+        out = p.stdout.strip().splitlines()[-1] if p.stdout.strip() else p.stderr[-300:]
+        assert not out.startswith('OK'), 'a kernel in a folder anyone can write was loaded and run'
+        raise ValueError(out)
+    """, "not trusted", ST),
+    C("t2.st.json_written_with_nan", """
+        from curio._io import atomic_write_json
+        p = WORK / 'table1.json'; p.write_text('{"good": 1}')
+        try:
+            atomic_write_json(p, {'active': {'avg_sse': float('nan')}})
+        finally:
+            assert json.loads(p.read_text(), parse_constant=lambda c: (_ for _ in ()).throw(AssertionError(f'{c} written'))) == {'good': 1}, 'the old file was lost'
+    """, "table1.json", ST),
+    # --- run folders: links, non-finite results, unwritable outputs
+    C("t2.run.loop_folder_is_a_link_on_resume", """
+        cp = copy('run'); (cp / 'table1.json').unlink()
+        outside = WORK / 'outside'; shutil.copytree(cp / 'seed_0' / 'random', outside); (outside / 'result.pt').unlink()
+        shutil.rmtree(cp / 'seed_0' / 'random'); (cp / 'seed_0' / 'random').symlink_to(outside)
+        before = tree_hash(outside)
+        p = script('curiosity_collect.py', '--resume', cp, '--no-progress')
+        assert tree_hash(outside) == before, 'the resume wrote through the link into ' + str(outside)
+        expect_script_error(p, 'symlink')
+    """, "symlink", RUN),
+    C("t2.run.heldout_is_a_link", """
+        cp = copy('run'); (cp / 'table1.json').unlink()
+        shutil.move(str(cp / 'heldout'), str(WORK / 'heldout_elsewhere')); (cp / 'heldout').symlink_to(WORK / 'heldout_elsewhere')
+        expect_script_error(script('curiosity_collect.py', '--resume', cp, '--no-progress'), 'heldout')
+    """, "heldout", RUN),
+    C("t2.run.load_loop_result_through_a_link", """
+        from curio.experiments import load_loop_result
+        cp = copy('run'); other = WORK / 'other'; shutil.copytree(cp / 'seed_0' / 'active', other)
+        shutil.rmtree(cp / 'seed_0' / 'active'); (cp / 'seed_0' / 'active').symlink_to(other)
+        load_loop_result(cp, 'active', 0)
+    """, "symlink", RUN),
+    C("t2.run.nan_in_a_stored_model_resumed", """
+        import torch
+        cp = copy('run'); (cp / 'table1.json').unlink()
+        def poison_learner(o):
+            def walk(x):
+                if isinstance(x, torch.Tensor) and x.is_floating_point() and x.numel() > 20:
+                    x.view(-1)[0] = float('nan'); return True
+                if isinstance(x, dict):
+                    return any(walk(v) for v in x.values())
+                if isinstance(x, (list, tuple)):
+                    return any(walk(v) for v in x)
+                return False
+            assert walk(o['learner']), 'no weights in the learner state'
+        resave(cp / 'seed_0' / 'active' / 'result.pt', poison_learner)
+        p = script('curiosity_collect.py', '--resume', cp, '--no-progress')
+        t1 = cp / 'table1.json'
+        if t1.exists():
+            json.loads(t1.read_text(), parse_constant=lambda c: (_ for _ in ()).throw(AssertionError(f'table1.json holds {c}')))
+        expect_script_error(p, 'result.pt')
+    """, "result.pt", RUN),
+    C("t2.run.config_repeats_a_key", """
+        cp = copy('run'); (cp / 'table1.json').unlink(); text = (cp / 'config.json').read_text()
+        assert text.count('"iterations": 6') == 1
+        (cp / 'config.json').write_text(text.replace('"iterations": 6', '"iterations": 6, "iterations": 60'))
+        expect_script_error(script('curiosity_collect.py', '--resume', cp, '--no-progress'), 'config.json')
+    """, "config.json", RUN),
+    C("t2.run.table1_is_strict_json", """
+        text = (FIX / 'run' / 'table1.json').read_text()
+        json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(AssertionError(f'table1.json holds {c}')))
+    """, None, RUN),
+    C("t2.cli.collect_unwritable_out", "expect_script_error(script('collect_dataset.py', '--n', '1', '--workers', '1', '--no-progress', '--no-render', '--out', unwritable() / 'ds'), 'curio-audit-unwritable')", "curio-audit-unwritable", CLI),
+    C("t2.cli.curiosity_unwritable_out", "expect_script_error(script('curiosity_collect.py', '--seeds', '1', '--d0-size', '4', '--iterations', '2', '--test-size', '2', '--workers', '1', '--no-progress', '--out', unwritable() / 'run'), 'curio-audit-unwritable')", "curio-audit-unwritable", CLI),
+    C("t2.cli.train_unwritable_out", "expect_script_error(script('train_world_model.py', '--sizes', '10', '--folds', '2', '--synthetic', '--no-progress', '--no-figures', '--max-epochs', '1', '--out', unwritable() / 'w'), 'curio-audit-unwritable')", "curio-audit-unwritable", CLI),
+    C("t2.cli.collect_full_disk_keeps_the_old_dataset", """
+        from curio.envs import load_dataset
+        out = copy('ds'); before = tree_hash(out)
+        code = "\\n".join(["import resource, runpy, signal, sys", "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)",
+                           "resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))",
+                           f"sys.argv = ['collect_dataset.py', '--n', '3', '--seed', '1', '--workers', '1', '--no-progress', '--no-render', '--overwrite', '--out', {str(out)!r}]",
+                           f"runpy.run_path({str(ROOT / 'scripts' / 'collect_dataset.py')!r}, run_name='__main__')"])
+        p = subprocess.run([PY, '-c', code], capture_output=True, text=True, timeout=300,
+                           env={**os.environ, 'PYTHONPATH': str(ROOT), 'PYTHONDONTWRITEBYTECODE': '1'}, cwd=WORK)
+        assert tree_hash(out) == before, 'the failed overwrite changed the old dataset'
+        assert not [q.name for q in WORK.iterdir() if q.name.startswith('.ds')], 'a temporary folder was left'
+        expect_script_error(p, 'too large')
+    """, "too large", CLI),
+]
+
+
 FIXTURES = r'''
 import os, sys, subprocess
 from pathlib import Path
@@ -495,11 +837,11 @@ from curio.world_models import LSTMWorldModel, save_checkpoint
 collect_dataset(4, seed=0, out=FIX / "ds", num_workers=1, progress=False)
 save_checkpoint(LSTMWorldModel(), FIX / "wm.pt")
 env = {**os.environ, "PYTHONPATH": os.environ["AUDIT_ROOT"]}
-p = subprocess.run([sys.executable, os.path.join(os.environ["AUDIT_ROOT"], "scripts", "curiosity_collect.py"), "--out", str(FIX / "run"),
+p = None if os.environ.get("AUDIT_NO_RUN") else subprocess.run([sys.executable, os.path.join(os.environ["AUDIT_ROOT"], "scripts", "curiosity_collect.py"), "--out", str(FIX / "run"),
                     "--seeds", "1", "--d0-size", "12", "--iterations", "6", "--test-size", "6", "--offline-max-epochs", "3",
                     "--kappa", "3", "--n-candidates", "50", "--checkpoint-every", "2", "--consolidate-epochs", "4",
                     "--workers", "1", "--no-progress"], env=env, capture_output=True, text=True)
-assert p.returncode == 0, p.stderr[-2000:]
+assert p is None or p.returncode == 0, p.stderr[-2000:]
 '''
 
 
@@ -552,11 +894,12 @@ def main(argv: list[str] | None = None) -> None:
     fix.mkdir()
     env = {**os.environ, "AUDIT_ROOT": str(root), "AUDIT_FIX": str(fix), "PYTHONPATH": str(root), "MUJOCO_GL": "egl"}
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", FIXTURES], env=env, check=True)
+    cases = [c for c in CASES if cfg.only is None or any(o in c["id"] for o in cfg.only.split(","))]
+    needs_run = any("'run'" in c["code"] for c in cases)  # the tiny curiosity run is the slowest fixture
+    subprocess.run([sys.executable, "-c", FIXTURES], env={**env, **({} if needs_run else {"AUDIT_NO_RUN": "1"})}, check=True)
     print(f"fixtures built with {root} in {time.perf_counter() - t0:.0f} s")
     (tmp / "prelude.py").write_text(PRELUDE)
     (tmp / "runner.py").write_text(RUNNER)
-    cases = [c for c in CASES if cfg.only is None or any(o in c["id"] for o in cfg.only.split(","))]
 
     def one(i: int) -> dict:
         case = cases[i]

@@ -170,7 +170,7 @@ def test_strict_json_takes_finite_numbers_and_refuses_deep_nesting():
     for _ in range(300):
         node.append([])
         node = node[0]
-    with pytest.raises(ValueError, match="too deep"):
+    with pytest.raises(ValueError, match="would nest deeper"):
         strict_json(deep, "x.json")
 
 
