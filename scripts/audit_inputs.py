@@ -629,10 +629,10 @@ CASES += [
         load_dataset(ds)
     """, "açtion", DS),
     # --- tensor files: shapes, counts and nesting that name the file
-    C("t2.tf.tree_nested_5000_deep", """
+    C("t2.tf.tree_nested_800_deep", """
         from curio._tensorfile import load_tensors
         node = 1
-        for _ in range(5000):
+        for _ in range(800):  # JSON itself writes and reads this deep; the loader must refuse it by name
             node = [node]
         load_tensors(raw_tensorfile(WORK / 'deep.ct', node, []), kind='k')
     """, "deep.ct", TF),
@@ -792,6 +792,18 @@ CASES += [
                 return False
             assert walk(o['learner']), 'no weights in the learner state'
         resave(cp / 'seed_0' / 'active' / 'result.pt', poison_learner)
+        p = script('curiosity_collect.py', '--resume', cp, '--no-progress')
+        t1 = cp / 'table1.json'
+        if t1.exists():
+            json.loads(t1.read_text(), parse_constant=lambda c: (_ for _ in ()).throw(AssertionError(f'table1.json holds {c}')))
+        expect_script_error(p, 'result.pt')
+    """, "result.pt", RUN),
+    C("t2.run.nan_in_models_before_consolidation_resumed", """
+        cp = copy('run'); (cp / 'table1.json').unlink()
+        def poison(o):
+            for sd in o['models_before_consolidation'].values():
+                sd['lstm.weight_ih'].view(-1)[0] = float('nan')
+        resave(cp / 'seed_0' / 'random' / 'result.pt', poison)
         p = script('curiosity_collect.py', '--resume', cp, '--no-progress')
         t1 = cp / 'table1.json'
         if t1.exists():
