@@ -119,11 +119,11 @@ def _junk_learner(state):
     (_set("history", 5), "history must be a list of dicts"),
     (_set("history", lambda h: h[:1]), "history must be one dict a push"),
     (_set("history", lambda h: [{**h[0], "position": 99}, *h[1:]]), r"history\[0\]"),
-    (_push_nan, r"pushes' \('next', 'polyflap_pose'\) must be finite"),
+    (_push_nan, r"its entry \['pushes'\]\['next'\]\['polyflap_pose'\] holds NaN or inf"),
     (_push_missing, "pushes must be a TensorDict .* missing"),
     (_set("consolidation", {1: {"n": "x"}}), "consolidation must be a dict"),
     (_set("models_before_consolidation", {1: 5}), "models_before_consolidation must be"),
-    (_set("consolidation_seconds", float("nan")), "consolidation_seconds must be a finite number"),
+    (_set("consolidation_seconds", float("nan")), r"its entry \['consolidation_seconds'\] is nan"),
     (_junk_learner, "learner entry does not load"),
 ])
 def test_a_result_with_a_valid_digest_but_bad_content_is_refused_by_entry(finished_run, tmp_path, change, message):
