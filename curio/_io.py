@@ -27,6 +27,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from curio._checks import first_non_finite
+
 __all__ = [
     "atomic_write",
     "atomic_write_bytes",
@@ -162,8 +164,6 @@ def strict_json(obj: Any, where: str | os.PathLike) -> str:
         ...
         ValueError: 't.json' would hold the non-finite number nan at ['a']['sse']; strict JSON holds finite numbers only
     """
-    from curio._checks import first_non_finite  # here: curio._checks is a leaf module, kept free of I/O
-
     bad = first_non_finite(obj)
     if bad is not None:
         place, value = bad

@@ -5,7 +5,12 @@ from __future__ import annotations
 
 import pytest
 
-from curio.experiments._curiosity import CuriosityConfig, _start_run_folder, load_config, load_loop_result
+from curio.experiments._curiosity import (
+    CuriosityConfig,
+    _start_run_folder,
+    load_config,
+    load_loop_result,
+)
 from curio.experiments._pool import pooled_comparison
 
 

@@ -58,7 +58,7 @@ def test_a_full_disk_is_a_one_line_error_and_the_old_dataset_stays(tmp_path):
         runpy.run_path({str(REPO / "scripts" / "collect_dataset.py")!r}, run_name="__main__")
     """)
     env = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONDONTWRITEBYTECODE": "1"}
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env, check=False)
     assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr[-3000:]
     lines = p.stderr.strip().splitlines()
     assert "Traceback" not in p.stderr and lines[-1].startswith("collect_dataset.py: error: ") and "too large" in lines[-1]
