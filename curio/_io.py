@@ -27,18 +27,24 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from curio._checks import first_non_finite
+
 __all__ = [
     "atomic_write",
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_write_json",
+    "strict_json",
     "json_safe",
     "read_json_marker",
+    "parse_json",
     "temp_path",
     "replace_dir",
     "clean_leftovers",
     "fresh_dir",
     "check_file_path",
+    "child_path",
+    "check_closed",
 ]
 
 _LEFTOVER = re.compile(r"^\.(?P<target>.+)\.(?P<kind>tmp|old)-(?P<pid>\d+)-[0-9a-f]{8}(?:\..*)?$")
@@ -147,9 +153,34 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
+def strict_json(obj: Any, where: str | os.PathLike) -> str:
+    """``obj`` as indented, strict JSON (no NaN or infinity); a non-finite number is refused naming ``where`` and its place.
+
+    Examples:
+        >>> json.loads(strict_json({"a": [1.5, None]}, "t.json"))
+        {'a': [1.5, None]}
+        >>> strict_json({"a": {"sse": float("nan")}}, "t.json")
+        Traceback (most recent call last):
+        ...
+        ValueError: 't.json' would hold the non-finite number nan at ['a']['sse']; strict JSON holds finite numbers only
+    """
+    bad = first_non_finite(obj)
+    if bad is not None:
+        place, value = bad
+        if value == "too deep":
+            raise ValueError(f"{str(where)!r} would nest deeper than JSON is read back, at {place}")
+        raise ValueError(f"{str(where)!r} would hold the non-finite number {value!r} at {place or 'its top'}; "
+                         "strict JSON holds finite numbers only")
+    return json.dumps(obj, indent=1, allow_nan=False)
+
+
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
-    """Write ``obj`` as indented JSON to ``path`` atomically."""
-    return atomic_write_text(path, json.dumps(obj, indent=1))
+    """Write ``obj`` as indented, strict JSON to ``path`` atomically (:func:`strict_json`: a NaN or inf is refused).
+
+    Raises:
+        ValueError: ``obj`` holds a non-finite number (the error names the file and where); nothing is written.
+    """
+    return atomic_write_text(path, strict_json(obj, path))
 
 
 def json_safe(x: Any) -> Any:
@@ -163,19 +194,52 @@ def json_safe(x: Any) -> Any:
     return x
 
 
+def _unique_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"an object holds the key {key!r} twice")
+        out[key] = value
+    return out
+
+
+def parse_json(text: str | bytes, where: str | os.PathLike) -> Any:
+    """The JSON value in ``text``, refusing an object that holds a key twice (which value would count is a guess).
+
+    Raises:
+        ValueError: ``text`` is not JSON, nests too deep, or repeats a key; the message names ``where``.
+
+    Examples:
+        >>> parse_json('{"n": 4}', "metadata.json")
+        {'n': 4}
+        >>> parse_json('{"n": 4, "n": 40}', "metadata.json")
+        Traceback (most recent call last):
+        ...
+        ValueError: 'metadata.json' does not parse as JSON: an object holds the key 'n' twice
+    """
+    try:
+        if isinstance(text, (bytes, bytearray)):
+            text = text.decode("utf-8")
+        return json.loads(text, object_pairs_hook=_unique_pairs)
+    except RecursionError:
+        raise ValueError(f"{str(where)!r} does not parse as JSON: nested too deep") from None
+    except (ValueError, UnicodeDecodeError) as e:  # json.JSONDecodeError is a ValueError
+        raise ValueError(f"{str(where)!r} does not parse as JSON: {e}") from None
+
+
 def read_json_marker(path: str | os.PathLike, fmt: str, *, max_bytes: int | None = 2**20) -> dict[str, Any] | None:
     """The JSON object in ``path`` if it is one whose ``"format"`` is ``fmt``, else None (never raises on bad files).
 
     A file that is missing, not a regular file, larger than ``max_bytes``
-    (None: any size), unreadable or not JSON gives None: this says whether
+    (None: any size), unreadable or not JSON (or JSON that repeats a key) gives None: this says whether
     curio wrote a folder, it does not validate the rest of it.
     """
     path = Path(path)
     try:
         if not path.is_file() or (max_bytes is not None and path.stat().st_size > max_bytes):
             return None
-        d = json.loads(path.read_text())
-    except (OSError, ValueError, RecursionError):  # RecursionError: JSON nested too deep
+        d = parse_json(path.read_bytes(), path)
+    except (OSError, ValueError):
         return None
     return d if isinstance(d, dict) and d.get("format") == fmt else None
 
@@ -265,7 +329,7 @@ def fresh_dir(
     """
     out = Path(out)
     clean_leftovers(out)
-    text = json.dumps(content, indent=1)
+    text = strict_json(content, out / marker)
     empty = out.is_dir() and not out.is_symlink() and not any(out.iterdir())
     if os.path.lexists(out) and not empty:
         if not (out.is_dir() and not out.is_symlink() and ours(out)):
@@ -310,3 +374,72 @@ def check_file_path(path: Any, name: str) -> Path:
                 raise ValueError(f"{name}: {str(path)!r} lies under {str(parent)!r}, which is a file, not a folder")
             break
     return path
+
+
+def _plain_name(part: Any, what: str) -> str:
+    if not isinstance(part, str) or part in ("", ".", "..") or "/" in part or "\\" in part or "\0" in part:
+        raise ValueError(f"{what}: {part!r} is not a plain file or folder name (no '/', '..', '.' or empty names)")
+    return part
+
+
+def child_path(root: str | os.PathLike, *parts: str, what: str = "folder") -> Path:
+    """``root / parts...``, refused when a part is not a plain name or an existing step below ``root`` is a symlink.
+
+    The rule of curio's folders (datasets, run folders): a path read or written
+    inside one never leaves it, neither by ``..`` nor by a symlink. ``root``
+    itself is the caller's choice and may be reached through links; nothing
+    below it is. Missing steps are fine (they are about to be written).
+
+    Raises:
+        ValueError: a part is not a plain name, or a step below ``root`` is a symlink (named).
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp())
+        >>> child_path(d, "seed_0", "active", "result.pt").relative_to(d).as_posix()
+        'seed_0/active/result.pt'
+        >>> (d / "link").symlink_to(tempfile.gettempdir())
+        >>> child_path(d, "link", "result.pt", what="run folder")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: run folder '...': 'link' is a symlink; curio never follows one inside its folders
+    """
+    root = Path(root)
+    path = root
+    for part in parts:
+        path = path / _plain_name(part, f"{what} {str(root)!r}")
+        if path.is_symlink():
+            raise ValueError(f"{what} {str(root)!r}: {path.relative_to(root).as_posix()!r} is a symlink; "
+                             "curio never follows one inside its folders")
+    return path
+
+
+def check_closed(root: str | os.PathLike, *, what: str = "folder") -> Path:
+    """``root`` if nothing below it is a symlink (files and folders, at any depth); else a ValueError naming the first.
+
+    A folder whose entries are links could be made to read, write or delete
+    files elsewhere (a loop's folder replaced by a link to another place, say):
+    curio refuses such a folder before it reads or writes anything in it.
+    A missing ``root`` passes (it is about to be made).
+
+    Examples:
+        >>> import tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp()); (d / "seed_0").mkdir()
+        >>> check_closed(d) == d
+        True
+        >>> (d / "seed_0" / "active").symlink_to(tempfile.gettempdir())
+        >>> check_closed(d, what="run folder")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: run folder '...': 'seed_0/active' is a symlink; curio never follows one inside its folders
+    """
+    root = Path(root)
+    if not root.is_dir():
+        return root
+    for here, dirs, files in os.walk(root, followlinks=False, onerror=None):
+        for name in sorted(dirs + files):
+            p = Path(here, name)
+            if p.is_symlink():
+                raise ValueError(f"{what} {str(root)!r}: {p.relative_to(root).as_posix()!r} is a symlink; "
+                                 "curio never follows one inside its folders")
+    return root

@@ -15,8 +15,8 @@ never reads anything but the listed raw arrays (no pickle).
 
 from __future__ import annotations
 
+import functools
 import hashlib
-import json
 import math
 import os
 import re
@@ -36,11 +36,11 @@ from curio._checks import is_finite_number, is_int
 from curio._engine import Engine, make_engine
 from curio.envs._batch import _cached_simulator, rollout_pushes
 from curio.envs._scenario import Scenario, check_scenario
-from curio._io import atomic_write_json, clean_leftovers, read_json_marker, replace_dir, temp_path
+from curio._io import atomic_write_json, clean_leftovers, parse_json, read_json_marker, replace_dir, temp_path
 from curio.envs._commands import THETA_RANGE_DEG, check_start_positions
 from curio.envs._outcome import OUTCOMES, classify_outcomes
 from curio.envs._scene import SceneSpec
-from curio.envs._torchrl import EPISODE_STEPS, OBSERVATION_KEYS, actions_for
+from curio.envs._torchrl import EPISODE_STEPS, OBSERVATION_KEYS, actions_for, make_push_env
 
 __all__ = ["DATASET_FORMAT", "DATASET_VERSION", "sample_commands", "collect_pushes", "collect_dataset",
            "save_dataset", "load_dataset", "load_dataset_metadata"]
@@ -226,6 +226,33 @@ def _entry_key(key) -> str:
     return "/".join((key,) if isinstance(key, str) else key)
 
 
+@functools.cache
+def _push_entries() -> dict[str, tuple[str, tuple[int, ...]]]:
+    """The entries of a dataset: each key a push holds, with its dtype and shape per step, read from the push env's specs.
+
+    Observations and done flags at the step's root and under ``next/``, the
+    action at the root, the reward under ``next/``: exactly what
+    ``make_push_env().rollout(...)`` returns. A dataset holds these entries,
+    each ``[n, T, *shape]`` of this dtype, and nothing else.
+
+    Examples:
+        >>> _push_entries()["action"], _push_entries()["next/polyflap_pose"]
+        (('float32', (2,)), ('float32', (6,)))
+    """
+    env = make_push_env()
+    try:
+        out = {}
+        for spec, places in ((env.full_observation_spec, ("", "next/")), (env.full_done_spec, ("", "next/")),
+                             (env.full_action_spec, ("",)), (env.full_reward_spec, ("next/",))):
+            for key in spec.keys(True, True):
+                leaf = spec[key]
+                for place in places:
+                    out[place + _entry_key(key)] = (str(leaf.dtype).removeprefix("torch."), tuple(leaf.shape))
+    finally:
+        env.close()
+    return dict(sorted(out.items()))
+
+
 def _entries(data: TensorDict) -> dict[str, dict]:
     """dtype and shape of every leaf of ``data`` (the checksums are added once the files are written)."""
     out = {}
@@ -280,6 +307,30 @@ def check_replaceable(out: str | os.PathLike, overwrite: bool) -> None:
                               f"{DATASET_FORMAT!r}); curio only replaces folders it wrote, remove it yourself")
 
 
+def _write_data(data: TensorDictBase, folder: Path) -> None:
+    """``data`` as memory-mapped files in ``folder``, every file's blocks taken on disk before a byte is written.
+
+    A write through a memory map to a file whose blocks the disk cannot give ends the process (SIGBUS); with
+    the blocks taken first, a full disk is an ``OSError`` (ENOSPC) before any write.
+
+    Raises:
+        OSError: a file cannot be made or sized (a full disk, a file size limit, no permission).
+    """
+    try:
+        mapped = data.memmap_like(prefix=folder)
+        for file in folder.rglob("*.memmap"):
+            fd = os.open(file, os.O_RDWR)
+            try:
+                size = os.fstat(fd).st_size
+                if size:
+                    os.posix_fallocate(fd, 0, size)
+            finally:
+                os.close(fd)
+        mapped.update_(data)
+    except RuntimeError as e:  # tensordict's own error when a file cannot be made or sized
+        raise OSError(f"cannot write the dataset's files in {str(folder.parent)!r}: {e}") from None
+
+
 def save_dataset(data: TensorDict, metadata: dict, out: str | os.PathLike, *, overwrite: bool = False) -> Path:
     """Write a dataset folder atomically: a temporary folder beside ``out``, swapped into place.
 
@@ -292,6 +343,7 @@ def save_dataset(data: TensorDict, metadata: dict, out: str | os.PathLike, *, ov
     Raises:
         FileExistsError: ``out`` exists (without ``overwrite``) or is not a curio dataset.
         ValueError: ``data`` or ``metadata`` is malformed (the field is named).
+        OSError: the files cannot be written (a full disk, no permission); what was at ``out`` stays.
     """
     if not isinstance(data, TensorDictBase):
         raise TypeError(f"data must be a TensorDict [N, T], got {type(data).__name__}")
@@ -310,7 +362,7 @@ def save_dataset(data: TensorDict, metadata: dict, out: str | os.PathLike, *, ov
     tmp = temp_path(out)
     tmp.mkdir()
     try:
-        data.memmap(prefix=tmp / "data")
+        _write_data(data, tmp / "data")
         for name in entries:
             meta["entries"][name]["sha256"] = _sha256_file(tmp / "data" / f"{name}.memmap")
         _check_files(tmp, meta, str(out))
@@ -453,6 +505,7 @@ def _check_metadata(meta: dict, where: str) -> dict:
     entries = meta["entries"]
     if not isinstance(entries, dict) or not entries:
         raise _fail(where, "entries", "a non-empty dict of key -> {dtype, shape, sha256}", entries)
+    expected = _push_entries()
     for key, spec in entries.items():
         field = f"entries[{key!r}]"
         if not isinstance(key, str) or not _KEY_RE.match(key):
@@ -467,6 +520,16 @@ def _check_metadata(meta: dict, where: str) -> dict:
             raise _fail(where, f"{field}.shape", f"a list of ints starting [n={n}, {EPISODE_STEPS}]", shape)
         if not (isinstance(spec["sha256"], str) and re.fullmatch(r"[0-9a-f]{64}", spec["sha256"])):
             raise _fail(where, f"{field}.sha256", "64 hex digits", spec["sha256"])
+        if key not in expected:
+            raise _fail(where, field, f"one of a push's entries {sorted(expected)}", key)
+        dtype, tail = expected[key]
+        if spec["dtype"] != dtype:
+            raise _fail(where, f"{field}.dtype", f"{dtype!r}, the dtype of a push's {key}", spec["dtype"])
+        if shape != [n, EPISODE_STEPS, *tail]:
+            raise _fail(where, f"{field}.shape", f"[n={n}, {EPISODE_STEPS}, *{list(tail)}], the shape of {n} pushes' {key}", shape)
+    lost = sorted(set(expected) - set(entries))
+    if lost:
+        raise _fail(where, "entries", f"every entry of a push; {lost} are missing", sorted(entries))
     for k in obs:
         for name in (k, f"next/{k}"):
             spec = entries.get(name)
@@ -497,12 +560,15 @@ def load_dataset_metadata(path: str | os.PathLike) -> dict:
     if meta_file.stat().st_size > 256 * 2**20:
         raise ValueError(f"dataset at {str(path)!r} is corrupt: metadata.json is larger than 256 MiB")
     try:
-        meta = json.loads(meta_file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
-        raise ValueError(f"dataset at {str(path)!r} is corrupt: metadata.json does not parse ({e})") from None
+        meta = parse_json(meta_file.read_bytes(), "metadata.json")
+    except ValueError as e:
+        raise ValueError(f"dataset at {str(path)!r} is corrupt: {e}") from None
     if not isinstance(meta, dict):
         raise ValueError(f"dataset at {str(path)!r} is corrupt: metadata.json is not a JSON object")
     return _check_metadata(meta, str(path))
+
+
+_SPARSE_MIN = 2**20  # files above this size must have at least half their bytes on disk (small ones may be inlined)
 
 
 def _check_files(path: Path, meta: dict, where: str) -> dict[str, int]:
@@ -534,6 +600,9 @@ def _check_files(path: Path, meta: dict, where: str) -> dict[str, int]:
         if st.st_size != want:
             raise ValueError(f"dataset at {where!r} is corrupt: data/{key}.memmap has {st.st_size} bytes, its metadata "
                              f"({spec['dtype']} {spec['shape']}) needs {want} (truncated, emptied or grown)")
+        if want > _SPARSE_MIN and st.st_blocks * 512 < want // 2:
+            raise ValueError(f"dataset at {where!r} is corrupt: data/{key}.memmap is a sparse file ({want} bytes, of "
+                             f"which {st.st_blocks * 512} are on disk); curio writes every byte of a dataset's files")
         sizes[key] = want
     return sizes
 

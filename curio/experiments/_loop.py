@@ -278,7 +278,7 @@ def run_loop(
 def _read_loop_file(path: Path, kind: str, owner: dict[str, Any], cfg: CuriosityConfig) -> dict[str, Any]:
     """A loop's checkpoint or result, checked to be this loop's and well-formed (no pickle is ever read)."""
     try:
-        state = load_tensors(path, kind=kind)
+        state = load_tensors(path, kind=kind, finite=True)
     except ValueError as e:
         raise ValueError(f"cannot resume from {str(path)!r}: {e}") from None
     keys = {"owner", "learner", "pushes", "curve"} | ({"history", "models_before_consolidation", "consolidation",

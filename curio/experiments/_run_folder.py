@@ -17,7 +17,7 @@ from tqdm.auto import tqdm
 import curio
 from curio._checks import is_int
 from curio._engine import Engine, make_engine
-from curio._io import clean_leftovers, fresh_dir, read_json_marker
+from curio._io import check_closed, clean_leftovers, fresh_dir, read_json_marker
 from curio.envs import (
     load_dataset,
 )
@@ -60,7 +60,8 @@ def load_config(out: str | os.PathLike) -> CuriosityConfig:
 
     Raises:
         FileNotFoundError: ``out`` is not a folder, or holds no config.json.
-        ValueError: config.json is not a curiosity run's, or a setting in it is malformed (named).
+        ValueError: config.json is not a curiosity run's, or a setting in it is malformed (named), or something in
+            the folder is a symlink (:func:`curio._io.check_closed`).
     """
     if not isinstance(out, (str, os.PathLike)):
         raise TypeError(f"out must be a folder path, got {type(out).__name__}")
@@ -69,6 +70,7 @@ def load_config(out: str | os.PathLike) -> CuriosityConfig:
         raise FileNotFoundError(f"the run folder {str(out)!r} does not exist (config.json missing)")
     if not path.is_file():
         raise FileNotFoundError(f"{str(out)!r} holds no curiosity run (config.json missing)")
+    check_closed(out, what="run folder")
     d = _read_run(Path(out))
     if d is None:
         raise ValueError(f"{str(path)!r} is not the config of a curio curiosity run (format {RUN_FORMAT!r})")
@@ -134,6 +136,7 @@ def _load_loop(out: str | os.PathLike, method: str, seed: int, cfg: CuriosityCon
     Restoring the learner is the check that the file's learner entry loads; with ``with_d0`` the seed's D_0 is read
     too and the learner replays it (see :func:`restore_learner`), for a learner that goes on learning."""
     cfg = load_config(out) if cfg is None else cfg
+    check_closed(out, what="run folder")  # nothing below it is a link (read through one, a result could be another run's)
     if method not in cfg.methods:
         raise ValueError(f"method must be one of the run's methods {list(cfg.methods)}, got {method!r}")
     if not is_int(seed) or seed not in cfg.seed_list:
@@ -191,7 +194,7 @@ def _map_jobs(fn: Any, jobs: list, *, engine: Engine | None, workers: int | None
 
 def _start_run_folder(cfg: CuriosityConfig, resume: bool, overwrite: bool) -> Path:
     """Make ``cfg.out`` this run's folder: new, resumed, or (``overwrite``) a curio run replaced, safe against a kill."""
-    out = Path(cfg.out)
+    out = check_closed(cfg.out, what="run folder")
     clean_leftovers(out)
     desc = {"format": RUN_FORMAT, "format_version": _RUN_VERSION, "curio_version": curio.__version__, "config": cfg.stored()}
     existing = _read_run(out) if out.is_dir() else None
