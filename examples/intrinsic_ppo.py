@@ -75,7 +75,9 @@ class PPOComparisonOptions:
 
 
 def _seed_of(seed: int, use: str) -> int:
-    return int(np.random.SeedSequence([seed, *use.encode()]).generate_state(1, np.uint32)[0])
+    from curio.seeds import stream_seed
+
+    return stream_seed(seed, use, bits=32)
 
 
 def _mlp(n_in: int, n_out: int, hidden: int) -> torch.nn.Module:

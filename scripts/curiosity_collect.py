@@ -13,7 +13,9 @@ state; the metrics as they happen (held-out error, regions, sector shares,
 training losses) go to --logger (CSV by default: OUT/metrics and each loop's
 metrics/ folder). --scenario distractor adds unlearnable and trivial sectors
 (--observation-noise POS YAW sets its unlearnable pushes' observation noise);
---methods picks the loops (curio.experiments.ALL_METHODS). --config FILE reads
+--methods picks the loops: specs of interest models such as iac,
+"iac(split=errors, floor=0.01)", "uniform(partition=iac)" or alp_gmm, or the
+older method names (--list-methods prints them all). --config FILE reads
 the settings from a TOML, YAML or JSON file, a section per group of --help (or
 flat); the flags given beside it override the file, and a run folder's
 config.json is such a file: --config OLD/config.json --out NEW runs it again. A killed
@@ -50,7 +52,7 @@ import re
 import sys
 
 from curio._cli import check_fields, given_fields, parse_config
-from curio.experiments import RESUME_FREE, CuriosityConfig, load_config, run_curiosity_experiment
+from curio.experiments import RESUME_FREE, CuriosityConfig, describe_methods, load_config, run_curiosity_experiment
 from curio.experiments._config import CuriosityConfig as _Base
 
 
@@ -64,9 +66,11 @@ class CuriosityCollectConfig(CuriosityConfig):
         overwrite: replace the curiosity run in OUT (only a run folder that curio wrote).
         ray: run the loops as Ray tasks: --ray alone starts a local Ray instance, --ray HOST:PORT
             joins that cluster (its nodes must see OUT at the same path); unset: the local process pool.
+        list_methods: print the interest models a method may name (with their options), the presets and the
+            older method names, then exit.
     """
 
-    GROUPS = {**_Base.GROUPS, "run": (*_Base.GROUPS["run"], "resume", "overwrite", "ray")}
+    GROUPS = {**_Base.GROUPS, "run": (*_Base.GROUPS["run"], "resume", "overwrite", "ray", "list_methods")}
     HIDDEN = ("d0_positions", "error_timing", "replay_d0", "consolidate_lr_decay", "consolidate_holdout", "heldout_seed",
               "checkpoint_every", "device")
 
@@ -81,7 +85,7 @@ class CuriosityCollectConfig(CuriosityConfig):
             "kappa": "split threshold", "epsilon": "probability of a random push",
             "n_candidates": "candidates ranked by learning progress", "lr": "region models' learning rate (Adam)",
             "updates_per_push": "gradient updates per push (library: 4)",
-            "batch_size": "pushes per update (library: 8)", "methods": "loops (curio.experiments.ALL_METHODS)",
+            "batch_size": "pushes per update (library: 8)", "methods": "loops: interest-model specs (--list-methods)",
             "floor": "floor of the methods with one (unset: 0.01)",
             "consolidate_epochs": "epochs of the pass after a loop (library: 0)",
             "consolidate_lr": "its learning rate (unset: --lr)",
@@ -91,11 +95,13 @@ class CuriosityCollectConfig(CuriosityConfig):
             "out": "the run folder", "seeds": "number of seeds", "seed_offset": "the first seed",
             "workers": "processes for the loops (unset: all cores)", "resume": "continue the run in this folder",
             "overwrite": "replace the curio run in OUT", "ray": "loops on Ray (alone: local; or HOST:PORT)",
+            "list_methods": "print the interest models, presets and older names, and exit",
             "logger": "metrics as they happen: csv, tensorboard, wandb, mlflow, none"}
 
     resume: str | None = None
     overwrite: bool = False
     ray: str | None = dataclasses.field(default=None, metadata={"const": "local", "metavar": "ADDRESS"})
+    list_methods: bool = False
 
 
 # Script flags that cannot change a run's results either (beside RESUME_FREE).
@@ -138,6 +144,9 @@ def main(argv: list[str] | None = None) -> None:
         cli = parse_config(CuriosityCollectConfig, argv, description=__doc__.split("\n")[0])
     except (TypeError, ValueError) as e:
         sys.exit(f"curiosity_collect.py: error: {flag_message(e)}")
+    if cli.list_methods:
+        print(describe_methods())
+        return
     fields = {f.name for f in dataclasses.fields(CuriosityConfig)}
     free = {name for name in RESUME_FREE if name in fields and name != "out"}
     try:

@@ -52,10 +52,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from curio.seeds import stream_seed
 from curio._io import atomic_write_bytes, atomic_write_json, atomic_write_text, json_safe
 
 METHODS = ("planner_cem", "planner_random", "oracle", "nearest_neighbour", "random")
@@ -139,8 +139,8 @@ def parse_args(argv: list[str] | None) -> GoalBenchmarkConfig:
 
 
 def _int_seed(seed: int, use: str) -> int:
-    """An int seed of the stream ``use`` of ``seed`` (numpy SeedSequence)."""
-    return int(np.random.SeedSequence([seed, *use.encode()]).generate_state(1, np.uint32)[0])
+    """An int seed of the stream ``use`` of ``seed`` (:func:`curio.seeds.stream_seed`)."""
+    return stream_seed(seed, use, bits=32)
 
 
 def _pushes(commands: torch.Tensor, space, progress: bool, what: str):

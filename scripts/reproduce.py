@@ -135,12 +135,10 @@ def render_pushes(out: Path, seed: int = 0) -> None:
 
 
 def _stream(seed: int, purpose: str):
-    """A torch generator seeded from ``seed`` and what the stream is for (``numpy.random.SeedSequence``)."""
-    import numpy as np
-    import torch
+    """A torch generator of the stream ``purpose`` of ``seed`` (:func:`curio.seeds.stream_generator`)."""
+    from curio.seeds import stream_generator
 
-    state = np.random.SeedSequence(seed, spawn_key=tuple(purpose.encode("utf-8"))).generate_state(2, np.uint64)
-    return torch.Generator().manual_seed(int(state[0] >> np.uint64(1)))
+    return stream_generator(seed, purpose)
 
 
 def plan(target: str, out: Path, seeds: int) -> dict:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from curio._cli import _brief, _parser, config_values, field_docs, given_fields, parse_config, read_config_file
+from curio._cli import _brief, _parser, config_values, given_fields, parse_config, read_config_file
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -19,10 +19,11 @@ from curio.envs import (
     check_start_positions,
 )
 from curio.experiments._methods import (
-    ALL_METHODS,
     FLOOR_METHODS,
-    IAC_FAMILY,
     METHODS,
+    check_methods,
+    method_model as _model_name,
+    method_options,
 )
 from curio.experiments._metrics import check_logger
 from curio.experiments._stats import (
@@ -116,31 +117,14 @@ class CuriosityConfig:
         d0_positions: start positions of D_0 (the offline machine's subset).
         iterations: active iterations I (pushes in D_1; at most 10**6).
         test_size: held-out uniformly random pushes over all positions (one set for all seeds; at most 10**6).
-        methods: loops to run, any subset of ``active`` (IAC, the paper's), ``riac``
-            (R-IAC-style), ``error_max`` (error maximisation), ``random_regions`` (uniform
-            random commands with IAC's partition), ``random`` (uniform, one model) and
-            ``active_own`` (IAC whose new regions start from their own samples' errors,
-            ``IAC(histories="own")``, instead of copies of the parent's) and ``active_spread``
-            (IAC whose greedy choice is the candidate of the chosen region farthest from its
-            pushes, ``IAC(pick="spread")``) and ``active_own_spread`` (both) and
-            ``active_own_spread_young`` (both, and a region of at most tau samples reads its progress
-            with the delay halved, ``IAC(young="halved")``, instead of 0) and ``active_esplit`` and
-            ``active_own_spread_esplit`` (``active`` and ``active_own_spread`` whose criterion Γ divides
-            the prediction errors, ``IAC(split="errors")``) and ``active_own_spread_floor`` and
-            ``active_own_spread_esplit_floor`` (those two whose greedy choice counts progress at or below
-            1 % of the mean error, and negative progress, as 0, ``IAC(floor=0.01)``) and
-            ``random_regions_esplit`` (``random_regions`` with the partition of ``split="errors"``) and
-            ``active_own_spread_esplit_floor_rel`` (``active_own_spread_esplit_floor`` ranking the progress
-            that clears the floor by the fraction by which the error fell, ``IAC(progress="relative")``) and
-            ``active_own_spread_esplit_floor_std`` (ranking it in units of the spread of the errors it is
-            read from, ``IAC(progress="standardized")``) and ``active_esplit_floor`` (the paper's IAC with
-            the errors' partition and the floor, ``IAC(split="errors", floor=0.01)``) and
-            ``active_spread_esplit_floor`` (the same with the spread choice) and,
-            outside the
-            paper's scenario, ``oracle`` (told the sectors: its greedy pushes are random ones of
-            the learnable sector, :class:`~curio.intrinsic.OracleInterest`; the bound of what
-            choosing where to push can gain with this epsilon, not curiosity); all on the same
-            seeds, D_0s and held-out set.
+        methods: the loops to run, one per interest model, each a spec of the registry
+            (:func:`curio.intrinsic.describe_registry`: ``iac``, ``iac(split=errors, floor=0.01)``,
+            ``uniform(partition=iac)``, ``alp_gmm``, ``oracle`` outside the paper's scenario, ...) or an
+            older method name read as its spec (:data:`curio.experiments.ALIASES`: ``active`` is ``iac``,
+            ``random_regions`` is ``uniform(partition=iac)``); ``curiosity_collect.py --list-methods`` prints
+            them all. Two methods of the same canonical spec are refused. All run on the same seeds, D_0s
+            and held-out set; a loop's random streams derive from its canonical spec, so ``active`` and
+            ``iac`` are the same loop.
         curve_every: every this many pushes (and at the last one) each loop scores its
             machine on the held-out pushes: the learning curves (at most 10**6; above ``iterations``
             the curve has only its first and last points).
@@ -256,14 +240,15 @@ class CuriosityConfig:
         if not isinstance(self.out, (str, os.PathLike)) or not str(self.out):
             raise fail("out", "a folder path")
         if isinstance(self.methods, str) or not isinstance(self.methods, (tuple, list)):
-            raise fail("methods", f"a non-empty subset of {list(ALL_METHODS)}")
-        bad = [m for m in self.methods if m not in ALL_METHODS]
-        if bad or not self.methods or len(set(self.methods)) != len(self.methods):
-            raise ValueError(f"CuriosityConfig.methods must be a non-empty subset of {list(ALL_METHODS)} without "
-                             f"repeats, got {list(self.methods)}")
+            raise fail("methods", "a non-empty list of interest-model specs (e.g. iac, 'iac(floor=0.01)', uniform) "
+                       "or older method names (--list-methods)")
+        try:
+            self.methods = check_methods(self.methods)
+        except ValueError as e:
+            raise ValueError(f"CuriosityConfig.methods: {e}") from None
         if not isinstance(self.scenario, str) or self.scenario not in SCENARIOS:
             raise fail("scenario", f"one of {list(SCENARIOS)}")
-        if "oracle" in self.methods and self.scenario == "paper":
+        if any(_model_name(m) == "oracle" for m in self.methods) and self.scenario == "paper":
             raise ValueError("CuriosityConfig.methods may hold 'oracle' only in a scenario with sectors (scenario "
                              "'distractor'): it chooses the learnable sector, and in the paper's every push is learnable")
         if self.observation_noise is not None:
@@ -308,8 +293,9 @@ class CuriosityConfig:
         except (RuntimeError, TypeError) as err:
             raise ValueError(f"CuriosityConfig.device must be a device string like 'cpu' or 'cuda', got {self.device!r}") from err
         if self.floor is not None:
-            if not any(m in FLOOR_METHODS for m in self.methods):
-                raise fail("floor", f"None when no method has a floor (those are {list(FLOOR_METHODS)})")
+            if not any(method_options(m).get("floor") is not None for m in self.methods):
+                raise fail("floor", "None when no method has a floor (a spec with floor=F, e.g. 'iac(floor=0.01)', "
+                           f"or one of {list(FLOOR_METHODS)})")
             self.floor = float(self.floor)
         if self.error_timing not in ("before", "after"):
             raise fail("error_timing", "'before' or 'after'")
@@ -377,10 +363,10 @@ class CuriosityConfig:
 
     def learner_options(self, method: str) -> LearnerOptions:
         """The learner of a loop: an interest-driven one, or a random baseline."""
-        greedy = method in (*IAC_FAMILY, "riac", "error_max", "oracle")
+        uniform = _model_name(method) == "uniform"
         return LearnerOptions(
-            kappa=self.kappa, epsilon=self.epsilon if greedy else 1.0, n_candidates=self.n_candidates,
-            split=method != "random", updates_per_push=self.updates_per_push, batch_size=self.batch_size,
+            kappa=self.kappa, epsilon=1.0 if uniform else self.epsilon, n_candidates=self.n_candidates,
+            split=not (uniform and method_options(method).get("partition", "none") == "none"), updates_per_push=self.updates_per_push, batch_size=self.batch_size,
             error_timing=self.error_timing,  # type: ignore[arg-type]
             replay_prior=self.replay_d0, consolidate_epochs=self.consolidate_epochs,
             consolidate_lr=self.consolidate_lr, consolidate_lr_decay=self.consolidate_lr_decay,

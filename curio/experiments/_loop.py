@@ -34,7 +34,7 @@ from curio.envs import (
 from curio.experiments._config import CuriosityConfig
 from curio.experiments._data import _model_digest, push_positions
 from curio.experiments._methods import (
-    ALL_METHODS,
+    method_spec,
     interest_factory,
 )
 from curio.experiments._metrics import stream_logger
@@ -152,7 +152,7 @@ def run_loop(
     Args:
         model: the offline machine M_0.
         cfg: the experiment settings.
-        method: one of :data:`ALL_METHODS`.
+        method: an interest-model spec or an older method name (:func:`curio.experiments.method_spec`).
         seed: the loop's seed.
         folder: where its checkpoint and result go.
         d0: the offline data, replayed by the region models if ``cfg.replay_d0``.
@@ -167,8 +167,7 @@ def run_loop(
         "curve": {"pushes": int64 [K], "heldout_sse": float64 [K, N_test]}}`` (the curve's
         errors before the consolidation; the consolidated machine's are the experiment's).
     """
-    if method not in ALL_METHODS:
-        raise ValueError(f"method must be one of {list(ALL_METHODS)}, got {method!r}")
+    method_spec(method)  # a spec that resolves (the error names it and what is accepted)
     if not isinstance(model, LSTMWorldModel):
         raise TypeError(f"model must be an LSTMWorldModel, got {type(model).__name__}")
     if not isinstance(cfg, CuriosityConfig):

@@ -21,7 +21,7 @@ from curio.envs import PushCommandSpace, Scenario, check_scenario
 from curio.intrinsic import canonical_spec, describe_registry, interest_entry, interest_from_spec, resolve_spec
 
 __all__ = ["ALIASES", "METHODS", "ALL_METHODS", "FLOOR_METHODS", "IAC_FAMILY", "check_methods", "describe_methods",
-           "interest_factory", "method_options", "method_spec", "method_tags"]
+           "interest_factory", "method_model", "method_options", "method_spec", "method_tags"]
 
 ALIASES: dict[str, str] = {
     "active": "iac",
@@ -74,6 +74,16 @@ def method_tags(method: str) -> frozenset[str]:
         ['iac', 'learning_progress', 'regions']
     """
     return interest_entry(method_spec(method)).tags
+
+
+def method_model(method: str) -> str:
+    """The registered name of a method's interest model, e.g. ``"uniform"`` for ``random_regions``.
+
+    Examples:
+        >>> method_model("random_regions"), method_model("iac(floor=0.01)"), method_model("iac_esf")
+        ('uniform', 'iac', 'iac')
+    """
+    return resolve_spec(method_spec(method)).name
 
 
 def method_options(method: str) -> dict[str, Any]:

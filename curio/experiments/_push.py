@@ -23,7 +23,7 @@ from curio.envs import (
     PushCommandSpace,
     push_task_of,
 )
-from curio._seeds import stream_seed
+from curio.seeds import stream_seed
 from curio.intrinsic import RegionLearner
 from curio.world_models import LSTMWorldModel
 

@@ -4,10 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-
-from curio.experiments._methods import (
-    IAC_FAMILY,
-)
+from curio.experiments._methods import method_model
 
 
 def format_table(table: dict[str, Any]) -> str:
@@ -30,7 +27,7 @@ def format_table(table: dict[str, Any]) -> str:
         if "before_consolidation" in row:
             lines.append(line(f"  {name}, not consolidated", row["before_consolidation"]))
     if "offline" in table:
-        for name in (m for m in IAC_FAMILY if m in table):
+        for name in (m for m in table if m not in ("config", "per_seed", "offline") and method_model(m) == "iac"):
             ratio = table[name]["avg_sse"] / table["offline"]["avg_sse"]
             lines.append(f"{name} / offline on D0 u D1: {ratio:.3f} ({'paper' if name == 'active' else 'the paper, IAC'}: 0.499)")
     return "\n".join(lines)

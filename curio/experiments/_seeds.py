@@ -1,9 +1,9 @@
 """The random streams of the curiosity experiment, each derived from (seed, purpose, method).
 
 Every random draw of a run comes from one of the streams of :data:`PURPOSES`.
-A stream's seed is :class:`numpy.random.SeedSequence` of the experiment's
-seed with a spawn key made of stable hashes (SHA-256) of the purpose and the
-method's text: it depends on nothing else. Adding a method or a seed to a run,
+A stream's seed is :func:`curio.seeds.stream_seed` of the experiment's seed,
+the purpose and the method's canonical spec (:func:`curio.experiments.method_spec`:
+``active`` and ``iac`` are one method): it depends on nothing else. Adding a method or a seed to a run,
 changing the order of its methods, or starting its seeds at another offset
 reseeds nothing that was there before, and seed 3's D_0, offline model and
 loops are the same in every run that holds seed 3.
@@ -19,13 +19,11 @@ Examples:
 
 from __future__ import annotations
 
-import functools
-import hashlib
-
-import numpy as np
 import torch
 
+from curio import seeds
 from curio._checks import is_int
+from curio.experiments._methods import method_spec
 
 __all__ = ["PURPOSES", "stream_seed", "torch_generator"]
 
@@ -45,19 +43,13 @@ PURPOSES: dict[str, str] = {
 """What each stream is for, by name (the ``purpose`` of :func:`stream_seed`)."""
 
 
-@functools.cache
-def _word(text: str) -> int:
-    """A stable 256-bit integer of ``text`` (SHA-256: the same in every process and on every machine)."""
-    return int.from_bytes(hashlib.sha256(text.encode("utf-8")).digest(), "little")
-
-
 def stream_seed(seed: int, purpose: str, method: str = "", *, bits: int = 63) -> int:
     """The seed of the stream of ``purpose`` for the experiment's ``seed`` and ``method``.
 
     Args:
         seed: the experiment's seed (an int >= 0).
         purpose: what the stream is for, one of :data:`PURPOSES`.
-        method: the method the stream belongs to, as written in the run's methods ("" for the streams
+        method: the method the stream belongs to, a spec or an older name ("" for the streams
             of a seed that every method shares: D_0, the held-out set, the offline model).
         bits: the seed's size: an int in ``[0, 2**bits)`` (32 for numpy's ``RandomState`` and MuJoCo
             tasks, 63 for torch generators and curio's learners).
@@ -84,8 +76,7 @@ def stream_seed(seed: int, purpose: str, method: str = "", *, bits: int = 63) ->
         raise TypeError(f"method must be a string, got {type(method).__name__}")
     if not is_int(bits) or not 1 <= bits <= 64:
         raise ValueError(f"bits must be an int in [1, 64], got {bits!r}")
-    sequence = np.random.SeedSequence(int(seed), spawn_key=(_word(purpose), _word(method)))
-    return int(sequence.generate_state(1, np.uint64)[0]) >> (64 - bits)
+    return seeds.stream_seed(seed, purpose, method_spec(method) if method else "", bits=bits)
 
 
 def torch_generator(seed: int, purpose: str, method: str = "") -> torch.Generator:

@@ -20,7 +20,7 @@ that knows no regions:
   is one the space can execute, e.g. from one of its start positions).
 
 Every random draw comes from streams derived from ``seed`` and what each is
-for (:func:`curio._seeds.stream_seed`): the choices and Gaussian draws, the
+for (:func:`curio.seeds.stream_seed`): the choices and Gaussian draws, the
 candidates, and each fit's initialisation (from the fit's number). The state
 (:meth:`AlpGmm.state_dict`) holds them all, with the history and the fitted
 mixture, so that a restored chooser continues exactly.
@@ -42,7 +42,7 @@ import torch
 from torch import Tensor
 
 from curio._checks import is_int, is_real
-from curio._seeds import stream_seed
+from curio.seeds import stream_seed
 from curio.intrinsic._registry import Option, register
 
 __all__ = ["AlpGmm", "AlpGmmOptions"]

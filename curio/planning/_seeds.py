@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
+from curio import seeds
 from curio._checks import is_int
 
 __all__ = ["stream_generator"]
 
 
 def stream_generator(seed: int, use: str) -> torch.Generator:
-    """A CPU ``torch.Generator`` seeded from ``numpy.random.SeedSequence`` of ``seed`` and the stream's ``use``.
+    """A CPU ``torch.Generator`` of the stream ``use`` of ``seed`` (:func:`curio.seeds.stream_generator`).
 
     Two uses of one seed give independent streams; one use of one seed always the same stream.
 
@@ -30,5 +30,4 @@ def stream_generator(seed: int, use: str) -> torch.Generator:
         raise ValueError(f"seed must be a non-negative int, got {seed!r}")
     if not isinstance(use, str) or not use:
         raise ValueError(f"use must be a non-empty string naming the stream, got {use!r}")
-    state = np.random.SeedSequence([int(seed), *use.encode()]).generate_state(1, np.uint64)[0]
-    return torch.Generator().manual_seed(int(state) >> 1)
+    return seeds.stream_generator(seed, use)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-from tensordict import TensorDict
 
 from curio.envs import PushCommandSpace, make_push_env, rollout_pushes
 from curio.intrinsic import RegionEnsemble
