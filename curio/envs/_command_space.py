@@ -19,6 +19,7 @@ from torch import Tensor
 
 from curio._checks import is_int
 from curio.envs._commands import THETA_RANGE_DEG, check_start_positions, command_to_action, start_position_xyz
+from curio.envs._polyflaps import Polyflap
 from curio.envs._scene import PolyflapSpec
 
 __all__ = ["PushCommandSpace", "MOTOR_KEY", "OUTCOME_KEYS", "TARGET_KEY"]
@@ -42,7 +43,8 @@ class PushCommandSpace:
 
     Args:
         start_positions: the positions the learner may choose (default all 18).
-        polyflap: the polyflap the start points are relative to.
+        polyflap: the polyflap the start points are around (default: the
+            paper's); :meth:`of_env` takes an environment's own.
 
     Examples:
         >>> import torch
@@ -54,12 +56,32 @@ class PushCommandSpace:
         torch.Size([3, 4])
     """
 
-    def __init__(self, start_positions: Sequence[int] | None = None, polyflap: PolyflapSpec | None = None) -> None:
+    def __init__(self, start_positions: Sequence[int] | None = None,
+                 polyflap: PolyflapSpec | Polyflap | None = None) -> None:
         self.start_positions = check_start_positions(start_positions)
+        if polyflap is not None and not isinstance(polyflap, (PolyflapSpec, Polyflap)):
+            raise ValueError(f"polyflap must be a PolyflapSpec, a Polyflap or None, got {type(polyflap).__name__}")
+        self.polyflap = polyflap or PolyflapSpec()
         self.points = torch.from_numpy(np.stack([start_position_xyz(p, polyflap) for p in self.start_positions]))
         lo, hi = (math.radians(v) for v in THETA_RANGE_DEG)
         self.low = torch.cat([self.points.min(0).values - _BOX_MARGIN, torch.tensor([lo - 1e-6])])
         self.high = torch.cat([self.points.max(0).values + _BOX_MARGIN, torch.tensor([hi + 1e-6])])
+
+    @classmethod
+    def of_env(cls, env: Any) -> PushCommandSpace:
+        """The command space of a push environment: its start positions around its own polyflap.
+
+        Examples:
+            >>> from curio.envs import make_push_env, PolyflapSpec
+            >>> env = make_push_env(start_positions=[5, 17], polyflap=PolyflapSpec(width=0.13))
+            >>> space = PushCommandSpace.of_env(env)
+            >>> space.start_positions, space.polyflap.width
+            ((5, 17), 0.13)
+        """
+        from curio.envs._torchrl import push_task_of
+
+        task = push_task_of(env)
+        return cls(task.start_positions, task.scene.polyflap)
 
     @property
     def dim(self) -> int:

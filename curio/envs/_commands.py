@@ -9,7 +9,12 @@ Start positions are the centre of the standing flap moved along its normal
 (+0.05 m "front", the side facing away from the lying flap, or -0.05 m
 "back", above the lying flap), sideways along the fold (+0.06 m "left" (+y for
 an unrotated polyflap), 0 "middle", -0.06 m "right") and to a height above the
-table (0.017 m "down", the flap's centre "centre", 0.08 m "up"):
+table (0.017 m "down", the flap's centre "centre", 0.08 m "up"). Those are
+the distances for the default polyflap, whose standing flap is 0.1 m wide
+and 0.1 m high; for any other polyflap (:class:`curio.envs.Polyflap` of any
+outline) the sideways offset scales with the standing piece's half span
+along the fold and the "up" height with its top, so the 18 positions sit
+around the object's own footprint in the same way:
 
 ==========  =========  ======  ======
 positions   side       height  order
@@ -35,6 +40,7 @@ import numpy as np
 import torch
 
 from curio._checks import is_real
+from curio.envs._polyflaps import Polyflap
 from curio.envs._scene import PolyflapSpec
 
 __all__ = [
@@ -56,6 +62,7 @@ THETA_RANGE_DEG: tuple[float, float] = (60.0, 120.0)  # degrees; 90 points at th
 NORMAL_OFFSET = 0.05  # m along the standing flap's normal (front +, back -)
 SIDE_OFFSET = 0.06  # m along the fold (left +, right -)
 HEIGHTS = {"down": 0.017, "up": 0.08}  # m above the table; "centre" is the flap's centre height
+_HALF_SPAN, _TOP = 0.05, 0.1  # m: the default standing flap's half width and top, which SIDE_OFFSET and "up" are for
 
 _SIDES = ("left", "middle", "right")
 _LEVELS = ("down", "centre", "up")
@@ -125,17 +132,25 @@ def _yaw_rotate(v: Sequence[float], yaw_deg: float) -> np.ndarray:
     return np.array([c * x - s * y, s * x + c * y, z])
 
 
-def start_position_xyz(position: int, polyflap: PolyflapSpec | None = None) -> np.ndarray:
-    """The fingertip's start point of a position, in the arm's frame (m).
+def _polyflap(polyflap: object) -> PolyflapSpec | Polyflap:
+    if polyflap is not None and not isinstance(polyflap, (PolyflapSpec, Polyflap)):
+        raise ValueError(f"polyflap must be a PolyflapSpec, a Polyflap or None, got {type(polyflap).__name__}")
+    return polyflap or PolyflapSpec()
+
+
+def start_position_xyz(position: int, polyflap: PolyflapSpec | Polyflap | None = None) -> np.ndarray:
+    """The fingertip's start point of a position, in the arm's frame (m), around ``polyflap`` (default: the paper's).
 
     Examples:
         >>> start_position_xyz(5).round(3).tolist()  # front-centre-middle
         [0.149, 0.2, 0.05]
+        >>> from curio.envs import Polyflap
+        >>> tall = Polyflap(outline=((-0.2, -0.1), (0.1, -0.1), (0.1, 0.1), (-0.2, 0.1)))
+        >>> start_position_xyz(7, tall).round(3).tolist()  # front-up-left: 0.12 m to the side, 0.16 m high
+        [0.149, 0.32, 0.16]
     """
     i = _check_position(position) - 1
-    if polyflap is not None and not isinstance(polyflap, PolyflapSpec):
-        raise ValueError(f"polyflap must be a PolyflapSpec or None, got {type(polyflap).__name__}")
-    pf = polyflap or PolyflapSpec()
+    pf = _polyflap(polyflap)
     centre = np.asarray(pf.position) + _yaw_rotate(pf.standing_centre_local, pf.yaw_deg)
     normal = _yaw_rotate(pf.standing_normal_local, pf.yaw_deg)
     normal[2] = 0.0
@@ -144,15 +159,17 @@ def start_position_xyz(position: int, polyflap: PolyflapSpec | None = None) -> n
     n_sign = 1.0 if i < 9 else -1.0
     s_sign = (1.0, 0.0, -1.0)[i % 3]
     level = _LEVELS[(i % 9) // 3]
-    xyz = centre + n_sign * NORMAL_OFFSET * normal + s_sign * SIDE_OFFSET * along
-    xyz[2] = centre[2] if level == "centre" else pf.position[2] + HEIGHTS[level]
+    side = SIDE_OFFSET * (pf.standing_half_span / _HALF_SPAN)
+    xyz = centre + n_sign * NORMAL_OFFSET * normal + s_sign * side * along
+    height = HEIGHTS["up"] * (pf.standing_top / _TOP) if level == "up" else HEIGHTS["down"]
+    xyz[2] = centre[2] if level == "centre" else pf.position[2] + height
     return xyz
 
 
-def push_direction(position: int, theta_deg: float, polyflap: PolyflapSpec | None = None) -> np.ndarray:
+def push_direction(position: int, theta_deg: float, polyflap: PolyflapSpec | Polyflap | None = None) -> np.ndarray:
     """Horizontal unit vector of the push: at the standing flap's centre, turned by theta - 90 degrees."""
     theta_deg = _check_theta(theta_deg)
-    pf = polyflap or PolyflapSpec()
+    pf = _polyflap(polyflap)
     start = start_position_xyz(position, pf)
     centre = np.asarray(pf.position) + _yaw_rotate(pf.standing_centre_local, pf.yaw_deg)
     d = centre - start

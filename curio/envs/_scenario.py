@@ -161,6 +161,8 @@ class PushPerturbation:
         joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "polyflap_free")
         if min(ids) < 0 or joint < 0:
             raise ValueError("model must be a model of the push scene (geoms table, lying_flap, standing_flap)")
+        body = int(model.jnt_bodyid[joint])
+        ids += [g for g in range(model.ngeom) if model.geom_bodyid[g] == body and g not in ids]  # a concave piece's parts
         if data is not None:
             if not isinstance(data, mujoco.MjData):
                 raise ValueError(f"data must be a mujoco.MjData or None, got {type(data).__name__}")

@@ -11,8 +11,9 @@ only, and a ball fingertip. Only the fingertip collides (with the polyflap and
 the table); the arm's links are visual, which keeps the push a push of the
 fingertip, as in the original scenario.
 
-The polyflap is a sheet folded once: two rectangular flaps joined along the
-fold, one lying on the table and one standing. Its body frame sits on the
+The polyflap is a sheet folded once: by default two rectangular flaps joined
+along the fold, one lying on the table and one standing (:class:`PolyflapSpec`);
+any outline and fold is a :class:`curio.envs.Polyflap`. Its body frame sits on the
 table at the middle of the fold line, x along the lying flap, y along the fold.
 """
 
@@ -23,6 +24,7 @@ import math
 import numbers
 
 from curio._checks import is_real
+from curio.envs._polyflaps import Polyflap
 
 __all__ = ["ARM_JOINTS", "ArmSpec", "PolyflapSpec", "SceneSpec", "build_mjcf"]
 
@@ -120,6 +122,35 @@ class PolyflapSpec:
         a = math.radians(self.fold_angle_deg)
         return (-math.sin(a), 0.0, math.cos(a))
 
+    @property
+    def standing_half_span(self) -> float:
+        """Half the standing flap's extent along the fold (m)."""
+        return 0.5 * self.width
+
+    @property
+    def standing_top(self) -> float:
+        """Height of the standing flap's top edge above the fold (m, sheet mid-plane)."""
+        return self.standing_height * math.sin(math.radians(self.fold_angle_deg))
+
+    def mjcf(self, material: str = "polyflap_mat") -> tuple[str, str]:
+        """The mesh assets (none) and the two box geoms ``lying_flap`` and ``standing_flap`` (MJCF fragments)."""
+        t = self.thickness
+        area_lying = self.lying_length * self.width
+        area_standing = self.standing_height * self.width
+        m_lying = self.mass * area_lying / (area_lying + area_standing)
+        m_standing = self.mass - m_lying
+        cx, _, cz = self.standing_centre_local
+        # The standing flap box is rotated about y so that its long axis runs along
+        # the fold direction (cos a, 0, sin a); MuJoCo's euler is in degrees here.
+        standing_pitch_deg = -(self.fold_angle_deg - 90.0)
+        geoms = f"""<geom name="lying_flap" type="box" material="{material}" mass="{m_lying:.6g}"
+            pos="{_f(self.lying_length / 2, 0, t / 2)}" size="{_f(self.lying_length / 2, self.width / 2, t / 2)}"
+            friction="{self.friction:.6g} 0.005 0.0001"/>
+      <geom name="standing_flap" type="box" material="{material}" mass="{m_standing:.6g}"
+            pos="{_f(cx, 0, cz)}" euler="0 {standing_pitch_deg:.6g} 0"
+            size="{_f(t / 2, self.width / 2, self.standing_height / 2)}" friction="{self.friction:.6g} 0.005 0.0001"/>"""
+        return "", geoms
+
 
 @dataclasses.dataclass(frozen=True)
 class ArmSpec:
@@ -183,7 +214,8 @@ class SceneSpec:
     """Everything that defines the simulated scene.
 
     Attributes:
-        polyflap: the pushed object.
+        polyflap: the pushed object: the paper's two rectangles
+            (:class:`PolyflapSpec`) or any outline and fold (:class:`Polyflap`).
         arm: the robot arm.
         table_friction: sliding friction of the table top (see
             :attr:`PolyflapSpec.friction`).
@@ -191,14 +223,14 @@ class SceneSpec:
             whole multiple of it.
     """
 
-    polyflap: PolyflapSpec = dataclasses.field(default_factory=PolyflapSpec)
+    polyflap: PolyflapSpec | Polyflap = dataclasses.field(default_factory=PolyflapSpec)
     arm: ArmSpec = dataclasses.field(default_factory=ArmSpec)
     table_friction: float = 0.5
     physics_timestep: float = 1.0 / 600.0  # chosen by measurement: docs/physics_step.md
 
     def __post_init__(self) -> None:
-        if not isinstance(self.polyflap, PolyflapSpec):
-            raise ValueError(f"SceneSpec.polyflap must be a PolyflapSpec, got {type(self.polyflap).__name__}")
+        if not isinstance(self.polyflap, (PolyflapSpec, Polyflap)):
+            raise ValueError(f"SceneSpec.polyflap must be a PolyflapSpec or a Polyflap, got {type(self.polyflap).__name__}")
         if not isinstance(self.arm, ArmSpec):
             raise ValueError(f"SceneSpec.arm must be an ArmSpec, got {type(self.arm).__name__}")
         _friction("SceneSpec", "table_friction", self.table_friction)
@@ -223,16 +255,21 @@ class SceneSpec:
         Examples:
             >>> SceneSpec.from_dict(SceneSpec().to_dict()) == SceneSpec()
             True
+            >>> tri = SceneSpec(polyflap=Polyflap(outline=((-0.1, -0.06), (0.1, 0.0), (-0.1, 0.06))))
+            >>> SceneSpec.from_dict(tri.to_dict()) == tri
+            True
         """
         top = _from_fields(cls, d, "scene")
-        poly = _from_fields(PolyflapSpec, top["polyflap"], "scene.polyflap")
-        if isinstance(poly["position"], list):
-            poly["position"] = tuple(poly["position"])
+        general = isinstance(top["polyflap"], dict) and "outline" in top["polyflap"]
+        poly = _from_fields(Polyflap if general else PolyflapSpec, top["polyflap"], "scene.polyflap")
+        for name in ("position", "fold_point", "outline"):
+            if isinstance(poly.get(name), list):
+                poly[name] = tuple(tuple(v) if isinstance(v, list) else v for v in poly[name])
         arm = _from_fields(ArmSpec, top["arm"], "scene.arm")
         if isinstance(arm["joint_ranges_deg"], list):
             arm["joint_ranges_deg"] = tuple(tuple(r) if isinstance(r, list) else r for r in arm["joint_ranges_deg"])
         try:
-            return cls(polyflap=PolyflapSpec(**poly), arm=ArmSpec(**arm),
+            return cls(polyflap=(Polyflap if general else PolyflapSpec)(**poly), arm=ArmSpec(**arm),
                        table_friction=top["table_friction"], physics_timestep=top["physics_timestep"])
         except ValueError as e:
             raise ValueError(f"scene: {e}") from None
@@ -256,15 +293,8 @@ def build_mjcf(spec: SceneSpec | None = None) -> str:
     """
     spec = spec or SceneSpec()
     pf, arm = spec.polyflap, spec.arm
-    t = pf.thickness
-    area_lying = pf.lying_length * pf.width
-    area_standing = pf.standing_height * pf.width
-    m_lying = pf.mass * area_lying / (area_lying + area_standing)
-    m_standing = pf.mass - m_lying
-    cx, _, cz = pf.standing_centre_local
-    # The standing flap box is rotated about y so that its long axis runs along
-    # the fold direction (cos a, 0, sin a); MuJoCo's euler is in degrees here.
-    standing_pitch_deg = -(pf.fold_angle_deg - 90.0)
+    meshes, flap_geoms = pf.mjcf()
+    meshes = "\n    " + meshes if meshes else ""
     px, py, pz = pf.position
     ranges = arm.joint_ranges_deg
     r = arm.fingertip_radius
@@ -297,7 +327,7 @@ def build_mjcf(spec: SceneSpec | None = None) -> str:
     <texture name="grid" type="2d" builtin="checker" rgb1="0.82 0.8 0.76" rgb2="0.74 0.72 0.68" width="256" height="256"/>
     <material name="table_mat" texture="grid" texrepeat="8 8" reflectance="0.05"/>
     <material name="polyflap_mat" rgba="0.85 0.55 0.2 1"/>
-    <material name="fingertip_mat" rgba="0.15 0.35 0.85 1"/>
+    <material name="fingertip_mat" rgba="0.15 0.35 0.85 1"/>{meshes}
   </asset>
   <worldbody>
     <light name="key_light" pos="0.3 -0.4 1.2" dir="-0.1 0.4 -1" diffuse="0.8 0.8 0.8"/>
@@ -337,12 +367,7 @@ def build_mjcf(spec: SceneSpec | None = None) -> str:
     </body>
     <body name="polyflap" pos="{_f(px, py, pz)}" euler="0 0 {pf.yaw_deg:.6g}">
       <freejoint name="polyflap_free"/>
-      <geom name="lying_flap" type="box" material="polyflap_mat" mass="{m_lying:.6g}"
-            pos="{_f(pf.lying_length / 2, 0, t / 2)}" size="{_f(pf.lying_length / 2, pf.width / 2, t / 2)}"
-            friction="{pf.friction:.6g} 0.005 0.0001"/>
-      <geom name="standing_flap" type="box" material="polyflap_mat" mass="{m_standing:.6g}"
-            pos="{_f(cx, 0, cz)}" euler="0 {standing_pitch_deg:.6g} 0"
-            size="{_f(t / 2, pf.width / 2, pf.standing_height / 2)}" friction="{pf.friction:.6g} 0.005 0.0001"/>
+      {flap_geoms}
       <site name="polyflap_site" pos="0 0 0" size="0.004" rgba="0 1 0 1"/>
     </body>
   </worldbody>

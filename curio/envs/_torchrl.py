@@ -17,6 +17,7 @@ from curio._checks import is_int
 from curio.envs import push as push_task
 from curio.envs._commands import command_to_action, check_start_positions
 from curio.envs._scenario import Scenario, _check_one_friction, check_scenario
+from curio.envs._polyflaps import Polyflap
 from curio.envs._scene import PolyflapSpec, SceneSpec
 
 __all__ = ["PushWrapper", "make_push_env", "push_task_of", "HoldCommand", "CommandSchedule", "EPISODE_STEPS", "OBSERVATION_KEYS"]
@@ -51,6 +52,16 @@ class PushWrapper(DMControlWrapper):
         ...
         ValueError: position must be one of the allowed start positions [1, 2, 3] (an int), got 17
     """
+
+    @property
+    def scene(self) -> SceneSpec:
+        """The scene the environment simulates (:class:`curio.envs.SceneSpec`)."""
+        return self._env.task.scene
+
+    @property
+    def polyflap(self) -> PolyflapSpec | Polyflap:
+        """The object it pushes (``scene.polyflap``)."""
+        return self.scene.polyflap
 
     @property
     def start_positions(self) -> tuple[int, ...]:
@@ -96,7 +107,7 @@ def make_push_env(
     *,
     start_positions: Sequence[int] | None = None,
     scene: SceneSpec | None = None,
-    polyflap: PolyflapSpec | dict | None = None,
+    polyflap: PolyflapSpec | Polyflap | dict | None = None,
     device: str | torch.device = "cpu",
     seed: int | None = None,
     scenario: Scenario | str | None = None,
@@ -119,7 +130,8 @@ def make_push_env(
         start_positions: the allowed start positions, 1-18 (default all);
             the action's first entry picks among them.
         scene: the whole scene (arm, polyflap, friction, timestep).
-        polyflap: the polyflap alone (a :class:`PolyflapSpec` or its fields
+        polyflap: the polyflap alone (a :class:`PolyflapSpec`, a
+            :class:`~curio.envs.Polyflap` of any outline, or either's fields
             as a dict), replacing ``scene.polyflap``.
         device: the device of the TorchRL tensors.
         seed: seed of the environment, an int in [0, 2**32) (in the paper's
@@ -146,9 +158,9 @@ def make_push_env(
     scene = scene or SceneSpec()
     if polyflap is not None:
         if isinstance(polyflap, dict):
-            polyflap = PolyflapSpec(**polyflap)
-        if not isinstance(polyflap, PolyflapSpec):
-            raise ValueError(f"polyflap must be a PolyflapSpec or a dict of its fields, got {type(polyflap).__name__}")
+            polyflap = (Polyflap if "outline" in polyflap else PolyflapSpec)(**polyflap)
+        if not isinstance(polyflap, (PolyflapSpec, Polyflap)):
+            raise ValueError(f"polyflap must be a PolyflapSpec, a Polyflap or a dict of its fields, got {type(polyflap).__name__}")
         scene = SceneSpec(polyflap=polyflap, arm=scene.arm, table_friction=scene.table_friction,
                           physics_timestep=scene.physics_timestep)
     if not check_scenario(scenario).is_paper:

@@ -113,7 +113,7 @@ class Physics(dm_mujoco.Physics):
                 "free_qpos": slice(int(m.jnt_qposadr[free]), int(m.jnt_qposadr[free]) + 7),
                 "free_dof": slice(int(m.jnt_dofadr[free]), int(m.jnt_dofadr[free]) + 6),
                 "tip": m.name2id("fingertip", "geom"),
-                "flaps": (m.name2id("lying_flap", "geom"), m.name2id("standing_flap", "geom")),
+                "flaps": tuple(g for g in range(m.ngeom) if m.geom_bodyid[g] == m.name2id("polyflap", "body")),
             }
         return self._ids
 
@@ -269,6 +269,13 @@ class Push(base.Task):
     def plan(self) -> PushPlan | None:
         """The current push's plan (``None`` before the first step)."""
         return self._plan
+
+    @property
+    def scene(self) -> SceneSpec:
+        """The scene the task is bound to (its polyflap, arm, timestep)."""
+        if self._scene is None:
+            raise RuntimeError("Push.bind(physics, scene) must be called before use (load() does it)")
+        return self._scene
 
     def bind(self, physics: Physics, scene: SceneSpec) -> None:
         """Prepare the planner and the polyflap's resting state for ``physics``."""

@@ -52,8 +52,9 @@ def push_region_learner(
             commands drawn from ``space`` (their stream derived from ``seed``),
             so that its errors start on the scale of the pushes' own spread.
         seed: the learner's seed (and the untrained model's).
-        space: the command space (default: the env's start positions; a given
-            one must have the env's start positions).
+        space: the command space (default: :meth:`PushCommandSpace.of_env`,
+            the env's start positions around the env's own polyflap; a given
+            one must have both).
         **kwargs: the other arguments of :class:`~curio.intrinsic.RegionLearner`
             (``options``, ``train_config``, ``prior``, ``interest``).
 
@@ -64,13 +65,18 @@ def push_region_learner(
         >>> learner.space.start_positions, learner.episode_steps
         ((17,), 91)
     """
-    allowed = push_task_of(env).start_positions
-    space = space or PushCommandSpace(allowed)
+    task = push_task_of(env)
+    allowed = task.start_positions
+    space = space or PushCommandSpace.of_env(env)
     if not isinstance(space, PushCommandSpace):
         raise ValueError(f"space must be None or a PushCommandSpace, got {type(space).__name__}")
     if tuple(space.start_positions) != tuple(allowed):
         # the action's first entry is an index among the env's positions: another list would push from elsewhere
         raise ValueError(f"space's start positions {list(space.start_positions)} must be the env's {list(allowed)}")
+    if space.polyflap != task.scene.polyflap:
+        # its start points would be around another object: the env would push from elsewhere
+        raise ValueError("space must be built for the env's polyflap (PushCommandSpace.of_env(env)), "
+                         f"got one for {space.polyflap!r}")
     if model is None:
         model = LSTMWorldModel(generator=torch.Generator().manual_seed(seed))
         draws = torch.Generator().manual_seed(stream_seed(seed, "normalisation"))
