@@ -16,6 +16,7 @@ nav:
   - Guide: guide.md
   - Results: results.md
   - Scenarios and interest models: curiosity_scenarios.md
+  - Polyflaps of any shape: objects.md
   - Design and deviations: design.md
   - Notes:
       - The world model as a module: world_model.md

@@ -38,6 +38,7 @@ from curio.envs._dataset import (
 from curio.envs._outcome import OUTCOMES, classify_outcome, classify_outcomes
 from curio.envs._render import render_push, save_frames
 from curio.envs._scenario import SCENARIOS, SECTORS, PushPerturbation, Scenario, Sector, check_scenario
+from curio.envs._gallery import render_polyflap
 from curio.envs._polyflaps import FAMILIES, Polyflap, sample_polyflaps
 from curio.envs._scene import ArmSpec, PolyflapSpec, SceneSpec, build_mjcf
 from curio.envs._torchrl import (
@@ -95,6 +96,7 @@ __all__ = [
     "sample_commands",
     "save_dataset",
     "render_push",
+    "render_polyflap",
     "save_frames",
     "classify_outcome",
     "classify_outcomes",

@@ -213,3 +213,21 @@ def test_a_scenario_sets_the_friction_of_every_part_of_a_concave_polyflap():
         assert np.all(friction == friction[0])
         seen.add(float(friction[0]))
     assert len(seen) == 2 and 0.5 not in seen
+
+
+def test_render_polyflap_shows_the_object_resting_where_its_outline_says():
+    from curio.envs import render_polyflap
+
+    def orange(img: np.ndarray) -> int:  # the polyflap's material is (0.85, 0.55, 0.2)
+        r, g, b = (img[..., k].astype(int) for k in range(3))
+        return int(((r > g + 30) & (g > b + 30)).sum())
+
+    small = render_polyflap(Polyflap(outline=((-0.04, -0.03), (0.04, -0.03), (0.04, 0.03), (-0.04, 0.03))), width=96, height=72)
+    large = render_polyflap(Polyflap(outline=RECT), width=96, height=72)
+    assert small.shape == large.shape == (72, 96, 3) and small.dtype == np.uint8
+    assert 0 < orange(small) < orange(large)
+    for kwargs, match in (({"width": 0}, "width must be"), ({"distance": -1.0}, "distance must be")):
+        with pytest.raises(ValueError, match=match):
+            render_polyflap(PolyflapSpec(), **kwargs)
+    with pytest.raises(ValueError, match="polyflap must be"):
+        render_polyflap(RECT)
