@@ -55,10 +55,10 @@ def main(argv: list[str] | None = None) -> Path:
                            "height": "int>=16<=480", "out": "str", "progress": "bool"})
     except ValueError as e:
         sys.exit(f"render_polyflaps.py: error: {e}")
-    from matplotlib.figure import (
-        Figure,  # no pyplot: the caller's backend stays as it is
-    )
+    # a Figure, not pyplot: the caller's plotting backend stays as it is
+    from matplotlib.figure import Figure
     from PIL import Image
+
     families = list(FAMILIES)
     fig = Figure(figsize=(cfg.per_family * cfg.width / 100, len(families) * (cfg.height + 30) / 100), dpi=100)
     axes = fig.subplots(len(families), cfg.per_family, squeeze=False)

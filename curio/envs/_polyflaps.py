@@ -26,7 +26,7 @@ import dataclasses
 import math
 import numbers
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -300,7 +300,7 @@ class Polyflap:
 
     @property
     def standing_top(self) -> float:
-        """Height of the standing piece's highest point above the fold (m, sheet mid-plane)."""
+        """Height of the standing piece's highest point above the table (m, on its inner face)."""
         return max(self._fold(p)[2] for p in self.pieces_local[1])
 
     def mjcf(self, material: str = "polyflap_mat") -> tuple[str, str]:
@@ -349,7 +349,7 @@ def _l_shape(rng: np.random.Generator) -> tuple[Point, ...]:
             (lying - notch_x, width / 2 - notch_y), (lying - notch_x, width / 2), (-standing, width / 2))
 
 
-FAMILIES: dict[str, object] = {
+FAMILIES: dict[str, Callable[[np.random.Generator], tuple[Point, ...]]] = {
     "rectangles": _rectangle,
     "triangles": _triangle,
     "trapezoids": _trapezoid,
@@ -397,7 +397,7 @@ def sample_polyflaps(n: int, family: str = "rectangles", seed: int = 0, *,
     make = FAMILIES[family]
     out = []
     for _ in range(n):
-        outline = make(rng)  # type: ignore[operator]
+        outline = make(rng)
         turn = float(rng.uniform(-10.0, 10.0))
         angle = float(rng.uniform(lo, hi))
         out.append(Polyflap(outline=tuple((round(x, 4), round(y, 4)) for x, y in outline),

@@ -129,7 +129,7 @@ class PolyflapSpec:
 
     @property
     def standing_top(self) -> float:
-        """Height of the standing flap's top edge above the fold (m, sheet mid-plane)."""
+        """Height of the standing flap's top edge above the table (m, on its inner face)."""
         return self.standing_height * math.sin(math.radians(self.fold_angle_deg))
 
     def mjcf(self, material: str = "polyflap_mat") -> tuple[str, str]:
