@@ -158,8 +158,9 @@ class Polyflap:
     """A polyflap of any outline, folded once along any line (m, degrees, kg).
 
     Args:
-        outline: the flat sheet's outline, 3 or more vertices (x, y) in m, in
-            either winding; convex or concave, not self-intersecting.
+        outline: the flat sheet's outline, 3 or more vertices (x, y) in m (a
+            sequence or an array ``[n, 2]``), in either winding; convex or
+            concave, not self-intersecting.
         fold_point: a point (x, y) of the fold line (m, the outline's frame).
         fold_direction_deg: the fold line's direction in the outline's frame
             (degrees from +x); the piece on its right lies on the table.
@@ -201,7 +202,7 @@ class Polyflap:
     def __post_init__(self) -> None:
         from curio.envs._scene import _friction, _number, _positive
 
-        raw = self.outline
+        raw = self.outline.tolist() if isinstance(self.outline, np.ndarray) else self.outline
         if isinstance(raw, (str, bytes)) or not isinstance(raw, (tuple, list)) or len(raw) < 3:
             raise ValueError(f"Polyflap.outline must be 3 or more vertices (x, y) in m, got {raw!r}")
         outline = tuple(_point(f"outline[{i}]", v) for i, v in enumerate(raw))

@@ -94,6 +94,13 @@ def test_degenerate_outlines_and_folds_are_refused_by_name(kwargs, match):
         Polyflap(**kwargs)
 
 
+def test_an_outline_may_be_an_array_and_is_kept_as_tuples():
+    pf = Polyflap(outline=np.array(L_SHAPE), fold_point=np.array([0.0, 0.0]).tolist())
+    assert pf == Polyflap(outline=L_SHAPE) and isinstance(pf.outline[0], tuple)
+    with pytest.raises(ValueError, match="3 or more vertices"):
+        Polyflap(outline=np.zeros((2, 2)))
+
+
 def test_a_concave_piece_is_split_into_convex_parts_of_its_area():
     pf = Polyflap(outline=L_SHAPE)
     lying = list(pf.pieces_local[0])
