@@ -167,6 +167,16 @@ class WholePushEnv(EnvBase):
         self._true, self._false = torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool)
 
     @property
+    def scene(self) -> SceneSpec:
+        """The scene the environment simulates (:class:`curio.envs.SceneSpec`)."""
+        return self._sim.scene
+
+    @property
+    def polyflap(self) -> PolyflapSpec | Polyflap:
+        """The object it pushes (``scene.polyflap``)."""
+        return self.scene.polyflap
+
+    @property
     def start_positions(self) -> tuple[int, ...]:
         """The start positions the action's first entry chooses among."""
         return self._sim.start_positions

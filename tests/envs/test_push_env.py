@@ -358,3 +358,12 @@ def test_a_parallel_env_of_whole_push_envs_gives_each_workers_push_bit_for_bit(w
     assert td["next", "push"].batch_size == (2, 1, EPISODE_STEPS)
     for k, a in enumerate(actions):
         _assert_same_push(whole_push_env.rollout(1, HoldCommand(a))["next", "push"][0], td["next", "push"][k, 0])
+
+
+def test_the_whole_push_env_says_what_it_holds_as_the_per_step_env_does():
+    from curio.envs import Polyflap
+
+    flap = Polyflap(outline=((-0.1, -0.06), (0.1, -0.06), (0.1, 0.0), (0.05, 0.0), (0.05, 0.06), (-0.1, 0.06)))
+    per_step, whole = make_push_env(polyflap=flap), make_push_env(polyflap=flap, level="push")
+    assert whole.scene == per_step.scene and whole.polyflap == flap
+    assert make_push_env(level="push").polyflap == make_push_env().polyflap
