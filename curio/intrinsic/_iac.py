@@ -1367,9 +1367,12 @@ class IAC(InterestModel):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores a :meth:`state_dict`; the IAC then continues exactly as the original.
 
-        Options, box and generator state are taken from ``state`` (the
-        generator object is kept and its state set). Registered callbacks and
-        the candidate sampler of this instance stay.
+        Options (kappa and the windows among them), the box and the generator
+        state are adopted from ``state``: an IAC restored from another's state
+        *becomes* that IAC (the generator object is kept and its state set). A
+        state over a command box of another dimension is refused: the command
+        space, the candidate sampler and the callbacks of this instance, which
+        stay, are of its own dimension.
 
         The whole state is checked before anything changes (types, shapes,
         finite values, commands inside the box, a consistent region tree whose
@@ -1410,6 +1413,8 @@ class IAC(InterestModel):
         except (KeyError, TypeError, AttributeError, RuntimeError, IndexError) as exc:
             raise ValueError(f"state is missing or has malformed entries: {exc}") from None
         d = low.numel()
+        if d != self.dim:
+            raise ValueError(f"state is of an IAC over a {d}-dimensional command box, this one's is {self.dim}-dimensional")
         # ---- samples: commands, outcomes, errors
         if not isinstance(raw_errors, (list, tuple)):
             raise ValueError(f"state's errors must be a list of numbers, got {type(raw_errors).__name__}")

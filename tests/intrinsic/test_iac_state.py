@@ -228,3 +228,19 @@ def test_uniform_without_partition_loads_into_a_partitioned_one_and_never_splits
     assert target.partition is False and same_state(target.state_dict(), state)
     _grow(target)
     assert len(target.regions) == 1
+
+
+def test_a_state_of_another_dimension_is_refused_and_changes_nothing():
+    import torch
+
+    from curio.intrinsic import IAC
+
+    two = IAC(torch.zeros(2), torch.ones(2), kappa=4, tau=1, theta=2, seed=0)
+    three = IAC(torch.zeros(3), torch.ones(3), kappa=4, tau=1, theta=2, seed=0)
+    for _ in range(6):
+        three.update(three.sample(), outcome=torch.randn(4, 2), error=0.1)
+    before = two.state_dict()
+    with pytest.raises(ValueError, match="3-dimensional command box, this one's is 2-dimensional"):
+        two.load_state_dict(three.state_dict())
+    after = two.state_dict()
+    assert torch.equal(after["low"], before["low"]) and len(after["errors"]) == len(before["errors"]) == 0
