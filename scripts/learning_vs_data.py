@@ -384,7 +384,7 @@ def main(argv: list[str] | None = None) -> None:
             check_file_path(cfg.out, "--out")
         check_file_path((Path(cfg.out).parent if cfg.out else Path(cfg.run)) / "gaps.png", "--out (its folder's gaps.png)")
         result = analyse(cfg)
-    except (FileNotFoundError, ValueError, TypeError) as e:
+    except (OSError, ValueError, TypeError) as e:
         sys.exit(f"learning_vs_data.py: error: {e}")
     print(f"held-out error on the {cfg.sector} part against pushes spent in it (budgets >= {cfg.min_pushes}):")
     print(f"{'method':<18}{'seeds':>6}{'exponent b':>12}{'95% CI':>20}{f'pushes at {cfg.at}':>16}")

@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> dict:
                     raise ValueError(f"{flag}: method {m!r} is not one of the methods {list(methods)} of run {run!r}")
         result = pooled_comparison(list(cfg.runs), cfg.reference, cfg.rival, part=cfg.part, at=cfg.at,
                                    resamples=cfg.resamples)
-    except (FileNotFoundError, ValueError, TypeError) as e:
+    except (OSError, ValueError, TypeError) as e:
         sys.exit(f"pool_seeds.py: error: {e}")
     print(f"{cfg.reference} vs {cfg.rival}: held-out Avg SSE on the {result['part']} part at {result['at']} pushes "
           "(before consolidation); diff = rival - reference, positive: the reference is lower; *: the CI excludes 0 "
@@ -97,14 +97,16 @@ def main(argv: list[str] | None = None) -> dict:
     if figure is not None:  # first, and the JSON only once it is written: a figure refused leaves no JSON behind
         try:
             plot_pooled(result, figure)
-        except ValueError as e:
+        except (OSError, ValueError) as e:
             sys.exit(f"pool_seeds.py: error: --figure: {e}")
     if out is not None:
         try:
             atomic_write_json(out, result)
-        except BaseException:
+        except BaseException as e:
             if figure is not None:
                 figure.unlink(missing_ok=True)  # not one output without the other
+            if isinstance(e, OSError):
+                sys.exit(f"pool_seeds.py: error: --out: {e}")
             raise
     return result
 

@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> dict:
                                workers=cfg.workers, resamples=cfg.resamples, progress=cfg.progress)
     except FileNotFoundError as e:  # the run folder, or a file of it
         sys.exit(f"replay_pushes.py: error: --run: {e}")
-    except (ValueError, TypeError) as e:
+    except (OSError, ValueError, TypeError) as e:
         sys.exit(f"replay_pushes.py: error: {e}")
     learned = f"kappa {result['kappa']}" if result["kappa"] is not None else "one model"
     print(f"replays of {cfg.run} ({result['scenario']} scenario, seeds {result['seeds']}), learned by {result['learner']}'s "

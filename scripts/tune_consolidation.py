@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> None:
         settings = [ConsolidationSetting.parse(s) for s in cfg.settings]
         result = tune_consolidation(cfg.run, settings, methods=list(cfg.methods) or None, workers=cfg.workers,
                                     resamples=cfg.resamples, progress=cfg.progress)
-    except (ValueError, FileNotFoundError) as e:
+    except (OSError, ValueError) as e:
         sys.exit(f"tune_consolidation.py: error: {e}")
     out = Path(cfg.run)
     atomic_write_json(out / "consolidation_tuning.json", result)
