@@ -181,7 +181,8 @@ def analyse(cfg: LearningVsDataConfig) -> dict:
             "exponent": e,
             "error_ratio_this_data_ratio_buys": (m / b) ** e,
             "error_ratio_the_most_could_buy": (ideal / b) ** e,
-            "data_ratio_the_target_needs": cfg.target ** (1 / e) if e < 0 else math.inf,
+            # an error that does not fall with data (exponent >= 0) reaches no ratio below 1: None, not infinity
+            "data_ratio_the_target_needs": cfg.target ** (1 / e) if e < 0 else None,
         }
     result["comparison"] = comparison
     result["avoidance"] = _avoidance(cfg, run)
@@ -401,7 +402,9 @@ def main(argv: list[str] | None = None) -> None:
     for name, r in c["by_exponent"].items():
         print(f"  by {name}'s exponent ({r['exponent']:.3f}): {cfg.method}'s pushes buy an error ratio of "
               f"{r['error_ratio_this_data_ratio_buys']:.3f}, the most {r['error_ratio_the_most_could_buy']:.3f}; "
-              f"a ratio of {cfg.target} needs {r['data_ratio_the_target_needs']:.2f}x the pushes")
+              f"a ratio of {cfg.target} " + (f"needs {r['data_ratio_the_target_needs']:.2f}x the pushes"
+                                             if r["data_ratio_the_target_needs"] is not None else
+                                             "is out of reach (the error does not fall with pushes)"))
     a = result["avoidance"]
     print(f"share of the first {a['pushes']} pushes in the {a['sector']} sector (the first {a['uniform_pushes_before_the_first_split']} "
           f"uniform, then epsilon {cfg.epsilon} random): {cfg.baseline} {a['baseline_share']:.3f}; the least an IAC-family model "

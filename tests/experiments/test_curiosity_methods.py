@@ -220,7 +220,8 @@ def test_floor_reaches_the_floor_methods_learner_and_keeps_old_digests(model, tm
 
 @pytest.mark.parametrize("field, value", [("scenario", "maze"), ("scenario", None), ("seed_offset", -1), ("seed_offset", 1.5),
                                           ("curve_every", 0), ("budgets", ()), ("budgets", (0,)), ("budgets", (5, 5)),
-                                          ("budgets", "100"), ("methods", ("riac", "riac")), ("methods", ("iac",)),
+                                          ("budgets", "100"), ("methods", ("riac", "riac")), ("methods", ("iac(floor=2)",)),
+                                          ("methods", ("active", "iac")), ("methods", ("greedy",)),
                                           ("bootstrap_resamples", 0), ("observation_noise", (0.003,)),
                                           ("observation_noise", (0.5, 0.0)), ("observation_noise", "0.003"),
                                           ("consolidate_min_pushes", 0), ("consolidate_min_pushes", 2.5),

@@ -56,7 +56,7 @@ def test_a_loop_file_holding_a_nan_is_refused_naming_the_entry(tmp_path):
     import torch
 
     from curio._tensorfile import save_tensors
-    from curio.experiments._curiosity import _RESULT_KIND, _read_loop_file
+    from curio.experiments._loop import _RESULT_KIND, _read_loop_file
 
     cfg = CuriosityConfig(out=str(tmp_path / "run"), seeds=1, progress=False)
     path = save_tensors(tmp_path / "result.pt", {"owner": {}, "learner": {"models": {0: {"head.bias": torch.tensor(

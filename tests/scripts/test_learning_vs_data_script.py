@@ -79,8 +79,8 @@ def test_the_exponent_and_what_the_target_needs(tmp_path, script_main):
     flat = tmp_path / "flat"
     _write_run(flat, {"active": [0.5, 0.5], "random_regions": [0.3, 0.3]}, exponent=0.0)
     script_main("learning_vs_data")(["--run", str(flat), "--resamples", "5"])
-    assert math.isinf(json.loads((flat / "learning_vs_data.json").read_text())
-                      ["comparison"]["by_exponent"]["active"]["data_ratio_the_target_needs"])
+    assert json.loads((flat / "learning_vs_data.json").read_text())[
+        "comparison"]["by_exponent"]["active"]["data_ratio_the_target_needs"] is None  # strict JSON: null, not Infinity
 
 
 def _refused_run(tmp_path: Path, kind: str) -> Path:
