@@ -3,7 +3,9 @@
 Backends:
 
 - ``"torch"``: plain PyTorch (:mod:`curio.world_models._reference`): every
-  device and dtype, autograd, ``torch.func``, ``torch.compile``.
+  device and dtype, autograd, ``torch.func``, ``torch.compile``. Its
+  whole-sequence pass has a hand-written backward through time
+  (differentiable once; gradients of gradients through ``torch.func``).
 - ``"native"``: the compiled CPU kernel (:mod:`curio.world_models._native`),
   float32 and float64 CPU tensors; raises where it is not built. Registered as
   torch operators (:mod:`curio.world_models._ops`), so it also runs under

@@ -33,7 +33,7 @@ from curio._checks import is_int
 from . import _native
 from ._backends import Backend, check_backend, resolve_backend
 from ._ops import lane_layer, seq_readout, seq_rollout, seq_scan
-from ._reference import lstm_rollout_reference, lstm_scan, torch_lstm
+from ._reference import lstm_rollout_reference, lstm_scan, lstm_scan_bptt, torch_lstm
 
 __all__ = ["PeepholeLSTM", "lstm_layer", "lstm_rollout", "sequence_sse"]
 
@@ -89,7 +89,7 @@ def lstm_layer(
         True
     """
     if backend == "torch":
-        out, cells, hn, cn = lstm_scan(x, weight_ih, weight_hh, bias, weight_peephole, h, c, keep)
+        out, cells, hn, cn = lstm_scan_bptt(x, weight_ih, weight_hh, bias, weight_peephole, h, c, keep)
         return (_apply_readout(out, readout), hn, cn) if readout is not None else (out, cells, hn, cn)
     w_ih, w_hh, b, w_p, h, c, keep = map(_c, (weight_ih, weight_hh, bias, weight_peephole, h, c, keep))
     if _lanes(x):

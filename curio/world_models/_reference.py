@@ -1,8 +1,10 @@
 """The "torch" backend: the peephole LSTM in plain PyTorch operations, differentiated by autograd.
 
 Runs on every device and dtype, and under ``torch.func`` (``vmap``, ``grad``,
-``functional_call``) and ``torch.compile``: no custom autograd function, no
-data-dependent Python branch. Parameters of a stack of ``M`` models carry a
+``functional_call``) and ``torch.compile``, with no data-dependent Python
+branch. :func:`lstm_scan` is autograd's loop; :func:`lstm_scan_bptt` (what
+the torch backend runs) gives the same numbers with a hand-written backward
+through time. Parameters of a stack of ``M`` models carry a
 leading ``[M]`` and every step is one batched matmul over the stack (the same
 numbers as ``torch.vmap`` of the single-model computation).
 """
@@ -11,7 +13,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["lstm_rollout_reference", "lstm_scan", "torch_lstm"]
+__all__ = ["lstm_rollout_reference", "lstm_scan", "lstm_scan_bptt", "torch_lstm"]
 
 
 def _peep(weight_peephole: torch.Tensor | None):
@@ -82,6 +84,164 @@ def lstm_scan(
         outputs.append(h)
         cells.append(c)
     return torch.stack(outputs, dim=2), torch.stack(cells, dim=2), h, c
+
+
+class _ScanBPTT(torch.autograd.Function):
+    """:func:`lstm_scan` with a hand-written backward through time: a few tensor ops per step each way.
+
+    The forward loop runs without autograd's bookkeeping, the input and forget
+    gates' peepholes folded into the recurrent matmul (``[h, c] @ [W_hh,
+    diag(p)]^T``), and returns, besides ``hs`` and ``cs``, what the backward
+    needs (the gates after their nonlinearity, the states each step starts
+    from). The backward turns them into per-step factors in a few
+    whole-sequence ops, runs the recurrence back in time (six ops a step) and
+    gets every weight's gradient from one matmul over all steps. Its
+    backward is not itself differentiable; :func:`lstm_scan_bptt` runs
+    :func:`lstm_scan` instead under ``torch.func`` transforms.
+    """
+
+    @staticmethod
+    def forward(x, weight_ih, weight_hh, bias, weight_peephole, h, c, keep):
+        M, B, T, _ = x.shape
+        H = weight_hh.shape[-1]
+        xp = torch.baddbmm(bias.unsqueeze(1), x.reshape(M, B * T, -1), weight_ih.transpose(1, 2))
+        xs = xp.view(M, B, T, 4 * H).unbind(2)
+        ks = keep.unbind(2) if keep is not None else None
+        peep = weight_peephole is not None
+        if peep:
+            # [W_hh | D] with D = [diag(p_i); diag(p_f); 0; 0]: one matmul adds p_i c and p_f c
+            d = torch.cat([torch.diag_embed(weight_peephole[:, :2]).reshape(M, 2 * H, H), weight_hh.new_zeros(M, 2 * H, H)], 1)
+            w_rec = torch.cat([weight_hh, d], 2).transpose(1, 2)  # [M, 2H, 4H]
+            p_o = weight_peephole[:, 2].unsqueeze(1)
+        else:
+            w_rec = weight_hh.transpose(1, 2)
+        hs, cs, s_ifs, gs, os_, s_in = [], [], [], [], [], []
+        for t in range(T):
+            s = torch.cat([h, c], -1) if peep else h
+            if ks is not None:
+                s = s * ks[t]
+                if peep:
+                    c = s[..., H:]
+                else:
+                    c = c * ks[t]
+            s_in.append(s)
+            a_if, a_g, a_o = torch.baddbmm(xs[t], s, w_rec).split([2 * H, H, H], -1)
+            s_if = torch.sigmoid(a_if)
+            g = torch.tanh(a_g)
+            i, f = s_if.chunk(2, -1)
+            c = torch.addcmul(f * c, i, g)
+            o = torch.sigmoid(torch.addcmul(a_o, p_o, c) if peep else a_o)
+            h = o * torch.tanh(c)
+            s_ifs.append(s_if)
+            gs.append(g)
+            os_.append(o)
+            hs.append(h)
+            cs.append(c)
+        hs, cs, s_in = torch.stack(hs, 2), torch.stack(cs, 2), torch.stack(s_in, 2)
+        gates = torch.cat([torch.stack(s_ifs, 2), torch.stack(gs, 2), torch.stack(os_, 2)], -1)
+        return hs, cs, gates, s_in
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        x, weight_ih, weight_hh, bias, weight_peephole, h, c, keep = inputs
+        hs, cs, gates, s_in = output
+        ctx.save_for_backward(x, weight_ih, weight_hh, weight_peephole, c, keep, cs, gates, s_in)
+        ctx.mark_non_differentiable(gates, s_in)
+        ctx.set_materialize_grads(False)
+
+    @staticmethod
+    def backward(ctx, d_hs, d_cs, _gates, _s_in):
+        if torch.is_grad_enabled():
+            raise RuntimeError(
+                "lstm_scan_bptt: the torch backend's backward is not itself differentiable (create_graph=True); "
+                "for gradients of gradients use torch.func (e.g. torch.func.jacrev of torch.func.grad), "
+                "under which it runs autograd's loop"
+            )
+        x, weight_ih, weight_hh, weight_peephole, c0, keep, cs, gates, s_in = ctx.saved_tensors
+        M, B, T, I = x.shape
+        H = weight_hh.shape[-1]
+        i, f, g, o = gates.split(H, -1)
+        h_in = s_in[..., :H]
+        if weight_peephole is not None:
+            c_in = s_in[..., H:]
+        else:
+            c_in = torch.cat([c0.unsqueeze(2), cs[:, :, :-1]], 2)
+            if keep is not None:
+                c_in = c_in * keep
+        tc = torch.tanh(cs)
+        # per-step factors for all steps at once: dc = dc_in + dh k_c,
+        # da = [dc, dc, dc, dh] k4, the gradient of the cell state step t started from = dc k_prev
+        k_o = tc * o * (1 - o)
+        k_c = o * (1 - tc * tc)
+        k_i, k_f = g * i * (1 - i), c_in * f * (1 - f)
+        k4 = torch.cat([k_i, k_f, i * (1 - g * g), k_o], -1)
+        k_prev = f
+        if weight_peephole is not None:
+            p_i, p_f, p_o = weight_peephole[:, None, None].unbind(3)  # [M, 1, 1, H] each
+            k_c = torch.addcmul(k_c, k_o, p_o)
+            k_prev = k_prev + k_i * p_i + k_f * p_f
+        if keep is not None:
+            k_prev = k_prev * keep  # the state step t starts from is the last one times keep[t]
+        k_c, k4, k_prev = k_c.unbind(2), k4.unbind(2), k_prev.unbind(2)
+        zero = cs.new_zeros(M, B, H)
+        d_hs = d_hs.unbind(2) if d_hs is not None else [zero] * T
+        d_cs = d_cs.unbind(2) if d_cs is not None else None
+        ks = keep.unbind(2) if keep is not None else None
+        dh, dc = d_hs[T - 1], d_cs[T - 1] if d_cs is not None else zero
+        das = []
+        for t in range(T - 1, -1, -1):
+            # dh, dc: the gradients of h_t and c_t (from the outputs and from step t + 1)
+            dc = torch.addcmul(dc, dh, k_c[t])
+            da = torch.cat([dc, dc, dc, dh], -1) * k4[t]
+            das.append(da)
+            last = t == 0
+            if ks is None:
+                dh = torch.bmm(da, weight_hh) if last else torch.baddbmm(d_hs[t - 1], da, weight_hh)
+            else:
+                dh = torch.bmm(da, weight_hh) * ks[t] if last else torch.addcmul(d_hs[t - 1], torch.bmm(da, weight_hh), ks[t])
+            dc = dc * k_prev[t] if last or d_cs is None else torch.addcmul(d_cs[t - 1], dc, k_prev[t])
+        da = torch.stack(das[::-1], 2)  # [M, B, T, 4H]
+        da_t = da.reshape(M, B * T, 4 * H).transpose(1, 2)
+        d_x = torch.bmm(da.reshape(M, B * T, 4 * H), weight_ih).view(M, B, T, I)
+        d_w_ih = torch.bmm(da_t, x.reshape(M, B * T, I))
+        d_w_hh = torch.bmm(da_t, h_in.reshape(M, B * T, H))
+        d_b = da_t.sum(2)
+        d_p = None
+        if weight_peephole is not None:
+            d_p = torch.stack([(da[..., :H] * c_in).sum((1, 2)), (da[..., H : 2 * H] * c_in).sum((1, 2)),
+                               (da[..., 3 * H :] * cs).sum((1, 2))], 1)
+        return d_x, d_w_ih, d_w_hh, d_b, d_p, dh, dc, None
+
+
+def lstm_scan_bptt(
+    x: torch.Tensor,
+    weight_ih: torch.Tensor,
+    weight_hh: torch.Tensor,
+    bias: torch.Tensor,
+    weight_peephole: torch.Tensor | None,
+    h: torch.Tensor,
+    c: torch.Tensor,
+    keep: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`lstm_scan` (same arguments, results and gradients) with a hand-written backward through time.
+
+    What the torch backend runs: several times fewer tensor ops per step than
+    autograd's loop. Under ``torch.func`` transforms (``vmap``, ``grad``,
+    ``jacrev``, ``jvp``, ...) it runs :func:`lstm_scan`, so that every
+    composition of them holds; outside them its backward is not itself
+    differentiable (``create_graph=True`` raises a ``RuntimeError``).
+
+    Examples:
+        >>> M, B, T, I, H = 1, 2, 3, 4, 5
+        >>> args = (torch.randn(M, B, T, I), torch.randn(M, 4 * H, I), torch.randn(M, 4 * H, H),
+        ...     torch.randn(M, 4 * H), torch.randn(M, 3, H), torch.zeros(M, B, H), torch.zeros(M, B, H))
+        >>> torch.allclose(lstm_scan_bptt(*args)[0], lstm_scan(*args)[0], atol=1e-6)
+        True
+    """
+    if torch._C._are_functorch_transforms_active():
+        return lstm_scan(x, weight_ih, weight_hh, bias, weight_peephole, h, c, keep)
+    hs, cs = _ScanBPTT.apply(x, weight_ih, weight_hh, bias, weight_peephole, h, c, keep)[:2]
+    return hs, cs, hs[:, :, -1], cs[:, :, -1]
 
 
 def torch_lstm(

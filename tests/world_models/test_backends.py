@@ -9,7 +9,7 @@ from torchrl.modules import set_recurrent_mode
 
 from curio.world_models import LSTMWorldModel, PeepholeLSTM, available_backends, make_synthetic_pushes
 from curio.world_models._native import kernel_status
-from curio.world_models._reference import lstm_scan
+from curio.world_models._reference import lstm_scan, lstm_scan_bptt
 
 NATIVE = kernel_status()[0]
 BACKENDS = ["torch", "native"]
@@ -161,6 +161,52 @@ def test_peephole_false_runs_torch_lstm_on_every_entry_point(monkeypatch):
         before = calls["cell"]
         model.free_run_features(x[..., :13], x[..., 0, 13:])
         assert calls["cell"] == before + x.shape[1], be
+
+
+def _scan_args(peephole: bool, seed: int = 11, M: int = 2, B: int = 3, T: int = 6, I: int = 4, H: int = 5):
+    g = _g(seed)
+    d = torch.float64
+    args = [torch.randn(M, B, T, I, generator=g, dtype=d), 0.5 * torch.randn(M, 4 * H, I, generator=g, dtype=d),
+            0.5 * torch.randn(M, 4 * H, H, generator=g, dtype=d), torch.randn(M, 4 * H, generator=g, dtype=d),
+            torch.randn(M, 3, H, generator=g, dtype=d) if peephole else None,
+            torch.randn(M, B, H, generator=g, dtype=d), torch.randn(M, B, H, generator=g, dtype=d)]
+    return [a.requires_grad_(True) if a is not None else None for a in args]
+
+
+@pytest.mark.parametrize("peephole", [True, False])
+@pytest.mark.parametrize("with_keep", [True, False])
+@pytest.mark.parametrize("outputs", ["hs", "cs", "last"])
+def test_hand_written_bptt_equals_autograds_loop(peephole, with_keep, outputs):
+    # values and the gradients of every input, whichever outputs the loss uses (resets inside too)
+    args = _scan_args(peephole)
+    M, B, T = args[0].shape[:3]
+    keep = (torch.rand(M, B, T, 1, generator=_g(12)) > 0.3).double() if with_keep else None
+    live = [a for a in args if a is not None]
+
+    def run(fn):
+        hs, cs, hn, cn = fn(*args, keep)
+        loss = {"hs": hs.sin().sum(), "cs": cs.cos().sum(), "last": (hn * hn).sum() + cn.exp().sum()}[outputs]
+        return [hs, cs, hn, cn, *torch.autograd.grad(loss, live)]
+
+    for got, want in zip(run(lstm_scan_bptt), run(lstm_scan)):
+        torch.testing.assert_close(got, want, atol=1e-12, rtol=1e-10)
+
+
+def test_hand_written_bptt_refuses_a_gradient_of_its_gradient_and_torch_func_gets_autograds_loop():
+    args = _scan_args(True)
+    loss = lstm_scan_bptt(*args)[0].pow(2).sum()
+    with pytest.raises(RuntimeError, match="not itself differentiable"):
+        torch.autograd.grad(loss, args[1], create_graph=True)
+    # under torch.func every composition holds: the Hessian of a weight equals autograd's loop's
+    rest = [a.detach() if a is not None else None for a in args]
+
+    def f(fn):
+        return lambda w: fn(rest[0], rest[1], w, *rest[3:])[0].pow(2).sum()
+
+    hess = torch.func.jacrev(torch.func.grad(f(lstm_scan_bptt)))(rest[2])
+    want = torch.func.jacrev(torch.func.grad(f(lstm_scan)))(rest[2])
+    assert want.abs().max() > 0.1
+    torch.testing.assert_close(hess, want, atol=1e-12, rtol=1e-10)
 
 
 # ------------------------------------------------------------------ torch.func and tensordict
