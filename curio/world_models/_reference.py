@@ -115,30 +115,29 @@ class _ScanBPTT(torch.autograd.Function):
             p_o = weight_peephole[:, 2].unsqueeze(1)
         else:
             w_rec = weight_hh.transpose(1, 2)
-        hs, cs, s_ifs, gs, os_, s_in = [], [], [], [], [], []
+        hs, cs, s_in, i_s, f_s, g_s, o_s = [], [], [], [], [], [], []
         for t in range(T):
             s = torch.cat([h, c], -1) if peep else h
             if ks is not None:
                 s = s * ks[t]
-                if peep:
-                    c = s[..., H:]
-                else:
-                    c = c * ks[t]
+                c = s[..., H:] if peep else c * ks[t]
             s_in.append(s)
-            a_if, a_g, a_o = torch.baddbmm(xs[t], s, w_rec).split([2 * H, H, H], -1)
-            s_if = torch.sigmoid(a_if)
+            # (unsafe_chunk: views without autograd's view tracking, which this no-grad loop does not need)
+            a_i, a_f, a_g, a_o = torch.baddbmm(xs[t], s, w_rec).unsafe_chunk(4, -1)
+            i = torch.sigmoid(a_i)
+            f = torch.sigmoid(a_f)
             g = torch.tanh(a_g)
-            i, f = s_if.chunk(2, -1)
             c = torch.addcmul(f * c, i, g)
             o = torch.sigmoid(torch.addcmul(a_o, p_o, c) if peep else a_o)
             h = o * torch.tanh(c)
-            s_ifs.append(s_if)
-            gs.append(g)
-            os_.append(o)
+            i_s.append(i)
+            f_s.append(f)
+            g_s.append(g)
+            o_s.append(o)
             hs.append(h)
             cs.append(c)
         hs, cs, s_in = torch.stack(hs, 2), torch.stack(cs, 2), torch.stack(s_in, 2)
-        gates = torch.cat([torch.stack(s_ifs, 2), torch.stack(gs, 2), torch.stack(os_, 2)], -1)
+        gates = torch.cat([torch.stack(i_s, 2), torch.stack(f_s, 2), torch.stack(g_s, 2), torch.stack(o_s, 2)], -1)
         return hs, cs, gates, s_in
 
     @staticmethod
