@@ -123,6 +123,7 @@ def test_the_plot_of_the_per_seed_ratios_is_written_whole_or_refused(runs, tmp_p
     assert not (tmp_path / "bad.png").exists()
 
 
+@pytest.mark.slow  # the script end to end; the library calls it makes are tested above in the default suite
 def test_the_script_prints_and_writes_the_pooled_comparison(runs, tmp_path):
     a, b = runs
     out, figure = tmp_path / "pool.json", tmp_path / "pool.png"

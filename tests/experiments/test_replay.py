@@ -69,6 +69,7 @@ def test_replay_pushes_pairs_the_replays_by_seed(run):
         replay_pushes(run, orders=("backwards",), progress=False)
 
 
+@pytest.mark.slow  # the script end to end; the library calls it makes are tested above in the default suite
 def test_the_replay_script_writes_its_json_and_csv(run, tmp_path):
     proc = subprocess.run([sys.executable, str(REPO / "scripts" / "replay_pushes.py"), "--run", str(run), "--orders", "shuffled",
                            "--workers", "1", "--resamples", "50", "--no-progress"], capture_output=True, text=True, timeout=600)
